@@ -1,0 +1,152 @@
+"""The `corr-transfer` command: demo, train, transfer (spellings are a contract: DESIGN.md)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from corr_transfer.data.bags import BagError
+from corr_transfer.data.conditioning import nearest_indices, parse_phases
+from corr_transfer.data.dataset import DatasetError, dataset_digest, read_dataset, read_robot
+from corr_transfer.data.demonstration import DemonstrationError
+from corr_transfer.data.trajectory import write_commands_bag
+from corr_transfer.model.checkpoint import ModelFileError, load_model, save_model
+from corr_transfer.model.correspondence import ConditioningError
+from corr_transfer.model.methods import METHODS
+from corr_transfer.model.training import TrainConfig, train
+from corr_transfer.robots import RobotSetError, load_robot_set
+
+# Errors a user can cause; they get one line and exit status 2, never a traceback.
+USER_ERRORS = (RobotSetError, DatasetError, BagError, DemonstrationError, ModelFileError, ConditioningError,
+               FileNotFoundError, FileExistsError, ValueError)
+
+
+class CliError(Exception):
+    pass
+
+
+def loss_curve_path(model_path: Path) -> Path:
+    return model_path.with_name(model_path.stem + ".loss.png")
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from corr_transfer.plots import plot_training
+
+    robots = load_robot_set(args.robots)
+    demos = read_dataset(args.data_dir, robots)
+    out = Path(args.out)
+    if out.is_dir():
+        raise CliError(f"--out {out} is a folder; give a model file path (e.g. model.safetensors)")
+    config = TrainConfig(method=args.method, seed=args.seed, acnmp_lambda=args.acnmp_lambda, refit=args.refit)
+    if args.steps is not None:
+        config.steps = args.steps
+    print(f"training '{config.method}' on {len(demos)} paired demonstrations of "
+          f"{len(robots)} robots ({', '.join(robots.names)}) from {args.data_dir}", file=sys.stderr)
+    result = train(demos, robots, config, progress=not args.quiet, data_digest=dataset_digest(demos, robots))
+    save_model(result.model, out)
+    curve = plot_training(result.history, loss_curve_path(out), title=f"{config.method}: {out.name}")
+    s = result.summary
+    held = f"{s['held_out_error']:.4g} (normalised MSE)" if s["held_out_error"] is not None else "n/a"
+    print(f"model      {out}\n"
+          f"loss curve {curve}\n"
+          f"method     {s['method']}, {s['steps_run']} steps in {s['seconds']:.1f} s, "
+          f"final loss {s['final_loss']:.4g}\n"
+          f"held-out   transfer error {held}\n"
+          f"kept       {s['selection']}")
+    return 0
+
+
+def cmd_transfer(args: argparse.Namespace) -> int:
+    model = load_model(args.model)
+    if args.source not in model.robots:
+        raise CliError(f"unknown source robot '{args.source}' (model has {', '.join(model.robots.names)})")
+    robot = model.robots[args.source]
+    bag = Path(args.bag)
+    if not (bag / "metadata.yaml").is_file():
+        raise CliError(f"--bag {bag}: not a rosbag2 bag folder (no metadata.yaml)")
+    wanted = parse_phases(args.times)
+    try:
+        recording = read_robot(bag, robot).trajectory
+    except DatasetError as exc:
+        raise CliError(f"{exc}") from None
+    phases = recording.phases
+    idx = nearest_indices(phases, wanted)
+    trajectories = model.transfer(args.source, phases[idx], recording.states[idx], points=args.points)
+    out = Path(args.out)
+    write_commands_bag(out, model.robots, trajectories, float(recording.stamps[0]), overwrite=args.force)
+    for name, traj in trajectories.items():
+        target = model.robots[name]
+        print(f"{name:>12}: {len(traj.times)} points over {traj.duration:.2f} s on {target.command_topic} "
+              f"({target.command_type}), mean std {float(np.mean(traj.std)):.3g}")
+    print(f"conditioned on {len(idx)} of {len(phases)} '{args.source}' messages; wrote {out}")
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from corr_transfer.demo import run_demo
+
+    return run_demo(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="corr-transfer", description=(
+        "Learn correspondences between robots of different bodies from paired demonstrations "
+        "and transfer new tasks between them (Aktas et al., RA-L 2024)."))
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    demo = sub.add_parser("demo", help="the main job on the embedded default: build data, train, transfer, score")
+    demo.add_argument("--quick", action="store_true", help="a short run (CI): fewer steps and test cases")
+    demo.add_argument("--out", default="corr_transfer_report", help="report folder (default: %(default)s)")
+    demo.add_argument("--cache", default=None, help="dataset cache folder (default: ~/.cache/corr_transfer)")
+    demo.add_argument("--seed", type=int, default=0)
+    demo.set_defaults(func=cmd_demo)
+
+    tr = sub.add_parser("train", help="fit a model on a folder of MCAP demonstration bags")
+    tr.add_argument("data_dir", metavar="DATA_DIR")
+    tr.add_argument("--robots", required=True, metavar="ROBOTS.yaml", help="robot-set file")
+    tr.add_argument("--out", required=True, metavar="MODEL", help="model file to write (.safetensors)")
+    tr.add_argument("--steps", type=int, default=None, help=f"training steps (default {TrainConfig.steps})")
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--method", choices=METHODS, default="blend")
+    tr.add_argument("--acnmp-lambda", type=float, default=TrainConfig.acnmp_lambda,
+                    help="weight of the latent alignment loss (acnmp only)")
+    tr.add_argument("--refit", action="store_true",
+                    help="after choosing the step count on held-out data, retrain on all demonstrations")
+    tr.add_argument("--quiet", action="store_true", help="no progress bar")
+    tr.set_defaults(func=cmd_train)
+
+    tf = sub.add_parser("transfer", help="generate every other robot's trajectory from a source robot's bag")
+    tf.add_argument("model", metavar="MODEL")
+    tf.add_argument("--source", required=True, metavar="NAME")
+    tf.add_argument("--bag", required=True, metavar="BAG")
+    tf.add_argument("--times", default=None, metavar="T1,T2,...",
+                    help="phases in [0, 1] to condition at (nearest messages); default: all messages")
+    tf.add_argument("--out", required=True, metavar="OUT_BAG")
+    tf.add_argument("--points", type=int, default=100, help="points per generated trajectory")
+    tf.add_argument("--force", action="store_true", help="overwrite OUT_BAG if it exists")
+    tf.set_defaults(func=cmd_transfer)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    start = time.perf_counter()
+    try:
+        code = args.func(args)
+    except (CliError, *USER_ERRORS) as exc:
+        print(f"corr-transfer {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"corr-transfer {args.command}: interrupted", file=sys.stderr)
+        return 130
+    if args.command != "demo":
+        print(f"done in {time.perf_counter() - start:.1f} s", file=sys.stderr)
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

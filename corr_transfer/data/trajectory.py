@@ -1,0 +1,98 @@
+"""Generated trajectories and the command messages that carry them.
+
+A generated trajectory is the model's mean (and standard deviation) of one robot's
+state at increasing phases, timed over that robot's demonstrated duration.
+The message builders take a `types` namespace so the same code fills rclpy
+messages (nodes) and rosbags messages (bags): both share the ROS field names.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from corr_transfer.data.states import quaternion_from_yaw, split_seconds, yaw_from_quaternion
+from corr_transfer.robots import MOBILE, Robot, RobotSet
+
+
+@dataclass
+class GeneratedTrajectory:
+    robot: str
+    phases: np.ndarray  # (T,) increasing in [0, 1]
+    times: np.ndarray  # (T,) seconds from the start, phase * demonstrated duration
+    mean: np.ndarray  # (T, D)
+    std: np.ndarray  # (T, D)
+
+    @property
+    def duration(self) -> float:
+        return float(self.times[-1] - self.times[0]) if len(self.times) else 0.0
+
+
+def build_command(types, robot: Robot, trajectory: GeneratedTrajectory, start_seconds: float,
+                  values: np.ndarray | None = None):
+    """The robot's command message: JointTrajectory for arms, Path for mobile bases.
+
+    `values` replaces the mean (e.g. the standard deviation, for the uncertainty topic).
+    JointTrajectory's header stamp is the start time and its points carry increasing
+    time_from_start; each Path pose carries start time + its time as header stamp.
+    """
+    values = trajectory.mean if values is None else values
+    sec, nsec = split_seconds(start_seconds)
+    header = types.Header(stamp=types.Time(sec=sec, nanosec=nsec), frame_id=robot.frame_id
+                          if robot.kind == MOBILE else "")
+    if robot.kind == MOBILE:
+        poses = []
+        for t, (x, y, yaw) in zip(trajectory.times, values):
+            psec, pnsec = split_seconds(start_seconds + float(t))
+            qx, qy, qz, qw = quaternion_from_yaw(float(yaw))
+            poses.append(types.PoseStamped(
+                header=types.Header(stamp=types.Time(sec=psec, nanosec=pnsec), frame_id=robot.frame_id),
+                pose=types.Pose(position=types.Point(x=float(x), y=float(y), z=0.0),
+                                orientation=types.Quaternion(x=qx, y=qy, z=qz, w=qw))))
+        return types.Path(header=header, poses=poses)
+    points = []
+    empty = types.float_array([])
+    for t, row in zip(trajectory.times, values):
+        dsec, dnsec = split_seconds(float(t))
+        points.append(types.JointTrajectoryPoint(
+            positions=types.float_array([float(v) for v in row]), velocities=empty,
+            accelerations=empty, effort=empty,
+            time_from_start=types.Duration(sec=dsec, nanosec=dnsec)))
+    return types.JointTrajectory(header=header, joint_names=list(robot.joints), points=points)
+
+
+def command_to_arrays(robot: Robot, msg) -> tuple[np.ndarray, np.ndarray]:
+    """(times from start in seconds, states (T, D)) of a JointTrajectory or Path message.
+
+    Joint columns follow the robot set's joint order, whatever the message's order.
+    """
+    if robot.kind == MOBILE:
+        if not msg.poses:
+            return np.zeros(0), np.zeros((0, 3))
+        stamps = np.array([p.header.stamp.sec + p.header.stamp.nanosec * 1e-9 for p in msg.poses])
+        states = []
+        for p in msg.poses:
+            q = p.pose.orientation
+            states.append([p.pose.position.x, p.pose.position.y, yaw_from_quaternion(q.x, q.y, q.z, q.w)])
+        states = np.array(states)
+        states[:, 2] = np.unwrap(states[:, 2])
+        return stamps - stamps[0], states
+    order = [list(msg.joint_names).index(j) for j in robot.joints]
+    times = np.array([p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in msg.points])
+    states = np.array([[p.positions[i] for i in order] for p in msg.points]).reshape(len(times), -1)
+    return times, states
+
+
+def write_commands_bag(path, robots: RobotSet, trajectories: dict[str, GeneratedTrajectory],
+                       start_seconds: float, overwrite: bool = False):
+    """One command message per robot (its command_topic, latched QoS): what transfer_node publishes."""
+    from corr_transfer.data.bags import BAG_TYPES, LATCHED_QOS, BagWriter
+
+    stamp_ns = int(round(start_seconds * 1e9))
+    with BagWriter(path, overwrite=overwrite) as writer:
+        for name, trajectory in trajectories.items():
+            robot = robots[name]
+            writer.add_topic(robot.command_topic, robot.command_type, LATCHED_QOS)
+            writer.write(robot.command_topic, build_command(BAG_TYPES, robot, trajectory, start_seconds), stamp_ns)
+    return path

@@ -1,0 +1,100 @@
+"""`corr-transfer demo`: the main job on the embedded default data.
+
+Runs the whole pipeline a user runs by hand: demonstrations -> MCAP bags ->
+read back -> train (blend and the baselines) -> transfer -> score, and writes a
+report folder (Markdown + PNG plots).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from corr_transfer.data import external
+from corr_transfer.data.dataset import dataset_digest, read_dataset
+from corr_transfer.model.checkpoint import save_model
+from corr_transfer.model.training import TrainConfig, train
+from corr_transfer.plots import plot_training
+
+
+@dataclass
+class ExternalResult:
+    method: str
+    mse: float
+    seconds: float
+    selection: str
+
+
+def simple_predictors(data: external.AcnmpExperiment4) -> dict[str, float]:
+    """The README's simple predictors on the test transfer, recomputed here."""
+    truth = data.test.trajectories["arm4"].states
+    train4 = np.stack([d.trajectories["arm4"].states for d in data.train])
+    train3 = np.stack([d.trajectories["arm3"].states for d in data.train])
+    obs = external.TEST_OBSERVATION_STEPS
+    src = data.test.trajectories["arm3"].states[obs]
+    nearest = int(np.argmin(((train3[:, obs] - src) ** 2).sum(axis=(1, 2))))
+    # Ridge regression from the 11 observations to the whole 4-DOF trajectory.
+    x = train3[:, obs].reshape(len(train3), -1)
+    y = train4.reshape(len(train4), -1)
+    xm, ym = x.mean(0), y.mean(0)
+    xc = x - xm
+    w = np.linalg.solve(xc.T @ xc + 1.0 * np.eye(xc.shape[1]), xc.T @ (y - ym))
+    ridge = ((src.reshape(-1) - xm) @ w + ym).reshape(truth.shape)
+    return {
+        "mean of training demos": float(((train4.mean(0) - truth) ** 2).mean()),
+        "ridge regression (lambda=1)": float(((ridge - truth) ** 2).mean()),
+        "nearest training demo": float(((train4[nearest] - truth) ** 2).mean()),
+    }
+
+
+def external_transfer_mse(model, data: external.AcnmpExperiment4) -> float:
+    """3-DOF -> 4-DOF test transfer on the original 11 observation points."""
+    src = data.test.trajectories["arm3"]
+    obs = external.TEST_OBSERVATION_STEPS
+    truth = data.test.trajectories["arm4"]
+    mean, _ = model.predict({"arm3": (src.phases[obs], src.states[obs])}, truth.phases, robots=["arm4"])["arm4"]
+    return float(((mean - truth.states) ** 2).mean())
+
+
+def run_external(out: Path, cache: Path, quick: bool, seed: int) -> list[str]:
+    """Train on the ACNMP experiment-4 bags and report the 3 -> 4 DOF transfer error."""
+    data = external.load()
+    bags = cache / "acnmp_experiment4"
+    if not bags.is_dir():
+        external.write_bags(data, bags)
+    demos = read_dataset(bags, data.robots)
+    lines = ["## ACNMP experiment 4 (real data from another group)", "",
+             f"{len(demos)} paired demonstrations read from {bags}; transfer 3-DOF -> 4-DOF on the test task,",
+             "conditioned on its 11 original observation points; mean squared joint error (rad^2).", "",
+             "| predictor | test MSE | train s | model kept |", "|---|---|---|---|"]
+    for method in ("blend", "binary", "acnmp"):
+        config = TrainConfig(method=method, seed=seed, steps=1500 if quick else TrainConfig.steps)
+        t0 = time.perf_counter()
+        result = train(demos, data.robots, config, progress=True, data_digest=dataset_digest(demos, data.robots))
+        seconds = time.perf_counter() - t0
+        save_model(result.model, out / f"acnmp4_{method}.safetensors")
+        plot_training(result.history, out / f"acnmp4_{method}.loss.png", title=f"ACNMP exp. 4, {method}")
+        mse = external_transfer_mse(result.model, data)
+        lines.append(f"| {method} | {mse:.4f} | {seconds:.0f} | step {result.summary['kept_step']} |")
+        print(f"[demo] acnmp4 {method}: test MSE {mse:.4f} ({seconds:.0f} s)")
+    for name, mse in simple_predictors(data).items():
+        lines.append(f"| {name} | {mse:.4f} | - | - |")
+    return lines + [""]
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    cache = Path(args.cache) if args.cache else Path.home() / ".cache" / "corr_transfer"
+    cache.mkdir(parents=True, exist_ok=True)
+    lines = ["# corr_transfer demo report", ""]
+    lines += run_external(out, cache, args.quick, args.seed)
+    report = out / "README.md"
+    report.write_text("\n".join(lines))
+    print("\n".join(lines))
+    print(f"[demo] report written to {report}")
+    return 0

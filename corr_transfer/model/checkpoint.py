@@ -1,0 +1,118 @@
+"""Model files: one safetensors file holding the weights and a JSON metadata record.
+
+safetensors stores raw tensors and string metadata only, so loading a model never
+unpickles (and so never runs) code. Files are written atomically: a reader sees
+the old model or the new one, never half of one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors import SafetensorError, safe_open
+from safetensors.torch import save_file
+
+from corr_transfer.model.correspondence import CorrespondenceModel
+from corr_transfer.model.network import CorrespondenceNetwork
+from corr_transfer.model.normalization import Normalizer
+from corr_transfer.robots import RobotSet, RobotSetError, robot_set_from_dict
+
+FORMAT = "corr_transfer.model/1"
+_META_KEY = "corr_transfer"
+
+
+class ModelFileError(ValueError):
+    """A model file is missing, damaged, not a model, or for another robot set."""
+
+
+def save_model(model: CorrespondenceModel, path: str | Path) -> Path:
+    path = Path(path)
+    tensors = {f"net.{k}": v.detach().contiguous() for k, v in model.network.state_dict().items()}
+    for name, norm in zip(model.robots.names, model.normalizers):
+        tensors[f"norm.{name}.mean"] = torch.tensor(norm.mean, dtype=torch.float64)
+        tensors[f"norm.{name}.std"] = torch.tensor(norm.std, dtype=torch.float64)
+    meta = {
+        "format": FORMAT,
+        "robots": model.robots.to_dict(),
+        "method": model.method,
+        "hyperparameters": model.hyperparameters,
+        "durations": model.durations,
+        "encoder_layers": _layer_sizes(model.network.encoders[0])[1:],
+        "decoder_layers": _layer_sizes(model.network.decoders[0])[1:-1],
+        "info": model.info,
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        save_file(tensors, tmp, metadata={_META_KEY: json.dumps(meta)})
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _layer_sizes(seq: torch.nn.Sequential) -> list[int]:
+    linears = [m for m in seq if isinstance(m, torch.nn.Linear)]
+    return [linears[0].in_features] + [m.out_features for m in linears]
+
+
+def read_metadata(path: str | Path) -> dict:
+    """The metadata record of a model file (no tensors loaded)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ModelFileError(f"model file not found: {path}")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            raw = (f.metadata() or {}).get(_META_KEY)
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise ModelFileError(f"{path}: not a readable model file (truncated or another format): {exc}") from None
+    if raw is None:
+        raise ModelFileError(f"{path}: a safetensors file, but not a corr_transfer model (no metadata)")
+    try:
+        meta = json.loads(raw)
+    except json.JSONDecodeError as exc:
+        raise ModelFileError(f"{path}: damaged model metadata: {exc}") from None
+    if meta.get("format") != FORMAT:
+        raise ModelFileError(f"{path}: model format {meta.get('format')!r}, this version reads {FORMAT!r}")
+    return meta
+
+
+def load_model(path: str | Path, expected_robots: RobotSet | None = None) -> CorrespondenceModel:
+    """Load a model; with `expected_robots`, refuse a model trained on another robot set."""
+    path = Path(path)
+    meta = read_metadata(path)
+    try:
+        robots = robot_set_from_dict(meta["robots"], f"{path} (robot set)")
+    except RobotSetError as exc:
+        raise ModelFileError(str(exc)) from None
+    if expected_robots is not None:
+        diffs = robots.differences(expected_robots)
+        if diffs:
+            raise ModelFileError(f"{path}: trained for another robot set: " + "; ".join(diffs))
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            tensors = {k: f.get_tensor(k) for k in f.keys()}
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise ModelFileError(f"{path}: damaged model weights: {exc}") from None
+    network = CorrespondenceNetwork([r.state_size for r in robots], meta["encoder_layers"], meta["decoder_layers"])
+    state = {k[4:]: v for k, v in tensors.items() if k.startswith("net.")}
+    try:
+        network.load_state_dict(state)
+    except RuntimeError as exc:
+        raise ModelFileError(f"{path}: weights do not fit the recorded network: {exc}") from None
+    try:
+        normalizers = [Normalizer(tensors[f"norm.{n}.mean"].numpy().astype(np.float64),
+                                  tensors[f"norm.{n}.std"].numpy().astype(np.float64)) for n in robots.names]
+    except KeyError as exc:
+        raise ModelFileError(f"{path}: missing normalisation {exc}") from None
+    return CorrespondenceModel(robots, network, normalizers, {k: float(v) for k, v in meta["durations"].items()},
+                               meta["method"], meta.get("hyperparameters", {}), meta.get("info", {}))

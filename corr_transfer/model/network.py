@@ -1,0 +1,82 @@
+"""The multi-robot CNMP: one encoder and one decoder per robot, joined by a latent.
+
+Encoder E_r maps an observation (t, S_t^r) to a latent; a robot's latents are
+averaged over its (masked) observations into L_r. The common latent is
+L = sum_r p_r L_r. Decoder Q_r maps (L, t) to the mean and standard deviation of
+robot r's state at phase t. Sizes default to the paper's appendix.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+ENCODER_LAYERS = (32, 64, 64, 128, 256, 128)  # last is the latent size
+DECODER_LAYERS = (512, 216, 128, 32)
+MIN_STD = 1e-3  # keeps the likelihood finite where a dimension never varies
+
+
+def mlp(sizes: Sequence[int]) -> nn.Sequential:
+    """Fully connected layers with ReLU between them (none after the last)."""
+    layers: list[nn.Module] = []
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+        layers.append(nn.Linear(a, b))
+        if i < len(sizes) - 2:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+class CorrespondenceNetwork(nn.Module):
+    def __init__(self, state_sizes: Sequence[int], encoder_layers: Sequence[int] = ENCODER_LAYERS,
+                 decoder_layers: Sequence[int] = DECODER_LAYERS):
+        super().__init__()
+        self.state_sizes = list(state_sizes)
+        self.latent_size = int(encoder_layers[-1])
+        self.encoders = nn.ModuleList(mlp([1 + d, *encoder_layers]) for d in state_sizes)
+        # The last layer gives (mean, raw std) per state dimension.
+        self.decoders = nn.ModuleList(mlp([self.latent_size + 1, *decoder_layers, 2 * d]) for d in state_sizes)
+
+    @property
+    def robot_count(self) -> int:
+        return len(self.state_sizes)
+
+    def encode(self, robot: int, obs: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """Mean latent over a robot's observations.
+
+        obs: (B, O, 1 + D) rows of (t, state); mask: (B, O), 1 where a row is real.
+        Samples without any observation get a zero latent.
+        """
+        latents = self.encoders[robot](obs)
+        weights = mask.unsqueeze(-1)
+        count = weights.sum(dim=1).clamp_min(1.0)
+        return (latents * weights).sum(dim=1) / count
+
+    def encode_all(self, obs: Sequence[torch.Tensor], masks: Sequence[torch.Tensor]) -> torch.Tensor:
+        """(B, R, latent) latents of every robot."""
+        return torch.stack([self.encode(r, o, m) for r, (o, m) in enumerate(zip(obs, masks))], dim=1)
+
+    @staticmethod
+    def blend(latents: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+        """L = sum_r p_r L_r: latents (B, R, H), weights (B, R) -> (B, H)."""
+        return torch.einsum("brh,br->bh", latents, weights)
+
+    def decode(self, robot: int, latent: torch.Tensor, phases: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean and std (B, T, D) of a robot's state at phases (B, T) given latents (B, H)."""
+        # The latent is shared by all T phases: apply the first layer's latent part
+        # once per sample and add the phase column, which is exact and T times cheaper.
+        decoder = self.decoders[robot]
+        first: nn.Linear = decoder[0]
+        h = (latent @ first.weight[:, :-1].T).unsqueeze(1) + phases.unsqueeze(-1) * first.weight[:, -1] + first.bias
+        out = decoder[1:](h)
+        mean, raw = out.chunk(2, dim=-1)
+        return mean, F.softplus(raw) + MIN_STD
+
+    def forward(self, obs: Sequence[torch.Tensor], masks: Sequence[torch.Tensor], weights: torch.Tensor,
+                phases: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """Every robot's (mean, std) at `phases` from the blended latent."""
+        latent = self.blend(self.encode_all(obs, masks), weights)
+        return [self.decode(r, latent, phases) for r in range(self.robot_count)]
+

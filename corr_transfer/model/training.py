@@ -1,0 +1,173 @@
+"""Batched training with model selection by held-out transfer error.
+
+With about ten demonstrations the network overfits fast: its likelihood keeps
+improving while its transfer to unseen tasks gets worse. So, like the published
+CNMP code keeping its best-validation model, training holds out some
+demonstrations, measures transfer error on them as it goes, and keeps the best
+weights. Optionally (refit) it then trains again on every demonstration for the
+number of steps that was best, which uses all the data.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from corr_transfer.data.demonstration import Demonstration
+from corr_transfer.model.batches import DemonstrationTensors
+from corr_transfer.model.correspondence import CorrespondenceModel
+from corr_transfer.model.evaluation import mean_transfer_error, transfer_error_matrix
+from corr_transfer.model.methods import METHODS, training_loss
+from corr_transfer.model.network import DECODER_LAYERS, ENCODER_LAYERS, CorrespondenceNetwork
+from corr_transfer.model.normalization import Normalizer
+from corr_transfer.robots import RobotSet
+
+
+@dataclass
+class TrainConfig:
+    method: str = "blend"
+    steps: int = 6000
+    batch_size: int = 32
+    learning_rate: float = 3e-4
+    max_observations: int = 10
+    targets_per_sample: int = 10
+    grid_size: int = 128
+    seed: int = 0
+    acnmp_lambda: float = 1.0
+    eval_every: int = 100
+    eval_observations: int = 5
+    validation_fraction: float = 0.2
+    min_demos_for_validation: int = 4
+    refit: bool = False
+    encoder_layers: tuple[int, ...] = ENCODER_LAYERS
+    decoder_layers: tuple[int, ...] = DECODER_LAYERS
+
+    def check(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"unknown method '{self.method}' (choose from {', '.join(METHODS)})")
+        for name in ("steps", "batch_size", "max_observations", "targets_per_sample", "grid_size", "eval_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if not 0.0 <= self.validation_fraction < 1.0:
+            raise ValueError("validation_fraction must be in [0, 1)")
+
+
+@dataclass
+class TrainResult:
+    model: CorrespondenceModel
+    history: dict[str, list[float]] = field(default_factory=dict)
+    summary: dict = field(default_factory=dict)
+
+
+def split_demonstrations(demos: list[Demonstration], config: TrainConfig) -> tuple[list[int], list[int]]:
+    """Seeded (train, validation) indices; no validation for too few demonstrations."""
+    n = len(demos)
+    if n < config.min_demos_for_validation or config.validation_fraction == 0:
+        return list(range(n)), []
+    held = max(1, int(round(n * config.validation_fraction)))
+    order = np.random.default_rng(config.seed).permutation(n)
+    return sorted(order[held:].tolist()), sorted(order[:held].tolist())
+
+
+def _fit(network: CorrespondenceNetwork, data: DemonstrationTensors, config: TrainConfig, steps: int,
+         validation: DemonstrationTensors | None, progress: bool, label: str,
+         on_step: Callable[[int, dict], bool] | None) -> tuple[dict, int, float, dict[str, list[float]]]:
+    """Train `steps` steps; return (best state, best step, best val error, history)."""
+    generator = torch.Generator().manual_seed(config.seed)
+    optimizer = torch.optim.Adam(network.parameters(), lr=config.learning_rate)
+    history: dict[str, list[float]] = {"step": [], "loss": [], "val_step": [], "val_error": []}
+    best_state, best_step, best_err = copy.deepcopy(network.state_dict()), 0, float("inf")
+    running = 0.0
+    bar = tqdm(range(1, steps + 1), desc=label, disable=not progress, unit="step", dynamic_ncols=True)
+    for step in bar:
+        network.train()
+        batch = data.sample(config.batch_size, config.max_observations, config.targets_per_sample, generator)
+        loss, parts = training_loss(network, batch, config.method, generator, config.acnmp_lambda)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        running += float(loss.detach())
+        if step % config.eval_every == 0 or step == steps:
+            count = step - (history["step"][-1] if history["step"] else 0)
+            history["step"].append(step)
+            history["loss"].append(running / count)
+            running = 0.0
+            status = {"step": step, "loss": history["loss"][-1]}
+            if validation is not None:
+                err = mean_transfer_error(transfer_error_matrix(network, validation, config.eval_observations))
+                history["val_step"].append(step)
+                history["val_error"].append(err)
+                status["val_error"] = err
+                if err < best_err:
+                    best_state, best_step, best_err = copy.deepcopy(network.state_dict()), step, err
+            bar.set_postfix({k: f"{v:.3g}" for k, v in status.items() if k != "step"})
+            if on_step is not None and not on_step(steps, status):
+                break
+    if validation is None:
+        best_state, best_step = copy.deepcopy(network.state_dict()), history["step"][-1]
+    return best_state, best_step, best_err, history
+
+
+def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | None = None,
+          progress: bool = True, on_step: Callable[[int, dict], bool] | None = None,
+          data_digest: str = "") -> TrainResult:
+    """Fit a correspondence model on paired demonstrations.
+
+    `on_step(total_steps, status)` is called at every evaluation; returning False
+    stops training early (the best model so far is kept).
+    """
+    config = config or TrainConfig()
+    config.check()
+    if len(demos) < 2:
+        raise ValueError(f"need at least 2 paired demonstrations, got {len(demos)}")
+    start = time.perf_counter()
+    torch.manual_seed(config.seed)
+    names = robots.names
+    train_idx, val_idx = split_demonstrations(demos, config)
+    grid = np.linspace(0.0, 1.0, config.grid_size)
+    # Normalise by the training demonstrations only, so validation stays unseen.
+    normalizers = [Normalizer.fit(np.stack([demos[i].trajectories[n].at_phases(grid) for i in train_idx]))
+                   for n in names]
+    train_data = DemonstrationTensors([demos[i] for i in train_idx], names, normalizers, config.grid_size)
+    val_data = DemonstrationTensors([demos[i] for i in val_idx], names, normalizers, config.grid_size) \
+        if val_idx else None
+    network = CorrespondenceNetwork([r.state_size for r in robots], config.encoder_layers, config.decoder_layers)
+    best_state, best_step, best_err, history = _fit(network, train_data, config, config.steps, val_data,
+                                                    progress, f"train {config.method}", on_step)
+    stopped = history["step"][-1] if history["step"] else 0
+    if val_idx:
+        reason = (f"kept step {best_step} of {stopped}: lowest held-out transfer error "
+                  f"({best_err:.4g}, normalised MSE) on {len(val_idx)} demonstration(s) not trained on")
+    else:
+        reason = (f"kept the final step {best_step}: only {len(demos)} demonstration(s), "
+                  f"too few to hold any out")
+    final_config = config
+    if config.refit and val_idx:
+        # Same number of steps on all the data: the held-out ones were only for choosing.
+        normalizers = [Normalizer.fit(np.stack([d.trajectories[n].at_phases(grid) for d in demos])) for n in names]
+        all_data = DemonstrationTensors(demos, names, normalizers, config.grid_size)
+        network = CorrespondenceNetwork([r.state_size for r in robots], config.encoder_layers, config.decoder_layers)
+        torch.manual_seed(config.seed)
+        best_state, _, _, refit_history = _fit(network, all_data, config, max(best_step, config.eval_every),
+                                               None, progress, "refit on all", on_step)
+        history["refit_loss"] = refit_history["loss"]
+        reason += f"; then refit on all {len(demos)} demonstrations for {max(best_step, config.eval_every)} steps"
+    network.load_state_dict(best_state)
+    durations = {n: float(np.mean([d.trajectories[n].duration for d in demos])) for n in names}
+    elapsed = time.perf_counter() - start
+    summary = {
+        "method": config.method, "steps_run": stopped, "kept_step": best_step, "selection": reason,
+        "final_loss": history["loss"][-1] if history["loss"] else float("nan"),
+        "held_out_error": best_err if val_idx else None,
+        "train_demos": [demos[i].task for i in train_idx], "validation_demos": [demos[i].task for i in val_idx],
+        "seconds": elapsed, "data_digest": data_digest,
+    }
+    hyper = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(final_config).items()}
+    model = CorrespondenceModel(robots, network, normalizers, durations, config.method, hyper, summary)
+    return TrainResult(model, history, summary)

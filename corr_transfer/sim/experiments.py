@@ -1,0 +1,370 @@
+"""The paper's three experiments as PyBullet worlds: tasks, demonstrators, execution, scores.
+
+- A: the base and an arm follow the same (scaled) Cartesian path around an obstacle;
+- B: four robots retrieve a cup to a goal, each its own way (hook, grasp, push);
+- C: a cup at a fixed place is pulled (arm) or pushed (base) in different directions.
+
+Each robot works in its own physics client (a Cell) holding its own copy of the
+scene, in one shared task frame: the floor is the table top, arms are mounted on it
+near the origin, facing +x. Nothing here imports ROS.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as pb
+
+from corr_transfer.data.demonstration import Demonstration, RobotTrajectory
+from corr_transfer.robots import MANIPULATOR, MOBILE, RobotSet, robot_set_from_dict
+from corr_transfer.sim import demonstrators as demo
+from corr_transfer.sim.arms import GRIPPER, SPECS, Arm
+from corr_transfer.sim.core import TIMESTEP, body_xy_yaw, connect, load_cup, load_floor
+from corr_transfer.sim.mobile_base import MobileBase
+from corr_transfer.sim.scoring import Outcome, direction_deg
+
+SETTLE = 0.75  # seconds simulated after a trajectory ends, so a pushed cup comes to rest
+TOWARD_ROBOT = math.pi  # C's angles are measured from the direction pointing at the arm (-x)
+
+
+@dataclass(frozen=True)
+class CupTask:
+    """Retrieve the cup from `cup` to `goal` (x, y in metres, on the floor/table)."""
+
+    label: str
+    cup: tuple[float, float]
+    goal: tuple[float, float]
+    handle: float | None = None  # world direction the handle points to; None: towards the goal
+    desired_angle_deg: float | None = None  # C: push/pull direction, from "towards the arm", CCW
+
+    @property
+    def handle_direction(self) -> float:
+        if self.handle is not None:
+            return self.handle
+        return math.atan2(self.goal[1] - self.cup[1], self.goal[0] - self.cup[0])
+
+
+@dataclass(frozen=True)
+class PathTask:
+    """Go from start to end around a cylindrical obstacle (A), in the base's task frame.
+
+    The obstacle stands at `fraction` of the way along the route, `offset` to its left;
+    the path bulges to the left far enough to clear it.
+    """
+
+    label: str
+    fraction: float
+    offset: float
+
+
+class Cell:
+    """One robot and its copy of the task scene in a private DIRECT physics client."""
+
+    def __init__(self, experiment: Experiment, task, robot_name: str, start: np.ndarray | None = None) -> None:
+        self.experiment = experiment
+        self.name = robot_name
+        self.kind = experiment.kinds[robot_name]
+        self.cid = connect()
+        self.floor = load_floor(self.cid)
+        self.time = 0.0
+        self.cup: int | None = None
+        self.obstacle: int | None = None
+        self.collided = False
+        if self.kind == "base":
+            pose = tuple(start[:3]) if start is not None else experiment.base_start(task)
+            self.robot: MobileBase | Arm = MobileBase(self.cid, pose)
+        else:
+            self.robot = Arm(self.cid, SPECS[self.kind])
+            if start is not None:
+                self.robot.reset_joints(np.asarray(start)[:len(self.robot.spec.joints)])
+        experiment.populate(self, task)
+        if isinstance(self.robot, Arm):
+            self.robot.cup = self.cup
+        for _ in range(5):  # let contacts settle before anything moves
+            pb.stepSimulation(physicsClientId=self.cid)
+
+    def step(self, n: int = 1) -> None:
+        for _ in range(n):
+            self.robot.control(self.time)
+            pb.stepSimulation(physicsClientId=self.cid)
+            self.time += TIMESTEP
+            if self.obstacle is not None and not self.collided:
+                self.collided = any(pb.getContactPoints(b, self.obstacle, physicsClientId=self.cid)
+                                    for b in self.robot.bodies)
+
+    def cup_pose(self) -> tuple[float, float, float] | None:
+        return None if self.cup is None else body_xy_yaw(self.cid, self.cup)
+
+    def render(self, width: int = 320, height: int = 240) -> np.ndarray:
+        target, dist, yaw, pitch = self.experiment.camera(self.kind)
+        view = pb.computeViewMatrixFromYawPitchRoll(target, dist, yaw, pitch, 0, 2, physicsClientId=self.cid)
+        proj = pb.computeProjectionMatrixFOV(60, width / height, 0.05, 20, physicsClientId=self.cid)
+        img = pb.getCameraImage(width, height, view, proj, renderer=pb.ER_TINY_RENDERER, physicsClientId=self.cid)
+        return np.reshape(np.asarray(img[2], dtype=np.uint8), (height, width, 4))[:, :, :3]
+
+    def close(self) -> None:
+        if self.cid is not None:
+            pb.disconnect(self.cid)
+            self.cid = None
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # interpreter shutdown: the client may already be gone
+            pass
+
+
+def _run(cell: Cell, times: np.ndarray, states: np.ndarray, rate: float, settle: float = SETTLE
+         ) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+    """Execute a trajectory from the cell's current time, recording the state at `rate` Hz.
+
+    Returns (stamps from 0, states, task-space points at every recorded sample).
+    """
+    cell.robot.set_command(times, states, cell.time)
+    start = cell.time
+    duration = float(times[-1] - times[0])
+    every = max(1, int(round(1.0 / (rate * TIMESTEP))))
+    stamps, recorded, points = [], [], []
+    steps = int(math.ceil((duration + settle) / TIMESTEP))
+    for i in range(steps + 1):
+        if i % every == 0 and cell.time - start <= duration + 1e-9:
+            stamps.append(cell.time - start)
+            recorded.append(cell.robot.state())
+            points.append(cell.experiment.task_point(cell))
+        if i < steps:
+            cell.step()
+    out = np.array(recorded)
+    if cell.kind == "base":
+        out[:, 2] = np.unwrap(out[:, 2])
+    return np.array(stamps), out, points
+
+
+class Experiment:
+    """Common machinery; subclasses define robots, tasks, scenes, demonstrators and scores."""
+
+    name = ""
+    kinds: dict[str, str] = {}  # robot name -> 'base' or an arms.SPECS key
+    rates = {"base": demo.BASE_RATE}
+
+    def __init__(self) -> None:
+        self._robot_set: RobotSet | None = None
+
+    # -- what subclasses provide ----------------------------------------------------------
+
+    def train_tasks(self) -> list:
+        raise NotImplementedError
+
+    def test_tasks(self) -> list:
+        raise NotImplementedError
+
+    def populate(self, cell: Cell, task) -> None:
+        """Load the task's objects (cup, obstacle) into a fresh cell."""
+        raise NotImplementedError
+
+    def base_start(self, task) -> tuple[float, float, float]:
+        raise NotImplementedError
+
+    def plan(self, cell: Cell, task) -> tuple[np.ndarray, np.ndarray]:
+        """The scripted demonstrator's reference (times, states) for the cell's robot."""
+        raise NotImplementedError
+
+    def score(self, cell: Cell, task, outcome: Outcome, points: list[np.ndarray]) -> None:
+        raise NotImplementedError
+
+    def task_point(self, cell: Cell) -> np.ndarray:
+        """Where the robot is in the task plane (base footprint or tool centre), for path scores."""
+        if isinstance(cell.robot, MobileBase):
+            return np.array(cell.robot.pose()[:2])
+        return cell.robot.tcp_pose()[0][:2].copy()
+
+    def camera(self, kind: str) -> tuple[list[float], float, float, float]:
+        return [0.45, 0.0, 0.0], 1.4, 90.0, -50.0
+
+    # -- the public API -------------------------------------------------------------------
+
+    @property
+    def robot_names(self) -> list[str]:
+        return list(self.kinds)
+
+    def robot_set(self) -> RobotSet:
+        """Names, kinds, topics, URDF joint names and limits (read from the URDFs)."""
+        if self._robot_set is None:
+            entries = []
+            cid = connect()
+            try:
+                for name, kind in self.kinds.items():
+                    if kind == "base":
+                        entries.append({"name": name, "kind": MOBILE, "state_topic": f"/{name}/odom",
+                                        "command_topic": f"/{name}/plan"})
+                        continue
+                    arm = Arm(cid, SPECS[kind])
+                    limits = {j: [float(lo), float(hi)] for j, lo, hi in zip(arm.joint_names, arm.lower, arm.upper)}
+                    if arm.spec.has_gripper:
+                        limits[GRIPPER] = [0.0, 1.0]
+                    entries.append({"name": name, "kind": MANIPULATOR, "joints": list(arm.dimensions),
+                                    "state_topic": f"/{name}/joint_states",
+                                    "command_topic": f"/{name}/joint_trajectory", "joint_limits": limits})
+            finally:
+                pb.disconnect(cid)
+            self._robot_set = robot_set_from_dict({"robots": entries}, f"experiment {self.name}")
+        return self._robot_set
+
+    def tasks(self) -> list:
+        return self.train_tasks() + self.test_tasks()
+
+    def task(self, label: str):
+        for t in self.tasks():
+            if t.label == label:
+                return t
+        raise KeyError(f"experiment {self.name} has no task '{label}'")
+
+    def rate(self, robot_name: str) -> float:
+        return self.rates.get(self.kinds[robot_name], demo.ARM_RATE)
+
+    def reference(self, task, robot_name: str) -> tuple[np.ndarray, np.ndarray]:
+        """The demonstrator's planned reference for one robot (before physics)."""
+        cell = Cell(self, task, robot_name)
+        try:
+            return self.plan(cell, task)
+        finally:
+            cell.close()
+
+    def demonstrate_robot(self, task, robot_name: str) -> tuple[RobotTrajectory, Outcome]:
+        """Run the scripted demonstrator in simulation; the recorded trajectory and its score."""
+        cpu = time.process_time()
+        cell = Cell(self, task, robot_name)
+        try:
+            times, states = self.plan(cell, task)
+            if isinstance(cell.robot, Arm):
+                cell.robot.reset_joints(states[0, :len(cell.robot.spec.joints)])
+                cell.step(5)
+            stamps, recorded, points = _run(cell, times, states, self.rate(robot_name))
+            outcome = self._outcome(cell, task, stamps, points, cpu)
+        finally:
+            cell.close()
+        return RobotTrajectory(stamps, recorded), outcome
+
+    def demonstrate(self, task, robot_name: str | None = None) -> Demonstration:
+        """A Demonstration of `task` by every robot (or by one), recorded in simulation."""
+        names = [robot_name] if robot_name else self.robot_names
+        return Demonstration(task.label, {n: self.demonstrate_robot(task, n)[0] for n in names})
+
+    def execute(self, task, robot_name: str, times: np.ndarray, states: np.ndarray,
+                snapshot: bool = False) -> Outcome:
+        """Run a trajectory (times in s from its start, states (T, D) in the robot's dimension
+        order) on one robot in a fresh world for `task`, starting at its first state; score it."""
+        cpu = time.process_time()
+        times = np.asarray(times, dtype=float).reshape(-1)
+        states = np.asarray(states, dtype=float)
+        expected = self.robot_set()[robot_name].state_size
+        if states.ndim != 2 or states.shape != (len(times), expected):
+            raise ValueError(f"robot '{robot_name}' needs states of shape ({len(times)}, {expected}), "
+                             f"got {states.shape}")
+        cell = Cell(self, task, robot_name, start=states[0])
+        try:
+            stamps, _, points = _run(cell, times, states, self.rate(robot_name))
+            outcome = self._outcome(cell, task, stamps, points, cpu)
+            if snapshot:
+                outcome.image = cell.render()
+        finally:
+            cell.close()
+        return outcome
+
+    def _outcome(self, cell: Cell, task, stamps: np.ndarray, points: list[np.ndarray], cpu: float) -> Outcome:
+        outcome = Outcome(task=task.label, robot=cell.name, duration=float(stamps[-1]), cpu_seconds=0.0)
+        self.score(cell, task, outcome, points)
+        outcome.cpu_seconds = time.process_time() - cpu
+        return outcome
+
+
+class CupExperiment(Experiment):
+    """B and C: bring the cup to the goal. Score: the cup's final distance from the goal."""
+
+    def populate(self, cell: Cell, task: CupTask) -> None:
+        cell.cup = load_cup(cell.cid, np.array(task.cup), task.handle_direction)
+
+    def base_start(self, task: CupTask) -> tuple[float, float, float]:
+        return (3.0, 0.0, math.pi)
+
+    def plan(self, cell: Cell, task: CupTask) -> tuple[np.ndarray, np.ndarray]:
+        cup, goal = np.array(task.cup), np.array(task.goal)
+        if cell.kind == "base":
+            return demo.push_poses(self.base_start(task), cup, goal, **self.push_options(task))
+        if cell.kind == "xarm_hook":
+            times, points = demo.hook_waypoints(cup, goal)
+        else:
+            times, points = demo.grasp_waypoints(cup, goal, task.handle)
+        return times, cell.robot.plan(points)
+
+    def push_options(self, task: CupTask) -> dict:
+        return {}
+
+    def score(self, cell: Cell, task: CupTask, outcome: Outcome, points: list[np.ndarray]) -> None:
+        x, y, _ = cell.cup_pose()
+        outcome.cup_start_xy = tuple(task.cup)
+        outcome.cup_final_xy = (x, y)
+        outcome.goal_xy = tuple(task.goal)
+        outcome.goal_error_m = float(math.hypot(x - task.goal[0], y - task.goal[1]))
+        outcome.executed_path = np.array(points)
+        if task.desired_angle_deg is not None:
+            outcome.desired_angle_deg = task.desired_angle_deg
+            outcome.outcome_angle_deg = direction_deg(np.array(task.cup), np.array([x, y]), TOWARD_ROBOT)
+            err = outcome.outcome_angle_deg - task.desired_angle_deg
+            outcome.direction_error_deg = abs((err + 180.0) % 360.0 - 180.0)
+
+
+B_GOAL = (0.3, 0.0)
+# Cup positions around the goal: (bearing from the goal in degrees, distance in metres).
+B_TRAIN = [(-45, 0.22), (-30, 0.28), (-15, 0.22), (0, 0.28), (15, 0.22), (30, 0.28), (45, 0.22)]
+B_TEST = [(-22.5, 0.25), (7.5, 0.25), (37.5, 0.25)]
+
+
+class ExperimentB(CupExperiment):
+    """Different paths, four robots: hook pulls by the handle, two hands grasp and pull, base pushes."""
+
+    name = "B"
+    kinds = {"base": "base", "hook_arm": "xarm_hook", "grasp_arm": "xarm_gripper", "kuka": "kuka"}
+
+    @staticmethod
+    def _task(label: str, bearing: float, dist: float) -> CupTask:
+        b = math.radians(bearing)
+        cup = (B_GOAL[0] + dist * math.cos(b), B_GOAL[1] + dist * math.sin(b))
+        return CupTask(label, (round(cup[0], 4), round(cup[1], 4)), B_GOAL)
+
+    def train_tasks(self) -> list[CupTask]:
+        return [self._task(f"B-{i:02d}", b, r) for i, (b, r) in enumerate(B_TRAIN)]
+
+    def test_tasks(self) -> list[CupTask]:
+        return [self._task(f"B-test-{i:02d}", b, r) for i, (b, r) in enumerate(B_TEST)]
+
+
+C_CUP = (0.5, 0.0)
+C_DISTANCE = 0.2
+C_TRAIN = [-90.0, -75.0, -45.0, 0.0, 45.0, 75.0, 90.0]
+C_TEST = [30.0, -60.0, -30.0, 60.0]  # the paper's Table I order
+
+
+class ExperimentC(CupExperiment):
+    """Different complexity: one cup place, different goal directions (handle towards the arm)."""
+
+    name = "C"
+    kinds = {"base": "base", "grasp_arm": "xarm_gripper"}
+
+    @staticmethod
+    def _task(label: str, angle: float) -> CupTask:
+        a = TOWARD_ROBOT + math.radians(angle)
+        goal = (C_CUP[0] + C_DISTANCE * math.cos(a), C_CUP[1] + C_DISTANCE * math.sin(a))
+        return CupTask(label, C_CUP, (round(goal[0], 4), round(goal[1], 4)), handle=TOWARD_ROBOT,
+                       desired_angle_deg=angle)
+
+    def train_tasks(self) -> list[CupTask]:
+        return [self._task(f"C-{i:02d}", a) for i, a in enumerate(C_TRAIN)]
+
+    def test_tasks(self) -> list[CupTask]:
+        return [self._task(f"C-test-{i:02d}", a) for i, a in enumerate(C_TEST)]
+
+
+EXPERIMENTS: dict[str, Experiment] = {"B": ExperimentB(), "C": ExperimentC()}

@@ -1,0 +1,36 @@
+"""ament_python package: installs under share/corr_transfer and lib/corr_transfer as ros2 run expects."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "corr_transfer"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(include=[PACKAGE, f"{PACKAGE}.*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/config", glob("config/*.yaml")),
+        (f"share/{PACKAGE}/models", glob("models/*.safetensors") + glob("models/*.yaml")),
+    ],
+    package_data={PACKAGE: ["datasets/*/*.npy", "datasets/*/*.md"]},
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="corr_transfer maintainers",
+    maintainer_email="maintainers@corr-transfer.dev",
+    description="Online cross-robot skill transfer by blended CNMP latents (ROS 2 Jazzy).",
+    license="Apache-2.0",
+    python_requires=">=3.10",
+    entry_points={
+        "console_scripts": [
+            "corr-transfer = corr_transfer.cli.main:main",
+            "recorder_node = corr_transfer.nodes.recorder_node:main",
+            "trainer_node = corr_transfer.nodes.trainer_node:main",
+            "transfer_node = corr_transfer.nodes.transfer_node:main",
+            "bridge_node = corr_transfer.nodes.bridge_node:main",
+        ],
+    },
+)

@@ -1,0 +1,58 @@
+"""Shared fixtures: robot sets, small datasets written as real MCAP bags."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from corr_transfer.data import synthetic
+from corr_transfer.data.dataset import write_demonstration
+
+REPO = Path(__file__).resolve().parent.parent
+# The team's shared folder sits beside the repository (and beside CI's clone).
+SHARED_EXTERNAL = REPO.parent / "shared" / "external" / "acnmp_experiment4"
+
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+
+@pytest.fixture(scope="session")
+def synthetic_robots():
+    return synthetic.robot_set()
+
+
+@pytest.fixture(scope="session")
+def synthetic_demos():
+    return [synthetic.demonstrate(t, start_time=100.0 + 20 * i) for i, t in enumerate(synthetic.tasks(8, seed=1))]
+
+
+@pytest.fixture(scope="session")
+def synthetic_bags(tmp_path_factory, synthetic_demos, synthetic_robots) -> Path:
+    """A dataset folder: paired bags, plus two tasks recorded robot by robot with shuffled joints."""
+    folder = tmp_path_factory.mktemp("dataset")
+    for i, demo in enumerate(synthetic_demos):
+        if i < 6:
+            write_demonstration(folder / f"demo_{i:02d}", demo, synthetic_robots)
+        else:
+            for name in synthetic_robots.names:
+                order = list(reversed(synthetic_robots[name].joints)) or None
+                write_demonstration(folder / f"demo_{i:02d}_{name}", demo, synthetic_robots, names=[name],
+                                    joint_orders={name: order} if order else None)
+    return folder
+
+
+@pytest.fixture(scope="session")
+def robots_yaml(tmp_path_factory, synthetic_robots) -> Path:
+    import yaml
+
+    path = tmp_path_factory.mktemp("robots") / "robots.yaml"
+    path.write_text(yaml.safe_dump(synthetic_robots.to_dict(), sort_keys=False))
+    return path
+
+
+@pytest.fixture(scope="session")
+def external_folder() -> Path:
+    if not SHARED_EXTERNAL.is_dir():
+        pytest.fail(f"the shared external dataset is missing: {SHARED_EXTERNAL}")
+    return SHARED_EXTERNAL

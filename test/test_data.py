@@ -1,0 +1,139 @@
+"""Bags on disk: writing, reading back (rosbags and, independently, mcap), pairing, errors."""
+
+import shutil
+
+import numpy as np
+import pytest
+from mcap_ros2.reader import read_ros2_messages
+
+from corr_transfer.data.bags import BAG_TYPES, BagError, BagWriter, bag_task
+from corr_transfer.data.dataset import DatasetError, read_dataset, state_message, write_demonstration
+from corr_transfer.data.demonstration import Demonstration, RobotTrajectory
+from corr_transfer.data.trajectory import GeneratedTrajectory, build_command, command_to_arrays, write_commands_bag
+
+
+def test_dataset_pairs_inside_and_across_bags(synthetic_bags, synthetic_robots, synthetic_demos):
+    demos = read_dataset(synthetic_bags, synthetic_robots)
+    assert len(demos) == len(synthetic_demos)
+    by_task = {d.task: d for d in demos}
+    for original in synthetic_demos:
+        got = by_task[original.task]
+        for name in synthetic_robots.names:
+            a, b = original.trajectories[name], got.trajectories[name]
+            np.testing.assert_allclose(b.stamps, a.stamps, atol=1e-9)
+            np.testing.assert_allclose(b.states, a.states, atol=1e-12)
+    # The last two tasks were recorded robot by robot and paired by their label.
+    assert sum(len(d.sources) == 3 for d in demos) == 2
+
+
+def test_bags_read_independently_with_mcap(synthetic_bags, synthetic_robots):
+    bag = synthetic_bags / "demo_07_arm3"
+    assert bag_task(bag) is not None
+    msgs = list(read_ros2_messages(str(next(bag.glob("*.mcap")))))
+    assert msgs and {m.channel.topic for m in msgs} == {"/arm3/joint_states"}
+    # Joints were written in reverse order; the reader matches by name.
+    assert list(msgs[0].ros_msg.name) == ["j3", "j2", "j1"]
+
+
+def test_joint_state_matched_by_name_and_yaw_unwrapped(tmp_path, synthetic_robots):
+    yaw = np.linspace(0, 4 * np.pi, 60)  # two full turns: wraps at +-pi in the message
+    base = np.column_stack([np.cos(yaw), np.sin(yaw), yaw])
+    arm = np.random.default_rng(0).normal(size=(40, 2))
+    arm3 = np.random.default_rng(1).normal(size=(30, 3))
+    demo = Demonstration("turns", {"base": RobotTrajectory.uniform(base, 6.0, 50.0),
+                                   "arm2": RobotTrajectory.uniform(arm, 3.0, 50.0),
+                                   "arm3": RobotTrajectory.uniform(arm3, 2.0, 51.0)})
+    write_demonstration(tmp_path / "b", demo, synthetic_robots, joint_orders={"arm2": ["elbow", "shoulder"]})
+    got = read_dataset(tmp_path, synthetic_robots)[0]
+    np.testing.assert_allclose(got.trajectories["base"].states[:, 2], yaw, atol=1e-9)
+    np.testing.assert_allclose(got.trajectories["arm2"].states, arm, atol=1e-12)
+    assert got.trajectories["arm3"].duration == pytest.approx(2.0)
+
+
+def test_messages_with_missing_joints_or_nan_are_skipped(tmp_path, synthetic_robots):
+    robot = synthetic_robots["arm2"]
+    with BagWriter(tmp_path / "d" / "b", task="t") as w:
+        w.add_topic(robot.state_topic, robot.state_type)
+        for i in range(10):
+            msg = state_message(robot, 10 + i * 0.1, np.array([0.1 * i, 0.2]))
+            if i == 3:
+                msg.name = ["shoulder"]
+                msg.position = np.array([0.3])
+            if i == 5:
+                msg.position = np.array([np.nan, 0.0])
+            w.write(robot.state_topic, msg, int((10 + i * 0.1) * 1e9))
+    from corr_transfer.data.dataset import read_robot
+
+    rec = read_robot(tmp_path / "d" / "b", robot)
+    assert len(rec.trajectory.stamps) == 8
+    assert sum(rec.skipped.values()) == 2
+
+
+def test_dataset_errors_name_the_bag(tmp_path, synthetic_robots, synthetic_demos):
+    with pytest.raises(DatasetError, match="not found"):
+        read_dataset(tmp_path / "missing", synthetic_robots)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(DatasetError, match="no rosbag2 bags"):
+        read_dataset(tmp_path / "empty", synthetic_robots)
+    # Unpaired: one robot of a labelled task only.
+    write_demonstration(tmp_path / "unpaired" / "only_base", synthetic_demos[0], synthetic_robots, names=["base"])
+    with pytest.raises(DatasetError, match=r"unpaired: no bag has robot\(s\) \['arm2', 'arm3'\]"):
+        read_dataset(tmp_path / "unpaired", synthetic_robots)
+    # Unlabelled partial bag: cannot be paired.
+    write_demonstration(tmp_path / "nolabel" / "b", synthetic_demos[0], synthetic_robots, names=["base"], label=False)
+    with pytest.raises(DatasetError, match="no 'corr_transfer.task' label"):
+        read_dataset(tmp_path / "nolabel", synthetic_robots)
+    # No matching topics.
+    other = synthetic_robots.to_dict()
+    for r in other["robots"]:
+        r["state_topic"] = "/other" + r["state_topic"]
+        r["command_topic"] = "/other" + r["command_topic"]
+    from corr_transfer.robots import robot_set_from_dict
+
+    write_demonstration(tmp_path / "foreign" / "b", synthetic_demos[0], robot_set_from_dict(other))
+    with pytest.raises(DatasetError, match="no state topic of the robot set"):
+        read_dataset(tmp_path / "foreign", synthetic_robots)
+
+
+def test_truncated_and_metadata_less_bags(tmp_path, synthetic_robots, synthetic_demos):
+    bag = write_demonstration(tmp_path / "t" / "b", synthetic_demos[0], synthetic_robots)
+    mcap = next(bag.glob("*.mcap"))
+    mcap.write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 2])
+    with pytest.raises(DatasetError, match=str(bag)):
+        read_dataset(tmp_path / "t", synthetic_robots)
+    shutil.copytree(bag, tmp_path / "m" / "b")
+    (tmp_path / "m" / "b" / "metadata.yaml").unlink()
+    with pytest.raises(DatasetError, match="no metadata.yaml"):
+        read_dataset(tmp_path / "m", synthetic_robots)
+
+
+def test_writer_is_atomic_and_refuses_overwrite(tmp_path, synthetic_robots, synthetic_demos):
+    path = tmp_path / "bag"
+    with pytest.raises(RuntimeError):
+        with BagWriter(path) as w:
+            w.add_topic("/x", "sensor_msgs/msg/JointState")
+            raise RuntimeError("crash while writing")
+    assert not path.exists() and not (tmp_path / "bag.partial").exists()
+    write_demonstration(path, synthetic_demos[0], synthetic_robots)
+    with pytest.raises(BagError, match="already exists"):
+        write_demonstration(path, synthetic_demos[0], synthetic_robots)
+
+
+def test_generated_trajectories_carry_their_timing(tmp_path, synthetic_robots):
+    trajs = {}
+    for name in ("base", "arm2"):
+        robot = synthetic_robots[name]
+        phases = np.linspace(0, 1, 20)
+        mean = np.random.default_rng(0).normal(size=(20, robot.state_size))
+        trajs[name] = GeneratedTrajectory(name, phases, phases * 7.5, mean, np.ones_like(mean) * 0.1)
+    out = write_commands_bag(tmp_path / "out", synthetic_robots, trajs, start_seconds=1234.5)
+    msgs = {m.channel.topic: m.ros_msg for m in read_ros2_messages(str(next(out.glob("*.mcap"))))}
+    path, jt = msgs["/base/plan"], msgs["/arm2/joint_trajectory"]
+    stamps = [p.header.stamp.sec + p.header.stamp.nanosec * 1e-9 for p in path.poses]
+    assert np.all(np.diff(stamps) > 0) and stamps[0] == pytest.approx(1234.5) and stamps[-1] == pytest.approx(1242.0)
+    tfs = [p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in jt.points]
+    assert np.all(np.diff(tfs) > 0) and tfs[-1] == pytest.approx(7.5)
+    assert list(jt.joint_names) == ["shoulder", "elbow"]
+    times, states = command_to_arrays(synthetic_robots["arm2"], build_command(
+        BAG_TYPES, synthetic_robots["arm2"], trajs["arm2"], 0.0))
+    np.testing.assert_allclose(states, trajs["arm2"].mean)

@@ -1,0 +1,160 @@
+"""The blended CNMP: shapes, masking, the three methods, reproducibility, inference, model files."""
+
+import numpy as np
+import pytest
+import torch
+
+from corr_transfer.data import synthetic
+from corr_transfer.model.batches import DemonstrationTensors
+from corr_transfer.model.checkpoint import ModelFileError, load_model, read_metadata, save_model
+from corr_transfer.model.correspondence import ConditioningError
+from corr_transfer.model.methods import blend_weights, training_loss
+from corr_transfer.model.network import CorrespondenceNetwork
+from corr_transfer.model.normalization import Normalizer
+from corr_transfer.model.training import TrainConfig, train
+from corr_transfer.robots import robot_set_from_dict
+
+
+def test_paper_layer_sizes():
+    net = CorrespondenceNetwork([3, 6])
+    enc = [m.out_features for m in net.encoders[0] if isinstance(m, torch.nn.Linear)]
+    dec = [(m.in_features, m.out_features) for m in net.decoders[1] if isinstance(m, torch.nn.Linear)]
+    assert enc == [32, 64, 64, 128, 256, 128]
+    assert net.encoders[1][0].in_features == 7  # (t, 6 joints)
+    assert [d[1] for d in dec] == [512, 216, 128, 32, 12] and dec[0][0] == 129  # latent + t
+
+
+def test_decode_matches_plain_forward_and_masks_ignore_padding():
+    torch.manual_seed(0)
+    net = CorrespondenceNetwork([2, 3])
+    latent, phases = torch.randn(4, 128), torch.rand(4, 7)
+    mean, std = net.decode(1, latent, phases)
+    inputs = torch.cat([latent.unsqueeze(1).expand(-1, 7, -1), phases.unsqueeze(-1)], dim=-1)
+    plain = net.decoders[1](inputs)
+    torch.testing.assert_close(mean, plain[..., :3], rtol=1e-5, atol=1e-5)
+    assert torch.all(std > 0)
+    obs = torch.randn(1, 5, 3)
+    padded = torch.cat([obs, torch.full((1, 3, 3), 99.0)], dim=1)
+    mask = torch.tensor([[1.0] * 5 + [0.0] * 3])
+    torch.testing.assert_close(net.encode(0, obs, torch.ones(1, 5)), net.encode(0, padded, mask))
+
+
+def test_blend_weights_are_convex_and_binary_one_hot():
+    g = torch.Generator().manual_seed(0)
+    p = blend_weights("blend", 1000, 4, g)
+    assert torch.all(p >= 0) and torch.allclose(p.sum(1), torch.ones(1000))
+    assert p.max(1).values.mean() < 0.9  # genuinely mixed, not one-hot
+    b = blend_weights("binary", 1000, 4, g)
+    assert torch.all(b.sum(1) == 1) and set(b.unique().tolist()) == {0.0, 1.0}
+    assert torch.all(b.sum(0) > 150)  # every robot gets its turn
+
+
+def _batch(robots, demos, generator):
+    names = robots.names
+    grid = np.linspace(0, 1, 32)
+    norms = [Normalizer.fit(np.stack([d.trajectories[n].at_phases(grid) for d in demos])) for n in names]
+    return DemonstrationTensors(demos, names, norms, 32).sample(8, 5, 4, generator)
+
+
+def test_batch_shapes_and_acnmp_counts_every_pair(synthetic_robots, synthetic_demos):
+    g = torch.Generator().manual_seed(0)
+    batch = _batch(synthetic_robots, synthetic_demos, g)
+    assert [o.shape for o in batch.obs] == [(8, 5, 4), (8, 5, 3), (8, 5, 4)]
+    assert batch.target_phases.shape == (8, 4) and batch.targets[1].shape == (8, 4, 2)
+    assert torch.all(batch.masks[0].sum(1) >= 1)
+    net = CorrespondenceNetwork([3, 2, 3])
+    for method in ("blend", "binary"):
+        loss, parts = training_loss(net, batch, method, g)
+        assert torch.isfinite(loss) and "align" not in parts
+    loss, parts = training_loss(net, batch, "acnmp", g, acnmp_lambda=2.0)
+    assert loss.item() == pytest.approx(parts["nll"] + 2.0 * parts["align"], rel=1e-5)
+    with pytest.raises(ValueError, match="unknown method"):
+        training_loss(net, batch, "dropout", g)
+
+
+SMALL = TrainConfig(steps=60, eval_every=20, batch_size=8, targets_per_sample=4, seed=3)
+
+
+@pytest.fixture(scope="module")
+def trained(synthetic_robots, synthetic_demos):
+    return train(synthetic_demos, synthetic_robots, SMALL, progress=False)
+
+
+def test_training_is_seeded_and_selects_by_held_out_error(trained, synthetic_robots, synthetic_demos):
+    again = train(synthetic_demos, synthetic_robots, SMALL, progress=False)
+    for a, b in zip(trained.model.network.parameters(), again.model.network.parameters()):
+        assert torch.equal(a, b)
+    s = trained.summary
+    assert len(s["validation_demos"]) == 2 and not set(s["validation_demos"]) & set(s["train_demos"])
+    best = int(np.argmin(trained.history["val_error"]))
+    assert s["kept_step"] == trained.history["val_step"][best]
+    assert s["held_out_error"] == pytest.approx(min(trained.history["val_error"]))
+    assert trained.history["loss"][-1] < trained.history["loss"][0]
+
+
+def test_inference_is_batched_and_in_robot_units(trained, synthetic_demos):
+    model = trained.model
+    demo = synthetic_demos[0]
+    src = demo.trajectories["arm2"]
+    idx = [0, 50, 100, 200]
+    single = model.predict({"arm2": (src.phases[idx], src.states[idx])}, np.linspace(0, 1, 200))
+    assert set(single) == {"base", "arm2", "arm3"}
+    assert single["base"][0].shape == (200, 3) and np.all(single["base"][1] > 0)
+    conds = [{"arm2": (src.phases[idx], src.states[idx])},
+             {"base": (demo.trajectories["base"].phases[:3], demo.trajectories["base"].states[:3])}]
+    batched = model.decode(model.latents(conds), np.linspace(0, 1, 200))
+    np.testing.assert_allclose(batched["arm3"][0][0], single["arm3"][0], rtol=1e-5, atol=1e-5)
+    blended = model.predict({"arm2": (src.phases[idx], src.states[idx]),
+                             "base": (demo.trajectories["base"].phases[:3], demo.trajectories["base"].states[:3])},
+                            np.linspace(0, 1, 5), weights={"arm2": 0.7, "base": 0.3})
+    assert blended["arm3"][0].shape == (5, 3)
+    out = model.transfer("arm2", src.phases[idx], src.states[idx], points=50)
+    assert set(out) == {"base", "arm3"}
+    assert out["base"].times[-1] == pytest.approx(synthetic.TIMING["base"][1])
+
+
+@pytest.mark.parametrize("bad, message", [
+    ({}, "no observations"),
+    ({"drone": (np.zeros(2), np.zeros((2, 3)))}, "unknown robot 'drone'"),
+    ({"arm2": (np.zeros(2), np.zeros((2, 3)))}, r"states \(n, 2\)"),
+    ({"arm2": (np.array([0.0, np.nan]), np.zeros((2, 2)))}, "NaN"),
+])
+def test_bad_conditions_are_refused(trained, bad, message):
+    with pytest.raises(ConditioningError, match=message):
+        trained.model.predict(bad, np.linspace(0, 1, 3))
+
+
+def test_model_file_round_trip_and_refusals(tmp_path, trained, synthetic_robots):
+    path = save_model(trained.model, tmp_path / "m.safetensors")
+    meta = read_metadata(path)
+    assert meta["method"] == "blend" and meta["robots"] == synthetic_robots.to_dict()
+    loaded = load_model(path, expected_robots=synthetic_robots)
+    for a, b in zip(loaded.network.parameters(), trained.model.network.parameters()):
+        assert torch.equal(a, b)
+    assert loaded.durations == trained.model.durations
+    other = synthetic_robots.to_dict()
+    other["robots"][2]["joints"] = ["j1", "j2"]
+    with pytest.raises(ModelFileError, match=r"another robot set: arm3.joints"):
+        load_model(path, expected_robots=robot_set_from_dict(other))
+    truncated = tmp_path / "t.safetensors"
+    truncated.write_bytes(path.read_bytes()[:1000])
+    with pytest.raises(ModelFileError, match="not a readable model file"):
+        load_model(truncated)
+    with pytest.raises(ModelFileError, match="not found"):
+        load_model(tmp_path / "none.safetensors")
+
+
+def test_a_pickle_with_code_is_never_run(tmp_path):
+    import pickle
+
+    marker = tmp_path / "pwned"
+
+    class Payload:
+        def __reduce__(self):
+            return (open, (str(marker), "w"))
+
+    evil = tmp_path / "evil.safetensors"
+    evil.write_bytes(pickle.dumps(Payload()))
+    with pytest.raises(ModelFileError):
+        load_model(evil)
+    assert not marker.exists()
