@@ -42,11 +42,11 @@ def simple_predictors(data: external.AcnmpExperiment4) -> dict[str, float]:
     y = train4.reshape(len(train4), -1)
     xm, ym = x.mean(0), y.mean(0)
     xc = x - xm
-    w = np.linalg.solve(xc.T @ xc + 1.0 * np.eye(xc.shape[1]), xc.T @ (y - ym))
+    w = np.linalg.solve(xc.T @ xc + 0.01 * np.eye(xc.shape[1]), xc.T @ (y - ym))
     ridge = ((src.reshape(-1) - xm) @ w + ym).reshape(truth.shape)
     return {
         "mean of training demos": float(((train4.mean(0) - truth) ** 2).mean()),
-        "ridge regression (lambda=1)": float(((ridge - truth) ** 2).mean()),
+        "ridge regression (lambda=0.01)": float(((ridge - truth) ** 2).mean()),
         "nearest training demo": float(((train4[nearest] - truth) ** 2).mean()),
     }
 

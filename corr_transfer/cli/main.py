@@ -61,7 +61,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_transfer(args: argparse.Namespace) -> int:
-    model = load_model(args.model)
+    expected = load_robot_set(args.robots) if args.robots else None
+    model = load_model(args.model, expected_robots=expected)
     if args.source not in model.robots:
         raise CliError(f"unknown source robot '{args.source}' (model has {', '.join(model.robots.names)})")
     robot = model.robots[args.source]
@@ -126,6 +127,8 @@ def build_parser() -> argparse.ArgumentParser:
     tf.add_argument("--times", default=None, metavar="T1,T2,...",
                     help="phases in [0, 1] to condition at (nearest messages); default: all messages")
     tf.add_argument("--out", required=True, metavar="OUT_BAG")
+    tf.add_argument("--robots", default=None, metavar="ROBOTS.yaml",
+                    help="check that the model was trained on this robot set")
     tf.add_argument("--points", type=int, default=100, help="points per generated trajectory")
     tf.add_argument("--force", action="store_true", help="overwrite OUT_BAG if it exists")
     tf.set_defaults(func=cmd_transfer)

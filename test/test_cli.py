@@ -1,0 +1,96 @@
+"""`corr-transfer train` and `transfer` as a user runs them: the console script, real bags on disk."""
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap_ros2.reader import read_ros2_messages
+
+from corr_transfer.data import synthetic
+from corr_transfer.data.dataset import write_demonstration
+
+EXE = shutil.which("corr-transfer", path=os.path.dirname(sys.executable)) or "corr-transfer"
+
+
+def run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([EXE, *args], capture_output=True, text=True, cwd=cwd, timeout=600)
+
+
+@pytest.fixture(scope="module")
+def trained_model(tmp_path_factory, synthetic_bags, robots_yaml) -> Path:
+    out = tmp_path_factory.mktemp("model") / "model.safetensors"
+    proc = run("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(out), "--steps", "80",
+               "--seed", "1")
+    assert proc.returncode == 0, proc.stderr
+    assert "held-out" in proc.stdout and "kept" in proc.stdout
+    return out
+
+
+def test_train_writes_model_and_loss_curve(trained_model):
+    assert trained_model.is_file()
+    curve = trained_model.with_name("model.loss.png")
+    assert curve.is_file() and curve.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def source_bag(tmp_path_factory, synthetic_robots) -> Path:
+    task = synthetic.tasks(1, seed=99)[0]
+    demo = synthetic.demonstrate(task, start_time=500.0)
+    return write_demonstration(tmp_path_factory.mktemp("src") / "arm2_only", demo, synthetic_robots,
+                               names=["arm2"], joint_orders={"arm2": ["elbow", "shoulder"]})
+
+
+def test_transfer_writes_one_timed_command_per_other_robot(trained_model, source_bag, tmp_path):
+    out = tmp_path / "out_bag"
+    proc = run("transfer", str(trained_model), "--source", "arm2", "--bag", str(source_bag),
+               "--times", "0,0.3,0.6,1", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert "conditioned on 4 of 201" in proc.stdout
+    msgs = [m for m in read_ros2_messages(str(next(out.glob("*.mcap"))))]
+    by_topic = {m.channel.topic: m.ros_msg for m in msgs}
+    assert sorted(by_topic) == ["/arm3/joint_trajectory", "/base/plan"] and len(msgs) == 2
+    jt = by_topic["/arm3/joint_trajectory"]
+    tfs = np.array([p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in jt.points])
+    assert np.all(np.diff(tfs) > 0) and tfs[0] == 0 and tfs[-1] == pytest.approx(synthetic.TIMING["arm3"][1])
+    stamps = [p.header.stamp.sec + p.header.stamp.nanosec * 1e-9 for p in by_topic["/base/plan"].poses]
+    assert np.all(np.diff(stamps) > 0) and stamps[0] == pytest.approx(500.0)
+    assert stamps[-1] - stamps[0] == pytest.approx(synthetic.TIMING["base"][1])
+    # Default: condition on all messages.
+    proc = run("transfer", str(trained_model), "--source", "arm2", "--bag", str(source_bag),
+               "--out", str(tmp_path / "b2"))
+    assert proc.returncode == 0 and "conditioned on 201 of 201" in proc.stdout
+
+
+def one_line_error(proc: subprocess.CompletedProcess, *words: str) -> None:
+    assert proc.returncode != 0
+    assert "Traceback" not in proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, proc.stderr
+    for word in words:
+        assert word in lines[0], lines[0]
+
+
+def test_bad_inputs_give_one_clear_line(tmp_path, trained_model, source_bag, robots_yaml, synthetic_bags):
+    one_line_error(run("train", str(tmp_path / "nope"), "--robots", str(robots_yaml), "--out", str(tmp_path / "m")),
+                   "dataset folder not found")
+    one_line_error(run("train", str(synthetic_bags), "--robots", str(tmp_path / "r.yaml"), "--out", "m"),
+                   "robot-set file not found")
+    one_line_error(run("transfer", str(trained_model), "--source", "drone", "--bag", str(source_bag),
+                       "--out", str(tmp_path / "o")), "unknown source robot 'drone'")
+    one_line_error(run("transfer", str(trained_model), "--source", "base", "--bag", str(source_bag),
+                       "--out", str(tmp_path / "o")), "'base'", "/base/odom")
+    one_line_error(run("transfer", str(tmp_path / "missing.safetensors"), "--source", "arm2", "--bag",
+                       str(source_bag), "--out", str(tmp_path / "o")), "model file not found")
+    one_line_error(run("transfer", str(trained_model), "--source", "arm2", "--bag", str(source_bag),
+                       "--times", "0,2", "--out", str(tmp_path / "o")), "--times")
+    # A model for another robot set, used with this robot set's data.
+    other = tmp_path / "other.yaml"
+    other.write_text(robots_yaml.read_text().replace("j3", "j4"))
+    one_line_error(run("transfer", str(trained_model), "--robots", str(other), "--source", "arm2", "--bag",
+                       str(source_bag), "--out", str(tmp_path / "o")), "another robot set", "arm3.joints")
+    # Nothing was written by the failures.
+    assert not (tmp_path / "o").exists()
