@@ -17,8 +17,9 @@ import numpy as np
 from corr_transfer.data import external
 from corr_transfer.data.dataset import dataset_digest, read_dataset
 from corr_transfer.model.checkpoint import save_model
+from corr_transfer.model.promp_baseline import JointProMP
 from corr_transfer.model.training import TrainConfig, train
-from corr_transfer.plots import plot_training
+from corr_transfer.plots import plot_training, plot_transfer
 
 
 @dataclass
@@ -51,13 +52,17 @@ def simple_predictors(data: external.AcnmpExperiment4) -> dict[str, float]:
     }
 
 
-def external_transfer_mse(model, data: external.AcnmpExperiment4) -> float:
-    """3-DOF -> 4-DOF test transfer on the original 11 observation points."""
+def external_transfer(model, data: external.AcnmpExperiment4) -> tuple[np.ndarray, np.ndarray]:
+    """3-DOF -> 4-DOF test transfer on the original 11 observation points: (mean, std) on the test phases."""
     src = data.test.trajectories["arm3"]
     obs = external.TEST_OBSERVATION_STEPS
-    truth = data.test.trajectories["arm4"]
-    mean, _ = model.predict({"arm3": (src.phases[obs], src.states[obs])}, truth.phases, robots=["arm4"])["arm4"]
-    return float(((mean - truth.states) ** 2).mean())
+    phases = data.test.trajectories["arm4"].phases
+    return model.predict({"arm3": (src.phases[obs], src.states[obs])}, phases, robots=["arm4"])["arm4"]
+
+
+def external_transfer_mse(model, data: external.AcnmpExperiment4) -> float:
+    mean, _ = external_transfer(model, data)
+    return float(((mean - data.test.trajectories["arm4"].states) ** 2).mean())
 
 
 def run_external(out: Path, cache: Path, quick: bool, seed: int) -> list[str]:
@@ -79,8 +84,18 @@ def run_external(out: Path, cache: Path, quick: bool, seed: int) -> list[str]:
         save_model(result.model, out / f"acnmp4_{method}.safetensors")
         plot_training(result.history, out / f"acnmp4_{method}.loss.png", title=f"ACNMP exp. 4, {method}")
         mse = external_transfer_mse(result.model, data)
+        if method == "blend":
+            mean, std = external_transfer(result.model, data)
+            src, truth = data.test.trajectories["arm3"], data.test.trajectories["arm4"]
+            obs = external.TEST_OBSERVATION_STEPS
+            plot_transfer(truth.phases, truth.states, mean, std, list(data.robots["arm4"].joints),
+                          out / "acnmp4_transfer.png", f"3-DOF -> 4-DOF transfer (blend), test MSE {mse:.4f} rad^2",
+                          observed=(src.phases[obs], src.states[obs], list(data.robots["arm3"].joints)),
+                          source_label="3-DOF")
         lines.append(f"| {method} | {mse:.4f} | {seconds:.0f} | step {result.summary['kept_step']} |")
         print(f"[demo] acnmp4 {method}: test MSE {mse:.4f} ({seconds:.0f} s)")
+    promp = JointProMP(data.robots).fit(demos)
+    lines.append(f"| joint ProMP (movement_primitives) | {external_transfer_mse(promp, data):.4f} | - | - |")
     for name, mse in simple_predictors(data).items():
         lines.append(f"| {name} | {mse:.4f} | - | - |")
     return lines + [""]

@@ -31,3 +31,42 @@ def plot_training(history: dict[str, list[float]], path: str | Path, title: str 
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def plot_transfer(phases, truth, mean, std, names: list[str], path: str | Path, title: str,
+                  observed: tuple | None = None, source_label: str = "source") -> Path:
+    """Generated mean +- 2 std against the demonstrated truth, one panel per state dimension.
+
+    `observed` = (source phases, source states, source dimension names) adds the
+    conditioning points in an extra panel row.
+    """
+    path = Path(path)
+    dims = len(names)
+    rows = 2 if observed is not None else 1
+    fig, axes = plt.subplots(rows, dims, figsize=(3.2 * dims, 2.8 * rows), squeeze=False)
+    for d in range(dims):
+        ax = axes[-1][d]
+        ax.fill_between(phases, mean[:, d] - 2 * std[:, d], mean[:, d] + 2 * std[:, d], color="tab:blue", alpha=0.2,
+                        label="generated +-2 std")
+        ax.plot(phases, mean[:, d], color="tab:blue", label="generated")
+        if truth is not None:
+            ax.plot(phases, truth[:, d], "k--", label="demonstrated")
+        ax.set_title(names[d], fontsize=9)
+        ax.set_xlabel("phase")
+    if observed is not None:
+        ph, st, src_names = observed
+        for d in range(dims):
+            ax = axes[0][d]
+            if d < st.shape[1]:
+                ax.plot(ph, st[:, d], "o", color="tab:orange", label="observed")
+                ax.set_title(f"{source_label}: {src_names[d]}", fontsize=9)
+            else:
+                ax.axis("off")
+        axes[0][0].legend(fontsize=7)
+    axes[-1][0].legend(fontsize=7)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

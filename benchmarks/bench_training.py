@@ -1,0 +1,127 @@
+"""Training speed: batched trainer against the published one-sample-per-step loop, and
+how a step's cost grows with the number of robots for blend against acnmp.
+
+    python benchmarks/bench_training.py [--seconds S]
+
+Prints figures and ratios measured side by side in this one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from corr_transfer.data import synthetic
+from corr_transfer.model.batches import DemonstrationTensors
+from corr_transfer.model.evaluation import mean_transfer_error, transfer_error_matrix
+from corr_transfer.model.methods import training_loss
+from corr_transfer.model.network import CorrespondenceNetwork
+from corr_transfer.model.normalization import Normalizer
+from corr_transfer.model.training import TrainConfig
+
+from bench_common import random_robot_set, smooth_demos
+
+
+def tensors(robots, demos, grid=128):
+    g = np.linspace(0, 1, grid)
+    norms = [Normalizer.fit(np.stack([d.trajectories[n].at_phases(g) for d in demos])) for n in robots.names]
+    return DemonstrationTensors(demos, robots.names, norms, grid), norms
+
+
+def run_steps(network, data, method, batch, targets, steps, generator, optimizer=None):
+    optimizer = optimizer or torch.optim.Adam(network.parameters(), lr=3e-4)
+    for _ in range(steps):
+        b = data.sample(batch, 10, targets, generator)
+        loss, _ = training_loss(network, b, method, generator)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+    return optimizer
+
+
+def throughput(robots, demos, batch, targets, seconds) -> tuple[float, float]:
+    """(target samples per second, steps per second)."""
+    data, _ = tensors(robots, demos)
+    net = CorrespondenceNetwork([r.state_size for r in robots])
+    g = torch.Generator().manual_seed(0)
+    opt = run_steps(net, data, "blend", batch, targets, 5, g)  # warm-up
+    steps, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        run_steps(net, data, "blend", batch, targets, 10, g, opt)
+        steps += 10
+    elapsed = time.perf_counter() - start
+    return steps * batch * targets / elapsed, steps / elapsed
+
+
+def time_to_error(robots, train, val, batch, targets, threshold, cap) -> tuple[float, float]:
+    """(seconds until held-out transfer error < threshold or cap, best error)."""
+    data, norms = tensors(robots, train)
+    val_data = DemonstrationTensors(val, robots.names, norms, data.grid_size)
+    torch.manual_seed(0)
+    net = CorrespondenceNetwork([r.state_size for r in robots])
+    g = torch.Generator().manual_seed(0)
+    opt = None
+    best, start = float("inf"), time.perf_counter()
+    while time.perf_counter() - start < cap:
+        opt = run_steps(net, data, "blend", batch, targets, 20, g, opt)
+        err = mean_transfer_error(transfer_error_matrix(net, val_data, 5))
+        best = min(best, err)
+        if err < threshold:
+            return time.perf_counter() - start, best
+    return float("inf"), best
+
+
+def step_cost(robot_count: int, method: str, steps: int) -> float:
+    robots = random_robot_set(robot_count)
+    data, _ = tensors(robots, smooth_demos(robots, 8))
+    net = CorrespondenceNetwork([r.state_size for r in robots])
+    g = torch.Generator().manual_seed(0)
+    opt = run_steps(net, data, method, 32, 10, 3, g)
+    start = time.perf_counter()
+    run_steps(net, data, method, 32, 10, steps, g, opt)
+    return (time.perf_counter() - start) / steps * 1e3
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--seconds", type=float, default=10.0, help="measuring time per throughput figure")
+    parser.add_argument("--cap", type=float, default=120.0, help="time limit for the time-to-error race")
+    args = parser.parse_args()
+    torch.set_num_threads(max(1, torch.get_num_threads()))
+    robots = synthetic.robot_set()
+    demos = [synthetic.demonstrate(t) for t in synthetic.tasks(10, seed=0)]
+    cfg = TrainConfig()
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; 3 robots, 10 demonstrations")
+
+    batched, batched_steps = throughput(robots, demos, cfg.batch_size, cfg.targets_per_sample, args.seconds)
+    single, single_steps = throughput(robots, demos, 1, 1, args.seconds)
+    print("\n## training throughput (target samples per second)")
+    print(f"batched ({cfg.batch_size} samples x {cfg.targets_per_sample} targets, all robots/step): "
+          f"{batched:10.0f} samples/s ({batched_steps:.1f} steps/s)")
+    print(f"one sample, one target per step (published CNMP loop):     {single:10.0f} samples/s "
+          f"({single_steps:.1f} steps/s)")
+    print(f"ratio batched / one-sample: {batched / single:.1f}x")
+
+    test = [synthetic.demonstrate(t) for t in synthetic.tasks(5, seed=7)]
+    threshold = 0.05
+    t_b, e_b = time_to_error(robots, demos, test, cfg.batch_size, cfg.targets_per_sample, threshold, args.cap)
+    t_s, e_s = time_to_error(robots, demos, test, 1, 1, threshold, args.cap)
+    print(f"\n## wall time to held-out transfer error < {threshold} (normalised MSE; cap {args.cap:.0f} s)")
+    print(f"batched:    {t_b:7.1f} s (best {e_b:.4f})")
+    print(f"one-sample: {t_s:7.1f} s (best {e_s:.4f})")
+    if np.isfinite(t_b) and np.isfinite(t_s):
+        print(f"ratio one-sample / batched: {t_s / t_b:.1f}x")
+
+    print("\n## training step cost against the number of robots (ms/step, batch 32 x 10 targets)")
+    print("robots | pairs | blend ms | acnmp ms | acnmp/blend")
+    for count in (2, 4, 8):
+        b = step_cost(count, "blend", 20)
+        a = step_cost(count, "acnmp", 20)
+        print(f"{count:6d} | {count * (count - 1) // 2:5d} | {b:8.1f} | {a:8.1f} | {a / b:6.2f}")
+
+
+if __name__ == "__main__":
+    main()
