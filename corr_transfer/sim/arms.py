@@ -132,7 +132,8 @@ class Arm:
         vis = pb.createVisualShapeArray(kinds, radii=radii, halfExtents=halves, lengths=lengths,
                                         visualFramePositions=[c[1] for c in cols],
                                         visualFrameOrientations=[c[2] for c in cols], physicsClientId=cid)
-        state = pb.getLinkState(self.body, self.spec.ee_link, computeForwardKinematics=True, physicsClientId=cid)
+        state = pb.getLinkState(self.body, self.spec.ee_link, computeForwardKinematics=True,
+                                physicsClientId=cid)
         body = pb.createMultiBody(0.05, col, vis, state[4], state[5], physicsClientId=cid)
         self._weld(body)
         for link in range(-1, pb.getNumJoints(self.body, physicsClientId=cid)):
@@ -146,7 +147,8 @@ class Arm:
         for j, v in zip(self.spec.joints, q):
             pb.resetJointState(self.body, j, float(v), 0.0, physicsClientId=self.cid)
         for j in self.spec.gripper_joints:
-            pb.resetJointState(self.body, j, gripper * self.spec.gripper_closed, 0.0, physicsClientId=self.cid)
+            pb.resetJointState(self.body, j, gripper * self.spec.gripper_closed, 0.0,
+                               physicsClientId=self.cid)
         if self.tool_body is not None:
             state = pb.getLinkState(self.body, self.spec.ee_link, computeForwardKinematics=True,
                                     physicsClientId=self.cid)
@@ -154,7 +156,8 @@ class Arm:
         self.hold_position(q)
 
     def joint_positions(self) -> np.ndarray:
-        return np.array([s[0] for s in pb.getJointStates(self.body, self.spec.joints, physicsClientId=self.cid)])
+        states = pb.getJointStates(self.body, self.spec.joints, physicsClientId=self.cid)
+        return np.array([s[0] for s in states])
 
     def tcp_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """Tool centre point position and the flange rotation matrix, in the world."""
@@ -242,7 +245,8 @@ class Arm:
             goal = self.spec.gripper_closed if closed else 0.0
             pb.setJointMotorControlArray(self.body, list(self.spec.gripper_joints), pb.POSITION_CONTROL,
                                          targetPositions=[goal] * len(self.spec.gripper_joints),
-                                         forces=[20.0] * len(self.spec.gripper_joints), physicsClientId=self.cid)
+                                         forces=[20.0] * len(self.spec.gripper_joints),
+                                         physicsClientId=self.cid)
         if closed and self.grasp is None and self.cup is not None and self.touching_cup():
             self._attach()
         elif not closed and self.grasp is not None:
@@ -279,7 +283,8 @@ class Arm:
 
         Constraint frames are relative to the centres of mass, not the URDF link frames.
         """
-        ee = pb.getLinkState(self.body, self.spec.ee_link, computeForwardKinematics=True, physicsClientId=self.cid)
+        ee = pb.getLinkState(self.body, self.spec.ee_link, computeForwardKinematics=True,
+                             physicsClientId=self.cid)
         pos, orn = pb.getBasePositionAndOrientation(child, physicsClientId=self.cid)
         inv_pos, inv_orn = pb.invertTransform(ee[0], ee[1])
         rel_pos, rel_orn = pb.multiplyTransforms(inv_pos, inv_orn, pos, orn)

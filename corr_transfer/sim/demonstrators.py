@@ -127,11 +127,13 @@ def _timed_curve(points: np.ndarray, duration: float, rate: float, yaw_end: floa
 
 
 def push_poses(start: tuple[float, float, float], cup: np.ndarray, goal: np.ndarray,
-               approach_time: float = 9.0, push_time: float = 4.0, gap: float = 0.1,
-               stretch: float = 1.0, lead_in: float = 0.3) -> tuple[np.ndarray, np.ndarray]:
+               approach_time: float = 12.0, push_time: float = 4.0, gap: float = 0.1,
+               stretch: float = 1.3, lead_in: float = 0.3) -> tuple[np.ndarray, np.ndarray]:
     """Base: a Hermite approach to a pose behind the cup facing the goal, a pause, a straight push.
 
-    The push ends when the cup (held against the cradle) is on the goal.
+    The push ends when the cup (held against the cradle) is on the goal. The approach is
+    slow (12 s) and its curve stretched: the skid-steered base lags in tight slow turns,
+    and a lagging recording replayed would lag again (measured: 9 s broke replays).
     """
     d, a = _direction(cup, goal)
     behind = np.asarray(cup) - (CUP_AHEAD + gap) * d

@@ -24,7 +24,7 @@ from corr_transfer.sim import demonstrators as demo
 from corr_transfer.sim.arms import GRIPPER, SPECS, Arm
 from corr_transfer.sim.core import TIMESTEP, body_xy_yaw, connect, load_cup, load_floor
 from corr_transfer.sim.mobile_base import MobileBase
-from corr_transfer.sim.scoring import Outcome, direction_deg
+from corr_transfer.sim.scoring import Outcome, direction_deg, path_errors
 
 SETTLE = 0.75  # seconds simulated after a trajectory ends, so a pushed cup comes to rest
 TOWARD_ROBOT = math.pi  # C's angles are measured from the direction pointing at the arm (-x)
@@ -63,7 +63,8 @@ class PathTask:
 class Cell:
     """One robot and its copy of the task scene in a private DIRECT physics client."""
 
-    def __init__(self, experiment: Experiment, task, robot_name: str, start: np.ndarray | None = None) -> None:
+    def __init__(self, experiment: Experiment, task, robot_name: str,
+                 start: np.ndarray | None = None) -> None:
         self.experiment = experiment
         self.name = robot_name
         self.kind = experiment.kinds[robot_name]
@@ -102,7 +103,8 @@ class Cell:
         target, dist, yaw, pitch = self.experiment.camera(self.kind)
         view = pb.computeViewMatrixFromYawPitchRoll(target, dist, yaw, pitch, 0, 2, physicsClientId=self.cid)
         proj = pb.computeProjectionMatrixFOV(60, width / height, 0.05, 20, physicsClientId=self.cid)
-        img = pb.getCameraImage(width, height, view, proj, renderer=pb.ER_TINY_RENDERER, physicsClientId=self.cid)
+        img = pb.getCameraImage(width, height, view, proj, renderer=pb.ER_TINY_RENDERER,
+                                physicsClientId=self.cid)
         return np.reshape(np.asarray(img[2], dtype=np.uint8), (height, width, 4))[:, :, :3]
 
     def close(self) -> None:
@@ -201,7 +203,8 @@ class Experiment:
                                         "command_topic": f"/{name}/plan"})
                         continue
                     arm = Arm(cid, SPECS[kind])
-                    limits = {j: [float(lo), float(hi)] for j, lo, hi in zip(arm.joint_names, arm.lower, arm.upper)}
+                    limits = {j: [float(lo), float(hi)]
+                              for j, lo, hi in zip(arm.joint_names, arm.lower, arm.upper)}
                     if arm.spec.has_gripper:
                         limits[GRIPPER] = [0.0, 1.0]
                     entries.append({"name": name, "kind": MANIPULATOR, "joints": list(arm.dimensions),
@@ -367,4 +370,159 @@ class ExperimentC(CupExperiment):
         return [self._task(f"C-test-{i:02d}", a) for i, a in enumerate(C_TEST)]
 
 
-EXPERIMENTS: dict[str, Experiment] = {"B": ExperimentB(), "C": ExperimentC()}
+A_LENGTH = 4.0  # the base's route: (0, 0) -> (4, 0), heading +x
+A_OBSTACLE_RADIUS = 0.15
+A_CLEARANCE = 0.15 + 0.34 + 0.35  # obstacle radius + Husky half width + margin (body swing, lag)
+A_WIDTH = 0.6  # width of the path's bulge (Gaussian sigma, metres)
+A_SCALE = 0.12  # arm path = this scale of the base path, turned -90 degrees, offset
+A_ORIGIN = np.array([0.33, 0.24])
+A_PEN_Z = 0.06
+A_TRAIN = [(0.35, -0.1), (0.35, 0.1), (0.45, -0.1), (0.55, 0.1), (0.65, -0.1), (0.65, 0.1)]
+A_TEST = [(0.45, 0.1), (0.55, -0.1)]
+
+
+def a_path(task: PathTask, n: int = 400) -> np.ndarray:
+    """The task's path (n, 2) in the base's frame: straight, bulging left around the obstacle."""
+    x = np.linspace(0.0, A_LENGTH, n)
+    peak = task.offset + A_CLEARANCE
+    y = peak * np.exp(-((x - task.fraction * A_LENGTH) / A_WIDTH) ** 2)
+    return np.stack([x, y], axis=1)
+
+
+def to_arm_frame(points: np.ndarray) -> np.ndarray:
+    """Base-frame path points -> the arm's table plane (scaled, turned by -90 deg, offset).
+
+    The base's left maps away from the arm, so the arm reaches around the obstacle's far
+    side and its links never sweep over it.
+    """
+    points = np.asarray(points)
+    return A_ORIGIN + A_SCALE * np.stack([points[:, 1], -points[:, 0]], axis=1)
+
+
+class ExperimentA(Experiment):
+    """Same Cartesian path: the base and the arm's tool go around an obstacle on the same
+    (scaled) path. Score: task-space path error and obstacle collisions."""
+
+    name = "A"
+    kinds = {"base": "base", "arm": "xarm_pen"}
+    durations = {"base": 16.0, "arm": 8.0}
+
+    def train_tasks(self) -> list[PathTask]:
+        return [PathTask(f"A-{i:02d}", f, o) for i, (f, o) in enumerate(A_TRAIN)]
+
+    def test_tasks(self) -> list[PathTask]:
+        return [PathTask(f"A-test-{i:02d}", f, o) for i, (f, o) in enumerate(A_TEST)]
+
+    def base_start(self, task: PathTask) -> tuple[float, float, float]:
+        return (0.0, 0.0, 0.0)
+
+    def task_path(self, task: PathTask, robot_name: str) -> np.ndarray:
+        path = a_path(task)
+        return path if self.kinds[robot_name] == "base" else to_arm_frame(path)
+
+    def populate(self, cell: Cell, task: PathTask) -> None:
+        centre = np.array([[task.fraction * A_LENGTH, task.offset]])
+        radius, height = A_OBSTACLE_RADIUS, 0.5
+        if cell.kind != "base":
+            # Lower than the flange: only the tool can touch it, as only the base's body can.
+            centre, radius, height = to_arm_frame(centre), A_OBSTACLE_RADIUS * A_SCALE, 0.12
+        col = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=radius, height=height,
+                                      physicsClientId=cell.cid)
+        vis = pb.createVisualShape(pb.GEOM_CYLINDER, radius=radius, length=height, rgbaColor=[0.2, 0.4, 1, 1],
+                                   physicsClientId=cell.cid)
+        cell.obstacle = pb.createMultiBody(0.0, col, vis, [centre[0, 0], centre[0, 1], height / 2],
+                                           physicsClientId=cell.cid)
+
+    def plan(self, cell: Cell, task: PathTask) -> tuple[np.ndarray, np.ndarray]:
+        path = self.task_path(task, cell.name)
+        duration = self.durations[cell.kind if cell.kind == "base" else "arm"]
+        rate = self.rate(cell.name)
+        times, poses = demo._timed_curve(path, duration, rate, 0.0 if cell.kind == "base" else -math.pi / 2)
+        if cell.kind == "base":
+            poses[:, 2] = np.unwrap(poses[:, 2])
+            return times, poses
+        rows = np.column_stack([poses[:, :2], np.full(len(times), A_PEN_Z), np.full(len(times), math.pi),
+                                np.zeros(len(times))])
+        return times, cell.robot.plan(rows)
+
+    def score(self, cell: Cell, task: PathTask, outcome: Outcome, points: list[np.ndarray]) -> None:
+        executed = np.array(points)
+        reference = self.task_path(task, cell.name)
+        mean, worst = path_errors(executed, reference)
+        scale = 1.0 if cell.kind == "base" else A_SCALE
+        outcome.executed_path = executed
+        outcome.path_error_m, outcome.path_error_max_m = mean, worst
+        outcome.path_error_task = mean / scale
+        outcome.end_error_m = float(np.linalg.norm(executed[-1] - reference[-1]))
+        outcome.collided = bool(cell.collided)
+
+    def camera(self, kind: str) -> tuple[list[float], float, float, float]:
+        if kind == "base":
+            return [2.0, 0.4, 0.0], 4.0, 0.0, -60.0
+        return super().camera(kind)
+
+
+EXPERIMENTS: dict[str, Experiment] = {"A": ExperimentA(), "B": ExperimentB(), "C": ExperimentC()}
+
+
+class SimWorld:
+    """A persistent world for a ROS bridge: one cell per robot, stepped in lock step.
+
+    Each robot has its own copy of the task scene (its own cup), as in the paper's
+    separate simulations; `cup_pose(robot)` asks for that robot's cup.
+    """
+
+    def __init__(self, experiment: Experiment | str, task, robot_names: list[str] | None = None) -> None:
+        self.experiment = EXPERIMENTS[experiment] if isinstance(experiment, str) else experiment
+        self.robot_names = list(robot_names or self.experiment.robot_names)
+        unknown = [n for n in self.robot_names if n not in self.experiment.kinds]
+        if unknown:
+            raise KeyError(f"experiment {self.experiment.name} has no robot(s) {unknown}")
+        self.cells: dict[str, Cell] = {}
+        self.reset(task)
+
+    def reset(self, task=None) -> None:
+        """Fresh cells for `task` (default: the current one), robots at their demonstrators' start."""
+        self.task = task if task is not None else self.task
+        self.close()
+        for name in self.robot_names:
+            cell = Cell(self.experiment, self.task, name)
+            cell.time = 0.0
+            self.cells[name] = cell
+
+    @property
+    def sim_time(self) -> float:
+        return next(iter(self.cells.values())).time if self.cells else 0.0
+
+    def step(self, n: int = 1) -> None:
+        for cell in self.cells.values():
+            cell.step(n)
+
+    def set_command(self, robot: str, times: np.ndarray, states: np.ndarray) -> None:
+        """Start executing a trajectory now (times from its start, states in dimension order)."""
+        cell = self.cells[robot]
+        cell.robot.set_command(np.asarray(times, dtype=float), np.asarray(states, dtype=float), cell.time)
+
+    def joint_state(self, robot: str) -> tuple[list[str], np.ndarray]:
+        cell = self.cells[robot]
+        if not isinstance(cell.robot, Arm):
+            raise ValueError(f"robot '{robot}' is a mobile base: use odometry()")
+        return list(cell.robot.dimensions), cell.robot.state()
+
+    def odometry(self, robot: str) -> tuple[float, float, float]:
+        cell = self.cells[robot]
+        if not isinstance(cell.robot, MobileBase):
+            raise ValueError(f"robot '{robot}' is an arm: use joint_state()")
+        return cell.robot.pose()
+
+    def cup_pose(self, robot: str | None = None) -> tuple[float, float, float] | None:
+        """(x, y, yaw) of that robot's cup (default: the first robot's), None without a cup."""
+        return self.cells[robot or self.robot_names[0]].cup_pose()
+
+    def render(self, robot: str, width: int = 320, height: int = 240) -> np.ndarray:
+        return self.cells[robot].render(width, height)
+
+    def close(self) -> None:
+        for cell in self.cells.values():
+            cell.close()
+        self.cells = {}

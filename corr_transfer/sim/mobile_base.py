@@ -27,6 +27,7 @@ FOOTPRINT_Z = 0.0  # the footprint frame is on the floor
 # Front of the cradle's back plate, in the footprint frame (the wheels reach x = 0.52).
 CRADLE_FRONT = 0.57
 WHEEL_FRICTION = 1.0  # the URDF value; 0.5 did not help turning and hurt replays
+LOOKAHEAD = 0.3  # s
 MAX_SPEED = 0.6  # m/s at the rim
 MAX_TURN = 1.5  # rad/s
 
@@ -41,7 +42,8 @@ class MobileBase:
     def __init__(self, cid: int, pose: tuple[float, float, float]) -> None:
         self.cid = cid
         x, y, yaw = pose
-        self.body = pb.loadURDF(HUSKY_URDF, [x, y, FOOTPRINT_Z + 0.005], yaw_quaternion(yaw), physicsClientId=cid)
+        self.body = pb.loadURDF(HUSKY_URDF, [x, y, FOOTPRINT_Z + 0.005], yaw_quaternion(yaw),
+                                physicsClientId=cid)
         self.cradle = self._weld_cradle()
         for j in WHEELS:
             # Wheel grip (see WHEEL_FRICTION).
@@ -103,7 +105,9 @@ class MobileBase:
         if self.reference is None:
             self._drive(0.0, 0.0)
             return
-        t = now - self.start_time
+        # Track the reference a little ahead: the skid-steered base lags by about this much,
+        # and without it a replayed recording would lag twice and cut corners into the cup.
+        t = now - self.start_time + LOOKAHEAD
         ref = self.reference.at(t)
         rate = self.reference.velocity(t)
         xr, yr, thr = ref
@@ -116,7 +120,7 @@ class MobileBase:
         ey = -math.sin(th) * dx + math.cos(th) * dy
         eth = wrap_angle(thr - th)
         kx, ky, kth = self.gains
-        if t > self.reference.duration + 0.5 and math.hypot(dx, dy) < 0.01:
+        if t > self.reference.duration + 0.5 + LOOKAHEAD and math.hypot(dx, dy) < 0.01:
             self._drive(0.0, 0.0)  # settled at the end: stop instead of dithering
             return
         v = vr * math.cos(eth) + kx * ex

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import math
-import struct
-import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import matplotlib
 import numpy as np
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
 
 
 @dataclass
@@ -56,18 +58,10 @@ class Outcome:
 
 
 def write_png(path: str | Path, rgb: np.ndarray) -> Path:
-    """A minimal PNG writer (no imaging dependency needed)."""
-    rgb = np.ascontiguousarray(rgb[:, :, :3], dtype=np.uint8)
-    h, w, _ = rgb.shape
-    raw = b"".join(b"\x00" + rgb[y].tobytes() for y in range(h))
-
-    def chunk(tag: bytes, data: bytes) -> bytes:
-        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
-
-    png = (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
-           + chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b""))
+    """Save an RGB image as PNG (matplotlib's writer; no display needed)."""
     path = Path(path)
-    path.write_bytes(png)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    plt.imsave(path, np.ascontiguousarray(rgb[:, :, :3], dtype=np.uint8))
     return path
 
 

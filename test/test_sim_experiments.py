@@ -1,0 +1,114 @@
+"""PyBullet (DIRECT) checks of the simulated experiments: demonstrators do their tasks,
+replaying a recorded demonstration reproduces its outcome, robot sets match the URDFs,
+and demonstrations survive a bag round trip."""
+
+from __future__ import annotations
+
+import numpy as np
+import pybullet as pb
+import pybullet_data
+import pytest
+
+from corr_transfer.data.dataset import read_dataset, write_demonstration
+from corr_transfer.sim.experiments import EXPERIMENTS, SimWorld
+
+B = EXPERIMENTS["B"]
+C = EXPERIMENTS["C"]
+A = EXPERIMENTS["A"]
+
+
+@pytest.mark.parametrize("robot", ["hook_arm", "grasp_arm", "kuka", "base"])
+def test_b_demonstrator_retrieves_cup_and_replay_reproduces(robot: str) -> None:
+    task = B.train_tasks()[0 if robot == "base" else 3]  # the base's hardest approach turn
+    traj, outcome = B.demonstrate_robot(task, robot)
+    assert outcome.goal_error_m < 0.03
+    replay = B.execute(task, robot, traj.stamps, traj.states)
+    assert replay.goal_error_m < 0.03
+    assert abs(replay.goal_error_m - outcome.goal_error_m) < 0.02
+
+
+def test_b_hook_arm_other_cup_positions() -> None:
+    for task in (B.train_tasks()[0], B.train_tasks()[6]):
+        _, outcome = B.demonstrate_robot(task, "hook_arm")
+        assert outcome.goal_error_m < 0.03, task.label
+
+
+def test_c_directions() -> None:
+    for task in (C.train_tasks()[2], C.train_tasks()[3]):  # -45 and 0 degrees
+        for robot in C.robot_names:
+            traj, outcome = C.demonstrate_robot(task, robot)
+            assert outcome.direction_error_deg < 5.0, (task.label, robot)
+            assert outcome.goal_error_m < 0.03, (task.label, robot)
+    task = C.test_tasks()[1]  # -60 degrees, not in training
+    traj, outcome = C.demonstrate_robot(task, "grasp_arm")
+    replay = C.execute(task, "grasp_arm", traj.stamps, traj.states)
+    assert abs(replay.outcome_angle_deg - task.desired_angle_deg) < 2.0
+
+
+def test_a_same_path_without_collision() -> None:
+    task = A.test_tasks()[0]
+    arm_traj, arm = A.demonstrate_robot(task, "arm")
+    base_traj, base = A.demonstrate_robot(task, "base")
+    assert arm.path_error_m < 0.002 and not arm.collided
+    assert base.path_error_m < 0.06 and not base.collided
+    # Both follow the same task-space path (the arm's at scale): comparable normalised errors.
+    assert arm.path_error_task < 0.06
+    replay = A.execute(task, "arm", arm_traj.stamps, arm_traj.states)
+    assert replay.path_error_m < 0.002 and not replay.collided
+
+
+def test_robot_sets_match_urdfs() -> None:
+    cid = pb.connect(pb.DIRECT)
+    try:
+        pb.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=cid)
+        body = pb.loadURDF("xarm/xarm6_robot.urdf", useFixedBase=True, physicsClientId=cid)
+        info = [pb.getJointInfo(body, j, physicsClientId=cid) for j in range(1, 7)]
+    finally:
+        pb.disconnect(cid)
+    robots = B.robot_set()
+    hook = robots["hook_arm"]
+    assert hook.joints == tuple(i[1].decode() for i in info)
+    for i in info:
+        assert hook.joint_limits[i[1].decode()] == pytest.approx((i[8], i[9]))
+    assert robots["grasp_arm"].joints[-1] == "gripper"
+    assert robots["grasp_arm"].joint_limits["gripper"] == (0.0, 1.0)
+    assert len(robots["kuka"].joints) == 8 and robots["kuka"].joints[0] == "lbr_iiwa_joint_1"
+    assert robots["base"].kind == "mobile" and robots["base"].state_topic == "/base/odom"
+    assert robots["hook_arm"].command_topic == "/hook_arm/joint_trajectory"
+    assert [r.name for r in A.robot_set()] == ["base", "arm"]
+    assert len(B.train_tasks()) == 7 and len(A.train_tasks()) == 6 and len(A.test_tasks()) == 2
+    assert [t.desired_angle_deg for t in C.test_tasks()] == [30.0, -60.0, -30.0, 60.0]
+
+
+def test_demonstration_bag_round_trip(tmp_path) -> None:
+    task = C.train_tasks()[3]
+    demo = C.demonstrate(task)
+    assert set(demo.trajectories) == {"base", "grasp_arm"}
+    # Different robots, different rates.
+    assert len(demo.trajectories["base"].stamps) != len(demo.trajectories["grasp_arm"].stamps)
+    robots = C.robot_set()
+    write_demonstration(tmp_path / "c03", demo, robots)
+    (back,) = read_dataset(tmp_path, robots)
+    assert back.task == task.label
+    for name, traj in demo.trajectories.items():
+        got = back.trajectories[name]
+        np.testing.assert_allclose(got.stamps - got.stamps[0], traj.stamps - traj.stamps[0], atol=1e-6)
+        np.testing.assert_allclose(got.states, traj.states, atol=1e-6)
+
+
+def test_sim_world_persistent_interface() -> None:
+    task = B.train_tasks()[3]
+    world = SimWorld(B, task, ["grasp_arm", "base"])
+    names, positions = world.joint_state("grasp_arm")
+    assert list(names) == list(B.robot_set()["grasp_arm"].joints) and len(positions) == len(names)
+    x, y, yaw = world.odometry("base")
+    times, states = B.reference(task, "grasp_arm")
+    world.set_command("grasp_arm", times, states)
+    world.step(int(2.0 * 240))
+    assert world.sim_time == pytest.approx(2.0, abs=0.01)
+    _, now = world.joint_state("grasp_arm")
+    np.testing.assert_allclose(now[:6], states[60, :6], atol=0.02)
+    assert world.cup_pose("grasp_arm")[:2] == pytest.approx(task.cup, abs=0.005)
+    world.reset(task)
+    assert world.sim_time == 0.0
+    world.close()
