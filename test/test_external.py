@@ -10,7 +10,7 @@ import pytest
 
 from corr_transfer.data import external
 from corr_transfer.data.dataset import read_dataset
-from corr_transfer.demo import external_transfer_mse, simple_predictors
+from corr_transfer.demo.external_data import external_transfer_mse, simple_predictors
 from corr_transfer.model.training import TrainConfig, train
 
 

@@ -104,6 +104,10 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", default="corr_transfer_report", help="report folder (default: %(default)s)")
     demo.add_argument("--cache", default=None, help="dataset cache folder (default: ~/.cache/corr_transfer)")
     demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--steps", type=int, default=None, help="training steps per model (default: by mode)")
+    demo.add_argument("--experiments", default=None, metavar="A,B,C,external",
+                      help="which sections to run (default: all; --quick: C)")
+    demo.add_argument("--no-progress", action="store_true", help="no progress bars")
     demo.set_defaults(func=cmd_demo)
 
     tr = sub.add_parser("train", help="fit a model on a folder of MCAP demonstration bags")

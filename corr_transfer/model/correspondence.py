@@ -120,19 +120,25 @@ class CorrespondenceModel:
 
     def transfer(self, source: str, phases: np.ndarray, states: np.ndarray,
                  points: int = 100) -> dict[str, GeneratedTrajectory]:
-        """Trajectories of every robot but `source`, from observations of `source` alone.
-
-        Each spans phase 0..1 in `points` steps, timed over that robot's
-        demonstrated duration.
-        """
-        if source not in self.robots:
-            raise ConditioningError(f"unknown source robot '{source}' (model has {', '.join(self.robots.names)})")
-        grid = np.linspace(0.0, 1.0, points)
-        targets = [n for n in self.robots.names if n != source]
-        result = self.predict({source: (phases, states)}, grid, robots=targets)
-        return {n: GeneratedTrajectory(n, grid, grid * self.durations[n], mean, std)
-                for n, (mean, std) in result.items()}
+        """Trajectories of every robot but `source`, from observations of `source` alone."""
+        return generate_trajectories(self, source, phases, states, points)
 
     def phase_of(self, source: str, elapsed_seconds: np.ndarray) -> np.ndarray:
         """Phase of observations `elapsed_seconds` after the first, by the source's demonstrated duration."""
         return np.asarray(elapsed_seconds, dtype=np.float64) / self.durations[source]
+
+
+def generate_trajectories(predictor, source: str, phases: np.ndarray, states: np.ndarray,
+                          points: int = 100) -> dict[str, GeneratedTrajectory]:
+    """Every robot but `source`, spanning phase 0..1 in `points` steps, timed over its demonstrated duration.
+
+    `predictor` is anything with `robots`, `durations` and `predict(observations, phases, robots=...)`:
+    a CorrespondenceModel or a baseline.
+    """
+    if source not in predictor.robots:
+        raise ConditioningError(f"unknown source robot '{source}' (model has {', '.join(predictor.robots.names)})")
+    grid = np.linspace(0.0, 1.0, points)
+    targets = [n for n in predictor.robots.names if n != source]
+    result = predictor.predict({source: (phases, states)}, grid, robots=targets)
+    return {n: GeneratedTrajectory(n, grid, grid * predictor.durations[n], mean, std)
+            for n, (mean, std) in result.items()}

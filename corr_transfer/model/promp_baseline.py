@@ -16,6 +16,8 @@ import numpy as np
 from movement_primitives.promp import ProMP
 
 from corr_transfer.data.demonstration import Demonstration
+from corr_transfer.data.trajectory import GeneratedTrajectory
+from corr_transfer.model.correspondence import generate_trajectories
 from corr_transfer.model.normalization import Normalizer
 from corr_transfer.robots import RobotSet
 
@@ -36,9 +38,11 @@ class JointProMP:
         self.n_dims = int(sum(sizes))
         self.normalizers: list[Normalizer] = []
         self.promp: ProMP | None = None
+        self.durations: dict[str, float] = {}
 
     def fit(self, demos: Sequence[Demonstration]) -> JointProMP:
         names = self.robots.names
+        self.durations = {n: float(np.mean([d.trajectories[n].duration for d in demos])) for n in names}
         per_robot = [np.stack([d.trajectories[n].at_phases(self.grid) for d in demos]) for n in names]
         self.normalizers = [Normalizer.fit(x) for x in per_robot]
         stacked = np.concatenate([nm.normalize(x) for nm, x in zip(self.normalizers, per_robot)], axis=2)
@@ -50,6 +54,10 @@ class JointProMP:
         self.promp = ProMP(self.n_dims, self.n_weights)
         self.promp.from_weight_distribution(mean, cov)
         return self
+
+    def transfer(self, source: str, phases: np.ndarray, states: np.ndarray,
+                 points: int = 100) -> dict[str, GeneratedTrajectory]:
+        return generate_trajectories(self, source, phases, states, points)
 
     def predict(self, observations: Mapping[str, tuple[np.ndarray, np.ndarray]], phases: np.ndarray,
                 robots: Sequence[str] | None = None) -> dict[str, tuple[np.ndarray, np.ndarray]]:

@@ -77,7 +77,9 @@ def split_demonstrations(demos: list[Demonstration], config: TrainConfig) -> tup
 
 def _fit(network: CorrespondenceNetwork, data: DemonstrationTensors, config: TrainConfig, steps: int,
          validation: DemonstrationTensors | None, progress: bool, label: str,
-         on_step: Callable[[int, dict], bool] | None) -> tuple[dict, int, float, dict[str, list[float]]]:
+         on_step: Callable[[int, dict], bool] | None,
+         on_eval: Callable[[int, CorrespondenceNetwork], None] | None = None,
+         ) -> tuple[dict, int, float, dict[str, list[float]]]:
     """Train `steps` steps; return (best state, best step, best val error, history)."""
     generator = torch.Generator().manual_seed(config.seed)
     optimizer = torch.optim.Adam(network.parameters(), lr=config.learning_rate)
@@ -107,6 +109,8 @@ def _fit(network: CorrespondenceNetwork, data: DemonstrationTensors, config: Tra
                 if err < best_err:
                     best_state, best_step, best_err = copy.deepcopy(network.state_dict()), step, err
             bar.set_postfix({k: f"{v:.3g}" for k, v in status.items() if k != "step"})
+            if on_eval is not None:
+                on_eval(step, network)
             if on_step is not None and not on_step(steps, status):
                 break
     if validation is None:
@@ -116,7 +120,7 @@ def _fit(network: CorrespondenceNetwork, data: DemonstrationTensors, config: Tra
 
 def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | None = None,
           progress: bool = True, on_step: Callable[[int, dict], bool] | None = None,
-          data_digest: str = "") -> TrainResult:
+          data_digest: str = "", on_eval: Callable[[int, CorrespondenceModel], None] | None = None) -> TrainResult:
     """Fit a correspondence model on paired demonstrations.
 
     `on_step(total_steps, status)` is called at every evaluation; returning False
@@ -138,8 +142,13 @@ def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | No
     val_data = DemonstrationTensors([demos[i] for i in val_idx], names, normalizers, config.grid_size) \
         if val_idx else None
     network = CorrespondenceNetwork([r.state_size for r in robots], config.encoder_layers, config.decoder_layers)
+    durations = {n: float(np.mean([d.trajectories[n].duration for d in demos])) for n in names}
+    live = None
+    if on_eval is not None:
+        def live(step: int, net: CorrespondenceNetwork) -> None:
+            on_eval(step, CorrespondenceModel(robots, net, normalizers, durations, config.method))
     best_state, best_step, best_err, history = _fit(network, train_data, config, config.steps, val_data,
-                                                    progress, f"train {config.method}", on_step)
+                                                    progress, f"train {config.method}", on_step, live)
     stopped = history["step"][-1] if history["step"] else 0
     if val_idx:
         reason = (f"kept step {best_step} of {stopped}: lowest held-out transfer error "
@@ -159,7 +168,6 @@ def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | No
         history["refit_loss"] = refit_history["loss"]
         reason += f"; then refit on all {len(demos)} demonstrations for {max(best_step, config.eval_every)} steps"
     network.load_state_dict(best_state)
-    durations = {n: float(np.mean([d.trajectories[n].duration for d in demos])) for n in names}
     elapsed = time.perf_counter() - start
     summary = {
         "method": config.method, "steps_run": stopped, "kept_step": best_step, "selection": reason,

@@ -1,15 +1,12 @@
-"""`corr-transfer demo`: the main job on the embedded default data.
+"""The demo's section on real data from another group: ACNMP experiment 4.
 
-Runs the whole pipeline a user runs by hand: demonstrations -> MCAP bags ->
-read back -> train (blend and the baselines) -> transfer -> score, and writes a
-report folder (Markdown + PNG plots).
+Bags are written from the embedded copy, read back, trained on (blend and the
+baselines), and the 3-DOF -> 4-DOF test transfer scored against simple predictors.
 """
 
 from __future__ import annotations
 
-import argparse
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -20,14 +17,6 @@ from corr_transfer.model.checkpoint import save_model
 from corr_transfer.model.promp_baseline import JointProMP
 from corr_transfer.model.training import TrainConfig, train
 from corr_transfer.plots import plot_training, plot_transfer
-
-
-@dataclass
-class ExternalResult:
-    method: str
-    mse: float
-    seconds: float
-    selection: str
 
 
 def simple_predictors(data: external.AcnmpExperiment4) -> dict[str, float]:
@@ -65,7 +54,7 @@ def external_transfer_mse(model, data: external.AcnmpExperiment4) -> float:
     return float(((mean - data.test.trajectories["arm4"].states) ** 2).mean())
 
 
-def run_external(out: Path, cache: Path, quick: bool, seed: int) -> list[str]:
+def run_external(out: Path, cache: Path, steps: int, seed: int, progress: bool = True) -> list[str]:
     """Train on the ACNMP experiment-4 bags and report the 3 -> 4 DOF transfer error."""
     data = external.load()
     bags = cache / "acnmp_experiment4"
@@ -77,9 +66,9 @@ def run_external(out: Path, cache: Path, quick: bool, seed: int) -> list[str]:
              "conditioned on its 11 original observation points; mean squared joint error (rad^2).", "",
              "| predictor | test MSE | train s | model kept |", "|---|---|---|---|"]
     for method in ("blend", "binary", "acnmp"):
-        config = TrainConfig(method=method, seed=seed, steps=1500 if quick else TrainConfig.steps)
+        config = TrainConfig(method=method, seed=seed, steps=steps, eval_every=max(10, steps // 30))
         t0 = time.perf_counter()
-        result = train(demos, data.robots, config, progress=True, data_digest=dataset_digest(demos, data.robots))
+        result = train(demos, data.robots, config, progress=progress, data_digest=dataset_digest(demos, data.robots))
         seconds = time.perf_counter() - t0
         save_model(result.model, out / f"acnmp4_{method}.safetensors")
         plot_training(result.history, out / f"acnmp4_{method}.loss.png", title=f"ACNMP exp. 4, {method}")
@@ -99,17 +88,3 @@ def run_external(out: Path, cache: Path, quick: bool, seed: int) -> list[str]:
     for name, mse in simple_predictors(data).items():
         lines.append(f"| {name} | {mse:.4f} | - | - |")
     return lines + [""]
-
-
-def run_demo(args: argparse.Namespace) -> int:
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    cache = Path(args.cache) if args.cache else Path.home() / ".cache" / "corr_transfer"
-    cache.mkdir(parents=True, exist_ok=True)
-    lines = ["# corr_transfer demo report", ""]
-    lines += run_external(out, cache, args.quick, args.seed)
-    report = out / "README.md"
-    report.write_text("\n".join(lines))
-    print("\n".join(lines))
-    print(f"[demo] report written to {report}")
-    return 0

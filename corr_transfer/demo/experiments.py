@@ -1,0 +1,255 @@
+"""The paper's three experiments end to end: bags -> train -> transfer -> execute -> score.
+
+Each function returns Markdown lines for the report and writes its plots into the
+report folder. Figures from the paper are quoted beside ours; ours come from
+what happened in simulation, not from loss values.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from corr_transfer.data.dataset import dataset_digest
+from corr_transfer.demo.datasets import experiment_dataset, load_split
+from corr_transfer.demo.latents import LatentSnapshots
+from corr_transfer.demo.plots import plot_latents, plot_progress, plot_snapshots
+from corr_transfer.demo.transfers import TransferRun, transfer_and_execute
+from corr_transfer.model.checkpoint import save_model
+from corr_transfer.model.correspondence import CorrespondenceModel
+from corr_transfer.model.promp_baseline import JointProMP
+from corr_transfer.model.training import TrainConfig, train
+from corr_transfer.plots import plot_training, plot_transfer
+from corr_transfer.sim.experiments import EXPERIMENTS
+
+PAPER_A = {"blend": (3.426, 2.971), "acnmp": (6.430, 6.841)}  # test MSE (mobile, joint), paper units
+PAPER_TABLE_I = {30: (26.739, 3.261, 0.0226), -60: (-62.082, 2.082, 0.0587), -30: (-29.646, 0.354, 0.0514),
+                 60: (63.176, 3.176, 0.0514)}  # desired -> (outcome, dir. error deg, pos. error m)
+
+
+@dataclass
+class DemoSettings:
+    steps: int
+    seed: int = 0
+    out: Path = Path("corr_transfer_report")
+    cache: Path = Path.home() / ".cache" / "corr_transfer"
+    progress: bool = True
+    b_test_tasks: int | None = None  # None: all
+    checkpoints: int = 4  # Fig. 11 points
+
+
+def _train(method: str, demos, robots, settings: DemoSettings, on_eval=None) -> tuple[CorrespondenceModel, dict]:
+    config = TrainConfig(method=method, steps=settings.steps, seed=settings.seed,
+                         eval_every=max(10, settings.steps // 30))
+    result = train(demos, robots, config, progress=settings.progress, data_digest=dataset_digest(demos, robots),
+                   on_eval=on_eval)
+    return result.model, {"history": result.history, "summary": result.summary}
+
+
+def _runs_table(runs: list[TransferRun], key) -> dict:
+    groups: dict = {}
+    for run in runs:
+        groups.setdefault(key(run), []).append(run)
+    return groups
+
+
+def _cm(x: float) -> str:
+    return f"{100 * x:.1f}"
+
+
+def experiment_a(settings: DemoSettings) -> list[str]:
+    exp = EXPERIMENTS["A"]
+    robots = exp.robot_set()
+    train_demos, test_demos = load_split(exp, experiment_dataset(exp, settings.cache, settings.progress))
+    tasks = {t.label: t for t in exp.test_tasks()}
+    lines = ["## A: same Cartesian path (base and 6-DOF arm around an obstacle)", "",
+             f"{len(train_demos)} training and {len(test_demos)} test configurations; each test task is observed "
+             "on one robot at the paper's 4 phases and transferred to the other, then executed in PyBullet.", ""]
+    predictors: dict[str, object] = {}
+    infos: dict[str, dict] = {}
+    snapshots = {m: LatentSnapshots(test_demos[0]) for m in ("blend", "binary")}
+    for method in ("blend", "binary", "acnmp"):
+        snap = snapshots.get(method)
+        model, info = _train(method, train_demos, robots, settings, snap.record if snap else None)
+        predictors[method], infos[method] = model, info
+        save_model(model, settings.out / f"A_{method}.safetensors")
+        plot_training(info["history"], settings.out / f"A_{method}.loss.png", title=f"experiment A, {method}")
+    predictors["promp"] = JointProMP(robots).fit(train_demos)
+    runs: list[TransferRun] = []
+    for method, predictor in predictors.items():
+        for demo in test_demos:
+            for source in robots.names:
+                runs += transfer_and_execute(exp, predictor, method, tasks[demo.task], demo, source)
+    lines += ["| method | test MSE base (x, y, yaw) | test MSE arm (joints) | base path error cm | "
+              "arm path error mm | collisions | paper MSE (mobile / joint) |", "|---|---|---|---|---|---|---|"]
+    by_method = _runs_table(runs, lambda r: r.method)
+    summary = {}
+    for method, group in by_method.items():
+        base = [r for r in group if r.target == "base"]
+        arm = [r for r in group if r.target == "arm"]
+        mse_b, mse_a = np.mean([r.demo_mse for r in base]), np.mean([r.demo_mse for r in arm])
+        summary[method] = (mse_b, mse_a)
+        paper = PAPER_A.get(method)
+        lines.append(f"| {method} | {mse_b:.4f} | {mse_a:.5f} | "
+                     f"{_cm(np.mean([r.outcome.path_error_m for r in base]))} | "
+                     f"{1000 * np.mean([r.outcome.path_error_m for r in arm]):.1f} | "
+                     f"{sum(bool(r.outcome.collided) for r in group)}/{len(group)} | "
+                     f"{f'{paper[0]} / {paper[1]}' if paper else '-'} |")
+    ratio = [summary["blend"][i] / summary["acnmp"][i] for i in range(2)]
+    promp_better = [summary["blend"][i] < summary["promp"][i] for i in range(2)]
+    lines += ["", f"Goal: blend's error at most half of acnmp's at equal steps ({settings.steps}): "
+              f"blend/acnmp = {ratio[0]:.2f} (base), {ratio[1]:.2f} (arm) -> "
+              f"{'met' if max(ratio) <= 0.5 else 'not met'}; better than the ProMP baseline: "
+              f"base {'yes' if promp_better[0] else 'no'}, arm {'yes' if promp_better[1] else 'no'}.",
+              "The paper's MSE units are not stated; ours are metres/radians squared, so compare ratios.", ""]
+    spreads = {m: s.spread(len(s.steps) - 1) / max(s.spread(0), 1e-9) for m, s in snapshots.items()}
+    plot_latents(snapshots, settings.out / "A_latent_pca.png")
+    lines += [f"Latent PCA (Fig. 6): ![latents](A_latent_pca.png) — distance between the robots' latents of the "
+              f"same phase, end of training relative to start: blend {spreads['blend']:.2f}, "
+              f"binary {spreads['binary']:.2f} (smaller: a more common latent space).", ""]
+    _trajectory_plots(settings.out, "A", predictors["blend"], test_demos[0], robots, lines)
+    return lines
+
+
+def _trajectory_plots(out: Path, name: str, model, demo, robots, lines: list[str]) -> None:
+    from corr_transfer.demo.transfers import PAPER_OBSERVATIONS, observe
+
+    for source in robots.names:
+        phases, states = observe(demo, source, PAPER_OBSERVATIONS)
+        for target, traj in model.transfer(source, phases, states).items():
+            truth = demo.trajectories[target].at_phases(traj.phases)
+            path = out / f"{name}_{source}_to_{target}.png"
+            plot_transfer(traj.phases, truth, traj.mean, traj.std, list(robots[target].dimensions), path,
+                          f"{name} {demo.task}: {source} -> {target}", observed=(phases, states,
+                                                                                 list(robots[source].dimensions)),
+                          source_label=source)
+            lines.append(f"![{source} to {target}]({path.name})")
+            break  # one target per source keeps the report short
+    lines.append("")
+
+
+def experiment_b(settings: DemoSettings) -> list[str]:
+    exp = EXPERIMENTS["B"]
+    robots = exp.robot_set()
+    train_demos, test_demos = load_split(exp, experiment_dataset(exp, settings.cache, settings.progress))
+    if settings.b_test_tasks:
+        test_demos = test_demos[:settings.b_test_tasks]
+    tasks = {t.label: t for t in exp.test_tasks()}
+    checkpoints: list[tuple[int, dict]] = []
+    every = max(1, settings.steps // settings.checkpoints)
+
+    def keep(step: int, model) -> None:
+        if step % every == 0 or step == settings.steps:
+            checkpoints.append((step, copy.deepcopy(model.network.state_dict())))
+
+    model, info = _train("blend", train_demos, robots, settings, keep)
+    save_model(model, settings.out / "B_blend.safetensors")
+    plot_training(info["history"], settings.out / "B_blend.loss.png", title="experiment B, blend")
+    predictors = {"blend": model, "promp": JointProMP(robots).fit(train_demos)}
+    runs: list[TransferRun] = []
+    jobs = [(m, d, s) for m in predictors for d in test_demos for s in robots.names]
+    for method, demo, source in tqdm(jobs, desc="B transfer+execute", disable=not settings.progress):
+        runs += transfer_and_execute(exp, predictors[method], method, tasks[demo.task], demo, source)
+    lines = ["## B: different paths, four robots (cup retrieval)", "",
+             f"{len(train_demos)} training demonstrations; {len(test_demos)} test cup positions not seen in "
+             f"training; every robot observed at the paper's 4 phases and transferred to each of the 3 others "
+             f"({len(test_demos) * 3} runs per target robot and method). Score: the cup's final distance from "
+             "the goal after the target executes the generated trajectory. Goal: mean under 3 cm per target.", "",
+             "| target robot | blend cup error cm (mean / max) | ProMP cup error cm (mean / max) | goal met |",
+             "|---|---|---|---|"]
+    for target in robots.names:
+        cells = []
+        for method in predictors:
+            errs = [r.outcome.goal_error_m for r in runs if r.method == method and r.target == target]
+            cells.append((np.mean(errs), np.max(errs)))
+        lines.append(f"| {target} | {_cm(cells[0][0])} / {_cm(cells[0][1])} | {_cm(cells[1][0])} / "
+                     f"{_cm(cells[1][1])} | {'yes' if cells[0][0] < 0.03 else 'no, by ' + _cm(cells[0][0] - 0.03)} |")
+    lines += ["", "Per robot pair (blend, mean cup error cm; rows: source, columns: target):", "",
+              "| source \\ target | " + " | ".join(robots.names) + " |", "|---" * (len(robots) + 1) + "|"]
+    for source in robots.names:
+        row = []
+        for target in robots.names:
+            errs = [r.outcome.goal_error_m for r in runs if r.method == "blend" and r.source == source
+                    and r.target == target]
+            row.append(_cm(np.mean(errs)) if errs else "-")
+        lines.append(f"| {source} | " + " | ".join(row) + " |")
+    lines.append("")
+    # Fig. 11: final cup error as training goes on, base <-> grasping arm.
+    progress = []
+    for step, state in tqdm(checkpoints, desc="B error vs step", disable=not settings.progress):
+        model.network.load_state_dict(state)
+        errs = []
+        for demo in test_demos:
+            for source, target in (("base", "grasp_arm"), ("grasp_arm", "base")):
+                errs += [r.outcome.goal_error_m for r in transfer_and_execute(
+                    exp, model, "blend", tasks[demo.task], demo, source, targets=[target])]
+        progress.append((step, float(np.mean(errs)), float(np.std(errs))))
+    plot_progress(progress, info["history"], settings.out / "B_error_vs_step.png")
+    lines += ["Final cup error against training step (Fig. 11, base <-> grasp_arm): "
+              "![error vs step](B_error_vs_step.png)", "",
+              "| step | mean cup error cm | std cm |", "|---|---|---|"]
+    lines += [f"| {s} | {_cm(m)} | {_cm(sd)} |" for s, m, sd in progress]
+    lines.append("")
+    demo = test_demos[0]
+    src_run = exp.execute(tasks[demo.task], "base", demo.trajectories["base"].stamps - demo.trajectories["base"]
+                          .stamps[0], demo.trajectories["base"].states, snapshot=True)
+    tgt = transfer_and_execute(exp, predictors["blend"], "blend", tasks[demo.task], demo, "base",
+                               targets=["kuka"], snapshot=True)[0]
+    plot_snapshots([("source: base (demonstrated)", src_run.image),
+                    (f"target: kuka (transferred), cup error {_cm(tgt.outcome.goal_error_m)} cm", tgt.outcome.image)],
+                   settings.out / "B_snapshots.png")
+    lines += ["Simulator snapshots, same test task, at the end: ![snapshots](B_snapshots.png)", ""]
+    return lines
+
+
+def experiment_c(settings: DemoSettings) -> list[str]:
+    exp = EXPERIMENTS["C"]
+    robots = exp.robot_set()
+    train_demos, test_demos = load_split(exp, experiment_dataset(exp, settings.cache, settings.progress))
+    tasks = {t.label: t for t in exp.test_tasks()}
+    model, info = _train("blend", train_demos, robots, settings)
+    save_model(model, settings.out / "C_blend.safetensors")
+    plot_training(info["history"], settings.out / "C_blend.loss.png", title="experiment C, blend")
+    predictors = {"blend": model, "promp": JointProMP(robots).fit(train_demos)}
+    runs: list[TransferRun] = []
+    for method, predictor in predictors.items():
+        for demo in test_demos:
+            for source in robots.names:
+                runs += transfer_and_execute(exp, predictor, method, tasks[demo.task], demo, source)
+    lines = ["## C: different complexity (cup pushed or pulled in different directions)", "",
+             f"{len(train_demos)} training directions; tests at +-30 and +-60 degrees. Table I (target: the base, "
+             "source: the arm), ours beside the paper's:", "",
+             "| case | desired deg | outcome deg | dir. error deg | pos. error cm | paper outcome | paper dir. error |"
+             " paper pos. error cm |", "|---|---|---|---|---|---|---|---|"]
+    for i, demo in enumerate(test_demos, 1):
+        run = next(r for r in runs if r.method == "blend" and r.task == demo.task and r.target == "base")
+        o = run.outcome
+        p = PAPER_TABLE_I.get(int(round(o.desired_angle_deg)), (float("nan"),) * 3)
+        lines.append(f"| {i} | {o.desired_angle_deg:.0f} | {o.outcome_angle_deg:.2f} | {o.direction_error_deg:.2f} | "
+                     f"{_cm(o.goal_error_m)} | {p[0]} | {p[1]} | {_cm(p[2])} |")
+    lines += ["", "| method | target | mean dir. error deg | mean pos. error cm | goal (< 2 deg, < 4 cm) |",
+              "|---|---|---|---|---|"]
+    for method in predictors:
+        for target in robots.names:
+            group = [r.outcome for r in runs if r.method == method and r.target == target]
+            d = np.mean([o.direction_error_deg for o in group])
+            e = np.mean([o.goal_error_m for o in group])
+            lines.append(f"| {method} | {target} | {d:.2f} | {_cm(e)} | "
+                         f"{'met' if d < 2 and e < 0.04 else 'not met'} |")
+    lines += ["", "Paper (mobile robot): mean directional error 2.2 deg, positional error 4.6 cm.", ""]
+    _trajectory_plots(settings.out, "C", model, test_demos[0], robots, lines)
+    return lines
+
+
+EXPERIMENT_SECTIONS = {"A": experiment_a, "B": experiment_b, "C": experiment_c}
+
+
+def run_experiment(name: str, settings: DemoSettings) -> tuple[list[str], float]:
+    start = time.perf_counter()
+    lines = EXPERIMENT_SECTIONS[name](settings)
+    return lines, time.perf_counter() - start

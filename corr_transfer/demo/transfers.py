@@ -1,0 +1,55 @@
+"""Transfer a test task from one robot to another and execute it in simulation.
+
+The target's generated trajectory is run on the target robot in a fresh PyBullet
+world for that task; the score is what physically happened (cup error, path error).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from corr_transfer.data.demonstration import Demonstration
+from corr_transfer.data.trajectory import GeneratedTrajectory
+from corr_transfer.sim.experiments import Experiment
+from corr_transfer.sim.scoring import Outcome
+
+# The paper conditions on the first, 30th, 60th and last points of a 128-step sample.
+PAPER_OBSERVATIONS = np.array([0, 29, 59, 127]) / 127.0
+
+
+@dataclass
+class TransferRun:
+    experiment: str
+    method: str
+    task: str
+    source: str
+    target: str
+    outcome: Outcome
+    trajectory: GeneratedTrajectory
+    demo_mse: float  # generated vs demonstrated target trajectory, raw units, on the phase grid
+
+
+def observe(demo: Demonstration, source: str, phases: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The source's recorded samples nearest the wanted phases."""
+    traj = demo.trajectories[source]
+    idx = np.unique(np.abs(traj.phases[None, :] - phases[:, None]).argmin(axis=1))
+    return traj.phases[idx], traj.states[idx]
+
+
+def transfer_and_execute(experiment: Experiment, predictor, method: str, task, demo: Demonstration,
+                         source: str, targets: list[str] | None = None,
+                         observation_phases: np.ndarray = PAPER_OBSERVATIONS,
+                         snapshot: bool = False) -> list[TransferRun]:
+    phases, states = observe(demo, source, observation_phases)
+    generated = predictor.transfer(source, phases, states, points=100)
+    runs = []
+    for target, traj in generated.items():
+        if targets is not None and target not in targets:
+            continue
+        outcome = experiment.execute(task, target, traj.times, traj.mean, snapshot=snapshot)
+        truth = demo.trajectories[target].at_phases(traj.phases)
+        runs.append(TransferRun(experiment.name, method, task.label, source, target, outcome, traj,
+                                float(((traj.mean - truth) ** 2).mean())))
+    return runs
