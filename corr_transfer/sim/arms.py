@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pybullet as pb
 
-from corr_transfer.sim.core import TimedReference
+from corr_transfer.sim.core import TimedReference, load_urdf
 
 GRIPPER = "gripper"  # name of the open/closed state dimension
 
@@ -71,7 +71,7 @@ class Arm:
     def __init__(self, cid: int, spec: ArmSpec) -> None:
         self.cid = cid
         self.spec = spec
-        self.body = pb.loadURDF(spec.urdf, list(spec.base), useFixedBase=True, physicsClientId=cid)
+        self.body = load_urdf(spec.urdf, list(spec.base), useFixedBase=True, physicsClientId=cid)
         info = [pb.getJointInfo(self.body, j, physicsClientId=cid) for j in spec.joints]
         self.joint_names = tuple(i[1].decode() for i in info)
         self.lower = np.array([i[8] for i in info])

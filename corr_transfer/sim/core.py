@@ -8,6 +8,10 @@ The floor doubles as the table top: arms are mounted on it, cups stand on it.
 from __future__ import annotations
 
 import math
+import os
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,8 +38,32 @@ def connect() -> int:
     return cid
 
 
+@contextmanager
+def c_output_silenced() -> Iterator[None]:
+    """Hide what C code prints to the terminal (PyBullet's URDF importer warns about every
+    link without inertia); Python's own output is flushed first and restored after."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = os.dup(1), os.dup(2)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in (*saved, devnull):
+            os.close(fd)
+
+
+def load_urdf(*args, **kwargs) -> int:
+    with c_output_silenced():
+        return pb.loadURDF(*args, **kwargs)
+
+
 def load_floor(cid: int) -> int:
-    return pb.loadURDF("plane.urdf", physicsClientId=cid)
+    return load_urdf("plane.urdf", physicsClientId=cid)
 
 
 def yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
@@ -45,7 +73,7 @@ def yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
 def load_cup(cid: int, xy: np.ndarray, handle_direction: float) -> int:
     """The mug on the floor at `xy`, its handle pointing along the world angle given."""
     # Mug +y is the handle, so rotate by -90 deg to point it along `handle_direction`.
-    body = pb.loadURDF(CUP_URDF, [float(xy[0]), float(xy[1]), 0.0],
+    body = load_urdf(CUP_URDF, [float(xy[0]), float(xy[1]), 0.0],
                        yaw_quaternion(handle_direction - math.pi / 2), physicsClientId=cid)
     return body
 

@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pybullet as pb
 
-from corr_transfer.sim.core import TimedReference, wrap_angle, yaw_quaternion
+from corr_transfer.sim.core import TimedReference, load_urdf, wrap_angle, yaw_quaternion
 
 HUSKY_URDF = "husky/husky.urdf"
 WHEELS = (2, 3, 4, 5)  # front_left, front_right, rear_left, rear_right
@@ -42,7 +42,7 @@ class MobileBase:
     def __init__(self, cid: int, pose: tuple[float, float, float]) -> None:
         self.cid = cid
         x, y, yaw = pose
-        self.body = pb.loadURDF(HUSKY_URDF, [x, y, FOOTPRINT_Z + 0.005], yaw_quaternion(yaw),
+        self.body = load_urdf(HUSKY_URDF, [x, y, FOOTPRINT_Z + 0.005], yaw_quaternion(yaw),
                                 physicsClientId=cid)
         self.cradle = self._weld_cradle()
         for j in WHEELS:
