@@ -85,6 +85,26 @@ def step_cost(robot_count: int, method: str, steps: int) -> float:
     return (time.perf_counter() - start) / steps * 1e3
 
 
+def tying_cost(robot_count: int, method: str, repeats: int = 200) -> float:
+    """ms for the part that ties latents together, forward and backward: blend's convex
+    combination (one pass over R latents) or acnmp's pairwise alignment (R(R-1)/2 terms)."""
+    g = torch.Generator().manual_seed(0)
+    latents = torch.randn(32, robot_count, 128, requires_grad=True)
+    start = time.perf_counter()
+    for _ in range(repeats):
+        if method == "blend":
+            from corr_transfer.model.methods import blend_weights
+
+            out = CorrespondenceNetwork.blend(latents, blend_weights("blend", 32, robot_count, g)).square().mean()
+        else:
+            out = torch.zeros(())
+            for a in range(robot_count):
+                for b in range(a + 1, robot_count):
+                    out = out + torch.nn.functional.mse_loss(latents[:, a], latents[:, b])
+        out.backward()
+    return (time.perf_counter() - start) / repeats * 1e3
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--seconds", type=float, default=10.0, help="measuring time per throughput figure")
@@ -116,11 +136,15 @@ def main() -> None:
         print(f"ratio one-sample / batched: {t_s / t_b:.1f}x")
 
     print("\n## training step cost against the number of robots (ms/step, batch 32 x 10 targets)")
-    print("robots | pairs | blend ms | acnmp ms | acnmp/blend")
+    print("robots | pairs | blend ms | acnmp ms | acnmp/blend | tying: blend ms | tying: acnmp ms | ratio")
     for count in (2, 4, 8):
         b = step_cost(count, "blend", 20)
         a = step_cost(count, "acnmp", 20)
-        print(f"{count:6d} | {count * (count - 1) // 2:5d} | {b:8.1f} | {a:8.1f} | {a / b:6.2f}")
+        tb, ta = tying_cost(count, "blend"), tying_cost(count, "acnmp")
+        print(f"{count:6d} | {count * (count - 1) // 2:5d} | {b:8.1f} | {a:8.1f} | {a / b:11.2f} | "
+              f"{tb:15.3f} | {ta:15.3f} | {ta / tb:5.1f}")
+    print("(a whole step is dominated by the per-robot networks, which both methods share; the latent-tying part "
+          "is where acnmp's pairwise terms grow with R(R-1)/2)")
 
 
 if __name__ == "__main__":
