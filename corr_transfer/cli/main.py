@@ -119,8 +119,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--method", choices=METHODS, default="blend")
     tr.add_argument("--acnmp-lambda", type=float, default=TrainConfig.acnmp_lambda,
                     help="weight of the latent alignment loss (acnmp only)")
-    tr.add_argument("--refit", action="store_true",
-                    help="after choosing the step count on held-out data, retrain on all demonstrations")
+    tr.add_argument("--refit", action=argparse.BooleanOptionalAction, default=TrainConfig.refit,
+                    help="after choosing the step count on held-out data, retrain on all demonstrations "
+                         "(default: %(default)s)")
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.set_defaults(func=cmd_train)
 

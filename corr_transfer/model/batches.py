@@ -4,6 +4,11 @@ Every robot of every demonstration is resampled onto one phase grid, so a batch 
 gathered by indexing: for each sample a demonstration, a variable number of
 observation phases (masked up to `max_observations`), and several target phases,
 shared by all robots as in the paper (one task instance, one set of times).
+
+Augmentation (mixup): a sample may be a random convex mixture of several paired
+demonstrations, with the same weights for every robot, so that the encoders and
+decoders see tasks between the demonstrated ones and the latent learns to
+interpolate between tasks instead of memorising the few it was shown.
 """
 
 from __future__ import annotations
@@ -53,7 +58,9 @@ class DemonstrationTensors:
         return int(self.phases.shape[0])
 
     def sample(self, batch_size: int, max_observations: int, targets: int,
-               generator: torch.Generator) -> Batch:
+               generator: torch.Generator, mixup: float = 0.0, mixup_parts: int = 2) -> Batch:
+        """A batch; a share `mixup` of its samples mixes `mixup_parts` demonstrations
+        with Dirichlet(1) weights (uniform lambda for two)."""
         demo = torch.randint(self.count, (batch_size,), generator=generator)
         n_obs = torch.randint(1, max_observations + 1, (batch_size,), generator=generator)
         obs_idx = torch.randint(self.grid_size, (batch_size, max_observations), generator=generator)
@@ -61,6 +68,22 @@ class DemonstrationTensors:
         mask = (torch.arange(max_observations).unsqueeze(0) < n_obs.unsqueeze(1)).float()
         obs_t = self.phases[obs_idx].unsqueeze(-1)
         rows = demo.unsqueeze(1)
-        obs = [torch.cat([obs_t, s[rows, obs_idx]], dim=-1) for s in self.states]
+        obs_states = [s[rows, obs_idx] for s in self.states]
+        tgt_states = [s[rows, tgt_idx] for s in self.states]
+        if mixup > 0 and mixup_parts > 1:
+            others = torch.randint(self.count, (batch_size, mixup_parts - 1), generator=generator)
+            w = -torch.log(torch.rand(batch_size, mixup_parts, generator=generator).clamp_min(1e-12))
+            w = w / w.sum(dim=1, keepdim=True)
+            pure = torch.rand(batch_size, 1, generator=generator) >= mixup
+            w = torch.where(pure, torch.nn.functional.one_hot(torch.zeros(batch_size, dtype=torch.long),
+                                                              mixup_parts).float(), w)
+            w = w.unsqueeze(-1).unsqueeze(-1)  # (B, P, 1, 1); part 0 is `demo` itself
+            for k in range(mixup_parts - 1):
+                ok = others[:, k:k + 1]
+                obs_states = [o + w[:, k + 1] * (s[ok, obs_idx] - s[rows, obs_idx])
+                              for o, s in zip(obs_states, self.states)]
+                tgt_states = [o + w[:, k + 1] * (s[ok, tgt_idx] - s[rows, tgt_idx])
+                              for o, s in zip(tgt_states, self.states)]
+        obs = [torch.cat([obs_t, o], dim=-1) for o in obs_states]
         return Batch(obs=obs, masks=[mask] * len(self.states), target_phases=self.phases[tgt_idx],
-                     targets=[s[rows, tgt_idx] for s in self.states])
+                     targets=tgt_states)

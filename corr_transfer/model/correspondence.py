@@ -94,8 +94,7 @@ class CorrespondenceModel:
                 raise ConditioningError("blend weights must be non-negative and not all zero")
             p[b] /= total
         # Only the encoders of observed robots matter; the others get weight 0.
-        latents = self.network.encode_all(list(obs), list(masks))
-        return self.network.blend(latents, torch.from_numpy(p))
+        return self.network.blend_observed(list(obs), list(masks), torch.from_numpy(p))
 
     @torch.inference_mode()
     def decode(self, latents: torch.Tensor, phases: np.ndarray,

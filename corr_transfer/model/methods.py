@@ -40,8 +40,13 @@ def blend_weights(method: str, batch_size: int, robots: int, generator: torch.Ge
 
 
 def training_loss(network: CorrespondenceNetwork, batch: Batch, method: str, generator: torch.Generator,
-                  acnmp_lambda: float = 1.0) -> tuple[torch.Tensor, dict[str, float]]:
-    """Loss of one batch and its parts (for logging)."""
+                  acnmp_lambda: float = 1.0, mse_mean: bool = False) -> tuple[torch.Tensor, dict[str, float]]:
+    """Loss of one batch and its parts (for logging).
+
+    mse_mean (a warm-up): the means are fitted by squared error and the stds by the
+    NLL with the means held fixed, so that early fitting is not weighted towards
+    the points the model already fits best (the NLL's 1/std^2 weighting).
+    """
     latents = network.encode_all(batch.obs, batch.masks)  # (B, R, H)
     robots = network.robot_count
     if method in ("blend", "binary"):
@@ -54,7 +59,11 @@ def training_loss(network: CorrespondenceNetwork, batch: Batch, method: str, gen
     nll = torch.zeros(())
     for r in range(robots):
         mean, std = network.decode(r, sources[r], batch.target_phases)
-        nll = nll + gaussian_nll(mean, std, batch.targets[r])
+        if mse_mean:
+            nll = nll + gaussian_nll(mean.detach(), std, batch.targets[r]) \
+                + 0.5 * (batch.targets[r] - mean).square().sum(dim=-1).mean()
+        else:
+            nll = nll + gaussian_nll(mean, std, batch.targets[r])
     parts = {"nll": float(nll.detach())}
     if method != "acnmp":
         return nll, parts

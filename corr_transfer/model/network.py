@@ -9,6 +9,7 @@ robot r's state at phase t. Sizes default to the paper's appendix.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from itertools import islice
 
 import torch
 from torch import nn
@@ -58,6 +59,15 @@ class CorrespondenceNetwork(nn.Module):
         """(B, R, latent) latents of every robot."""
         return torch.stack([self.encode(r, o, m) for r, (o, m) in enumerate(zip(obs, masks))], dim=1)
 
+    def blend_observed(self, obs: Sequence[torch.Tensor], masks: Sequence[torch.Tensor],
+                       weights: torch.Tensor) -> torch.Tensor:
+        """The blended latent, running only the encoders of robots with a weight (inference)."""
+        latent = torch.zeros(weights.shape[0], self.latent_size)
+        for r in range(self.robot_count):
+            if bool((weights[:, r] > 0).any()):
+                latent = latent + weights[:, r:r + 1] * self.encode(r, obs[r], masks[r])
+        return latent
+
     @staticmethod
     def blend(latents: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
         """L = sum_r p_r L_r: latents (B, R, H), weights (B, R) -> (B, H)."""
@@ -70,7 +80,9 @@ class CorrespondenceNetwork(nn.Module):
         decoder = self.decoders[robot]
         first: nn.Linear = decoder[0]
         h = (latent @ first.weight[:, :-1].T).unsqueeze(1) + phases.unsqueeze(-1) * first.weight[:, -1] + first.bias
-        out = decoder[1:](h)
+        out = h
+        for layer in islice(decoder, 1, None):  # not decoder[1:]: slicing builds a new module per call
+            out = layer(out)
         mean, raw = out.chunk(2, dim=-1)
         return mean, F.softplus(raw) + MIN_STD
 
