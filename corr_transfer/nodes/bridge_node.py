@@ -1,14 +1,455 @@
-"""bridge_node: not built yet (see issue tracker)."""
+"""bridge_node: a PyBullet world (corr_transfer.sim) holding robots that ROS drives.
+
+One SimWorld of experiment `experiment` (A, B or C) for task instance `task`, with the
+robots named in `robots` (default: all of the experiment), each in its own cell.
+
+Subscribes, per robot (reliable, volatile)
+    <command_topic>     trajectory_msgs/JointTrajectory (arms, joints by name) or nav_msgs/Path
+                        (bases). Executed like a trajectory controller does: it replaces the
+                        current one and runs on the bridge's clock from its start stamp
+                        (JointTrajectory header stamp, first Path pose stamp; zero = now). A start
+                        in the future waits; one in the past starts part-way through. Malformed
+                        trajectories are logged and ignored.
+
+Publishes
+    <state_topic>       sensor_msgs/JointState or nav_msgs/Odometry at `publish_rate` Hz of
+                        simulated time (reliable, so a recorder loses nothing).
+    /clock              rosgraph_msgs/Clock, when `publish_clock` is true: run the other nodes with
+                        use_sim_time:=true, and the world may run faster than real time
+                        (`real_time_factor`) with every stamp still consistent.
+    ~/outcome           std_msgs/String JSON at `outcome_rate` Hz: per robot, the task score of
+                        corr_transfer.sim (cup pose, goal error, direction error, or path error
+                        for experiment A) and whether it is within the simulation's tolerance.
+    ~/<robot>/cup_pose  geometry_msgs/PoseStamped of that robot's cup (cup experiments).
+    ~/events            std_msgs/String JSON: reset, demo_started, demo_finished (one per robot, when
+                        its demonstration ends: stop its recorder then), command (a trajectory started).
+
+Services (std_srvs/Trigger)
+    ~/reset_world       fresh cells for the current `task` parameter (set it first to change task).
+    ~/play_demo         run the scripted demonstrator of `task` on the robots in `demo_robots`
+                        (default: all, a paired demonstration), so the whole loop (record,
+                        train, transfer) can be driven through ROS alone.
+
+With `pause_when_idle`, a robot is simulated, and its state published, only while it has
+something to do (its demonstration, or a trajectory and `settle_time` after it), like a
+paused Gazebo in between; simulated time stands still while nobody runs. A robot's state
+messages then start exactly with its demonstration and end with it, so recorders get no
+idle lead-in or tail. Use it with /clock.
+
+With `teleport_to_start`, an arm that has not moved since the last reset is put at the first
+state of the trajectory it receives (as corr_transfer.sim's execute and demonstrators do).
+"""
 
 from __future__ import annotations
 
+import json
+import math
 import sys
+import time
+
+import numpy as np
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from corr_transfer.data.states import quaternion_from_yaw, split_seconds, stamp_seconds
+from corr_transfer.data.trajectory import command_to_arrays
+from corr_transfer.nodes.common import RELIABLE, Throttle, declare, message_class, run
+from corr_transfer.robots import MOBILE, Robot
+
+NAME = "bridge_node"
 
 
-def main(argv: list[str] | None = None) -> int:
-    print("bridge_node: not built yet", file=sys.stderr)
-    return 1
+class BridgeNode(Node):
+    def __init__(self, **kwargs) -> None:
+        super().__init__(NAME, **kwargs)
+        from corr_transfer.sim import experiments as sim
+
+        self._sim = sim
+        name = str(declare(self, "experiment", "C", "simulated experiment: A, B or C", read_only=True)).upper()
+        robots = str(declare(self, "robots", "", "comma-separated robots to simulate; empty: all of the "
+                                                 "experiment", read_only=True))
+        task = str(declare(self, "task", "", "task instance label (e.g. C-test-00); empty: the first test task"))
+        self.publish_rate = float(declare(self, "publish_rate", 30.0, "state messages per simulated second",
+                                          read_only=True))
+        self.real_time_factor = float(declare(self, "real_time_factor", 1.0,
+                                              "simulated seconds per wall second (more than 1 needs "
+                                              "publish_clock); 0: as fast as possible", read_only=True))
+        self.publish_clock = bool(declare(self, "publish_clock", False, "publish /clock (simulated time)",
+                                          read_only=True))
+        if self.real_time_factor != 1.0 and not self.publish_clock:
+            self.get_logger().warning("real_time_factor is not 1 but /clock is not published: stamps (wall time) "
+                                      "and simulated motion will disagree; set publish_clock:=true")
+        self.outcome_rate = float(declare(self, "outcome_rate", 2.0, "~/outcome messages per wall second",
+                                          read_only=True))
+        self.demo_robots = str(declare(self, "demo_robots", "", "~/play_demo: comma-separated robots; "
+                                                                "empty: every simulated robot"))
+        self.teleport_to_start = bool(declare(self, "teleport_to_start", True,
+                                              "put an arm that has not moved since the reset at the first "
+                                              "state of its first trajectory"))
+        self.start_at_demo_pose = bool(declare(self, "start_at_demo_pose", True,
+                                               "after a reset, put each arm where the task's demonstration "
+                                               "starts (as a demonstrator would)"))
+        self.pause_when_idle = bool(declare(self, "pause_when_idle", False,
+                                            "simulate only while a demonstration or trajectory runs (plus "
+                                            "settle_time): recordings then hold no idle lead-in or tail",
+                                            read_only=True))
+        self.settle_time = float(declare(self, "settle_time", 2.0,
+                                         "pause_when_idle: seconds simulated after a trajectory ends "
+                                         "(a pushed cup comes to rest)"))
+        if name not in sim.EXPERIMENTS:
+            raise ValueError(f"unknown experiment '{name}' (choose from {', '.join(sim.EXPERIMENTS)})")
+        self.experiment = sim.EXPERIMENTS[name]
+        self.robot_set = self.experiment.robot_set()
+        names = [n.strip() for n in robots.split(",") if n.strip()] or self.experiment.robot_names
+        self.task = self._task(task)
+        self.world = sim.SimWorld(self.experiment, self.task, names)
+        self.robots: list[Robot] = [self.robot_set[n] for n in names]
+        self._pose_arms()
+        self._throttle = Throttle()
+        self._clock_base = 0.0  # simulated seconds before the last reset: /clock never goes back
+        self._pending: dict[str, tuple[float, np.ndarray, np.ndarray]] = {}
+        self._moved: set[str] = set()
+        self._points: dict[str, list[np.ndarray]] = {n: [] for n in names}
+        self._demo_ends: dict[str, float] = {}  # robot -> simulated time its demonstration ends
+        self._sim_clock = 0.0  # simulated seconds since the last reset
+        self._busy: dict[str, float] = {}  # pause_when_idle: robot -> simulated time until which it runs
+        self._next_publish = 0.0
+        self._state_pubs = {}
+        for robot in self.robots:
+            self._state_pubs[robot.name] = self.create_publisher(message_class(robot.state_type), robot.state_topic,
+                                                                 RELIABLE)
+            self.create_subscription(message_class(robot.command_type), robot.command_topic,
+                                     lambda msg, r=robot: self._on_command(r, msg), RELIABLE)
+        self._clock_pub = None
+        if self.publish_clock:
+            from rosgraph_msgs.msg import Clock
+
+            from corr_transfer.nodes.common import LATCHED
+
+            self._clock_msg = Clock
+            self._clock_pub = self.create_publisher(Clock, "/clock", LATCHED)
+        self._outcome_pub = self.create_publisher(String, "~/outcome", RELIABLE)
+        self._events = self.create_publisher(String, "~/events", RELIABLE)
+        from geometry_msgs.msg import PoseStamped
+
+        self._pose_msg = PoseStamped
+        self._cup_pubs = {r.name: self.create_publisher(PoseStamped, f"~/{r.name}/cup_pose", RELIABLE)
+                          for r in self.robots}
+        self.create_service(Trigger, "~/reset_world", self._srv_reset)
+        self.create_service(Trigger, "~/play_demo", self._srv_play_demo)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._anchor = (time.monotonic(), self._sim_clock)
+        self._stats = {"ticks": 0, "behind": 0}
+        self.create_timer(0.005, self._tick)
+        if self.outcome_rate > 0:
+            self.create_timer(1.0 / self.outcome_rate, self._publish_outcome)
+        self.get_logger().info(
+            f"ready: experiment {name}, task {self.task.label}, robots {', '.join(names)}; "
+            f"states at {self.publish_rate:g} Hz, real-time factor {self.real_time_factor:g}"
+            + (", publishing /clock" if self.publish_clock else ""))
+
+    # ---------------------------------------------------------------------- time
+
+    def _task(self, label: str):
+        if not label:
+            return self.experiment.test_tasks()[0]
+        return self.experiment.task(label)
+
+    def _pose_arms(self) -> None:
+        if not self.start_at_demo_pose:
+            return
+        for cell in self.world.cells.values():
+            if hasattr(cell.robot, "reset_joints"):
+                _, states = self.experiment.plan(cell, self.task)  # planning moves the arm; we set it after
+                cell.robot.reset_joints(states[0, :len(cell.robot.spec.joints)])
+
+    def now(self) -> float:
+        """The bridge's clock in seconds: simulated time with /clock, else the node's (wall) clock."""
+        if self.publish_clock:
+            return self._clock_base + self._sim_clock
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _stamp(self, msg_header) -> None:
+        msg_header.stamp.sec, msg_header.stamp.nanosec = split_seconds(self.now())
+
+    def _tick(self) -> None:
+        """Step the world up to where the wall clock says it should be, publishing on the way."""
+        if self._paused():
+            self._anchor = (time.monotonic(), self._sim_clock)
+            return
+        wall0, sim0 = self._anchor
+        dt = self._sim.TIMESTEP
+        limit = int(0.1 / dt)  # at most 0.1 s of simulation per tick: stay responsive when behind
+        if self.real_time_factor <= 0:  # as fast as the machine goes (needs /clock to make sense)
+            steps = int(0.02 / dt)
+        else:
+            steps = int((sim0 + (time.monotonic() - wall0) * self.real_time_factor - self._sim_clock) / dt)
+        if steps > limit:
+            self._stats["behind"] += 1
+            steps = limit
+            self._anchor = (time.monotonic(), self._sim_clock + steps * dt)
+            text = self._throttle("behind", f"the simulation runs behind real-time factor "
+                                            f"{self.real_time_factor:g} (the machine is too slow)")
+            if text:
+                self.get_logger().warning(text)
+        self._stats["ticks"] += 1
+        for _ in range(max(0, steps)):
+            self._start_pending()
+            if self._paused():
+                break
+            running = self._running()  # none while only a future start is pending: time still goes on
+            for name in running:
+                self.world.cells[name].step(1)  # each cell keeps its own time (SimWorld.set_command uses it)
+            self._sim_clock += dt
+            if self._sim_clock + 1e-9 >= self._next_publish:
+                self._publish_states(running)
+                self._next_publish += 1.0 / self.publish_rate
+            self._check_demo_ends()
+
+    def _check_demo_ends(self) -> None:
+        for name, end in list(self._demo_ends.items()):
+            if self._sim_clock >= end - 1e-6:  # this robot's demonstration is over (a recorder may stop)
+                del self._demo_ends[name]
+                self._event("demo_finished", robot=name, all_finished=not self._demo_ends)
+
+    def _paused(self) -> bool:
+        return self.pause_when_idle and not self._pending and not self._running()
+
+    def _running(self) -> list[str]:
+        """The robots being simulated now: all of them, or with pause_when_idle those with work to do."""
+        if not self.pause_when_idle:
+            return list(self.world.cells)
+        return [n for n in self.world.cells if self._sim_clock < self._busy.get(n, -math.inf) - 1e-6]
+
+    def _publish_states(self, running: list[str]) -> None:
+        if self._clock_pub is not None:
+            msg = self._clock_msg()
+            msg.clock.sec, msg.clock.nanosec = split_seconds(self.now())
+            self._clock_pub.publish(msg)
+        for robot in self.robots:
+            if robot.name not in running:  # paused: a frozen robot says nothing
+                continue
+            if robot.kind == MOBILE:
+                x, y, yaw = self.world.odometry(robot.name)
+                msg = message_class(robot.state_type)()
+                self._stamp(msg.header)
+                msg.header.frame_id = robot.frame_id
+                msg.child_frame_id = "base_link"
+                msg.pose.pose.position.x, msg.pose.pose.position.y = float(x), float(y)
+                o = msg.pose.pose.orientation
+                o.x, o.y, o.z, o.w = quaternion_from_yaw(float(yaw))
+            else:
+                names, positions = self.world.joint_state(robot.name)
+                msg = message_class(robot.state_type)()
+                self._stamp(msg.header)
+                msg.name = list(names)
+                msg.position = [float(v) for v in positions]
+            self._state_pubs[robot.name].publish(msg)
+            points = self._points[robot.name]
+            if len(points) < 20000:  # the executed path, for experiment A's path score
+                points.append(self.experiment.task_point(self.world.cells[robot.name]))
+
+    # ------------------------------------------------------------------- commands
+
+    def _on_command(self, robot: Robot, msg) -> None:
+        try:
+            times, states = command_to_arrays(robot, msg)
+            if len(times) == 0:
+                raise ValueError("no points")
+            if not (np.all(np.isfinite(times)) and np.all(np.isfinite(states))):
+                raise ValueError("non-finite times or values")
+            if len(times) > 1 and np.any(np.diff(times) <= 0):
+                raise ValueError("times must strictly increase")
+            if robot.kind == MOBILE:
+                start = stamp_seconds(msg.poses[0].header.stamp) or stamp_seconds(msg.header.stamp)
+            else:
+                start = stamp_seconds(msg.header.stamp)
+        except (ValueError, IndexError, AttributeError) as exc:
+            text = self._throttle(f"bad-{robot.name}", f"ignored a malformed command for '{robot.name}' "
+                                                       f"on {robot.command_topic}: {exc}")
+            if text:
+                self.get_logger().warning(text)
+            return
+        start = start if start > 0 else self.now()
+        self._pending[robot.name] = (start, times - times[0], states)
+        self._start_pending()
+        text = self._throttle(f"cmd-{robot.name}", f"'{robot.name}': {len(times)} points over "
+                                                   f"{times[-1] - times[0]:.2f} s from {start:.3f} s")
+        if text:
+            self.get_logger().info(text)
+
+    def _start_pending(self) -> None:
+        """Start every received trajectory whose start time has come, part-way if it is late."""
+        if not self._pending:
+            return
+        now = self.now()
+        for name, (start, times, states) in list(self._pending.items()):
+            late = now - start
+            if late < 0:
+                continue
+            del self._pending[name]
+            cell = self.world.cells[name]
+            if late > 0 and len(times) > 1:
+                reference = self._sim_reference(times, states)
+                keep = times > late
+                if keep.any():
+                    times = np.concatenate([[0.0], times[keep] - late])
+                    states = np.vstack([reference.at(late), states[keep]])
+                else:
+                    times, states = np.zeros(1), states[-1:]
+            if self.teleport_to_start and name not in self._moved and hasattr(cell.robot, "reset_joints"):
+                cell.robot.reset_joints(states[0, :len(cell.robot.spec.joints)])  # where this trajectory begins
+            try:
+                self.world.set_command(name, times, states)
+            except ValueError as exc:
+                self.get_logger().error(f"'{name}' cannot execute the trajectory: {exc}")
+                continue
+            self._moved.add(name)
+            self._points[name] = []
+            end = self._sim_clock + float(times[-1]) + self.settle_time
+            self._busy[name] = max(self._busy.get(name, -math.inf), end)
+            self._event("command", robot=name, points=len(times), late=round(late, 3))
+
+    @staticmethod
+    def _sim_reference(times, states):
+        from corr_transfer.sim.core import TimedReference
+
+        return TimedReference(times, states)
+
+    # ------------------------------------------------------------------- services
+
+    def _srv_reset(self, request, response):
+        try:
+            self._clock_base += self._sim_clock
+            self._sim_clock = 0.0
+            self.world.reset(self.task)
+            self._pose_arms()
+            self._pending.clear()
+            self._moved.clear()
+            self._points = {n: [] for n in self._points}
+            self._demo_ends.clear()
+            self._busy.clear()
+            self._next_publish = 0.0
+            self._anchor = (time.monotonic(), self._sim_clock)
+            response.success, response.message = True, f"world reset for task {self.task.label}"
+            self._event("reset")
+        except Exception as exc:
+            response.success, response.message = False, f"reset failed: {exc!r}"
+        self._log_response("~/reset_world", response)
+        return response
+
+    def _srv_play_demo(self, request, response):
+        names = [n.strip() for n in self.demo_robots.split(",") if n.strip()] or list(self.world.cells)
+        unknown = [n for n in names if n not in self.world.cells]
+        if unknown:
+            response.success, response.message = False, f"not simulated here: {', '.join(unknown)}"
+            self._log_response("~/play_demo", response)
+            return response
+        try:
+            durations = {}
+            for name in names:
+                cell = self.world.cells[name]
+                times, states = self.experiment.plan(cell, self.task)  # the scripted demonstrator's reference
+                if hasattr(cell.robot, "reset_joints"):  # planning moved the arm; start where the demo starts
+                    cell.robot.reset_joints(states[0, :len(cell.robot.spec.joints)])
+                self.world.set_command(name, times, states)
+                self._moved.add(name)
+                self._points[name] = []
+                durations[name] = float(times[-1] - times[0])
+            self._demo_ends = {n: self._sim_clock + d for n, d in durations.items()}
+            # Exactly the demonstration: a recorder stopped afterwards gets no idle tail.
+            for n, end in self._demo_ends.items():
+                self._busy[n] = max(self._busy.get(n, -math.inf), end)
+            self._anchor = (time.monotonic(), self._sim_clock)  # planning took wall time: do not rush after
+            self._event("demo_started", robots=names, durations=durations)
+            response.success = True
+            response.message = (f"playing the demonstration of {self.task.label} on "
+                                + ", ".join(f"{n} ({d:.2f} s)" for n, d in durations.items()))
+        except Exception as exc:
+            response.success, response.message = False, f"cannot play the demonstration: {exc!r}"
+        self._log_response("~/play_demo", response)
+        return response
+
+    def _log_response(self, service: str, response) -> None:
+        if response.success:
+            self.get_logger().info(f"{service}: {response.message}")
+        else:
+            self.get_logger().warning(f"{service}: {response.message}")
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        for p in params:
+            if p.name == "task":
+                try:
+                    self.task = self._task(str(p.value))
+                except KeyError as exc:
+                    return SetParametersResult(successful=False, reason=str(exc).strip('"'))
+                self.get_logger().info(f"task = {self.task.label} (call ~/reset_world to start it)")
+            elif p.name == "demo_robots":
+                self.demo_robots = str(p.value)
+            elif p.name == "settle_time":
+                self.settle_time = float(p.value)
+            elif p.name == "teleport_to_start":
+                self.teleport_to_start = bool(p.value)
+        return SetParametersResult(successful=True)
+
+    # ------------------------------------------------------------------- outcome
+
+    def _event(self, event: str, **fields) -> None:
+        record = {"event": event, "task": self.task.label, "time": round(self.now(), 6), **fields}
+        self._events.publish(String(data=json.dumps(record)))
+
+    def outcome(self) -> dict:
+        """Each robot's task score now, by the simulation's own scoring."""
+        from corr_transfer.sim.scoring import Outcome
+
+        robots = {}
+        for name, cell in self.world.cells.items():
+            outcome = Outcome(task=self.task.label, robot=name, duration=self._sim_clock, cpu_seconds=0.0)
+            points = self._points[name] or [self.experiment.task_point(cell)]
+            self.experiment.score(cell, self.task, outcome, points)
+            entry = {k: (float(v) if isinstance(v, (float, np.floating)) else v)
+                     for k, v in outcome.summary().items() if k not in ("task", "robot")}
+            entry["success"] = bool(outcome.success())
+            if outcome.cup_final_xy is not None:
+                entry["cup_xy"] = [float(v) for v in outcome.cup_final_xy]
+                entry["goal_xy"] = [float(v) for v in outcome.goal_xy]
+            robots[name] = entry
+        return {"task": self.task.label, "time": round(self.now(), 6), "robots": robots}
+
+    def _publish_outcome(self) -> None:
+        try:
+            record = self.outcome()
+        except Exception as exc:
+            text = self._throttle("outcome", f"cannot score the task: {exc!r}")
+            if text:
+                self.get_logger().warning(text)
+            return
+        self._outcome_pub.publish(String(data=json.dumps(record)))
+        for name, cell in self.world.cells.items():
+            pose = cell.cup_pose()
+            if pose is None:
+                continue
+            msg = self._pose_msg()
+            self._stamp(msg.header)
+            msg.header.frame_id = "world"
+            msg.pose.position.x, msg.pose.position.y = float(pose[0]), float(pose[1])
+            o = msg.pose.orientation
+            o.x, o.y, o.z, o.w = quaternion_from_yaw(float(pose[2]))
+            self._cup_pubs[name].publish(msg)
+
+    def close(self) -> None:
+        ticks = max(1, self._stats["ticks"])
+        self.get_logger().info(f"simulated {self._clock_base + self._sim_clock:.1f} s; behind real time in "
+                               f"{100.0 * self._stats['behind'] / ticks:.1f} % of ticks")
+        self.world.close()
+
+
+def main(args: list[str] | None = None) -> int:
+    return run(BridgeNode, args)
 
 
 if __name__ == "__main__":
     sys.exit(main())
+

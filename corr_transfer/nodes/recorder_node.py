@@ -1,13 +1,275 @@
-"""recorder_node: not built yet (see issue tracker)."""
+"""recorder_node: record demonstrations as rosbag2 MCAP bags, one bag per demonstration.
+
+Subscribes
+    every state_topic of the robot set in `robots` (or of the robots named in `record`),
+    as the publishers offer them: reliable when every publisher is reliable, best effort
+    otherwise (like `ros2 bag record`). Messages are kept serialised (raw CDR) as received.
+
+Services (std_srvs/Trigger)
+    ~/start   open a new bag in `output`, labelled with the `task` parameter under
+              `corr_transfer.task` (so robots demonstrated apart pair up in the dataset).
+    ~/stop    close it. Messages already received (queued but not yet handled) and those
+              published before the request are drained into the bag first: nothing
+              received before ~/stop is lost. A bag is written to `<name>.partial` and
+              renamed when complete (corr_transfer.data.bags.BagWriter), so a dataset
+              reader never sees half a bag.
+
+Each topic is recorded with the QoS its publisher offered, so `ros2 bag play` offers it
+the same way again. The bag's record time is the receive time; the dataset reader uses
+the messages' header stamps.
+"""
 
 from __future__ import annotations
 
+import re
 import sys
+import time
+from pathlib import Path
+
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_srvs.srv import Trigger
+
+from corr_transfer.data.bags import BagError, BagWriter, qos_profile
+from corr_transfer.nodes.common import declare, message_class, resolve_config, run
+from corr_transfer.robots import Robot, RobotSetError, load_robot_set
+
+NAME = "recorder_node"
 
 
-def main(argv: list[str] | None = None) -> int:
-    print("recorder_node: not built yet", file=sys.stderr)
-    return 1
+def _safe(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._+-]+", "_", text).strip("_") or "demo"
+
+
+class TopicRecorder:
+    """One robot's state topic: its subscription (made once a publisher is seen) and its QoS."""
+
+    def __init__(self, robot: Robot) -> None:
+        self.robot = robot
+        self.subscription = None
+        self.reliable = False
+        self.offered = None  # rosbags Qos to record
+        self.count = 0
+        self.last_received = 0.0  # monotonic
+        self.seen_after_stop = False
+
+
+class RecorderNode(Node):
+    def __init__(self, **kwargs) -> None:
+        super().__init__(NAME, **kwargs)
+        self.robots_file = str(declare(self, "robots", "", "robot-set YAML file: whose state topics to record",
+                                       read_only=True))
+        self.output = Path(str(declare(self, "output", "demonstrations", "folder to write bags into"))).expanduser()
+        self.task = str(declare(self, "task", "", "task label stored as corr_transfer.task in each bag "
+                                                  "(pairs robots recorded apart); empty: no label"))
+        record = str(declare(self, "record", "", "comma-separated robot names to record; empty: all",
+                             read_only=True))
+        self.prefix = str(declare(self, "prefix", "", "bag name prefix; empty: the task label, or 'demo'"))
+        self.depth = int(declare(self, "depth", 1000, "subscription queue depth (messages)", read_only=True))
+        self.stop_grace = float(declare(self, "stop_grace", 0.3,
+                                        "~/stop: a topic counts as complete after this many quiet seconds "
+                                        "(or once a message published after the request arrives)"))
+        self.stop_timeout = float(declare(self, "stop_timeout", 5.0,
+                                          "~/stop: most seconds to wait for messages published before the request"))
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.topics: list[TopicRecorder] = []
+        self.subset = False
+        self.error = ""
+        try:
+            if not self.robots_file:
+                raise RobotSetError("no robot set: set the 'robots' parameter to a robot-set YAML file")
+            robots = load_robot_set(resolve_config(self.robots_file))
+            wanted = [n.strip() for n in record.split(",") if n.strip()] or robots.names
+            self.topics = [TopicRecorder(robots[n]) for n in wanted]
+            self.subset = len(self.topics) < len(robots)
+        except (RobotSetError, KeyError) as exc:
+            self.error = str(exc).strip('"')
+            self.get_logger().error(self.error)
+        self.writer: BagWriter | None = None
+        self.bag_path: Path | None = None
+        self._stop_ns: int | None = None
+        self._start_ns = 0
+        self.create_service(Trigger, "~/start", self._srv_start)
+        self.create_service(Trigger, "~/stop", self._srv_stop)
+        self._discover()
+        self.create_timer(0.5, self._discover)
+        names = ", ".join(f"{t.robot.name} ({t.robot.state_topic})" for t in self.topics) or "nothing"
+        self.get_logger().info(f"ready: recording {names} into {self.output} on ~/start .. ~/stop")
+
+    def _on_set_parameters(self, params):
+        from rcl_interfaces.msg import SetParametersResult
+
+        for p in params:
+            if p.name == "task":
+                self.task = str(p.value)
+            elif p.name == "output":
+                self.output = Path(str(p.value)).expanduser()
+            elif p.name == "prefix":
+                self.prefix = str(p.value)
+            elif p.name in ("stop_grace", "stop_timeout"):
+                setattr(self, p.name, float(p.value))
+            else:
+                continue
+            self.get_logger().info(f"{p.name} = {p.value}")
+        return SetParametersResult(successful=True)
+
+    # ---------------------------------------------------------------- subscriptions
+
+    def _discover(self) -> None:
+        """Subscribe to each topic once it has publishers, with QoS that matches all of them."""
+        for topic in self.topics:
+            infos = self.get_publishers_info_by_topic(topic.robot.state_topic)
+            if not infos:
+                continue
+            reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
+            if topic.subscription is not None and (reliable or not topic.reliable):
+                continue  # still compatible with every publisher
+            if topic.subscription is not None:
+                self.destroy_subscription(topic.subscription)
+            first = infos[0].qos_profile
+            topic.offered = qos_profile(reliable=first.reliability == ReliabilityPolicy.RELIABLE,
+                                        transient_local=first.durability == DurabilityPolicy.TRANSIENT_LOCAL,
+                                        depth=max(1, int(first.depth) or 10))
+            topic.reliable = reliable
+            # Reliable topics get KEEP_ALL: a slow recorder then holds the writer back instead of losing data.
+            qos = QoSProfile(history=HistoryPolicy.KEEP_ALL if reliable else HistoryPolicy.KEEP_LAST,
+                             depth=self.depth,
+                             reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+                             durability=DurabilityPolicy.VOLATILE)
+            topic.subscription = self.create_subscription(
+                message_class(topic.robot.state_type), topic.robot.state_topic,
+                lambda data, info, t=topic: self._on_message(t, data, info), qos, raw=True)
+            self.get_logger().info(f"subscribed to {topic.robot.state_topic} "
+                                   f"({'reliable' if reliable else 'best effort'}, {len(infos)} publisher(s))")
+
+    def _on_message(self, topic: TopicRecorder, data: bytes, info) -> None:
+        if self.writer is None:
+            return
+        sent = int(info.get("source_timestamp", 0) or 0) if isinstance(info, dict) else 0
+        received = int(info.get("received_timestamp", 0) or 0) if isinstance(info, dict) else 0
+        topic.last_received = time.monotonic()
+        if self._stop_ns is not None and sent > self._stop_ns:
+            topic.seen_after_stop = True  # in-order delivery: everything before it has arrived
+            return  # published after ~/stop: belongs to no demonstration
+        if sent and sent < self._start_ns:
+            return  # published before ~/start
+        if topic.count == 0:
+            self.writer.add_topic(topic.robot.state_topic, topic.robot.state_type, topic.offered)
+        self.writer.write_raw(topic.robot.state_topic, data, received or time.time_ns())
+        topic.count += 1
+
+    def _drain(self) -> int:
+        """Take every message already queued on our subscriptions (not yet handed to a callback)."""
+        taken = 0
+        for topic in self.topics:
+            sub = topic.subscription
+            if sub is None:
+                continue
+            while True:
+                try:
+                    with sub.handle:
+                        item = sub.handle.take_message(sub.msg_type, sub.raw)
+                except Exception:  # internal API: if it is not there, the grace wait still helps
+                    break
+                if item is None:
+                    break
+                self._on_message(topic, item[0], item[1] if len(item) > 1 else {})
+                taken += 1
+        return taken
+
+    # --------------------------------------------------------------------- services
+
+    def _next_path(self) -> Path:
+        base = _safe(self.prefix or self.task or "demo")
+        if self.subset:  # robots recorded apart: say whose bag it is
+            base += "_" + "+".join(t.robot.name for t in self.topics)
+        n = 0
+        while True:
+            path = self.output / f"{base}_{n:03d}"
+            if not path.exists() and not path.with_name(path.name + ".partial").exists():
+                return path
+            n += 1
+
+    def _srv_start(self, request, response):
+        if self.error:
+            response.success, response.message = False, self.error
+        elif self.writer is not None:
+            response.success, response.message = False, f"already recording to {self.bag_path}; call ~/stop first"
+        else:
+            try:
+                path = self._next_path()
+                self.writer = BagWriter(path, task=self.task or None)
+            except (BagError, OSError) as exc:
+                response.success, response.message = False, f"cannot open a bag in {self.output}: {exc}"
+            else:
+                self.bag_path, self._stop_ns, self._start_ns = path, None, time.time_ns()
+                for topic in self.topics:
+                    topic.count = 0
+                silent = [t.robot.state_topic for t in self.topics if t.subscription is None]
+                response.success = True
+                response.message = (f"recording {', '.join(t.robot.name for t in self.topics)} to {path}"
+                                    + (f" (task '{self.task}')" if self.task else " (no task label)")
+                                    + (f"; no publisher yet on {', '.join(silent)}" if silent else ""))
+        self._log_response("~/start", response)
+        return response
+
+    def _srv_stop(self, request, response):
+        if self.writer is None:
+            response.success, response.message = False, "not recording; call ~/start first"
+            self._log_response("~/stop", response)
+            return response
+        # Everything published up to now belongs to this demonstration: drain until it has arrived.
+        self._stop_ns = time.time_ns()
+        begin = time.monotonic()
+        for topic in self.topics:
+            topic.seen_after_stop = False
+        while True:
+            self._drain()
+            now = time.monotonic()
+            pending = [t for t in self.topics if t.subscription is not None and not t.seen_after_stop
+                       and now - max(t.last_received, begin) < self.stop_grace]
+            if not pending or now - begin > self.stop_timeout:
+                break
+            time.sleep(0.005)
+        response.success, response.message = self._finish()
+        self._log_response("~/stop", response)
+        return response
+
+    def _finish(self) -> tuple[bool, str]:
+        writer, path = self.writer, self.bag_path
+        self.writer, self._stop_ns = None, None
+        counts = {t.robot.name: t.count for t in self.topics}
+        if not any(counts.values()):
+            writer.abort()
+            topics = ", ".join(t.robot.state_topic for t in self.topics)
+            return False, f"no messages received on {topics}; nothing written"
+        try:
+            writer.close()
+        except Exception as exc:
+            return False, f"could not finish {path}: {exc!r}"
+        missing = [n for n, c in counts.items() if not c]
+        return True, (f"wrote {path}: " + ", ".join(f"{n} {c} messages" for n, c in counts.items() if c)
+                      + (f"; nothing from {', '.join(missing)}" if missing else ""))
+
+    def _log_response(self, service: str, response) -> None:
+        if response.success:
+            self.get_logger().info(f"{service}: {response.message}")
+        else:
+            self.get_logger().warning(f"{service}: {response.message}")
+
+    def close(self) -> None:
+        """On shutdown, keep what was recorded rather than lose the demonstration."""
+        if self.writer is not None:
+            self._drain()
+            ok, text = self._finish()
+            if ok:
+                self.get_logger().info(f"stopped while recording: {text}")
+            else:
+                self.get_logger().warning(f"stopped while recording: {text}")
+
+
+def main(args: list[str] | None = None) -> int:
+    return run(RecorderNode, args)
 
 
 if __name__ == "__main__":

@@ -1,13 +1,192 @@
-"""trainer_node: not built yet (see issue tracker)."""
+"""trainer_node: train a correspondence model from a folder of demonstration bags, in the background.
+
+Services (std_srvs/Trigger)
+    ~/train    start training (corr_transfer.model.training.train) on the bags in `dataset`
+               for the robot set in `robots`, in a background thread: the node keeps
+               answering while it runs. Refused (success=false) while a training runs.
+    ~/cancel   stop the running training at its next evaluation (every `eval_every` steps);
+               nothing is written unless `save_on_cancel` is true.
+
+Publishes
+    ~/progress  std_msgs/String, one small JSON object per event:
+                {"state": "reading"|"training"|"saving"|"done"|"failed"|"cancelled",
+                 "step", "steps", "loss", "val_error", "model", "message", "elapsed"}
+    ~/model     std_msgs/String (reliable, transient local): the path of each finished model.
+                transfer_node's `model_topic` parameter follows it.
+
+The model is written by corr_transfer.model.checkpoint.save_model, atomically (a temporary
+file renamed over `output`): a reader sees the old model or the new one, never half.
+"""
 
 from __future__ import annotations
 
+import json
 import sys
+import threading
+import time
+from pathlib import Path
+
+from rclpy.node import Node
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from corr_transfer.model.methods import METHODS
+from corr_transfer.model.training import TrainConfig
+from corr_transfer.nodes.common import LATCHED, RELIABLE, Throttle, declare, resolve_config, run
+
+NAME = "trainer_node"
+_DEFAULTS = TrainConfig()
 
 
-def main(argv: list[str] | None = None) -> int:
-    print("trainer_node: not built yet", file=sys.stderr)
-    return 1
+class TrainerNode(Node):
+    def __init__(self, **kwargs) -> None:
+        super().__init__(NAME, **kwargs)
+        declare(self, "robots", "", "robot-set YAML file the dataset is recorded for")
+        declare(self, "dataset", "", "folder of rosbag2 MCAP demonstration bags (as recorder_node writes)")
+        declare(self, "output", "model.safetensors", "model file to write (atomically)")
+        declare(self, "method", _DEFAULTS.method, f"training method: {', '.join(METHODS)}")
+        declare(self, "steps", _DEFAULTS.steps, "gradient steps")
+        declare(self, "seed", _DEFAULTS.seed, "random seed")
+        declare(self, "batch_size", _DEFAULTS.batch_size, "demonstrations per gradient step")
+        declare(self, "learning_rate", _DEFAULTS.learning_rate, "Adam learning rate")
+        declare(self, "eval_every", _DEFAULTS.eval_every,
+                "steps between evaluations (progress messages and cancel checks)")
+        declare(self, "acnmp_lambda", _DEFAULTS.acnmp_lambda, "alignment loss weight (method acnmp)")
+        declare(self, "validation_fraction", _DEFAULTS.validation_fraction,
+                "share of demonstrations held out to choose the kept step (0: train on all, keep the last)")
+        declare(self, "refit", _DEFAULTS.refit, "after choosing the step count on held-out data, refit on all")
+        declare(self, "encoder_layers", list(_DEFAULTS.encoder_layers), "encoder hidden layer sizes")
+        declare(self, "decoder_layers", list(_DEFAULTS.decoder_layers), "decoder hidden layer sizes")
+        declare(self, "threads", 1, "torch CPU threads for training (leave cores for the other nodes)")
+        declare(self, "save_on_cancel", False, "write the best model so far when cancelled")
+        self._progress = self.create_publisher(String, "~/progress", RELIABLE)
+        self._announce = self.create_publisher(String, "~/model", LATCHED)
+        self.create_service(Trigger, "~/train", self._srv_train)
+        self.create_service(Trigger, "~/cancel", self._srv_cancel)
+        self._thread: threading.Thread | None = None
+        self._cancel = threading.Event()
+        self._throttle = Throttle(5.0)
+        self._started = 0.0
+        self.get_logger().info("ready: ~/train to start, ~/cancel to stop; progress on ~/progress")
+
+    def _p(self, name: str):
+        return self.get_parameter(name).value
+
+    def _config(self) -> TrainConfig:
+        config = TrainConfig(method=str(self._p("method")), steps=int(self._p("steps")), seed=int(self._p("seed")),
+                             batch_size=int(self._p("batch_size")), learning_rate=float(self._p("learning_rate")),
+                             eval_every=int(self._p("eval_every")), acnmp_lambda=float(self._p("acnmp_lambda")),
+                             refit=bool(self._p("refit")),
+                             validation_fraction=float(self._p("validation_fraction")),
+                             encoder_layers=tuple(int(v) for v in self._p("encoder_layers")),
+                             decoder_layers=tuple(int(v) for v in self._p("decoder_layers")))
+        config.check()
+        return config
+
+    def _publish(self, state: str, **fields) -> None:
+        record = {"state": state, "elapsed": round(time.monotonic() - self._started, 3), **fields}
+        self._progress.publish(String(data=json.dumps(record)))
+
+    # --------------------------------------------------------------------- services
+
+    def _srv_train(self, request, response):
+        if self._thread is not None and self._thread.is_alive():
+            response.success, response.message = False, "a training is already running; ~/cancel it first"
+        else:
+            try:
+                config = self._config()
+                robots, dataset = str(self._p("robots")), str(self._p("dataset"))
+                output = Path(str(self._p("output"))).expanduser()
+                if not robots:
+                    raise ValueError("no robot set: set the 'robots' parameter")
+                if not dataset:
+                    raise ValueError("no dataset: set the 'dataset' parameter to a folder of bags")
+                if output.is_dir():
+                    raise ValueError(f"output {output} is a folder; give a model file path")
+            except ValueError as exc:
+                response.success, response.message = False, str(exc)
+            else:
+                self._cancel.clear()
+                self._started = time.monotonic()
+                self._thread = threading.Thread(target=self._work, args=(config, robots, dataset, output),
+                                                name="training", daemon=True)
+                self._thread.start()
+                response.success = True
+                response.message = (f"training '{config.method}' for {config.steps} steps on {dataset} "
+                                    f"into {output}; progress on {self._progress.topic_name}")
+        if response.success:
+            self.get_logger().info(f"~/train: {response.message}")
+        else:
+            self.get_logger().warning(f"~/train: {response.message}")
+        return response
+
+    def _srv_cancel(self, request, response):
+        if self._thread is None or not self._thread.is_alive():
+            response.success, response.message = False, "no training is running"
+        else:
+            self._cancel.set()
+            response.success, response.message = True, "cancelling: training stops at its next evaluation"
+        self.get_logger().info(f"~/cancel: {response.message}")
+        return response
+
+    # ------------------------------------------------------------- background work
+
+    def _work(self, config: TrainConfig, robots_file: str, dataset: str, output: Path) -> None:
+        import torch
+
+        from corr_transfer.data.dataset import dataset_digest, read_dataset
+        from corr_transfer.model.checkpoint import save_model
+        from corr_transfer.model.training import train
+        from corr_transfer.robots import load_robot_set
+
+        log = self.get_logger()
+        try:
+            torch.set_num_threads(max(1, int(self._p("threads"))))
+            self._publish("reading", message=f"reading {dataset}")
+            robots = load_robot_set(resolve_config(robots_file))
+            demos = read_dataset(dataset, robots)
+            text = f"{len(demos)} paired demonstrations of {', '.join(robots.names)}"
+            log.info(f"training on {text}")
+            self._publish("training", step=0, steps=config.steps, message=text)
+
+            def on_step(total: int, status: dict) -> bool:
+                fields = {k: float(v) if k != "step" else int(v) for k, v in status.items()}
+                self._publish("training", steps=total, **fields)
+                line = self._throttle("step", f"step {status['step']}/{total}: " + ", ".join(
+                    f"{k} {v:.4g}" for k, v in status.items() if k != "step"))
+                if line:
+                    log.info(line)
+                return not self._cancel.is_set()
+
+            result = train(demos, robots, config, progress=False, on_step=on_step,
+                           data_digest=dataset_digest(demos, robots))
+            if self._cancel.is_set() and not bool(self._p("save_on_cancel")):
+                self._publish("cancelled", step=result.summary["steps_run"], message="cancelled; nothing written")
+                log.info(f"training cancelled at step {result.summary['steps_run']}; nothing written")
+                return
+            self._publish("saving", model=str(output))
+            save_model(result.model, output)
+            s = result.summary
+            message = (f"{s['steps_run']} steps in {s['seconds']:.1f} s, final loss {s['final_loss']:.4g}; "
+                       f"{s['selection']}")
+            self._publish("done", model=str(output), step=s["steps_run"], steps=config.steps,
+                          loss=s["final_loss"], val_error=s["held_out_error"], message=message)
+            self._announce.publish(String(data=str(output)))
+            log.info(f"wrote {output}: {message}")
+        except Exception as exc:  # a bad dataset or setting: report it, keep the node up
+            reason = str(exc) if isinstance(exc, (ValueError, OSError)) else repr(exc)
+            self._publish("failed", message=reason)
+            log.error(f"training failed: {reason}")
+
+    def close(self) -> None:
+        if self._thread is not None and self._thread.is_alive():
+            self.get_logger().info("cancelling the running training")
+            self._cancel.set()
+            self._thread.join(30.0)
+
+
+def main(args: list[str] | None = None) -> int:
+    return run(TrainerNode, args)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,18 @@
+# trainer_node parameters: ~/train fits a model on `dataset` and writes `output` atomically
+trainer_node:
+  ros__parameters:
+    robots: robots_c.yaml     # robot-set file the dataset was recorded for
+    dataset: demonstrations   # folder of MCAP bags (as recorder_node writes them)
+    output: model.safetensors
+    method: blend             # blend | binary | acnmp
+    steps: 6000
+    seed: 0
+    batch_size: 32
+    learning_rate: 0.0003
+    eval_every: 100           # progress messages and cancel checks happen at evaluations
+    acnmp_lambda: 1.0
+    refit: false
+    encoder_layers: [32, 64, 64, 128, 256, 128]   # the paper's appendix
+    decoder_layers: [512, 216, 128, 32]
+    threads: 1                # torch CPU threads
+    save_on_cancel: false

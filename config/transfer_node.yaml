@@ -1,0 +1,21 @@
+# transfer_node parameters (ros2 run corr_transfer transfer_node --ros-args --params-file transfer_node.yaml)
+transfer_node:
+  ros__parameters:
+    model: ""                 # model file (.safetensors); its robot set is the node's robot set
+    source: base              # the robot being watched (experiment C: base or grasp_arm)
+    online: false             # true: re-condition and republish as observations arrive
+    points: 100               # points per published trajectory
+    online_rate: 20.0         # online: most re-conditionings per second
+    min_observations: 1       # online: observations before the first publication
+    online_min_phase: 0.0     # online: publish once the source has reached this phase
+    online_start: first_publication   # online: trajectories start at the first publication, or first_observation
+    max_conditioning: 100     # most observations given to the model (spread evenly)
+    condition_phases: ""      # e.g. "0,0.25,0.5": condition at the nearest observations only
+    queue_depth: 50           # source queue (sensor-data QoS) absorbing conditioning pauses
+    buffer_size: 20000        # most observations held (then every second one is dropped)
+    max_phase: 1.5            # observations past this phase are skipped until ~/reset
+    start_delay: 0.0          # ~/condition: seconds from now to the trajectories' start
+    publish_std: true         # also publish <command_topic>/std
+    threads: 1                # torch CPU threads for inference
+    status_rate: 1.0          # ~/status messages per second (0: none)
+    model_topic: ""           # follow models announced by trainer_node, e.g. /trainer_node/model

@@ -1,0 +1,175 @@
+"""What every corr_transfer node shares: parameters, QoS, message classes, the main loop.
+
+Nothing here knows about models or robots beyond message plumbing; the science
+stays in corr_transfer.model / corr_transfer.data.
+"""
+
+from __future__ import annotations
+
+import importlib
+import signal
+import sys
+import time
+import traceback
+from collections.abc import Callable
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.signals import SignalHandlerOptions
+
+# Trajectories are latched: a target robot (or a user's plot) that starts late still gets the last one.
+LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+SENSOR = qos_profile_sensor_data
+RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def _fast(cls):
+    """A constructor for an rclpy message class that sets every field given, skipping defaults.
+
+    The generated __init__ builds a default for each nested field even when one is passed
+    (kwargs.get(name, Default())), which doubles the cost of a 100-pose Path; this sets the
+    fields through their ordinary setters only. Missing fields fall back to the normal path.
+    """
+    fields = tuple(cls.get_fields_and_field_types())
+
+    def make(**kwargs):
+        if len(kwargs) != len(fields):
+            return cls(**kwargs)
+        msg = cls.__new__(cls)
+        msg._check_fields = False
+        for name in fields:
+            setattr(msg, name, kwargs[name])
+        return msg
+
+    return make
+
+
+def ros_types() -> SimpleNamespace:
+    """rclpy message classes for corr_transfer.data.trajectory.build_command (the rclpy twin of BAG_TYPES)."""
+    from builtin_interfaces.msg import Duration, Time
+    from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion
+    from nav_msgs.msg import Path
+    from std_msgs.msg import Header
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    return SimpleNamespace(Header=_fast(Header), Time=_fast(Time), Duration=_fast(Duration),
+                           JointTrajectory=_fast(JointTrajectory), JointTrajectoryPoint=_fast(JointTrajectoryPoint),
+                           Path=_fast(Path), PoseStamped=_fast(PoseStamped), Pose=_fast(Pose), Point=_fast(Point),
+                           Quaternion=_fast(Quaternion), float_array=lambda values: [float(v) for v in values])
+
+
+def message_class(type_name: str):
+    """'sensor_msgs/msg/JointState' -> the rclpy class."""
+    package, kind, name = type_name.split("/")
+    return getattr(importlib.import_module(f"{package}.{kind}"), name)
+
+
+def resolve_config(value: str) -> Path:
+    """A file path as given, else looked up in the package's config folder (installed share/, then source).
+
+    So a parameter file can say `robots: robots_c.yaml` and work both after colcon build
+    and from a source checkout.
+    """
+    path = Path(value).expanduser()
+    if path.is_absolute() or path.exists():
+        return path
+    candidates = []
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        candidates.append(Path(get_package_share_directory("corr_transfer")) / "config" / path)
+    except Exception:  # not installed through colcon, or no AMENT_PREFIX_PATH: the source tree's config/
+        pass
+    candidates.append(Path(__file__).resolve().parents[2] / "config" / path)
+    for candidate in candidates:
+        if candidate.exists():
+            return candidate
+    return path
+
+
+def declare(node: Node, name: str, default: Any, description: str, read_only: bool = False) -> Any:
+    """Declare a parameter with its description and return its current value."""
+    descriptor = ParameterDescriptor(description=description, read_only=read_only)
+    return node.declare_parameter(name, default, descriptor).value
+
+
+class Throttle:
+    """At most one report per key every `period` seconds, with a count of what it swallowed.
+
+    It returns the text to log (or None) instead of logging: rclpy refuses one call
+    site logging at different severities, so each caller logs at its own line.
+    """
+
+    def __init__(self, period: float = 2.0) -> None:
+        self.period = period
+        self._last: dict[str, float] = {}
+        self._swallowed: dict[str, int] = {}
+
+    def __call__(self, key: str, text: str) -> str | None:
+        now = time.monotonic()
+        if now - self._last.get(key, -1e9) < self.period:
+            self._swallowed[key] = self._swallowed.get(key, 0) + 1
+            return None
+        self._last[key] = now
+        extra = self._swallowed.pop(key, 0)
+        return text + (f" ({extra} more like this since the last report)" if extra else "")
+
+
+def run(node_class: Callable[[], Node], args: list[str] | None = None) -> int:
+    """Init, spin until Ctrl-C / SIGTERM, then tear down cleanly; the exit status is 0 on a clean stop.
+
+    rclpy's own handlers would shut the context down inside the signal, before the node
+    can close its files or log; so we take SIGINT and SIGTERM ourselves, leave the spin
+    loop, let the node close (bags, training threads) and only then shut rclpy down.
+    """
+    stop: list[int] = []
+
+    def on_signal(signum, frame) -> None:
+        stop.append(signum)
+
+    rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    node = None
+    code = 0
+    try:
+        node = node_class()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stop and rclpy.ok():
+            try:
+                executor.spin_once(timeout_sec=0.1)
+            except (KeyboardInterrupt, ExternalShutdownException):
+                raise
+            except Exception as exc:  # a callback's bug must not take the node down: log it and go on
+                node.get_logger().error(f"callback failed: {exc!r}\n{traceback.format_exc()}")
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception as exc:  # a bug, not a bad message: report it and exit non-zero
+        if node is not None:
+            node.get_logger().fatal(f"stopped by an unexpected error: {exc!r}")
+        else:
+            print(f"failed to start: {exc!r}", file=sys.stderr)
+        code = 1
+    finally:
+        if node is not None:
+            why = signal.Signals(stop[0]).name if stop else "shutdown"
+            node.get_logger().info(f"shutting down ({why})")
+            close = getattr(node, "close", None)
+            if close is not None:
+                try:
+                    close()
+                except Exception as exc:
+                    node.get_logger().error(f"error while closing: {exc!r}")
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    return code

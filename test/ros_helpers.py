@@ -1,0 +1,285 @@
+"""Helpers for node tests over real DDS: node processes, and an rclpy client in the test process.
+
+Every test session gets its own ROS_DOMAIN_ID (random), so parallel runs do not hear
+each other; every node runs as a separate OS process and is always stopped
+(SIGINT, then SIGTERM, then SIGKILL).
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+REPO = Path(__file__).resolve().parent.parent
+PYTHON = sys.executable
+DISCOVERY_TIMEOUT = 30.0  # DDS discovery on a busy 2-core machine can take a while
+
+
+def pick_domain_id() -> int:
+    """One ROS domain per test session, set in this process's environment (before rclpy.init)."""
+    if "CORR_TRANSFER_TEST_DOMAIN" not in os.environ:
+        os.environ["CORR_TRANSFER_TEST_DOMAIN"] = str(random.SystemRandom().randint(1, 100))
+    domain = int(os.environ["CORR_TRANSFER_TEST_DOMAIN"])
+    os.environ["ROS_DOMAIN_ID"] = str(domain)
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    return domain
+
+
+def node_env(extra: dict[str, str] | None = None) -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+    env["PYTHONUNBUFFERED"] = "1"
+    env["RCUTILS_COLORIZED_OUTPUT"] = "0"
+    env.setdefault("OMP_NUM_THREADS", "1")  # two shared cores: torch must not grab both per process
+    env.update(extra or {})
+    return env
+
+
+def write_params(path: Path, node_name: str, params: dict[str, Any]) -> Path:
+    """A ROS parameter file in the usual `node_name: ros__parameters:` form."""
+    path.write_text(yaml.safe_dump({node_name: {"ros__parameters": params}}, sort_keys=False))
+    return path
+
+
+class NodeProcess:
+    """A node started as its own OS process; output goes to a log file for failure messages."""
+
+    def __init__(self, command: Sequence[str], log_path: Path, env: dict[str, str] | None = None,
+                 cwd: Path | None = None) -> None:
+        self.command = list(command)
+        self.log_path = Path(log_path)
+        self._log = open(self.log_path, "wb")
+        self.proc = subprocess.Popen(self.command, stdout=self._log, stderr=subprocess.STDOUT,
+                                     env=env or node_env(), cwd=str(cwd or REPO), start_new_session=True)
+
+    @classmethod
+    def module(cls, module: str, log_path: Path, params_file: Path | None = None,
+               params: dict[str, Any] | None = None, env: dict[str, str] | None = None,
+               name: str | None = None) -> NodeProcess:
+        """`python -m corr_transfer.nodes.<module> --ros-args ...` (renamed to `name` if given)."""
+        rename = ["-r", f"__node:={name}"] if name else []
+        return cls([PYTHON, "-m", f"corr_transfer.nodes.{module}", *ros_args(params_file, params), *rename],
+                   log_path, env)
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def log(self) -> str:
+        if not self._log.closed:
+            self._log.flush()
+        try:
+            return self.log_path.read_text(errors="replace")
+        except OSError:
+            return ""
+
+    def wait_for_log(self, text: str, timeout: float = DISCOVERY_TIMEOUT) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if text in self.log():
+                return True
+            if not self.alive():
+                return False
+            time.sleep(0.1)
+        return False
+
+    def stop(self, sig: int = signal.SIGINT, timeout: float = 15.0) -> int:
+        """Signal the node, then escalate; returns its exit status."""
+        if self.alive():
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.terminate()
+                try:
+                    self.proc.wait(5)
+                except subprocess.TimeoutExpired:
+                    self.proc.kill()
+                    self.proc.wait(5)
+        self._log.close()
+        return self.proc.returncode
+
+
+def ros_args(params_file: Path | None = None, params: dict[str, Any] | None = None) -> list[str]:
+    args = ["--ros-args"]
+    if params_file is not None:
+        args += ["--params-file", str(params_file)]
+    for key, value in (params or {}).items():
+        if isinstance(value, bool):
+            value = "true" if value else "false"
+        args += ["-p", f"{key}:={value}"]
+    return args
+
+
+class RosClient:
+    """An rclpy node in the test process, spun by a background thread."""
+
+    def __init__(self, name: str = "test_client") -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+
+        pick_domain_id()
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=int(os.environ["ROS_DOMAIN_ID"]))
+        self.node = rclpy.create_node(name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._lock = threading.Lock()
+        self.messages: dict[str, list] = {}
+        self._clients: dict[tuple[type, str], Any] = {}
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        from rclpy.executors import ExternalShutdownException
+
+        try:
+            while self.context.ok():
+                self.executor.spin_once(timeout_sec=0.05)
+        except (ExternalShutdownException, Exception):
+            pass
+
+    def close(self) -> None:
+        import rclpy
+
+        if self.context.ok():
+            rclpy.shutdown(context=self.context)
+        self._thread.join(5)
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+    # ------------------------------------------------------------------ topics
+
+    def subscribe(self, topic: str, msg_type: type, qos=None, raw: bool = False) -> list:
+        """Collect every message on `topic` (with its receive time) in self.messages[topic]."""
+        from corr_transfer.nodes.common import LATCHED
+
+        box = self.messages.setdefault(topic, [])
+
+        def callback(msg):
+            with self._lock:
+                box.append((time.perf_counter(), msg))
+
+        self.node.create_subscription(msg_type, topic, callback, qos or LATCHED, raw=raw)
+        return box
+
+    def wait_for(self, topic: str, count: int = 1, timeout: float = DISCOVERY_TIMEOUT,
+                 predicate: Callable[[Any], bool] | None = None) -> list:
+        """Messages received on `topic` once at least `count` (matching `predicate`) are in."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self._lock:
+                got = [m for _, m in self.messages.get(topic, []) if predicate is None or predicate(m)]
+            if len(got) >= count:
+                return got
+            time.sleep(0.02)
+        raise TimeoutError(f"{len(got)} of {count} message(s) on {topic} within {timeout} s")
+
+    def clear(self, topic: str) -> None:
+        with self._lock:
+            self.messages.get(topic, []).clear()
+
+    def publisher(self, topic: str, msg_type: type, qos=None):
+        from corr_transfer.nodes.common import RELIABLE
+
+        return self.node.create_publisher(msg_type, topic, qos or RELIABLE)
+
+    def wait_for_subscribers(self, publisher, count: int = 1, timeout: float = DISCOVERY_TIMEOUT) -> None:
+        deadline = time.monotonic() + timeout
+        while publisher.get_subscription_count() < count:
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"no subscriber on {publisher.topic_name} within {timeout} s")
+            time.sleep(0.05)
+
+    def wait_for_publishers(self, topic: str, count: int = 1, timeout: float = DISCOVERY_TIMEOUT) -> None:
+        deadline = time.monotonic() + timeout
+        while self.node.count_publishers(topic) < count:
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"no publisher on {topic} within {timeout} s")
+            time.sleep(0.05)
+
+    # ---------------------------------------------------------------- services
+
+    def call(self, srv_type: type, name: str, request=None, timeout: float = DISCOVERY_TIMEOUT):
+        """Call a service and return its response (waits for the server first)."""
+        key = (srv_type, name)
+        if key not in self._clients:
+            self._clients[key] = self.node.create_client(srv_type, name)
+        client = self._clients[key]
+        if not client.wait_for_service(timeout_sec=timeout):
+            raise TimeoutError(f"service {name} not available within {timeout} s")
+        future = client.call_async(request if request is not None else srv_type.Request())
+        deadline = time.monotonic() + timeout
+        while not future.done():
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"service {name} did not answer within {timeout} s")
+            time.sleep(0.005)
+        return future.result()
+
+    def trigger(self, name: str, timeout: float = DISCOVERY_TIMEOUT):
+        from std_srvs.srv import Trigger
+
+        return self.call(Trigger, name, timeout=timeout)
+
+    def set_parameters(self, node_name: str, timeout: float = DISCOVERY_TIMEOUT, **values):
+        """Set parameters of a remote node; returns the list of SetParametersResult."""
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+
+        request = SetParameters.Request()
+        request.parameters = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
+        return self.call(SetParameters, f"/{node_name}/set_parameters", request, timeout).results
+
+
+def joint_state(names: Sequence[str], positions: Sequence[float], stamp: float):
+    from sensor_msgs.msg import JointState
+
+    from corr_transfer.data.states import split_seconds
+
+    msg = JointState()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = split_seconds(stamp)
+    msg.name = list(names)
+    msg.position = [float(p) for p in positions]
+    return msg
+
+
+def odometry(x: float, y: float, yaw: float, stamp: float):
+    from nav_msgs.msg import Odometry
+
+    from corr_transfer.data.states import quaternion_from_yaw, split_seconds
+
+    msg = Odometry()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = split_seconds(stamp)
+    msg.header.frame_id = "odom"
+    msg.pose.pose.position.x, msg.pose.pose.position.y = float(x), float(y)
+    qx, qy, qz, qw = quaternion_from_yaw(float(yaw))
+    o = msg.pose.pose.orientation
+    o.x, o.y, o.z, o.w = qx, qy, qz, qw
+    return msg
+
+
+def train_synthetic_model(path: Path, seed: int = 0, steps: int = 60) -> Path:
+    """A tiny model on the analytic 3-robot set (base, arm2, arm3): seconds, not minutes."""
+    from corr_transfer.data import synthetic
+    from corr_transfer.model.checkpoint import save_model
+    from corr_transfer.model.training import TrainConfig, train
+
+    demos = [synthetic.demonstrate(t, start_time=10.0 * i) for i, t in enumerate(synthetic.tasks(6, seed=seed))]
+    import torch
+
+    torch.set_num_threads(1)
+    # Small layers: the tests check plumbing, not accuracy, on two shared cores.
+    config = TrainConfig(steps=steps, eval_every=20, batch_size=8, targets_per_sample=4, seed=seed,
+                         encoder_layers=(32, 64, 64), decoder_layers=(64, 64))
+    result = train(demos, synthetic.robot_set(), config, progress=False)
+    return save_model(result.model, path)

@@ -1,0 +1,120 @@
+"""trainer_node over real DDS: background training, progress, cancel, atomic model, announcement."""
+
+from __future__ import annotations
+
+import json
+import signal
+
+import pytest
+import yaml
+
+from corr_transfer.data import synthetic
+from corr_transfer.data.dataset import write_demonstration
+from corr_transfer.model.checkpoint import load_model
+
+from ros_helpers import NodeProcess, RosClient, pick_domain_id, write_params
+
+NODE = "trainer_node"
+SMALL = {"encoder_layers": [32, 64, 64], "decoder_layers": [64, 64], "batch_size": 8, "eval_every": 10}
+
+
+@pytest.fixture(scope="module")
+def client():
+    pick_domain_id()
+    c = RosClient("trainer_test_client")
+    from std_msgs.msg import String
+
+    from corr_transfer.nodes.common import RELIABLE
+
+    c.subscribe(f"/{NODE}/progress", String, RELIABLE)
+    c.subscribe(f"/{NODE}/model", String)
+    yield c
+    c.close()
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("data")
+    robots = synthetic.robot_set()
+    for i, task in enumerate(synthetic.tasks(5, seed=3)):
+        write_demonstration(folder / f"demo_{i}", synthetic.demonstrate(task, 10.0 * i), robots)
+    robots_file = folder.parent / "robots.yaml"
+    robots_file.write_text(yaml.safe_dump(robots.to_dict(), sort_keys=False))
+    return folder, robots_file
+
+
+@pytest.fixture(scope="module")
+def trainer(tmp_path_factory, dataset, client):
+    folder = tmp_path_factory.mktemp("trainer")
+    params = write_params(folder / "params.yaml", NODE, {"dataset": str(dataset[0]), "robots": str(dataset[1]),
+                                                        "output": str(folder / "out" / "model.safetensors"),
+                                                        "steps": 40, **SMALL})
+    proc = NodeProcess.module(NODE, folder / "node.log", params_file=params)
+    assert proc.wait_for_log("ready"), proc.log()
+    yield proc, folder / "out" / "model.safetensors"
+    assert proc.stop(signal.SIGTERM) == 0, proc.log()
+
+
+def progress(client, state=None):
+    return [json.loads(m.data) for m in client.wait_for(f"/{NODE}/progress", 0)
+            if state is None or json.loads(m.data)["state"] == state]
+
+
+def wait_state(client, state, timeout=90.0):
+    topic = f"/{NODE}/progress"
+    client.wait_for(topic, 1, timeout, predicate=lambda m: json.loads(m.data)["state"] == state)
+    return progress(client, state)[-1]
+
+
+def test_train_in_background_then_announce(client, trainer, tmp_path):
+    proc, model_path = trainer
+    # A transfer node that follows the trainer's announcements picks the model up by itself.
+    params = write_params(tmp_path / "t.yaml", "transfer_node", {"source": "arm2", "model_topic": f"/{NODE}/model"})
+    transfer = NodeProcess.module("transfer_node", tmp_path / "transfer.log", params_file=params)
+    try:
+        client.clear(f"/{NODE}/progress")
+        r = client.trigger(f"/{NODE}/train")
+        assert r.success, r.message
+        again = client.trigger(f"/{NODE}/train")  # the node answers while training, and refuses a second one
+        assert not again.success and "already" in again.message
+        done = wait_state(client, "done")
+        assert done["model"] == str(model_path) and done["step"] == 40
+        steps = [p["step"] for p in progress(client, "training") if "loss" in p]
+        assert steps == sorted(steps) and steps[-1] == 40
+        model = load_model(model_path)
+        assert model.robots.names == ["base", "arm2", "arm3"]
+        assert [p.name for p in model_path.parent.iterdir()] == ["model.safetensors"]  # no temporary left over
+        assert client.wait_for(f"/{NODE}/model")[-1].data == str(model_path)
+        assert transfer.wait_for_log(f"model {model_path}"), transfer.log()
+        r = client.trigger("/transfer_node/condition")
+        assert not r.success and "no observations" in r.message
+    finally:
+        transfer.stop()
+
+
+def test_cancel_stops_training_and_writes_nothing(client, trainer, tmp_path):
+    proc, _ = trainer
+    out = tmp_path / "cancelled.safetensors"
+    assert all(r.successful for r in client.set_parameters(NODE, steps=200000, output=str(out)))
+    client.clear(f"/{NODE}/progress")
+    assert client.trigger(f"/{NODE}/train").success
+    client.wait_for(f"/{NODE}/progress", 1, 60, predicate=lambda m: '"loss"' in m.data)
+    r = client.trigger(f"/{NODE}/cancel")
+    assert r.success, r.message
+    last = wait_state(client, "cancelled")
+    assert last["step"] < 200000
+    assert not out.exists()
+    assert not client.trigger(f"/{NODE}/cancel").success  # nothing left to cancel
+
+
+def test_bad_dataset_fails_with_a_reason(client, trainer, tmp_path):
+    proc, _ = trainer
+    assert all(r.successful for r in client.set_parameters(NODE, dataset=str(tmp_path / "missing"), steps=10))
+    client.clear(f"/{NODE}/progress")
+    assert client.trigger(f"/{NODE}/train").success
+    failed = wait_state(client, "failed")
+    assert "not found" in failed["message"]
+    assert proc.alive()
+    assert all(r.successful for r in client.set_parameters(NODE, method="nonsense"))
+    r = client.trigger(f"/{NODE}/train")
+    assert not r.success and "unknown method" in r.message

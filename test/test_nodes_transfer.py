@@ -1,0 +1,289 @@
+"""transfer_node over real DDS: condition, reset, online, model swaps, bad messages.
+
+One node process serves the whole module (starting one costs seconds); tests change
+its parameters through the standard parameter services and always ~/reset first.
+"""
+
+from __future__ import annotations
+
+import signal
+
+import numpy as np
+import pytest
+
+from corr_transfer.data import synthetic
+from corr_transfer.data.trajectory import command_to_arrays
+from corr_transfer.model.checkpoint import load_model
+
+from ros_helpers import (
+    PYTHON,
+    NodeProcess,
+    RosClient,
+    joint_state,
+    pick_domain_id,
+    ros_args,
+    train_synthetic_model,
+    write_params,
+)
+
+NODE = "transfer_node"
+SOURCE = "arm2"
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("models")
+    return train_synthetic_model(folder / "a.safetensors", seed=0), train_synthetic_model(folder / "b.safetensors",
+                                                                                          seed=1)
+
+
+@pytest.fixture(scope="module")
+def client():
+    pick_domain_id()
+    c = RosClient("transfer_test_client")
+    yield c
+    c.close()
+
+
+@pytest.fixture(scope="module")
+def node(models, tmp_path_factory, client):
+    folder = tmp_path_factory.mktemp("transfer_node")
+    params = write_params(folder / "params.yaml", NODE, {"model": str(models[0]), "source": SOURCE,
+                                                        "online": False, "points": 50,
+                                                        "max_conditioning": 1000})
+    proc = NodeProcess.module(NODE, folder / "node.log", params_file=params)
+    try:
+        assert proc.wait_for_log("ready"), proc.log()
+        yield proc
+    finally:
+        proc.stop()
+
+
+@pytest.fixture(scope="module")
+def io(client, node):
+    """Subscriptions to every target topic and a publisher on the source's state topic."""
+    from nav_msgs.msg import Path
+    from sensor_msgs.msg import JointState
+    from trajectory_msgs.msg import JointTrajectory
+
+    from corr_transfer.nodes.common import SENSOR
+
+    for topic, kind in (("/base/plan", Path), ("/base/plan/std", Path),
+                        ("/arm3/joint_trajectory", JointTrajectory), ("/arm3/joint_trajectory/std", JointTrajectory)):
+        client.subscribe(topic, kind)
+    pub = client.publisher("/arm2/joint_states", JointState, SENSOR)
+    client.wait_for_subscribers(pub)
+    import time
+
+    time.sleep(0.5)  # matched on our side; give the reader a moment to match us (best effort drops until then)
+    return pub
+
+
+def demo_states(task_index: int = 0, every: int = 4):
+    """A new task instance for arm2: (stamps, states), thinned to keep the test quick."""
+    task = synthetic.tasks(10, seed=42)[task_index]
+    traj = synthetic.demonstrate(task, start_time=50.0).trajectories[SOURCE]
+    return traj.stamps[::every], traj.states[::every]
+
+
+def publish_demo(client, pub, stamps, states, names=("shoulder", "elbow")) -> None:
+    import time
+
+    for stamp, state in zip(stamps, states):
+        values = dict(zip(("shoulder", "elbow"), state))
+        pub.publish(joint_state(names, [values[n] for n in names], stamp))
+        time.sleep(0.002)  # best-effort sensor QoS: do not outrun the reader's queue
+
+
+def reset(client) -> None:
+    r = client.trigger(f"/{NODE}/reset")
+    assert r.success, r.message
+    for topic in list(client.messages):
+        client.clear(topic)
+
+
+def test_condition_without_observations_says_why(client, io):
+    reset(client)
+    r = client.trigger(f"/{NODE}/condition")
+    assert not r.success
+    assert "no observations" in r.message and "/arm2/joint_states" in r.message
+
+
+def test_condition_publishes_every_target_with_std(client, io, models, node):
+    reset(client)
+    stamps, states = demo_states()
+    publish_demo(client, io, stamps, states)
+    r = client.trigger(f"/{NODE}/condition")
+    assert r.success, r.message + node.log()
+    assert "base on /base/plan" in r.message and "arm3 on /arm3/joint_trajectory" in r.message
+    model = load_model(models[0])
+    # What the model gives on the same observations (a best-effort message may be lost: loose tolerance).
+    expected = model.transfer(SOURCE, model.phase_of(SOURCE, stamps - stamps[0]), states, points=50)
+    arm3 = client.wait_for("/arm3/joint_trajectory")[-1]
+    times, values = command_to_arrays(model.robots["arm3"], arm3)
+    assert len(times) == 50 and np.all(np.diff(times) > 0)
+    assert times[-1] == pytest.approx(model.durations["arm3"], rel=1e-3)
+    assert np.allclose(values, expected["arm3"].mean, atol=0.05)
+    base = client.wait_for("/base/plan")[-1]
+    _, base_values = command_to_arrays(model.robots["base"], base)
+    assert np.allclose(base_values[:, :2], expected["base"].mean[:, :2], atol=0.1)
+    std = client.wait_for("/arm3/joint_trajectory/std")[-1]
+    _, std_values = command_to_arrays(model.robots["arm3"], std)
+    assert np.all(std_values > 0) and np.allclose(std_values, expected["arm3"].std, rtol=0.2, atol=0.01)
+    # ~/reset forgets: conditioning again has nothing to work with.
+    reset(client)
+    r = client.trigger(f"/{NODE}/condition")
+    assert not r.success and "no observations" in r.message
+
+
+def test_late_subscriber_gets_the_latched_trajectory(client, io):
+    from trajectory_msgs.msg import JointTrajectory
+
+    reset(client)
+    stamps, states = demo_states(1)
+    publish_demo(client, io, stamps, states)
+    assert client.trigger(f"/{NODE}/condition").success
+    late = RosClient("late_subscriber")
+    try:
+        late.subscribe("/arm3/joint_trajectory", JointTrajectory)
+        assert late.wait_for("/arm3/joint_trajectory")
+    finally:
+        late.close()
+
+
+def test_bad_messages_are_skipped_not_fatal(client, io, node):
+    reset(client)
+    stamps, states = demo_states(2)
+    good = 0
+    # Wrong order is fine (joints go by name); NaN, missing joints, empty and old stamps are skipped.
+    publish_demo(client, io, stamps[:10], states[:10], names=("elbow", "shoulder"))
+    good += 10
+    io.publish(joint_state(["shoulder", "elbow"], [float("nan"), 0.1], stamps[10]))
+    io.publish(joint_state(["shoulder"], [0.2], stamps[10]))
+    io.publish(joint_state([], [], stamps[10]))
+    io.publish(joint_state(["shoulder", "elbow"], [0.1, 0.2], stamps[3]))  # out of order
+    io.publish(joint_state(["shoulder", "elbow", "extra"], [0.1, 0.2], stamps[11]))  # names != positions
+    publish_demo(client, io, stamps[10:], states[10:])
+    good += len(stamps) - 10
+    r = client.trigger(f"/{NODE}/condition")
+    assert r.success, r.message
+    assert node.alive()
+    held = int(r.message.split(" of ")[1].split()[0])
+    assert good - 3 <= held <= good, r.message  # at most a few lost by best-effort delivery, none bad taken
+    assert "skipped" in node.log()
+
+
+@pytest.mark.parametrize("mode", ["first_publication", "first_observation"])
+def test_online_mode_publishes_without_a_service_call(client, io, node, mode):
+    import time
+
+    reset(client)
+    assert all(r.successful for r in client.set_parameters(NODE, online=True, online_start=mode))
+    try:
+        stamps, states = demo_states(3)
+        publish_demo(client, io, stamps[:5], states[:5])
+        first = client.wait_for("/arm3/joint_trajectory")
+        publish_demo(client, io, stamps[5:], states[5:])
+        time.sleep(1.0)
+        msgs = client.wait_for("/arm3/joint_trajectory")
+        assert len(msgs) >= 2 and first
+        # Republications after a reset share one start, so the targets follow one time line.
+        starts = {m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in msgs}
+        assert len(starts) == 1
+        if mode == "first_observation":
+            assert abs(starts.pop() - stamps[0]) < 1e-6
+        else:  # the node's clock when it first published (wall time here)
+            assert abs(starts.pop() - time.time()) < 60.0
+    finally:
+        assert all(r.successful for r in client.set_parameters(NODE, online=False))
+    assert not client.set_parameters(NODE, online_start="whenever")[0].successful
+
+
+def test_model_swap_by_parameter_and_reload(client, io, models, node):
+    from std_msgs.msg import String
+
+    from corr_transfer.nodes.common import LATCHED
+
+    reset(client)
+    stamps, states = demo_states(4)
+    publish_demo(client, io, stamps, states)
+    assert client.trigger(f"/{NODE}/condition").success
+    before = client.wait_for("/arm3/joint_trajectory")[-1]
+    # A broken model path is refused; the node keeps the model it has.
+    bad = client.set_parameters(NODE, model="/nonexistent/model.safetensors")
+    assert not bad[0].successful and "not found" in bad[0].reason
+    # An unknown source is refused too.
+    assert not client.set_parameters(NODE, source="nobody")[0].successful
+    # A good one is taken; observations survive a model swap with the same source.
+    assert client.set_parameters(NODE, model=str(models[1]))[0].successful
+    client.clear("/arm3/joint_trajectory")
+    r = client.trigger(f"/{NODE}/condition")
+    assert r.success, r.message
+    after = client.wait_for("/arm3/joint_trajectory")[-1]
+    a = np.array([p.positions for p in before.points])
+    b = np.array([p.positions for p in after.points])
+    assert not np.allclose(a, b)
+    r = client.trigger(f"/{NODE}/reload")
+    assert r.success and str(models[1]) in r.message
+    # A model announced on the trainer's topic is followed only when model_topic is set (it is not here).
+    pub = client.publisher("/trainer_node/model", String, LATCHED)
+    pub.publish(String(data=str(models[0])))
+    assert node.alive()
+    assert client.set_parameters(NODE, model=str(models[0]))[0].successful
+
+
+def test_follows_announced_models_and_stops_cleanly(models, tmp_path, client):
+    from std_msgs.msg import String
+
+    from corr_transfer.nodes.common import LATCHED
+
+    params = write_params(tmp_path / "p.yaml", "follower", {"source": SOURCE, "model_topic": "/test/model"})
+    # A second node under another name (the usual remapping), reading its own section of the file.
+    proc = NodeProcess([PYTHON, "-m", "corr_transfer.nodes.transfer_node", *ros_args(params),
+                        "-r", "__node:=follower"], tmp_path / "follower.log")
+    try:
+        assert proc.wait_for_log("ready"), proc.log()
+        r = client.trigger("/follower/condition")
+        assert not r.success and "no model" in r.message
+        pub = client.publisher("/test/model", String, LATCHED)
+        pub.publish(String(data=str(models[1])))
+        assert proc.wait_for_log("model " + str(models[1])), proc.log()
+        r = client.trigger("/follower/condition")
+        assert not r.success and "no observations" in r.message
+    finally:
+        assert proc.stop(signal.SIGTERM) == 0, proc.log()
+    assert "shutting down (SIGTERM)" in proc.log()
+
+
+def test_mobile_source_by_odometry(client, io, node, models):
+    """A base as the source: Odometry (x, y, yaw), yaw kept continuous across +-pi, bad poses skipped."""
+    from nav_msgs.msg import Odometry
+    from trajectory_msgs.msg import JointTrajectory
+
+    from corr_transfer.nodes.common import SENSOR
+
+    from ros_helpers import odometry
+
+    assert client.set_parameters(NODE, source="base")[0].successful
+    try:
+        client.subscribe("/arm2/joint_trajectory", JointTrajectory)
+        pub = client.publisher("/base/odom", Odometry, SENSOR)
+        client.wait_for_subscribers(pub)
+        import time
+
+        time.sleep(0.5)
+        reset(client)
+        task = synthetic.tasks(10, seed=42)[5]
+        traj = synthetic.demonstrate(task, start_time=30.0).trajectories["base"]
+        for k, (stamp, state) in enumerate(zip(traj.stamps[::2], traj.states[::2])):
+            pub.publish(odometry(*state, stamp))
+            if k == 10:
+                pub.publish(odometry(float("nan"), 0.0, 0.0, stamp + 0.001))
+            time.sleep(0.002)
+        r = client.trigger(f"/{NODE}/condition")
+        assert r.success, r.message
+        assert "arm2 on /arm2/joint_trajectory" in r.message and "arm3 on /arm3/joint_trajectory" in r.message
+        assert client.wait_for("/arm2/joint_trajectory")
+        assert node.alive()
+    finally:
+        assert client.set_parameters(NODE, source=SOURCE)[0].successful
