@@ -5,13 +5,15 @@ trainer_node:
     dataset: demonstrations   # folder of MCAP bags (as recorder_node writes them)
     output: model.safetensors
     method: blend             # blend | binary | acnmp
-    steps: 6000
+    steps: 2000
     seed: 0
     batch_size: 32
     learning_rate: 0.0003
     eval_every: 100           # progress messages and cancel checks happen at evaluations
     acnmp_lambda: 1.0
-    refit: false
+    refit: true               # after choosing the step count on held-out bags, refit on all
+    mixup: 1.0                # share of samples mixing two paired demonstrations
+    mse_warmup: 500           # first steps fit the means by squared error
     encoder_layers: [32, 64, 64, 128, 256, 128]   # the paper's appendix
     decoder_layers: [512, 216, 128, 32]
     threads: 1                # torch CPU threads

@@ -55,6 +55,8 @@ class TrainerNode(Node):
         declare(self, "validation_fraction", _DEFAULTS.validation_fraction,
                 "share of demonstrations held out to choose the kept step (0: train on all, keep the last)")
         declare(self, "refit", _DEFAULTS.refit, "after choosing the step count on held-out data, refit on all")
+        declare(self, "mixup", _DEFAULTS.mixup, "share of training samples mixing two paired demonstrations")
+        declare(self, "mse_warmup", _DEFAULTS.mse_warmup, "first steps fit the means by squared error")
         declare(self, "encoder_layers", list(_DEFAULTS.encoder_layers), "encoder hidden layer sizes")
         declare(self, "decoder_layers", list(_DEFAULTS.decoder_layers), "decoder hidden layer sizes")
         declare(self, "threads", 1, "torch CPU threads for training (leave cores for the other nodes)")
@@ -76,7 +78,8 @@ class TrainerNode(Node):
         config = TrainConfig(method=str(self._p("method")), steps=int(self._p("steps")), seed=int(self._p("seed")),
                              batch_size=int(self._p("batch_size")), learning_rate=float(self._p("learning_rate")),
                              eval_every=int(self._p("eval_every")), acnmp_lambda=float(self._p("acnmp_lambda")),
-                             refit=bool(self._p("refit")),
+                             refit=bool(self._p("refit")), mixup=float(self._p("mixup")),
+                             mse_warmup=int(self._p("mse_warmup")),
                              validation_fraction=float(self._p("validation_fraction")),
                              encoder_layers=tuple(int(v) for v in self._p("encoder_layers")),
                              decoder_layers=tuple(int(v) for v in self._p("decoder_layers")))
