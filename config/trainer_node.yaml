@@ -8,7 +8,7 @@ trainer_node:
     steps: 2000
     seed: 0
     batch_size: 32
-    learning_rate: 0.0003
+    learning_rate: 0.001
     eval_every: 100           # progress messages and cancel checks happen at evaluations
     acnmp_lambda: 1.0
     refit: true               # after choosing the step count on held-out bags, refit on all

@@ -79,8 +79,11 @@ def test_train_in_background_then_announce(client, trainer, tmp_path):
         assert not again.success and "already" in again.message
         done = wait_state(client, "done")
         assert done["model"] == str(model_path) and done["step"] == 40
-        steps = [p["step"] for p in progress(client, "training") if "loss" in p]
+        training = [p for p in progress(client, "training") if "loss" in p]
+        steps = [p["step"] for p in training if p["stage"] == "select"]
         assert steps == sorted(steps) and steps[-1] == 40
+        refit = [p["step"] for p in training if p["stage"] == "refit"]  # then the same on all bags
+        assert refit == sorted(refit)
         model = load_model(model_path)
         assert model.robots.names == ["base", "arm2", "arm3"]
         assert [p.name for p in model_path.parent.iterdir()] == ["model.safetensors"]  # no temporary left over

@@ -43,9 +43,13 @@ class DemoSettings:
     checkpoints: int = 4  # Fig. 11 points
 
 
-def _train(method: str, demos, robots, settings: DemoSettings, on_eval=None) -> tuple[CorrespondenceModel, dict]:
+def _train(method: str, demos, robots, settings: DemoSettings, on_eval=None,
+           **overrides) -> tuple[CorrespondenceModel, dict]:
+    # The experiments have 6-7 demonstrations: holding 1-2 out chose badly in simulation and
+    # the refit could fall back onto the mean-output plateau, so here every demonstration
+    # trains for `steps` (the CLI's default keeps held-out selection).
     config = TrainConfig(method=method, steps=settings.steps, seed=settings.seed,
-                         eval_every=max(10, settings.steps // 30))
+                         eval_every=max(10, settings.steps // 30), validation_fraction=0.0, **overrides)
     result = train(demos, robots, config, progress=settings.progress, data_digest=dataset_digest(demos, robots),
                    on_eval=on_eval)
     return result.model, {"history": result.history, "summary": result.summary}
@@ -212,7 +216,9 @@ def experiment_c(settings: DemoSettings) -> list[str]:
     robots = exp.robot_set()
     train_demos, test_demos = load_split(exp, experiment_dataset(exp, settings.cache, settings.progress))
     tasks = {t.label: t for t in exp.test_tasks()}
-    model, info = _train("blend", train_demos, robots, settings)
+    # No mixup in C: a mixture of two pushes in different directions is no feasible push
+    # (measured in simulation: it hurt C and helped B, whose mixtures are between cup places).
+    model, info = _train("blend", train_demos, robots, settings, mixup=0.0)
     save_model(model, settings.out / "C_blend.safetensors")
     plot_training(info["history"], settings.out / "C_blend.loss.png", title="experiment C, blend")
     predictors = {"blend": model, "promp": JointProMP(robots).fit(train_demos)}

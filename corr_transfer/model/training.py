@@ -40,7 +40,9 @@ class TrainConfig:
     method: str = "blend"
     steps: int = 2000
     batch_size: int = 32
-    learning_rate: float = 3e-4
+    # 1e-3, not 3e-4: at 3e-4 training can sit for thousands of steps on a plateau where the
+    # decoders ignore the latent and output the demonstrations' mean (measured in experiment C).
+    learning_rate: float = 1e-3
     max_observations: int = 10
     targets_per_sample: int = 10
     grid_size: int = 128
@@ -89,9 +91,13 @@ def split_demonstrations(demos: list[Demonstration], config: TrainConfig) -> tup
 def _fit(network: CorrespondenceNetwork, data: DemonstrationTensors, config: TrainConfig, steps: int,
          validation: DemonstrationTensors | None, progress: bool, label: str,
          on_step: Callable[[int, dict], bool] | None,
-         on_eval: Callable[[int, CorrespondenceNetwork], None] | None = None,
+         on_eval: Callable[[int, CorrespondenceNetwork], None] | None = None, stage: str = "select",
          ) -> tuple[dict, int, float, dict[str, list[float]]]:
-    """Train `steps` steps; return (best state, best step, best val error, history)."""
+    """Train `steps` steps; return (best state, best step, best val error, history).
+
+    `stage` ("select" while choosing the step on held-out data, "refit" after) goes into
+    every status passed to on_step, so a progress display can tell the two apart.
+    """
     generator = torch.Generator().manual_seed(config.seed)
     optimizer = torch.optim.Adam(network.parameters(), lr=config.learning_rate)
     history: dict[str, list[float]] = {"step": [], "loss": [], "val_step": [], "val_error": []}
@@ -113,7 +119,7 @@ def _fit(network: CorrespondenceNetwork, data: DemonstrationTensors, config: Tra
             history["step"].append(step)
             history["loss"].append(running / count)
             running = 0.0
-            status = {"step": step, "loss": history["loss"][-1]}
+            status = {"step": step, "loss": history["loss"][-1], "stage": stage}
             if validation is not None:
                 err = mean_transfer_error(transfer_error_matrix(network, validation, config.eval_observations))
                 history["val_step"].append(step)
@@ -121,7 +127,7 @@ def _fit(network: CorrespondenceNetwork, data: DemonstrationTensors, config: Tra
                 status["val_error"] = err
                 if err < best_err:
                     best_state, best_step, best_err = copy.deepcopy(network.state_dict()), step, err
-            bar.set_postfix({k: f"{v:.3g}" for k, v in status.items() if k != "step"})
+            bar.set_postfix({k: f"{v:.3g}" for k, v in status.items() if k not in ("step", "stage")})
             if on_eval is not None:
                 on_eval(step, network)
             if on_step is not None and not on_step(steps, status):
@@ -177,7 +183,7 @@ def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | No
         network = CorrespondenceNetwork([r.state_size for r in robots], config.encoder_layers, config.decoder_layers)
         torch.manual_seed(config.seed)
         best_state, _, _, refit_history = _fit(network, all_data, config, max(best_step, config.eval_every),
-                                               None, progress, "refit on all", on_step)
+                                               None, progress, "refit on all", on_step, stage="refit")
         history["refit_loss"] = refit_history["loss"]
         reason += f"; then refit on all {len(demos)} demonstrations for {max(best_step, config.eval_every)} steps"
     network.load_state_dict(best_state)

@@ -153,10 +153,11 @@ class TrainerNode(Node):
             self._publish("training", step=0, steps=config.steps, message=text)
 
             def on_step(total: int, status: dict) -> bool:
-                fields = {k: float(v) if k != "step" else int(v) for k, v in status.items()}
+                fields = {k: v if isinstance(v, str) else int(v) if k == "step" else float(v)
+                          for k, v in status.items()}
                 self._publish("training", steps=total, **fields)
                 line = self._throttle("step", f"step {status['step']}/{total}: " + ", ".join(
-                    f"{k} {v:.4g}" for k, v in status.items() if k != "step"))
+                    f"{k} {v:.4g}" for k, v in status.items() if k not in ("step", "stage")) + f" ({status['stage']})")
                 if line:
                     log.info(line)
                 return not self._cancel.is_set()
