@@ -145,10 +145,14 @@ def experiment_b(settings: DemoSettings) -> list[str]:
         test_demos = test_demos[:settings.b_test_tasks]
     tasks = {t.label: t for t in exp.test_tasks()}
     checkpoints: list[tuple[int, dict]] = []
-    every = max(1, settings.steps // settings.checkpoints)
+    # Evaluations come every eval_every steps, which need not divide these marks: keep the
+    # first evaluation at or past each mark, and the last one.
+    marks = [settings.steps * (i + 1) // settings.checkpoints for i in range(settings.checkpoints)]
 
     def keep(step: int, model) -> None:
-        if step % every == 0 or step == settings.steps:
+        if marks and (step >= marks[0] or step == settings.steps):
+            while marks and step >= marks[0]:
+                marks.pop(0)
             checkpoints.append((step, copy.deepcopy(model.network.state_dict())))
 
     model, info = _train("blend", train_demos, robots, settings, keep)
