@@ -65,7 +65,8 @@ def run_external(out: Path, cache: Path, steps: int, seed: int, progress: bool =
              f"{len(demos)} paired demonstrations read from {bags}; transfer 3-DOF -> 4-DOF on the test task,",
              "conditioned on its 11 original observation points; mean squared joint error (rad^2).", "",
              "| predictor | test MSE | train s | model kept |", "|---|---|---|---|"]
-    for method in ("blend", "binary", "acnmp"):
+    # blend only: the method comparison is experiment A's; three trainings here took half the demo's time.
+    for method in ("blend",):
         config = TrainConfig(method=method, seed=seed, steps=steps, eval_every=max(10, steps // 30))
         t0 = time.perf_counter()
         result = train(demos, data.robots, config, progress=progress, data_digest=dataset_digest(demos, data.robots))
