@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from corr_transfer.data.bags import BAG_TYPES, LATCHED_QOS, BagWriter
 from corr_transfer.data.states import quaternion_from_yaw, split_seconds, yaw_from_quaternion
 from corr_transfer.robots import MOBILE, Robot, RobotSet
 
@@ -87,8 +88,6 @@ def command_to_arrays(robot: Robot, msg) -> tuple[np.ndarray, np.ndarray]:
 def write_commands_bag(path, robots: RobotSet, trajectories: dict[str, GeneratedTrajectory],
                        start_seconds: float, overwrite: bool = False):
     """One command message per robot (its command_topic, latched QoS): what transfer_node publishes."""
-    from corr_transfer.data.bags import BAG_TYPES, LATCHED_QOS, BagWriter
-
     stamp_ns = int(round(start_seconds * 1e9))
     with BagWriter(path, overwrite=overwrite) as writer:
         for name, trajectory in trajectories.items():

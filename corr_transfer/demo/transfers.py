@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from corr_transfer.data.conditioning import nearest_indices
 from corr_transfer.data.demonstration import Demonstration
 from corr_transfer.data.trajectory import GeneratedTrajectory
 from corr_transfer.sim.experiments import Experiment
@@ -34,7 +35,7 @@ class TransferRun:
 def observe(demo: Demonstration, source: str, phases: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The source's recorded samples nearest the wanted phases."""
     traj = demo.trajectories[source]
-    idx = np.unique(np.abs(traj.phases[None, :] - phases[:, None]).argmin(axis=1))
+    idx = nearest_indices(traj.phases, phases)
     return traj.phases[idx], traj.states[idx]
 
 

@@ -55,7 +55,7 @@ from std_srvs.srv import Trigger
 
 from corr_transfer.data.states import quaternion_from_yaw, split_seconds, stamp_seconds
 from corr_transfer.data.trajectory import command_to_arrays
-from corr_transfer.nodes.common import RELIABLE, Throttle, declare, message_class, run
+from corr_transfer.nodes.common import RELIABLE, Throttle, declare, log_response, message_class, run
 from corr_transfer.robots import MOBILE, Robot
 
 NAME = "bridge_node"
@@ -337,7 +337,7 @@ class BridgeNode(Node):
             self._event("reset")
         except Exception as exc:
             response.success, response.message = False, f"reset failed: {exc!r}"
-        self._log_response("~/reset_world", response)
+        log_response(self, "~/reset_world", response)
         return response
 
     def _srv_play_demo(self, request, response):
@@ -345,7 +345,7 @@ class BridgeNode(Node):
         unknown = [n for n in names if n not in self.world.cells]
         if unknown:
             response.success, response.message = False, f"not simulated here: {', '.join(unknown)}"
-            self._log_response("~/play_demo", response)
+            log_response(self, "~/play_demo", response)
             return response
         try:
             durations = {}
@@ -369,14 +369,8 @@ class BridgeNode(Node):
                                 + ", ".join(f"{n} ({d:.2f} s)" for n, d in durations.items()))
         except Exception as exc:
             response.success, response.message = False, f"cannot play the demonstration: {exc!r}"
-        self._log_response("~/play_demo", response)
+        log_response(self, "~/play_demo", response)
         return response
-
-    def _log_response(self, service: str, response) -> None:
-        if response.success:
-            self.get_logger().info(f"{service}: {response.message}")
-        else:
-            self.get_logger().warning(f"{service}: {response.message}")
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         for p in params:

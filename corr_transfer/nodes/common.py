@@ -173,3 +173,16 @@ def run(node_class: Callable[[], Node], args: list[str] | None = None) -> int:
         for s, handler in previous.items():
             signal.signal(s, handler)
     return code
+
+
+def log_response(node, service: str, response, failure: str = "warning"):
+    """Log a service's outcome (info on success, `failure` level otherwise) and return the response."""
+    # One call line per severity: rclpy refuses a call site that changes severity between calls.
+    text = f"{service}: {response.message}"
+    if response.success:
+        node.get_logger().info(text)
+    elif failure == "error":
+        node.get_logger().error(text)
+    else:
+        node.get_logger().warning(text)
+    return response

@@ -31,7 +31,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_srvs.srv import Trigger
 
 from corr_transfer.data.bags import BagError, BagWriter, qos_profile
-from corr_transfer.nodes.common import declare, message_class, resolve_config, run
+from corr_transfer.nodes.common import declare, log_response, message_class, resolve_config, run
 from corr_transfer.robots import Robot, RobotSetError, load_robot_set
 
 NAME = "recorder_node"
@@ -210,13 +210,13 @@ class RecorderNode(Node):
                 response.message = (f"recording {', '.join(t.robot.name for t in self.topics)} to {path}"
                                     + (f" (task '{self.task}')" if self.task else " (no task label)")
                                     + (f"; no publisher yet on {', '.join(silent)}" if silent else ""))
-        self._log_response("~/start", response)
+        log_response(self, "~/start", response)
         return response
 
     def _srv_stop(self, request, response):
         if self.writer is None:
             response.success, response.message = False, "not recording; call ~/start first"
-            self._log_response("~/stop", response)
+            log_response(self, "~/stop", response)
             return response
         # Everything published up to now belongs to this demonstration: drain until it has arrived.
         self._stop_ns = time.time_ns()
@@ -232,7 +232,7 @@ class RecorderNode(Node):
                 break
             time.sleep(0.005)
         response.success, response.message = self._finish()
-        self._log_response("~/stop", response)
+        log_response(self, "~/stop", response)
         return response
 
     def _finish(self) -> tuple[bool, str]:
@@ -250,12 +250,6 @@ class RecorderNode(Node):
         missing = [n for n, c in counts.items() if not c]
         return True, (f"wrote {path}: " + ", ".join(f"{n} {c} messages" for n, c in counts.items() if c)
                       + (f"; nothing from {', '.join(missing)}" if missing else ""))
-
-    def _log_response(self, service: str, response) -> None:
-        if response.success:
-            self.get_logger().info(f"{service}: {response.message}")
-        else:
-            self.get_logger().warning(f"{service}: {response.message}")
 
     def close(self) -> None:
         """On shutdown, keep what was recorded rather than lose the demonstration."""

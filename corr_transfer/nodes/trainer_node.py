@@ -32,7 +32,7 @@ from std_srvs.srv import Trigger
 
 from corr_transfer.model.methods import METHODS
 from corr_transfer.model.training import TrainConfig
-from corr_transfer.nodes.common import LATCHED, RELIABLE, Throttle, declare, resolve_config, run
+from corr_transfer.nodes.common import LATCHED, RELIABLE, Throttle, declare, log_response, resolve_config, run
 
 NAME = "trainer_node"
 _DEFAULTS = TrainConfig()
@@ -117,11 +117,7 @@ class TrainerNode(Node):
                 response.success = True
                 response.message = (f"training '{config.method}' for {config.steps} steps on {dataset} "
                                     f"into {output}; progress on {self._progress.topic_name}")
-        if response.success:
-            self.get_logger().info(f"~/train: {response.message}")
-        else:
-            self.get_logger().warning(f"~/train: {response.message}")
-        return response
+        return log_response(self, "~/train", response)
 
     def _srv_cancel(self, request, response):
         if self._thread is None or not self._thread.is_alive():

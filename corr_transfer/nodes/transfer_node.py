@@ -64,7 +64,17 @@ from corr_transfer.data.states import StateError, state_from_message, unwrap_yaw
 from corr_transfer.data.trajectory import build_command
 from corr_transfer.model.checkpoint import ModelFileError, load_model
 from corr_transfer.model.correspondence import ConditioningError, CorrespondenceModel
-from corr_transfer.nodes.common import LATCHED, RELIABLE, SENSOR, Throttle, declare, message_class, ros_types, run
+from corr_transfer.nodes.common import (
+    LATCHED,
+    RELIABLE,
+    SENSOR,
+    Throttle,
+    declare,
+    log_response,
+    message_class,
+    ros_types,
+    run,
+)
 from corr_transfer.robots import Robot
 
 NAME = "transfer_node"
@@ -432,11 +442,7 @@ class TransferNode(Node):
             response.success, response.message = self.condition()
         except Exception as exc:  # the contract: a reason, never a crash
             response.success, response.message = False, f"internal error while conditioning: {exc!r}"
-        if response.success:
-            self.get_logger().info(f"~/condition: {response.message}")
-        else:
-            self.get_logger().warning(f"~/condition: {response.message}")
-        return response
+        return log_response(self, "~/condition", response)
 
     def _srv_reset(self, request, response):
         count = self._reset()
@@ -451,11 +457,7 @@ class TransferNode(Node):
             why = self._load(self.model_path, self.source, force=True)
             response.success = why is None
             response.message = f"reloaded {self.model_path}" if why is None else f"kept the old model: {why}"
-        if response.success:
-            self.get_logger().info(f"~/reload: {response.message}")
-        else:
-            self.get_logger().error(f"~/reload: {response.message}")
-        return response
+        return log_response(self, "~/reload", response, failure="error")
 
     def _publish_status(self) -> None:
         """What the node holds and how far behind it runs, since the last status (for operators, benchmarks)."""
