@@ -59,9 +59,10 @@ def main() -> None:
         pub = client.publisher("/arm2/joint_states", JointState, SENSOR)
         client.wait_for_subscribers(pub)
         time.sleep(1.0)
-        traj = synthetic.demonstrate(synthetic.tasks(1, seed=7)[0]).trajectories["arm2"]
+        # Stamped as if just demonstrated: the node skips stamps far from its clock.
+        traj = synthetic.demonstrate(synthetic.tasks(1, seed=7)[0], start_time=time.time() - 10.0).trajectories["arm2"]
         for i in np.linspace(0, len(traj.stamps) - 1, args.observations).astype(int):
-            pub.publish(joint_state(["shoulder", "elbow"], traj.states[i], 10.0 + traj.stamps[i]))
+            pub.publish(joint_state(["shoulder", "elbow"], traj.states[i], traj.stamps[i]))
             time.sleep(0.002)
         cli = client.node.create_client(Trigger, "/transfer_node/condition")
         assert cli.wait_for_service(timeout_sec=30)

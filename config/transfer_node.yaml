@@ -16,6 +16,9 @@ transfer_node:
     max_phase: 1.5            # observations past this phase are skipped until ~/reset
     start_delay: 0.0          # ~/condition: seconds from now to the trajectories' start
     publish_std: true         # also publish <command_topic>/std
+    limit_policy: clip        # generated values past the robot set's joint_limits: clip, or refuse that robot
+    max_stamp_age: 60.0       # skip observations stamped this many seconds before the clock (0: off)
+    max_stamp_lead: 1.0       # skip observations stamped this many seconds after the clock (0: off)
     threads: 1                # torch CPU threads for inference
     status_rate: 1.0          # ~/status messages per second (0: none)
     model_topic: ""           # follow models announced by trainer_node, e.g. /trainer_node/model

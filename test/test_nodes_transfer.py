@@ -80,9 +80,14 @@ def io(client, node):
 
 
 def demo_states(task_index: int = 0, every: int = 4):
-    """A new task instance for arm2: (stamps, states), thinned to keep the test quick."""
+    """A new task instance for arm2: (stamps, states), thinned to keep the test quick.
+
+    Stamped as if it just happened (the node skips stamps far from its clock).
+    """
+    import time
+
     task = synthetic.tasks(10, seed=42)[task_index]
-    traj = synthetic.demonstrate(task, start_time=50.0).trajectories[SOURCE]
+    traj = synthetic.demonstrate(task, start_time=time.time() - 10.0).trajectories[SOURCE]
     return traj.stamps[::every], traj.states[::every]
 
 
@@ -274,7 +279,7 @@ def test_mobile_source_by_odometry(client, io, node, models):
         time.sleep(0.5)
         reset(client)
         task = synthetic.tasks(10, seed=42)[5]
-        traj = synthetic.demonstrate(task, start_time=30.0).trajectories["base"]
+        traj = synthetic.demonstrate(task, start_time=time.time() - 10.0).trajectories["base"]
         for k, (stamp, state) in enumerate(zip(traj.stamps[::2], traj.states[::2])):
             pub.publish(odometry(*state, stamp))
             if k == 10:

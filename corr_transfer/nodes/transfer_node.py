@@ -7,13 +7,20 @@ Subscribes
                             The first observation after a reset is phase 0; a stamp maps to
                             phase by the source's demonstrated duration in the model
                             (model.phase_of). Bad messages (NaN, missing joints, empty,
-                            out-of-order or repeated stamps) are logged and skipped.
+                            out-of-order or repeated stamps, stamps further than
+                            `max_stamp_age` behind or `max_stamp_lead` ahead of the node's
+                            clock) are logged and skipped. When the clock jumps back (a
+                            simulator restarted, with use_sim_time), the observations are
+                            forgotten as on ~/reset.
     <model_topic>           std_msgs/String, optional: a model path announced by trainer_node;
                             the node switches to it as if the `model` parameter had changed.
 
 Publishes (reliable, transient local, depth 1), for every robot of the model but the source
     <command_topic>         trajectory_msgs/JointTrajectory (arms) or nav_msgs/Path (bases):
-                            the predicted mean over the target's demonstrated duration.
+                            the predicted mean over the target's demonstrated duration, checked
+                            first (corr_transfer.data.limits): never non-finite, and within the
+                            robot set's joint_limits, clipped or refused by `limit_policy`;
+                            the ~/condition response says which.
     <command_topic>/std     the same message type, holding the prediction's standard
                             deviation instead of the mean (per joint; x, y and yaw for a base)
                             for a user who wants to see the uncertainty.
@@ -53,13 +60,16 @@ from pathlib import Path
 
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import JumpThreshold, TimeJump
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import HistoryPolicy, QoSProfile
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from corr_transfer.data.conditioning import nearest_indices, parse_phases
+from corr_transfer.data.limits import POLICIES, check_trajectories
 from corr_transfer.data.states import StateError, state_from_message, unwrap_yaw
 from corr_transfer.data.trajectory import build_command
 from corr_transfer.model.checkpoint import ModelFileError, load_model
@@ -78,6 +88,9 @@ from corr_transfer.nodes.common import (
 from corr_transfer.robots import Robot
 
 NAME = "transfer_node"
+# Service requests queue here while the node conditions: rclpy's default (depth 10) drops
+# requests when many clients call at once.
+SERVICE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=200, reliability=ReliabilityPolicy.RELIABLE)
 
 
 class ObservationBuffer:
@@ -163,6 +176,19 @@ class TransferNode(Node):
         self.start_delay = float(declare(self, "start_delay", 0.0,
                                          "~/condition: seconds from now to the trajectories' start"))
         self.publish_std = bool(declare(self, "publish_std", True, "also publish <command_topic>/std"))
+        self.limit_policy = str(declare(self, "limit_policy", "clip",
+                                        "generated values outside the robot set's joint_limits: 'clip' "
+                                        "them, or 'refuse' that robot's trajectory"))
+        if self.limit_policy not in POLICIES:
+            self.get_logger().error(f"limit_policy '{self.limit_policy}' is not one of {', '.join(POLICIES)}: "
+                                    "using 'refuse'")
+            self.limit_policy = "refuse"
+        self.max_stamp_age = float(declare(self, "max_stamp_age", 60.0,
+                                           "skip observations stamped more than this many seconds before the "
+                                           "node's clock (0: no check; replay old bags with use_sim_time)"))
+        self.max_stamp_lead = float(declare(self, "max_stamp_lead", 1.0,
+                                            "skip observations stamped more than this many seconds after the "
+                                            "node's clock (0: no check)"))
         self.model_topic = str(declare(self, "model_topic", "",
                                        "std_msgs/String topic announcing new model paths to switch to "
                                        "(e.g. /trainer_node/model); empty: none", read_only=True))
@@ -179,6 +205,7 @@ class TransferNode(Node):
         self._online_origin: float | None = None
         self._last_stamp = -math.inf
         self._skipped = 0
+        self._last_skip = ""
         self._past_end_warned = False
         self._dirty = False
         self._subscription = None
@@ -190,9 +217,13 @@ class TransferNode(Node):
 
         self._load(self.model_path, self.source, initial=True)
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        self.create_service(Trigger, "~/condition", self._srv_condition)
-        self.create_service(Trigger, "~/reset", self._srv_reset)
-        self.create_service(Trigger, "~/reload", self._srv_reload)
+        self.create_service(Trigger, "~/condition", self._srv_condition, qos_profile=SERVICE_QOS)
+        self.create_service(Trigger, "~/reset", self._srv_reset, qos_profile=SERVICE_QOS)
+        self.create_service(Trigger, "~/reload", self._srv_reload, qos_profile=SERVICE_QOS)
+        # A clock that goes back (simulation restarted) makes every later stamp look old: start over.
+        self._jump_handle = self.get_clock().create_jump_callback(
+            JumpThreshold(min_forward=None, min_backward=Duration(seconds=-0.5), on_clock_change=False),
+            post_callback=self._on_clock_jump)
         self._timer = self.create_timer(1.0 / max(self.online_rate, 1e-3), self._online_tick)
         self._status_pub = self.create_publisher(String, "~/status", RELIABLE)
         status_rate = float(declare(self, "status_rate", 1.0, "~/status messages per second (0: none)",
@@ -297,7 +328,8 @@ class TransferNode(Node):
                 self.get_logger().error(f"refused {', '.join(sorted(values))} change: {why}")
                 return SetParametersResult(successful=False, reason=why)
         for name in ("online", "online_min_phase", "online_start", "points", "min_observations", "max_conditioning",
-                     "max_phase", "start_delay", "condition_phases", "publish_std"):
+                     "max_phase", "start_delay", "condition_phases", "publish_std", "limit_policy",
+                     "max_stamp_age", "max_stamp_lead"):
             if name not in values:
                 continue
             if name == "condition_phases":
@@ -308,6 +340,8 @@ class TransferNode(Node):
             if name == "online_start" and values[name] not in ("first_publication", "first_observation"):
                 return SetParametersResult(successful=False,
                                            reason="online_start must be first_publication or first_observation")
+            if name == "limit_policy" and values[name] not in POLICIES:
+                return SetParametersResult(successful=False, reason=f"limit_policy must be one of {POLICIES}")
             if name == "points" and int(values[name]) < 2:
                 return SetParametersResult(successful=False, reason="points must be at least 2")
             setattr(self, name, type(getattr(self, name))(values[name]))
@@ -334,9 +368,15 @@ class TransferNode(Node):
         self._online_origin: float | None = None
         self._last_stamp = -math.inf
         self._skipped = 0
+        self._last_skip = ""
         self._past_end_warned = False
         self._dirty = False
         return count
+
+    def _on_clock_jump(self, jump: TimeJump) -> None:
+        count = self._reset()
+        self.get_logger().warning(f"the clock jumped back by {-jump.delta.nanoseconds * 1e-9:.3f} s (simulation "
+                                  f"restarted?): forgot {count} observation(s); the next one is phase 0")
 
     def _on_state(self, msg) -> None:
         model, robot = self.model, self.model.robots[self.source] if self.model and self.source else None
@@ -350,8 +390,19 @@ class TransferNode(Node):
         except Exception as exc:  # anything else a malformed message can cause
             self._skip("bad", f"skipped an unreadable message on {robot.state_topic}: {exc!r}")
             return
+        now = self.get_clock().now().nanoseconds * 1e-9
         if stamp <= 0.0:  # unset header: the receive time is the best we have
-            stamp = self.get_clock().now().nanoseconds * 1e-9
+            stamp = now
+        if now > 0.0:  # zero: simulated time not received yet, nothing to compare with
+            if 0 < self.max_stamp_age < now - stamp:
+                self._skip("old", f"skipped a message on {robot.state_topic} stamped {now - stamp:.3f} s before "
+                                  f"the node's clock (max_stamp_age {self.max_stamp_age:g} s; replaying a bag? "
+                                  f"use its /clock and use_sim_time)")
+                return
+            if 0 < self.max_stamp_lead < stamp - now:
+                self._skip("future", f"skipped a message on {robot.state_topic} stamped {stamp - now:.3f} s "
+                                     f"after the node's clock (max_stamp_lead {self.max_stamp_lead:g} s)")
+                return
         if stamp <= self._last_stamp:
             self._skip("order", f"skipped a message on {robot.state_topic} stamped {stamp:.6f} s, "
                                 f"not after the last one ({self._last_stamp:.6f} s)")
@@ -380,6 +431,7 @@ class TransferNode(Node):
 
     def _skip(self, key: str, text: str) -> None:
         self._skipped += 1
+        self._last_skip = text
         text = self._throttle(key, text)
         if text:
             self.get_logger().warning(text)
@@ -393,7 +445,8 @@ class TransferNode(Node):
             return False, self.model_error or "no model loaded"
         robot = model.robots[self.source]
         if len(self._buffer) == 0:
-            extra = f" ({self._skipped} message(s) skipped as unusable)" if self._skipped else ""
+            extra = (f" ({self._skipped} message(s) skipped as unusable; last: {self._last_skip})"
+                     if self._skipped else "")
             return False, (f"no observations of '{robot.name}' on {robot.state_topic} since the last reset"
                            + extra)
         start = time.perf_counter()
@@ -417,11 +470,13 @@ class TransferNode(Node):
             start_seconds = self.get_clock().now().nanoseconds * 1e-9 + self.start_delay
             if online:
                 self._online_origin = start_seconds
-        published = []
-        for name, trajectory in trajectories.items():
-            target = model.robots[name]
+        published, notes = [], []
+        for name, check in check_trajectories(model.robots, trajectories, self.limit_policy).items():
+            target, trajectory = model.robots[name], check.trajectory
+            if check.note:
+                notes.append(f"{name} {check.note}")
             pub = self._command_pubs.get((target.command_topic, target.command_type))
-            if pub is None:
+            if pub is None or trajectory is None:
                 continue
             pub.publish(build_command(self._types, target, trajectory, start_seconds))
             std_pub = self._command_pubs.get((target.command_topic + "/std", target.command_type))
@@ -434,8 +489,9 @@ class TransferNode(Node):
         self._dirty = False
         text = (f"conditioned on {len(idx)} of {len(self._buffer)} observation(s) of '{robot.name}' "
                 f"(phase {phases[0]:.2f}..{phases[-1]:.2f}) in {1e3 * (time.perf_counter() - start):.1f} ms; "
-                f"published {'; '.join(published)}")
-        return True, text
+                + (f"published {'; '.join(published)}" if published else "published nothing")
+                + (f"; {'; '.join(notes)}" if notes else ""))
+        return bool(published), text
 
     def _srv_condition(self, request, response):
         try:
