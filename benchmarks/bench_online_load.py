@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import tempfile
 import time
@@ -25,17 +24,14 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO / "test"))
 
-from ros_helpers import NodeProcess, RosClient, joint_state, pick_domain_id, train_synthetic_model  # noqa: E402
-
-
-def proc_sample(pid: int) -> tuple[float, float]:
-    """(RSS MiB, CPU seconds) of a process."""
-    with open(f"/proc/{pid}/status") as f:
-        rss = next(int(line.split()[1]) for line in f if line.startswith("VmRSS:")) / 1024.0
-    with open(f"/proc/{pid}/stat") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-    ticks = os.sysconf("SC_CLK_TCK")
-    return rss, (int(fields[11]) + int(fields[12])) / ticks
+from ros_helpers import (  # noqa: E402
+    NodeProcess,
+    RosClient,
+    feed_joint_states,
+    pick_domain_id,
+    proc_sample,
+    train_synthetic_model,
+)
 
 
 def main() -> None:
@@ -66,29 +62,8 @@ def main() -> None:
         client.wait_for_subscribers(pub)
         time.sleep(1.0)
         client.clear("/transfer_node/status")
-        period = 1.0 / args.rate
-        samples, sent = [], 0
-        start = time.perf_counter()
-        next_sample = start + 1.0
-        msg = joint_state(["shoulder", "elbow"], [0.0, 0.0], 0.0)
         cpu0 = proc_sample(node.proc.pid)[1]
-        while True:
-            now = time.perf_counter()
-            elapsed = now - start
-            if elapsed >= args.seconds:
-                break
-            due = int(elapsed / period) + 1
-            while sent < due:  # catch up in bursts if this process was descheduled
-                t = time.time()
-                msg.header.stamp.sec, msg.header.stamp.nanosec = int(t), int((t % 1) * 1e9)
-                msg.position = [0.5 * np.sin(t), 0.3 * np.cos(t)]
-                pub.publish(msg)
-                sent += 1
-            if now >= next_sample:
-                samples.append((elapsed, *proc_sample(node.proc.pid)))
-                next_sample += 1.0
-            time.sleep(max(0.0, start + sent * period - time.perf_counter()))
-        wall = time.perf_counter() - start
+        sent, wall, samples = feed_joint_states(pub, ["shoulder", "elbow"], args.rate, args.seconds, node.proc.pid)
         time.sleep(1.5)
         rss_end, cpu_end = proc_sample(node.proc.pid)
         with client._lock:

@@ -16,6 +16,9 @@ SHARED_EXTERNAL = REPO.parent / "shared" / "external" / "acnmp_experiment4"
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
+# transfer_node fixtures (client, node, io, models), shared by the transfer test modules.
+pytest_plugins = ["transfer_fixtures"]
+
 
 @pytest.fixture(scope="session")
 def synthetic_robots():

@@ -283,3 +283,66 @@ def train_synthetic_model(path: Path, seed: int = 0, steps: int = 60) -> Path:
                          encoder_layers=(32, 64, 64), decoder_layers=(64, 64))
     result = train(demos, synthetic.robot_set(), config, progress=False)
     return save_model(result.model, path)
+
+
+def train_experiment_model(path: Path, experiment: str = "C", tasks: int = 3, steps: int = 60) -> Path:
+    """A tiny model on a few real PyBullet demonstrations of a sim experiment (plumbing, not accuracy)."""
+    import torch
+
+    from corr_transfer.model.checkpoint import save_model
+    from corr_transfer.model.training import TrainConfig, train
+    from corr_transfer.sim.experiments import EXPERIMENTS
+
+    exp = EXPERIMENTS[experiment]
+    demos = [exp.demonstrate(task) for task in exp.train_tasks()[:tasks]]
+    torch.set_num_threads(1)
+    config = TrainConfig(steps=steps, eval_every=20, batch_size=4, targets_per_sample=4, validation_fraction=0.0,
+                         encoder_layers=(32, 64, 64), decoder_layers=(64, 64))
+    return save_model(train(demos, exp.robot_set(), config, progress=False).model, path)
+
+
+def proc_sample(pid: int) -> tuple[float, float]:
+    """(RSS MiB, CPU seconds) of a process, from /proc."""
+    with open(f"/proc/{pid}/status") as f:
+        rss = next(int(line.split()[1]) for line in f if line.startswith("VmRSS:")) / 1024.0
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return rss, (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def feed_joint_states(publisher, names: Sequence[str], rate: float, seconds: float, pid: int | None = None,
+                      sample_every: float = 1.0) -> tuple[int, float, list[tuple[float, float, float]]]:
+    """Publish JointState at `rate` Hz for `seconds`, stamped with the wall clock when sent.
+
+    Catches up in bursts when this process is descheduled, so the count sent matches the
+    rate. Returns (messages sent, wall seconds, [(elapsed, RSS MiB, CPU s) of `pid` each
+    `sample_every` seconds]).
+    """
+    import math
+
+    from sensor_msgs.msg import JointState
+
+    msg = JointState()
+    msg.name = list(names)
+    period = 1.0 / rate
+    samples: list[tuple[float, float, float]] = []
+    sent = 0
+    start = time.perf_counter()
+    next_sample = start
+    while True:
+        now = time.perf_counter()
+        elapsed = now - start
+        if elapsed >= seconds:
+            break
+        due = int(elapsed / period) + 1
+        while sent < due:
+            t = time.time()
+            msg.header.stamp.sec, msg.header.stamp.nanosec = int(t), int((t % 1) * 1e9)
+            msg.position = [0.5 * math.sin(t + k) for k in range(len(names))]
+            publisher.publish(msg)
+            sent += 1
+        if pid is not None and now >= next_sample:
+            samples.append((elapsed, *proc_sample(pid)))
+            next_sample += sample_every
+        time.sleep(max(0.0, start + sent * period - time.perf_counter()))
+    return sent, time.perf_counter() - start, samples

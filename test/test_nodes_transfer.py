@@ -20,91 +20,10 @@ from ros_helpers import (
     NodeProcess,
     RosClient,
     joint_state,
-    pick_domain_id,
     ros_args,
-    train_synthetic_model,
     write_params,
 )
-
-NODE = "transfer_node"
-SOURCE = "arm2"
-
-
-@pytest.fixture(scope="module")
-def models(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("models")
-    return train_synthetic_model(folder / "a.safetensors", seed=0), train_synthetic_model(folder / "b.safetensors",
-                                                                                          seed=1)
-
-
-@pytest.fixture(scope="module")
-def client():
-    pick_domain_id()
-    c = RosClient("transfer_test_client")
-    yield c
-    c.close()
-
-
-@pytest.fixture(scope="module")
-def node(models, tmp_path_factory, client):
-    folder = tmp_path_factory.mktemp("transfer_node")
-    params = write_params(folder / "params.yaml", NODE, {"model": str(models[0]), "source": SOURCE,
-                                                        "online": False, "points": 50,
-                                                        "max_conditioning": 1000})
-    proc = NodeProcess.module(NODE, folder / "node.log", params_file=params)
-    try:
-        assert proc.wait_for_log("ready"), proc.log()
-        yield proc
-    finally:
-        proc.stop()
-
-
-@pytest.fixture(scope="module")
-def io(client, node):
-    """Subscriptions to every target topic and a publisher on the source's state topic."""
-    from nav_msgs.msg import Path
-    from sensor_msgs.msg import JointState
-    from trajectory_msgs.msg import JointTrajectory
-
-    from corr_transfer.nodes.common import SENSOR
-
-    for topic, kind in (("/base/plan", Path), ("/base/plan/std", Path),
-                        ("/arm3/joint_trajectory", JointTrajectory), ("/arm3/joint_trajectory/std", JointTrajectory)):
-        client.subscribe(topic, kind)
-    pub = client.publisher("/arm2/joint_states", JointState, SENSOR)
-    client.wait_for_subscribers(pub)
-    import time
-
-    time.sleep(0.5)  # matched on our side; give the reader a moment to match us (best effort drops until then)
-    return pub
-
-
-def demo_states(task_index: int = 0, every: int = 4):
-    """A new task instance for arm2: (stamps, states), thinned to keep the test quick.
-
-    Stamped as if it just happened (the node skips stamps far from its clock).
-    """
-    import time
-
-    task = synthetic.tasks(10, seed=42)[task_index]
-    traj = synthetic.demonstrate(task, start_time=time.time() - 10.0).trajectories[SOURCE]
-    return traj.stamps[::every], traj.states[::every]
-
-
-def publish_demo(client, pub, stamps, states, names=("shoulder", "elbow")) -> None:
-    import time
-
-    for stamp, state in zip(stamps, states):
-        values = dict(zip(("shoulder", "elbow"), state))
-        pub.publish(joint_state(names, [values[n] for n in names], stamp))
-        time.sleep(0.002)  # best-effort sensor QoS: do not outrun the reader's queue
-
-
-def reset(client) -> None:
-    r = client.trigger(f"/{NODE}/reset")
-    assert r.success, r.message
-    for topic in list(client.messages):
-        client.clear(topic)
+from transfer_fixtures import NODE, SOURCE, demo_states, publish_demo, reset
 
 
 def test_condition_without_observations_says_why(client, io):

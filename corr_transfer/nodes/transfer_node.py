@@ -85,7 +85,7 @@ from corr_transfer.nodes.common import (
     ros_types,
     run,
 )
-from corr_transfer.robots import Robot
+from corr_transfer.robots import MOBILE, Robot
 
 NAME = "transfer_node"
 # Service requests queue here while the node conditions: rclpy's default (depth 10) drops
@@ -419,9 +419,8 @@ class TransferNode(Node):
                 self._past_end_warned = True
             self._skipped += 1
             return
-        last = self._buffer.last_state()
-        if last is not None:  # keep yaw continuous across +-pi
-            state = unwrap_yaw(robot, np.stack([last, state]))[1]
+        if robot.kind == MOBILE and len(self._buffer):  # keep yaw continuous across +-pi
+            state = unwrap_yaw(robot, np.stack([self._buffer.last_state(), state]))[1]
         self._last_stamp = stamp
         self._buffer.append(elapsed, state)
         self._dirty = True
