@@ -14,6 +14,15 @@ Services (std_srvs/Trigger)
               renamed when complete (corr_transfer.data.bags.BagWriter), so a dataset
               reader never sees half a bag.
 
+Crashes
+    Every message received is in the bag file within `flush_period` seconds (plus at most
+    0.1 s of timer delay), so a recorder killed outright (SIGKILL, power to the process
+    cut) loses only the last moment. The `.partial` bag it leaves is recovered into a
+    complete bag the next time a recorder starts on that folder (and on every ~/start):
+    named as it would have been (or `<name>_recovered`), with its task label, QoS and
+    message counts; nothing already recorded is overwritten or deleted. A `.partial`
+    that another live recorder is writing is left alone (it holds a lock on the file).
+
 Each topic is recorded with the QoS its publisher offered, so `ros2 bag play` offers it
 the same way again. The bag's record time is the receive time; the dataset reader uses
 the messages' header stamps.
@@ -21,6 +30,7 @@ the messages' header stamps.
 
 from __future__ import annotations
 
+import math
 import re
 import sys
 import time
@@ -30,7 +40,17 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
-from corr_transfer.data.bags import BagError, BagWriter, qos_profile
+from corr_transfer.data.bags import (
+    DEFAULT_FLUSH_PERIOD,
+    PARTIAL_SUFFIX,
+    RECOVERING_SUFFIX,
+    BagError,
+    BagInUseError,
+    BagWriter,
+    qos_profile,
+    recover_bag,
+    unfinished_bags,
+)
 from corr_transfer.nodes.common import declare, log_response, message_class, resolve_config, run
 from corr_transfer.robots import Robot, RobotSetError, load_robot_set
 
@@ -71,6 +91,10 @@ class RecorderNode(Node):
                                         "(or once a message published after the request arrives)"))
         self.stop_timeout = float(declare(self, "stop_timeout", 5.0,
                                           "~/stop: most seconds to wait for messages published before the request"))
+        self.flush_period = float(declare(
+            self, "flush_period", DEFAULT_FLUSH_PERIOD,
+            "seconds a received message may wait in memory before it is written to the bag file: "
+            "what a crash can lose (0: write each message at once, costs ~4x the write time and 2x the file)"))
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.topics: list[TopicRecorder] = []
         self.subset = False
@@ -85,6 +109,10 @@ class RecorderNode(Node):
         except (RobotSetError, KeyError) as exc:
             self.error = str(exc).strip('"')
             self.get_logger().error(self.error)
+        if not _valid_period(self.flush_period):
+            text = f"flush_period must be a number of seconds >= 0 (got {self.flush_period})"
+            self.error = self.error or text
+            self.get_logger().error(text)
         self.writer: BagWriter | None = None
         self.bag_path: Path | None = None
         self._stop_ns: int | None = None
@@ -93,8 +121,12 @@ class RecorderNode(Node):
         self.create_service(Trigger, "~/stop", self._srv_stop)
         self._discover()
         self.create_timer(0.5, self._discover)
+        # Writes bound the wait while messages flow; this bounds it in quiet spells too.
+        self.create_timer(0.1, self._flush_tick)
+        self._recover()
         names = ", ".join(f"{t.robot.name} ({t.robot.state_topic})" for t in self.topics) or "nothing"
-        self.get_logger().info(f"ready: recording {names} into {self.output} on ~/start .. ~/stop")
+        self.get_logger().info(f"ready: recording {names} into {self.output} on ~/start .. ~/stop "
+                               f"(flushed to disk every {self.flush_period:g} s)")
 
     def _on_set_parameters(self, params):
         from rcl_interfaces.msg import SetParametersResult
@@ -108,10 +140,43 @@ class RecorderNode(Node):
                 self.prefix = str(p.value)
             elif p.name in ("stop_grace", "stop_timeout"):
                 setattr(self, p.name, float(p.value))
+            elif p.name == "flush_period":
+                if not _valid_period(p.value):
+                    return SetParametersResult(successful=False,
+                                               reason=f"flush_period must be a number of seconds >= 0 "
+                                                      f"(got {p.value!r})")
+                self.flush_period = float(p.value)
+                if self.writer is not None:
+                    self.writer.flush_period = self.flush_period
             else:
                 continue
             self.get_logger().info(f"{p.name} = {p.value}")
         return SetParametersResult(successful=True)
+
+    # ------------------------------------------------------------- crash safety
+
+    def _flush_tick(self) -> None:
+        if self.writer is not None:
+            self.writer.flush_if_due()
+
+    def _recover(self) -> None:
+        """Turn `.partial` bags that dead recorders left in the output folder into complete bags."""
+        try:
+            partials = unfinished_bags(self.output)
+        except OSError as exc:
+            self.get_logger().warning(f"cannot look for unfinished bags in {self.output}: {exc}")
+            return
+        for partial in partials:
+            if self.writer is not None and partial == self.writer.staging:
+                continue  # our own recording
+            try:
+                result = recover_bag(partial)
+            except BagInUseError:
+                self.get_logger().info(f"left {partial} alone: another recorder is writing it")
+            except (BagError, OSError) as exc:
+                self.get_logger().error(f"could not recover {partial}, left it as it is: {exc}")
+            else:
+                self.get_logger().warning(f"recovered an unfinished recording: {result.describe()}")
 
     # ---------------------------------------------------------------- subscriptions
 
@@ -155,7 +220,7 @@ class RecorderNode(Node):
             return  # published before ~/start
         if topic.count == 0:
             self.writer.add_topic(topic.robot.state_topic, topic.robot.state_type, topic.offered)
-        self.writer.write_raw(topic.robot.state_topic, data, received or time.time_ns())
+        self.writer.write_raw(topic.robot.state_topic, data, received or time.time_ns(), sent or None)
         topic.count += 1
 
     def _drain(self) -> int:
@@ -186,7 +251,8 @@ class RecorderNode(Node):
         n = 0
         while True:
             path = self.output / f"{base}_{n:03d}"
-            if not path.exists() and not path.with_name(path.name + ".partial").exists():
+            if not any(p.exists() for p in (path, path.with_name(path.name + PARTIAL_SUFFIX),
+                                            path.with_name(path.name + RECOVERING_SUFFIX))):
                 return path
             n += 1
 
@@ -196,9 +262,10 @@ class RecorderNode(Node):
         elif self.writer is not None:
             response.success, response.message = False, f"already recording to {self.bag_path}; call ~/stop first"
         else:
+            self._recover()  # the output folder may have changed, or another recorder died meanwhile
             try:
                 path = self._next_path()
-                self.writer = BagWriter(path, task=self.task or None)
+                self.writer = BagWriter(path, task=self.task or None, flush_period=self.flush_period)
             except (BagError, OSError) as exc:
                 response.success, response.message = False, f"cannot open a bag in {self.output}: {exc}"
             else:
@@ -245,8 +312,8 @@ class RecorderNode(Node):
             return False, f"no messages received on {topics}; nothing written"
         try:
             writer.close()
-        except Exception as exc:
-            return False, f"could not finish {path}: {exc!r}"
+        except Exception as exc:  # the data stays in the .partial folder; the next start recovers it
+            return False, f"could not finish {path}: {exc!r}; its data is kept in {writer.staging}"
         missing = [n for n, c in counts.items() if not c]
         return True, (f"wrote {path}: " + ", ".join(f"{n} {c} messages" for n, c in counts.items() if c)
                       + (f"; nothing from {', '.join(missing)}" if missing else ""))
@@ -260,6 +327,10 @@ class RecorderNode(Node):
                 self.get_logger().info(f"stopped while recording: {text}")
             else:
                 self.get_logger().warning(f"stopped while recording: {text}")
+
+
+def _valid_period(value) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value) and value >= 0
 
 
 def main(args: list[str] | None = None) -> int:
