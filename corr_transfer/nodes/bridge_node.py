@@ -8,8 +8,9 @@ Subscribes, per robot (reliable, volatile)
                         (bases). Executed like a trajectory controller does: it replaces the
                         current one and runs on the bridge's clock from its start stamp
                         (JointTrajectory header stamp, first Path pose stamp; zero = now). A start
-                        in the future waits; one in the past starts part-way through. Malformed
-                        trajectories are logged and ignored.
+                        in the future waits; one in the past starts part-way through; one
+                        that has already ended is ignored. Malformed trajectories are logged
+                        and ignored.
 
 Publishes
     <state_topic>       sensor_msgs/JointState or nav_msgs/Odometry at `publish_rate` Hz of
@@ -55,7 +56,7 @@ from std_srvs.srv import Trigger
 
 from corr_transfer.data.states import quaternion_from_yaw, split_seconds, stamp_seconds
 from corr_transfer.data.trajectory import command_to_arrays
-from corr_transfer.nodes.common import RELIABLE, Throttle, declare, log_response, message_class, run
+from corr_transfer.nodes.common import RELIABLE, SERVICE_QOS, Throttle, declare, log_response, message_class, run
 from corr_transfer.robots import MOBILE, Robot
 
 NAME = "bridge_node"
@@ -137,8 +138,8 @@ class BridgeNode(Node):
         self._pose_msg = PoseStamped
         self._cup_pubs = {r.name: self.create_publisher(PoseStamped, f"~/{r.name}/cup_pose", RELIABLE)
                           for r in self.robots}
-        self.create_service(Trigger, "~/reset_world", self._srv_reset)
-        self.create_service(Trigger, "~/play_demo", self._srv_play_demo)
+        self.create_service(Trigger, "~/reset_world", self._srv_reset, qos_profile=SERVICE_QOS)
+        self.create_service(Trigger, "~/play_demo", self._srv_play_demo, qos_profile=SERVICE_QOS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._anchor = (time.monotonic(), self._sim_clock)
         self._stats = {"ticks": 0, "behind": 0}
@@ -273,6 +274,14 @@ class BridgeNode(Node):
                 self.get_logger().warning(text)
             return
         start = start if start > 0 else self.now()
+        ended = self.now() - (start + float(times[-1] - times[0]))
+        if ended > 0:  # like a trajectory controller: a goal that is over is not executed (no jump to its end)
+            text = self._throttle(f"stale-{robot.name}", f"ignored a trajectory for '{robot.name}' on "
+                                                         f"{robot.command_topic} that ended {ended:.3f} s ago "
+                                                         f"(start {start:.3f} s, clock {self.now():.3f} s)")
+            if text:
+                self.get_logger().warning(text)
+            return
         self._pending[robot.name] = (start, times - times[0], states)
         self._start_pending()
         text = self._throttle(f"cmd-{robot.name}", f"'{robot.name}': {len(times)} points over "

@@ -64,7 +64,7 @@ from rclpy.clock import JumpThreshold, TimeJump
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import HistoryPolicy, QoSProfile
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
@@ -78,6 +78,7 @@ from corr_transfer.nodes.common import (
     LATCHED,
     RELIABLE,
     SENSOR,
+    SERVICE_QOS,
     Throttle,
     declare,
     log_response,
@@ -88,9 +89,6 @@ from corr_transfer.nodes.common import (
 from corr_transfer.robots import MOBILE, Robot
 
 NAME = "transfer_node"
-# Service requests queue here while the node conditions: rclpy's default (depth 10) drops
-# requests when many clients call at once.
-SERVICE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=200, reliability=ReliabilityPolicy.RELIABLE)
 
 
 class ObservationBuffer:

@@ -1,0 +1,173 @@
+"""Faults between nodes, over real DDS with real PyBullet (RELIABILITY.md, "restarts" and "signals" rows).
+
+- bridge_node killed (SIGKILL) and restarted while transfer_node runs, and the other way
+  round: the survivor keeps working and the loop resumes without manual steps (no
+  ~/reset: the restarted simulator's clock starts again at zero, and transfer_node
+  forgets its observations by itself when its clock jumps back);
+- SIGINT and SIGTERM: clean exit (status 0), no traceback, files closed.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import time
+
+import pytest
+
+from ros_helpers import NodeProcess, RosClient, pick_domain_id, train_experiment_model, write_params
+
+SOURCE, TARGET = "base", "grasp_arm"
+TASK = "C-test-00"
+BRIDGE = {"experiment": "C", "real_time_factor": 0.0, "publish_clock": True, "publish_rate": 30.0,
+          "outcome_rate": 0.0, "pause_when_idle": True, "settle_time": 0.5, "demo_robots": SOURCE, "task": TASK}
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory):
+    return train_experiment_model(tmp_path_factory.mktemp("c_model") / "model.safetensors")
+
+
+@pytest.fixture(scope="module")
+def client():
+    from std_msgs.msg import String
+
+    from corr_transfer.nodes.common import RELIABLE
+
+    pick_domain_id()
+    c = RosClient("restart_test_client")
+    c.subscribe("/bridge_node/events", String, RELIABLE)
+    yield c
+    c.close()
+
+
+def start(name: str, folder, params: dict, tag: str) -> NodeProcess:
+    proc = NodeProcess.module(name, folder / f"{name}_{tag}.log",
+                              params_file=write_params(folder / f"{name}_{tag}.yaml", name, params))
+    assert proc.wait_for_log("ready", 60), proc.log()
+    return proc
+
+
+def events(client) -> list[dict]:
+    return [json.loads(m.data) for m in client.wait_for("/bridge_node/events", 0)]
+
+
+def wait_event(client, since: int, event: str, robot: str | None = None, timeout: float = 90.0) -> dict:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for record in events(client)[since:]:
+            if record["event"] == event and (robot is None or record.get("robot") == robot):
+                return record
+        time.sleep(0.05)
+    raise TimeoutError(f"no bridge event '{event}' for {robot} within {timeout} s")
+
+
+def one_transfer(client) -> str:
+    """The source demonstrates the task in the bridge, transfer_node conditions, the bridge runs the target.
+
+    No ~/reset of transfer_node anywhere: the loop must resume by itself after restarts.
+    """
+    deadline = time.monotonic() + 30
+    while True:  # a freshly started bridge may not have its services matched yet
+        try:
+            r = client.trigger("/bridge_node/reset_world", timeout=10)
+            break
+        except TimeoutError:
+            if time.monotonic() > deadline:
+                raise
+    assert r.success, r.message
+    since = len(events(client))
+    r = client.trigger("/bridge_node/play_demo")
+    assert r.success, r.message
+    wait_event(client, since, "demo_finished", SOURCE)
+    time.sleep(0.3)  # the last state messages are in flight
+    r = client.trigger("/transfer_node/condition")
+    assert r.success, r.message
+    assert f"{TARGET} on /{TARGET}/joint_trajectory" in r.message
+    command = wait_event(client, since, "command", TARGET)
+    assert command["late"] < 1.0, command  # the trajectory is on the new clock, not an old one
+    return r.message
+
+
+def test_bridge_and_transfer_restarts_resume_the_loop(client, model, tmp_path):
+    transfer_params = {"model": str(model), "source": SOURCE, "use_sim_time": True}
+    bridge = start("bridge_node", tmp_path, BRIDGE, "first")
+    transfer = start("transfer_node", tmp_path, transfer_params, "first")
+    procs = [bridge, transfer]
+    try:
+        first = one_transfer(client)
+        held = first.split(" of ")[1].split()[0]
+
+        # 1. The bridge dies; transfer_node keeps answering (it still holds the observations).
+        bridge.proc.kill()
+        bridge.proc.wait(10)
+        r = client.trigger("/transfer_node/condition")
+        assert r.success and f" of {held} observation(s)" in r.message, r.message
+        assert transfer.alive()
+        # A new bridge: it must not run the latched trajectory of the old world, and the loop resumes.
+        bridge = start("bridge_node", tmp_path, BRIDGE, "second")
+        procs.append(bridge)
+        since = len(events(client))
+        time.sleep(1.0)
+        assert not [e for e in events(client)[since:] if e["event"] == "command"], "an old trajectory ran"
+        second = one_transfer(client)
+        assert transfer.wait_for_log("the clock jumped back", 10), transfer.log()
+        # Only the new demonstration's observations were used (the old ones were forgotten).
+        assert second.split(" of ")[1].split()[0] == held, (first, second)
+
+        # 2. transfer_node dies; the bridge keeps simulating and answering; a new transfer_node picks up.
+        transfer.proc.kill()
+        transfer.proc.wait(10)
+        r = client.trigger("/bridge_node/reset_world")
+        assert r.success and bridge.alive(), r.message
+        transfer = start("transfer_node", tmp_path, transfer_params, "second")
+        procs.append(transfer)
+        third = one_transfer(client)
+        assert third.split(" of ")[1].split()[0] == held, (first, third)
+        for proc in (bridge, transfer):
+            assert "Traceback" not in proc.log(), proc.log()
+    finally:
+        for proc in procs:
+            proc.stop()
+
+
+# -------------------------------------------------------------------------- signals
+
+
+def _trainer_params(tmp_path) -> dict:
+    import yaml
+
+    from corr_transfer.data import synthetic
+    from corr_transfer.data.dataset import write_demonstration
+
+    robots = synthetic.robot_set()
+    for i, task in enumerate(synthetic.tasks(4, seed=5)):
+        write_demonstration(tmp_path / "data" / f"demo_{i}", synthetic.demonstrate(task, 10.0 * i), robots)
+    (tmp_path / "robots.yaml").write_text(yaml.safe_dump(robots.to_dict(), sort_keys=False))
+    return {"dataset": str(tmp_path / "data"), "robots": str(tmp_path / "robots.yaml"),
+            "output": str(tmp_path / "model.safetensors"), "steps": 100000, "eval_every": 10, "batch_size": 4,
+            "encoder_layers": [16, 16], "decoder_layers": [16, 16]}
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize("name", ["transfer_node", "bridge_node", "trainer_node"])
+def test_signals_stop_cleanly(name, sig, client, model, tmp_path):
+    """Each node, busy (the trainer mid-training, the bridge simulating), exits 0 without a traceback."""
+    params = {"transfer_node": {"model": str(model), "source": SOURCE},
+              "bridge_node": {**BRIDGE, "pause_when_idle": False, "real_time_factor": 1.0}}.get(name)
+    proc = start(name, tmp_path, params if params is not None else _trainer_params(tmp_path), "signal")
+    try:
+        if name == "trainer_node":
+            r = client.trigger("/trainer_node/train")
+            assert r.success, r.message
+            assert proc.wait_for_log("step ", 60), proc.log()
+        else:
+            time.sleep(1.0)
+    finally:
+        code = proc.stop(sig)
+    log = proc.log()
+    assert code == 0, log
+    assert "Traceback" not in log and f"shutting down ({sig.name})" in log, log
+    if name == "trainer_node":
+        assert "cancelling the running training" in log
+        assert not list(tmp_path.glob("*.tmp*")), list(tmp_path.iterdir())  # no half-written model left
