@@ -346,3 +346,21 @@ def feed_joint_states(publisher, names: Sequence[str], rate: float, seconds: flo
             next_sample += sample_every
         time.sleep(max(0.0, start + sent * period - time.perf_counter()))
     return sent, time.perf_counter() - start, samples
+
+
+def bridge_events(client: RosClient) -> list[dict]:
+    """Every bridge_node ~/events record received so far (the client must subscribe to /bridge_node/events)."""
+    import json
+
+    return [json.loads(m.data) for m in client.wait_for("/bridge_node/events", 0)]
+
+
+def wait_bridge_event(client: RosClient, event: str, since: int, timeout: float = 120.0, **fields) -> dict:
+    """The first bridge event of this kind (with these fields) after the first `since` events."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for record in bridge_events(client)[since:]:
+            if record["event"] == event and all(record.get(k) == v for k, v in fields.items()):
+                return record
+        time.sleep(0.02)
+    raise TimeoutError(f"no bridge event '{event}' {fields or ''} within {timeout} s")

@@ -14,11 +14,10 @@ from __future__ import annotations
 
 import json
 import signal
-import time
 
 import pytest
 
-from ros_helpers import NodeProcess, RosClient, pick_domain_id, write_params
+from ros_helpers import NodeProcess, RosClient, bridge_events, pick_domain_id, wait_bridge_event, write_params
 
 EXPERIMENT = "C"
 SOURCE, TARGET = "base", "grasp_arm"
@@ -83,23 +82,11 @@ def nodes(tmp_path_factory, client):
 
 
 def wait_event(client, event, since, timeout=120.0, **fields):
-    """The first bridge event of this kind (and these fields) after the `since` count of events."""
-    def match(m):
-        record = json.loads(m.data)
-        return record["event"] == event and all(record.get(k) == v for k, v in fields.items())
-
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        msgs = client.wait_for("/bridge_node/events", 0)
-        found = [json.loads(m.data) for m in msgs[since:] if match(m)]
-        if found:
-            return found[0]
-        time.sleep(0.02)
-    raise TimeoutError(f"no bridge event '{event}' within {timeout} s")
+    return wait_bridge_event(client, event, since, timeout, **fields)
 
 
 def events_so_far(client) -> int:
-    return len(client.wait_for("/bridge_node/events", 0))
+    return len(bridge_events(client))
 
 
 def outcome_after(client, sim_time, timeout=120.0):

@@ -9,13 +9,20 @@
 
 from __future__ import annotations
 
-import json
 import signal
 import time
 
 import pytest
 
-from ros_helpers import NodeProcess, RosClient, pick_domain_id, train_experiment_model, write_params
+from ros_helpers import (
+    NodeProcess,
+    RosClient,
+    bridge_events,
+    pick_domain_id,
+    train_experiment_model,
+    wait_bridge_event,
+    write_params,
+)
 
 SOURCE, TARGET = "base", "grasp_arm"
 TASK = "C-test-00"
@@ -48,20 +55,6 @@ def start(name: str, folder, params: dict, tag: str) -> NodeProcess:
     return proc
 
 
-def events(client) -> list[dict]:
-    return [json.loads(m.data) for m in client.wait_for("/bridge_node/events", 0)]
-
-
-def wait_event(client, since: int, event: str, robot: str | None = None, timeout: float = 90.0) -> dict:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        for record in events(client)[since:]:
-            if record["event"] == event and (robot is None or record.get("robot") == robot):
-                return record
-        time.sleep(0.05)
-    raise TimeoutError(f"no bridge event '{event}' for {robot} within {timeout} s")
-
-
 def one_transfer(client) -> str:
     """The source demonstrates the task in the bridge, transfer_node conditions, the bridge runs the target.
 
@@ -76,15 +69,15 @@ def one_transfer(client) -> str:
             if time.monotonic() > deadline:
                 raise
     assert r.success, r.message
-    since = len(events(client))
+    since = len(bridge_events(client))
     r = client.trigger("/bridge_node/play_demo")
     assert r.success, r.message
-    wait_event(client, since, "demo_finished", SOURCE)
+    wait_bridge_event(client, "demo_finished", since, robot=SOURCE)
     time.sleep(0.3)  # the last state messages are in flight
     r = client.trigger("/transfer_node/condition")
     assert r.success, r.message
     assert f"{TARGET} on /{TARGET}/joint_trajectory" in r.message
-    command = wait_event(client, since, "command", TARGET)
+    command = wait_bridge_event(client, "command", since, robot=TARGET)
     assert command["late"] < 1.0, command  # the trajectory is on the new clock, not an old one
     return r.message
 
@@ -107,9 +100,9 @@ def test_bridge_and_transfer_restarts_resume_the_loop(client, model, tmp_path):
         # A new bridge: it must not run the latched trajectory of the old world, and the loop resumes.
         bridge = start("bridge_node", tmp_path, BRIDGE, "second")
         procs.append(bridge)
-        since = len(events(client))
+        since = len(bridge_events(client))
         time.sleep(1.0)
-        assert not [e for e in events(client)[since:] if e["event"] == "command"], "an old trajectory ran"
+        assert not [e for e in bridge_events(client)[since:] if e["event"] == "command"], "an old trajectory ran"
         second = one_transfer(client)
         assert transfer.wait_for_log("the clock jumped back", 10), transfer.log()
         # Only the new demonstration's observations were used (the old ones were forgotten).
