@@ -49,15 +49,30 @@ def save_model(model: CorrespondenceModel, path: str | Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
+    _write_atomically(tensors, meta, Path(tmp), path)
+    return path
+
+
+def _write_atomically(tensors: dict[str, torch.Tensor], meta: dict, tmp: Path, path: Path) -> None:
+    """Write to `tmp`, flush it to disk, rename it over `path`: readers see old or new, never half."""
     try:
-        save_file(tensors, tmp, metadata={_META_KEY: json.dumps(meta)})
+        save_file(tensors, str(tmp), metadata={_META_KEY: json.dumps(meta)})
         with open(tmp, "rb") as f:
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
-    return path
+    try:  # make the rename itself durable (power loss); a process kill needs no more than the rename
+        dir_fd = os.open(path.parent, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(dir_fd)
+    except OSError:
+        pass
+    finally:
+        os.close(dir_fd)
 
 
 def _layer_sizes(seq: torch.nn.Sequential) -> list[int]:
@@ -116,3 +131,76 @@ def load_model(path: str | Path, expected_robots: RobotSet | None = None) -> Cor
         raise ModelFileError(f"{path}: missing normalisation {exc}") from None
     return CorrespondenceModel(robots, network, normalizers, {k: float(v) for k, v in meta["durations"].items()},
                                meta["method"], meta.get("hyperparameters", {}), meta.get("info", {}))
+
+
+# ------------------------------------------------------------------ training checkpoints
+#
+# A training checkpoint is the state a training needs to continue exactly where it was:
+# weights, Adam moments, RNG states (uint8 tensors) and the best state so far as tensors,
+# and the rest (stage, step, history, config, dataset digest, robot set) as JSON metadata.
+# Same safetensors container as a model file, so resuming never unpickles either.
+
+TRAINING_FORMAT = "corr_transfer.training/1"
+
+
+class TrainingCheckpointError(ValueError):
+    """A training checkpoint is damaged, not a checkpoint, or of another format version."""
+
+
+def training_checkpoint_path(output: str | Path) -> Path:
+    """Where training into `output` keeps its checkpoint: `<output>.training`, beside the model.
+
+    Not `*.safetensors`, so a glob for model files never picks a checkpoint up.
+    """
+    output = Path(output)
+    return output.with_name(output.name + ".training")
+
+
+def _temporary(path: Path) -> Path:
+    # A fixed name, not mkstemp: a temporary left by a kill mid-write is overwritten by the
+    # next checkpoint (and removed with the checkpoint) instead of piling up.
+    return path.with_name(f".{path.name}.tmp")
+
+
+def save_training_state(path: str | Path, tensors: dict[str, torch.Tensor], meta: dict) -> Path:
+    """Write a training checkpoint atomically (temporary file, fsync, rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tensors = {k: v.detach().contiguous() for k, v in tensors.items()}
+    _write_atomically(tensors, {"format": TRAINING_FORMAT, **meta}, _temporary(path), path)
+    return path
+
+
+def read_training_metadata(path: str | Path) -> dict:
+    """The JSON record of a training checkpoint (no tensors loaded)."""
+    path = Path(path)
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            raw = (f.metadata() or {}).get(_META_KEY)
+        meta = json.loads(raw) if raw is not None else {}
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise TrainingCheckpointError(f"{path}: not a readable training checkpoint: {exc}") from None
+    if meta.get("format") != TRAINING_FORMAT:
+        raise TrainingCheckpointError(f"{path}: training checkpoint format {meta.get('format')!r}, "
+                                      f"this version reads {TRAINING_FORMAT!r}")
+    return meta
+
+
+def load_training_state(path: str | Path) -> tuple[dict[str, torch.Tensor], dict]:
+    """(tensors, metadata) of a training checkpoint."""
+    meta = read_training_metadata(path)
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            tensors = {k: f.get_tensor(k) for k in f.keys()}
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise TrainingCheckpointError(f"{path}: damaged training checkpoint: {exc}") from None
+    return tensors, meta
+
+
+def remove_training_state(path: str | Path) -> bool:
+    """Remove a checkpoint and any temporary a kill left beside it; True if a checkpoint was there."""
+    path = Path(path)
+    _temporary(path).unlink(missing_ok=True)
+    existed = path.exists()
+    path.unlink(missing_ok=True)
+    return existed

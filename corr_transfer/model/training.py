@@ -12,14 +12,22 @@ data and a synthetic 3-robot set (test MSE 0.083 -> 0.055 rad^2 on the former):
 mixup of whole paired demonstrations (same weights for every robot, so the latent
 learns tasks between the demonstrated ones) and a warm-up that fits the means by
 squared error before the Gaussian likelihood takes over.
+
+Resumable: given a `checkpoint` path, train() writes the whole training state there
+at every evaluation (atomically), and with `resume` continues a killed training from
+it. Everything random comes from the saved generators and the optimiser's moments are
+saved too, so a resumed training ends with exactly the weights of an uninterrupted
+one (same config, data, torch version and thread count).
 """
 
 from __future__ import annotations
 
 import copy
+import json
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -27,6 +35,12 @@ from tqdm import tqdm
 
 from corr_transfer.data.demonstration import Demonstration
 from corr_transfer.model.batches import DemonstrationTensors
+from corr_transfer.model.checkpoint import (
+    load_training_state,
+    read_training_metadata,
+    remove_training_state,
+    save_training_state,
+)
 from corr_transfer.model.correspondence import CorrespondenceModel
 from corr_transfer.model.evaluation import mean_transfer_error, transfer_error_matrix
 from corr_transfer.model.methods import METHODS, training_loss
@@ -88,22 +102,40 @@ def split_demonstrations(demos: list[Demonstration], config: TrainConfig) -> tup
     return sorted(order[held:].tolist()), sorted(order[:held].tolist())
 
 
+# A checkpoint writer: (tensors, stage record) -> None; train() adds what is common to both stages.
+Checkpointer = Callable[[dict[str, torch.Tensor], dict], None]
+
+
 def _fit(network: CorrespondenceNetwork, data: DemonstrationTensors, config: TrainConfig, steps: int,
          validation: DemonstrationTensors | None, progress: bool, label: str,
          on_step: Callable[[int, dict], bool] | None,
          on_eval: Callable[[int, CorrespondenceNetwork], None] | None = None, stage: str = "select",
+         resume: tuple[dict[str, torch.Tensor], dict] | None = None, on_checkpoint: Checkpointer | None = None,
          ) -> tuple[dict, int, float, dict[str, list[float]]]:
     """Train `steps` steps; return (best state, best step, best val error, history).
 
     `stage` ("select" while choosing the step on held-out data, "refit" after) goes into
     every status passed to on_step, so a progress display can tell the two apart.
+    `on_checkpoint` gets the full state at every evaluation, before on_step (so a
+    progress message for step N means the checkpoint of step N is on disk); `resume`
+    is such a state to continue from.
     """
     generator = torch.Generator().manual_seed(config.seed)
     optimizer = torch.optim.Adam(network.parameters(), lr=config.learning_rate)
     history: dict[str, list[float]] = {"step": [], "loss": [], "val_step": [], "val_error": []}
     best_state, best_step, best_err = copy.deepcopy(network.state_dict()), 0, float("inf")
-    running = 0.0
-    bar = tqdm(range(1, steps + 1), desc=label, disable=not progress, unit="step", dynamic_ncols=True)
+    running, first = 0.0, 1
+    if resume is not None:
+        tensors, record = resume
+        network.load_state_dict(_prefixed(tensors, "net."))
+        _load_adam(optimizer, tensors)
+        generator.set_state(tensors["rng.generator"])
+        torch.set_rng_state(tensors["rng.torch"])
+        history, running, first = record["history"], float(record["running"]), int(record["step"]) + 1
+        best_step, best_err = int(record["best_step"]), float(record["best_err"])
+        best_state = _prefixed(tensors, "best.") or best_state
+    bar = tqdm(range(first, steps + 1), desc=label, disable=not progress, unit="step", dynamic_ncols=True,
+               initial=first - 1, total=steps)
     for step in bar:
         network.train()
         batch = data.sample(config.batch_size, config.max_observations, config.targets_per_sample, generator,
@@ -127,6 +159,14 @@ def _fit(network: CorrespondenceNetwork, data: DemonstrationTensors, config: Tra
                 status["val_error"] = err
                 if err < best_err:
                     best_state, best_step, best_err = copy.deepcopy(network.state_dict()), step, err
+            if on_checkpoint is not None:
+                tensors = {f"net.{k}": v for k, v in network.state_dict().items()}
+                tensors.update(_adam_tensors(optimizer))
+                tensors["rng.generator"], tensors["rng.torch"] = generator.get_state(), torch.get_rng_state()
+                if validation is not None:  # without validation the best is the last: no need to store it
+                    tensors.update({f"best.{k}": v for k, v in best_state.items()})
+                on_checkpoint(tensors, {"stage": stage, "step": step, "steps": steps, "running": running,
+                                        "history": history, "best_step": best_step, "best_err": best_err})
             bar.set_postfix({k: f"{v:.3g}" for k, v in status.items() if k not in ("step", "stage")})
             if on_eval is not None:
                 on_eval(step, network)
@@ -137,21 +177,105 @@ def _fit(network: CorrespondenceNetwork, data: DemonstrationTensors, config: Tra
     return best_state, best_step, best_err, history
 
 
+def _prefixed(tensors: dict[str, torch.Tensor], prefix: str) -> dict[str, torch.Tensor]:
+    return {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}
+
+
+def _adam_tensors(optimizer: torch.optim.Adam) -> dict[str, torch.Tensor]:
+    """Adam's per-parameter state (step, exp_avg, exp_avg_sq) as flat named tensors."""
+    out = {}
+    for index, state in optimizer.state_dict()["state"].items():
+        for key, value in state.items():
+            out[f"adam.{index}.{key}"] = value if torch.is_tensor(value) else torch.tensor(value)
+    return out
+
+
+def _load_adam(optimizer: torch.optim.Adam, tensors: dict[str, torch.Tensor]) -> None:
+    state: dict[int, dict[str, torch.Tensor]] = {}
+    for name, value in _prefixed(tensors, "adam.").items():
+        index, key = name.split(".", 1)
+        state.setdefault(int(index), {})[key] = value
+    # Hyper-parameters (lr, betas) come from the freshly built optimiser: the config is checked equal.
+    packed = optimizer.state_dict()
+    packed["state"] = state
+    optimizer.load_state_dict(packed)
+
+
+class CheckpointMismatch(ValueError):
+    """A training checkpoint was made with another config, dataset or robot set: resuming would mix."""
+
+
+def _config_record(config: TrainConfig) -> dict:
+    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(config).items()}
+
+
+def checkpoint_differences(meta: dict, config: TrainConfig, robots: RobotSet | None = None,
+                           data_digest: str | None = None) -> list[str]:
+    """Why a checkpoint's record does not fit this training ([] if it does); None skips a check."""
+    saved, now = meta.get("config", {}), json.loads(json.dumps(_config_record(config)))
+    diffs = [f"{k} {saved.get(k)!r} in the checkpoint, now {now.get(k)!r}"
+             for k in sorted(set(saved) | set(now)) if saved.get(k) != now.get(k)]
+    if robots is not None and meta.get("robots") != json.loads(json.dumps(robots.to_dict())):
+        diffs.append("another robot set")
+    if data_digest is not None and meta.get("data_digest") != data_digest:
+        diffs.append(f"another dataset (digest {str(meta.get('data_digest'))[:12]}, now {data_digest[:12]})")
+    return diffs
+
+
+def resume_point(checkpoint: str | Path, config: TrainConfig, robots: RobotSet | None = None,
+                 data_digest: str | None = None) -> dict | None:
+    """Where train(..., checkpoint, resume=True) would continue: {"stage", "step", "steps"}.
+
+    None if there is no checkpoint. Raises CheckpointMismatch if it was made for another
+    config, robot set or dataset (a None argument skips that check), and
+    TrainingCheckpointError if the file is damaged.
+    """
+    path = Path(checkpoint)
+    if not path.exists():
+        return None
+    meta = read_training_metadata(path)
+    diffs = checkpoint_differences(meta, config, robots, data_digest)
+    if diffs:
+        raise CheckpointMismatch(f"{path} is a checkpoint of another training ({'; '.join(diffs)}); "
+                                 f"start afresh without resuming (that replaces it) or delete it")
+    return {"stage": meta["stage"], "step": int(meta["step"]), "steps": int(meta["steps"])}
+
+
 def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | None = None,
           progress: bool = True, on_step: Callable[[int, dict], bool] | None = None,
-          data_digest: str = "", on_eval: Callable[[int, CorrespondenceModel], None] | None = None) -> TrainResult:
+          data_digest: str = "", on_eval: Callable[[int, CorrespondenceModel], None] | None = None,
+          checkpoint: str | Path | None = None, resume: bool = True) -> TrainResult:
     """Fit a correspondence model on paired demonstrations.
 
     `on_step(total_steps, status)` is called at every evaluation; returning False
     stops training early (the best model so far is kept).
+
+    `checkpoint`: a file to keep the training state in, rewritten atomically at every
+    evaluation (see corr_transfer.model.checkpoint.training_checkpoint_path). With
+    `resume`, an existing checkpoint is continued from, after checking that it was made
+    with this config, robot set and `data_digest` (CheckpointMismatch if not: nothing is
+    mixed); without, it is deleted and training starts afresh. The checkpoint is left in
+    place at the end: remove it (remove_training_state) once the model is saved, so a
+    kill between the two still leaves something to resume from.
     """
     config = config or TrainConfig()
     config.check()
     if len(demos) < 2:
         raise ValueError(f"need at least 2 paired demonstrations, got {len(demos)}")
     start = time.perf_counter()
+    ckpt = Path(checkpoint) if checkpoint is not None else None
+    saved: tuple[dict[str, torch.Tensor], dict] | None = None
+    if ckpt is not None and ckpt.exists():
+        if resume:
+            resume_point(ckpt, config, robots, data_digest)  # raises on any mismatch
+            saved = load_training_state(ckpt)
+        else:
+            # Starting afresh: an old checkpoint must not be resumed later by mistake.
+            remove_training_state(ckpt)
+    saved_meta = saved[1] if saved else {}
     torch.manual_seed(config.seed)
     names = robots.names
+    hyper = _config_record(config)
     train_idx, val_idx = split_demonstrations(demos, config)
     grid = np.linspace(0.0, 1.0, config.grid_size)
     # Normalise by the training demonstrations only, so validation stays unseen.
@@ -162,12 +286,47 @@ def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | No
         if val_idx else None
     network = CorrespondenceNetwork([r.state_size for r in robots], config.encoder_layers, config.decoder_layers)
     durations = {n: float(np.mean([d.trajectories[n].duration for d in demos])) for n in names}
+    earlier_seconds = float(saved_meta.get("seconds", 0.0))
+
+    def checkpointer(stage_normalizers: list[Normalizer], select: dict | None) -> Checkpointer | None:
+        if ckpt is None:
+            return None
+
+        def write(tensors: dict[str, torch.Tensor], record: dict) -> None:
+            for name, norm in zip(names, stage_normalizers):
+                tensors[f"norm.{name}.mean"] = torch.tensor(norm.mean, dtype=torch.float64)
+                tensors[f"norm.{name}.std"] = torch.tensor(norm.std, dtype=torch.float64)
+            save_training_state(ckpt, tensors, {
+                **record, "select": select, "config": hyper, "data_digest": data_digest,
+                "robots": robots.to_dict(), "seconds": earlier_seconds + time.perf_counter() - start,
+                "torch": torch.__version__})
+        return write
+
+    def check_normalizers(stage_normalizers: list[Normalizer]) -> None:
+        # Same data gives the same normalisation; a difference means the code computing it changed.
+        tensors = saved[0]
+        for name, norm in zip(names, stage_normalizers):
+            if not (np.array_equal(tensors[f"norm.{name}.mean"].numpy(), norm.mean)
+                    and np.array_equal(tensors[f"norm.{name}.std"].numpy(), norm.std)):
+                raise CheckpointMismatch(f"{ckpt}: normalisation of '{name}' differs from the checkpoint's "
+                                         f"(another version of corr_transfer?); start afresh without resuming")
+
     live = None
     if on_eval is not None:
         def live(step: int, net: CorrespondenceNetwork) -> None:
             on_eval(step, CorrespondenceModel(robots, net, normalizers, durations, config.method))
-    best_state, best_step, best_err, history = _fit(network, train_data, config, config.steps, val_data,
-                                                    progress, f"train {config.method}", on_step, live)
+    resumed_from = {"stage": saved_meta["stage"], "step": int(saved_meta["step"])} if saved else None
+    if saved and saved_meta["stage"] == "refit":
+        # The selection finished before the kill: its outcome is in the checkpoint.
+        select = saved_meta["select"]
+        best_step, best_err, history = int(select["best_step"]), float(select["best_err"]), select["history"]
+        best_state = None
+    else:
+        if saved:
+            check_normalizers(normalizers)
+        best_state, best_step, best_err, history = _fit(
+            network, train_data, config, config.steps, val_data, progress, f"train {config.method}", on_step, live,
+            resume=saved, on_checkpoint=checkpointer(normalizers, None))
     stopped = history["step"][-1] if history["step"] else 0
     if val_idx:
         reason = (f"kept step {best_step} of {stopped}: lowest held-out transfer error "
@@ -175,26 +334,31 @@ def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | No
     else:
         reason = (f"kept the final step {best_step}: only {len(demos)} demonstration(s), "
                   f"too few to hold any out")
-    final_config = config
     if config.refit and val_idx:
         # Same number of steps on all the data: the held-out ones were only for choosing.
         normalizers = [Normalizer.fit(np.stack([d.trajectories[n].at_phases(grid) for d in demos])) for n in names]
         all_data = DemonstrationTensors(demos, names, normalizers, config.grid_size)
         network = CorrespondenceNetwork([r.state_size for r in robots], config.encoder_layers, config.decoder_layers)
         torch.manual_seed(config.seed)
+        refit_resume = saved if saved and saved_meta["stage"] == "refit" else None
+        if refit_resume:
+            check_normalizers(normalizers)
+        select = {"best_step": best_step, "best_err": best_err, "history": history}
         best_state, _, _, refit_history = _fit(network, all_data, config, max(best_step, config.eval_every),
-                                               None, progress, "refit on all", on_step, stage="refit")
+                                               None, progress, "refit on all", on_step, stage="refit",
+                                               resume=refit_resume, on_checkpoint=checkpointer(normalizers, select))
         history["refit_loss"] = refit_history["loss"]
         reason += f"; then refit on all {len(demos)} demonstrations for {max(best_step, config.eval_every)} steps"
     network.load_state_dict(best_state)
-    elapsed = time.perf_counter() - start
+    if resumed_from:
+        reason += f" (resumed from a checkpoint at {resumed_from['stage']} step {resumed_from['step']})"
+    elapsed = earlier_seconds + time.perf_counter() - start
     summary = {
         "method": config.method, "steps_run": stopped, "kept_step": best_step, "selection": reason,
         "final_loss": history["loss"][-1] if history["loss"] else float("nan"),
         "held_out_error": best_err if val_idx else None,
         "train_demos": [demos[i].task for i in train_idx], "validation_demos": [demos[i].task for i in val_idx],
-        "seconds": elapsed, "data_digest": data_digest,
+        "seconds": elapsed, "data_digest": data_digest, "resumed_from": resumed_from,
     }
-    hyper = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(final_config).items()}
     model = CorrespondenceModel(robots, network, normalizers, durations, config.method, hyper, summary)
     return TrainResult(model, history, summary)
