@@ -125,6 +125,43 @@ def test_unknown_source_robot_is_refused(client, node):
     assert node.alive()
 
 
+def test_bad_model_files_are_refused_and_the_old_model_kept(client, io, node, models, tmp_path):
+    """Missing, truncated, another robot set (no 'arm2' to watch), a pickle with code: refused, nothing run."""
+    import pickle
+
+    marker = tmp_path / "pwned"
+
+    class Payload:
+        def __reduce__(self):
+            return (open, (str(marker), "w"))
+
+    truncated = tmp_path / "truncated.safetensors"
+    truncated.write_bytes(models[0].read_bytes()[:2000])
+    evil = tmp_path / "evil.safetensors"
+    evil.write_bytes(pickle.dumps(Payload()))
+    spec = synthetic.robot_set().to_dict()
+    spec["robots"][1]["name"] = "scara"
+    other_set = robot_set_from_dict(spec, "other")
+    demos = [synthetic.demonstrate(t) for t in synthetic.tasks(3, seed=2)]
+    for d in demos:
+        d.trajectories["scara"] = d.trajectories.pop("arm2")
+    config = TrainConfig(steps=20, eval_every=10, batch_size=4, encoder_layers=(16,), decoder_layers=(16,))
+    other = save_model(train(demos, other_set, config, progress=False).model, tmp_path / "other.safetensors")
+    cases = {tmp_path / "missing.safetensors": "not found", truncated: "not a readable model file",
+             evil: "", other: "unknown source robot 'arm2'"}
+    for path, reason in cases.items():
+        result = client.set_parameters(NODE, model=str(path))[0]
+        assert not result.successful and reason in result.reason, (path.name, result.reason)
+    assert not marker.exists()  # the pickle's code never ran
+    assert node.alive()
+    reset(client)
+    stamps, states = demo_states(5)
+    publish_demo(client, io, stamps, states)
+    r = condition(client)
+    assert r.success, r.message  # still transferring with the model it had
+    assert "model " + str(models[0]) in node.log()
+
+
 # ------------------------------------------------------------------- output limits
 
 
