@@ -15,9 +15,11 @@ Services (std_srvs/Trigger)
               reader never sees half a bag.
 
 Crashes
-    Every message received is in the bag file within `flush_period` seconds (plus at most
-    0.1 s of timer delay), so a recorder killed outright (SIGKILL, power to the process
-    cut) loses only the last moment. The `.partial` bag it leaves is recovered into a
+    Every message the recorder has taken in is in the bag file within `flush_period`
+    seconds (plus at most 0.1 s of timer delay), so a recorder killed outright (SIGKILL,
+    the OOM killer, a crash in native code) loses only the last moment. (The file is
+    fsynced only when the bag is closed: a power cut can also lose what the OS had not
+    yet written back.) The `.partial` bag it leaves is recovered into a
     complete bag the next time a recorder starts on that folder (and on every ~/start):
     named as it would have been (or `<name>_recovered`), with its task label, QoS and
     message counts; nothing already recorded is overwritten or deleted. A `.partial`
@@ -94,7 +96,7 @@ class RecorderNode(Node):
         self.flush_period = float(declare(
             self, "flush_period", DEFAULT_FLUSH_PERIOD,
             "seconds a received message may wait in memory before it is written to the bag file: "
-            "what a crash can lose (0: write each message at once, costs ~4x the write time and 2x the file)"))
+            "what a crash can lose (0: write each message at once: ~5x the write cost and 2x the file size)"))
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.topics: list[TopicRecorder] = []
         self.subset = False
