@@ -194,6 +194,7 @@ def test_outputs_past_joint_limits_are_clipped_or_refused(client, io, node, mode
         r = condition(client)
         assert r.success, r.message
         assert "arm3 clipped to limits: j1 by up to" in r.message and "outside [-0.05, 0.05]" in r.message, r.message
+        print(f"clip: {r.message}")
         robot = load_model(limited).robots["arm3"]
         _, values = command_to_arrays(robot, client.wait_for(TARGET)[-1])
         assert values[:, 0].min() >= -0.05 and values[:, 0].max() <= 0.05
@@ -204,6 +205,7 @@ def test_outputs_past_joint_limits_are_clipped_or_refused(client, io, node, mode
         r = condition(client)
         assert r.success, r.message  # the base's trajectory is fine and published
         assert "arm3 refused: j1 by up to" in r.message and "base on /base/plan" in r.message, r.message
+        print(f"refuse: {r.message}")
         assert client.wait_for("/base/plan")
         assert_nothing_published(client)
         assert not client.set_parameters(NODE, limit_policy="ignore")[0].successful
