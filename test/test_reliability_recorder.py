@@ -302,6 +302,14 @@ def test_bad_input_gets_a_specific_error(tmp_path):
         with pytest.raises(BagError, match="flush_period"):
             BagWriter(tmp_path / "x", flush_period=bad)
     assert not (tmp_path / "x.partial").exists()
+    with BagWriter(tmp_path / "y") as w:
+        with pytest.raises(BagError, match="unknown message type 'foo_msgs/msg/Nope'"):
+            w.add_topic("/foo", "foo_msgs/msg/Nope")
+        with pytest.raises(BagError, match="/bar was not added"):
+            w.write_raw("/bar", b"\x00\x01\x00\x00", 1)
+        w.add_topic(ARM.state_topic, ARM.state_type)
+        with pytest.raises(BagError, match="already sensor_msgs/msg/JointState"):
+            w.add_topic(ARM.state_topic, BASE.state_type)
     # Killed right after creating the folder: nothing to keep.
     empty = tmp_path / "e.partial"
     empty.mkdir()

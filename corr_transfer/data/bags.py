@@ -39,7 +39,7 @@ from mcap.writer import Writer as McapWriter
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.metadata import dump_qos_v9, parse_qos
-from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys import Stores, TypesysError, get_typestore
 
 try:
     import fcntl
@@ -235,7 +235,7 @@ class BagWriter:
         try:
             msgdef, _ = TYPESTORE.generate_msgdef(msgtype, ros_version=2)
             digest = TYPESTORE.hash_rihs01(msgtype)
-        except KeyError:
+        except (KeyError, TypesysError):
             raise BagError(f"{self.path}: unknown message type {msgtype!r} for {topic}") from None
         encoding = "ros2idl" if msgdef.startswith("=" * 80 + "\nIDL: ") else "ros2msg"
         self._add_channel(topic, msgtype, encoding, msgdef.encode(),
@@ -435,7 +435,10 @@ def _chunk_records(chunk: Chunk) -> list[tuple[int, bytes]]:
     if chunk.compression == "":
         data = chunk.data
     elif chunk.compression == "zstd":
-        from backports import zstd  # a rosbags dependency; mcap's own needs `zstandard`
+        try:  # Python >= 3.14; before, rosbags' dependency backports.zstd (mcap's own path needs `zstandard`)
+            from compression import zstd
+        except ImportError:
+            from backports import zstd
 
         data = zstd.decompress(chunk.data)
     elif chunk.compression == "lz4":
