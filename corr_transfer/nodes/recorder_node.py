@@ -53,7 +53,7 @@ from corr_transfer.data.bags import (
     recover_bag,
     unfinished_bags,
 )
-from corr_transfer.nodes.common import declare, log_response, message_class, resolve_config, run
+from corr_transfer.nodes.common import SERVICE_QOS, declare, log_response, message_class, resolve_config, run
 from corr_transfer.robots import Robot, RobotSetError, load_robot_set
 
 NAME = "recorder_node"
@@ -119,8 +119,8 @@ class RecorderNode(Node):
         self.bag_path: Path | None = None
         self._stop_ns: int | None = None
         self._start_ns = 0
-        self.create_service(Trigger, "~/start", self._srv_start)
-        self.create_service(Trigger, "~/stop", self._srv_stop)
+        self.create_service(Trigger, "~/start", self._srv_start, qos_profile=SERVICE_QOS)
+        self.create_service(Trigger, "~/stop", self._srv_stop, qos_profile=SERVICE_QOS)
         self._discover()
         self.create_timer(0.5, self._discover)
         # Writes bound the wait while messages flow; this bounds it in quiet spells too.
