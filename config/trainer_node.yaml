@@ -18,3 +18,4 @@ trainer_node:
     decoder_layers: [512, 216, 128, 32]
     threads: 1                # torch CPU threads
     save_on_cancel: false
+    resume: true              # ~/train continues a killed training from <output>.training

@@ -14,10 +14,17 @@ from corr_transfer.data.conditioning import nearest_indices, parse_phases
 from corr_transfer.data.dataset import DatasetError, dataset_digest, read_dataset, read_robot
 from corr_transfer.data.demonstration import DemonstrationError
 from corr_transfer.data.trajectory import write_commands_bag
-from corr_transfer.model.checkpoint import ModelFileError, load_model, save_model
+from corr_transfer.model.checkpoint import (
+    ModelFileError,
+    TrainingCheckpointError,
+    load_model,
+    remove_training_state,
+    save_model,
+    training_checkpoint_path,
+)
 from corr_transfer.model.correspondence import ConditioningError
 from corr_transfer.model.methods import METHODS
-from corr_transfer.model.training import TrainConfig, train
+from corr_transfer.model.training import CheckpointMismatch, TrainConfig, resume_point, train
 from corr_transfer.robots import RobotSetError, load_robot_set
 
 # Errors a user can cause; they get one line and exit status 2, never a traceback.
@@ -46,8 +53,26 @@ def cmd_train(args: argparse.Namespace) -> int:
         config.steps = args.steps
     print(f"training '{config.method}' on {len(demos)} paired demonstrations of "
           f"{len(robots)} robots ({', '.join(robots.names)}) from {args.data_dir}", file=sys.stderr)
-    result = train(demos, robots, config, progress=not args.quiet, data_digest=dataset_digest(demos, robots))
+    digest = dataset_digest(demos, robots)
+    ckpt = training_checkpoint_path(out)
+    if args.resume:
+        try:
+            point = resume_point(ckpt, config, robots, digest)
+        except (CheckpointMismatch, TrainingCheckpointError) as exc:
+            raise CliError(f"{exc}; --no-resume starts afresh (replacing it)") from None
+        if point is not None:
+            print(f"resuming from the checkpoint at {point['stage']} step {point['step']} ({ckpt})", file=sys.stderr)
+    elif ckpt.exists():
+        print(f"starting afresh (--no-resume): replacing the checkpoint {ckpt}", file=sys.stderr)
+    try:
+        result = train(demos, robots, config, progress=not args.quiet, data_digest=digest,
+                       checkpoint=ckpt, resume=args.resume)
+    except KeyboardInterrupt:
+        if ckpt.exists():
+            print(f"checkpoint kept in {ckpt}: the same command resumes from it", file=sys.stderr)
+        raise
     save_model(result.model, out)
+    remove_training_state(ckpt)  # after the model is in place, so a kill in between can still resume
     curve = plot_training(result.history, loss_curve_path(out), title=f"{config.method}: {out.name}")
     s = result.summary
     held = f"{s['held_out_error']:.4g} (normalised MSE)" if s["held_out_error"] is not None else "n/a"
@@ -122,6 +147,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--refit", action=argparse.BooleanOptionalAction, default=TrainConfig.refit,
                     help="after choosing the step count on held-out data, retrain on all demonstrations "
                          "(default: %(default)s)")
+    tr.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
+                    help="continue from the checkpoint MODEL.training that an interrupted run left (it must be "
+                         "for the same settings and data); --no-resume starts afresh (default: %(default)s)")
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.set_defaults(func=cmd_train)
 

@@ -236,8 +236,8 @@ def resume_point(checkpoint: str | Path, config: TrainConfig, robots: RobotSet |
     meta = read_training_metadata(path)
     diffs = checkpoint_differences(meta, config, robots, data_digest)
     if diffs:
-        raise CheckpointMismatch(f"{path} is a checkpoint of another training ({'; '.join(diffs)}); "
-                                 f"start afresh without resuming (that replaces it) or delete it")
+        raise CheckpointMismatch(f"{path} is a checkpoint of another training ({'; '.join(diffs)}): "
+                                 f"resuming would mix two trainings")
     return {"stage": meta["stage"], "step": int(meta["step"]), "steps": int(meta["steps"])}
 
 
@@ -309,7 +309,7 @@ def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | No
             if not (np.array_equal(tensors[f"norm.{name}.mean"].numpy(), norm.mean)
                     and np.array_equal(tensors[f"norm.{name}.std"].numpy(), norm.std)):
                 raise CheckpointMismatch(f"{ckpt}: normalisation of '{name}' differs from the checkpoint's "
-                                         f"(another version of corr_transfer?); start afresh without resuming")
+                                         f"(another version of corr_transfer?): resuming would mix two trainings")
 
     live = None
     if on_eval is not None:

@@ -4,18 +4,33 @@ Services (std_srvs/Trigger)
     ~/train    start training (corr_transfer.model.training.train) on the bags in `dataset`
                for the robot set in `robots`, in a background thread: the node keeps
                answering while it runs. Refused (success=false) while a training runs.
-    ~/cancel   stop the running training at its next evaluation (every `eval_every` steps);
-               nothing is written unless `save_on_cancel` is true.
+    ~/cancel   stop the running training at its next evaluation (every `eval_every` steps)
+               and end it: its checkpoint is deleted, and no model is written unless
+               `save_on_cancel` is true. (Stopping the node, SIGINT/SIGTERM, keeps the checkpoint.)
 
 Publishes
     ~/progress  std_msgs/String, one small JSON object per event:
                 {"state": "reading"|"training"|"saving"|"done"|"failed"|"cancelled",
                  "step", "steps", "loss", "val_error", "model", "message", "elapsed"}
+                and, when ~/train continued a checkpoint, "resumed": the step it resumed at
+                (in the first "training" message, whose message says "resumed at step N", and in "done").
     ~/model     std_msgs/String (reliable, transient local): the path of each finished model.
                 transfer_node's `model_topic` parameter follows it.
 
 The model is written by corr_transfer.model.checkpoint.save_model, atomically (a temporary
 file renamed over `output`): a reader sees the old model or the new one, never half.
+
+Crash-safe and resumable: at every evaluation the whole training state goes atomically to
+`<output>.training` beside the model (corr_transfer.model.training.train's checkpoint). If
+the node is killed (SIGKILL, power loss), `output` still holds the previous model, and with
+`resume` true (the default: after a crash a roboticist wants the hours of training back,
+and a resumed training ends with exactly the weights of an uninterrupted one) the next
+~/train continues from the checkpoint and says "resumed at step N". Stopping the node
+(SIGINT/SIGTERM) mid-training keeps the checkpoint too; ~/cancel deletes it (the operator
+ended that training, and a later ~/train with new settings must not trip over it). A
+checkpoint made with other settings, robots or bags is never mixed in: ~/train refuses
+(success=false, or a "failed" progress message for a changed dataset) and says how to start
+afresh (resume:=false, which replaces it). The checkpoint is deleted once the model is written.
 """
 
 from __future__ import annotations
@@ -30,8 +45,9 @@ from rclpy.node import Node
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from corr_transfer.model.checkpoint import TrainingCheckpointError, training_checkpoint_path
 from corr_transfer.model.methods import METHODS
-from corr_transfer.model.training import TrainConfig
+from corr_transfer.model.training import CheckpointMismatch, TrainConfig, resume_point
 from corr_transfer.nodes.common import LATCHED, RELIABLE, Throttle, declare, log_response, resolve_config, run
 
 NAME = "trainer_node"
@@ -61,12 +77,16 @@ class TrainerNode(Node):
         declare(self, "decoder_layers", list(_DEFAULTS.decoder_layers), "decoder hidden layer sizes")
         declare(self, "threads", 1, "torch CPU threads for training (leave cores for the other nodes)")
         declare(self, "save_on_cancel", False, "write the best model so far when cancelled")
+        declare(self, "resume", True,
+                "continue from the checkpoint <output>.training that a killed or stopped node left "
+                "(false: start afresh and replace it)")
         self._progress = self.create_publisher(String, "~/progress", RELIABLE)
         self._announce = self.create_publisher(String, "~/model", LATCHED)
         self.create_service(Trigger, "~/train", self._srv_train)
         self.create_service(Trigger, "~/cancel", self._srv_cancel)
         self._thread: threading.Thread | None = None
         self._cancel = threading.Event()
+        self._closing = False  # a cancel from close() (node shutdown) keeps the checkpoint; ~/cancel does not
         self._throttle = Throttle(5.0)
         self._started = 0.0
         self.get_logger().info("ready: ~/train to start, ~/cancel to stop; progress on ~/progress")
@@ -106,6 +126,7 @@ class TrainerNode(Node):
                     raise ValueError("no dataset: set the 'dataset' parameter to a folder of bags")
                 if output.is_dir():
                     raise ValueError(f"output {output} is a folder; give a model file path")
+                resuming = self._resume_note(config, output)
             except ValueError as exc:
                 response.success, response.message = False, str(exc)
             else:
@@ -116,8 +137,24 @@ class TrainerNode(Node):
                 self._thread.start()
                 response.success = True
                 response.message = (f"training '{config.method}' for {config.steps} steps on {dataset} "
-                                    f"into {output}; progress on {self._progress.topic_name}")
+                                    f"into {output}{resuming}; progress on {self._progress.topic_name}")
         return log_response(self, "~/train", response)
+
+    def _resume_note(self, config: TrainConfig, output: Path) -> str:
+        """What ~/train will do with a checkpoint left beside `output`; raises if it must refuse.
+
+        Only the settings are checked here (cheap); the dataset digest once the bags are read.
+        """
+        ckpt = training_checkpoint_path(output)
+        if not ckpt.exists():
+            return ""
+        if not bool(self._p("resume")):
+            return f"; starting afresh (resume is false): replaces the checkpoint {ckpt}"
+        try:
+            point = resume_point(ckpt, config)
+        except (CheckpointMismatch, TrainingCheckpointError) as exc:
+            raise ValueError(f"{exc}; resume:=false starts afresh (replacing it)") from None
+        return f"; resuming from the checkpoint at {point['stage']} step {point['step']} ({ckpt})"
 
     def _srv_cancel(self, request, response):
         if self._thread is None or not self._thread.is_alive():
@@ -134,7 +171,7 @@ class TrainerNode(Node):
         import torch
 
         from corr_transfer.data.dataset import dataset_digest, read_dataset
-        from corr_transfer.model.checkpoint import save_model
+        from corr_transfer.model.checkpoint import remove_training_state, save_model
         from corr_transfer.model.training import train
         from corr_transfer.robots import load_robot_set
 
@@ -145,8 +182,21 @@ class TrainerNode(Node):
             robots = load_robot_set(resolve_config(robots_file))
             demos = read_dataset(dataset, robots)
             text = f"{len(demos)} paired demonstrations of {', '.join(robots.names)}"
+            digest = dataset_digest(demos, robots)
+            ckpt, resume = training_checkpoint_path(output), bool(self._p("resume"))
+            point = None
+            if resume:
+                try:
+                    point = resume_point(ckpt, config, robots, digest)
+                except (CheckpointMismatch, TrainingCheckpointError) as exc:
+                    raise ValueError(f"{exc}; resume:=false starts afresh (replacing it)") from None
+            if point is not None:
+                text += f"; resumed at step {point['step']} ({point['stage']}) from {ckpt}"
+                self._publish("training", step=point["step"], steps=point["steps"], stage=point["stage"],
+                              resumed=point["step"], message=text)
+            else:
+                self._publish("training", step=0, steps=config.steps, message=text)
             log.info(f"training on {text}")
-            self._publish("training", step=0, steps=config.steps, message=text)
 
             def on_step(total: int, status: dict) -> bool:
                 fields = {k: v if isinstance(v, str) else int(v) if k == "step" else float(v)
@@ -158,19 +208,32 @@ class TrainerNode(Node):
                     log.info(line)
                 return not self._cancel.is_set()
 
-            result = train(demos, robots, config, progress=False, on_step=on_step,
-                           data_digest=dataset_digest(demos, robots))
-            if self._cancel.is_set() and not bool(self._p("save_on_cancel")):
-                self._publish("cancelled", step=result.summary["steps_run"], message="cancelled; nothing written")
-                log.info(f"training cancelled at step {result.summary['steps_run']}; nothing written")
-                return
+            result = train(demos, robots, config, progress=False, on_step=on_step, data_digest=digest,
+                           checkpoint=ckpt, resume=resume)
+            cancelled, closing = self._cancel.is_set(), self._closing
+            if cancelled:
+                if closing:
+                    note = f"node stopping: checkpoint kept in {ckpt}, ~/train resumes from it after a restart"
+                else:
+                    remove_training_state(ckpt)
+                    note = "its checkpoint is deleted"
+                if not bool(self._p("save_on_cancel")):
+                    message = f"cancelled; no model written; {note}"
+                    self._publish("cancelled", step=result.summary["steps_run"], message=message)
+                    log.info(f"training cancelled at step {result.summary['steps_run']}: {message}")
+                    return
+                log.info(f"training cancelled at step {result.summary['steps_run']}: saving the best so far; {note}")
             self._publish("saving", model=str(output))
             save_model(result.model, output)
+            if not closing:
+                # Only now: a kill between the end of training and the rename must still find it.
+                remove_training_state(ckpt)
             s = result.summary
             message = (f"{s['steps_run']} steps in {s['seconds']:.1f} s, final loss {s['final_loss']:.4g}; "
                        f"{s['selection']}")
             self._publish("done", model=str(output), step=s["steps_run"], steps=config.steps,
-                          loss=s["final_loss"], val_error=s["held_out_error"], message=message)
+                          loss=s["final_loss"], val_error=s["held_out_error"], message=message,
+                          **({"resumed": s["resumed_from"]["step"]} if s["resumed_from"] else {}))
             self._announce.publish(String(data=str(output)))
             log.info(f"wrote {output}: {message}")
         except Exception as exc:  # a bad dataset or setting: report it, keep the node up
@@ -180,7 +243,8 @@ class TrainerNode(Node):
 
     def close(self) -> None:
         if self._thread is not None and self._thread.is_alive():
-            self.get_logger().info("cancelling the running training")
+            self.get_logger().info("cancelling the running training (its checkpoint is kept)")
+            self._closing = True
             self._cancel.set()
             self._thread.join(30.0)
 
