@@ -7,6 +7,7 @@ its parameters through the standard parameter services and always ~/reset first.
 from __future__ import annotations
 
 import signal
+import time
 
 import numpy as np
 import pytest
@@ -174,6 +175,18 @@ def test_follows_announced_models_and_stops_cleanly(models, tmp_path, client):
         assert proc.wait_for_log("model " + str(models[1])), proc.log()
         r = client.trigger("/follower/condition")
         assert not r.success and "no observations" in r.message
+        # A retraining into the same file is announced with the same path: reloaded every time.
+        same = tmp_path / "retrained.safetensors"
+        same.write_bytes(models[0].read_bytes())
+        pub.publish(String(data=str(same)))
+        assert proc.wait_for_log("model " + str(same)), proc.log()
+        same.write_bytes(models[1].read_bytes())
+        pub.publish(String(data=str(same)))
+        assert proc.wait_for_log("model announced again"), proc.log()
+        deadline = time.monotonic() + 10
+        while proc.log().count("model " + str(same) + ":") < 2 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert proc.log().count("model " + str(same) + ":") == 2, proc.log()
     finally:
         assert proc.stop(signal.SIGTERM) == 0, proc.log()
     assert "shutting down (SIGTERM)" in proc.log()

@@ -350,7 +350,14 @@ class TransferNode(Node):
 
     def _on_model_announced(self, msg: String) -> None:
         path = msg.data.strip()
-        if not path or (path == self.model_path and self.model is not None):
+        if not path:
+            return
+        if path == self.model_path and self.model is not None:
+            # The trainer retrained into the same file: every announcement is a new model.
+            self.get_logger().info(f"model announced again on {self.model_topic}: reloading {path}")
+            why = self._load(path, self.source, force=True)
+            if why is not None:
+                self.get_logger().error(f"kept the current model: {why}")
             return
         self.get_logger().info(f"new model announced on {self.model_topic}: {path}")
         result = self.set_parameters([Parameter("model", value=path)])[0]
