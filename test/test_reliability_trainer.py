@@ -10,7 +10,9 @@ mid-training over DDS, checks the previous model file, restarts the node and res
 from __future__ import annotations
 
 import json
+import os
 import signal
+import time
 from dataclasses import dataclass
 
 import pytest
@@ -24,6 +26,7 @@ from corr_transfer.model.checkpoint import (
     TrainingCheckpointError,
     load_model,
     read_training_metadata,
+    remove_stale_temporaries,
     remove_training_state,
     training_checkpoint_path,
 )
@@ -132,6 +135,13 @@ def test_damaged_checkpoint_is_refused_and_a_stray_temporary_is_harmless(tmp_pat
     assert not stray.exists()  # the next checkpoint write reused (and renamed) that name
     remove_training_state(ckpt)
     assert sorted(p.name for p in tmp_path.iterdir()) == []
+    # save_model's temporaries: an old one is a kill's leftover, a fresh one may be a save in progress.
+    old, fresh = tmp_path / ".m.safetensors.a1.tmp", tmp_path / ".m.safetensors.b2.tmp"
+    old.write_bytes(b"x")
+    fresh.write_bytes(b"x")
+    os.utime(old, (time.time() - 3600, time.time() - 3600))
+    assert remove_stale_temporaries(tmp_path / "m.safetensors") == [old] and fresh.exists()
+    fresh.unlink()
     # Damage from outside (atomic writes never truncate): refused, with what it is.
     ckpt.write_bytes(b"\x00" * 64)
     with pytest.raises(TrainingCheckpointError, match="not a readable training checkpoint"):
@@ -181,17 +191,14 @@ def test_cli_train_resumes_refuses_and_cleans_up(tmp_path, monkeypatch, capsys, 
 # ------------------------------------------------------------ a real trainer_node
 
 
-@pytest.fixture(scope="module")
-def client():
-    pick_domain_id()
-    c = RosClient("trainer_reliability_client")
+def progress_client(name: str) -> RosClient:
+    c = RosClient(name)
     from std_msgs.msg import String
 
     from corr_transfer.nodes.common import RELIABLE
 
     c.subscribe(f"/{NODE}/progress", String, RELIABLE)
-    yield c
-    c.close()
+    return c
 
 
 @pytest.fixture(scope="module")
@@ -223,7 +230,9 @@ def start(folder, dataset, steps: int, tag: str) -> NodeProcess:
     return proc
 
 
-def test_sigkill_mid_training_keeps_the_old_model_and_resume_finishes(tmp_path, client, dataset):
+def test_sigkill_mid_training_keeps_the_old_model_and_resume_finishes(tmp_path, dataset):
+    pick_domain_id()
+    client = progress_client("trainer_reliability_client")
     model_path = tmp_path / "out" / "model.safetensors"
     ckpt = training_checkpoint_path(model_path)
     proc = start(tmp_path, dataset, 40, "first")
@@ -245,6 +254,9 @@ def test_sigkill_mid_training_keeps_the_old_model_and_resume_finishes(tmp_path, 
         proc.proc.wait(10)
     finally:
         proc.stop()
+        # The killed node's DDS endpoints linger until their lease runs out, and a service call
+        # matched to them is lost; a new participant only ever sees the restarted node.
+        client.close()
     assert proc.proc.returncode == -signal.SIGKILL
 
     # The previous model is untouched and loads; the checkpoint is at least as far as the progress said.
@@ -253,8 +265,13 @@ def test_sigkill_mid_training_keeps_the_old_model_and_resume_finishes(tmp_path, 
     assert saved["stage"] == "select" and saved["step"] >= seen["step"] and saved["step"] % 10 == 0
     leftovers = {p.name for p in model_path.parent.iterdir()} - {"model.safetensors", "model.safetensors.training"}
     assert leftovers <= {".model.safetensors.training.tmp"}, leftovers  # at most a half-written checkpoint
+    # As a kill inside save_model would leave (its temporary has a random name): cleaned up by the next ~/train.
+    stale = model_path.parent / ".model.safetensors.k1ll3d.tmp"
+    stale.write_bytes(b"half a model")
+    os.utime(stale, (time.time() - 3600, time.time() - 3600))
 
     proc = start(tmp_path, dataset, 200, "second")
+    client = progress_client("trainer_reliability_client_2")
     try:
         # Other settings than the checkpoint's: refused, saying how to start afresh.
         assert all(r.successful for r in client.set_parameters(NODE, steps=201))
@@ -289,6 +306,7 @@ def test_sigkill_mid_training_keeps_the_old_model_and_resume_finishes(tmp_path, 
         assert client.trigger(f"/{NODE}/train").success
         wait_progress(client, lambda p: p["state"] == "training" and p.get("step", 0) >= 10)
     finally:
+        client.close()
         assert proc.stop(signal.SIGTERM) == 0, proc.log()
     assert read_training_metadata(ckpt)["step"] >= 10
     assert same_weights(load_model(model_path), final)

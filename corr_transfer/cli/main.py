@@ -18,6 +18,7 @@ from corr_transfer.model.checkpoint import (
     ModelFileError,
     TrainingCheckpointError,
     load_model,
+    remove_stale_temporaries,
     remove_training_state,
     save_model,
     training_checkpoint_path,
@@ -55,6 +56,8 @@ def cmd_train(args: argparse.Namespace) -> int:
           f"{len(robots)} robots ({', '.join(robots.names)}) from {args.data_dir}", file=sys.stderr)
     digest = dataset_digest(demos, robots)
     ckpt = training_checkpoint_path(out)
+    for stale in remove_stale_temporaries(out):
+        print(f"removed {stale}, left by an interrupted run", file=sys.stderr)
     if args.resume:
         try:
             point = resume_point(ckpt, config, robots, digest)

@@ -7,9 +7,11 @@ the old model or the new one, never half of one.
 
 from __future__ import annotations
 
+import glob
 import json
 import os
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -73,6 +75,24 @@ def _write_atomically(tensors: dict[str, torch.Tensor], meta: dict, tmp: Path, p
         pass
     finally:
         os.close(dir_fd)
+
+
+def remove_stale_temporaries(path: str | Path, older_than: float = 60.0) -> list[Path]:
+    """Remove temporaries that a process killed inside save_model left beside `path`.
+
+    They never replace a model (the rename did not happen), they only take space. A save
+    takes well under a second, so one older than `older_than` seconds is nobody's any more.
+    """
+    path = Path(path)
+    removed = []
+    for tmp in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):
+        try:
+            if time.time() - tmp.stat().st_mtime > older_than:
+                tmp.unlink()
+                removed.append(tmp)
+        except OSError:
+            pass
+    return removed
 
 
 def _layer_sizes(seq: torch.nn.Sequential) -> list[int]:

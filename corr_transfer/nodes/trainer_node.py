@@ -52,6 +52,7 @@ from corr_transfer.nodes.common import LATCHED, RELIABLE, Throttle, declare, log
 
 NAME = "trainer_node"
 _DEFAULTS = TrainConfig()
+_FINAL = ("done", "failed", "cancelled")
 
 
 class TrainerNode(Node):
@@ -86,6 +87,7 @@ class TrainerNode(Node):
         self.create_service(Trigger, "~/cancel", self._srv_cancel)
         self._thread: threading.Thread | None = None
         self._cancel = threading.Event()
+        self._ended = threading.Event()  # the final progress message is out; the thread is about to end
         self._closing = False  # a cancel from close() (node shutdown) keeps the checkpoint; ~/cancel does not
         self._throttle = Throttle(5.0)
         self._started = 0.0
@@ -107,12 +109,17 @@ class TrainerNode(Node):
         return config
 
     def _publish(self, state: str, **fields) -> None:
+        if state in _FINAL:
+            self._ended.set()
         record = {"state": state, "elapsed": round(time.monotonic() - self._started, 3), **fields}
         self._progress.publish(String(data=json.dumps(record)))
 
     # --------------------------------------------------------------------- services
 
     def _srv_train(self, request, response):
+        if self._thread is not None and self._thread.is_alive() and self._ended.is_set():
+            # A client that saw "done"/"cancelled" and calls again at once must not be refused.
+            self._thread.join(5.0)
         if self._thread is not None and self._thread.is_alive():
             response.success, response.message = False, "a training is already running; ~/cancel it first"
         else:
@@ -131,6 +138,7 @@ class TrainerNode(Node):
                 response.success, response.message = False, str(exc)
             else:
                 self._cancel.clear()
+                self._ended.clear()
                 self._started = time.monotonic()
                 self._thread = threading.Thread(target=self._work, args=(config, robots, dataset, output),
                                                 name="training", daemon=True)
@@ -171,7 +179,7 @@ class TrainerNode(Node):
         import torch
 
         from corr_transfer.data.dataset import dataset_digest, read_dataset
-        from corr_transfer.model.checkpoint import remove_training_state, save_model
+        from corr_transfer.model.checkpoint import remove_stale_temporaries, remove_training_state, save_model
         from corr_transfer.model.training import train
         from corr_transfer.robots import load_robot_set
 
@@ -184,6 +192,8 @@ class TrainerNode(Node):
             text = f"{len(demos)} paired demonstrations of {', '.join(robots.names)}"
             digest = dataset_digest(demos, robots)
             ckpt, resume = training_checkpoint_path(output), bool(self._p("resume"))
+            for stale in remove_stale_temporaries(output):
+                log.info(f"removed {stale}, left by a node killed while writing")
             point = None
             if resume:
                 try:
