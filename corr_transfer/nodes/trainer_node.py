@@ -48,7 +48,16 @@ from std_srvs.srv import Trigger
 from corr_transfer.model.checkpoint import TrainingCheckpointError, training_checkpoint_path
 from corr_transfer.model.methods import METHODS
 from corr_transfer.model.training import CheckpointMismatch, TrainConfig, resume_point
-from corr_transfer.nodes.common import LATCHED, RELIABLE, Throttle, declare, log_response, resolve_config, run
+from corr_transfer.nodes.common import (
+    LATCHED,
+    RELIABLE,
+    SERVICE_QOS,
+    Throttle,
+    declare,
+    log_response,
+    resolve_config,
+    run,
+)
 
 NAME = "trainer_node"
 _DEFAULTS = TrainConfig()
@@ -83,8 +92,8 @@ class TrainerNode(Node):
                 "(false: start afresh and replace it)")
         self._progress = self.create_publisher(String, "~/progress", RELIABLE)
         self._announce = self.create_publisher(String, "~/model", LATCHED)
-        self.create_service(Trigger, "~/train", self._srv_train)
-        self.create_service(Trigger, "~/cancel", self._srv_cancel)
+        self.create_service(Trigger, "~/train", self._srv_train, qos_profile=SERVICE_QOS)
+        self.create_service(Trigger, "~/cancel", self._srv_cancel, qos_profile=SERVICE_QOS)
         self._thread: threading.Thread | None = None
         self._cancel = threading.Event()
         self._ended = threading.Event()  # the final progress message is out; the thread is about to end
