@@ -59,3 +59,22 @@ def external_folder() -> Path:
     if not SHARED_EXTERNAL.is_dir():
         pytest.fail(f"the shared external dataset is missing: {SHARED_EXTERNAL}")
     return SHARED_EXTERNAL
+
+
+@pytest.fixture(scope="session")
+def limited_model(tmp_path_factory) -> Path:
+    """A tiny synthetic model whose robot set bounds arm3's j1 to +-0.05 rad (the network ignores limits)."""
+    from corr_transfer.model.checkpoint import save_model
+    from corr_transfer.model.training import TrainConfig, train
+    from corr_transfer.robots import robot_set_from_dict
+
+    spec = synthetic.robot_set().to_dict()
+    for robot in spec["robots"]:
+        if robot["name"] == "arm3":
+            robot["joint_limits"] = {"j1": [-0.05, 0.05]}
+    robots = robot_set_from_dict(spec, "limited")
+    demos = [synthetic.demonstrate(t, start_time=10.0 * i) for i, t in enumerate(synthetic.tasks(6, seed=0))]
+    config = TrainConfig(steps=60, eval_every=20, batch_size=8, targets_per_sample=4, encoder_layers=(32, 64, 64),
+                         decoder_layers=(64, 64))
+    model = train(demos, robots, config, progress=False).model
+    return save_model(model, tmp_path_factory.mktemp("limited") / "limited.safetensors")

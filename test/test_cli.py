@@ -65,6 +65,26 @@ def test_transfer_writes_one_timed_command_per_other_robot(trained_model, source
     assert proc.returncode == 0 and "conditioned on 201 of 201" in proc.stdout
 
 
+def test_transfer_checks_joint_limits(limited_model, source_bag, tmp_path):
+    """What goes into OUT_BAG is checked as transfer_node checks what it publishes."""
+    from corr_transfer.data.trajectory import command_to_arrays
+    from corr_transfer.model.checkpoint import load_model
+
+    common = (str(limited_model), "--source", "arm2", "--bag", str(source_bag))
+    proc = run("transfer", *common, "--out", str(tmp_path / "clipped"))
+    assert proc.returncode == 0, proc.stderr
+    assert "arm3: clipped to limits: j1 by up to" in proc.stderr
+    bag_file = next((tmp_path / "clipped").glob("*.mcap"))
+    by_topic = {m.channel.topic: m.ros_msg for m in read_ros2_messages(str(bag_file))}
+    _, values = command_to_arrays(load_model(limited_model).robots["arm3"], by_topic["/arm3/joint_trajectory"])
+    assert values[:, 0].min() >= -0.05 and values[:, 0].max() <= 0.05
+    proc = run("transfer", *common, "--out", str(tmp_path / "refused"), "--limits", "refuse")
+    assert proc.returncode == 0, proc.stderr
+    assert "arm3: refused: j1 by up to" in proc.stderr
+    topics = {m.channel.topic for m in read_ros2_messages(str(next((tmp_path / "refused").glob("*.mcap"))))}
+    assert topics == {"/base/plan"}
+
+
 def one_line_error(proc: subprocess.CompletedProcess, *words: str) -> None:
     assert proc.returncode != 0
     assert "Traceback" not in proc.stderr

@@ -166,26 +166,16 @@ def test_bad_model_files_are_refused_and_the_old_model_kept(client, io, node, mo
 
 
 @pytest.fixture(scope="module")
-def limited_models(tmp_path_factory):
-    """A model whose robot set bounds arm3's j1 to +-0.05 rad (the network ignores limits), and a NaN copy."""
-    spec = synthetic.robot_set().to_dict()
-    for robot in spec["robots"]:
-        if robot["name"] == "arm3":
-            robot["joint_limits"] = {"j1": [-0.05, 0.05]}
-    robots = robot_set_from_dict(spec, "limited")
-    demos = [synthetic.demonstrate(t, start_time=10.0 * i) for i, t in enumerate(synthetic.tasks(6, seed=0))]
-    config = TrainConfig(steps=60, eval_every=20, batch_size=8, targets_per_sample=4, encoder_layers=(32, 64, 64),
-                         decoder_layers=(64, 64))
-    model = train(demos, robots, config, progress=False).model
-    folder = tmp_path_factory.mktemp("limited")
-    limited = save_model(model, folder / "limited.safetensors")
+def nan_model(limited_model, tmp_path_factory):
+    """The limited model with NaN weights in the source's encoder: every output is NaN."""
+    model = load_model(limited_model)
     with torch.no_grad():
-        next(iter(model.network.encoders[robots.index(SOURCE)].parameters())).fill_(float("nan"))
-    return limited, save_model(model, folder / "nan.safetensors")
+        next(iter(model.network.encoders[model.robots.index(SOURCE)].parameters())).fill_(float("nan"))
+    return save_model(model, tmp_path_factory.mktemp("nan") / "nan.safetensors")
 
 
-def test_outputs_past_joint_limits_are_clipped_or_refused(client, io, node, models, limited_models):
-    limited, _ = limited_models
+def test_outputs_past_joint_limits_are_clipped_or_refused(client, io, node, models, limited_model):
+    limited = limited_model
     assert client.set_parameters(NODE, model=str(limited))[0].successful
     try:
         reset(client)
@@ -213,8 +203,7 @@ def test_outputs_past_joint_limits_are_clipped_or_refused(client, io, node, mode
         assert client.set_parameters(NODE, limit_policy="clip", model=str(models[0]))[0].successful
 
 
-def test_non_finite_outputs_are_never_published(client, io, node, models, limited_models):
-    _, nan_model = limited_models
+def test_non_finite_outputs_are_never_published(client, io, node, models, nan_model):
     assert client.set_parameters(NODE, model=str(nan_model))[0].successful
     try:
         reset(client)

@@ -13,6 +13,7 @@ from corr_transfer.data.bags import BagError
 from corr_transfer.data.conditioning import nearest_indices, parse_phases
 from corr_transfer.data.dataset import DatasetError, dataset_digest, read_dataset, read_robot
 from corr_transfer.data.demonstration import DemonstrationError
+from corr_transfer.data.limits import POLICIES, check_trajectories
 from corr_transfer.data.trajectory import write_commands_bag
 from corr_transfer.model.checkpoint import (
     ModelFileError,
@@ -104,13 +105,22 @@ def cmd_transfer(args: argparse.Namespace) -> int:
         raise CliError(f"{exc}") from None
     phases = recording.phases
     idx = nearest_indices(phases, wanted)
-    trajectories = model.transfer(args.source, phases[idx], recording.states[idx], points=args.points)
+    generated = model.transfer(args.source, phases[idx], recording.states[idx], points=args.points)
+    # The same check transfer_node makes before publishing: what goes into the bag may be executed.
+    checks = check_trajectories(model.robots, generated, args.limits)
+    trajectories = {name: c.trajectory for name, c in checks.items() if c.trajectory is not None}
+    if not trajectories:
+        raise CliError("every generated trajectory was refused: "
+                       + "; ".join(f"{name} {c.note}" for name, c in checks.items()))
     out = Path(args.out)
     write_commands_bag(out, model.robots, trajectories, float(recording.stamps[0]), overwrite=args.force)
-    for name, traj in trajectories.items():
-        target = model.robots[name]
-        print(f"{name:>12}: {len(traj.times)} points over {traj.duration:.2f} s on {target.command_topic} "
-              f"({target.command_type}), mean std {float(np.mean(traj.std)):.3g}")
+    for name, check in checks.items():
+        target, traj = model.robots[name], check.trajectory
+        if traj is not None:
+            print(f"{name:>12}: {len(traj.times)} points over {traj.duration:.2f} s on {target.command_topic} "
+                  f"({target.command_type}), mean std {float(np.mean(traj.std)):.3g}")
+        if check.note:
+            print(f"{name:>12}: {check.note}", file=sys.stderr)
     print(f"conditioned on {len(idx)} of {len(phases)} '{args.source}' messages; wrote {out}")
     return 0
 
@@ -166,6 +176,9 @@ def build_parser() -> argparse.ArgumentParser:
     tf.add_argument("--robots", default=None, metavar="ROBOTS.yaml",
                     help="check that the model was trained on this robot set")
     tf.add_argument("--points", type=int, default=100, help="points per generated trajectory")
+    tf.add_argument("--limits", choices=POLICIES, default="clip",
+                    help="values past the robot set's joint_limits: clip them, or refuse (leave out) that "
+                         "robot's trajectory (default: %(default)s)")
     tf.add_argument("--force", action="store_true", help="overwrite OUT_BAG if it exists")
     tf.set_defaults(func=cmd_transfer)
     return parser
