@@ -16,6 +16,9 @@ def test_quick_demo_writes_a_report_with_table_i(tmp_path):
     report = (out / "README.md").read_text()
     assert "## C: different complexity" in report and "| 1 | 30 |" in report and "| 4 | 60 |" in report
     assert "| promp | base |" in report and "## Run time" in report
+    # The goals table says, per goal, what was achieved and by how much a missed one is missed.
+    assert "## Goals" in report and "| C: mean direction error, target base | < 2 deg |" in report
+    assert "| run time (--quick) | < 120 s |" in report
     for name in ("C_blend.safetensors", "C_blend.loss.png", "C_base_to_grasp_arm.png"):
         assert (out / name).is_file(), name
     # The bags it trained from are real rosbag2 MCAP bags, cached for the next run.

@@ -33,6 +33,24 @@ PAPER_TABLE_I = {30: (26.739, 3.261, 0.0226), -60: (-62.082, 2.082, 0.0587), -30
 
 
 @dataclass
+class Goal:
+    """One of the issue's goals, with what this run achieved and by how much it missed."""
+
+    name: str
+    target: str
+    achieved: str
+    met: bool
+    gap: str = ""  # how far from the target, when missed
+
+
+def goal_table(goals: list[Goal]) -> list[str]:
+    lines = ["| goal | target | achieved | met | gap |", "|---|---|---|---|---|"]
+    lines += [f"| {g.name} | {g.target} | {g.achieved} | {'yes' if g.met else 'no'} | {g.gap if not g.met else '-'} |"
+              for g in goals]
+    return lines + [""]
+
+
+@dataclass
 class DemoSettings:
     steps: int
     seed: int = 0
@@ -66,7 +84,7 @@ def _cm(x: float) -> str:
     return f"{100 * x:.1f}"
 
 
-def experiment_a(settings: DemoSettings) -> list[str]:
+def experiment_a(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     exp = EXPERIMENTS["A"]
     robots = exp.robot_set()
     train_demos, test_demos = load_split(exp, experiment_dataset(exp, settings.cache, settings.progress))
@@ -106,6 +124,15 @@ def experiment_a(settings: DemoSettings) -> list[str]:
                      f"{f'{paper[0]} / {paper[1]}' if paper else '-'} |")
     ratio = [summary["blend"][i] / summary["acnmp"][i] for i in range(2)]
     promp_better = [summary["blend"][i] < summary["promp"][i] for i in range(2)]
+    goals = []
+    for i, part in enumerate(("base", "arm")):
+        goals.append(Goal(f"A: blend/acnmp test MSE, {part}", "<= 0.50", f"{ratio[i]:.2f}", ratio[i] <= 0.5,
+                          f"{ratio[i] - 0.5:.2f} over (blend {summary['blend'][i]:.4g}, acnmp "
+                          f"{summary['acnmp'][i]:.4g})"))
+        factor = summary["blend"][i] / summary["promp"][i]
+        goals.append(Goal(f"A: blend vs ProMP test MSE, {part}", "blend < ProMP",
+                          f"{summary['blend'][i]:.4g} vs {summary['promp'][i]:.4g}", promp_better[i],
+                          f"blend {factor:.1f}x ProMP's error"))
     lines += ["", f"Goal: blend's error at most half of acnmp's at equal steps ({settings.steps}): "
               f"blend/acnmp = {ratio[0]:.2f} (base), {ratio[1]:.2f} (arm) -> "
               f"{'met' if max(ratio) <= 0.5 else 'not met'}; better than the ProMP baseline: "
@@ -117,7 +144,7 @@ def experiment_a(settings: DemoSettings) -> list[str]:
               f"same phase, end of training relative to start: blend {spreads['blend']:.2f}, "
               f"binary {spreads['binary']:.2f} (smaller: a more common latent space).", ""]
     _trajectory_plots(settings.out, "A", predictors["blend"], test_demos[0], robots, lines)
-    return lines
+    return lines, goals
 
 
 def _trajectory_plots(out: Path, name: str, model, demo, robots, lines: list[str]) -> None:
@@ -137,7 +164,7 @@ def _trajectory_plots(out: Path, name: str, model, demo, robots, lines: list[str
     lines.append("")
 
 
-def experiment_b(settings: DemoSettings) -> list[str]:
+def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     exp = EXPERIMENTS["B"]
     robots = exp.robot_set()
     train_demos, test_demos = load_split(exp, experiment_dataset(exp, settings.cache, settings.progress))
@@ -155,7 +182,9 @@ def experiment_b(settings: DemoSettings) -> list[str]:
                 marks.pop(0)
             checkpoints.append((step, copy.deepcopy(model.network.state_dict())))
 
-    model, info = _train("blend", train_demos, robots, settings, keep)
+    # Squared-error means for 3/4 of training, as in C (see there). Measured, seed 0: cup error cm
+    # base 3.2 -> 5.4, hook 5.6 -> 1.8, grasp 1.6 -> 1.3, kuka 2.9 -> 2.5 (one seed only: B is slow).
+    model, info = _train("blend", train_demos, robots, settings, keep, mse_warmup=3 * settings.steps // 4)
     save_model(model, settings.out / "B_blend.safetensors")
     plot_training(info["history"], settings.out / "B_blend.loss.png", title="experiment B, blend")
     predictors = {"blend": model, "promp": JointProMP(robots).fit(train_demos)}
@@ -170,11 +199,14 @@ def experiment_b(settings: DemoSettings) -> list[str]:
              "the goal after the target executes the generated trajectory. Goal: mean under 3 cm per target.", "",
              "| target robot | blend cup error cm (mean / max) | ProMP cup error cm (mean / max) | goal met |",
              "|---|---|---|---|"]
+    goals = []
     for target in robots.names:
         cells = []
         for method in predictors:
             errs = [r.outcome.goal_error_m for r in runs if r.method == method and r.target == target]
             cells.append((np.mean(errs), np.max(errs)))
+        goals.append(Goal(f"B: mean cup error, target {target}", "< 3 cm", f"{_cm(cells[0][0])} cm",
+                          cells[0][0] < 0.03, f"{_cm(cells[0][0] - 0.03)} cm over"))
         lines.append(f"| {target} | {_cm(cells[0][0])} / {_cm(cells[0][1])} | {_cm(cells[1][0])} / "
                      f"{_cm(cells[1][1])} | {'yes' if cells[0][0] < 0.03 else 'no, by ' + _cm(cells[0][0] - 0.03)} |")
     lines += ["", "Per robot pair (blend, mean cup error cm; rows: source, columns: target):", "",
@@ -212,17 +244,23 @@ def experiment_b(settings: DemoSettings) -> list[str]:
                     (f"target: kuka (transferred), cup error {_cm(tgt.outcome.goal_error_m)} cm", tgt.outcome.image)],
                    settings.out / "B_snapshots.png")
     lines += ["Simulator snapshots, same test task, at the end: ![snapshots](B_snapshots.png)", ""]
-    return lines
+    return lines, goals
 
 
-def experiment_c(settings: DemoSettings) -> list[str]:
+def experiment_c(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     exp = EXPERIMENTS["C"]
     robots = exp.robot_set()
     train_demos, test_demos = load_split(exp, experiment_dataset(exp, settings.cache, settings.progress))
     tasks = {t.label: t for t in exp.test_tasks()}
     # No mixup in C: a mixture of two pushes in different directions is no feasible push
     # (measured in simulation: it hurt C and helped B, whose mixtures are between cup places).
-    model, info = _train("blend", train_demos, robots, settings, mixup=0.0)
+    # Means fitted by squared error for the first 3/4 of training, the Gaussian likelihood
+    # after: with the usual 500-step warm-up the likelihood let the arm's decoder give up on
+    # its pull-direction joints (wide std, mean of the demos; arm self-reconstruction error
+    # 0.11-0.42 normalised on the training demos), and 2 of 3 seeds pulled 15-47 deg off.
+    # Measured, 2000 steps, seeds 0-2: mean dir. error base 15.6 -> 12.7 deg, arm 26.2 -> 8.2 deg;
+    # squared error throughout was worse for the base (69 deg), which needs the likelihood's precision.
+    model, info = _train("blend", train_demos, robots, settings, mixup=0.0, mse_warmup=3 * settings.steps // 4)
     save_model(model, settings.out / "C_blend.safetensors")
     plot_training(info["history"], settings.out / "C_blend.loss.png", title="experiment C, blend")
     predictors = {"blend": model, "promp": JointProMP(robots).fit(train_demos)}
@@ -244,22 +282,29 @@ def experiment_c(settings: DemoSettings) -> list[str]:
                      f"{_cm(o.goal_error_m)} | {p[0]} | {p[1]} | {_cm(p[2])} |")
     lines += ["", "| method | target | mean dir. error deg | mean pos. error cm | goal (< 2 deg, < 4 cm) |",
               "|---|---|---|---|---|"]
+    goals = []
     for method in predictors:
         for target in robots.names:
             group = [r.outcome for r in runs if r.method == method and r.target == target]
             d = np.mean([o.direction_error_deg for o in group])
             e = np.mean([o.goal_error_m for o in group])
+            if method == "blend":
+                goals.append(Goal(f"C: mean direction error, target {target}", "< 2 deg", f"{d:.2f} deg", d < 2,
+                                  f"{d - 2:.2f} deg over"))
+                goals.append(Goal(f"C: mean position error, target {target}", "< 4 cm", f"{_cm(e)} cm",
+                                  e < 0.04, f"{_cm(e - 0.04)} cm over"))
             lines.append(f"| {method} | {target} | {d:.2f} | {_cm(e)} | "
                          f"{'met' if d < 2 and e < 0.04 else 'not met'} |")
     lines += ["", "Paper (mobile robot): mean directional error 2.2 deg, positional error 4.6 cm.", ""]
     _trajectory_plots(settings.out, "C", model, test_demos[0], robots, lines)
-    return lines
+    return lines, goals
 
 
 EXPERIMENT_SECTIONS = {"A": experiment_a, "B": experiment_b, "C": experiment_c}
 
 
-def run_experiment(name: str, settings: DemoSettings) -> tuple[list[str], float]:
+def run_experiment(name: str, settings: DemoSettings) -> tuple[list[str], float, list[Goal]]:
+    """(report lines, seconds, the section's goals)."""
     start = time.perf_counter()
-    lines = EXPERIMENT_SECTIONS[name](settings)
-    return lines, time.perf_counter() - start
+    lines, goals = EXPERIMENT_SECTIONS[name](settings)
+    return lines, time.perf_counter() - start, goals
