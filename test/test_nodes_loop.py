@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import signal
+import time
 
 import pytest
 
@@ -90,10 +91,21 @@ def events_so_far(client) -> int:
 
 
 def outcome_after(client, sim_time, timeout=120.0):
-    """The bridge's first task outcome stamped at or after `sim_time` (simulated seconds)."""
-    msgs = client.wait_for("/bridge_node/outcome", 1, timeout,
-                           predicate=lambda m: json.loads(m.data)["time"] >= sim_time)
-    return json.loads(msgs[0].data)
+    """The bridge's first task outcome stamped at or after `sim_time` (simulated seconds).
+
+    With pause_when_idle the world stops once nothing runs, so its clock may never get
+    there: an outcome repeated at one time for a second (the world at rest) counts too.
+    """
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        records = [json.loads(m.data) for m in client.wait_for("/bridge_node/outcome", 0)]
+        late = [r for r in records if r["time"] >= sim_time]
+        if late:
+            return late[0]
+        if len(records) > 4 and len({r["time"] for r in records[-5:]}) == 1:  # 4 Hz: paused for a second
+            return records[-1]
+        time.sleep(0.05)
+    raise TimeoutError(f"no bridge outcome at or after {sim_time} s within {timeout} s")
 
 
 def ok(response):

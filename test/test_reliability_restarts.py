@@ -55,6 +55,28 @@ def start(name: str, folder, params: dict, tag: str) -> NodeProcess:
     return proc
 
 
+def endpoints(client, topic: str, kind: str) -> set[bytes]:
+    infos = (client.node.get_publishers_info_by_topic(topic) if kind == "publisher"
+             else client.node.get_subscriptions_info_by_topic(topic))
+    return {bytes(i.endpoint_gid) for i in infos}
+
+
+def wait_for_new_endpoint(client, kind: str, old: set[bytes], timeout: float = 60.0) -> None:
+    """Wait until a restarted node's publisher/subscriber on the source topic is discovered.
+
+    The dead node's endpoint can linger in the graph, so only a GID not seen before
+    counts; then a moment more for the other node to match it (best-effort data sent
+    before matching is lost, as with any DDS subscriber that starts late).
+    """
+    topic = f"/{SOURCE}/odom"
+    deadline = time.monotonic() + timeout
+    while not endpoints(client, topic, kind) - old:
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"no new {kind} on {topic} within {timeout} s")
+        time.sleep(0.1)
+    time.sleep(1.5)
+
+
 def one_transfer(client) -> str:
     """The source demonstrates the task in the bridge, transfer_node conditions, the bridge runs the target.
 
@@ -88,10 +110,13 @@ def test_bridge_and_transfer_restarts_resume_the_loop(client, model, tmp_path):
     transfer = start("transfer_node", tmp_path, transfer_params, "first")
     procs = [bridge, transfer]
     try:
+        wait_for_new_endpoint(client, "publisher", set())
+        wait_for_new_endpoint(client, "subscriber", set())
         first = one_transfer(client)
         held = first.split(" of ")[1].split()[0]
 
         # 1. The bridge dies; transfer_node keeps answering (it still holds the observations).
+        old_publishers = endpoints(client, f"/{SOURCE}/odom", "publisher")
         bridge.proc.kill()
         bridge.proc.wait(10)
         r = client.trigger("/transfer_node/condition")
@@ -100,6 +125,7 @@ def test_bridge_and_transfer_restarts_resume_the_loop(client, model, tmp_path):
         # A new bridge: it must not run the latched trajectory of the old world, and the loop resumes.
         bridge = start("bridge_node", tmp_path, BRIDGE, "second")
         procs.append(bridge)
+        wait_for_new_endpoint(client, "publisher", old_publishers)
         since = len(bridge_events(client))
         time.sleep(1.0)
         assert not [e for e in bridge_events(client)[since:] if e["event"] == "command"], "an old trajectory ran"
@@ -109,12 +135,14 @@ def test_bridge_and_transfer_restarts_resume_the_loop(client, model, tmp_path):
         assert second.split(" of ")[1].split()[0] == held, (first, second)
 
         # 2. transfer_node dies; the bridge keeps simulating and answering; a new transfer_node picks up.
+        old_subscribers = endpoints(client, f"/{SOURCE}/odom", "subscriber")
         transfer.proc.kill()
         transfer.proc.wait(10)
         r = client.trigger("/bridge_node/reset_world")
         assert r.success and bridge.alive(), r.message
         transfer = start("transfer_node", tmp_path, transfer_params, "second")
         procs.append(transfer)
+        wait_for_new_endpoint(client, "subscriber", old_subscribers)
         third = one_transfer(client)
         assert third.split(" of ")[1].split()[0] == held, (first, third)
         for proc in (bridge, transfer):
