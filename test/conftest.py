@@ -78,3 +78,17 @@ def limited_model(tmp_path_factory) -> Path:
                          decoder_layers=(64, 64))
     model = train(demos, robots, config, progress=False).model
     return save_model(model, tmp_path_factory.mktemp("limited") / "limited.safetensors")
+
+
+@pytest.fixture(scope="session")
+def dataset(tmp_path_factory):
+    """Five paired synthetic bags and their robot-set YAML: (folder, robots file), for trainer_node tests."""
+    import yaml
+
+    folder = tmp_path_factory.mktemp("data")
+    robots = synthetic.robot_set()
+    for i, task in enumerate(synthetic.tasks(5, seed=3)):
+        write_demonstration(folder / f"demo_{i}", synthetic.demonstrate(task, 10.0 * i), robots)
+    robots_file = folder.parent / "robots.yaml"
+    robots_file.write_text(yaml.safe_dump(robots.to_dict(), sort_keys=False))
+    return folder, robots_file

@@ -29,13 +29,6 @@ def client():
 
 
 @pytest.fixture(scope="module")
-def robots_file(tmp_path_factory):
-    path = tmp_path_factory.mktemp("robots") / "robots.yaml"
-    path.write_text(yaml.safe_dump(ROBOTS.to_dict(), sort_keys=False))
-    return path
-
-
-@pytest.fixture(scope="module")
 def publishers(client):
     """Reliable arms (deep queues, so a burst is not lost on the sending side), a best-effort base."""
     from nav_msgs.msg import Odometry
@@ -48,8 +41,8 @@ def publishers(client):
             "base": client.publisher("/base/odom", Odometry, SENSOR)}
 
 
-def start_recorder(tmp_path, name, robots_file, out, topics, **params):
-    params = {"robots": str(robots_file), "output": str(out), **params}
+def start_recorder(tmp_path, name, robots_yaml, out, topics, **params):
+    params = {"robots": str(robots_yaml), "output": str(out), **params}
     file = write_params(tmp_path / f"{name}.yaml", name, params)
     proc = NodeProcess.module(NODE, tmp_path / f"{name}.log", params_file=file, name=name)
     try:
@@ -79,9 +72,9 @@ def demos(count, seed):
     return [synthetic.demonstrate(t, start_time=100.0 + 20 * i) for i, t in enumerate(synthetic.tasks(count, seed))]
 
 
-def test_paired_recordings_make_a_dataset(tmp_path, client, publishers, robots_file):
+def test_paired_recordings_make_a_dataset(tmp_path, client, publishers, robots_yaml):
     out = tmp_path / "data"
-    proc = start_recorder(tmp_path, "rec_all", robots_file, out,
+    proc = start_recorder(tmp_path, "rec_all", robots_yaml, out,
                           ["/arm2/joint_states", "/arm3/joint_states", "/base/odom"])
     tasks = demos(2, 5)
     try:
@@ -117,12 +110,12 @@ def test_paired_recordings_make_a_dataset(tmp_path, client, publishers, robots_f
             assert np.allclose(read[demo.task].trajectories[name].stamps, demo.trajectories[name].stamps)
 
 
-def test_robots_recorded_apart_pair_by_task(tmp_path, client, publishers, robots_file):
+def test_robots_recorded_apart_pair_by_task(tmp_path, client, publishers, robots_yaml):
     out = tmp_path / "data"
     demo = demos(3, 9)[2]
-    arms = start_recorder(tmp_path, "rec_arms", robots_file, out, ["/arm2/joint_states", "/arm3/joint_states"],
+    arms = start_recorder(tmp_path, "rec_arms", robots_yaml, out, ["/arm2/joint_states", "/arm3/joint_states"],
                           record="arm2,arm3", task=demo.task)
-    base = start_recorder(tmp_path, "rec_base", robots_file, out, ["/base/odom"], record="base", task=demo.task)
+    base = start_recorder(tmp_path, "rec_base", robots_yaml, out, ["/base/odom"], record="base", task=demo.task)
     try:
         # Demonstrated apart: the base first, then the arms.
         assert client.trigger("/rec_base/start").success
@@ -140,9 +133,9 @@ def test_robots_recorded_apart_pair_by_task(tmp_path, client, publishers, robots
     assert paired.task == demo.task and sorted(paired.trajectories) == sorted(ROBOTS.names)
 
 
-def test_nothing_received_before_stop_is_lost(tmp_path, client, publishers, robots_file):
+def test_nothing_received_before_stop_is_lost(tmp_path, client, publishers, robots_yaml):
     out = tmp_path / "data"
-    proc = start_recorder(tmp_path, "rec_burst", robots_file, out, ["/arm2/joint_states"], record="arm2")
+    proc = start_recorder(tmp_path, "rec_burst", robots_yaml, out, ["/arm2/joint_states"], record="arm2")
     try:
         assert client.trigger("/rec_burst/start").success
         count = 3000

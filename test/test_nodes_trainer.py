@@ -6,10 +6,7 @@ import json
 import signal
 
 import pytest
-import yaml
 
-from corr_transfer.data import synthetic
-from corr_transfer.data.dataset import write_demonstration
 from corr_transfer.model.checkpoint import load_model
 
 from ros_helpers import NodeProcess, RosClient, pick_domain_id, write_params
@@ -30,17 +27,6 @@ def client():
     c.subscribe(f"/{NODE}/model", String)
     yield c
     c.close()
-
-
-@pytest.fixture(scope="module")
-def dataset(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("data")
-    robots = synthetic.robot_set()
-    for i, task in enumerate(synthetic.tasks(5, seed=3)):
-        write_demonstration(folder / f"demo_{i}", synthetic.demonstrate(task, 10.0 * i), robots)
-    robots_file = folder.parent / "robots.yaml"
-    robots_file.write_text(yaml.safe_dump(robots.to_dict(), sort_keys=False))
-    return folder, robots_file
 
 
 @pytest.fixture(scope="module")

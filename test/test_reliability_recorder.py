@@ -353,13 +353,6 @@ def client():
 
 
 @pytest.fixture(scope="module")
-def robots_file(tmp_path_factory):
-    path = tmp_path_factory.mktemp("robots") / "robots.yaml"
-    path.write_text(yaml.safe_dump(ROBOTS.to_dict(), sort_keys=False))
-    return path
-
-
-@pytest.fixture(scope="module")
 def publishers(client):
     """Reliable publishers for both robots: this is about what the recorder keeps, not what DDS drops."""
     from nav_msgs.msg import Odometry
@@ -371,10 +364,10 @@ def publishers(client):
             "base": client.publisher(BASE.state_topic, Odometry, deep)}
 
 
-def start_recorder(tmp_path, name, robots_file, out, wait_topics=(ARM.state_topic, BASE.state_topic), **params):
+def start_recorder(tmp_path, name, robots_yaml, out, wait_topics=(ARM.state_topic, BASE.state_topic), **params):
     from ros_helpers import NodeProcess, write_params
 
-    params = {"robots": str(robots_file), "output": str(out), "record": "arm2,base", **params}
+    params = {"robots": str(robots_yaml), "output": str(out), "record": "arm2,base", **params}
     file = write_params(tmp_path / f"{name}.yaml", name, params)
     proc = NodeProcess.module(NODE, tmp_path / f"{name}_{time.monotonic_ns()}.log", params_file=file, name=name)
     try:
@@ -416,10 +409,10 @@ def publish(pubs, rate: float, seconds: float, t0: float, sent: dict, kill=None)
     return killed_at
 
 
-def test_sigkill_mid_demonstration_then_restart(tmp_path, client, publishers, robots_file):
+def test_sigkill_mid_demonstration_then_restart(tmp_path, client, publishers, robots_yaml):
     out = tmp_path / "data"
     flush = 0.5
-    proc = start_recorder(tmp_path, "rec_kill", robots_file, out, task="killed", flush_period=flush)
+    proc = start_recorder(tmp_path, "rec_kill", robots_yaml, out, task="killed", flush_period=flush)
     sent: dict[str, list[tuple[float, float]]] = {}
     try:
         r = client.trigger("/rec_kill/start")
@@ -452,7 +445,7 @@ def test_sigkill_mid_demonstration_then_restart(tmp_path, client, publishers, ro
 
     # (b) Restart on the same folder: the partial becomes a complete bag, read back by the project reader
     # and mcap's indexed reader; a new ~/start writes a new bag and the recovered one stays as it is.
-    proc = start_recorder(tmp_path, "rec_kill", robots_file, out, task="killed", flush_period=flush)
+    proc = start_recorder(tmp_path, "rec_kill", robots_yaml, out, task="killed", flush_period=flush)
     try:
         assert proc.wait_for_log("recovered an unfinished recording"), proc.log()
         bag = out / "killed_arm2+base_000"
@@ -492,10 +485,10 @@ def test_sigkill_mid_demonstration_then_restart(tmp_path, client, publishers, ro
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_signal_while_recording_closes_the_bag(tmp_path, client, publishers, robots_file, sig):
+def test_signal_while_recording_closes_the_bag(tmp_path, client, publishers, robots_yaml, sig):
     out = tmp_path / "data"
     name = f"rec_{sig.name.lower()}"
-    proc = start_recorder(tmp_path, name, robots_file, out, task="signalled")
+    proc = start_recorder(tmp_path, name, robots_yaml, out, task="signalled")
     sent: dict[str, list] = {}
     try:
         assert client.trigger(f"/{name}/start").success
@@ -514,16 +507,16 @@ def test_signal_while_recording_closes_the_bag(tmp_path, client, publishers, rob
     assert len(read_robot(bag, ARM).trajectory.stamps) == len(sent["arm2"])
 
 
-def test_second_recorder_leaves_a_live_partial_alone(tmp_path, client, publishers, robots_file):
+def test_second_recorder_leaves_a_live_partial_alone(tmp_path, client, publishers, robots_yaml):
     out = tmp_path / "data"
-    first = start_recorder(tmp_path, "rec_first", robots_file, out, task="live")
+    first = start_recorder(tmp_path, "rec_first", robots_yaml, out, task="live")
     second = None
     sent: dict[str, list] = {}
     try:
         assert client.trigger("/rec_first/start").success
         publish(publishers, 100.0, 0.5, 4000.0, sent)
         # Another recorder starts on the same folder while the first one records.
-        second = start_recorder(tmp_path, "rec_second", robots_file, out, task="live")
+        second = start_recorder(tmp_path, "rec_second", robots_yaml, out, task="live")
         assert second.wait_for_log("another recorder is writing it"), second.log()
         publish(publishers, 100.0, 0.5, 5000.0, sent)
         r = client.trigger("/rec_first/stop")

@@ -17,11 +17,10 @@ from dataclasses import dataclass
 
 import pytest
 import torch
-import yaml
 from safetensors import safe_open
 
 from corr_transfer.data import synthetic
-from corr_transfer.data.dataset import dataset_digest, read_dataset, write_demonstration
+from corr_transfer.data.dataset import dataset_digest, read_dataset
 from corr_transfer.model.checkpoint import (
     TrainingCheckpointError,
     load_model,
@@ -199,17 +198,6 @@ def progress_client(name: str) -> RosClient:
 
     c.subscribe(f"/{NODE}/progress", String, RELIABLE)
     return c
-
-
-@pytest.fixture(scope="module")
-def dataset(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("data")
-    robots = synthetic.robot_set()
-    for i, task in enumerate(synthetic.tasks(5, seed=3)):
-        write_demonstration(folder / f"demo_{i}", synthetic.demonstrate(task, 10.0 * i), robots)
-    robots_file = folder.parent / "robots.yaml"
-    robots_file.write_text(yaml.safe_dump(robots.to_dict(), sort_keys=False))
-    return folder, robots_file
 
 
 def messages(client, predicate=lambda p: True) -> list[dict]:
