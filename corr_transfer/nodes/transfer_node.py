@@ -430,8 +430,8 @@ class TransferNode(Node):
         self._buffer.append(elapsed, state)
         self._dirty = True
         self._received += 1
-        # Receive lag (clock now minus the message's stamp): meaningful when both use one clock.
-        self._lags.append(self.get_clock().now().nanoseconds * 1e-9 - stamp)
+        # Receive lag (the clock when the message was taken minus its stamp): meaningful when both use one clock.
+        self._lags.append(now - stamp)
 
     def _skip(self, key: str, text: str) -> None:
         self._skipped += 1
