@@ -85,6 +85,23 @@ def step_cost(robot_count: int, method: str, steps: int) -> float:
     return (time.perf_counter() - start) / steps * 1e3
 
 
+def optimizer_cost(robot_count: int, fused: bool, steps: int = 200) -> tuple[float, float]:
+    """(ms per Adam step, ms per whole training step) with the per-tensor loop or the fused kernel."""
+    robots = random_robot_set(robot_count)
+    data, _ = tensors(robots, smooth_demos(robots, 8))
+    net = CorrespondenceNetwork([r.state_size for r in robots])
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3, fused=fused)
+    g = torch.Generator().manual_seed(0)
+    run_steps(net, data, "blend", 32, 10, 3, g, opt)
+    start = time.perf_counter()
+    for _ in range(steps):
+        opt.step()
+    adam = (time.perf_counter() - start) / steps * 1e3
+    start = time.perf_counter()
+    run_steps(net, data, "blend", 32, 10, 30, g, opt)
+    return adam, (time.perf_counter() - start) / 30 * 1e3
+
+
 def tying_cost(robot_count: int, method: str, repeats: int = 200) -> float:
     """ms for the part that ties latents together, forward and backward: blend's convex
     combination (one pass over R latents) or acnmp's pairwise alignment (R(R-1)/2 terms)."""
@@ -145,6 +162,12 @@ def main() -> None:
               f"{tb:15.3f} | {ta:15.3f} | {ta / tb:5.1f}")
     print("(a whole step is dominated by the per-robot networks, which both methods share; the latent-tying part "
           "is where acnmp's pairwise terms grow with R(R-1)/2)")
+    print("\n## Adam: per-tensor loop (torch's CPU default) against fused (what train() uses), ms")
+    print("robots | loop: Adam | fused: Adam | ratio | loop: step | fused: step | ratio")
+    for count in (2, 4):
+        la, ls = optimizer_cost(count, False)
+        fa, fs = optimizer_cost(count, True)
+        print(f"{count:6d} | {la:10.2f} | {fa:11.2f} | {la / fa:5.1f} | {ls:10.1f} | {fs:11.1f} | {ls / fs:5.2f}")
 
 
 if __name__ == "__main__":

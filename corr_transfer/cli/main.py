@@ -146,6 +146,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--experiments", default=None, metavar="A,B,C,external",
                       help="which sections to run (default: all; --quick: C)")
     demo.add_argument("--no-progress", action="store_true", help="no progress bars")
+    demo.add_argument("--jobs", type=int, default=None,
+                      help="sections run in this many worker processes (default: one per CPU; 1: in this process)")
     demo.set_defaults(func=cmd_demo)
 
     tr = sub.add_parser("train", help="fit a model on a folder of MCAP demonstration bags")

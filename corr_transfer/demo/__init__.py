@@ -12,6 +12,8 @@ import os
 import time
 from pathlib import Path
 
+from corr_transfer.demo.sections import SectionResult, run_sections
+
 # Training steps per experiment: chosen so the default run fits in ~10 minutes on
 # 2 cores (model selection on held-out demonstrations keeps the best step anyway).
 DEFAULT_STEPS = 2000
@@ -31,17 +33,18 @@ def parse_sections(text: str | None, quick: bool) -> list[str]:
     return sections
 
 
+def default_jobs(sections: list[str]) -> int:
+    """One worker process per CPU, no more than there are sections."""
+    return max(1, min(os.cpu_count() or 1, len(sections)))
+
+
 def run_demo(args: argparse.Namespace) -> int:
-    import torch
+    from corr_transfer.demo.experiments import DemoSettings, Goal, goal_table
 
-    from corr_transfer.demo.experiments import DemoSettings, Goal, goal_table, run_experiment
-    from corr_transfer.demo.external_data import run_external
-
-    # One thread: these networks are small, and on a shared 2-core machine two threads
-    # wait on each other (measured under load: 78-154 ms per B training step with one thread,
-    # 266-701 ms with two; at load ~2 one thread trained C at 33 steps/s, two threads 35 on a quiet machine).
-    torch.set_num_threads(1)
     sections = parse_sections(args.experiments, args.quick)
+    jobs = args.jobs or default_jobs(sections)
+    if jobs < 1:
+        raise ValueError(f"--jobs must be at least 1, got {jobs}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cache = Path(args.cache) if args.cache else Path.home() / ".cache" / "corr_transfer"
@@ -52,40 +55,39 @@ def run_demo(args: argparse.Namespace) -> int:
     start, load_at_start = time.perf_counter(), _load()
     head = ["# corr_transfer demo report", "",
             f"`corr-transfer demo{' --quick' if args.quick else ''}`: {steps} training steps per model, seed "
-            f"{args.seed}, sections {', '.join(sections)}. Every figure below was measured in this run.", ""]
-    lines: list[str] = []
-    goals: list[Goal] = []
-    timings = []
+            f"{args.seed}, sections {', '.join(sections)}, {jobs} worker process{'es' if jobs > 1 else ''}. "
+            "Every figure below was measured in this run.", ""]
+    done: dict[str, SectionResult] = {}
     report = out / "README.md"
 
-    def goals_section() -> list[str]:
-        return ["## Goals (the issue's) and what this run achieved", "",
-                "Means over this run's test transfers (one seed); a missed goal says by how much.", "",
-                *goal_table(goals)]
+    def write_report(extra: list[str] = ()) -> list[str]:
+        goals = [g for s in sections if s in done for g in done[s].goals]
+        body = [line for s in sections if s in done for line in done[s].lines]
+        lines = head + ["## Goals (the issue's) and what this run achieved", "",
+                        "Means over this run's test transfers (one seed); a missed goal says by how much.", "",
+                        *goal_table(goals + list(extra_goals))] + body + list(extra)
+        report.write_text("\n".join(lines))  # keep what is done if a later section fails
+        return lines
 
-    for section in sections:
-        t0 = time.perf_counter()
-        print(f"[demo] {section} ...", flush=True)
-        if section == "external":
-            lines += run_external(out, cache, steps, args.seed, not args.no_progress)
-        else:
-            section_lines, _, section_goals = run_experiment(section, settings)
-            lines += section_lines
-            goals += section_goals
-        timings.append((section, time.perf_counter() - t0))
-        report.write_text("\n".join(head + goals_section() + lines))  # keep what is done if a later stage fails
+    extra_goals: list[Goal] = []
+    for section, result in run_sections(sections, settings, jobs):
+        done[section] = result
+        print(f"[demo] {section} done ({result.seconds:.0f} s)", flush=True)
+        write_report()
     total = time.perf_counter() - start
     limit = TIME_GOAL_S[bool(args.quick)]
     if set(sections) == set(QUICK_SECTIONS if args.quick else ALL_SECTIONS) and steps == (
             QUICK_STEPS if args.quick else DEFAULT_STEPS):
-        goals.append(Goal(f"run time ({'--quick' if args.quick else 'default'})", f"< {limit:.0f} s",
-                          f"{total:.0f} s", total < limit, f"{total - limit:.0f} s over"))
-    lines += ["## Run time", "", f"Machine load (1-minute average): {load_at_start} at the start, {_load()} at the end "
-              "(the machine may be shared: other work slows this run).", "",
+        extra_goals.append(Goal(f"run time ({'--quick' if args.quick else 'default'})", f"< {limit:.0f} s",
+                                f"{total:.0f} s", total < limit, f"{total - limit:.0f} s over"))
+    timing = ["## Run time", "",
+              f"Machine load (1-minute average): {load_at_start} at the start, {_load()} at the end "
+              "(the machine may be shared: other work slows this run). "
+              f"Sections ran in {jobs} worker process{'es' if jobs > 1 else ''}, one torch thread each, "
+              "so the total is wall time, not the sum.", "",
               "| section | seconds |", "|---|---|"]
-    lines += [f"| {s} | {t:.0f} |" for s, t in timings] + [f"| total | {total:.0f} |", ""]
-    lines = head + goals_section() + lines
-    report.write_text("\n".join(lines))
+    timing += [f"| {s} | {done[s].seconds:.0f} |" for s in sections] + [f"| total (wall) | {total:.0f} |", ""]
+    lines = write_report(timing)
     print("\n".join(lines))
     print(f"[demo] report written to {report} ({total:.0f} s)")
     return 0

@@ -11,10 +11,9 @@ import hashlib
 import shutil
 from pathlib import Path
 
-from tqdm import tqdm
-
 from corr_transfer.data.dataset import read_dataset, write_demonstration
 from corr_transfer.data.demonstration import Demonstration
+from corr_transfer.progress import progress_bar
 from corr_transfer.sim.experiments import Experiment
 
 SIM_SOURCE = Path(__file__).resolve().parent.parent / "sim"
@@ -38,7 +37,7 @@ def experiment_dataset(experiment: Experiment, cache: Path, progress: bool = Tru
         shutil.rmtree(folder)  # an interrupted build: start again
     robots = experiment.robot_set()
     jobs = [("train", t) for t in experiment.train_tasks()] + [("test", t) for t in experiment.test_tasks()]
-    for split, task in tqdm(jobs, desc=f"demonstrate {experiment.name}", disable=not progress, unit="task"):
+    for split, task in progress_bar(jobs, desc=f"demonstrate {experiment.name}", disable=not progress, unit="task"):
         write_demonstration(folder / split / task.label, experiment.demonstrate(task), robots)
     (folder / _COMPLETE).write_text("ok\n")
     return folder

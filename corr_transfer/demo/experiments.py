@@ -13,7 +13,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from corr_transfer.data.dataset import dataset_digest
 from corr_transfer.demo.datasets import experiment_dataset, load_split
@@ -25,6 +24,7 @@ from corr_transfer.model.correspondence import CorrespondenceModel
 from corr_transfer.model.promp_baseline import JointProMP
 from corr_transfer.model.training import TrainConfig, train
 from corr_transfer.plots import plot_training, plot_transfer
+from corr_transfer.progress import progress_bar
 from corr_transfer.sim.experiments import EXPERIMENTS
 
 PAPER_A = {"blend": (3.426, 2.971), "acnmp": (6.430, 6.841)}  # test MSE (mobile, joint), paper units
@@ -190,7 +190,7 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     predictors = {"blend": model, "promp": JointProMP(robots).fit(train_demos)}
     runs: list[TransferRun] = []
     jobs = [(m, d, s) for m in predictors for d in test_demos for s in robots.names]
-    for method, demo, source in tqdm(jobs, desc="B transfer+execute", disable=not settings.progress):
+    for method, demo, source in progress_bar(jobs, desc="B transfer+execute", disable=not settings.progress):
         runs += transfer_and_execute(exp, predictors[method], method, tasks[demo.task], demo, source)
     lines = ["## B: different paths, four robots (cup retrieval)", "",
              f"{len(train_demos)} training demonstrations; {len(test_demos)} test cup positions not seen in "
@@ -221,7 +221,7 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     lines.append("")
     # Fig. 11: final cup error as training goes on, base <-> grasping arm.
     progress = []
-    for step, state in tqdm(checkpoints, desc="B error vs step", disable=not settings.progress):
+    for step, state in progress_bar(checkpoints, desc="B error vs step", disable=not settings.progress):
         model.network.load_state_dict(state)
         errs = []
         for demo in test_demos:

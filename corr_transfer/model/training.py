@@ -31,7 +31,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from corr_transfer.data.demonstration import Demonstration
 from corr_transfer.model.batches import DemonstrationTensors
@@ -46,6 +45,7 @@ from corr_transfer.model.evaluation import mean_transfer_error, transfer_error_m
 from corr_transfer.model.methods import METHODS, training_loss
 from corr_transfer.model.network import DECODER_LAYERS, ENCODER_LAYERS, CorrespondenceNetwork
 from corr_transfer.model.normalization import Normalizer
+from corr_transfer.progress import progress_bar
 from corr_transfer.robots import RobotSet
 
 
@@ -121,7 +121,9 @@ def _fit(network: CorrespondenceNetwork, data: DemonstrationTensors, config: Tra
     is such a state to continue from.
     """
     generator = torch.Generator().manual_seed(config.seed)
-    optimizer = torch.optim.Adam(network.parameters(), lr=config.learning_rate)
+    # fused: one kernel over all parameters instead of a Python loop over 44 tensors
+    # (CPU, one thread, 2 robots: 1.2 ms per Adam step against 3.9 ms; bench_training.py).
+    optimizer = torch.optim.Adam(network.parameters(), lr=config.learning_rate, fused=True)
     history: dict[str, list[float]] = {"step": [], "loss": [], "val_step": [], "val_error": []}
     best_state, best_step, best_err = copy.deepcopy(network.state_dict()), 0, float("inf")
     running, first = 0.0, 1
@@ -134,7 +136,7 @@ def _fit(network: CorrespondenceNetwork, data: DemonstrationTensors, config: Tra
         history, running, first = record["history"], float(record["running"]), int(record["step"]) + 1
         best_step, best_err = int(record["best_step"]), float(record["best_err"])
         best_state = _prefixed(tensors, "best.") or best_state
-    bar = tqdm(range(first, steps + 1), desc=label, disable=not progress, unit="step", dynamic_ncols=True,
+    bar = progress_bar(range(first, steps + 1), desc=label, disable=not progress, unit="step", dynamic_ncols=True,
                initial=first - 1, total=steps)
     for step in bar:
         network.train()

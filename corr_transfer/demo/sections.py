@@ -1,0 +1,88 @@
+"""Run the demo's sections, in parallel worker processes when there is more than one CPU.
+
+The sections share nothing but the dataset cache (each has its own folder there),
+so on this 2-core machine two processes with one torch thread each finish the
+demo in about half the time of one (the sections' training is single-threaded
+work: a second torch thread in one process gained ~25 % on a quiet machine and
+stalled under load). Longest sections are started first.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import time
+from collections.abc import Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+
+from corr_transfer import progress
+
+# Seconds per section measured on this machine (quiet, one process): the schedule's order.
+SECTION_COST = {"B": 315, "A": 232, "C": 126, "external": 116}
+
+
+@dataclass
+class SectionResult:
+    lines: list[str]
+    goals: list = field(default_factory=list)
+    seconds: float = 0.0
+
+
+def run_section(section: str, settings) -> SectionResult:
+    """One section in this process: report lines, its goals and seconds."""
+    import torch
+
+    from corr_transfer.demo.experiments import run_experiment
+    from corr_transfer.demo.external_data import run_external
+
+    # One thread: these networks are small; on a shared 2-core machine two threads wait on each
+    # other (measured under load: 78-154 ms per B training step with one thread, 266-701 ms with two).
+    torch.set_num_threads(1)
+    progress.set_prefix(f"{section}: ")
+    start = time.perf_counter()
+    if section == "external":
+        lines, goals = run_external(settings.out, settings.cache, settings.steps, settings.seed,
+                                    settings.progress), []
+    else:
+        lines, _, goals = run_experiment(section, settings)
+    return SectionResult(lines, goals, time.perf_counter() - start)
+
+
+def _init_worker(lines, lock) -> None:
+    from tqdm import tqdm
+
+    tqdm.set_lock(lock)  # one lock for all workers' bars, which share the terminal
+    with lines.get_lock():
+        line = lines.value
+        lines.value += 1
+    progress.set_worker_line(line)
+
+
+def run_sections(sections: list[str], settings, jobs: int) -> Iterator[tuple[str, SectionResult]]:
+    """(section, result) as each finishes; with jobs == 1 in this process, in the given order."""
+    if jobs == 1 or len(sections) == 1:
+        for section in sections:
+            print(f"[demo] {section} ...", flush=True)
+            yield section, run_section(section, settings)
+        return
+
+    # spawn, not fork: PyBullet and torch keep threads and global state a fork would copy half-made.
+    context = multiprocessing.get_context("spawn")
+    order = sorted(sections, key=lambda s: -SECTION_COST.get(s, 0))
+    with ProcessPoolExecutor(jobs, mp_context=context, initializer=_init_worker,
+                             initargs=(context.Value("i", 0), context.RLock())) as pool:
+        pending: dict[Future, str] = {}
+        for section in order:
+            print(f"[demo] {section} ...", flush=True)
+            pending[pool.submit(run_section, section, settings)] = section
+        while pending:
+            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for future in finished:
+                section = pending.pop(future)
+                try:
+                    result = future.result()
+                except BaseException:
+                    for other in pending:
+                        other.cancel()
+                    raise
+                yield section, result
