@@ -18,16 +18,19 @@ from corr_transfer.data.dataset import dataset_digest
 from corr_transfer.demo.datasets import experiment_dataset, load_split
 from corr_transfer.demo.latents import LatentSnapshots
 from corr_transfer.demo.plots import plot_latents, plot_progress, plot_snapshots
-from corr_transfer.demo.transfers import TransferRun, transfer_and_execute
+from corr_transfer.demo.transfers import TransferRun, cup_missed, execute_demonstrated, transfer_and_execute
 from corr_transfer.model.checkpoint import save_model
 from corr_transfer.model.correspondence import CorrespondenceModel
 from corr_transfer.model.promp_baseline import JointProMP
 from corr_transfer.model.training import TrainConfig, train
 from corr_transfer.plots import plot_training, plot_transfer
 from corr_transfer.progress import progress_bar
+from corr_transfer.sim.demonstrators import BASE_APPROACH_S, BASE_PUSH_S
 from corr_transfer.sim.experiments import EXPERIMENTS
 
 PAPER_A = {"blend": (3.426, 2.971), "acnmp": (6.430, 6.841)}  # test MSE (mobile, joint), paper units
+# Where the base's scripted push starts: after its approach (sim/demonstrators.push_poses).
+PUSH_START_PHASE = BASE_APPROACH_S / (BASE_APPROACH_S + BASE_PUSH_S)
 PAPER_TABLE_I = {30: (26.739, 3.261, 0.0226), -60: (-62.082, 2.082, 0.0587), -30: (-29.646, 0.354, 0.0514),
                  60: (63.176, 3.176, 0.0514)}  # desired -> (outcome, dir. error deg, pos. error m)
 
@@ -82,6 +85,10 @@ def _runs_table(runs: list[TransferRun], key) -> dict:
 
 def _cm(x: float) -> str:
     return f"{100 * x:.1f}"
+
+
+def _cm_pair(mean_max: tuple[float, float]) -> str:
+    return f"{_cm(mean_max[0])} / {_cm(mean_max[1])}"
 
 
 def experiment_a(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
@@ -192,23 +199,36 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     jobs = [(m, d, s) for m in predictors for d in test_demos for s in robots.names]
     for method, demo, source in progress_bar(jobs, desc="B transfer+execute", disable=not settings.progress):
         runs += transfer_and_execute(exp, predictors[method], method, tasks[demo.task], demo, source)
+    for demo in test_demos:
+        runs += execute_demonstrated(exp, tasks[demo.task], demo, robots)
     lines = ["## B: different paths, four robots (cup retrieval)", "",
              f"{len(train_demos)} training demonstrations; {len(test_demos)} test cup positions not seen in "
              f"training; every robot observed at the paper's 4 phases and transferred to each of the 3 others "
              f"({len(test_demos) * 3} runs per target robot and method). Score: the cup's final distance from "
              "the goal after the target executes the generated trajectory. Goal: mean under 3 cm per target.", "",
-             "| target robot | blend cup error cm (mean / max) | ProMP cup error cm (mean / max) | goal met |",
-             "|---|---|---|---|"]
+             "Beside them, each target executing its own demonstration of the test task (resampled to the "
+             "100 points a generated trajectory has): what that misses is lost to the controller and the "
+             "simulator, what blend misses beyond it is the model's. A missed cup is a run that never "
+             "moved the cup (a grasp, hook or push that passed it by).", "",
+             "| target robot | blend cup error cm (mean / max) | blend: cups missed | ProMP cup error cm (mean / max) "
+             "| demonstrated cup error cm (mean / max) | goal met |",
+             "|---|---|---|---|---|---|"]
     goals = []
     for target in robots.names:
-        cells = []
-        for method in predictors:
-            errs = [r.outcome.goal_error_m for r in runs if r.method == method and r.target == target]
-            cells.append((np.mean(errs), np.max(errs)))
-        goals.append(Goal(f"B: mean cup error, target {target}", "< 3 cm", f"{_cm(cells[0][0])} cm",
-                          cells[0][0] < 0.03, f"{_cm(cells[0][0] - 0.03)} cm over"))
-        lines.append(f"| {target} | {_cm(cells[0][0])} / {_cm(cells[0][1])} | {_cm(cells[1][0])} / "
-                     f"{_cm(cells[1][1])} | {'yes' if cells[0][0] < 0.03 else 'no, by ' + _cm(cells[0][0] - 0.03)} |")
+        cells, missed = {}, 0
+        for method in (*predictors, "demonstrated"):
+            group = [r.outcome for r in runs if r.method == method and r.target == target]
+            errs = [o.goal_error_m for o in group]
+            cells[method] = (np.mean(errs), np.max(errs))
+            if method == "blend":
+                missed = sum(cup_missed(o) for o in group), len(group)
+        blend = cells["blend"][0]
+        why = f"; {missed[0]} of {missed[1]} runs missed the cup" if missed[0] else ""
+        goals.append(Goal(f"B: mean cup error, target {target}", "< 3 cm", f"{_cm(blend)} cm", blend < 0.03,
+                          f"{_cm(blend - 0.03)} cm over (own demonstration: {_cm(cells['demonstrated'][0])} cm{why})"))
+        lines.append(f"| {target} | {_cm_pair(cells['blend'])} | {missed[0]}/{missed[1]} | "
+                     f"{_cm_pair(cells['promp'])} | {_cm_pair(cells['demonstrated'])} | "
+                     f"{'yes' if blend < 0.03 else 'no, by ' + _cm(blend - 0.03)} |")
     lines += ["", "Per robot pair (blend, mean cup error cm; rows: source, columns: target):", "",
               "| source \\ target | " + " | ".join(robots.names) + " |", "|---" * (len(robots) + 1) + "|"]
     for source in robots.names:
@@ -269,6 +289,8 @@ def experiment_c(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
         for demo in test_demos:
             for source in robots.names:
                 runs += transfer_and_execute(exp, predictor, method, tasks[demo.task], demo, source)
+    for demo in test_demos:
+        runs += execute_demonstrated(exp, tasks[demo.task], demo, robots)
     lines = ["## C: different complexity (cup pushed or pulled in different directions)", "",
              f"{len(train_demos)} training directions; tests at +-30 and +-60 degrees. Table I (target: the base, "
              "source: the arm), ours beside the paper's:", "",
@@ -283,19 +305,41 @@ def experiment_c(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     lines += ["", "| method | target | mean dir. error deg | mean pos. error cm | goal (< 2 deg, < 4 cm) |",
               "|---|---|---|---|---|"]
     goals = []
-    for method in predictors:
+
+    def means(method: str, target: str) -> tuple[float, float, int, int]:
+        group = [r.outcome for r in runs if r.method == method and r.target == target]
+        return (float(np.mean([o.direction_error_deg for o in group])), float(np.mean([o.goal_error_m for o in group])),
+                sum(cup_missed(o) for o in group), len(group))
+
+    for method in (*predictors, "demonstrated"):
         for target in robots.names:
-            group = [r.outcome for r in runs if r.method == method and r.target == target]
-            d = np.mean([o.direction_error_deg for o in group])
-            e = np.mean([o.goal_error_m for o in group])
+            d, e, missed, count = means(method, target)
             if method == "blend":
+                own_d, own_e, _, _ = means("demonstrated", target)
+                why = f"; {missed} of {count} runs missed the cup" if missed else ""
                 goals.append(Goal(f"C: mean direction error, target {target}", "< 2 deg", f"{d:.2f} deg", d < 2,
-                                  f"{d - 2:.2f} deg over"))
+                                  f"{d - 2:.2f} deg over (own demonstration: {own_d:.2f} deg{why})"))
                 goals.append(Goal(f"C: mean position error, target {target}", "< 4 cm", f"{_cm(e)} cm",
-                                  e < 0.04, f"{_cm(e - 0.04)} cm over"))
+                                  e < 0.04, f"{_cm(e - 0.04)} cm over (own demonstration: {_cm(own_e)} cm{why})"))
             lines.append(f"| {method} | {target} | {d:.2f} | {_cm(e)} | "
                          f"{'met' if d < 2 and e < 0.04 else 'not met'} |")
     lines += ["", "Paper (mobile robot): mean directional error 2.2 deg, positional error 4.6 cm.", ""]
+    # Why the base misses: a push's direction is set by where it starts (the base's pose at the end
+    # of its approach, 12 of the demonstration's 16 s); compare the generated pose there with the
+    # demonstrated one.
+    demos = {d.task: d for d in test_demos}
+    push_start = PUSH_START_PHASE
+    offsets = []
+    for r in runs:
+        if r.method == "blend" and r.target == "base":
+            truth = demos[r.task].trajectories["base"].at_phases(np.array([push_start]))[0, :2]
+            gen = np.array([np.interp(push_start, r.trajectory.phases, r.trajectory.mean[:, k]) for k in range(2)])
+            offsets.append(float(np.linalg.norm(gen - truth)))
+    own_d = means("demonstrated", "base")[0]
+    lines += [f"Why the base misses: where its push starts (phase {push_start:.2f}), blend's generated base pose is "
+              f"{_cm(np.mean(offsets))} cm (mean; max {_cm(np.max(offsets))}) from the demonstrated one, and the push "
+              f"direction follows from that place; executing its own demonstration the base pushes {own_d:.2f} deg off "
+              "on average, so the simulator and controller are not what limits it.", ""]
     _trajectory_plots(settings.out, "C", model, test_demos[0], robots, lines)
     return lines, goals
 

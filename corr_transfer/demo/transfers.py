@@ -13,6 +13,7 @@ import numpy as np
 from corr_transfer.data.conditioning import nearest_indices
 from corr_transfer.data.demonstration import Demonstration
 from corr_transfer.data.trajectory import GeneratedTrajectory
+from corr_transfer.model.correspondence import generate_trajectories
 from corr_transfer.sim.experiments import Experiment
 from corr_transfer.sim.scoring import Outcome
 
@@ -30,6 +31,33 @@ class TransferRun:
     outcome: Outcome
     trajectory: GeneratedTrajectory
     demo_mse: float  # generated vs demonstrated target trajectory, raw units, on the phase grid
+
+
+class DemonstratedTrajectory:
+    """The ceiling of the pipeline: every target's own demonstration of the test task, resampled
+    to the points a generated trajectory has and executed the same way. What this misses is lost
+    to the controllers and the simulator; what a model misses beyond it is the model's."""
+
+    def __init__(self, demo: Demonstration, robots) -> None:
+        self.demo, self.robots = demo, robots
+        self.durations = {n: float(t.stamps[-1] - t.stamps[0]) for n, t in demo.trajectories.items()}
+
+    def predict(self, observations, phases: np.ndarray, robots: list[str] | None = None) -> dict:
+        names = robots or self.robots.names
+        out = {}
+        for n in names:
+            mean = self.demo.trajectories[n].at_phases(phases)
+            out[n] = (mean, np.zeros_like(mean))
+        return out
+
+    def transfer(self, source: str, phases: np.ndarray, states: np.ndarray, points: int = 100) -> dict:
+        return generate_trajectories(self, source, phases, states, points)
+
+
+def cup_missed(outcome: Outcome, moved_m: float = 0.02) -> bool:
+    """The target never moved the cup (a missed grasp or hook, a push that passed it by)."""
+    start, final = np.asarray(outcome.cup_start_xy), np.asarray(outcome.cup_final_xy)
+    return bool(np.linalg.norm(final - start) < moved_m)
 
 
 def observe(demo: Demonstration, source: str, phases: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -54,3 +82,11 @@ def transfer_and_execute(experiment: Experiment, predictor, method: str, task, d
         runs.append(TransferRun(experiment.name, method, task.label, source, target, outcome, traj,
                                 float(((traj.mean - truth) ** 2).mean())))
     return runs
+
+
+def execute_demonstrated(experiment: Experiment, task, demo: Demonstration, robots) -> list[TransferRun]:
+    """Every robot executing its own demonstration of `task` (method "demonstrated")."""
+    oracle = DemonstratedTrajectory(demo, robots)
+    first, second = robots.names[0], robots.names[1]
+    return (transfer_and_execute(experiment, oracle, "demonstrated", task, demo, second, targets=[first])
+            + transfer_and_execute(experiment, oracle, "demonstrated", task, demo, first))

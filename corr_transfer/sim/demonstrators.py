@@ -126,8 +126,11 @@ def _timed_curve(points: np.ndarray, duration: float, rate: float, yaw_end: floa
     return times, np.stack([x, y, yaw], axis=1)
 
 
+BASE_APPROACH_S, BASE_PUSH_S = 12.0, 4.0  # the base's approach to the cup, then its push
+
+
 def push_poses(start: tuple[float, float, float], cup: np.ndarray, goal: np.ndarray,
-               approach_time: float = 12.0, push_time: float = 4.0, gap: float = 0.1,
+               approach_time: float = BASE_APPROACH_S, push_time: float = BASE_PUSH_S, gap: float = 0.1,
                stretch: float = 1.3, lead_in: float = 0.3) -> tuple[np.ndarray, np.ndarray]:
     """Base: a Hermite approach to a pose behind the cup facing the goal, a pause, a straight push.
 
