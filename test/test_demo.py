@@ -1,18 +1,31 @@
-"""`corr-transfer demo --quick`, the main job's short form, as a user runs it."""
+"""`corr-transfer demo`, the main job, as a user runs it: the short form, and sections in parallel."""
 
 import os
+import re
 import shutil
 import subprocess
 import sys
 
+import pytest
+
 EXE = shutil.which("corr-transfer", path=os.path.dirname(sys.executable)) or "corr-transfer"
 
 
-def test_quick_demo_writes_a_report_with_table_i(tmp_path):
-    out, cache = tmp_path / "report", tmp_path / "cache"
-    proc = subprocess.run([EXE, "demo", "--quick", "--out", str(out), "--cache", str(cache), "--no-progress"],
-                          capture_output=True, text=True, timeout=900)
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    """One dataset cache for this module: the first demo builds experiment C's bags, the next reuses them."""
+    return tmp_path_factory.mktemp("demo_cache")
+
+
+def run_demo(*args: str) -> subprocess.CompletedProcess:
+    proc = subprocess.run([EXE, "demo", *args, "--no-progress"], capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
+
+
+def test_quick_demo_writes_a_report_with_table_i(tmp_path, cache):
+    out = tmp_path / "report"
+    run_demo("--quick", "--out", str(out), "--cache", str(cache))
     report = (out / "README.md").read_text()
     assert "## C: different complexity" in report and "| 1 | 30 |" in report and "| 4 | 60 |" in report
     assert "| promp | base |" in report and "## Run time" in report
@@ -24,3 +37,23 @@ def test_quick_demo_writes_a_report_with_table_i(tmp_path):
     # The bags it trained from are real rosbag2 MCAP bags, cached for the next run.
     bags = list(cache.glob("experiment_C_*/train/*/metadata.yaml"))
     assert len(bags) == 7
+    # The ceiling: each robot executing its own demonstration of the test tasks in PyBullet meets
+    # the issue's C goals, so what blend misses is the model's, and the report says where it misses.
+    for target in ("base", "grasp_arm"):
+        row = re.search(rf"\| demonstrated \| {target} \| ([0-9.]+) \| ([0-9.]+) \|", report)
+        assert row and float(row.group(1)) < 2.0 and float(row.group(2)) < 4.0, row
+    assert "own demonstration:" in report and "Why the base misses: where its push starts" in report
+
+
+def test_sections_run_in_parallel_worker_processes(tmp_path, cache):
+    out = tmp_path / "report"
+    proc = run_demo("--experiments", "external,C", "--steps", "30", "--jobs", "2", "--out", str(out),
+                    "--cache", str(cache))
+    report = (out / "README.md").read_text()
+    assert "2 worker processes" in report
+    # Sections come in the order asked for, whichever worker finished first.
+    assert report.index("## ACNMP experiment 4") < report.index("## C: different complexity")
+    assert re.search(r"\| external \| \d+ \|", report) and re.search(r"\| C \| \d+ \|", report)
+    assert "| total (wall) |" in report
+    assert (out / "C_blend.safetensors").is_file() and (out / "acnmp4_blend.safetensors").is_file()
+    assert "[demo] C done" in proc.stdout and "[demo] external done" in proc.stdout

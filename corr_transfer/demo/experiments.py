@@ -238,6 +238,15 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
                     and r.target == target]
             row.append(_cm(np.mean(errs)) if errs else "-")
         lines.append(f"| {source} | " + " | ".join(row) + " |")
+    lines += ["", "Per test place (blend, the 12 transfers into it; distance: to the nearest training place):", "",
+              "| test place | cup x, y m | distance cm | mean cup error cm | cups missed |", "|---|---|---|---|---|"]
+    train_cups = np.array([t.cup for t in exp.train_tasks()])
+    for demo in test_demos:
+        cup = np.array(tasks[demo.task].cup)
+        group = [r.outcome for r in runs if r.method == "blend" and r.task == demo.task]
+        lines.append(f"| {demo.task} | {cup[0]:.3f}, {cup[1]:.3f} | "
+                     f"{_cm(np.linalg.norm(train_cups - cup, axis=1).min())} | "
+                     f"{_cm(np.mean([o.goal_error_m for o in group]))} | {sum(cup_missed(o) for o in group)} |")
     lines.append("")
     # Fig. 11: final cup error as training goes on, base <-> grasping arm.
     progress = []
