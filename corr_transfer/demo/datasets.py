@@ -37,7 +37,7 @@ def experiment_dataset(experiment: Experiment, cache: Path, progress: bool = Tru
         shutil.rmtree(folder)  # an interrupted build: start again
     robots = experiment.robot_set()
     jobs = [("train", t) for t in experiment.train_tasks()] + [("test", t) for t in experiment.test_tasks()]
-    for split, task in progress_bar(jobs, desc=f"demonstrate {experiment.name}", disable=not progress, unit="task"):
+    for split, task in progress_bar(jobs, desc="demonstrate", disable=not progress, unit="task"):
         write_demonstration(folder / split / task.label, experiment.demonstrate(task), robots)
     (folder / _COMPLETE).write_text("ok\n")
     return folder

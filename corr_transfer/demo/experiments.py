@@ -133,15 +133,15 @@ def experiment_a(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     promp_better = [summary["blend"][i] < summary["promp"][i] for i in range(2)]
     goals = []
     for i, part in enumerate(("base", "arm")):
-        goals.append(Goal(f"A: blend/acnmp test MSE, {part}", "<= 0.50", f"{ratio[i]:.2f}", ratio[i] <= 0.5,
-                          f"{ratio[i] - 0.5:.2f} over (blend {summary['blend'][i]:.4g}, acnmp "
+        goals.append(Goal(f"A: blend/acnmp test MSE, {part}", "<= 0.50", f"{ratio[i]:.3f}", ratio[i] <= 0.5,
+                          f"{ratio[i] - 0.5:.3f} over (blend {summary['blend'][i]:.4g}, acnmp "
                           f"{summary['acnmp'][i]:.4g})"))
         factor = summary["blend"][i] / summary["promp"][i]
         goals.append(Goal(f"A: blend vs ProMP test MSE, {part}", "blend < ProMP",
                           f"{summary['blend'][i]:.4g} vs {summary['promp'][i]:.4g}", promp_better[i],
                           f"blend {factor:.1f}x ProMP's error"))
     lines += ["", f"Goal: blend's error at most half of acnmp's at equal steps ({settings.steps}): "
-              f"blend/acnmp = {ratio[0]:.2f} (base), {ratio[1]:.2f} (arm) -> "
+              f"blend/acnmp = {ratio[0]:.3f} (base), {ratio[1]:.3f} (arm) -> "
               f"{'met' if max(ratio) <= 0.5 else 'not met'}; better than the ProMP baseline: "
               f"base {'yes' if promp_better[0] else 'no'}, arm {'yes' if promp_better[1] else 'no'}.",
               "The paper's MSE units are not stated; ours are metres/radians squared, so compare ratios.", ""]
@@ -197,7 +197,7 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     predictors = {"blend": model, "promp": JointProMP(robots).fit(train_demos)}
     runs: list[TransferRun] = []
     jobs = [(m, d, s) for m in predictors for d in test_demos for s in robots.names]
-    for method, demo, source in progress_bar(jobs, desc="B transfer+execute", disable=not settings.progress):
+    for method, demo, source in progress_bar(jobs, desc="transfer+execute", disable=not settings.progress):
         runs += transfer_and_execute(exp, predictors[method], method, tasks[demo.task], demo, source)
     for demo in test_demos:
         runs += execute_demonstrated(exp, tasks[demo.task], demo, robots)
@@ -250,7 +250,7 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     lines.append("")
     # Fig. 11: final cup error as training goes on, base <-> grasping arm.
     progress = []
-    for step, state in progress_bar(checkpoints, desc="B error vs step", disable=not settings.progress):
+    for step, state in progress_bar(checkpoints, desc="error vs step", disable=not settings.progress):
         model.network.load_state_dict(state)
         errs = []
         for demo in test_demos:
