@@ -112,5 +112,7 @@ def test_bad_inputs_give_one_clear_line(tmp_path, trained_model, source_bag, rob
     other.write_text(robots_yaml.read_text().replace("j3", "j4"))
     one_line_error(run("transfer", str(trained_model), "--robots", str(other), "--source", "arm2", "--bag",
                        str(source_bag), "--out", str(tmp_path / "o")), "another robot set", "arm3.joints")
+    one_line_error(run("demo", "--jobs", "0", "--out", str(tmp_path / "o")), "--jobs must be at least 1")
+    one_line_error(run("demo", "--experiments", "A,Z", "--out", str(tmp_path / "o")), "--experiments", "'Z'")
     # Nothing was written by the failures.
     assert not (tmp_path / "o").exists()

@@ -39,12 +39,11 @@ def default_jobs(sections: list[str]) -> int:
 
 
 def run_demo(args: argparse.Namespace) -> int:
-    from corr_transfer.demo.experiments import DemoSettings, Goal, goal_table
-
     sections = parse_sections(args.experiments, args.quick)
-    jobs = args.jobs or default_jobs(sections)
+    jobs = default_jobs(sections) if args.jobs is None else args.jobs
     if jobs < 1:
         raise ValueError(f"--jobs must be at least 1, got {jobs}")
+    from corr_transfer.demo.experiments import DemoSettings, Goal, goal_table  # PyBullet, torch: after the checks
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cache = Path(args.cache) if args.cache else Path.home() / ".cache" / "corr_transfer"
