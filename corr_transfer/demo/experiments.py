@@ -76,6 +76,22 @@ def _train(method: str, demos, robots, settings: DemoSettings, on_eval=None,
     return result.model, {"history": result.history, "summary": result.summary}
 
 
+def _transfer_all(exp, predictors: dict, test_demos, tasks: dict, settings: DemoSettings,
+                  ceiling: bool = False) -> list[TransferRun]:
+    """Every predictor, test task and source robot, transferred to the other robots and executed; with
+    `ceiling`, also every robot executing its own demonstration (method "demonstrated")."""
+    robots = exp.robot_set()
+    jobs = [(m, d, s) for m in predictors for d in test_demos for s in robots.names]
+    jobs += [("demonstrated", d, None) for d in test_demos] if ceiling else []
+    runs: list[TransferRun] = []
+    for method, demo, source in progress_bar(jobs, desc="transfer+execute", disable=not settings.progress):
+        if method == "demonstrated":
+            runs += execute_demonstrated(exp, tasks[demo.task], demo, robots)
+        else:
+            runs += transfer_and_execute(exp, predictors[method], method, tasks[demo.task], demo, source)
+    return runs
+
+
 def _runs_table(runs: list[TransferRun], key) -> dict:
     groups: dict = {}
     for run in runs:
@@ -109,11 +125,7 @@ def experiment_a(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
         save_model(model, settings.out / f"A_{method}.safetensors")
         plot_training(info["history"], settings.out / f"A_{method}.loss.png", title=f"experiment A, {method}")
     predictors["promp"] = JointProMP(robots).fit(train_demos)
-    runs: list[TransferRun] = []
-    for method, predictor in predictors.items():
-        for demo in test_demos:
-            for source in robots.names:
-                runs += transfer_and_execute(exp, predictor, method, tasks[demo.task], demo, source)
+    runs = _transfer_all(exp, predictors, test_demos, tasks, settings)
     lines += ["| method | test MSE base (x, y, yaw) | test MSE arm (joints) | base path error cm | "
               "arm path error mm | collisions | paper MSE (mobile / joint) |", "|---|---|---|---|---|---|---|"]
     by_method = _runs_table(runs, lambda r: r.method)
@@ -195,12 +207,7 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     save_model(model, settings.out / "B_blend.safetensors")
     plot_training(info["history"], settings.out / "B_blend.loss.png", title="experiment B, blend")
     predictors = {"blend": model, "promp": JointProMP(robots).fit(train_demos)}
-    runs: list[TransferRun] = []
-    jobs = [(m, d, s) for m in predictors for d in test_demos for s in robots.names]
-    for method, demo, source in progress_bar(jobs, desc="transfer+execute", disable=not settings.progress):
-        runs += transfer_and_execute(exp, predictors[method], method, tasks[demo.task], demo, source)
-    for demo in test_demos:
-        runs += execute_demonstrated(exp, tasks[demo.task], demo, robots)
+    runs = _transfer_all(exp, predictors, test_demos, tasks, settings, ceiling=True)
     lines = ["## B: different paths, four robots (cup retrieval)", "",
              f"{len(train_demos)} training demonstrations; {len(test_demos)} test cup positions not seen in "
              f"training; every robot observed at the paper's 4 phases and transferred to each of the 3 others "
@@ -293,13 +300,7 @@ def experiment_c(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     save_model(model, settings.out / "C_blend.safetensors")
     plot_training(info["history"], settings.out / "C_blend.loss.png", title="experiment C, blend")
     predictors = {"blend": model, "promp": JointProMP(robots).fit(train_demos)}
-    runs: list[TransferRun] = []
-    for method, predictor in predictors.items():
-        for demo in test_demos:
-            for source in robots.names:
-                runs += transfer_and_execute(exp, predictor, method, tasks[demo.task], demo, source)
-    for demo in test_demos:
-        runs += execute_demonstrated(exp, tasks[demo.task], demo, robots)
+    runs = _transfer_all(exp, predictors, test_demos, tasks, settings, ceiling=True)
     lines = ["## C: different complexity (cup pushed or pulled in different directions)", "",
              f"{len(train_demos)} training directions; tests at +-30 and +-60 degrees. Table I (target: the base, "
              "source: the arm), ours beside the paper's:", "",
