@@ -112,3 +112,21 @@ def test_sim_world_persistent_interface() -> None:
     world.reset(task)
     assert world.sim_time == 0.0
     world.close()
+
+
+def test_closing_point_is_the_handle_bar_for_grasping_arms() -> None:
+    from corr_transfer.sim.demonstrators import HANDLE_BAR_Y, _direction
+
+    task = B.test_tasks()[0]
+    d, _ = _direction(np.array(task.cup), np.array(task.goal))
+    bar = np.array(task.cup) + HANDLE_BAR_Y * d  # where the scripted grasp closes (grasp_waypoints)
+    for robot in ("grasp_arm", "kuka"):
+        traj, _ = B.demonstrate_robot(task, robot)
+        point = B.closing_point(task, robot, traj.states)
+        assert point is not None and np.linalg.norm(point[:2] - bar) < 0.01, (robot, point, bar)
+        # A trajectory that never closes has no closing point; neither has a robot without a gripper.
+        open_only = traj.states.copy()
+        open_only[:, -1] = 0.0
+        assert B.closing_point(task, robot, open_only) is None
+    base, _ = B.demonstrate_robot(task, "base")
+    assert B.closing_point(task, "base", base.states) is None

@@ -245,15 +245,35 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
                     and r.target == target]
             row.append(_cm(np.mean(errs)) if errs else "-")
         lines.append(f"| {source} | " + " | ".join(row) + " |")
-    lines += ["", "Per test place (blend, the 12 transfers into it; distance: to the nearest training place):", "",
-              "| test place | cup x, y m | distance cm | mean cup error cm | cups missed |", "|---|---|---|---|---|"]
+    # Why grasps miss: where blend's generated trajectory closes the gripper (forward kinematics)
+    # against where the demonstration closes it, in the table plane.
+    truth_close = {}
+    closing_off: dict[str, list[float]] = {}
+    demos = {d.task: d for d in test_demos}
+    for r in runs:
+        if r.method != "blend":
+            continue
+        key = (r.task, r.target)
+        if key not in truth_close:
+            truth_close[key] = exp.closing_point(tasks[r.task], r.target, demos[r.task].trajectories[r.target].states)
+        generated = exp.closing_point(tasks[r.task], r.target, r.trajectory.mean)
+        if truth_close[key] is not None:
+            off = np.inf if generated is None else float(np.linalg.norm(generated[:2] - truth_close[key][:2]))
+            closing_off.setdefault(r.task, []).append(off)
+    lines += ["", "Per test place (blend, the 12 transfers into it; distance: to the nearest training place; "
+              "closing point: how far from the demonstrated one the generated trajectories of the grasping arms "
+              "close their gripper, mean, in the table plane; a grasp tolerates about 1-2 cm):", "",
+              "| test place | cup x, y m | distance cm | mean cup error cm | cups missed | closing point off cm |",
+              "|---|---|---|---|---|---|"]
     train_cups = np.array([t.cup for t in exp.train_tasks()])
     for demo in test_demos:
         cup = np.array(tasks[demo.task].cup)
         group = [r.outcome for r in runs if r.method == "blend" and r.task == demo.task]
+        off = closing_off.get(demo.task)
         lines.append(f"| {demo.task} | {cup[0]:.3f}, {cup[1]:.3f} | "
                      f"{_cm(np.linalg.norm(train_cups - cup, axis=1).min())} | "
-                     f"{_cm(np.mean([o.goal_error_m for o in group]))} | {sum(cup_missed(o) for o in group)} |")
+                     f"{_cm(np.mean([o.goal_error_m for o in group]))} | {sum(cup_missed(o) for o in group)} | "
+                     f"{_cm(np.mean(off)) if off else '-'} |")
     lines.append("")
     # Fig. 11: final cup error as training goes on, base <-> grasping arm.
     progress = []

@@ -276,6 +276,20 @@ class Experiment:
             cell.close()
         return outcome
 
+    def closing_point(self, task, robot_name: str, states: np.ndarray) -> np.ndarray | None:
+        """Where (x, y, z of the tool) a grasping arm's trajectory first closes its gripper, by the
+        arm's forward kinematics; None for robots without a gripper or a trajectory that never closes."""
+        robot = self.robot_set()[robot_name]
+        states = np.asarray(states, dtype=float)
+        if GRIPPER not in robot.dimensions or not (states[:, -1] > 0.5).any():
+            return None
+        cell = Cell(self, task, robot_name, start=states[0])
+        try:
+            cell.robot.reset_joints(states[int(np.argmax(states[:, -1] > 0.5)), :-1])
+            return np.asarray(cell.robot.tcp_pose()[0], dtype=float)
+        finally:
+            cell.close()
+
     def _outcome(self, cell: Cell, task, stamps: np.ndarray, points: list[np.ndarray], cpu: float) -> Outcome:
         outcome = Outcome(task=task.label, robot=cell.name, duration=float(stamps[-1]), cpu_seconds=0.0)
         self.score(cell, task, outcome, points)
