@@ -50,7 +50,7 @@ def test_sections_run_in_parallel_worker_processes(tmp_path, cache):
     proc = run_demo("--experiments", "external,C", "--steps", "30", "--jobs", "2", "--out", str(out),
                     "--cache", str(cache))
     report = (out / "README.md").read_text()
-    assert "2 worker processes" in report
+    assert "in 2 worker processes in parallel" in report
     # Sections come in the order asked for, whichever worker finished first.
     assert report.index("## ACNMP experiment 4") < report.index("## C: different complexity")
     assert re.search(r"\| external \| \d+ \|", report) and re.search(r"\| C \| \d+ \|", report)

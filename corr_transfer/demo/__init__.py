@@ -43,6 +43,8 @@ def run_demo(args: argparse.Namespace) -> int:
     jobs = default_jobs(sections) if args.jobs is None else args.jobs
     if jobs < 1:
         raise ValueError(f"--jobs must be at least 1, got {jobs}")
+    jobs = min(jobs, len(sections))
+    how = "one after another in one process" if jobs == 1 else f"in {jobs} worker processes in parallel"
     from corr_transfer.demo.experiments import DemoSettings, Goal, goal_table  # PyBullet, torch: after the checks
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -54,9 +56,10 @@ def run_demo(args: argparse.Namespace) -> int:
     start, load_at_start = time.perf_counter(), _load()
     head = ["# corr_transfer demo report", "",
             f"`corr-transfer demo{' --quick' if args.quick else ''}`: {steps} training steps per model, seed "
-            f"{args.seed}, sections {', '.join(sections)}, {jobs} worker process{'es' if jobs > 1 else ''}. "
+            f"{args.seed}, sections {', '.join(sections)}, run {how}. "
             "Every figure below was measured in this run.", ""]
     done: dict[str, SectionResult] = {}
+    extra_goals: list[Goal] = []
     report = out / "README.md"
 
     def write_report(extra: list[str] = ()) -> list[str]:
@@ -68,7 +71,6 @@ def run_demo(args: argparse.Namespace) -> int:
         report.write_text("\n".join(lines))  # keep what is done if a later section fails
         return lines
 
-    extra_goals: list[Goal] = []
     for section, result in run_sections(sections, settings, jobs):
         done[section] = result
         print(f"[demo] {section} done ({result.seconds:.0f} s)", flush=True)
@@ -82,8 +84,7 @@ def run_demo(args: argparse.Namespace) -> int:
     timing = ["## Run time", "",
               f"Machine load (1-minute average): {load_at_start} at the start, {_load()} at the end "
               "(the machine may be shared: other work slows this run). "
-              f"Sections ran in {jobs} worker process{'es' if jobs > 1 else ''}, one torch thread each, "
-              "so the total is wall time, not the sum.", "",
+              f"Sections ran {how}, one torch thread each; the total is wall time.", "",
               "| section | seconds |", "|---|---|"]
     timing += [f"| {s} | {done[s].seconds:.0f} |" for s in sections] + [f"| total (wall) | {total:.0f} |", ""]
     lines = write_report(timing)

@@ -202,7 +202,7 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
             checkpoints.append((step, copy.deepcopy(model.network.state_dict())))
 
     # Squared-error means for 3/4 of training, as in C (see there). Measured, seed 0: cup error cm
-    # base 3.2 -> 5.4, hook 5.6 -> 1.8, grasp 1.6 -> 1.3, kuka 2.9 -> 2.5 (one seed only: B is slow).
+    # base 3.2 -> 5.4, hook 5.6 -> 1.8, grasp 1.6 -> 1.3, kuka 2.9 -> 2.5 (one seed, on the 3 test places B had then).
     model, info = _train("blend", train_demos, robots, settings, keep, mse_warmup=3 * settings.steps // 4)
     save_model(model, settings.out / "B_blend.safetensors")
     plot_training(info["history"], settings.out / "B_blend.loss.png", title="experiment B, blend")

@@ -1,10 +1,10 @@
 """Run the demo's sections, in parallel worker processes when there is more than one CPU.
 
-The sections share nothing but the dataset cache (each has its own folder there),
-so on this 2-core machine two processes with one torch thread each finish the
-demo in about half the time of one (the sections' training is single-threaded
-work: a second torch thread in one process gained ~25 % on a quiet machine and
-stalled under load). Longest sections are started first.
+The sections share nothing but the dataset cache (each has its own folder there).
+On this 2-core machine two processes with one torch thread each ran the default
+demo in 418 s of wall time, for 745 s of section time; a second torch thread in
+one process gained only ~25 % on a quiet machine and stalled under load.
+Longest sections are started first.
 """
 
 from __future__ import annotations
@@ -17,8 +17,8 @@ from dataclasses import dataclass, field
 
 from corr_transfer import progress
 
-# Seconds per section measured on this machine (quiet, one process): the schedule's order.
-SECTION_COST = {"B": 315, "A": 232, "C": 126, "external": 116}
+# Seconds per section in a default run on this machine (quiet, two workers): the schedule's order.
+SECTION_COST = {"B": 415, "A": 165, "C": 91, "external": 74}
 
 
 @dataclass
