@@ -42,7 +42,7 @@ def test_quick_demo_writes_a_report_with_table_i(tmp_path, cache):
     for target in ("base", "grasp_arm"):
         row = re.search(rf"\| demonstrated \| {target} \| ([0-9.]+) \| ([0-9.]+) \|", report)
         assert row and float(row.group(1)) < 2.0 and float(row.group(2)) < 4.0, row
-    assert "own demonstration:" in report and "Why the base misses: where its push starts" in report
+    assert "own demonstration:" in report and "Where the base's push starts (phase 0.75)" in report
 
 
 def test_sections_run_in_parallel_worker_processes(tmp_path, cache):

@@ -354,22 +354,21 @@ def experiment_c(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
             lines.append(f"| {method} | {target} | {d:.2f} | {_cm(e)} | "
                          f"{'met' if d < 2 and e < 0.04 else 'not met'} |")
     lines += ["", "Paper (mobile robot): mean directional error 2.2 deg, positional error 4.6 cm.", ""]
-    # Why the base misses: a push's direction is set by where it starts (the base's pose at the end
+    # A push's direction is set by where it starts (the base's pose at the end
     # of its approach, 12 of the demonstration's 16 s); compare the generated pose there with the
     # demonstrated one.
     demos = {d.task: d for d in test_demos}
-    push_start = PUSH_START_PHASE
     offsets = []
     for r in runs:
         if r.method == "blend" and r.target == "base":
-            truth = demos[r.task].trajectories["base"].at_phases(np.array([push_start]))[0, :2]
-            gen = np.array([np.interp(push_start, r.trajectory.phases, r.trajectory.mean[:, k]) for k in range(2)])
-            offsets.append(float(np.linalg.norm(gen - truth)))
+            truth = demos[r.task].trajectories["base"].at_phases(np.array([PUSH_START_PHASE]))[0, :2]
+            gen = [np.interp(PUSH_START_PHASE, r.trajectory.phases, r.trajectory.mean[:, k]) for k in range(2)]
+            offsets.append(float(np.linalg.norm(np.array(gen) - truth)))
     own_d = means("demonstrated", "base")[0]
-    lines += [f"Why the base misses: where its push starts (phase {push_start:.2f}), blend's generated base pose is "
-              f"{_cm(np.mean(offsets))} cm (mean; max {_cm(np.max(offsets))}) from the demonstrated one, and the push "
-              f"direction follows from that place; executing its own demonstration the base pushes {own_d:.2f} deg off "
-              "on average, so the simulator and controller are not what limits it.", ""]
+    lines += [f"Where the base's push starts (phase {PUSH_START_PHASE:.2f}), blend's generated base pose is "
+              f"{_cm(np.mean(offsets))} cm (mean; max {_cm(np.max(offsets))}) from the demonstrated one; the push "
+              f"direction follows from that place. Executing its own demonstration the base pushes {own_d:.2f} deg "
+              "off on average: the simulator and controller are not what limits it.", ""]
     _trajectory_plots(settings.out, "C", model, test_demos[0], robots, lines)
     return lines, goals
 

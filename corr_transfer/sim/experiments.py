@@ -336,7 +336,7 @@ class CupExperiment(Experiment):
 B_GOAL = (0.3, 0.0)
 # Cup positions around the goal: (bearing from the goal in degrees, distance in metres).
 B_TRAIN = [(-45, 0.22), (-30, 0.28), (-15, 0.22), (0, 0.28), (15, 0.22), (30, 0.28), (45, 0.22)]
-# Ten test places, each at least 3 cm from every training place: six between the training
+# Ten test places, each at least 4.3 cm from every training place: six between the training
 # bearings, four at a training bearing with the other distance (the issue asks for 30 runs per
 # robot pair; ten places x 3 sources give 30 per target robot).
 B_TEST = [(-22.5, 0.25), (7.5, 0.25), (37.5, 0.25), (-37.5, 0.25), (-7.5, 0.25), (22.5, 0.25),
