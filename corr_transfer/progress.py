@@ -14,10 +14,10 @@ _line: int | None = None  # this process's terminal line, when it is a demo work
 _prefix = ""
 
 
-def set_worker_line(line: int, prefix: str = "") -> None:
-    """Draw this process's bars on terminal line `line`, their labels after `prefix`."""
-    global _line, _prefix
-    _line, _prefix = line, prefix
+def set_worker_line(line: int) -> None:
+    """Draw this process's bars on terminal line `line`."""
+    global _line
+    _line = line
 
 
 def set_prefix(prefix: str) -> None:

@@ -8,7 +8,6 @@ what happened in simulation, not from loss values.
 from __future__ import annotations
 
 import copy
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -374,10 +373,3 @@ def experiment_c(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
 
 
 EXPERIMENT_SECTIONS = {"A": experiment_a, "B": experiment_b, "C": experiment_c}
-
-
-def run_experiment(name: str, settings: DemoSettings) -> tuple[list[str], float, list[Goal]]:
-    """(report lines, seconds, the section's goals)."""
-    start = time.perf_counter()
-    lines, goals = EXPERIMENT_SECTIONS[name](settings)
-    return lines, time.perf_counter() - start, goals

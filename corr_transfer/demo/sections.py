@@ -32,7 +32,7 @@ def run_section(section: str, settings) -> SectionResult:
     """One section in this process: report lines, its goals and seconds."""
     import torch
 
-    from corr_transfer.demo.experiments import run_experiment
+    from corr_transfer.demo.experiments import EXPERIMENT_SECTIONS
     from corr_transfer.demo.external_data import run_external
 
     # One thread: these networks are small; on a shared 2-core machine two threads wait on each
@@ -44,7 +44,7 @@ def run_section(section: str, settings) -> SectionResult:
         lines, goals = run_external(settings.out, settings.cache, settings.steps, settings.seed,
                                     settings.progress), []
     else:
-        lines, _, goals = run_experiment(section, settings)
+        lines, goals = EXPERIMENT_SECTIONS[section](settings)
     return SectionResult(lines, goals, time.perf_counter() - start)
 
 

@@ -136,8 +136,8 @@ def _fit(network: CorrespondenceNetwork, data: DemonstrationTensors, config: Tra
         history, running, first = record["history"], float(record["running"]), int(record["step"]) + 1
         best_step, best_err = int(record["best_step"]), float(record["best_err"])
         best_state = _prefixed(tensors, "best.") or best_state
-    bar = progress_bar(range(first, steps + 1), desc=label, disable=not progress, unit="step", dynamic_ncols=True,
-               initial=first - 1, total=steps)
+    bar = progress_bar(range(first, steps + 1), desc=label, disable=not progress, unit="step",
+                       dynamic_ncols=True, initial=first - 1, total=steps)
     for step in bar:
         network.train()
         batch = data.sample(config.batch_size, config.max_observations, config.targets_per_sample, generator,
