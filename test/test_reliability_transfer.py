@@ -231,17 +231,35 @@ def test_fifty_concurrent_condition_calls_are_all_answered(client, io, node):
     publish_demo(client, io, stamps, states)
     clients = [RosClient(f"concurrent_{k}") for k in range(5)]
     try:
-        services = [c.node.create_client(Trigger, f"/{NODE}/condition") for c in clients]
+        from corr_transfer.nodes.common import SERVICE_QOS
+
+        # The clients keep as many replies as the node queues requests: with rclpy's default depth
+        # of 10, a client's reply history can overflow before its executor takes them.
+        services = [c.node.create_client(Trigger, f"/{NODE}/condition", qos_profile=SERVICE_QOS) for c in clients]
         assert all(s.wait_for_service(timeout_sec=30) for s in services)
+        # One answered call per client first: wait_for_service only sees the request path, and a
+        # response sent before the server has matched a new client's reply reader is dropped
+        # (rmw_fastrtps waits for that match only briefly; under load 5 of 50 first replies were lost).
+        for service in services:
+            answered_once, deadline = False, time.monotonic() + 30
+            while not answered_once and time.monotonic() < deadline:
+                warm = service.call_async(Trigger.Request())  # again if that reply was the lost one
+                retry = time.monotonic() + 2
+                while not warm.done() and time.monotonic() < retry:
+                    time.sleep(0.05)
+                answered_once = warm.done()
+            assert answered_once, "a client's calls were never answered"
         go = threading.Event()
         futures: list = []
         lock = threading.Lock()
+        per_client: dict[int, list] = {}
 
         def fire(service) -> None:
             go.wait()
             mine = [service.call_async(Trigger.Request()) for _ in range(10)]
             with lock:
                 futures.extend(mine)
+                per_client[id(service)] = mine
 
         threads = [threading.Thread(target=fire, args=(s,)) for s in services]
         for t in threads:
@@ -253,7 +271,9 @@ def test_fifty_concurrent_condition_calls_are_all_answered(client, io, node):
         while not all(f.done() for f in futures) and time.monotonic() < deadline:
             time.sleep(0.05)
         answered = [f.result() for f in futures if f.done()]
-        assert len(futures) == 50 and len(answered) == 50, f"{len(answered)} of {len(futures)} calls answered"
+        assert len(futures) == 50 and len(answered) == 50, (
+            f"{len(answered)} of {len(futures)} calls answered; per client: "
+            f"{[sum(f.done() for f in mine) for mine in per_client.values()]}")
         assert all(a.success for a in answered), [a.message for a in answered if not a.success][:3]
         assert node.alive()
     finally:
