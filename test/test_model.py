@@ -158,3 +158,41 @@ def test_a_pickle_with_code_is_never_run(tmp_path):
     with pytest.raises(ModelFileError):
         load_model(evil)
     assert not marker.exists()
+
+
+def test_task_normalization_is_the_deviation_from_the_mean_demonstration():
+    grid = np.linspace(0.0, 1.0, 11)
+    shared = np.sin(3 * grid)[None, :, None] * np.array([1.0, 1.0, 0.0])  # every task sweeps this arc
+    offsets = np.array([-0.04, 0.0, 0.04])[:, None, None] * np.array([1.0, 0.0, 0.0])
+    noise = 1e-9 * np.random.default_rng(0).standard_normal((3, 11, 3))
+    demos = shared + offsets + noise  # dim 0 differs by tasks, dim 1 only by noise, dim 2 never moves
+    norm = Normalizer.fit_task(demos)
+    assert norm.kind == "task" and norm.mean.shape == (11, 3)
+    z = norm.normalize(demos, grid)
+    np.testing.assert_allclose(norm.denormalize(z, grid), demos, atol=1e-12)
+    assert z[..., 0].std() == pytest.approx(1.0)  # the tasks' difference at unit scale
+    state = Normalizer.fit(demos)
+    assert state.normalize(demos)[..., 0].std(axis=0).mean() < 0.15  # ... where "state" leaves it at a tenth
+    # A dimension that only differs by noise is scaled by 5 % of its overall std, not blown up.
+    assert np.abs(z[..., 1]).max() < 1e-6 and norm.std[2] == 1.0
+    np.testing.assert_allclose(norm.mean_at(np.array([0.05, 2.0])), [demos[:, :2].mean(axis=(0, 1)), demos[:, -1].mean(0)])
+    with pytest.raises(ValueError, match="needs the phases"):
+        norm.normalize(demos[0])
+    with pytest.raises(ValueError, match="unknown normalization 'z'"):
+        Normalizer.fit_kind("z", demos)
+
+
+def test_task_normalized_linear_path_model_round_trips(tmp_path, synthetic_robots, synthetic_demos):
+    config = TrainConfig(steps=40, eval_every=20, batch_size=8, targets_per_sample=4, seed=2,
+                         normalization="task", linear_basis=6)
+    model = train(synthetic_demos, synthetic_robots, config, progress=False).model
+    assert model.normalizers[0].kind == "task" and model.network.linear_basis == 6
+    loaded = load_model(save_model(model, tmp_path / "m.safetensors"))
+    assert loaded.normalizers[0].mean.shape == (config.grid_size, 3) and loaded.network.linear_basis == 6
+    src = synthetic_demos[0].trajectories["arm2"]
+    cond, grid = {"arm2": (src.phases[[0, 40, 90]], src.states[[0, 40, 90]])}, np.linspace(0, 1, 30)
+    for name, (mean, std) in model.predict(cond, grid).items():
+        np.testing.assert_allclose(loaded.predict(cond, grid)[name][0], mean, rtol=1e-6, atol=1e-6)
+    for bad in ({"normalization": "z"}, {"linear_basis": -1}, {"lr_decay": "step"}):
+        with pytest.raises(ValueError):
+            TrainConfig(**bad).check()

@@ -130,3 +130,19 @@ def test_closing_point_is_the_handle_bar_for_grasping_arms() -> None:
         assert B.closing_point(task, robot, open_only) is None
     base, _ = B.demonstrate_robot(task, "base")
     assert B.closing_point(task, "base", base.states) is None
+
+
+@pytest.mark.parametrize("robot", ["grasp_arm", "kuka"])
+def test_neighbouring_b_demonstrations_interpolate(robot: str) -> None:
+    """Correspondence learning interpolates between demonstrations, so neighbouring cup places must
+    give neighbouring joint paths: a 50/50 mix of two of them closes the gripper halfway between
+    theirs. The pair is the one where the KUKA's wrist once hit its limit and IK changed branch
+    (joint paths 0.38 rad apart, the mix 2.4 cm off)."""
+    first, second = B.train_tasks()[4], B.train_tasks()[5]
+    grid = np.linspace(0.0, 1.0, 100)
+    a = B.demonstrate_robot(first, robot)[0].at_phases(grid)
+    b = B.demonstrate_robot(second, robot)[0].at_phases(grid)
+    assert np.sqrt(((a - b) ** 2).mean()) < 0.2
+    halfway = 0.5 * (B.closing_point(first, robot, a) + B.closing_point(second, robot, b))
+    mixed = B.closing_point(first, robot, 0.5 * (a + b))
+    assert np.linalg.norm(mixed[:2] - halfway[:2]) < 0.005, (mixed, halfway)

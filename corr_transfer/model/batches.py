@@ -9,6 +9,14 @@ Augmentation (mixup): a sample may be a random convex mixture of several paired
 demonstrations, with the same weights for every robot, so that the encoders and
 decoders see tasks between the demonstrated ones and the latent learns to
 interpolate between tasks instead of memorising the few it was shown.
+
+A mixture of two far-apart demonstrations is no demonstration of any task: the
+joint paths of cup places 90 degrees apart, averaged, do not reach the cup between
+them, while the average of their source observations can look like a real task's.
+Such samples teach the network two answers to one question. With `neighbours` k > 0
+a demonstration is only mixed with its k nearest (by the distance between their
+normalised trajectories, every robot counted), where mixtures stay close to what a
+demonstration of the task between them would do (local mixup).
 """
 
 from __future__ import annotations
@@ -38,7 +46,7 @@ class DemonstrationTensors:
     """Normalised demonstrations on a common phase grid, ready to batch."""
 
     def __init__(self, demos: list[Demonstration], robots: list[str], normalizers: list[Normalizer],
-                 grid_size: int):
+                 grid_size: int, neighbours: int = 0):
         if not demos:
             raise ValueError("no demonstrations to train on")
         self.robots = robots
@@ -46,8 +54,16 @@ class DemonstrationTensors:
         grid = self.phases.double().numpy()
         per_robot = zip(*(demo.resampled(robots, grid) for demo in demos))
         # states[r]: (N, G, D_r) float32
-        self.states = [torch.tensor(norm.normalize(np.stack(arrays)), dtype=torch.float32)
+        self.states = [torch.tensor(norm.normalize(np.stack(arrays), grid), dtype=torch.float32)
                        for arrays, norm in zip(per_robot, normalizers)]
+        self.neighbours = self._nearest(neighbours) if neighbours > 0 and self.count > 1 else None
+
+    def _nearest(self, k: int) -> torch.Tensor:
+        """(N, k) indices of each demonstration's k nearest others."""
+        flat = torch.cat([s.flatten(1) / s[0].numel() ** 0.5 for s in self.states], dim=1).double()
+        dist = torch.cdist(flat, flat)
+        dist.fill_diagonal_(float("inf"))
+        return dist.argsort(dim=1)[:, :min(k, self.count - 1)]
 
     @property
     def count(self) -> int:
@@ -71,7 +87,11 @@ class DemonstrationTensors:
         obs_states = [s[rows, obs_idx] for s in self.states]
         tgt_states = [s[rows, tgt_idx] for s in self.states]
         if mixup > 0 and mixup_parts > 1:
-            others = torch.randint(self.count, (batch_size, mixup_parts - 1), generator=generator)
+            if self.neighbours is None:
+                others = torch.randint(self.count, (batch_size, mixup_parts - 1), generator=generator)
+            else:
+                pick = torch.randint(self.neighbours.shape[1], (batch_size, mixup_parts - 1), generator=generator)
+                others = self.neighbours[demo.unsqueeze(1), pick]
             w = -torch.log(torch.rand(batch_size, mixup_parts, generator=generator).clamp_min(1e-12))
             w = w / w.sum(dim=1, keepdim=True)
             pure = torch.rand(batch_size, 1, generator=generator) >= mixup

@@ -49,7 +49,7 @@ class CorrespondenceModel:
         for b, (o, n) in enumerate(zip(observations, counts)):
             if n:
                 rows[b, :n, 0] = o[0]
-                rows[b, :n, 1:] = self.normalizers[robot].normalize(o[1])
+                rows[b, :n, 1:] = self.normalizers[robot].normalize(o[1], o[0])
                 mask[b, :n] = 1.0
         return torch.from_numpy(rows), torch.from_numpy(mask)
 
@@ -101,13 +101,14 @@ class CorrespondenceModel:
                robots: Sequence[str] | None = None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Mean and std (B, T, D) of each named robot at phases (T,), in its units."""
         robots = list(robots) if robots is not None else self.robots.names
-        t = torch.as_tensor(np.asarray(phases, dtype=np.float32)).unsqueeze(0).expand(latents.shape[0], -1)
+        phases = np.asarray(phases, dtype=np.float64)
+        t = torch.as_tensor(phases.astype(np.float32)).unsqueeze(0).expand(latents.shape[0], -1)
         out = {}
         for name in robots:
             r = self.robots.index(name)
             mean, std = self.network.decode(r, latents, t)
             norm = self.normalizers[r]
-            out[name] = (norm.denormalize(mean.numpy()), norm.denormalize_std(std.numpy()))
+            out[name] = (norm.denormalize(mean.numpy(), phases), norm.denormalize_std(std.numpy()))
         return out
 
     def predict(self, observations: Mapping[str, Observations], phases: np.ndarray,

@@ -2,6 +2,18 @@
 
 Joint angles in radians and base positions in metres differ in scale; the network
 sees zero-mean, unit-variance states so that no robot dominates the loss.
+
+Two kinds (TrainConfig.normalization):
+
+- "state": each dimension's mean and std over all samples of all demonstrations.
+- "task": each dimension's deviation from the demonstrations' mean trajectory at the
+  same phase, scaled by how much the demonstrations differ from one another. What
+  tells the tasks apart is then what the network sees at unit scale. With "state" a
+  joint that sweeps a wide arc in every task but differs by a few centimetres of reach
+  between tasks carries that difference at a few percent of its scale, and the
+  network, like any regression under a loss on the whole state, learns it last: in
+  experiment B the grasping arms' shoulder and elbow (the cup's distance) were left at
+  the mean while the base yaw (its bearing) was learned.
 """
 
 from __future__ import annotations
@@ -11,11 +23,15 @@ from dataclasses import dataclass
 import numpy as np
 
 _FLOOR = 1e-6  # a dimension that never varies keeps unit scale instead of exploding
+# "task": a dimension whose demonstrations hardly differ is scaled by at least this share of
+# its overall std, so that simulator noise in it is not blown up to the scale of real differences.
+TASK_SPREAD_FLOOR = 0.05
+NORMALIZATIONS = ("state", "task")
 
 
 @dataclass
 class Normalizer:
-    mean: np.ndarray  # (D,)
+    mean: np.ndarray  # (D,), or (G, D): a mean trajectory on G evenly spaced phases over [0, 1]
     std: np.ndarray  # (D,)
 
     @classmethod
@@ -25,11 +41,46 @@ class Normalizer:
         std = flat.std(axis=0)
         return cls(flat.mean(axis=0), np.where(std < _FLOOR, 1.0, std))
 
-    def normalize(self, states: np.ndarray) -> np.ndarray:
-        return (np.asarray(states) - self.mean) / self.std
+    @classmethod
+    def fit_task(cls, trajectories: np.ndarray) -> Normalizer:
+        """Fit on (N, G, D) demonstrations on G evenly spaced phases: deviations from their mean
+        trajectory, scaled by their spread across demonstrations (pooled over phases)."""
+        x = np.asarray(trajectories, dtype=np.float64)
+        if x.ndim != 3:
+            raise ValueError(f"need (demonstrations, phases, dimensions), got shape {x.shape}")
+        overall = x.reshape(-1, x.shape[-1]).std(axis=0)
+        spread = np.sqrt(x.var(axis=0).mean(axis=0))
+        std = np.where(overall < _FLOOR, 1.0, np.maximum(spread, TASK_SPREAD_FLOOR * overall))
+        return cls(x.mean(axis=0), std)
 
-    def denormalize(self, states: np.ndarray) -> np.ndarray:
-        return np.asarray(states) * self.std + self.mean
+    @classmethod
+    def fit_kind(cls, kind: str, trajectories: np.ndarray) -> Normalizer:
+        if kind == "state":
+            return cls.fit(trajectories)
+        if kind == "task":
+            return cls.fit_task(trajectories)
+        raise ValueError(f"unknown normalization '{kind}' (choose from {', '.join(NORMALIZATIONS)})")
+
+    @property
+    def kind(self) -> str:
+        return "task" if np.ndim(self.mean) == 2 else "state"
+
+    def mean_at(self, phases: np.ndarray | None) -> np.ndarray:
+        """The mean at `phases` (..., D), or the constant mean; phases outside [0, 1] take the ends'."""
+        if np.ndim(self.mean) == 1:
+            return self.mean
+        if phases is None:
+            raise ValueError("a task normalisation needs the phases of the states")
+        grid = np.linspace(0.0, 1.0, self.mean.shape[0])
+        t = np.asarray(phases, dtype=np.float64)
+        flat = np.stack([np.interp(t.ravel(), grid, self.mean[:, d]) for d in range(self.mean.shape[1])], axis=-1)
+        return flat.reshape(*t.shape, self.mean.shape[1])
+
+    def normalize(self, states: np.ndarray, phases: np.ndarray | None = None) -> np.ndarray:
+        return (np.asarray(states) - self.mean_at(phases)) / self.std
+
+    def denormalize(self, states: np.ndarray, phases: np.ndarray | None = None) -> np.ndarray:
+        return np.asarray(states) * self.std + self.mean_at(phases)
 
     def denormalize_std(self, std: np.ndarray) -> np.ndarray:
         return np.asarray(std) * self.std

@@ -33,6 +33,9 @@ class ArmSpec:
     gripper_closed: float = 0.0
     flange_z: float = 0.0  # flange face along the ee link's z (where welded tools start)
     base: tuple[float, float, float] = (0.0, 0.0, 0.0)  # mount point on the table (the floor)
+    # Added to every commanded tool yaw. The two-finger tools are symmetric under a half turn, so
+    # this changes no grasp, only which wrist angle reaches it (see the KUKA's spec).
+    tool_yaw_offset: float = 0.0
     extra: dict = field(default_factory=dict)
 
     @property
@@ -56,7 +59,12 @@ SPECS: dict[str, ArmSpec] = {
     "kuka": ArmSpec("kuka_iiwa/model.urdf", (0, 1, 2, 3, 4, 5, 6), 6, (0.0, 0.6, 0.0, -1.6, 0.0, 0.9, 0.0),
                     "fork", (0.0, 0.0, 0.045 + 0.13), (300,) * 7, flange_z=0.045,
                     # The iiwa cannot reach low points close to its own base: mount it back.
-                    base=(-0.25, 0.0, 0.0)),
+                    base=(-0.25, 0.0, 0.0),
+                    # B's grasps face the robot (tool yaw about pi), which puts the iiwa's last joint at
+                    # -2.2 to beyond its -3.05 limit; clipped there, IK moved to another elbow branch
+                    # between neighbouring cup places (joint paths 0.38 rad apart, against 0.1-0.15 for
+                    # other neighbours), so no two demonstrations interpolated. A half turn keeps it mid-range.
+                    tool_yaw_offset=math.pi),
 }
 
 
@@ -172,7 +180,7 @@ class Arm:
         Starting from `seed` (the previous sample) keeps consecutive solutions on one
         branch, so a smooth Cartesian path gives a smooth joint path.
         """
-        orn = tool_down(yaw)
+        orn = tool_down(yaw + self.spec.tool_yaw_offset)
         rot = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
         flange = np.asarray(tcp) - rot @ np.array(self.spec.tcp)
         q = np.asarray(seed, dtype=float)
