@@ -14,6 +14,8 @@ trainer_node:
     refit: true               # after choosing the step count on held-out bags, refit on all
     mixup: 1.0                # share of samples mixing two paired demonstrations
     mse_warmup: 500           # first steps fit the means by squared error
+    mixup_neighbours: 0       # mix each demonstration only with its k nearest (0: with any)
+    normalization: state      # state | task (deviations from the mean demonstration)
     encoder_layers: [32, 64, 64, 128, 256, 128]   # the paper's appendix
     decoder_layers: [512, 216, 128, 32]
     threads: 1                # torch CPU threads

@@ -99,6 +99,8 @@ def test_bad_inputs_give_one_clear_line(tmp_path, trained_model, source_bag, rob
                    "dataset folder not found")
     one_line_error(run("train", str(synthetic_bags), "--robots", str(tmp_path / "r.yaml"), "--out", "m"),
                    "robot-set file not found")
+    one_line_error(run("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(tmp_path / "o"),
+                       "--mixup-neighbours", "-1"), "mixup_neighbours", "non-negative")
     one_line_error(run("transfer", str(trained_model), "--source", "drone", "--bag", str(source_bag),
                        "--out", str(tmp_path / "o")), "unknown source robot 'drone'")
     one_line_error(run("transfer", str(trained_model), "--source", "base", "--bag", str(source_bag),

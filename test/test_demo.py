@@ -57,3 +57,27 @@ def test_sections_run_in_parallel_worker_processes(tmp_path, cache):
     assert "| total (wall) |" in report
     assert (out / "C_blend.safetensors").is_file() and (out / "acnmp4_blend.safetensors").is_file()
     assert "[demo] C done" in proc.stdout and "[demo] external done" in proc.stdout
+
+
+def test_quick_b_section_scores_four_robots_against_their_ceiling(tmp_path, cache):
+    """Experiment B end to end on one test place: B's own training (task normalisation, local mixup),
+    every robot as source and target in PyBullet, the ceiling, the per-place table, and its ProMP
+    baseline in a second worker process, which waits for the first to build the bags they share."""
+    out = tmp_path / "report"
+    run_demo("--quick", "--experiments", "B", "--steps", "20", "--out", str(out), "--cache", str(cache))
+    report = (out / "README.md").read_text()
+    assert "## B: different paths, four robots" in report and "trains for 40 steps" in report
+    for target in ("base", "hook_arm", "grasp_arm", "kuka"):
+        assert f"| B: mean cup error, target {target} | < 3 cm |" in report
+        # Each target executing its own demonstration of the test place retrieves the cup.
+        row = re.search(rf"\| {target} \| [0-9.]+ / [0-9.]+ \| \d+/3 \| ([0-9.]+) / [0-9.]+ \|", report)
+        assert row and float(row.group(1)) < 3.0, (target, row)
+    assert re.search(r"\| B-test-00 \| 0.531, -0.096 \| 4.3 \| [0-9.]+ \| \d+ \| [0-9.]+ \|", report)
+    assert (out / "B_blend.safetensors").is_file() and (out / "B_snapshots.png").is_file()
+    assert "in 2 worker processes in parallel" in report
+    assert report.index("## B: different paths") < report.index("### B: the joint ProMP baseline")
+    for target in ("base", "hook_arm", "grasp_arm", "kuka"):
+        assert re.search(rf"\| {target} \| [0-9.]+ / [0-9.]+ \| \d+/3 \|\n", report), target
+    assert re.search(r"\| B-promp \| \d+ \|", report)
+    assert len(list(cache.glob("experiment_B_*/train/*/metadata.yaml"))) == 7
+    assert len(list(cache.glob("experiment_B_*/test/*/metadata.yaml"))) == 10

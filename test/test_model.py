@@ -175,24 +175,61 @@ def test_task_normalization_is_the_deviation_from_the_mean_demonstration():
     assert state.normalize(demos)[..., 0].std(axis=0).mean() < 0.15  # ... where "state" leaves it at a tenth
     # A dimension that only differs by noise is scaled by 5 % of its overall std, not blown up.
     assert np.abs(z[..., 1]).max() < 1e-6 and norm.std[2] == 1.0
-    np.testing.assert_allclose(norm.mean_at(np.array([0.05, 2.0])), [demos[:, :2].mean(axis=(0, 1)), demos[:, -1].mean(0)])
+    ends = [demos[:, :2].mean(axis=(0, 1)), demos[:, -1].mean(0)]  # halfway between grid 0 and 1; past the end
+    np.testing.assert_allclose(norm.mean_at(np.array([0.05, 2.0])), ends)
     with pytest.raises(ValueError, match="needs the phases"):
         norm.normalize(demos[0])
     with pytest.raises(ValueError, match="unknown normalization 'z'"):
         Normalizer.fit_kind("z", demos)
 
 
-def test_task_normalized_linear_path_model_round_trips(tmp_path, synthetic_robots, synthetic_demos):
+def test_task_normalized_model_round_trips(tmp_path, synthetic_robots, synthetic_demos):
     config = TrainConfig(steps=40, eval_every=20, batch_size=8, targets_per_sample=4, seed=2,
-                         normalization="task", linear_basis=6)
+                         normalization="task", mixup_neighbours=2)
     model = train(synthetic_demos, synthetic_robots, config, progress=False).model
-    assert model.normalizers[0].kind == "task" and model.network.linear_basis == 6
+    assert model.normalizers[0].kind == "task"
     loaded = load_model(save_model(model, tmp_path / "m.safetensors"))
-    assert loaded.normalizers[0].mean.shape == (config.grid_size, 3) and loaded.network.linear_basis == 6
+    assert loaded.normalizers[0].mean.shape == (config.grid_size, 3)
+    assert loaded.hyperparameters["normalization"] == "task"
     src = synthetic_demos[0].trajectories["arm2"]
     cond, grid = {"arm2": (src.phases[[0, 40, 90]], src.states[[0, 40, 90]])}, np.linspace(0, 1, 30)
-    for name, (mean, std) in model.predict(cond, grid).items():
+    for name, (mean, _) in model.predict(cond, grid).items():
         np.testing.assert_allclose(loaded.predict(cond, grid)[name][0], mean, rtol=1e-6, atol=1e-6)
-    for bad in ({"normalization": "z"}, {"linear_basis": -1}, {"lr_decay": "step"}):
+    for bad in ({"normalization": "z"}, {"mixup_neighbours": -1}):
         with pytest.raises(ValueError):
             TrainConfig(**bad).check()
+
+
+def test_local_mixup_mixes_only_nearest_demonstrations(synthetic_robots):
+    # Tasks along one line: each demonstration's nearest are the ones beside it on the line.
+    tasks = [synthetic.Task((0.36 + 0.02 * i, 0.05), (0.3, 0.3)) for i in range(6)]
+    demos = [synthetic.demonstrate(t) for t in tasks]
+    names = synthetic_robots.names
+    grid = np.linspace(0, 1, 32)
+    norms = [Normalizer.fit_task(np.stack([d.trajectories[n].at_phases(grid) for d in demos])) for n in names]
+    data = DemonstrationTensors(demos, names, norms, 32, neighbours=2)
+    assert [sorted(row) for row in data.neighbours.tolist()] == [[1, 2], [0, 2], [1, 3], [2, 4], [3, 5], [3, 4]]
+    # Every mixed sample is a demonstration moved towards one of its two nearest; with any
+    # demonstration allowed, some samples mix far-apart ones.
+    def fits_a_near_pair(sampler: DemonstrationTensors) -> float:
+        batch = sampler.sample(64, 3, 8, torch.Generator().manual_seed(0), mixup=1.0)
+        states = sampler.states[0]  # the base's (N, G, 3)
+        idx = torch.searchsorted(sampler.phases, batch.target_phases).clamp_max(31)
+        fitted = 0
+        for b in range(batch.size):
+            target = batch.targets[0][b]
+            for i in range(6):
+                for j in data.neighbours[i].tolist():
+                    a, d = states[i, idx[b]], states[j, idx[b]] - states[i, idx[b]]
+                    lam = float((d * (target - a)).sum() / (d * d).sum())
+                    if -1e-4 <= lam <= 1 + 1e-4 and torch.allclose(a + lam * d, target, atol=1e-4):
+                        fitted += 1
+                        break
+                else:
+                    continue
+                break
+        return fitted / batch.size
+
+    assert fits_a_near_pair(data) == 1.0
+    every = DemonstrationTensors(demos, names, norms, 32)
+    assert every.neighbours is None and fits_a_near_pair(every) < 0.8

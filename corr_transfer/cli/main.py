@@ -26,6 +26,7 @@ from corr_transfer.model.checkpoint import (
 )
 from corr_transfer.model.correspondence import ConditioningError
 from corr_transfer.model.methods import METHODS
+from corr_transfer.model.normalization import NORMALIZATIONS
 from corr_transfer.model.training import CheckpointMismatch, TrainConfig, resume_point, train
 from corr_transfer.robots import RobotSetError, load_robot_set
 
@@ -45,14 +46,19 @@ def loss_curve_path(model_path: Path) -> Path:
 def cmd_train(args: argparse.Namespace) -> int:
     from corr_transfer.plots import plot_training
 
+    config = TrainConfig(method=args.method, seed=args.seed, acnmp_lambda=args.acnmp_lambda, refit=args.refit,
+                         normalization=args.normalization, mixup_neighbours=args.mixup_neighbours)
+    if args.steps is not None:
+        config.steps = args.steps
+    try:
+        config.check()
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
     robots = load_robot_set(args.robots)
     demos = read_dataset(args.data_dir, robots)
     out = Path(args.out)
     if out.is_dir():
         raise CliError(f"--out {out} is a folder; give a model file path (e.g. model.safetensors)")
-    config = TrainConfig(method=args.method, seed=args.seed, acnmp_lambda=args.acnmp_lambda, refit=args.refit)
-    if args.steps is not None:
-        config.steps = args.steps
     print(f"training '{config.method}' on {len(demos)} paired demonstrations of "
           f"{len(robots)} robots ({', '.join(robots.names)}) from {args.data_dir}", file=sys.stderr)
     digest = dataset_digest(demos, robots)
@@ -159,6 +165,12 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--method", choices=METHODS, default="blend")
     tr.add_argument("--acnmp-lambda", type=float, default=TrainConfig.acnmp_lambda,
                     help="weight of the latent alignment loss (acnmp only)")
+    tr.add_argument("--normalization", choices=NORMALIZATIONS, default=TrainConfig.normalization,
+                    help="state: each dimension's mean and std; task: deviations from the mean demonstration, "
+                         "scaled by the spread between demonstrations (better when tasks differ by little "
+                         "against a large shared motion, as in experiment B) (default: %(default)s)")
+    tr.add_argument("--mixup-neighbours", type=int, default=TrainConfig.mixup_neighbours, metavar="K",
+                    help="mix each demonstration only with its K nearest (0: with any) (default: %(default)s)")
     tr.add_argument("--refit", action=argparse.BooleanOptionalAction, default=TrainConfig.refit,
                     help="after choosing the step count on held-out data, retrain on all demonstrations "
                          "(default: %(default)s)")

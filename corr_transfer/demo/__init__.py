@@ -23,14 +23,20 @@ ALL_SECTIONS = ("A", "B", "C", "external")
 QUICK_SECTIONS = ("C",)
 
 
+# A section that runs as two, so that the second can go to another worker: B's ProMP baseline.
+COMPANION_SECTIONS = {"B": "B-promp"}
+
+
 def parse_sections(text: str | None, quick: bool) -> list[str]:
+    """The sections to run, in report order (a section's companion right after it)."""
     if not text:
-        return list(QUICK_SECTIONS if quick else ALL_SECTIONS)
-    sections = [s.strip() for s in text.split(",") if s.strip()]
-    unknown = [s for s in sections if s not in ALL_SECTIONS]
-    if unknown:
-        raise ValueError(f"--experiments: unknown {unknown} (choose from {', '.join(ALL_SECTIONS)})")
-    return sections
+        asked = list(QUICK_SECTIONS if quick else ALL_SECTIONS)
+    else:
+        asked = [s.strip() for s in text.split(",") if s.strip()]
+        unknown = [s for s in asked if s not in ALL_SECTIONS]
+        if unknown:
+            raise ValueError(f"--experiments: unknown {unknown} (choose from {', '.join(ALL_SECTIONS)})")
+    return [part for s in asked for part in (s, COMPANION_SECTIONS.get(s)) if part]
 
 
 def default_jobs(sections: list[str]) -> int:
@@ -55,8 +61,8 @@ def run_demo(args: argparse.Namespace) -> int:
                             b_test_tasks=1 if args.quick else None)
     start, load_at_start = time.perf_counter(), _load()
     head = ["# corr_transfer demo report", "",
-            f"`corr-transfer demo{' --quick' if args.quick else ''}`: {steps} training steps per model, seed "
-            f"{args.seed}, sections {', '.join(sections)}, run {how}. "
+            f"`corr-transfer demo{' --quick' if args.quick else ''}`: {steps} training steps per model "
+            f"(B: twice that), seed {args.seed}, sections {', '.join(sections)}, run {how}. "
             "Every figure below was measured in this run.", ""]
     done: dict[str, SectionResult] = {}
     extra_goals: list[Goal] = []
@@ -77,7 +83,7 @@ def run_demo(args: argparse.Namespace) -> int:
         write_report()
     total = time.perf_counter() - start
     limit = TIME_GOAL_S[bool(args.quick)]
-    if set(sections) == set(QUICK_SECTIONS if args.quick else ALL_SECTIONS) and steps == (
+    if set(sections) == set(parse_sections(None, args.quick)) and steps == (
             QUICK_STEPS if args.quick else DEFAULT_STEPS):
         extra_goals.append(Goal(f"run time ({'--quick' if args.quick else 'default'})", f"< {limit:.0f} s",
                                 f"{total:.0f} s", total < limit, f"{total - limit:.0f} s over"))

@@ -7,6 +7,7 @@ with the same reader `corr-transfer train` uses.
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import shutil
 from pathlib import Path
@@ -29,10 +30,23 @@ def sim_digest() -> str:
 
 
 def experiment_dataset(experiment: Experiment, cache: Path, progress: bool = True) -> Path:
-    """Folder with train/ and test/ bags of the experiment (built once, then reused)."""
+    """Folder with train/ and test/ bags of the experiment (built once, then reused).
+
+    Processes sharing a cache (the demo's parallel sections, two demos at once) build a
+    folder once: the first holds a lock on it while building, the others wait for it.
+    """
     folder = cache / f"experiment_{experiment.name}_{sim_digest()}"
     if (folder / _COMPLETE).is_file():
         return folder
+    cache.mkdir(parents=True, exist_ok=True)
+    with open(cache / f"{folder.name}.lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes, also if this process dies
+        if not (folder / _COMPLETE).is_file():
+            _build(experiment, folder, progress)
+    return folder
+
+
+def _build(experiment: Experiment, folder: Path, progress: bool) -> None:
     if folder.exists():
         shutil.rmtree(folder)  # an interrupted build: start again
     robots = experiment.robot_set()
@@ -40,7 +54,6 @@ def experiment_dataset(experiment: Experiment, cache: Path, progress: bool = Tru
     for split, task in progress_bar(jobs, desc="demonstrate", disable=not progress, unit="task"):
         write_demonstration(folder / split / task.label, experiment.demonstrate(task), robots)
     (folder / _COMPLETE).write_text("ok\n")
-    return folder
 
 
 def load_split(experiment: Experiment, folder: Path) -> tuple[list[Demonstration], list[Demonstration]]:

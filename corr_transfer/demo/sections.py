@@ -1,6 +1,7 @@
 """Run the demo's sections, in parallel worker processes when there is more than one CPU.
 
-The sections share nothing but the dataset cache (each has its own folder there).
+The sections share nothing but the dataset cache (B and B-promp the same folder: the
+first to need it builds it, the other waits; demo/datasets.py).
 On this 2-core machine two processes with one torch thread each ran the default
 demo in 418 s of wall time, for 745 s of section time; a second torch thread in
 one process gained only ~25 % on a quiet machine and stalled under load.
@@ -18,7 +19,7 @@ from dataclasses import dataclass, field
 from corr_transfer import progress
 
 # Seconds per section in a default run on this machine (quiet, two workers): the schedule's order.
-SECTION_COST = {"B": 415, "A": 165, "C": 91, "external": 74}
+SECTION_COST = {"B": 550, "A": 156, "B-promp": 120, "C": 116, "external": 98}
 
 
 @dataclass

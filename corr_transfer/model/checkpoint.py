@@ -46,7 +46,6 @@ def save_model(model: CorrespondenceModel, path: str | Path) -> Path:
         "durations": model.durations,
         "encoder_layers": _layer_sizes(model.network.encoders[0])[1:],
         "decoder_layers": _layer_sizes(model.network.decoders[0])[1:-1],
-        "linear_basis": model.network.linear_basis,
         "info": model.info,
     }
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -139,8 +138,7 @@ def load_model(path: str | Path, expected_robots: RobotSet | None = None) -> Cor
             tensors = {k: f.get_tensor(k) for k in f.keys()}
     except (SafetensorError, OSError, ValueError) as exc:
         raise ModelFileError(f"{path}: damaged model weights: {exc}") from None
-    network = CorrespondenceNetwork([r.state_size for r in robots], meta["encoder_layers"], meta["decoder_layers"],
-                                    int(meta.get("linear_basis", 0)))  # models from before it have none
+    network = CorrespondenceNetwork([r.state_size for r in robots], meta["encoder_layers"], meta["decoder_layers"])
     state = {k[4:]: v for k, v in tensors.items() if k.startswith("net.")}
     try:
         network.load_state_dict(state)

@@ -4,12 +4,6 @@ Encoder E_r maps an observation (t, S_t^r) to a latent; a robot's latents are
 averaged over its (masked) observations into L_r. The common latent is
 L = sum_r p_r L_r. Decoder Q_r maps (L, t) to the mean and standard deviation of
 robot r's state at phase t. Sizes default to the paper's appendix.
-
-Optionally (linear_basis K > 0, not in the paper) every encoder and decoder also has
-a linear path on K phase basis functions: the encoder adds W_r (phi(t) x S) to its
-output and the decoder adds phi(t)^T V_r L to its mean, so the map from observations
-to trajectories can be linear, as a ProMP's conditioning is, where a task varies
-linearly between few demonstrations; the MLPs learn what is left.
 """
 
 from __future__ import annotations
@@ -38,29 +32,13 @@ def mlp(sizes: Sequence[int]) -> nn.Sequential:
 
 class CorrespondenceNetwork(nn.Module):
     def __init__(self, state_sizes: Sequence[int], encoder_layers: Sequence[int] = ENCODER_LAYERS,
-                 decoder_layers: Sequence[int] = DECODER_LAYERS, linear_basis: int = 0):
+                 decoder_layers: Sequence[int] = DECODER_LAYERS):
         super().__init__()
         self.state_sizes = list(state_sizes)
         self.latent_size = int(encoder_layers[-1])
-        self.linear_basis = int(linear_basis)
         self.encoders = nn.ModuleList(mlp([1 + d, *encoder_layers]) for d in state_sizes)
         # The last layer gives (mean, raw std) per state dimension.
         self.decoders = nn.ModuleList(mlp([self.latent_size + 1, *decoder_layers, 2 * d]) for d in state_sizes)
-        if self.linear_basis:
-            k = self.linear_basis
-            self.linear_encoders = nn.ModuleList(nn.Linear(k * d, self.latent_size, bias=False) for d in state_sizes)
-            self.linear_decoders = nn.ModuleList(nn.Linear(self.latent_size, k * d) for d in state_sizes)
-            for layer in self.linear_decoders:  # starts as the paper's network; the path grows as it helps
-                nn.init.zeros_(layer.weight)
-                nn.init.zeros_(layer.bias)
-
-    def phase_basis(self, phases: torch.Tensor) -> torch.Tensor:
-        """(..., K) normalised Gaussian bumps evenly spaced over phase [0, 1], as a ProMP's."""
-        k = self.linear_basis
-        centres = torch.linspace(0.0, 1.0, k)
-        width = 1.0 / (k - 1) if k > 1 else 1.0
-        bumps = torch.exp(-0.5 * ((phases.unsqueeze(-1) - centres) / width) ** 2)
-        return bumps / bumps.sum(dim=-1, keepdim=True)
 
     @property
     def robot_count(self) -> int:
@@ -73,10 +51,6 @@ class CorrespondenceNetwork(nn.Module):
         Samples without any observation get a zero latent.
         """
         latents = self.encoders[robot](obs)
-        if self.linear_basis:
-            basis = self.phase_basis(obs[..., 0])  # (B, O, K)
-            outer = (basis.unsqueeze(-1) * obs[..., 1:].unsqueeze(-2)).flatten(-2)  # (B, O, K * D)
-            latents = latents + self.linear_encoders[robot](outer)
         weights = mask.unsqueeze(-1)
         count = weights.sum(dim=1).clamp_min(1.0)
         return (latents * weights).sum(dim=1) / count
@@ -110,9 +84,6 @@ class CorrespondenceNetwork(nn.Module):
         for layer in islice(decoder, 1, None):  # not decoder[1:]: slicing builds a new module per call
             out = layer(out)
         mean, raw = out.chunk(2, dim=-1)
-        if self.linear_basis:
-            weights = self.linear_decoders[robot](latent).view(latent.shape[0], self.linear_basis, -1)  # (B, K, D)
-            mean = mean + torch.einsum("btk,bkd->btd", self.phase_basis(phases), weights)
         return mean, F.softplus(raw) + MIN_STD
 
     def forward(self, obs: Sequence[torch.Tensor], masks: Sequence[torch.Tensor], weights: torch.Tensor,

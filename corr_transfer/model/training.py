@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import copy
 import json
-import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -49,18 +48,6 @@ from corr_transfer.model.normalization import NORMALIZATIONS, Normalizer
 from corr_transfer.progress import progress_bar
 from corr_transfer.robots import RobotSet
 
-LR_DECAYS = ("none", "cosine")
-
-
-def learning_rate_at(config: TrainConfig, step: int, steps: int) -> float:
-    """The learning rate of `step` (1-based) of `steps`; a function of the step alone, so a
-    resumed training needs no scheduler state."""
-    if config.lr_decay == "none" or steps <= 1:
-        return config.learning_rate
-    progress = (step - 1) / (steps - 1)
-    floor = config.lr_floor
-    return config.learning_rate * (floor + (1.0 - floor) * 0.5 * (1.0 + math.cos(math.pi * progress)))
-
 
 @dataclass
 class TrainConfig:
@@ -84,13 +71,10 @@ class TrainConfig:
     mixup_parts: int = 2  # demonstrations per mixture
     mixup_neighbours: int = 0  # mix a demonstration only with its k nearest (0 = with any; model/batches.py)
     mse_warmup: int = 500  # first steps fit the means by squared error (0 = off)
-    lr_decay: str = "none"  # "cosine": the learning rate falls to lr_floor x its start by the last step
-    lr_floor: float = 0.01
     encoder_layers: tuple[int, ...] = ENCODER_LAYERS
     decoder_layers: tuple[int, ...] = DECODER_LAYERS
     # "task": states as deviations from the demonstrations' mean trajectory (model/normalization.py)
     normalization: str = "state"
-    linear_basis: int = 0  # phase basis functions of the network's linear path (0 = the paper's network)
 
     def check(self) -> None:
         if self.method not in METHODS:
@@ -101,12 +85,8 @@ class TrainConfig:
         if not 0.0 <= self.mixup <= 1.0 or self.mixup_parts < 1 or self.mse_warmup < 0 or self.mixup_neighbours < 0:
             raise ValueError("mixup must be in [0, 1], mixup_parts at least 1, mse_warmup and mixup_neighbours "
                              "non-negative")
-        if self.lr_decay not in LR_DECAYS or not 0.0 <= self.lr_floor <= 1.0:
-            raise ValueError(f"lr_decay must be one of {', '.join(LR_DECAYS)} and lr_floor in [0, 1]")
         if self.normalization not in NORMALIZATIONS:
             raise ValueError(f"unknown normalization '{self.normalization}' (choose from {', '.join(NORMALIZATIONS)})")
-        if self.linear_basis < 0:
-            raise ValueError(f"linear_basis must be non-negative, got {self.linear_basis}")
         if not 0.0 <= self.validation_fraction < 1.0:
             raise ValueError("validation_fraction must be in [0, 1)")
 
@@ -166,8 +146,6 @@ def _fit(network: CorrespondenceNetwork, data: DemonstrationTensors, config: Tra
                        dynamic_ncols=True, initial=first - 1, total=steps)
     for step in bar:
         network.train()
-        for group in optimizer.param_groups:
-            group["lr"] = learning_rate_at(config, step, steps)
         batch = data.sample(config.batch_size, config.max_observations, config.targets_per_sample, generator,
                             config.mixup, config.mixup_parts)
         loss, parts = training_loss(network, batch, config.method, generator, config.acnmp_lambda,
@@ -316,8 +294,7 @@ def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | No
                                       config.mixup_neighbours)
     val_data = DemonstrationTensors([demos[i] for i in val_idx], names, normalizers, config.grid_size) \
         if val_idx else None
-    network = CorrespondenceNetwork([r.state_size for r in robots], config.encoder_layers, config.decoder_layers,
-                                    config.linear_basis)
+    network = CorrespondenceNetwork([r.state_size for r in robots], config.encoder_layers, config.decoder_layers)
     durations = {n: float(np.mean([d.trajectories[n].duration for d in demos])) for n in names}
     earlier_seconds = float(saved_meta.get("seconds", 0.0))
 
@@ -372,8 +349,7 @@ def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | No
         normalizers = [Normalizer.fit_kind(config.normalization, np.stack([d.trajectories[n].at_phases(grid)
                                                                            for d in demos])) for n in names]
         all_data = DemonstrationTensors(demos, names, normalizers, config.grid_size, config.mixup_neighbours)
-        network = CorrespondenceNetwork([r.state_size for r in robots], config.encoder_layers, config.decoder_layers,
-                                    config.linear_basis)
+        network = CorrespondenceNetwork([r.state_size for r in robots], config.encoder_layers, config.decoder_layers)
         torch.manual_seed(config.seed)
         refit_resume = saved if saved and saved_meta["stage"] == "refit" else None
         if refit_resume:

@@ -83,6 +83,10 @@ class TrainerNode(Node):
         declare(self, "refit", _DEFAULTS.refit, "after choosing the step count on held-out data, refit on all")
         declare(self, "mixup", _DEFAULTS.mixup, "share of training samples mixing two paired demonstrations")
         declare(self, "mse_warmup", _DEFAULTS.mse_warmup, "first steps fit the means by squared error")
+        declare(self, "mixup_neighbours", _DEFAULTS.mixup_neighbours,
+                "mix each demonstration only with its k nearest (0: with any)")
+        declare(self, "normalization", _DEFAULTS.normalization,
+                "state: per-dimension mean and std; task: deviations from the mean demonstration")
         declare(self, "encoder_layers", list(_DEFAULTS.encoder_layers), "encoder hidden layer sizes")
         declare(self, "decoder_layers", list(_DEFAULTS.decoder_layers), "decoder hidden layer sizes")
         declare(self, "threads", 1, "torch CPU threads for training (leave cores for the other nodes)")
@@ -111,6 +115,8 @@ class TrainerNode(Node):
                              eval_every=int(self._p("eval_every")), acnmp_lambda=float(self._p("acnmp_lambda")),
                              refit=bool(self._p("refit")), mixup=float(self._p("mixup")),
                              mse_warmup=int(self._p("mse_warmup")),
+                             mixup_neighbours=int(self._p("mixup_neighbours")),
+                             normalization=str(self._p("normalization")),
                              validation_fraction=float(self._p("validation_fraction")),
                              encoder_layers=tuple(int(v) for v in self._p("encoder_layers")),
                              decoder_layers=tuple(int(v) for v in self._p("decoder_layers")))
