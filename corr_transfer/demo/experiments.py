@@ -228,8 +228,8 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
              "the goal after the target executes the generated trajectory. Goal: mean under 3 cm per target.", "",
              f"blend here trains for {steps} steps with two changes to the paper's training: states are "
              "normalised as deviations from the mean demonstration, scaled by the spread between "
-             "demonstrations, and mixup mixes each demonstration only with its 4 nearest (so that a mixture "
-             "stays close to a real task).", "",
+             f"demonstrations, and mixup mixes each demonstration only with its {B_TRAINING['mixup_neighbours']} "
+             "nearest (so that a mixture stays close to a real task).", "",
              "Beside them, each target executing its own demonstration of the test task (resampled to the "
              "100 points a generated trajectory has): what that misses is lost to the controller and the "
              "simulator, what blend misses beyond it is the model's. A missed cup is a run that never "
