@@ -249,6 +249,13 @@ def resume_point(checkpoint: str | Path, config: TrainConfig, robots: RobotSet |
     return {"stage": meta["stage"], "step": int(meta["step"]), "steps": int(meta["steps"])}
 
 
+def _normalizers(demos: list[Demonstration], names: list[str], config: TrainConfig) -> list[Normalizer]:
+    """One normaliser per robot, of the configured kind, fitted on `demos` on the training grid."""
+    grid = np.linspace(0.0, 1.0, config.grid_size)
+    return [Normalizer.fit_kind(config.normalization, np.stack([d.trajectories[n].at_phases(grid) for d in demos]))
+            for n in names]
+
+
 def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | None = None,
           progress: bool = True, on_step: Callable[[int, dict], bool] | None = None,
           data_digest: str = "", on_eval: Callable[[int, CorrespondenceModel], None] | None = None,
@@ -285,11 +292,8 @@ def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | No
     names = robots.names
     hyper = _config_record(config)
     train_idx, val_idx = split_demonstrations(demos, config)
-    grid = np.linspace(0.0, 1.0, config.grid_size)
     # Normalise by the training demonstrations only, so validation stays unseen.
-    normalizers = [Normalizer.fit_kind(config.normalization,
-                                       np.stack([demos[i].trajectories[n].at_phases(grid) for i in train_idx]))
-                   for n in names]
+    normalizers = _normalizers([demos[i] for i in train_idx], names, config)
     train_data = DemonstrationTensors([demos[i] for i in train_idx], names, normalizers, config.grid_size,
                                       config.mixup_neighbours)
     val_data = DemonstrationTensors([demos[i] for i in val_idx], names, normalizers, config.grid_size) \
@@ -346,8 +350,7 @@ def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | No
                   f"too few to hold any out")
     if config.refit and val_idx:
         # Same number of steps on all the data: the held-out ones were only for choosing.
-        normalizers = [Normalizer.fit_kind(config.normalization, np.stack([d.trajectories[n].at_phases(grid)
-                                                                           for d in demos])) for n in names]
+        normalizers = _normalizers(demos, names, config)
         all_data = DemonstrationTensors(demos, names, normalizers, config.grid_size, config.mixup_neighbours)
         network = CorrespondenceNetwork([r.state_size for r in robots], config.encoder_layers, config.decoder_layers)
         torch.manual_seed(config.seed)
