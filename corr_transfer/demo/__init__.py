@@ -62,7 +62,7 @@ def run_demo(args: argparse.Namespace) -> int:
     start, load_at_start = time.perf_counter(), _load()
     head = ["# corr_transfer demo report", "",
             f"`corr-transfer demo{' --quick' if args.quick else ''}`: {steps} training steps per model "
-            f"(B: twice that), seed {args.seed}, sections {', '.join(sections)}, run {how}. "
+            f"(B and C: twice that), seed {args.seed}, sections {', '.join(sections)}, run {how}. "
             "Every figure below was measured in this run.", ""]
     done: dict[str, SectionResult] = {}
     extra_goals: list[Goal] = []

@@ -24,6 +24,7 @@ from corr_transfer.model.promp_baseline import JointProMP
 from corr_transfer.model.training import TrainConfig, train
 from corr_transfer.plots import plot_training, plot_transfer
 from corr_transfer.progress import progress_bar
+from corr_transfer.sim.core import wrap_angle
 from corr_transfer.sim.demonstrators import BASE_APPROACH_S, BASE_PUSH_S
 from corr_transfer.sim.experiments import EXPERIMENTS
 
@@ -33,7 +34,16 @@ from corr_transfer.sim.experiments import EXPERIMENTS
 # MSE of the arms 2-8x lower); + mixup with the 4 nearest 2.9 / 9.5 / 2.7 / 5.2; + twice the steps
 # 2.6 / 5.6 / 2.2 / 4.1. Arm-to-arm transfers then reach 1.0-2.1 cm; the base as source is what misses.
 B_TRAINING = {"normalization": "task", "mixup_neighbours": 4}
-B_STEPS_FACTOR = 2  # the report header (demo/__init__.py) says "twice"
+# B and C train twice the demo's steps; the report header (demo/__init__.py) says so.
+LONG_TRAINING_FACTOR = 2
+# C's training: mixup of each direction with its 2 neighbours, half the samples pure, twice the steps.
+# With mixup over any pair (a pull at -90 mixed with one at +90 is no pull) C had none; between
+# neighbouring directions a mixture is close to a push or pull in the direction between them.
+# Measured, seeds 0 / 1 / 2, mean direction error deg (base / grasp_arm): 2000 steps, no mixup,
+# seed 0 5.5 / 6.1; 4000 steps, no mixup 3.2 / 5.4, 15.5 / 12.1, 9.3 / 9.2; + mixup with the 2
+# neighbours on every sample 18.3 / 1.6, 10.6 / 1.0, 8.9 / 0.5; on half the samples (this)
+# 3.8 / 1.5, 14.8 / 1.0, 3.7 / 3.1.
+C_TRAINING = {"mixup": 0.5, "mixup_neighbours": 2}
 PAPER_A = {"blend": (3.426, 2.971), "acnmp": (6.430, 6.841)}  # test MSE (mobile, joint), paper units
 # Where the base's scripted push starts: after its approach (sim/demonstrators.push_poses).
 PUSH_START_PHASE = BASE_APPROACH_S / (BASE_APPROACH_S + BASE_PUSH_S)
@@ -202,7 +212,7 @@ def _b_data(settings: DemoSettings):
 def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     exp, robots, train_demos, test_demos, tasks = _b_data(settings)
     checkpoints: list[tuple[int, dict]] = []
-    steps = B_STEPS_FACTOR * settings.steps
+    steps = LONG_TRAINING_FACTOR * settings.steps
     # Evaluations come every eval_every steps, which need not divide these marks: keep the
     # first evaluation at or past each mark, and the last one.
     marks = [steps * (i + 1) // settings.checkpoints for i in range(settings.checkpoints)]
@@ -328,21 +338,23 @@ def experiment_c(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     robots = exp.robot_set()
     train_demos, test_demos = load_split(exp, experiment_dataset(exp, settings.cache, settings.progress))
     tasks = {t.label: t for t in exp.test_tasks()}
-    # No mixup in C: a mixture of two pushes in different directions is no feasible push
-    # (measured in simulation: it hurt C and helped B, whose mixtures are between cup places).
     # Means fitted by squared error for the first 3/4 of training, the Gaussian likelihood
     # after: with the usual 500-step warm-up the likelihood let the arm's decoder give up on
     # its pull-direction joints (wide std, mean of the demos; arm self-reconstruction error
     # 0.11-0.42 normalised on the training demos), and 2 of 3 seeds pulled 15-47 deg off.
-    # Measured, 2000 steps, seeds 0-2: mean dir. error base 15.6 -> 12.7 deg, arm 26.2 -> 8.2 deg;
-    # squared error throughout was worse for the base (69 deg), which needs the likelihood's precision.
-    model, info = _train("blend", train_demos, robots, settings, mixup=0.0, mse_warmup=3 * settings.steps // 4)
+    # Measured, 2000 steps, no mixup, seeds 0-2: mean dir. error base 15.6 -> 12.7 deg, arm 26.2 -> 8.2
+    # deg; squared error throughout was worse for the base (69 deg), which needs the likelihood's precision.
+    steps = LONG_TRAINING_FACTOR * settings.steps
+    model, info = _train("blend", train_demos, robots, settings, steps=steps, mse_warmup=3 * steps // 4,
+                         **C_TRAINING)
     save_model(model, settings.out / "C_blend.safetensors")
     plot_training(info["history"], settings.out / "C_blend.loss.png", title="experiment C, blend")
     predictors = {"blend": model, "promp": JointProMP(robots).fit(train_demos)}
     runs = _transfer_all(exp, predictors, test_demos, tasks, settings, ceiling=True)
     lines = ["## C: different complexity (cup pushed or pulled in different directions)", "",
-             f"{len(train_demos)} training directions; tests at +-30 and +-60 degrees. Table I (target: the base, "
+             f"{len(train_demos)} training directions; tests at +-30 and +-60 degrees. blend here trains for "
+             f"{steps} steps, and half its samples mix a direction with one of its "
+             f"{C_TRAINING['mixup_neighbours']} neighbours (mixup). Table I (target: the base, "
              "source: the arm), ours beside the paper's:", "",
              "| case | desired deg | outcome deg | dir. error deg | pos. error cm | paper outcome | paper dir. error |"
              " paper pos. error cm |", "|---|---|---|---|---|---|---|---|"]
@@ -374,21 +386,28 @@ def experiment_c(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
             lines.append(f"| {method} | {target} | {d:.2f} | {_cm(e)} | "
                          f"{'met' if d < 2 and e < 0.04 else 'not met'} |")
     lines += ["", "Paper (mobile robot): mean directional error 2.2 deg, positional error 4.6 cm.", ""]
-    # A push's direction is set by where it starts (the base's pose at the end
-    # of its approach, 12 of the demonstration's 16 s); compare the generated pose there with the
-    # demonstrated one.
+    # A push's direction is set by where it starts (the base's pose at the end of its approach,
+    # 12 of the demonstration's 16 s) and its length by where it ends: compare the generated poses
+    # there with the demonstrated ones (the heading at the start, the distance along the push at the end).
     demos = {d.task: d for d in test_demos}
-    offsets = []
+    offsets, headings, further = [], [], []
     for r in runs:
         if r.method == "blend" and r.target == "base":
-            truth = demos[r.task].trajectories["base"].at_phases(np.array([PUSH_START_PHASE]))[0, :2]
-            gen = [np.interp(PUSH_START_PHASE, r.trajectory.phases, r.trajectory.mean[:, k]) for k in range(2)]
-            offsets.append(float(np.linalg.norm(np.array(gen) - truth)))
+            ends = np.array([PUSH_START_PHASE, 1.0])
+            truth = demos[r.task].trajectories["base"].at_phases(ends)
+            gen = np.stack([np.interp(ends, r.trajectory.phases, r.trajectory.mean[:, k]) for k in range(3)], axis=1)
+            offsets.append(float(np.linalg.norm(gen[0, :2] - truth[0, :2])))
+            headings.append(abs(np.degrees(wrap_angle(gen[0, 2] - truth[0, 2]))))
+            heading = np.array([np.cos(truth[1, 2]), np.sin(truth[1, 2])])
+            further.append(float((gen[1, :2] - truth[1, :2]) @ heading))
     own_d = means("demonstrated", "base")[0]
     lines += [f"Where the base's push starts (phase {PUSH_START_PHASE:.2f}), blend's generated base pose is "
-              f"{_cm(np.mean(offsets))} cm (mean; max {_cm(np.max(offsets))}) from the demonstrated one; the push "
-              f"direction follows from that place. Executing its own demonstration the base pushes {own_d:.2f} deg "
-              "off on average: the simulator and controller are not what limits it.", ""]
+              f"{_cm(np.mean(offsets))} cm (mean; max {_cm(np.max(offsets))}) from the demonstrated one and heads "
+              f"{np.mean(headings):.1f} deg (mean; max {np.max(headings):.1f}) off its heading: the push direction "
+              f"follows from that pose. At the end it stands {_cm(np.mean(further))} cm (mean) further along the "
+              f"push than the demonstrated final pose (positive: the cup is pushed past the goal). Executing its own "
+              f"demonstration the base pushes {own_d:.2f} deg off on average: the simulator and controller are not "
+              "what limits it.", ""]
     _trajectory_plots(settings.out, "C", model, test_demos[0], robots, lines)
     return lines, goals
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from corr_transfer import progress
 
 # Seconds per section in a default run on this machine (quiet, two workers): the schedule's order.
-SECTION_COST = {"B": 550, "A": 156, "B-promp": 120, "C": 116, "external": 98}
+SECTION_COST = {"B": 342, "A": 121, "C": 116, "B-promp": 75, "external": 52}
 
 
 @dataclass
