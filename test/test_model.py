@@ -160,6 +160,20 @@ def test_a_pickle_with_code_is_never_run(tmp_path):
     assert not marker.exists()
 
 
+def test_a_joint_that_only_jitters_is_not_blown_up_to_unit_scale():
+    """A joint moved only by simulator noise (the xArm's joint 4: 7e-5 rad in every demonstration)
+    must not reach the encoders as loud as a real difference between tasks, in either kind."""
+    grid = np.linspace(0.0, 1.0, 11)
+    rng = np.random.default_rng(0)
+    demos = np.stack([np.sin(3 * grid + k) for k in range(4)])[..., None] * np.array([1.0, 0.0])
+    demos[..., 1] = 0.3 + 3e-5 * rng.standard_normal((4, 11))
+    for norm in (Normalizer.fit(demos), Normalizer.fit_task(demos)):
+        assert norm.std[1] == 1.0
+        assert np.abs(norm.normalize(demos, grid)[..., 1]).max() < 1e-3
+        np.testing.assert_allclose(norm.denormalize(norm.normalize(demos, grid), grid), demos, atol=1e-12)
+        assert norm.std[0] != 1.0  # the moving joint is still scaled
+
+
 def test_task_normalization_is_the_deviation_from_the_mean_demonstration():
     grid = np.linspace(0.0, 1.0, 11)
     shared = np.sin(3 * grid)[None, :, None] * np.array([1.0, 1.0, 0.0])  # every task sweeps this arc

@@ -32,7 +32,10 @@ from corr_transfer.sim.experiments import EXPERIMENTS
 # with the same 10 test places, seed 0, blend cup error cm (base / hook / grasp / kuka), after the
 # KUKA fix: paper's training 7.3 / 12.1 / 2.5 / 8.0; task normalisation 5.1 / 13.7 / 2.6 / 4.7 (joint
 # MSE of the arms 2-8x lower); + mixup with the 4 nearest 2.9 / 9.5 / 2.7 / 5.2; + twice the steps
-# 2.6 / 5.6 / 2.2 / 4.1. Arm-to-arm transfers then reach 1.0-2.1 cm; the base as source is what misses.
+# 2.6 / 5.6 / 2.2 / 4.1. Arm-to-arm transfers then reached 1.0-2.1 cm. Part of that leaned on the xArm's
+# joint 4, which moves by 3e-5 rad with the cup's side and was scaled up to unit variance; taken as
+# constant (model/normalization.py CONSTANT_STD), seeds 0 / 1 / 2 give 3.7 / 8.2 / 3.1 / 8.1,
+# 3.0 / 9.8 / 3.2 / 5.5 and 3.8 / 6.9 / 3.1 / 4.7: the base and the grasping arm as sources miss.
 B_TRAINING = {"normalization": "task", "mixup_neighbours": 4}
 # B and C train twice the demo's steps; the report header (demo/__init__.py) says so.
 LONG_TRAINING_FACTOR = 2
@@ -42,7 +45,8 @@ LONG_TRAINING_FACTOR = 2
 # Measured, seeds 0 / 1 / 2, mean direction error deg (base / grasp_arm): 2000 steps, no mixup,
 # seed 0 5.5 / 6.1; 4000 steps, no mixup 3.2 / 5.4, 15.5 / 12.1, 9.3 / 9.2; + mixup with the 2
 # neighbours on every sample 18.3 / 1.6, 10.6 / 1.0, 8.9 / 0.5; on half the samples (this)
-# 3.8 / 1.5, 14.8 / 1.0, 3.7 / 3.1.
+# 3.8 / 1.5, 14.8 / 1.0, 3.7 / 3.1; and with the xArm's joint 4 taken as constant (it moves by 7e-5
+# rad; model/normalization.py CONSTANT_STD) 4.9 / 2.3, 3.2 / 0.9, 6.4 / 2.3.
 C_TRAINING = {"mixup": 0.5, "mixup_neighbours": 2}
 PAPER_A = {"blend": (3.426, 2.971), "acnmp": (6.430, 6.841)}  # test MSE (mobile, joint), paper units
 # Where the base's scripted push starts: after its approach (sim/demonstrators.push_poses).

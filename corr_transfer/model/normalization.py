@@ -22,7 +22,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-_FLOOR = 1e-6  # a dimension that never varies keeps unit scale instead of exploding
+# A dimension whose std over all states is under this (1 mrad, 1 mm) is taken as constant and
+# keeps unit scale: what varies it is simulator or IK noise, and scaled to unit variance that noise
+# reaches the encoders as loud as any real difference between tasks (measured: the xArm's joint 4
+# moves by 7e-5 rad in every B and C demonstration, std 1e-5 to 1e-4).
+CONSTANT_STD = 1e-3
 # "task": a dimension whose demonstrations hardly differ is scaled by at least this share of
 # its overall std, so that simulator noise in it is not blown up to the scale of real differences.
 TASK_SPREAD_FLOOR = 0.05
@@ -39,7 +43,7 @@ class Normalizer:
         """Fit on states of shape (..., D)."""
         flat = np.asarray(samples, dtype=np.float64).reshape(-1, samples.shape[-1])
         std = flat.std(axis=0)
-        return cls(flat.mean(axis=0), np.where(std < _FLOOR, 1.0, std))
+        return cls(flat.mean(axis=0), np.where(std < CONSTANT_STD, 1.0, std))
 
     @classmethod
     def fit_task(cls, trajectories: np.ndarray) -> Normalizer:
@@ -50,7 +54,7 @@ class Normalizer:
             raise ValueError(f"need (demonstrations, phases, dimensions), got shape {x.shape}")
         overall = x.reshape(-1, x.shape[-1]).std(axis=0)
         spread = np.sqrt(x.var(axis=0).mean(axis=0))
-        std = np.where(overall < _FLOOR, 1.0, np.maximum(spread, TASK_SPREAD_FLOOR * overall))
+        std = np.where(overall < CONSTANT_STD, 1.0, np.maximum(spread, TASK_SPREAD_FLOOR * overall))
         return cls(x.mean(axis=0), std)
 
     @classmethod
