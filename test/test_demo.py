@@ -66,7 +66,7 @@ def test_quick_b_section_scores_four_robots_against_their_ceiling(tmp_path, cach
     out = tmp_path / "report"
     run_demo("--quick", "--experiments", "B", "--steps", "20", "--out", str(out), "--cache", str(cache))
     report = (out / "README.md").read_text()
-    assert "## B: different paths, four robots" in report and "trains for 40 steps" in report
+    assert "## B: different paths, four robots" in report and "trains for 60 steps" in report
     for target in ("base", "hook_arm", "grasp_arm", "kuka"):
         assert f"| B: mean cup error, target {target} | < 3 cm |" in report
         # Each target executing its own demonstration of the test place retrieves the cup.

@@ -51,7 +51,13 @@ def run_demo(args: argparse.Namespace) -> int:
         raise ValueError(f"--jobs must be at least 1, got {jobs}")
     jobs = min(jobs, len(sections))
     how = "one after another in one process" if jobs == 1 else f"in {jobs} worker processes in parallel"
-    from corr_transfer.demo.experiments import DemoSettings, Goal, goal_table  # PyBullet, torch: after the checks
+    from corr_transfer.demo.experiments import (  # PyBullet, torch: after the checks
+        B_STEPS_FACTOR,
+        C_STEPS_FACTOR,
+        DemoSettings,
+        Goal,
+        goal_table,
+    )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cache = Path(args.cache) if args.cache else Path.home() / ".cache" / "corr_transfer"
@@ -62,7 +68,8 @@ def run_demo(args: argparse.Namespace) -> int:
     start, load_at_start = time.perf_counter(), _load()
     head = ["# corr_transfer demo report", "",
             f"`corr-transfer demo{' --quick' if args.quick else ''}`: {steps} training steps per model "
-            f"(B and C: twice that), seed {args.seed}, sections {', '.join(sections)}, run {how}. "
+            f"(B: {B_STEPS_FACTOR}x that, C: {C_STEPS_FACTOR}x), seed {args.seed}, sections {', '.join(sections)}, "
+            f"run {how}. "
             "Every figure below was measured in this run.", ""]
     done: dict[str, SectionResult] = {}
     extra_goals: list[Goal] = []

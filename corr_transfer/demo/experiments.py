@@ -36,9 +36,10 @@ from corr_transfer.sim.experiments import EXPERIMENTS
 # joint 4, which moves by 3e-5 rad with the cup's side and was scaled up to unit variance; taken as
 # constant (model/normalization.py CONSTANT_STD), seeds 0 / 1 / 2 give 3.7 / 8.2 / 3.1 / 8.1,
 # 3.0 / 9.8 / 3.2 / 5.5 and 3.8 / 6.9 / 3.1 / 4.7: the base and the grasping arm as sources miss.
+# Three times the steps (6000) then give seeds 0 / 1: 2.7 / 5.8 / 2.6 / 4.2 and 3.3 / 5.9 / 3.0 / 4.1.
 B_TRAINING = {"normalization": "task", "mixup_neighbours": 4}
-# B and C train twice the demo's steps; the report header (demo/__init__.py) says so.
-LONG_TRAINING_FACTOR = 2
+# B and C train longer than the demo's steps; the report header (demo/__init__.py) says by how much.
+B_STEPS_FACTOR, C_STEPS_FACTOR = 3, 2
 # C's training: mixup of each direction with its 2 neighbours, half the samples pure, twice the steps.
 # With mixup over any pair (a pull at -90 mixed with one at +90 is no pull) C had none; between
 # neighbouring directions a mixture is close to a push or pull in the direction between them.
@@ -46,7 +47,8 @@ LONG_TRAINING_FACTOR = 2
 # seed 0 5.5 / 6.1; 4000 steps, no mixup 3.2 / 5.4, 15.5 / 12.1, 9.3 / 9.2; + mixup with the 2
 # neighbours on every sample 18.3 / 1.6, 10.6 / 1.0, 8.9 / 0.5; on half the samples (this)
 # 3.8 / 1.5, 14.8 / 1.0, 3.7 / 3.1; and with the xArm's joint 4 taken as constant (it moves by 7e-5
-# rad; model/normalization.py CONSTANT_STD) 4.9 / 2.3, 3.2 / 0.9, 6.4 / 2.3.
+# rad; model/normalization.py CONSTANT_STD) 4.9 / 2.3, 3.2 / 0.9, 6.4 / 2.3. Three times the steps
+# was no better: seeds 0 / 1 2.5 / 5.7 and 10.2 / 2.6.
 C_TRAINING = {"mixup": 0.5, "mixup_neighbours": 2}
 PAPER_A = {"blend": (3.426, 2.971), "acnmp": (6.430, 6.841)}  # test MSE (mobile, joint), paper units
 # Where the base's scripted push starts: after its approach (sim/demonstrators.push_poses).
@@ -216,7 +218,7 @@ def _b_data(settings: DemoSettings):
 def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     exp, robots, train_demos, test_demos, tasks = _b_data(settings)
     checkpoints: list[tuple[int, dict]] = []
-    steps = LONG_TRAINING_FACTOR * settings.steps
+    steps = B_STEPS_FACTOR * settings.steps
     # Evaluations come every eval_every steps, which need not divide these marks: keep the
     # first evaluation at or past each mark, and the last one.
     marks = [steps * (i + 1) // settings.checkpoints for i in range(settings.checkpoints)]
@@ -348,7 +350,7 @@ def experiment_c(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     # 0.11-0.42 normalised on the training demos), and 2 of 3 seeds pulled 15-47 deg off.
     # Measured, 2000 steps, no mixup, seeds 0-2: mean dir. error base 15.6 -> 12.7 deg, arm 26.2 -> 8.2
     # deg; squared error throughout was worse for the base (69 deg), which needs the likelihood's precision.
-    steps = LONG_TRAINING_FACTOR * settings.steps
+    steps = C_STEPS_FACTOR * settings.steps
     model, info = _train("blend", train_demos, robots, settings, steps=steps, mse_warmup=3 * steps // 4,
                          **C_TRAINING)
     save_model(model, settings.out / "C_blend.safetensors")
