@@ -63,7 +63,10 @@ def nodes(tmp_path_factory, client):
         "rec_arm": {"robots": "robots_c.yaml", "output": str(data), "record": TARGET, **SIM},
         "trainer_node": {"robots": "robots_c.yaml", "dataset": str(data), "output": str(model), "steps": STEPS,
                          "eval_every": 100, "batch_size": 8, "encoder_layers": [32, 64, 64],
-                         "decoder_layers": [64, 64], "validation_fraction": 0.0, **SIM},
+                         "decoder_layers": [64, 64], "validation_fraction": 0.0,
+                         # C's training in the demo (demo/experiments.py C_TRAINING): mixup only
+                         # between neighbouring directions, on half the samples.
+                         "mixup": 0.5, "mixup_neighbours": 2, **SIM},
         "transfer_node": {"source": SOURCE, "model_topic": "/trainer_node/model", **SIM},
     }
     procs = {}
