@@ -1,5 +1,7 @@
 """The blended CNMP: shapes, masking, the three methods, reproducibility, inference, model files."""
 
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -11,7 +13,7 @@ from corr_transfer.model.correspondence import ConditioningError
 from corr_transfer.model.methods import blend_weights, training_loss
 from corr_transfer.model.network import CorrespondenceNetwork
 from corr_transfer.model.normalization import Normalizer
-from corr_transfer.model.training import TrainConfig, train
+from corr_transfer.model.training import TrainConfig, constant_dimensions_note, train
 from corr_transfer.robots import robot_set_from_dict
 
 
@@ -172,6 +174,25 @@ def test_a_joint_that_only_jitters_is_not_blown_up_to_unit_scale():
         assert np.abs(norm.normalize(demos, grid)[..., 1]).max() < 1e-3
         np.testing.assert_allclose(norm.denormalize(norm.normalize(demos, grid), grid), demos, atol=1e-12)
         assert norm.std[0] != 1.0  # the moving joint is still scaled
+
+
+def test_training_names_the_dimensions_it_takes_as_constant(synthetic_robots, synthetic_demos):
+    """A joint that only jitters in every demonstration is taken as constant, and the summary (which the
+    CLI and the trainer node print) says so by name, so the user knows the model will not follow it."""
+    rng = np.random.default_rng(0)
+    robot = synthetic_robots.robots[1]
+    demos = copy.deepcopy(synthetic_demos)
+    for demo in demos:
+        states = demo.trajectories[robot.name].states
+        states[:, 0] = 0.25 + 2e-5 * rng.standard_normal(len(states))
+    result = train(demos, synthetic_robots, TrainConfig(steps=20, eval_every=10, validation_fraction=0.0),
+                   progress=False)
+    assert result.summary["constant_dimensions"] == {robot.name: [robot.dimensions[0]]}
+    note = constant_dimensions_note(result.summary)
+    assert robot.name in note and robot.dimensions[0] in note and "0.001" in note
+    assert result.model.normalizers[1].std[0] == 1.0  # not scaled up: its jitter stays 2e-5
+    assert train(synthetic_demos, synthetic_robots, TrainConfig(steps=10, eval_every=10, validation_fraction=0.0),
+                 progress=False).summary["constant_dimensions"] == {}
 
 
 def test_task_normalization_is_the_deviation_from_the_mean_demonstration():

@@ -27,7 +27,7 @@ from corr_transfer.model.checkpoint import (
 from corr_transfer.model.correspondence import ConditioningError
 from corr_transfer.model.methods import METHODS
 from corr_transfer.model.normalization import NORMALIZATIONS
-from corr_transfer.model.training import CheckpointMismatch, TrainConfig, resume_point, train
+from corr_transfer.model.training import CheckpointMismatch, TrainConfig, constant_dimensions_note, resume_point, train
 from corr_transfer.robots import RobotSetError, load_robot_set
 
 # Errors a user can cause; they get one line and exit status 2, never a traceback.
@@ -92,6 +92,8 @@ def cmd_train(args: argparse.Namespace) -> int:
           f"final loss {s['final_loss']:.4g}\n"
           f"held-out   transfer error {held}\n"
           f"kept       {s['selection']}")
+    if note := constant_dimensions_note(s):
+        print(f"constant   {note}")
     return 0
 
 

@@ -33,6 +33,13 @@ TASK_SPREAD_FLOOR = 0.05
 NORMALIZATIONS = ("state", "task")
 
 
+def constant_dimensions(samples: np.ndarray) -> np.ndarray:
+    """(D,) True where states of shape (..., D) vary by less than CONSTANT_STD: such a dimension
+    keeps unit scale in either kind, so its jitter reaches the network as the few micro-units it is."""
+    x = np.asarray(samples, dtype=np.float64)
+    return x.reshape(-1, x.shape[-1]).std(axis=0) < CONSTANT_STD
+
+
 @dataclass
 class Normalizer:
     mean: np.ndarray  # (D,), or (G, D): a mean trajectory on G evenly spaced phases over [0, 1]
@@ -43,7 +50,7 @@ class Normalizer:
         """Fit on states of shape (..., D)."""
         flat = np.asarray(samples, dtype=np.float64).reshape(-1, samples.shape[-1])
         std = flat.std(axis=0)
-        return cls(flat.mean(axis=0), np.where(std < CONSTANT_STD, 1.0, std))
+        return cls(flat.mean(axis=0), np.where(constant_dimensions(flat), 1.0, std))
 
     @classmethod
     def fit_task(cls, trajectories: np.ndarray) -> Normalizer:
@@ -54,7 +61,7 @@ class Normalizer:
             raise ValueError(f"need (demonstrations, phases, dimensions), got shape {x.shape}")
         overall = x.reshape(-1, x.shape[-1]).std(axis=0)
         spread = np.sqrt(x.var(axis=0).mean(axis=0))
-        std = np.where(overall < CONSTANT_STD, 1.0, np.maximum(spread, TASK_SPREAD_FLOOR * overall))
+        std = np.where(constant_dimensions(x), 1.0, np.maximum(spread, TASK_SPREAD_FLOOR * overall))
         return cls(x.mean(axis=0), std)
 
     @classmethod

@@ -44,7 +44,7 @@ from corr_transfer.model.correspondence import CorrespondenceModel
 from corr_transfer.model.evaluation import mean_transfer_error, transfer_error_matrix
 from corr_transfer.model.methods import METHODS, training_loss
 from corr_transfer.model.network import DECODER_LAYERS, ENCODER_LAYERS, CorrespondenceNetwork
-from corr_transfer.model.normalization import NORMALIZATIONS, Normalizer
+from corr_transfer.model.normalization import CONSTANT_STD, NORMALIZATIONS, Normalizer, constant_dimensions
 from corr_transfer.progress import progress_bar
 from corr_transfer.robots import RobotSet
 
@@ -249,11 +249,35 @@ def resume_point(checkpoint: str | Path, config: TrainConfig, robots: RobotSet |
     return {"stage": meta["stage"], "step": int(meta["step"]), "steps": int(meta["steps"])}
 
 
+def _on_grid(demos: list[Demonstration], name: str, config: TrainConfig) -> np.ndarray:
+    """(N, G, D) one robot's demonstrations on the training grid."""
+    grid = np.linspace(0.0, 1.0, config.grid_size)
+    return np.stack([d.trajectories[name].at_phases(grid) for d in demos])
+
+
 def _normalizers(demos: list[Demonstration], names: list[str], config: TrainConfig) -> list[Normalizer]:
     """One normaliser per robot, of the configured kind, fitted on `demos` on the training grid."""
-    grid = np.linspace(0.0, 1.0, config.grid_size)
-    return [Normalizer.fit_kind(config.normalization, np.stack([d.trajectories[n].at_phases(grid) for d in demos]))
-            for n in names]
+    return [Normalizer.fit_kind(config.normalization, _on_grid(demos, n, config)) for n in names]
+
+
+def constant_dimensions_note(summary: dict) -> str:
+    """'' or one line naming the dimensions a model took as constant (for the CLI and the node)."""
+    held = summary.get("constant_dimensions") or {}
+    if not held:
+        return ""
+    named = "; ".join(f"{robot}: {', '.join(dims)}" for robot, dims in held.items())
+    return f"taken as constant, not scaled up (std under {CONSTANT_STD:g} over the demonstrations): {named}"
+
+
+def _constant_dimensions(demos: list[Demonstration], robots: RobotSet, config: TrainConfig) -> dict[str, list[str]]:
+    """Per robot, the dimensions that hardly move in `demos`, which the model takes as constant
+    (normalization.CONSTANT_STD): worth telling the user, as the model will not follow them."""
+    out = {}
+    for robot in robots:
+        flags = constant_dimensions(_on_grid(demos, robot.name, config))
+        if flags.any():
+            out[robot.name] = [dim for dim, flag in zip(robot.dimensions, flags) if flag]
+    return out
 
 
 def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | None = None,
@@ -373,6 +397,9 @@ def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | No
         "held_out_error": best_err if val_idx else None,
         "train_demos": [demos[i].task for i in train_idx], "validation_demos": [demos[i].task for i in val_idx],
         "seconds": elapsed, "data_digest": data_digest, "resumed_from": resumed_from,
+        # on the demonstrations the kept normalisers were fitted on
+        "constant_dimensions": _constant_dimensions(demos if config.refit and val_idx else
+                                                    [demos[i] for i in train_idx], robots, config),
     }
     model = CorrespondenceModel(robots, network, normalizers, durations, config.method, hyper, summary)
     return TrainResult(model, history, summary)

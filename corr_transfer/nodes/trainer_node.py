@@ -47,7 +47,7 @@ from std_srvs.srv import Trigger
 
 from corr_transfer.model.checkpoint import TrainingCheckpointError, training_checkpoint_path
 from corr_transfer.model.methods import METHODS
-from corr_transfer.model.training import CheckpointMismatch, TrainConfig, resume_point
+from corr_transfer.model.training import CheckpointMismatch, TrainConfig, constant_dimensions_note, resume_point
 from corr_transfer.nodes.common import (
     LATCHED,
     RELIABLE,
@@ -256,6 +256,8 @@ class TrainerNode(Node):
             s = result.summary
             message = (f"{s['steps_run']} steps in {s['seconds']:.1f} s, final loss {s['final_loss']:.4g}; "
                        f"{s['selection']}")
+            if note := constant_dimensions_note(s):
+                message += f"; {note}"
             self._publish("done", model=str(output), step=s["steps_run"], steps=config.steps,
                           loss=s["final_loss"], val_error=s["held_out_error"], message=message,
                           **({"resumed": s["resumed_from"]["step"]} if s["resumed_from"] else {}))
