@@ -397,9 +397,9 @@ def experiment_c(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     # there with the demonstrated ones (the heading at the start, the distance along the push at the end).
     demos = {d.task: d for d in test_demos}
     offsets, headings, further = [], [], []
+    ends = np.array([PUSH_START_PHASE, 1.0])
     for r in runs:
         if r.method == "blend" and r.target == "base":
-            ends = np.array([PUSH_START_PHASE, 1.0])
             truth = demos[r.task].trajectories["base"].at_phases(ends)
             gen = np.stack([np.interp(ends, r.trajectory.phases, r.trajectory.mean[:, k]) for k in range(3)], axis=1)
             offsets.append(float(np.linalg.norm(gen[0, :2] - truth[0, :2])))

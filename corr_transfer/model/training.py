@@ -249,15 +249,17 @@ def resume_point(checkpoint: str | Path, config: TrainConfig, robots: RobotSet |
     return {"stage": meta["stage"], "step": int(meta["step"]), "steps": int(meta["steps"])}
 
 
-def _on_grid(demos: list[Demonstration], name: str, config: TrainConfig) -> np.ndarray:
-    """(N, G, D) one robot's demonstrations on the training grid."""
+def _normalizers(demos: list[Demonstration], names: list[str],
+                 config: TrainConfig) -> tuple[list[Normalizer], dict[str, np.ndarray]]:
+    """One normaliser per robot, of the configured kind, fitted on `demos` on the training grid; and, per
+    robot, which of its dimensions that fit takes as constant (normalization.CONSTANT_STD)."""
     grid = np.linspace(0.0, 1.0, config.grid_size)
-    return np.stack([d.trajectories[name].at_phases(grid) for d in demos])
-
-
-def _normalizers(demos: list[Demonstration], names: list[str], config: TrainConfig) -> list[Normalizer]:
-    """One normaliser per robot, of the configured kind, fitted on `demos` on the training grid."""
-    return [Normalizer.fit_kind(config.normalization, _on_grid(demos, n, config)) for n in names]
+    normalizers, constant = [], {}
+    for name in names:
+        states = np.stack([d.trajectories[name].at_phases(grid) for d in demos])
+        normalizers.append(Normalizer.fit_kind(config.normalization, states))
+        constant[name] = constant_dimensions(states)
+    return normalizers, constant
 
 
 def constant_dimensions_note(summary: dict) -> str:
@@ -269,15 +271,11 @@ def constant_dimensions_note(summary: dict) -> str:
     return f"taken as constant, not scaled up (std under {CONSTANT_STD:g} over the demonstrations): {named}"
 
 
-def _constant_dimensions(demos: list[Demonstration], robots: RobotSet, config: TrainConfig) -> dict[str, list[str]]:
-    """Per robot, the dimensions that hardly move in `demos`, which the model takes as constant
-    (normalization.CONSTANT_STD): worth telling the user, as the model will not follow them."""
-    out = {}
-    for robot in robots:
-        flags = constant_dimensions(_on_grid(demos, robot.name, config))
-        if flags.any():
-            out[robot.name] = [dim for dim, flag in zip(robot.dimensions, flags) if flag]
-    return out
+def _constant_names(robots: RobotSet, constant: dict[str, np.ndarray]) -> dict[str, list[str]]:
+    """Per robot with any, the names of the dimensions taken as constant: worth telling the user, as
+    the model will not follow them."""
+    return {r.name: [dim for dim, flag in zip(r.dimensions, constant[r.name]) if flag]
+            for r in robots if constant[r.name].any()}
 
 
 def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | None = None,
@@ -317,7 +315,7 @@ def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | No
     hyper = _config_record(config)
     train_idx, val_idx = split_demonstrations(demos, config)
     # Normalise by the training demonstrations only, so validation stays unseen.
-    normalizers = _normalizers([demos[i] for i in train_idx], names, config)
+    normalizers, constant = _normalizers([demos[i] for i in train_idx], names, config)
     train_data = DemonstrationTensors([demos[i] for i in train_idx], names, normalizers, config.grid_size,
                                       config.mixup_neighbours)
     val_data = DemonstrationTensors([demos[i] for i in val_idx], names, normalizers, config.grid_size) \
@@ -374,7 +372,7 @@ def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | No
                   f"too few to hold any out")
     if config.refit and val_idx:
         # Same number of steps on all the data: the held-out ones were only for choosing.
-        normalizers = _normalizers(demos, names, config)
+        normalizers, constant = _normalizers(demos, names, config)
         all_data = DemonstrationTensors(demos, names, normalizers, config.grid_size, config.mixup_neighbours)
         network = CorrespondenceNetwork([r.state_size for r in robots], config.encoder_layers, config.decoder_layers)
         torch.manual_seed(config.seed)
@@ -397,9 +395,7 @@ def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | No
         "held_out_error": best_err if val_idx else None,
         "train_demos": [demos[i].task for i in train_idx], "validation_demos": [demos[i].task for i in val_idx],
         "seconds": elapsed, "data_digest": data_digest, "resumed_from": resumed_from,
-        # on the demonstrations the kept normalisers were fitted on
-        "constant_dimensions": _constant_dimensions(demos if config.refit and val_idx else
-                                                    [demos[i] for i in train_idx], robots, config),
+        "constant_dimensions": _constant_names(robots, constant),  # as the kept normalisers took them
     }
     model = CorrespondenceModel(robots, network, normalizers, durations, config.method, hyper, summary)
     return TrainResult(model, history, summary)
