@@ -23,6 +23,7 @@ import yaml
 REPO = Path(__file__).resolve().parent.parent
 PYTHON = sys.executable
 DISCOVERY_TIMEOUT = 30.0  # DDS discovery on a busy 2-core machine can take a while
+FIRST_CALL_RESEND = 10.0  # s before a new client resends its unanswered first request (no first call takes that long)
 
 
 def pick_domain_id() -> int:
@@ -137,6 +138,7 @@ class RosClient:
         self._lock = threading.Lock()
         self.messages: dict[str, list] = {}
         self._clients: dict[tuple[type, str], Any] = {}
+        self._answered: set[tuple[type, str]] = set()
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
 
@@ -211,20 +213,36 @@ class RosClient:
     # ---------------------------------------------------------------- services
 
     def call(self, srv_type: type, name: str, request=None, timeout: float = DISCOVERY_TIMEOUT):
-        """Call a service and return its response (waits for the server first)."""
+        """Call a service and return its response (waits for the server first).
+
+        A new client's first request is sent again every FIRST_CALL_RESEND s until one is
+        answered: Fast DDS can drop the reply when the server's response writer has not yet
+        matched this client's response reader (ros2/rmw_fastrtps#392; the server waits only
+        100 ms for it), which a loaded CI machine hits now and then. Once a reply has arrived
+        the route is matched, so later calls are sent exactly once.
+        """
         key = (srv_type, name)
         if key not in self._clients:
             self._clients[key] = self.node.create_client(srv_type, name)
         client = self._clients[key]
         if not client.wait_for_service(timeout_sec=timeout):
             raise TimeoutError(f"service {name} not available within {timeout} s")
-        future = client.call_async(request if request is not None else srv_type.Request())
+        request = request if request is not None else srv_type.Request()
+        first = key not in self._answered
+        futures = [client.call_async(request)]
         deadline = time.monotonic() + timeout
-        while not future.done():
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"service {name} did not answer within {timeout} s")
+        resend_at = time.monotonic() + FIRST_CALL_RESEND
+        while not any(f.done() for f in futures):
+            now = time.monotonic()
+            if now > deadline:
+                raise TimeoutError(f"service {name} did not answer within {timeout} s"
+                                   f" ({len(futures)} request(s) sent)")
+            if first and now > resend_at:
+                futures.append(client.call_async(request))
+                resend_at = now + FIRST_CALL_RESEND
             time.sleep(0.005)
-        return future.result()
+        self._answered.add(key)
+        return next(f for f in futures if f.done()).result()
 
     def trigger(self, name: str, timeout: float = DISCOVERY_TIMEOUT):
         from std_srvs.srv import Trigger
