@@ -268,3 +268,35 @@ def test_local_mixup_mixes_only_nearest_demonstrations(synthetic_robots):
     assert fits_a_near_pair(data) == 1.0
     every = DemonstrationTensors(demos, names, norms, 32)
     assert every.neighbours is None and fits_a_near_pair(every) < 0.8
+
+
+def test_weighted_aggregation_pools_by_learned_scores_and_round_trips(tmp_path, synthetic_robots, synthetic_demos):
+    torch.manual_seed(0)
+    net = CorrespondenceNetwork([3, 2], aggregation="weighted")
+    obs = torch.randn(2, 4, 4)
+    mask = torch.tensor([[1.0, 1.0, 1.0, 0.0], [1.0, 0.0, 0.0, 0.0]])
+    pooled = net.encode(0, obs, mask)
+    latents = net.encoders[0](obs)
+    weights = torch.softmax(net.scorers[0](obs[0, :3]).squeeze(-1), dim=0)
+    torch.testing.assert_close(pooled[0], (weights.unsqueeze(-1) * latents[0, :3]).sum(0))
+    torch.testing.assert_close(pooled[1], latents[1, 0])  # one observation: its own latent, undiluted
+    padded = obs.clone()
+    padded[0, 3] = 99.0  # a padding row changes nothing
+    torch.testing.assert_close(net.encode(0, padded, mask), pooled)
+    assert torch.equal(net.encode(0, obs, torch.zeros(2, 4)), torch.zeros(2, 128))  # no observation: zero, not NaN
+    # The plain mean draws the same initial weights with or without the option existing.
+    torch.manual_seed(0)
+    plain = CorrespondenceNetwork([3, 2])
+    assert not hasattr(plain, "scorers") and torch.equal(plain.encoders[0][0].weight, net.encoders[0][0].weight)
+
+    config = TrainConfig(steps=40, eval_every=20, batch_size=8, targets_per_sample=4, seed=2, aggregation="weighted")
+    model = train(synthetic_demos, synthetic_robots, config, progress=False).model
+    path = save_model(model, tmp_path / "w.safetensors")
+    assert read_metadata(path)["aggregation"] == "weighted"
+    loaded = load_model(path)
+    src = synthetic_demos[0].trajectories["arm2"]
+    cond, grid = {"arm2": (src.phases[[0, 40, 90]], src.states[[0, 40, 90]])}, np.linspace(0, 1, 30)
+    for name, (mean, _) in model.predict(cond, grid).items():
+        np.testing.assert_allclose(loaded.predict(cond, grid)[name][0], mean, rtol=1e-6, atol=1e-6)
+    with pytest.raises(ValueError, match="unknown aggregation"):
+        TrainConfig(aggregation="max").check()

@@ -26,6 +26,7 @@ from corr_transfer.model.checkpoint import (
 )
 from corr_transfer.model.correspondence import ConditioningError
 from corr_transfer.model.methods import METHODS
+from corr_transfer.model.network import AGGREGATIONS
 from corr_transfer.model.normalization import NORMALIZATIONS
 from corr_transfer.model.training import CheckpointMismatch, TrainConfig, constant_dimensions_note, resume_point, train
 from corr_transfer.robots import RobotSetError, load_robot_set
@@ -47,7 +48,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     from corr_transfer.plots import plot_training
 
     config = TrainConfig(method=args.method, seed=args.seed, acnmp_lambda=args.acnmp_lambda, refit=args.refit,
-                         normalization=args.normalization, mixup_neighbours=args.mixup_neighbours)
+                         normalization=args.normalization, mixup_neighbours=args.mixup_neighbours,
+                         aggregation=args.aggregation)
     if args.steps is not None:
         config.steps = args.steps
     try:
@@ -173,6 +175,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "against a large shared motion, as in experiment B) (default: %(default)s)")
     tr.add_argument("--mixup-neighbours", type=int, default=TrainConfig.mixup_neighbours, metavar="K",
                     help="mix each demonstration only with its K nearest (0: with any) (default: %(default)s)")
+    tr.add_argument("--aggregation", choices=AGGREGATIONS, default=TrainConfig.aggregation,
+                    help="how each encoder pools its observations: mean (the paper's) or weighted (by a learned "
+                         "score per observation; better in experiment B) (default: %(default)s)")
     tr.add_argument("--refit", action=argparse.BooleanOptionalAction, default=TrainConfig.refit,
                     help="after choosing the step count on held-out data, retrain on all demonstrations "
                          "(default: %(default)s)")

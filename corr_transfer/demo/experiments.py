@@ -37,7 +37,9 @@ from corr_transfer.sim.experiments import EXPERIMENTS
 # constant (model/normalization.py CONSTANT_STD), seeds 0 / 1 / 2 give 3.7 / 8.2 / 3.1 / 8.1,
 # 3.0 / 9.8 / 3.2 / 5.5 and 3.8 / 6.9 / 3.1 / 4.7: the base and the grasping arm as sources miss.
 # Three times the steps (6000) then give seeds 0 / 1: 2.7 / 5.8 / 2.6 / 4.2 and 3.3 / 5.9 / 3.0 / 4.1.
-B_TRAINING = {"normalization": "task", "mixup_neighbours": 4}
+# Pooling each encoder's observations by learned weights (model/network.py) then gives seeds 0 / 1:
+# 1.8 / 5.2 / 2.9 / 3.2 and 2.7 / 5.6 / 2.9 / 3.1 (A and C got worse with it: not used there).
+B_TRAINING = {"normalization": "task", "mixup_neighbours": 4, "aggregation": "weighted"}
 # B and C train longer than the demo's steps; the report header (demo/__init__.py) says by how much.
 B_STEPS_FACTOR, C_STEPS_FACTOR = 3, 2
 # C's training: mixup of each direction with its 2 neighbours, half the samples pure, twice the steps.
@@ -242,10 +244,12 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
              f"training; every robot observed at the paper's 4 phases and transferred to each of the 3 others "
              f"({len(test_demos) * 3} runs per target robot and method). Score: the cup's final distance from "
              "the goal after the target executes the generated trajectory. Goal: mean under 3 cm per target.", "",
-             f"blend here trains for {steps} steps with two changes to the paper's training: states are "
+             f"blend here trains for {steps} steps with three changes to the paper's method: states are "
              "normalised as deviations from the mean demonstration, scaled by the spread between "
-             f"demonstrations, and mixup mixes each demonstration only with its {B_TRAINING['mixup_neighbours']} "
-             "nearest (so that a mixture stays close to a real task).", "",
+             f"demonstrations; mixup mixes each demonstration only with its {B_TRAINING['mixup_neighbours']} "
+             "nearest (so that a mixture stays close to a real task); and each encoder pools its observations "
+             "by learned weights instead of a plain mean (so that the observations that tell the cup's place "
+             "apart are not diluted by those that are the same for every task).", "",
              "Beside them, each target executing its own demonstration of the test task (resampled to the "
              "100 points a generated trajectory has): what that misses is lost to the controller and the "
              "simulator, what blend misses beyond it is the model's. A missed cup is a run that never "
@@ -368,7 +372,9 @@ def experiment_c(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
         run = next(r for r in runs if r.method == "blend" and r.task == demo.task and r.target == "base")
         o = run.outcome
         p = PAPER_TABLE_I.get(int(round(o.desired_angle_deg)), (float("nan"),) * 3)
-        lines.append(f"| {i} | {o.desired_angle_deg:.0f} | {o.outcome_angle_deg:.2f} | {o.direction_error_deg:.2f} | "
+        # A cup that did not move has no direction: its angle is that of simulator jitter.
+        outcome = "not moved" if cup_missed(o) else f"{o.outcome_angle_deg:.2f}"
+        lines.append(f"| {i} | {o.desired_angle_deg:.0f} | {outcome} | {o.direction_error_deg:.2f} | "
                      f"{_cm(o.goal_error_m)} | {p[0]} | {p[1]} | {_cm(p[2])} |")
     lines += ["", "| method | target | mean dir. error deg | mean pos. error cm | goal (< 2 deg, < 4 cm) |",
               "|---|---|---|---|---|"]

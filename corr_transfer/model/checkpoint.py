@@ -46,6 +46,7 @@ def save_model(model: CorrespondenceModel, path: str | Path) -> Path:
         "durations": model.durations,
         "encoder_layers": _layer_sizes(model.network.encoders[0])[1:],
         "decoder_layers": _layer_sizes(model.network.decoders[0])[1:-1],
+        "aggregation": model.network.aggregation,
         "info": model.info,
     }
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -138,7 +139,12 @@ def load_model(path: str | Path, expected_robots: RobotSet | None = None) -> Cor
             tensors = {k: f.get_tensor(k) for k in f.keys()}
     except (SafetensorError, OSError, ValueError) as exc:
         raise ModelFileError(f"{path}: damaged model weights: {exc}") from None
-    network = CorrespondenceNetwork([r.state_size for r in robots], meta["encoder_layers"], meta["decoder_layers"])
+    # Models saved before the aggregation was recorded pooled by the plain mean.
+    try:
+        network = CorrespondenceNetwork([r.state_size for r in robots], meta["encoder_layers"],
+                                        meta["decoder_layers"], meta.get("aggregation", "mean"))
+    except ValueError as exc:
+        raise ModelFileError(f"{path}: {exc}") from None
     state = {k[4:]: v for k, v in tensors.items() if k.startswith("net.")}
     try:
         network.load_state_dict(state)

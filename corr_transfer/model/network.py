@@ -1,7 +1,8 @@
 """The multi-robot CNMP: one encoder and one decoder per robot, joined by a latent.
 
 Encoder E_r maps an observation (t, S_t^r) to a latent; a robot's latents are
-averaged over its (masked) observations into L_r. The common latent is
+averaged over its (masked) observations into L_r: a plain mean as in the paper, or
+("weighted") a mean weighted by a learned score per observation. The common latent is
 L = sum_r p_r L_r. Decoder Q_r maps (L, t) to the mean and standard deviation of
 robot r's state at phase t. Sizes default to the paper's appendix.
 """
@@ -18,6 +19,12 @@ from torch.nn import functional as F
 ENCODER_LAYERS = (32, 64, 64, 128, 256, 128)  # last is the latent size
 DECODER_LAYERS = (512, 216, 128, 32)
 MIN_STD = 1e-3  # keeps the likelihood finite where a dimension never varies
+# "mean": the paper's. "weighted": a softmax over a learned score of each observation. A plain
+# mean divides what one telling observation says by the number of observations, which varies
+# from 1 to max_observations in training: the decoder then sees the same task's latent at
+# different strengths and falls back towards the demonstrations' mean.
+AGGREGATIONS = ("mean", "weighted")
+SCORE_LAYERS = (32,)  # the scoring MLP's hidden layers (its output is one score)
 
 
 def mlp(sizes: Sequence[int]) -> nn.Sequential:
@@ -32,25 +39,36 @@ def mlp(sizes: Sequence[int]) -> nn.Sequential:
 
 class CorrespondenceNetwork(nn.Module):
     def __init__(self, state_sizes: Sequence[int], encoder_layers: Sequence[int] = ENCODER_LAYERS,
-                 decoder_layers: Sequence[int] = DECODER_LAYERS):
+                 decoder_layers: Sequence[int] = DECODER_LAYERS, aggregation: str = "mean"):
         super().__init__()
+        if aggregation not in AGGREGATIONS:
+            raise ValueError(f"unknown aggregation '{aggregation}' (choose from {', '.join(AGGREGATIONS)})")
         self.state_sizes = list(state_sizes)
         self.latent_size = int(encoder_layers[-1])
+        self.aggregation = aggregation
         self.encoders = nn.ModuleList(mlp([1 + d, *encoder_layers]) for d in state_sizes)
         # The last layer gives (mean, raw std) per state dimension.
         self.decoders = nn.ModuleList(mlp([self.latent_size + 1, *decoder_layers, 2 * d]) for d in state_sizes)
+        if aggregation == "weighted":  # built last, so "mean" networks draw the same initial weights as before
+            self.scorers = nn.ModuleList(mlp([1 + d, *SCORE_LAYERS, 1]) for d in state_sizes)
 
     @property
     def robot_count(self) -> int:
         return len(self.state_sizes)
 
     def encode(self, robot: int, obs: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """Mean latent over a robot's observations.
+        """The (weighted) mean latent over a robot's observations.
 
         obs: (B, O, 1 + D) rows of (t, state); mask: (B, O), 1 where a row is real.
         Samples without any observation get a zero latent.
         """
         latents = self.encoders[robot](obs)
+        if self.aggregation == "weighted":
+            # Padding gets a finite -1e9, not -inf: a sample without observations then gets
+            # uniform weights, zeroed by the mask, instead of NaN.
+            scores = self.scorers[robot](obs).squeeze(-1).masked_fill(mask <= 0, -1e9)
+            weights = (torch.softmax(scores, dim=1) * mask).unsqueeze(-1)
+            return (latents * weights).sum(dim=1)
         weights = mask.unsqueeze(-1)
         count = weights.sum(dim=1).clamp_min(1.0)
         return (latents * weights).sum(dim=1) / count

@@ -43,7 +43,7 @@ from corr_transfer.model.checkpoint import (
 from corr_transfer.model.correspondence import CorrespondenceModel
 from corr_transfer.model.evaluation import mean_transfer_error, transfer_error_matrix
 from corr_transfer.model.methods import METHODS, training_loss
-from corr_transfer.model.network import DECODER_LAYERS, ENCODER_LAYERS, CorrespondenceNetwork
+from corr_transfer.model.network import AGGREGATIONS, DECODER_LAYERS, ENCODER_LAYERS, CorrespondenceNetwork
 from corr_transfer.model.normalization import CONSTANT_STD, NORMALIZATIONS, Normalizer, constant_dimensions
 from corr_transfer.progress import progress_bar
 from corr_transfer.robots import RobotSet
@@ -73,6 +73,7 @@ class TrainConfig:
     mse_warmup: int = 500  # first steps fit the means by squared error (0 = off)
     encoder_layers: tuple[int, ...] = ENCODER_LAYERS
     decoder_layers: tuple[int, ...] = DECODER_LAYERS
+    aggregation: str = "mean"  # how an encoder pools its observations (model/network.py)
     # "task": states as deviations from the demonstrations' mean trajectory (model/normalization.py)
     normalization: str = "state"
 
@@ -85,6 +86,8 @@ class TrainConfig:
         if not 0.0 <= self.mixup <= 1.0 or self.mixup_parts < 1 or self.mse_warmup < 0 or self.mixup_neighbours < 0:
             raise ValueError("mixup must be in [0, 1], mixup_parts at least 1, mse_warmup and mixup_neighbours "
                              "non-negative")
+        if self.aggregation not in AGGREGATIONS:
+            raise ValueError(f"unknown aggregation '{self.aggregation}' (choose from {', '.join(AGGREGATIONS)})")
         if self.normalization not in NORMALIZATIONS:
             raise ValueError(f"unknown normalization '{self.normalization}' (choose from {', '.join(NORMALIZATIONS)})")
         if not 0.0 <= self.validation_fraction < 1.0:
@@ -320,7 +323,8 @@ def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | No
                                       config.mixup_neighbours)
     val_data = DemonstrationTensors([demos[i] for i in val_idx], names, normalizers, config.grid_size) \
         if val_idx else None
-    network = CorrespondenceNetwork([r.state_size for r in robots], config.encoder_layers, config.decoder_layers)
+    network = CorrespondenceNetwork([r.state_size for r in robots], config.encoder_layers, config.decoder_layers,
+                                    config.aggregation)
     durations = {n: float(np.mean([d.trajectories[n].duration for d in demos])) for n in names}
     earlier_seconds = float(saved_meta.get("seconds", 0.0))
 
@@ -374,7 +378,8 @@ def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | No
         # Same number of steps on all the data: the held-out ones were only for choosing.
         normalizers, constant = _normalizers(demos, names, config)
         all_data = DemonstrationTensors(demos, names, normalizers, config.grid_size, config.mixup_neighbours)
-        network = CorrespondenceNetwork([r.state_size for r in robots], config.encoder_layers, config.decoder_layers)
+        network = CorrespondenceNetwork([r.state_size for r in robots], config.encoder_layers, config.decoder_layers,
+                                    config.aggregation)
         torch.manual_seed(config.seed)
         refit_resume = saved if saved and saved_meta["stage"] == "refit" else None
         if refit_resume:

@@ -87,6 +87,8 @@ class TrainerNode(Node):
                 "mix each demonstration only with its k nearest (0: with any)")
         declare(self, "normalization", _DEFAULTS.normalization,
                 "state: per-dimension mean and std; task: deviations from the mean demonstration")
+        declare(self, "aggregation", _DEFAULTS.aggregation,
+                "mean: encoders average their observations (the paper's); weighted: by a learned score")
         declare(self, "encoder_layers", list(_DEFAULTS.encoder_layers), "encoder hidden layer sizes")
         declare(self, "decoder_layers", list(_DEFAULTS.decoder_layers), "decoder hidden layer sizes")
         declare(self, "threads", 1, "torch CPU threads for training (leave cores for the other nodes)")
@@ -116,7 +118,7 @@ class TrainerNode(Node):
                              refit=bool(self._p("refit")), mixup=float(self._p("mixup")),
                              mse_warmup=int(self._p("mse_warmup")),
                              mixup_neighbours=int(self._p("mixup_neighbours")),
-                             normalization=str(self._p("normalization")),
+                             normalization=str(self._p("normalization")), aggregation=str(self._p("aggregation")),
                              validation_fraction=float(self._p("validation_fraction")),
                              encoder_layers=tuple(int(v) for v in self._p("encoder_layers")),
                              decoder_layers=tuple(int(v) for v in self._p("decoder_layers")))
