@@ -37,8 +37,9 @@ from corr_transfer.sim.experiments import EXPERIMENTS
 # constant (model/normalization.py CONSTANT_STD), seeds 0 / 1 / 2 give 3.7 / 8.2 / 3.1 / 8.1,
 # 3.0 / 9.8 / 3.2 / 5.5 and 3.8 / 6.9 / 3.1 / 4.7: the base and the grasping arm as sources miss.
 # Three times the steps (6000) then give seeds 0 / 1: 2.7 / 5.8 / 2.6 / 4.2 and 3.3 / 5.9 / 3.0 / 4.1.
-# Pooling each encoder's observations by learned weights (model/network.py) then gives seeds 0 / 1:
-# 1.8 / 5.2 / 2.9 / 3.2 and 2.7 / 5.6 / 2.9 / 3.1 (A and C got worse with it: not used there).
+# Pooling each encoder's observations by learned weights (model/network.py) then gives seeds 0 / 1 / 2:
+# 1.8 / 5.2 / 2.9 / 3.2, 2.7 / 5.6 / 2.9 / 3.1 and 2.8 / 5.7 / 2.8 / 3.3 (A and C got worse with it:
+# A's arm ratio 0.50 -> 0.64; C seeds 0-2 base 4.9 / 3.2 / 6.4 -> 6.1 / 12.4 / 4.7 deg: not used there).
 B_TRAINING = {"normalization": "task", "mixup_neighbours": 4, "aggregation": "weighted"}
 # B and C train longer than the demo's steps; the report header (demo/__init__.py) says by how much.
 B_STEPS_FACTOR, C_STEPS_FACTOR = 3, 2

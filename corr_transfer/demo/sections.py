@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from corr_transfer import progress
 
 # Seconds per section in a default run on this machine (quiet, two workers): the schedule's order.
-SECTION_COST = {"B": 529, "A": 153, "C": 138, "B-promp": 105, "external": 69}
+SECTION_COST = {"B": 402, "A": 132, "C": 99, "B-promp": 65, "external": 49}
 
 
 @dataclass
