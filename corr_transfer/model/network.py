@@ -27,6 +27,12 @@ AGGREGATIONS = ("mean", "weighted")
 SCORE_LAYERS = (32,)  # the scoring MLP's hidden layers (its output is one score)
 
 
+def check_aggregation(aggregation: str) -> None:
+    """Raise ValueError unless `aggregation` is one of AGGREGATIONS."""
+    if aggregation not in AGGREGATIONS:
+        raise ValueError(f"unknown aggregation '{aggregation}' (choose from {', '.join(AGGREGATIONS)})")
+
+
 def mlp(sizes: Sequence[int]) -> nn.Sequential:
     """Fully connected layers with ReLU between them (none after the last)."""
     layers: list[nn.Module] = []
@@ -41,8 +47,7 @@ class CorrespondenceNetwork(nn.Module):
     def __init__(self, state_sizes: Sequence[int], encoder_layers: Sequence[int] = ENCODER_LAYERS,
                  decoder_layers: Sequence[int] = DECODER_LAYERS, aggregation: str = "mean"):
         super().__init__()
-        if aggregation not in AGGREGATIONS:
-            raise ValueError(f"unknown aggregation '{aggregation}' (choose from {', '.join(AGGREGATIONS)})")
+        check_aggregation(aggregation)
         self.state_sizes = list(state_sizes)
         self.latent_size = int(encoder_layers[-1])
         self.aggregation = aggregation

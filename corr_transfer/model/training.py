@@ -43,7 +43,7 @@ from corr_transfer.model.checkpoint import (
 from corr_transfer.model.correspondence import CorrespondenceModel
 from corr_transfer.model.evaluation import mean_transfer_error, transfer_error_matrix
 from corr_transfer.model.methods import METHODS, training_loss
-from corr_transfer.model.network import AGGREGATIONS, DECODER_LAYERS, ENCODER_LAYERS, CorrespondenceNetwork
+from corr_transfer.model.network import DECODER_LAYERS, ENCODER_LAYERS, CorrespondenceNetwork, check_aggregation
 from corr_transfer.model.normalization import CONSTANT_STD, NORMALIZATIONS, Normalizer, constant_dimensions
 from corr_transfer.progress import progress_bar
 from corr_transfer.robots import RobotSet
@@ -86,8 +86,7 @@ class TrainConfig:
         if not 0.0 <= self.mixup <= 1.0 or self.mixup_parts < 1 or self.mse_warmup < 0 or self.mixup_neighbours < 0:
             raise ValueError("mixup must be in [0, 1], mixup_parts at least 1, mse_warmup and mixup_neighbours "
                              "non-negative")
-        if self.aggregation not in AGGREGATIONS:
-            raise ValueError(f"unknown aggregation '{self.aggregation}' (choose from {', '.join(AGGREGATIONS)})")
+        check_aggregation(self.aggregation)
         if self.normalization not in NORMALIZATIONS:
             raise ValueError(f"unknown normalization '{self.normalization}' (choose from {', '.join(NORMALIZATIONS)})")
         if not 0.0 <= self.validation_fraction < 1.0:
@@ -281,6 +280,12 @@ def _constant_names(robots: RobotSet, constant: dict[str, np.ndarray]) -> dict[s
             for r in robots if constant[r.name].any()}
 
 
+def _network(robots: RobotSet, config: TrainConfig) -> CorrespondenceNetwork:
+    """A freshly initialised network of the configured shape (draws from torch's global generator)."""
+    return CorrespondenceNetwork([r.state_size for r in robots], config.encoder_layers, config.decoder_layers,
+                                 config.aggregation)
+
+
 def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | None = None,
           progress: bool = True, on_step: Callable[[int, dict], bool] | None = None,
           data_digest: str = "", on_eval: Callable[[int, CorrespondenceModel], None] | None = None,
@@ -323,8 +328,7 @@ def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | No
                                       config.mixup_neighbours)
     val_data = DemonstrationTensors([demos[i] for i in val_idx], names, normalizers, config.grid_size) \
         if val_idx else None
-    network = CorrespondenceNetwork([r.state_size for r in robots], config.encoder_layers, config.decoder_layers,
-                                    config.aggregation)
+    network = _network(robots, config)
     durations = {n: float(np.mean([d.trajectories[n].duration for d in demos])) for n in names}
     earlier_seconds = float(saved_meta.get("seconds", 0.0))
 
@@ -378,8 +382,7 @@ def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | No
         # Same number of steps on all the data: the held-out ones were only for choosing.
         normalizers, constant = _normalizers(demos, names, config)
         all_data = DemonstrationTensors(demos, names, normalizers, config.grid_size, config.mixup_neighbours)
-        network = CorrespondenceNetwork([r.state_size for r in robots], config.encoder_layers, config.decoder_layers,
-                                    config.aggregation)
+        network = _network(robots, config)
         torch.manual_seed(config.seed)
         refit_resume = saved if saved and saved_meta["stage"] == "refit" else None
         if refit_resume:
