@@ -7,5 +7,5 @@ recorder_node:
     record: ""                # comma-separated robot names to record; empty: all of the set
     prefix: ""                # bag name prefix; empty: the task label, or "demo"
     depth: 1000               # subscription queue depth
-    stop_grace: 0.3           # ~/stop: quiet seconds after which a topic counts as complete
+    stop_grace: 3.5           # ~/stop: quiet seconds after which a topic counts as complete (> DDS heartbeat, 3 s)
     stop_timeout: 5.0         # ~/stop: most seconds to wait for messages sent before the request

@@ -88,7 +88,12 @@ class RecorderNode(Node):
                              read_only=True))
         self.prefix = str(declare(self, "prefix", "", "bag name prefix; empty: the task label, or 'demo'"))
         self.depth = int(declare(self, "depth", 1000, "subscription queue depth (messages)", read_only=True))
-        self.stop_grace = float(declare(self, "stop_grace", 0.3,
+        # Above Fast DDS's default writer heartbeat period (3 s): a reliable sample the transport
+        # dropped in a burst is sent again only after the next heartbeat, so a shorter quiet time
+        # can close the bag before it arrives (measured: 4500 states in a burst, stopped at once,
+        # lost 600-1700 of them in 4 of 8 runs with 0.3 s or 1 s, none in 5 runs with 3.5 s).
+        # A robot that keeps publishing ends the wait sooner, with its first state after the request.
+        self.stop_grace = float(declare(self, "stop_grace", 3.5,
                                         "~/stop: a topic counts as complete after this many quiet seconds "
                                         "(or once a message published after the request arrives)"))
         self.stop_timeout = float(declare(self, "stop_timeout", 5.0,
