@@ -75,9 +75,27 @@ def test_quick_b_section_scores_four_robots_against_their_ceiling(tmp_path, cach
     assert re.search(r"\| B-test-00 \| 0.531, -0.096 \| 4.3 \| [0-9.]+ \| \d+ \| [0-9.]+ \|", report)
     assert (out / "B_blend.safetensors").is_file() and (out / "B_snapshots.png").is_file()
     assert "in 2 worker processes in parallel" in report
+    # Why targets miss: the worst source, and its transfers re-executed on a training task.
+    assert re.search(r"Why: the source whose transfers miss most is \w+ \([0-9.]+ cm mean\)\. .* on its own 1 "
+                     r"training tasks the errors are", report)
     assert report.index("## B: different paths") < report.index("### B: the joint ProMP baseline")
     for target in ("base", "hook_arm", "grasp_arm", "kuka"):
         assert re.search(rf"\| {target} \| [0-9.]+ / [0-9.]+ \| \d+/3 \|\n", report), target
     assert re.search(r"\| B-promp \| \d+ \|", report)
     assert len(list(cache.glob("experiment_B_*/train/*/metadata.yaml"))) == 7
     assert len(list(cache.glob("experiment_B_*/test/*/metadata.yaml"))) == 10
+
+
+def test_a_section_scores_blend_against_its_baselines_and_says_why(tmp_path, cache):
+    """Experiment A end to end: three methods, the ProMP and the mean demonstration executed in
+    PyBullet, the goals, and the diagnosis (training-task error, error relative to the mean)."""
+    out = tmp_path / "report"
+    run_demo("--experiments", "A", "--steps", "20", "--out", str(out), "--cache", str(cache))
+    report = (out / "README.md").read_text()
+    for method in ("blend", "binary", "acnmp", "promp", "mean of training demos"):
+        assert re.search(rf"\| {method} \| [0-9.]+ \| [0-9.]+ \| [0-9.]+ \| [0-9.]+ \| \d+/4 \|", report), method
+    assert "| A: blend/acnmp test MSE, arm | <= 0.50 |" in report
+    why = re.search(r"Why: against the mean of training demos, which ignores what it observes, blend's test MSE "
+                    r"is ([0-9.]+)x \(base\) and ([0-9.]+)x \(arm\).*On its own 6 training tasks", report)
+    assert why and all(float(x) > 0 for x in why.groups()), report[-3000:]
+    assert (out / "A_blend.safetensors").is_file() and (out / "A_latent_pca.png").is_file()

@@ -21,3 +21,22 @@ def test_conditioning_on_the_source_improves_the_other_robots(synthetic_robots, 
     at_obs = promp.predict({"arm2": (src.phases[idx], src.states[idx])}, src.phases[idx], robots=["arm2"])["arm2"]
     np.testing.assert_allclose(at_obs[0], src.states[idx], atol=0.05)
     assert np.all(post["arm3"][1] <= prior[1] + 1e-9)
+
+
+def test_mean_demonstration_ignores_observations_and_transfer_mse_scores_it(synthetic_robots, synthetic_demos):
+    from corr_transfer.demo.transfers import MeanDemonstration, transfer_mse
+
+    mean_demo = MeanDemonstration(synthetic_demos, synthetic_robots)
+    grid = np.linspace(0.0, 1.0, 50)
+    expected = np.mean([d.trajectories["arm3"].at_phases(grid) for d in synthetic_demos], axis=0)
+    test = synthetic.demonstrate(synthetic.tasks(1, seed=42)[0])
+    src = test.trajectories["arm2"]
+    generated = mean_demo.transfer("arm2", src.phases[:3], src.states[:3], points=50)
+    assert "arm2" not in generated
+    np.testing.assert_allclose(generated["arm3"].mean, expected)
+    np.testing.assert_allclose(generated["arm3"].times[-1], mean_demo.durations["arm3"])
+    # Scored against the demonstrations, the mean beats nothing; the ProMP that conditions on them does.
+    errors = transfer_mse(mean_demo, synthetic_demos, synthetic_robots)
+    assert set(errors) == set(synthetic_robots.names) and all(e > 0 for e in errors.values())
+    promp = transfer_mse(JointProMP(synthetic_robots).fit(synthetic_demos), synthetic_demos, synthetic_robots)
+    assert all(promp[n] < 0.5 * errors[n] for n in errors)

@@ -17,7 +17,14 @@ from corr_transfer.data.dataset import dataset_digest
 from corr_transfer.demo.datasets import experiment_dataset, load_split
 from corr_transfer.demo.latents import LatentSnapshots
 from corr_transfer.demo.plots import plot_latents, plot_progress, plot_snapshots
-from corr_transfer.demo.transfers import TransferRun, cup_missed, execute_demonstrated, transfer_and_execute
+from corr_transfer.demo.transfers import (
+    MeanDemonstration,
+    TransferRun,
+    cup_missed,
+    execute_demonstrated,
+    transfer_and_execute,
+    transfer_mse,
+)
 from corr_transfer.model.checkpoint import save_model
 from corr_transfer.model.correspondence import CorrespondenceModel
 from corr_transfer.model.promp_baseline import JointProMP
@@ -53,6 +60,7 @@ B_STEPS_FACTOR, C_STEPS_FACTOR = 3, 2
 # rad; model/normalization.py CONSTANT_STD) 4.9 / 2.3, 3.2 / 0.9, 6.4 / 2.3. Three times the steps
 # was no better: seeds 0 / 1 2.5 / 5.7 and 10.2 / 2.6.
 C_TRAINING = {"mixup": 0.5, "mixup_neighbours": 2}
+MEAN_DEMO = "mean of training demos"  # the baseline that ignores the observations
 PAPER_A = {"blend": (3.426, 2.971), "acnmp": (6.430, 6.841)}  # test MSE (mobile, joint), paper units
 # Where the base's scripted push starts: after its approach (sim/demonstrators.push_poses).
 PUSH_START_PHASE = BASE_APPROACH_S / (BASE_APPROACH_S + BASE_PUSH_S)
@@ -85,7 +93,7 @@ class DemoSettings:
     out: Path = Path("corr_transfer_report")
     cache: Path = Path.home() / ".cache" / "corr_transfer"
     progress: bool = True
-    b_test_tasks: int | None = None  # None: all
+    b_test_tasks: int | None = None  # None: all; also caps the training tasks B's diagnosis executes
     checkpoints: int = 4  # Fig. 11 points
 
 
@@ -151,6 +159,7 @@ def experiment_a(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
         save_model(model, settings.out / f"A_{method}.safetensors")
         plot_training(info["history"], settings.out / f"A_{method}.loss.png", title=f"experiment A, {method}")
     predictors["promp"] = JointProMP(robots).fit(train_demos)
+    predictors[MEAN_DEMO] = MeanDemonstration(train_demos, robots)
     runs = _transfer_all(exp, predictors, test_demos, tasks, settings)
     lines += ["| method | test MSE base (x, y, yaw) | test MSE arm (joints) | base path error cm | "
               "arm path error mm | collisions | paper MSE (mobile / joint) |", "|---|---|---|---|---|---|---|"]
@@ -183,6 +192,17 @@ def experiment_a(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
               f"{'met' if max(ratio) <= 0.5 else 'not met'}; better than the ProMP baseline: "
               f"base {'yes' if promp_better[0] else 'no'}, arm {'yes' if promp_better[1] else 'no'}.",
               "The paper's MSE units are not stated; ours are metres/radians squared, so compare ratios.", ""]
+    # Why a goal is missed: a test error as large as on the training tasks is a failure to fit,
+    # and one no smaller than the mean demonstration's means the observations went unused.
+    fit = {m: transfer_mse(predictors[m], train_demos, robots) for m in ("blend", "promp")}
+    vs_mean = [summary["blend"][i] / summary[MEAN_DEMO][i] for i in range(2)]
+    lines += [f"Why: against the {MEAN_DEMO}, which ignores what it observes, blend's test MSE is "
+              f"{vs_mean[0]:.2f}x (base) and {vs_mean[1]:.2f}x (arm) its error (at 1 or more it has not learnt how "
+              f"that robot's path changes with the obstacle). On its own {len(train_demos)} training tasks, "
+              f"transferred the same way, blend's MSE is {fit['blend']['base']:.4g} (base) / "
+              f"{fit['blend']['arm']:.4g} (arm), the ProMP's {fit['promp']['base']:.4g} / {fit['promp']['arm']:.4g}: "
+              "where that is as large as the test error, the miss is in fitting the demonstrations, "
+              "not in generalising to new ones.", ""]
     spreads = {m: s.spread(len(s.steps) - 1) / max(s.spread(0), 1e-9) for m, s in snapshots.items()}
     plot_latents(snapshots, settings.out / "A_latent_pca.png")
     lines += [f"Latent PCA (Fig. 6): ![latents](A_latent_pca.png) — distance between the robots' latents of the "
@@ -216,6 +236,36 @@ def _b_data(settings: DemoSettings):
     if settings.b_test_tasks:
         test_demos = test_demos[:settings.b_test_tasks]
     return exp, exp.robot_set(), train_demos, test_demos, {t.label: t for t in exp.test_tasks()}
+
+
+def _worst_source(exp, model, runs: list[TransferRun], train_demos, robots) -> str:
+    """Why B's targets miss: the source whose transfers miss most, the targets' errors without it,
+    and its transfers on its own training tasks (as bad there: fitting, not generalising)."""
+    blend = [r for r in runs if r.method == "blend"]
+
+    def mean_cm(group: list[TransferRun]) -> float:
+        return 100 * float(np.mean([r.outcome.goal_error_m for r in group]))
+
+    worst = max(robots.names, key=lambda s: mean_cm([r for r in blend if r.source == s]))
+    others = [n for n in robots.names if n != worst]
+    without = {t: mean_cm([r for r in blend if r.target == t and r.source != worst]) for t in robots.names}
+    train_tasks = {t.label: t for t in exp.train_tasks()}
+    on_train = [r for d in train_demos
+                for r in transfer_and_execute(exp, model, "blend", train_tasks[d.task], d, worst)]
+    trained = {t: mean_cm([r for r in on_train if r.target == t]) for t in others}
+    tested = {t: mean_cm([r for r in blend if r.source == worst and r.target == t]) for t in others}
+    fitting = np.mean(list(trained.values())) >= 0.5 * np.mean(list(tested.values()))
+    worst_cm = mean_cm([r for r in blend if r.source == worst])
+    return (f"Why: the source whose transfers miss most is {worst} ({worst_cm:.1f} cm mean). Without its "
+            "transfers the targets' mean cup errors would be "
+            + ", ".join(f"{t} {v:.1f}" for t, v in without.items()) + " cm. "
+            f"Transferred from {worst} on its own {len(train_demos)} training tasks the errors are "
+            + ", ".join(f"{t} {trained[t]:.1f}" for t in others) + " cm (test places: "
+            + ", ".join(f"{t} {tested[t]:.1f}" for t in others) + " cm): "
+            + ("at least half as large on tasks it was trained on, so the gap is in fitting (blend does not "
+               "reproduce even the transfers it was trained on from this robot), not in generalising to new places."
+               if fitting else "under half as large on the tasks it was trained on, so the gap is in generalising "
+               "to new places."))
 
 
 def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
@@ -283,6 +333,7 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
                     and r.target == target]
             row.append(_cm(np.mean(errs)) if errs else "-")
         lines.append(f"| {source} | " + " | ".join(row) + " |")
+    lines += ["", _worst_source(exp, model, runs, train_demos[:settings.b_test_tasks], robots)]
     # Why grasps miss: where blend's generated trajectory closes the gripper (forward kinematics)
     # against where the demonstration closes it, in the table plane.
     truth_close = {}

@@ -54,6 +54,38 @@ class DemonstratedTrajectory:
         return generate_trajectories(self, source, phases, states, points)
 
 
+class MeanDemonstration:
+    """The baseline that ignores what it observes: every robot's mean training demonstration.
+    A model no better than it has not learnt what tells the tasks apart."""
+
+    def __init__(self, demos: list[Demonstration], robots) -> None:
+        self.demos, self.robots = demos, robots
+        self.durations = {n: float(np.mean([d.trajectories[n].duration for d in demos])) for n in robots.names}
+
+    def predict(self, observations, phases: np.ndarray, robots: list[str] | None = None) -> dict:
+        out = {}
+        for n in robots or self.robots.names:
+            states = np.stack([d.trajectories[n].at_phases(phases) for d in self.demos])
+            out[n] = (states.mean(axis=0), states.std(axis=0))
+        return out
+
+    def transfer(self, source: str, phases: np.ndarray, states: np.ndarray, points: int = 100) -> dict:
+        return generate_trajectories(self, source, phases, states, points)
+
+
+def transfer_mse(predictor, demos: list[Demonstration], robots,
+                 observation_phases: np.ndarray = PAPER_OBSERVATIONS) -> dict[str, float]:
+    """Mean squared error per target robot of every transfer between the demonstrations' robots,
+    against the demonstrations themselves (raw units, on the phase grid; nothing is executed)."""
+    errors: dict[str, list[float]] = {}
+    for demo in demos:
+        for source in robots.names:
+            for target, traj in predictor.transfer(source, *observe(demo, source, observation_phases)).items():
+                truth = demo.trajectories[target].at_phases(traj.phases)
+                errors.setdefault(target, []).append(float(((traj.mean - truth) ** 2).mean()))
+    return {target: float(np.mean(e)) for target, e in errors.items()}
+
+
 def cup_missed(outcome: Outcome, moved_m: float = 0.02) -> bool:
     """The target never moved the cup (a missed grasp or hook, a push that passed it by)."""
     start, final = np.asarray(outcome.cup_start_xy), np.asarray(outcome.cup_final_xy)
