@@ -61,6 +61,10 @@ B_STEPS_FACTOR, C_STEPS_FACTOR = 3, 2
 # was no better: seeds 0 / 1 2.5 / 5.7 and 10.2 / 2.6.
 C_TRAINING = {"mixup": 0.5, "mixup_neighbours": 2}
 MEAN_DEMO = "mean of training demos"  # the baseline that ignores the observations
+# A keeps the paper's training. Task normalisation with twice the steps meets both blend/acnmp ratios
+# (seeds 0 / 1 / 2: arm 0.29 / 0.05 / 0.31, base 0.43 / 0.83 / 0.83), but its blend then transfers no
+# better than the mean of the training demonstrations (seed 0: 1.01x on the arm, 1.10x on the base):
+# the ratios only said that acnmp is worse than that mean.
 PAPER_A = {"blend": (3.426, 2.971), "acnmp": (6.430, 6.841)}  # test MSE (mobile, joint), paper units
 # Where the base's scripted push starts: after its approach (sim/demonstrators.push_poses).
 PUSH_START_PHASE = BASE_APPROACH_S / (BASE_APPROACH_S + BASE_PUSH_S)
