@@ -300,3 +300,31 @@ def test_weighted_aggregation_pools_by_learned_scores_and_round_trips(tmp_path, 
         np.testing.assert_allclose(loaded.predict(cond, grid)[name][0], mean, rtol=1e-6, atol=1e-6)
     with pytest.raises(ValueError, match="unknown aggregation"):
         TrainConfig(aggregation="max").check()
+
+
+def test_isolated_std_gets_the_same_values_but_trains_only_its_own_weights(synthetic_robots, synthetic_demos):
+    net = CorrespondenceNetwork([r.state_size for r in synthetic_robots])
+    names = synthetic_robots.names
+    from corr_transfer.model.normalization import Normalizer
+
+    grid = np.linspace(0, 1, 32)
+    normalizers = [Normalizer.fit(np.stack([d.trajectories[n].at_phases(grid) for d in synthetic_demos]))
+                   for n in names]
+    batch = DemonstrationTensors(synthetic_demos, names, normalizers, 32).sample(
+        4, 3, 5, torch.Generator().manual_seed(0))
+    latent = net.blend(net.encode_all(batch.obs, batch.masks), torch.full((4, len(names)), 1.0 / len(names)))
+    shared = net.decode(0, latent, batch.target_phases)
+    isolated = net.decode(0, latent, batch.target_phases, detach_std=True)
+    for a, b in zip(shared, isolated):
+        torch.testing.assert_close(a, b)
+    # A loss on the isolated std moves only the std's half of the last layer.
+    isolated[1].sum().backward()
+    last = net.decoders[0][-1]
+    d = last.out_features // 2
+    assert last.weight.grad[d:].abs().sum() > 0 and last.weight.grad[:d].abs().sum() == 0
+    assert net.decoders[0][0].weight.grad is None and net.encoders[0][0].weight.grad is None
+    # Through the warm-up's loss, with isolate_std, the std still learns and the mean still gets its gradient.
+    net.zero_grad()
+    loss, _ = training_loss(net, batch, "blend", torch.Generator().manual_seed(1), mse_mean=True, isolate_std=True)
+    loss.backward()
+    assert net.encoders[0][0].weight.grad.abs().sum() > 0 and last.weight.grad[d:].abs().sum() > 0

@@ -61,10 +61,16 @@ B_STEPS_FACTOR, C_STEPS_FACTOR = 3, 2
 # was no better: seeds 0 / 1 2.5 / 5.7 and 10.2 / 2.6.
 C_TRAINING = {"mixup": 0.5, "mixup_neighbours": 2}
 MEAN_DEMO = "mean of training demos"  # the baseline that ignores the observations
-# A keeps the paper's training. Task normalisation with twice the steps meets both blend/acnmp ratios
-# (seeds 0 / 1 / 2: arm 0.29 / 0.05 / 0.31, base 0.43 / 0.83 / 0.83), but its blend then transfers no
-# better than the mean of the training demonstrations (seed 0: 1.01x on the arm, 1.10x on the base):
-# the ratios only said that acnmp is worse than that mean.
+# A's training, the same for blend, binary and acnmp: squared error on the means for every step,
+# with the std's likelihood kept off the layers the mean uses (isolate_std), and no mixup. With the
+# paper's likelihood blend's arm transfers were 2.6x worse than the mean training demonstration
+# (test MSE 0.00148 against 0.00057; seeds 1 / 2: 0.00355 / 0.00192): it had not learnt the arm's
+# obstacle at all, and the blend/acnmp ratios (0.50 arm, 0.10 base) compared two such models.
+# Measured, seed 0 / 1, blend test MSE arm / base and blend/acnmp arm / base: this 0.00045 / 0.0089,
+# 0.00053 / 0.0297 and 0.30 / 0.09, 0.28 / 0.21; with mixup 0.00033 / 0.0176, 0.00043 / 0.0296 and
+# 0.37 / 0.22, 0.45 / 0.40. Task normalisation with twice the steps had met both ratios too (0.29 /
+# 0.43), but its blend transferred exactly as well as the mean demonstration (1.01x / 1.10x).
+A_TRAINING = {"isolate_std": True, "mixup": 0.0}
 PAPER_A = {"blend": (3.426, 2.971), "acnmp": (6.430, 6.841)}  # test MSE (mobile, joint), paper units
 # Where the base's scripted push starts: after its approach (sim/demonstrators.push_poses).
 PUSH_START_PHASE = BASE_APPROACH_S / (BASE_APPROACH_S + BASE_PUSH_S)
@@ -152,13 +158,17 @@ def experiment_a(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     tasks = {t.label: t for t in exp.test_tasks()}
     lines = ["## A: same Cartesian path (base and 6-DOF arm around an obstacle)", "",
              f"{len(train_demos)} training and {len(test_demos)} test configurations; each test task is observed "
-             "on one robot at the paper's 4 phases and transferred to the other, then executed in PyBullet.", ""]
+             "on one robot at the paper's 4 phases and transferred to the other, then executed in PyBullet.", "",
+             "blend, binary and acnmp train alike: the means by squared error for every step, the standard "
+             "deviations by the likelihood on their own output weights only (so that it cannot hold the means "
+             "at the demonstrations' average, as it did here with the paper's loss), without mixup.", ""]
     predictors: dict[str, object] = {}
     infos: dict[str, dict] = {}
     snapshots = {m: LatentSnapshots(test_demos[0]) for m in ("blend", "binary")}
     for method in ("blend", "binary", "acnmp"):
         snap = snapshots.get(method)
-        model, info = _train(method, train_demos, robots, settings, snap.record if snap else None)
+        model, info = _train(method, train_demos, robots, settings, snap.record if snap else None,
+                             mse_warmup=settings.steps, **A_TRAINING)
         predictors[method], infos[method] = model, info
         save_model(model, settings.out / f"A_{method}.safetensors")
         plot_training(info["history"], settings.out / f"A_{method}.loss.png", title=f"experiment A, {method}")

@@ -40,12 +40,17 @@ def blend_weights(method: str, batch_size: int, robots: int, generator: torch.Ge
 
 
 def training_loss(network: CorrespondenceNetwork, batch: Batch, method: str, generator: torch.Generator,
-                  acnmp_lambda: float = 1.0, mse_mean: bool = False) -> tuple[torch.Tensor, dict[str, float]]:
+                  acnmp_lambda: float = 1.0, mse_mean: bool = False,
+                  isolate_std: bool = False) -> tuple[torch.Tensor, dict[str, float]]:
     """Loss of one batch and its parts (for logging).
 
     mse_mean (a warm-up): the means are fitted by squared error and the stds by the
     NLL with the means held fixed, so that early fitting is not weighted towards
     the points the model already fits best (the NLL's 1/std^2 weighting).
+    isolate_std (with mse_mean): the std's NLL trains only the std's output weights. Through the
+    layers it shares with the mean, its gradient can hold the mean at the demonstrations' average
+    (experiment A: a one-robot model on 6 arm demonstrations, always observed at the same 10
+    phases, stayed at normalised MSE 0.8 on the obstacle's joints after 3000 steps; isolated, 0.001).
     """
     latents = network.encode_all(batch.obs, batch.masks)  # (B, R, H)
     robots = network.robot_count
@@ -58,7 +63,7 @@ def training_loss(network: CorrespondenceNetwork, batch: Batch, method: str, gen
         raise ValueError(f"unknown method '{method}' (choose from {', '.join(METHODS)})")
     nll = torch.zeros(())
     for r in range(robots):
-        mean, std = network.decode(r, sources[r], batch.target_phases)
+        mean, std = network.decode(r, sources[r], batch.target_phases, detach_std=mse_mean and isolate_std)
         if mse_mean:
             nll = nll + gaussian_nll(mean.detach(), std, batch.targets[r]) \
                 + 0.5 * (batch.targets[r] - mean).square().sum(dim=-1).mean()

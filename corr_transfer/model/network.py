@@ -96,17 +96,28 @@ class CorrespondenceNetwork(nn.Module):
         """L = sum_r p_r L_r: latents (B, R, H), weights (B, R) -> (B, H)."""
         return torch.einsum("brh,br->bh", latents, weights)
 
-    def decode(self, robot: int, latent: torch.Tensor, phases: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Mean and std (B, T, D) of a robot's state at phases (B, T) given latents (B, H)."""
+    def decode(self, robot: int, latent: torch.Tensor, phases: torch.Tensor,
+               detach_std: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean and std (B, T, D) of a robot's state at phases (B, T) given latents (B, H).
+
+        detach_std: the std comes from detached features of the last hidden layer, so a loss on
+        it trains only its own output weights, not the layers the mean shares with it.
+        """
         # The latent is shared by all T phases: apply the first layer's latent part
         # once per sample and add the phase column, which is exact and T times cheaper.
         decoder = self.decoders[robot]
         first: nn.Linear = decoder[0]
         h = (latent @ first.weight[:, :-1].T).unsqueeze(1) + phases.unsqueeze(-1) * first.weight[:, -1] + first.bias
         out = h
-        for layer in islice(decoder, 1, None):  # not decoder[1:]: slicing builds a new module per call
+        last: nn.Linear = decoder[-1]
+        for layer in islice(decoder, 1, len(decoder) - 1):  # not decoder[1:]: slicing builds a new module
             out = layer(out)
-        mean, raw = out.chunk(2, dim=-1)
+        if detach_std:
+            d = last.out_features // 2
+            mean = F.linear(out, last.weight[:d], last.bias[:d])
+            raw = F.linear(out.detach(), last.weight[d:], last.bias[d:])
+        else:
+            mean, raw = last(out).chunk(2, dim=-1)
         return mean, F.softplus(raw) + MIN_STD
 
     def forward(self, obs: Sequence[torch.Tensor], masks: Sequence[torch.Tensor], weights: torch.Tensor,

@@ -71,6 +71,7 @@ class TrainConfig:
     mixup_parts: int = 2  # demonstrations per mixture
     mixup_neighbours: int = 0  # mix a demonstration only with its k nearest (0 = with any; model/batches.py)
     mse_warmup: int = 500  # first steps fit the means by squared error (0 = off)
+    isolate_std: bool = False  # in those steps the std's likelihood trains only its own weights (methods.py)
     encoder_layers: tuple[int, ...] = ENCODER_LAYERS
     decoder_layers: tuple[int, ...] = DECODER_LAYERS
     aggregation: str = "mean"  # how an encoder pools its observations (model/network.py)
@@ -151,7 +152,7 @@ def _fit(network: CorrespondenceNetwork, data: DemonstrationTensors, config: Tra
         batch = data.sample(config.batch_size, config.max_observations, config.targets_per_sample, generator,
                             config.mixup, config.mixup_parts)
         loss, parts = training_loss(network, batch, config.method, generator, config.acnmp_lambda,
-                                    step <= config.mse_warmup)
+                                    step <= config.mse_warmup, config.isolate_std)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
