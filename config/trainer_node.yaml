@@ -17,6 +17,7 @@ trainer_node:
     mixup_neighbours: 0       # mix each demonstration only with its k nearest (0: with any)
     normalization: state      # state | task (deviations from the mean demonstration)
     aggregation: mean         # mean | weighted (encoders pool observations by a learned score)
+    phase_features: 0         # sin/cos frequencies of the phase for the decoders (0: the phase alone)
     encoder_layers: [32, 64, 64, 128, 256, 128]   # the paper's appendix
     decoder_layers: [512, 216, 128, 32]
     threads: 1                # torch CPU threads

@@ -24,7 +24,7 @@ def run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
 def trained_model(tmp_path_factory, synthetic_bags, robots_yaml) -> Path:
     out = tmp_path_factory.mktemp("model") / "model.safetensors"
     proc = run("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(out), "--steps", "80",
-               "--seed", "1", "--aggregation", "weighted")
+               "--seed", "1", "--aggregation", "weighted", "--phase-features", "2")
     assert proc.returncode == 0, proc.stderr
     assert "held-out" in proc.stdout and "kept" in proc.stdout
     return out
@@ -33,7 +33,8 @@ def trained_model(tmp_path_factory, synthetic_bags, robots_yaml) -> Path:
 def test_train_writes_model_and_loss_curve(trained_model):
     from corr_transfer.model.checkpoint import read_metadata
 
-    assert read_metadata(trained_model)["aggregation"] == "weighted"  # the option reaches the model file
+    meta = read_metadata(trained_model)  # the options reach the model file
+    assert meta["aggregation"] == "weighted" and meta["phase_features"] == 2
     curve = trained_model.with_name("model.loss.png")
     assert curve.is_file() and curve.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

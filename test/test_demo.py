@@ -43,6 +43,11 @@ def test_quick_demo_writes_a_report_with_table_i(tmp_path, cache):
         row = re.search(rf"\| demonstrated \| {target} \| ([0-9.]+) \| ([0-9.]+) \|", report)
         assert row and float(row.group(1)) < 2.0 and float(row.group(2)) < 4.0, row
     assert "own demonstration:" in report and "Where the base's push starts (phase 0.75)" in report
+    # Why C misses: blend's transfers re-executed on a training direction (--quick: one), fitting or generalising.
+    assert re.search(r"Why: blend's transfers re-executed on its own 1 training direction\(s\), .* "
+                     r"Target base: [0-9.]+ deg / [0-9.]+ cm \(test: "
+                     r"[0-9.]+ deg / [0-9.]+ cm; worst training direction -?[0-9]+ deg, [0-9.]+ deg off\), .*"
+                     r"(fitting|generalising to new directions)", report), report
 
 
 def test_sections_run_in_parallel_worker_processes(tmp_path, cache):

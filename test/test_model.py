@@ -11,10 +11,18 @@ from corr_transfer.model.batches import DemonstrationTensors
 from corr_transfer.model.checkpoint import ModelFileError, load_model, read_metadata, save_model
 from corr_transfer.model.correspondence import ConditioningError
 from corr_transfer.model.methods import blend_weights, training_loss
-from corr_transfer.model.network import CorrespondenceNetwork
+from corr_transfer.model.network import CorrespondenceNetwork, phase_encoding
 from corr_transfer.model.normalization import Normalizer
 from corr_transfer.model.training import TrainConfig, constant_dimensions_note, train
 from corr_transfer.robots import robot_set_from_dict
+
+
+def assert_same_predictions(model, loaded, demo) -> None:
+    """`loaded` (a saved and reloaded `model`) predicts what `model` does from 3 observations of arm2."""
+    src = demo.trajectories["arm2"]
+    cond, grid = {"arm2": (src.phases[[0, 40, 90]], src.states[[0, 40, 90]])}, np.linspace(0, 1, 30)
+    for name, (mean, _) in model.predict(cond, grid).items():
+        np.testing.assert_allclose(loaded.predict(cond, grid)[name][0], mean, rtol=1e-6, atol=1e-6)
 
 
 def test_paper_layer_sizes():
@@ -226,10 +234,7 @@ def test_task_normalized_model_round_trips(tmp_path, synthetic_robots, synthetic
     loaded = load_model(save_model(model, tmp_path / "m.safetensors"))
     assert loaded.normalizers[0].mean.shape == (config.grid_size, 3)
     assert loaded.hyperparameters["normalization"] == "task"
-    src = synthetic_demos[0].trajectories["arm2"]
-    cond, grid = {"arm2": (src.phases[[0, 40, 90]], src.states[[0, 40, 90]])}, np.linspace(0, 1, 30)
-    for name, (mean, _) in model.predict(cond, grid).items():
-        np.testing.assert_allclose(loaded.predict(cond, grid)[name][0], mean, rtol=1e-6, atol=1e-6)
+    assert_same_predictions(model, loaded, synthetic_demos[0])
     for bad in ({"normalization": "z"}, {"mixup_neighbours": -1}):
         with pytest.raises(ValueError):
             TrainConfig(**bad).check()
@@ -294,10 +299,7 @@ def test_weighted_aggregation_pools_by_learned_scores_and_round_trips(tmp_path, 
     path = save_model(model, tmp_path / "w.safetensors")
     assert read_metadata(path)["aggregation"] == "weighted"
     loaded = load_model(path)
-    src = synthetic_demos[0].trajectories["arm2"]
-    cond, grid = {"arm2": (src.phases[[0, 40, 90]], src.states[[0, 40, 90]])}, np.linspace(0, 1, 30)
-    for name, (mean, _) in model.predict(cond, grid).items():
-        np.testing.assert_allclose(loaded.predict(cond, grid)[name][0], mean, rtol=1e-6, atol=1e-6)
+    assert_same_predictions(model, loaded, synthetic_demos[0])
     with pytest.raises(ValueError, match="unknown aggregation"):
         TrainConfig(aggregation="max").check()
 
@@ -328,3 +330,28 @@ def test_isolated_std_gets_the_same_values_but_trains_only_its_own_weights(synth
     loss, _ = training_loss(net, batch, "blend", torch.Generator().manual_seed(1), mse_mean=True, isolate_std=True)
     loss.backward()
     assert net.encoders[0][0].weight.grad.abs().sum() > 0 and last.weight.grad[d:].abs().sum() > 0
+
+
+def test_phase_features_feed_the_decoder_sinusoids_of_the_phase_and_round_trip(tmp_path, synthetic_robots,
+                                                                                synthetic_demos):
+    phases = torch.tensor([[0.0, 0.25, 1.0]])
+    encoded = phase_encoding(phases, 2)  # t, sin(pi t), sin(2 pi t), cos(pi t), cos(2 pi t)
+    expected = torch.tensor([[[0.0, 0.0, 0.0, 1.0, 1.0], [0.25, 2 ** -0.5, 1.0, 2 ** -0.5, 0.0],
+                              [1.0, 0.0, 0.0, -1.0, 1.0]]])
+    torch.testing.assert_close(encoded, expected, atol=1e-6, rtol=0)
+    torch.manual_seed(0)
+    net = CorrespondenceNetwork([2, 3], phase_features=3)
+    assert net.decoders[1][0].in_features == 128 + 7
+    latent, grid = torch.randn(4, 128), torch.rand(4, 7)
+    mean, _ = net.decode(1, latent, grid)
+    inputs = torch.cat([latent.unsqueeze(1).expand(-1, 7, -1), phase_encoding(grid, 3)], dim=-1)
+    torch.testing.assert_close(mean, net.decoders[1](inputs)[..., :3], rtol=1e-5, atol=1e-5)
+    for bad in (lambda: CorrespondenceNetwork([2], phase_features=-1), TrainConfig(phase_features=-1).check):
+        with pytest.raises(ValueError, match="phase_features"):
+            bad()
+
+    config = TrainConfig(steps=40, eval_every=20, batch_size=8, targets_per_sample=4, seed=2, phase_features=3)
+    model = train(synthetic_demos, synthetic_robots, config, progress=False).model
+    path = save_model(model, tmp_path / "p.safetensors")
+    assert read_metadata(path)["phase_features"] == 3
+    assert_same_predictions(model, load_model(path), synthetic_demos[0])

@@ -49,7 +49,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     config = TrainConfig(method=args.method, seed=args.seed, acnmp_lambda=args.acnmp_lambda, refit=args.refit,
                          normalization=args.normalization, mixup_neighbours=args.mixup_neighbours,
-                         aggregation=args.aggregation)
+                         aggregation=args.aggregation, phase_features=args.phase_features)
     if args.steps is not None:
         config.steps = args.steps
     try:
@@ -178,6 +178,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--aggregation", choices=AGGREGATIONS, default=TrainConfig.aggregation,
                     help="how each encoder pools its observations: mean (the paper's) or weighted (by a learned "
                          "score per observation; better in experiment B) (default: %(default)s)")
+    tr.add_argument("--phase-features", type=int, default=TrainConfig.phase_features, metavar="F",
+                    help="give the decoders sin and cos of the phase at F frequencies besides the phase "
+                         "(0: the phase alone, the paper's; better in experiment C) (default: %(default)s)")
     tr.add_argument("--refit", action=argparse.BooleanOptionalAction, default=TrainConfig.refit,
                     help="after choosing the step count on held-out data, retrain on all demonstrations "
                          "(default: %(default)s)")

@@ -64,7 +64,7 @@ def run_demo(args: argparse.Namespace) -> int:
     cache.mkdir(parents=True, exist_ok=True)
     steps = args.steps or (QUICK_STEPS if args.quick else DEFAULT_STEPS)
     settings = DemoSettings(steps=steps, seed=args.seed, out=out, cache=cache, progress=not args.no_progress,
-                            b_test_tasks=1 if args.quick else None)
+                            task_cap=1 if args.quick else None)
     start, load_at_start = time.perf_counter(), _load()
     head = ["# corr_transfer demo report", "",
             f"`corr-transfer demo{' --quick' if args.quick else ''}`: {steps} training steps per model "

@@ -58,8 +58,16 @@ B_STEPS_FACTOR, C_STEPS_FACTOR = 3, 2
 # neighbours on every sample 18.3 / 1.6, 10.6 / 1.0, 8.9 / 0.5; on half the samples (this)
 # 3.8 / 1.5, 14.8 / 1.0, 3.7 / 3.1; and with the xArm's joint 4 taken as constant (it moves by 7e-5
 # rad; model/normalization.py CONSTANT_STD) 4.9 / 2.3, 3.2 / 0.9, 6.4 / 2.3. Three times the steps
-# was no better: seeds 0 / 1 2.5 / 5.7 and 10.2 / 2.6.
-C_TRAINING = {"mixup": 0.5, "mixup_neighbours": 2}
+# was no better: seeds 0 / 1 2.5 / 5.7 and 10.2 / 2.6. That C missed on its training directions too
+# (seed 0: base 7.13 deg, and 3.6 cm off at the push start from its own observations) was fitting:
+# the base turns onto its push line within 5 % of the phase, with a turn that grows with the direction,
+# and a decoder given the bare phase rounds it off. With sin/cos of the phase at 3 frequencies
+# (model/network.py phase_encoding), seeds 0 / 1 / 2, base and arm, deg / cm: 1.48 / 4.1 and
+# 1.53 / 1.7, 1.32 / 3.7 and 2.46 / 2.2, 3.71 / 4.9 and 3.40 / 2.0 (before: 4.88 / 6.5 and 2.26 / 1.3,
+# 3.17 / 10.1 and 0.88 / 1.4, 6.41 / 8.2 and 2.33 / 1.9). 6 frequencies: base 3.41 / 4.1, 4.63 / 6.5,
+# 4.62 / 3.1, arm 1.86 / 1.5, 3.97 / 2.2, 2.59 / 1.8. In A and B they did not help (A, 4 frequencies:
+# blend's base test MSE 0.0089 -> 0.0151 and acnmp as good as blend; B, 6: 2.0 / 5.6 / 3.1 / 3.1 cm).
+C_TRAINING = {"mixup": 0.5, "mixup_neighbours": 2, "phase_features": 3}
 MEAN_DEMO = "mean of training demos"  # the baseline that ignores the observations
 # A's training, the same for blend, binary and acnmp: squared error on the means for every step,
 # with the std's likelihood kept off the layers the mean uses (isolate_std), and no mixup. With the
@@ -103,7 +111,7 @@ class DemoSettings:
     out: Path = Path("corr_transfer_report")
     cache: Path = Path.home() / ".cache" / "corr_transfer"
     progress: bool = True
-    b_test_tasks: int | None = None  # None: all; also caps the training tasks B's diagnosis executes
+    task_cap: int | None = None  # None: all; caps B's test places and the training tasks the Why lines execute
     checkpoints: int = 4  # Fig. 11 points
 
 
@@ -244,11 +252,11 @@ def _trajectory_plots(out: Path, name: str, model, demo, robots, lines: list[str
 
 
 def _b_data(settings: DemoSettings):
-    """B's experiment, robot set, training and test demonstrations (the first b_test_tasks) and test tasks."""
+    """B's experiment, robot set, training and test demonstrations (the first task_cap) and test tasks."""
     exp = EXPERIMENTS["B"]
     train_demos, test_demos = load_split(exp, experiment_dataset(exp, settings.cache, settings.progress))
-    if settings.b_test_tasks:
-        test_demos = test_demos[:settings.b_test_tasks]
+    if settings.task_cap:
+        test_demos = test_demos[:settings.task_cap]
     return exp, exp.robot_set(), train_demos, test_demos, {t.label: t for t in exp.test_tasks()}
 
 
@@ -268,7 +276,6 @@ def _worst_source(exp, model, runs: list[TransferRun], train_demos, robots) -> s
                 for r in transfer_and_execute(exp, model, "blend", train_tasks[d.task], d, worst)]
     trained = {t: mean_cm([r for r in on_train if r.target == t]) for t in others}
     tested = {t: mean_cm([r for r in blend if r.source == worst and r.target == t]) for t in others}
-    fitting = np.mean(list(trained.values())) >= 0.5 * np.mean(list(tested.values()))
     worst_cm = mean_cm([r for r in blend if r.source == worst])
     return (f"Why: the source whose transfers miss most is {worst} ({worst_cm:.1f} cm mean). Without its "
             "transfers the targets' mean cup errors would be "
@@ -276,10 +283,16 @@ def _worst_source(exp, model, runs: list[TransferRun], train_demos, robots) -> s
             f"Transferred from {worst} on its own {len(train_demos)} training tasks the errors are "
             + ", ".join(f"{t} {trained[t]:.1f}" for t in others) + " cm (test places: "
             + ", ".join(f"{t} {tested[t]:.1f}" for t in others) + " cm): "
-            + ("at least half as large on tasks it was trained on, so the gap is in fitting (blend does not "
-               "reproduce even the transfers it was trained on from this robot), not in generalising to new places."
-               if fitting else "under half as large on the tasks it was trained on, so the gap is in generalising "
-               "to new places."))
+            + _fitting_or_generalising(np.mean(list(trained.values())), np.mean(list(tested.values())), "places"))
+
+
+def _fitting_or_generalising(trained: float, tested: float, tasks: str) -> str:
+    """The verdict on a miss, from the same error on training tasks and on test `tasks`."""
+    if trained >= 0.5 * tested:
+        return ("at least half as large on tasks it was trained on, so its error is one of fitting (blend does not "
+                f"reproduce even the transfers it was trained on), not of generalising to new {tasks}.")
+    return (f"under half as large on the tasks it was trained on, so its error is one of generalising to new "
+            f"{tasks}.")
 
 
 def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
@@ -347,7 +360,7 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
                     and r.target == target]
             row.append(_cm(np.mean(errs)) if errs else "-")
         lines.append(f"| {source} | " + " | ".join(row) + " |")
-    lines += ["", _worst_source(exp, model, runs, train_demos[:settings.b_test_tasks], robots)]
+    lines += ["", _worst_source(exp, model, runs, train_demos[:settings.task_cap], robots)]
     # Why grasps miss: where blend's generated trajectory closes the gripper (forward kinematics)
     # against where the demonstration closes it, in the table plane.
     truth_close = {}
@@ -430,7 +443,9 @@ def experiment_c(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     lines = ["## C: different complexity (cup pushed or pulled in different directions)", "",
              f"{len(train_demos)} training directions; tests at +-30 and +-60 degrees. blend here trains for "
              f"{steps} steps, and half its samples mix a direction with one of its "
-             f"{C_TRAINING['mixup_neighbours']} neighbours (mixup). Table I (target: the base, "
+             f"{C_TRAINING['mixup_neighbours']} neighbours (mixup); its decoders get sin and cos of the phase "
+             f"at {C_TRAINING['phase_features']} frequencies besides the phase, so that they can follow the "
+             "base's sharp turn onto its push line. Table I (target: the base, "
              "source: the arm), ours beside the paper's:", "",
              "| case | desired deg | outcome deg | dir. error deg | pos. error cm | paper outcome | paper dir. error |"
              " paper pos. error cm |", "|---|---|---|---|---|---|---|---|"]
@@ -463,7 +478,8 @@ def experiment_c(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
                                   e < 0.04, f"{_cm(e - 0.04)} cm over (own demonstration: {_cm(own_e)} cm{why})"))
             lines.append(f"| {method} | {target} | {d:.2f} | {_cm(e)} | "
                          f"{'met' if d < 2 and e < 0.04 else 'not met'} |")
-    lines += ["", "Paper (mobile robot): mean directional error 2.2 deg, positional error 4.6 cm.", ""]
+    lines += ["", "Paper (mobile robot): mean directional error 2.2 deg, positional error 4.6 cm.", "",
+              _c_training_fit(exp, model, runs, train_demos[:settings.task_cap], robots), ""]
     # A push's direction is set by where it starts (the base's pose at the end of its approach,
     # 12 of the demonstration's 16 s) and its length by where it ends: compare the generated poses
     # there with the demonstrated ones (the heading at the start, the distance along the push at the end).
@@ -488,6 +504,29 @@ def experiment_c(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
               "what limits it.", ""]
     _trajectory_plots(settings.out, "C", model, test_demos[0], robots, lines)
     return lines, goals
+
+
+def _c_training_fit(exp, model, runs: list[TransferRun], train_demos, robots) -> str:
+    """Why C's targets miss: blend's transfers re-executed on its own training directions."""
+    train_tasks = {t.label: t for t in exp.train_tasks()}
+    on_train = [r for d in train_demos for s in robots.names
+                for r in transfer_and_execute(exp, model, "blend", train_tasks[d.task], d, s)]
+
+    def errors(group: list[TransferRun], target: str) -> tuple[float, float]:
+        outcomes = [r.outcome for r in group if r.method == "blend" and r.target == target]
+        return (float(np.mean([o.direction_error_deg for o in outcomes])),
+                float(np.mean([o.goal_error_m for o in outcomes])))
+
+    parts = []
+    for target in robots.names:
+        (train_d, train_e), (test_d, test_e) = errors(on_train, target), errors(runs, target)
+        worst = max((r for r in on_train if r.target == target), key=lambda r: r.outcome.direction_error_deg)
+        parts.append(f"Target {target}: {train_d:.2f} deg / {_cm(train_e)} cm (test: {test_d:.2f} deg / "
+                     f"{_cm(test_e)} cm; worst training direction {worst.outcome.desired_angle_deg:.0f} deg, "
+                     f"{worst.outcome.direction_error_deg:.1f} deg off), "
+                     + _fitting_or_generalising(train_d, test_d, "directions"))
+    return (f"Why: blend's transfers re-executed on its own {len(train_demos)} training direction(s), from either "
+            "robot as source, against the test directions. " + " ".join(parts))
 
 
 def experiment_b_promp(settings: DemoSettings) -> tuple[list[str], list[Goal]]:

@@ -47,6 +47,7 @@ def save_model(model: CorrespondenceModel, path: str | Path) -> Path:
         "encoder_layers": _layer_sizes(model.network.encoders[0])[1:],
         "decoder_layers": _layer_sizes(model.network.decoders[0])[1:-1],
         "aggregation": model.network.aggregation,
+        "phase_features": model.network.phase_features,
         "info": model.info,
     }
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -139,10 +140,12 @@ def load_model(path: str | Path, expected_robots: RobotSet | None = None) -> Cor
             tensors = {k: f.get_tensor(k) for k in f.keys()}
     except (SafetensorError, OSError, ValueError) as exc:
         raise ModelFileError(f"{path}: damaged model weights: {exc}") from None
-    # Models saved before the aggregation was recorded pooled by the plain mean.
+    # Models saved before the aggregation or phase features were recorded pooled by the plain
+    # mean and gave their decoders the bare phase.
     try:
         network = CorrespondenceNetwork([r.state_size for r in robots], meta["encoder_layers"],
-                                        meta["decoder_layers"], meta.get("aggregation", "mean"))
+                                        meta["decoder_layers"], meta.get("aggregation", "mean"),
+                                        meta.get("phase_features", 0))
     except ValueError as exc:
         raise ModelFileError(f"{path}: {exc}") from None
     state = {k[4:]: v for k, v in tensors.items() if k.startswith("net.")}

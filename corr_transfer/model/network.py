@@ -4,11 +4,13 @@ Encoder E_r maps an observation (t, S_t^r) to a latent; a robot's latents are
 averaged over its (masked) observations into L_r: a plain mean as in the paper, or
 ("weighted") a mean weighted by a learned score per observation. The common latent is
 L = sum_r p_r L_r. Decoder Q_r maps (L, t) to the mean and standard deviation of
-robot r's state at phase t. Sizes default to the paper's appendix.
+robot r's state at phase t (t alone as in the paper, or with sin/cos features of t:
+phase_encoding). Sizes default to the paper's appendix.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from itertools import islice
 
@@ -25,6 +27,21 @@ MIN_STD = 1e-3  # keeps the likelihood finite where a dimension never varies
 # different strengths and falls back towards the demonstrations' mean.
 AGGREGATIONS = ("mean", "weighted")
 SCORE_LAYERS = (32,)  # the scoring MLP's hidden layers (its output is one score)
+
+
+def phase_encoding(phases: torch.Tensor, frequencies: int) -> torch.Tensor:
+    """(..., 1 + 2F): the phase, then sin and cos of pi 2^k phase for k < F.
+
+    A ReLU network given the phase alone bends its output over phase only where its first-layer
+    weights on that one input grow large, which Adam does slowly: sharp turns of a trajectory,
+    such as the base's turn onto its push line, are then rounded off (Fourier features, Tancik
+    et al. 2020).
+    """
+    t = phases.unsqueeze(-1)
+    if frequencies == 0:
+        return t
+    angles = t * (math.pi * 2.0 ** torch.arange(frequencies, dtype=phases.dtype))
+    return torch.cat([t, torch.sin(angles), torch.cos(angles)], dim=-1)
 
 
 def check_aggregation(aggregation: str) -> None:
@@ -45,15 +62,21 @@ def mlp(sizes: Sequence[int]) -> nn.Sequential:
 
 class CorrespondenceNetwork(nn.Module):
     def __init__(self, state_sizes: Sequence[int], encoder_layers: Sequence[int] = ENCODER_LAYERS,
-                 decoder_layers: Sequence[int] = DECODER_LAYERS, aggregation: str = "mean"):
+                 decoder_layers: Sequence[int] = DECODER_LAYERS, aggregation: str = "mean",
+                 phase_features: int = 0):
         super().__init__()
         check_aggregation(aggregation)
+        if phase_features < 0:
+            raise ValueError(f"phase_features must be non-negative, got {phase_features}")
+        self.phase_features = int(phase_features)  # sinusoid frequencies of the decoders' phase input
         self.state_sizes = list(state_sizes)
         self.latent_size = int(encoder_layers[-1])
         self.aggregation = aggregation
         self.encoders = nn.ModuleList(mlp([1 + d, *encoder_layers]) for d in state_sizes)
         # The last layer gives (mean, raw std) per state dimension.
-        self.decoders = nn.ModuleList(mlp([self.latent_size + 1, *decoder_layers, 2 * d]) for d in state_sizes)
+        phase_size = 1 + 2 * self.phase_features
+        self.decoders = nn.ModuleList(mlp([self.latent_size + phase_size, *decoder_layers, 2 * d])
+                                      for d in state_sizes)
         if aggregation == "weighted":  # built last, so "mean" networks draw the same initial weights as before
             self.scorers = nn.ModuleList(mlp([1 + d, *SCORE_LAYERS, 1]) for d in state_sizes)
 
@@ -104,10 +127,15 @@ class CorrespondenceNetwork(nn.Module):
         it trains only its own output weights, not the layers the mean shares with it.
         """
         # The latent is shared by all T phases: apply the first layer's latent part
-        # once per sample and add the phase column, which is exact and T times cheaper.
+        # once per sample and add the phase columns', which is exact and T times cheaper.
         decoder = self.decoders[robot]
         first: nn.Linear = decoder[0]
-        h = (latent @ first.weight[:, :-1].T).unsqueeze(1) + phases.unsqueeze(-1) * first.weight[:, -1] + first.bias
+        n = self.latent_size
+        if self.phase_features == 0:  # the paper's decoder, bit for bit as before phase features existed
+            timed = phases.unsqueeze(-1) * first.weight[:, -1]
+        else:
+            timed = phase_encoding(phases, self.phase_features) @ first.weight[:, n:].T
+        h = (latent @ first.weight[:, :n].T).unsqueeze(1) + timed + first.bias
         out = h
         last: nn.Linear = decoder[-1]
         for layer in islice(decoder, 1, len(decoder) - 1):  # not decoder[1:]: slicing builds a new module

@@ -75,6 +75,7 @@ class TrainConfig:
     encoder_layers: tuple[int, ...] = ENCODER_LAYERS
     decoder_layers: tuple[int, ...] = DECODER_LAYERS
     aggregation: str = "mean"  # how an encoder pools its observations (model/network.py)
+    phase_features: int = 0  # sinusoid frequencies added to the decoders' phase input (model/network.py)
     # "task": states as deviations from the demonstrations' mean trajectory (model/normalization.py)
     normalization: str = "state"
 
@@ -88,6 +89,8 @@ class TrainConfig:
             raise ValueError("mixup must be in [0, 1], mixup_parts at least 1, mse_warmup and mixup_neighbours "
                              "non-negative")
         check_aggregation(self.aggregation)
+        if self.phase_features < 0:
+            raise ValueError(f"phase_features must be non-negative, got {self.phase_features}")
         if self.normalization not in NORMALIZATIONS:
             raise ValueError(f"unknown normalization '{self.normalization}' (choose from {', '.join(NORMALIZATIONS)})")
         if not 0.0 <= self.validation_fraction < 1.0:
@@ -284,7 +287,7 @@ def _constant_names(robots: RobotSet, constant: dict[str, np.ndarray]) -> dict[s
 def _network(robots: RobotSet, config: TrainConfig) -> CorrespondenceNetwork:
     """A freshly initialised network of the configured shape (draws from torch's global generator)."""
     return CorrespondenceNetwork([r.state_size for r in robots], config.encoder_layers, config.decoder_layers,
-                                 config.aggregation)
+                                 config.aggregation, config.phase_features)
 
 
 def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | None = None,

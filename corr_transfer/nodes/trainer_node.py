@@ -89,6 +89,8 @@ class TrainerNode(Node):
                 "state: per-dimension mean and std; task: deviations from the mean demonstration")
         declare(self, "aggregation", _DEFAULTS.aggregation,
                 "mean: encoders average their observations (the paper's); weighted: by a learned score")
+        declare(self, "phase_features", _DEFAULTS.phase_features,
+                "sin/cos frequencies of the phase given to the decoders besides the phase (0: the paper's)")
         declare(self, "encoder_layers", list(_DEFAULTS.encoder_layers), "encoder hidden layer sizes")
         declare(self, "decoder_layers", list(_DEFAULTS.decoder_layers), "decoder hidden layer sizes")
         declare(self, "threads", 1, "torch CPU threads for training (leave cores for the other nodes)")
@@ -119,6 +121,7 @@ class TrainerNode(Node):
                              mse_warmup=int(self._p("mse_warmup")),
                              mixup_neighbours=int(self._p("mixup_neighbours")),
                              normalization=str(self._p("normalization")), aggregation=str(self._p("aggregation")),
+                             phase_features=int(self._p("phase_features")),
                              validation_fraction=float(self._p("validation_fraction")),
                              encoder_layers=tuple(int(v) for v in self._p("encoder_layers")),
                              decoder_layers=tuple(int(v) for v in self._p("decoder_layers")))
