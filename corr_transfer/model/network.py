@@ -29,6 +29,12 @@ AGGREGATIONS = ("mean", "weighted")
 SCORE_LAYERS = (32,)  # the scoring MLP's hidden layers (its output is one score)
 
 
+def check_phase_features(frequencies: int) -> None:
+    """Raise ValueError unless `frequencies` (of phase_encoding) is non-negative."""
+    if frequencies < 0:
+        raise ValueError(f"phase_features must be non-negative, got {frequencies}")
+
+
 def phase_encoding(phases: torch.Tensor, frequencies: int) -> torch.Tensor:
     """(..., 1 + 2F): the phase, then sin and cos of pi 2^k phase for k < F.
 
@@ -66,8 +72,7 @@ class CorrespondenceNetwork(nn.Module):
                  phase_features: int = 0):
         super().__init__()
         check_aggregation(aggregation)
-        if phase_features < 0:
-            raise ValueError(f"phase_features must be non-negative, got {phase_features}")
+        check_phase_features(phase_features)
         self.phase_features = int(phase_features)  # sinusoid frequencies of the decoders' phase input
         self.state_sizes = list(state_sizes)
         self.latent_size = int(encoder_layers[-1])
@@ -127,7 +132,7 @@ class CorrespondenceNetwork(nn.Module):
         it trains only its own output weights, not the layers the mean shares with it.
         """
         # The latent is shared by all T phases: apply the first layer's latent part
-        # once per sample and add the phase columns', which is exact and T times cheaper.
+        # once per sample and add the phase columns, which is exact and T times cheaper.
         decoder = self.decoders[robot]
         first: nn.Linear = decoder[0]
         n = self.latent_size

@@ -43,7 +43,13 @@ from corr_transfer.model.checkpoint import (
 from corr_transfer.model.correspondence import CorrespondenceModel
 from corr_transfer.model.evaluation import mean_transfer_error, transfer_error_matrix
 from corr_transfer.model.methods import METHODS, training_loss
-from corr_transfer.model.network import DECODER_LAYERS, ENCODER_LAYERS, CorrespondenceNetwork, check_aggregation
+from corr_transfer.model.network import (
+    DECODER_LAYERS,
+    ENCODER_LAYERS,
+    CorrespondenceNetwork,
+    check_aggregation,
+    check_phase_features,
+)
 from corr_transfer.model.normalization import CONSTANT_STD, NORMALIZATIONS, Normalizer, constant_dimensions
 from corr_transfer.progress import progress_bar
 from corr_transfer.robots import RobotSet
@@ -89,8 +95,7 @@ class TrainConfig:
             raise ValueError("mixup must be in [0, 1], mixup_parts at least 1, mse_warmup and mixup_neighbours "
                              "non-negative")
         check_aggregation(self.aggregation)
-        if self.phase_features < 0:
-            raise ValueError(f"phase_features must be non-negative, got {self.phase_features}")
+        check_phase_features(self.phase_features)
         if self.normalization not in NORMALIZATIONS:
             raise ValueError(f"unknown normalization '{self.normalization}' (choose from {', '.join(NORMALIZATIONS)})")
         if not 0.0 <= self.validation_fraction < 1.0:
