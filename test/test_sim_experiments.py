@@ -10,6 +10,7 @@ import pybullet_data
 import pytest
 
 from corr_transfer.data.dataset import read_dataset, write_demonstration
+from corr_transfer.sim.core import TimedReference
 from corr_transfer.sim.experiments import EXPERIMENTS, SimWorld
 
 B = EXPERIMENTS["B"]
@@ -146,3 +147,19 @@ def test_neighbouring_b_demonstrations_interpolate(robot: str) -> None:
     halfway = 0.5 * (B.closing_point(first, robot, a) + B.closing_point(second, robot, b))
     mixed = B.closing_point(first, robot, 0.5 * (a + b))
     assert np.linalg.norm(mixed[:2] - halfway[:2]) < 0.005, (mixed, halfway)
+
+
+def test_timed_reference_interpolates_like_np_interp_to_the_bit() -> None:
+    """The controllers' reference: all dimensions at once, exactly what np.interp gives per dimension
+    (so executions, and every demo figure, are unchanged by computing it faster), held at both ends."""
+    rng = np.random.default_rng(0)
+    times = np.cumsum(rng.uniform(0.001, 0.3, 40)) + 0.7
+    states = rng.normal(size=(40, 5)) * np.array([1e-6, 1.0, 100.0, 1.0, 0.0])  # last dimension constant
+    ref = TimedReference(times, states)
+    probes = np.concatenate([rng.uniform(-1.0, ref.duration + 1.0, 500), ref.times, [0.0, ref.duration]])
+    for t in probes:
+        expected = [np.interp(t, ref.times, ref.states[:, d]) for d in range(5)]
+        np.testing.assert_array_equal(ref.at(float(t)), expected)
+    np.testing.assert_array_equal(TimedReference(times[:1], states[:1]).at(3.0), states[0])
+    with pytest.raises(ValueError, match="strictly increase"):
+        TimedReference(times[::-1], states)

@@ -148,9 +148,18 @@ class TimedReference:
         return float(self.times[-1])
 
     def at(self, t: float) -> np.ndarray:
-        if len(self.times) == 1:
+        """The state at time t: what np.interp gives per dimension, to the bit, in one step for all
+        (the controllers call this twice per physics step; per dimension it was a third of an arm's run)."""
+        times = self.times
+        if len(times) == 1 or t <= times[0]:
             return self.states[0].copy()
-        return np.array([np.interp(t, self.times, self.states[:, d]) for d in range(self.states.shape[1])])
+        if t >= times[-1]:
+            return self.states[-1].copy()
+        j = int(np.searchsorted(times, t, side="right")) - 1
+        lo, hi = self.states[j], self.states[j + 1]
+        if t == times[j]:
+            return lo.copy()
+        return (hi - lo) / (times[j + 1] - times[j]) * (t - times[j]) + lo
 
     def velocity(self, t: float, dt: float = 0.02) -> np.ndarray:
         """Central-difference rate of the reference (zero outside its time span)."""

@@ -132,8 +132,8 @@ class MobileBase:
         self._drive(v, w)
 
     def _drive(self, v: float, w: float) -> None:
-        v = float(np.clip(v, -MAX_SPEED, MAX_SPEED))
-        w = float(np.clip(w, -MAX_TURN, MAX_TURN))
+        v = min(max(float(v), -MAX_SPEED), MAX_SPEED)  # not np.clip: ~10 us a call, twice a physics step
+        w = min(max(float(w), -MAX_TURN), MAX_TURN)
         left = (v - w * EFFECTIVE_TRACK / 2) / WHEEL_RADIUS
         right = (v + w * EFFECTIVE_TRACK / 2) / WHEEL_RADIUS
         for j in LEFT:
