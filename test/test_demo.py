@@ -83,6 +83,10 @@ def test_quick_b_section_scores_four_robots_against_their_ceiling(tmp_path, cach
     # Why targets miss: the worst source, and its transfers re-executed on a training task.
     assert re.search(r"Why: the source whose transfers miss most is \w+ \([0-9.]+ cm mean\)\. .* on its own 1 "
                      r"training tasks the errors are", report)
+    # ... and whether its observations tell the cup places apart (a linear probe on all 7 training bags).
+    assert re.search(r"A ridge regression from each source's 4 observations to the cup's place, fitted on the "
+                     r"training demonstrations, places the test cups within base [0-9.]+, hook_arm [0-9.]+, "
+                     r"grasp_arm [0-9.]+, kuka [0-9.]+ cm \(mean\): \w+'s tell them", report)
     assert report.index("## B: different paths") < report.index("### B: the joint ProMP baseline")
     for target in ("base", "hook_arm", "grasp_arm", "kuka"):
         assert re.search(rf"\| {target} \| [0-9.]+ / [0-9.]+ \| \d+/3 \|\n", report), target
@@ -104,3 +108,20 @@ def test_a_section_scores_blend_against_its_baselines_and_says_why(tmp_path, cac
                     r"is ([0-9.]+)x \(base\) and ([0-9.]+)x \(arm\).*On its own 6 training tasks", report)
     assert why and all(float(x) > 0 for x in why.groups()), report[-3000:]
     assert (out / "A_blend.safetensors").is_file() and (out / "A_latent_pca.png").is_file()
+
+
+def test_linear_probe_recovers_what_observations_tell_and_nothing_more():
+    """demo/probes.py: a linear map from the observations is found from few rows; a constant feature
+    (a robot's start pose) does not blow up; features unrelated to the task leave the error of its spread."""
+    import numpy as np
+
+    from corr_transfer.demo.probes import linear_probe_errors
+
+    rng = np.random.default_rng(0)
+    y = rng.uniform(-0.2, 0.2, (17, 2)) + 0.5
+    x = np.column_stack([y @ rng.normal(size=(2, 5)), np.full(17, 3.0)])  # telling, and a constant column
+    errors = linear_probe_errors(x[:7], y[:7], x[7:], y[7:], ridge=1e-6)
+    assert errors.shape == (10,) and errors.max() < 1e-4
+    noise = rng.normal(size=(17, 6))
+    blind = linear_probe_errors(noise[:7], y[:7], noise[7:], y[7:])
+    assert blind.mean() > 10 * errors.mean() and blind.mean() > 0.05

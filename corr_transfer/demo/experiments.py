@@ -17,7 +17,9 @@ from corr_transfer.data.dataset import dataset_digest
 from corr_transfer.demo.datasets import experiment_dataset, load_split
 from corr_transfer.demo.latents import LatentSnapshots
 from corr_transfer.demo.plots import plot_latents, plot_progress, plot_snapshots
+from corr_transfer.demo.probes import linear_probe_errors, observed_features
 from corr_transfer.demo.transfers import (
+    PAPER_OBSERVATIONS,
     MeanDemonstration,
     TransferRun,
     cup_missed,
@@ -260,30 +262,52 @@ def _b_data(settings: DemoSettings):
     return exp, exp.robot_set(), train_demos, test_demos, {t.label: t for t in exp.test_tasks()}
 
 
-def _worst_source(exp, model, runs: list[TransferRun], train_demos, robots) -> str:
+def _worst_source(exp, model, runs: list[TransferRun], train_demos, test_demos, robots,
+                  diagnosed_tasks: int | None = None) -> str:
     """Why B's targets miss: the source whose transfers miss most, the targets' errors without it,
-    and its transfers on its own training tasks (as bad there: fitting, not generalising)."""
+    its transfers on its own training tasks (as bad there: fitting, not generalising; the first
+    `diagnosed_tasks` are executed), and how well each source's observations place the test cups."""
     blend = [r for r in runs if r.method == "blend"]
 
     def mean_cm(group: list[TransferRun]) -> float:
         return 100 * float(np.mean([r.outcome.goal_error_m for r in group]))
 
-    worst = max(robots.names, key=lambda s: mean_cm([r for r in blend if r.source == s]))
+    source_cm = {s: mean_cm([r for r in blend if r.source == s]) for s in robots.names}
+    worst = max(robots.names, key=source_cm.get)
     others = [n for n in robots.names if n != worst]
     without = {t: mean_cm([r for r in blend if r.target == t and r.source != worst]) for t in robots.names}
     train_tasks = {t.label: t for t in exp.train_tasks()}
-    on_train = [r for d in train_demos
+    on_train = [r for d in train_demos[:diagnosed_tasks]
                 for r in transfer_and_execute(exp, model, "blend", train_tasks[d.task], d, worst)]
     trained = {t: mean_cm([r for r in on_train if r.target == t]) for t in others}
     tested = {t: mean_cm([r for r in blend if r.source == worst and r.target == t]) for t in others}
-    worst_cm = mean_cm([r for r in blend if r.source == worst])
-    return (f"Why: the source whose transfers miss most is {worst} ({worst_cm:.1f} cm mean). Without its "
+    return (f"Why: the source whose transfers miss most is {worst} ({source_cm[worst]:.1f} cm mean). Without its "
             "transfers the targets' mean cup errors would be "
             + ", ".join(f"{t} {v:.1f}" for t, v in without.items()) + " cm. "
-            f"Transferred from {worst} on its own {len(train_demos)} training tasks the errors are "
+            f"Transferred from {worst} on its own {len(train_demos[:diagnosed_tasks])} training tasks the errors are "
             + ", ".join(f"{t} {trained[t]:.1f}" for t in others) + " cm (test places: "
             + ", ".join(f"{t} {tested[t]:.1f}" for t in others) + " cm): "
-            + _fitting_or_generalising(np.mean(list(trained.values())), np.mean(list(tested.values())), "places"))
+            + _fitting_or_generalising(np.mean(list(trained.values())), np.mean(list(tested.values())), "places")
+            + " " + _cup_probe(exp, train_demos, test_demos, robots, worst, source_cm))
+
+
+def _cup_probe(exp, train_demos, test_demos, robots, worst: str, source_cm: dict[str, float]) -> str:
+    """Whether the worst source's observations tell the cup places apart (demo/probes.py), against the
+    least telling of the other sources and how well blend transfers from that one (source_cm)."""
+    cups = {t.label: t.cup for t in (*exp.train_tasks(), *exp.test_tasks())}
+    train_y, test_y = (np.array([cups[d.task] for d in demos]) for demos in (train_demos, test_demos))
+    probe = {s: 100 * float(np.mean(linear_probe_errors(observed_features(train_demos, s), train_y,
+                                                         observed_features(test_demos, s), test_y)))
+             for s in robots.names}
+    vague = max((s for s in robots.names if s != worst), key=probe.get)
+    if probe[worst] <= 1.5 * probe[vague]:
+        verdict = (f"{worst}'s tell them about as well as {vague}'s, from which blend's transfers miss by "
+                   f"{source_cm[vague]:.1f} cm, so blend does not carry into the latent what {worst}'s tell")
+    else:
+        verdict = f"{worst}'s tell them less well than any other source's: part of its miss is in what it observes"
+    places = ", ".join(f"{s} {v:.1f}" for s, v in probe.items())
+    return (f"A ridge regression from each source's {len(PAPER_OBSERVATIONS)} observations to the cup's place, "
+            f"fitted on the training demonstrations, places the test cups within {places} cm (mean): {verdict}.")
 
 
 def _fitting_or_generalising(trained: float, tested: float, tasks: str) -> str:
@@ -360,7 +384,7 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
                     and r.target == target]
             row.append(_cm(np.mean(errs)) if errs else "-")
         lines.append(f"| {source} | " + " | ".join(row) + " |")
-    lines += ["", _worst_source(exp, model, runs, train_demos[:settings.task_cap], robots)]
+    lines += ["", _worst_source(exp, model, runs, train_demos, test_demos, robots, settings.task_cap)]
     # Why grasps miss: where blend's generated trajectory closes the gripper (forward kinematics)
     # against where the demonstration closes it, in the table plane.
     truth_close = {}
