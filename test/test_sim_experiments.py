@@ -161,5 +161,6 @@ def test_timed_reference_interpolates_like_np_interp_to_the_bit() -> None:
         expected = [np.interp(t, ref.times, ref.states[:, d]) for d in range(5)]
         np.testing.assert_array_equal(ref.at(float(t)), expected)
     np.testing.assert_array_equal(TimedReference(times[:1], states[:1]).at(3.0), states[0])
+    assert np.isnan(ref.at(float("nan"))).all()
     with pytest.raises(ValueError, match="strictly increase"):
         TimedReference(times[::-1], states)

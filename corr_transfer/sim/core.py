@@ -149,9 +149,14 @@ class TimedReference:
 
     def at(self, t: float) -> np.ndarray:
         """The state at time t: what np.interp gives per dimension, to the bit, in one step for all
-        (the controllers call this twice per physics step; per dimension it was a third of an arm's run)."""
+        (the controllers call this three times per physics step, for the state and its rate; per
+        dimension it was a third of an arm's run)."""
         times = self.times
-        if len(times) == 1 or t <= times[0]:
+        if len(times) == 1:
+            return self.states[0].copy()
+        if t != t:  # NaN: np.interp's answer, not an index past the end
+            return np.full(self.states.shape[1], np.nan)
+        if t <= times[0]:
             return self.states[0].copy()
         if t >= times[-1]:
             return self.states[-1].copy()
