@@ -294,8 +294,7 @@ def _worst_source(exp, model, runs: list[TransferRun], train_demos, test_demos, 
 def _cup_probe(exp, train_demos, test_demos, robots, worst: str, source_cm: dict[str, float]) -> str:
     """Whether the worst source's observations tell the cup places apart (demo/probes.py), against the
     least telling of the other sources and how well blend transfers from that one (source_cm)."""
-    cups = {t.label: t.cup for t in (*exp.train_tasks(), *exp.test_tasks())}
-    train_y, test_y = (np.array([cups[d.task] for d in demos]) for demos in (train_demos, test_demos))
+    train_y, test_y = (np.array([exp.task(d.task).cup for d in demos]) for demos in (train_demos, test_demos))
     probe = {s: 100 * float(np.mean(linear_probe_errors(observed_features(train_demos, s), train_y,
                                                          observed_features(test_demos, s), test_y)))
              for s in robots.names}
