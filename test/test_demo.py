@@ -50,6 +50,29 @@ def test_quick_demo_writes_a_report_with_table_i(tmp_path, cache):
                      r"(fitting|generalising to new directions)", report), report
 
 
+def test_ceiling_is_executed_once_then_read_back_as_it_was(cache, monkeypatch):
+    """Each robot executing its own demonstrations (the ceiling B and C report) is stored beside the bags
+    and read back, outcome for outcome, by the next section or run instead of executed again."""
+    from corr_transfer.demo.ceiling import demonstrated_runs
+    from corr_transfer.demo.datasets import experiment_dataset, load_split
+    from corr_transfer.sim.experiments import EXPERIMENTS
+
+    exp = EXPERIMENTS["C"]
+    folder = experiment_dataset(exp, cache, progress=False)
+    test_demos = load_split(exp, folder)[1][:1]
+    before = set(folder.glob("demonstrated_*.json"))
+    first = demonstrated_runs(exp, folder, test_demos, exp.robot_set(), progress=False)
+    assert {(r.source, r.target) for r in first} == {("grasp_arm", "base"), ("base", "grasp_arm")}
+    assert len(set(folder.glob("demonstrated_*.json")) - before) == 1
+    monkeypatch.setattr(type(exp), "execute", lambda *a, **k: pytest.fail("executed again"))
+    again = demonstrated_runs(exp, folder, test_demos, exp.robot_set(), progress=False)
+
+    def scores(runs):
+        return [{k: v for k, v in vars(r.outcome).items() if k not in ("executed_path", "image")} for r in runs]
+    assert scores(again) == scores(first) and all(r.outcome.goal_error_m is not None for r in again)
+    assert [r.demo_mse for r in again] == [r.demo_mse for r in first]
+
+
 def test_sections_run_in_parallel_worker_processes(tmp_path, cache):
     out = tmp_path / "report"
     proc = run_demo("--experiments", "external,C", "--steps", "30", "--jobs", "2", "--out", str(out),
@@ -93,6 +116,8 @@ def test_quick_b_section_scores_four_robots_against_their_ceiling(tmp_path, cach
     assert re.search(r"\| B-promp \| \d+ \|", report)
     assert len(list(cache.glob("experiment_B_*/train/*/metadata.yaml"))) == 7
     assert len(list(cache.glob("experiment_B_*/test/*/metadata.yaml"))) == 10
+    # The ceiling, executed once (by whichever of B and B-promp came first) and kept beside the bags.
+    assert len(list(cache.glob("experiment_B_*/demonstrated_*.json"))) == 1
 
 
 def test_a_section_scores_blend_against_its_baselines_and_says_why(tmp_path, cache):

@@ -10,6 +10,8 @@ from __future__ import annotations
 import fcntl
 import hashlib
 import shutil
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from corr_transfer.data.dataset import read_dataset, write_demonstration
@@ -39,11 +41,18 @@ def experiment_dataset(experiment: Experiment, cache: Path, progress: bool = Tru
     if (folder / _COMPLETE).is_file():
         return folder
     cache.mkdir(parents=True, exist_ok=True)
-    with open(cache / f"{folder.name}.lock", "a") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes, also if this process dies
+    with cache_lock(cache / f"{folder.name}.lock"):
         if not (folder / _COMPLETE).is_file():
             _build(experiment, folder, progress)
     return folder
+
+
+@contextmanager
+def cache_lock(path: Path) -> Iterator[None]:
+    """Hold an exclusive lock on `path` (created if missing): one process builds, the others wait."""
+    with open(path, "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes, also if this process dies
+        yield
 
 
 def _build(experiment: Experiment, folder: Path, progress: bool) -> None:

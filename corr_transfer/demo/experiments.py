@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from corr_transfer.data.dataset import dataset_digest
+from corr_transfer.demo.ceiling import demonstrated_runs
 from corr_transfer.demo.datasets import experiment_dataset, load_split
 from corr_transfer.demo.latents import LatentSnapshots
 from corr_transfer.demo.plots import plot_latents, plot_progress, plot_snapshots
@@ -23,7 +24,6 @@ from corr_transfer.demo.transfers import (
     MeanDemonstration,
     TransferRun,
     cup_missed,
-    execute_demonstrated,
     transfer_and_execute,
     transfer_mse,
 )
@@ -130,19 +130,13 @@ def _train(method: str, demos, robots, settings: DemoSettings, on_eval=None, ste
     return result.model, {"history": result.history, "summary": result.summary}
 
 
-def _transfer_all(exp, predictors: dict, test_demos, tasks: dict, settings: DemoSettings,
-                  ceiling: bool = False) -> list[TransferRun]:
-    """Every predictor, test task and source robot, transferred to the other robots and executed; with
-    `ceiling`, also every robot executing its own demonstration (method "demonstrated")."""
+def _transfer_all(exp, predictors: dict, test_demos, tasks: dict, settings: DemoSettings) -> list[TransferRun]:
+    """Every predictor, test task and source robot, transferred to the other robots and executed."""
     robots = exp.robot_set()
     jobs = [(m, d, s) for m in predictors for d in test_demos for s in robots.names]
-    jobs += [("demonstrated", d, None) for d in test_demos] if ceiling else []
     runs: list[TransferRun] = []
     for method, demo, source in progress_bar(jobs, desc="transfer+execute", disable=not settings.progress):
-        if method == "demonstrated":
-            runs += execute_demonstrated(exp, tasks[demo.task], demo, robots)
-        else:
-            runs += transfer_and_execute(exp, predictors[method], method, tasks[demo.task], demo, source)
+        runs += transfer_and_execute(exp, predictors[method], method, tasks[demo.task], demo, source)
     return runs
 
 
@@ -254,12 +248,14 @@ def _trajectory_plots(out: Path, name: str, model, demo, robots, lines: list[str
 
 
 def _b_data(settings: DemoSettings):
-    """B's experiment, robot set, training and test demonstrations (the first task_cap) and test tasks."""
+    """B's experiment, robot set, training and test demonstrations (the first task_cap), test tasks and
+    dataset folder."""
     exp = EXPERIMENTS["B"]
-    train_demos, test_demos = load_split(exp, experiment_dataset(exp, settings.cache, settings.progress))
+    folder = experiment_dataset(exp, settings.cache, settings.progress)
+    train_demos, test_demos = load_split(exp, folder)
     if settings.task_cap:
         test_demos = test_demos[:settings.task_cap]
-    return exp, exp.robot_set(), train_demos, test_demos, {t.label: t for t in exp.test_tasks()}
+    return exp, exp.robot_set(), train_demos, test_demos, {t.label: t for t in exp.test_tasks()}, folder
 
 
 def _worst_source(exp, model, runs: list[TransferRun], train_demos, test_demos, robots,
@@ -319,7 +315,7 @@ def _fitting_or_generalising(trained: float, tested: float, tasks: str) -> str:
 
 
 def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
-    exp, robots, train_demos, test_demos, tasks = _b_data(settings)
+    exp, robots, train_demos, test_demos, tasks, folder = _b_data(settings)
     checkpoints: list[tuple[int, dict]] = []
     steps = B_STEPS_FACTOR * settings.steps
     # Evaluations come every eval_every steps, which need not divide these marks: keep the
@@ -339,7 +335,9 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     save_model(model, settings.out / "B_blend.safetensors")
     plot_training(info["history"], settings.out / "B_blend.loss.png", title="experiment B, blend")
     predictors = {"blend": model}  # the ProMP baseline is section B-promp, run beside this one
-    runs = _transfer_all(exp, predictors, test_demos, tasks, settings, ceiling=True)
+    # B-promp, on the other worker, has most likely executed the ceiling by now (demo/ceiling.py).
+    runs = _transfer_all(exp, predictors, test_demos, tasks, settings) + demonstrated_runs(
+        exp, folder, test_demos, robots, settings.progress)
     lines = ["## B: different paths, four robots (cup retrieval)", "",
              f"{len(train_demos)} training demonstrations; {len(test_demos)} test cup positions not seen in "
              f"training; every robot observed at the paper's 4 phases and transferred to each of the 3 others "
@@ -448,7 +446,8 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
 def experiment_c(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     exp = EXPERIMENTS["C"]
     robots = exp.robot_set()
-    train_demos, test_demos = load_split(exp, experiment_dataset(exp, settings.cache, settings.progress))
+    folder = experiment_dataset(exp, settings.cache, settings.progress)
+    train_demos, test_demos = load_split(exp, folder)
     tasks = {t.label: t for t in exp.test_tasks()}
     # Means fitted by squared error for the first 3/4 of training, the Gaussian likelihood
     # after: with the usual 500-step warm-up the likelihood let the arm's decoder give up on
@@ -462,7 +461,8 @@ def experiment_c(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     save_model(model, settings.out / "C_blend.safetensors")
     plot_training(info["history"], settings.out / "C_blend.loss.png", title="experiment C, blend")
     predictors = {"blend": model, "promp": JointProMP(robots).fit(train_demos)}
-    runs = _transfer_all(exp, predictors, test_demos, tasks, settings, ceiling=True)
+    runs = _transfer_all(exp, predictors, test_demos, tasks, settings) + demonstrated_runs(
+        exp, folder, test_demos, robots, settings.progress)
     lines = ["## C: different complexity (cup pushed or pulled in different directions)", "",
              f"{len(train_demos)} training directions; tests at +-30 and +-60 degrees. blend here trains for "
              f"{steps} steps, and half its samples mix a direction with one of its "
@@ -555,7 +555,9 @@ def _c_training_fit(exp, model, runs: list[TransferRun], train_demos, robots) ->
 def experiment_b_promp(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     """B's classical baseline, the joint ProMP, on the same test places: a section of its own so
     that it runs beside B's training in the other worker (B is the demo's critical path)."""
-    exp, robots, train_demos, test_demos, tasks = _b_data(settings)
+    exp, robots, train_demos, test_demos, tasks, folder = _b_data(settings)
+    # First, for B's table: executed here, beside B's training, and cached for B (demo/ceiling.py).
+    demonstrated_runs(exp, folder, test_demos, robots, settings.progress)
     runs = _transfer_all(exp, {"promp": JointProMP(robots).fit(train_demos)}, test_demos, tasks, settings)
     lines = ["### B: the joint ProMP baseline", "",
              "The same test places, sources and execution as blend above; the ProMP is fitted on the same 7 "

@@ -5,7 +5,8 @@ first to need it builds it, the other waits; demo/datasets.py).
 On this 2-core machine two processes with one torch thread each ran the default
 demo in 418 s of wall time, for 745 s of section time; a second torch thread in
 one process gained only ~25 % on a quiet machine and stalled under load.
-Longest sections are started first.
+Sections start in SCHEDULE's order: the longest first, except that B-promp comes before C because
+it executes the ceiling B reads after its training (demo/ceiling.py).
 """
 
 from __future__ import annotations
@@ -18,8 +19,9 @@ from dataclasses import dataclass, field
 
 from corr_transfer import progress
 
-# Seconds per section in a default run on this machine (quiet, two workers): the schedule's order.
-SECTION_COST = {"B": 402, "A": 132, "C": 99, "B-promp": 65, "external": 49}
+# Seconds per section in a quiet default run on this machine (two workers): B 402, A 132, C 99,
+# B-promp 65, external 49.
+SCHEDULE = ("B", "A", "B-promp", "C", "external")
 
 
 @dataclass
@@ -69,7 +71,7 @@ def run_sections(sections: list[str], settings, jobs: int) -> Iterator[tuple[str
 
     # spawn, not fork: PyBullet and torch keep threads and global state a fork would copy half-made.
     context = multiprocessing.get_context("spawn")
-    order = sorted(sections, key=lambda s: -SECTION_COST.get(s, 0))
+    order = sorted(sections, key=lambda s: SCHEDULE.index(s) if s in SCHEDULE else len(SCHEDULE))
     with ProcessPoolExecutor(jobs, mp_context=context, initializer=_init_worker,
                              initargs=(context.Value("i", 0), context.RLock())) as pool:
         pending: dict[Future, str] = {}

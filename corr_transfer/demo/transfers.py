@@ -99,26 +99,49 @@ def observe(demo: Demonstration, source: str, phases: np.ndarray) -> tuple[np.nd
     return traj.phases[idx], traj.states[idx]
 
 
+@dataclass
+class PlannedTransfer:
+    """A generated trajectory for one target, not yet executed."""
+
+    experiment: str
+    method: str
+    task: str
+    source: str
+    target: str
+    trajectory: GeneratedTrajectory
+    demo_mse: float
+
+    def run(self, outcome: Outcome) -> TransferRun:
+        return TransferRun(self.experiment, self.method, self.task, self.source, self.target, outcome,
+                           self.trajectory, self.demo_mse)
+
+
+def planned_transfers(experiment: Experiment, predictor, method: str, demo: Demonstration, source: str,
+                      targets: list[str] | None = None,
+                      observation_phases: np.ndarray = PAPER_OBSERVATIONS) -> list[PlannedTransfer]:
+    """The transfers of `demo` from `source` to `targets` (None: every other robot), generated."""
+    phases, states = observe(demo, source, observation_phases)
+    planned = []
+    for target, traj in predictor.transfer(source, phases, states, points=100).items():
+        if targets is not None and target not in targets:
+            continue
+        truth = demo.trajectories[target].at_phases(traj.phases)
+        planned.append(PlannedTransfer(experiment.name, method, demo.task, source, target, traj,
+                                       float(((traj.mean - truth) ** 2).mean())))
+    return planned
+
+
 def transfer_and_execute(experiment: Experiment, predictor, method: str, task, demo: Demonstration,
                          source: str, targets: list[str] | None = None,
                          observation_phases: np.ndarray = PAPER_OBSERVATIONS,
                          snapshot: bool = False) -> list[TransferRun]:
-    phases, states = observe(demo, source, observation_phases)
-    generated = predictor.transfer(source, phases, states, points=100)
-    runs = []
-    for target, traj in generated.items():
-        if targets is not None and target not in targets:
-            continue
-        outcome = experiment.execute(task, target, traj.times, traj.mean, snapshot=snapshot)
-        truth = demo.trajectories[target].at_phases(traj.phases)
-        runs.append(TransferRun(experiment.name, method, task.label, source, target, outcome, traj,
-                                float(((traj.mean - truth) ** 2).mean())))
-    return runs
+    return [p.run(experiment.execute(task, p.target, p.trajectory.times, p.trajectory.mean, snapshot=snapshot))
+            for p in planned_transfers(experiment, predictor, method, demo, source, targets, observation_phases)]
 
 
-def execute_demonstrated(experiment: Experiment, task, demo: Demonstration, robots) -> list[TransferRun]:
-    """Every robot executing its own demonstration of `task` (method "demonstrated")."""
+def planned_demonstrated(experiment: Experiment, demo: Demonstration, robots) -> list[PlannedTransfer]:
+    """Every robot executing its own demonstration of the demo's task (method "demonstrated"), planned."""
     oracle = DemonstratedTrajectory(demo, robots)
     first, second = robots.names[0], robots.names[1]
-    return (transfer_and_execute(experiment, oracle, "demonstrated", task, demo, second, targets=[first])
-            + transfer_and_execute(experiment, oracle, "demonstrated", task, demo, first))
+    return (planned_transfers(experiment, oracle, "demonstrated", demo, second, targets=[first])
+            + planned_transfers(experiment, oracle, "demonstrated", demo, first))
