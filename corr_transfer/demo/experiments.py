@@ -273,14 +273,14 @@ def _worst_source(exp, model, runs: list[TransferRun], train_demos, test_demos, 
     others = [n for n in robots.names if n != worst]
     without = {t: mean_cm([r for r in blend if r.target == t and r.source != worst]) for t in robots.names}
     train_tasks = {t.label: t for t in exp.train_tasks()}
-    on_train = [r for d in train_demos[:diagnosed_tasks]
-                for r in transfer_and_execute(exp, model, "blend", train_tasks[d.task], d, worst)]
+    diagnosed = train_demos[:diagnosed_tasks]
+    on_train = [r for d in diagnosed for r in transfer_and_execute(exp, model, "blend", train_tasks[d.task], d, worst)]
     trained = {t: mean_cm([r for r in on_train if r.target == t]) for t in others}
     tested = {t: mean_cm([r for r in blend if r.source == worst and r.target == t]) for t in others}
     return (f"Why: the source whose transfers miss most is {worst} ({source_cm[worst]:.1f} cm mean). Without its "
             "transfers the targets' mean cup errors would be "
             + ", ".join(f"{t} {v:.1f}" for t, v in without.items()) + " cm. "
-            f"Transferred from {worst} on its own {len(train_demos[:diagnosed_tasks])} training tasks the errors are "
+            f"Transferred from {worst} on its own {len(diagnosed)} training tasks the errors are "
             + ", ".join(f"{t} {trained[t]:.1f}" for t in others) + " cm (test places: "
             + ", ".join(f"{t} {tested[t]:.1f}" for t in others) + " cm): "
             + _fitting_or_generalising(np.mean(list(trained.values())), np.mean(list(tested.values())), "places")
