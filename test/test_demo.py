@@ -1,5 +1,6 @@
 """`corr-transfer demo`, the main job, as a user runs it: the short form, and sections in parallel."""
 
+import json
 import os
 import re
 import shutil
@@ -68,9 +69,16 @@ def test_ceiling_is_executed_once_then_read_back_as_it_was(cache, monkeypatch):
     again = demonstrated_runs(exp, folder, test_demos, exp.robot_set(), progress=False)
 
     def scores(runs):
-        return [{k: v for k, v in vars(r.outcome).items() if k not in ("executed_path", "image")} for r in runs]
+        return [{k: v for k, v in vars(r.outcome).items() if k not in ("executed_path", "image", "cpu_seconds")}
+                for r in runs]
     assert scores(again) == scores(first) and all(r.outcome.goal_error_m is not None for r in again)
     assert [r.demo_mse for r in again] == [r.demo_mse for r in first]
+    # A damaged file is not trusted: the outcomes are executed again and the file replaced.
+    monkeypatch.undo()
+    (stored,) = set(folder.glob("demonstrated_*.json")) - before
+    stored.write_text(f'[{{"task": "{test_demos[0].task}", "robot"')
+    repaired = demonstrated_runs(exp, folder, test_demos, exp.robot_set(), progress=False)
+    assert scores(repaired) == scores(first) and json.loads(stored.read_text())[0]["task"] == test_demos[0].task
 
 
 def test_sections_run_in_parallel_worker_processes(tmp_path, cache):

@@ -33,15 +33,26 @@ def demonstrated_runs(experiment: Experiment, folder: Path, demos: list[Demonstr
     planned = [p for demo in demos for p in planned_demonstrated(experiment, demo, robots)]
     path = folder / f"demonstrated_{_digest(planned)}.json"
     with cache_lock(folder / "demonstrated.lock"):
-        if path.is_file():
-            outcomes = [_outcome(record) for record in json.loads(path.read_text())]
-        else:
+        outcomes = _stored(path, planned)
+        if outcomes is None:
             outcomes = [experiment.execute(experiment.task(p.task), p.target, p.trajectory.times, p.trajectory.mean)
                         for p in progress_bar(planned, desc="own demonstrations", disable=not progress)]
             partial = path.with_suffix(".part")
             partial.write_text(json.dumps([_record(o) for o in outcomes], default=_plain))
             os.replace(partial, path)  # atomic: a killed run leaves no half-written file to read
     return [p.run(o) for p, o in zip(planned, outcomes)]
+
+
+def _stored(path: Path, planned: list[PlannedTransfer]) -> list[Outcome] | None:
+    """The outcomes stored at `path`, or None if there are none or the file is not one this module wrote
+    for `planned` (damaged, edited): then they are executed again and the file replaced."""
+    try:
+        outcomes = [_outcome(record) for record in json.loads(path.read_text())]
+    except (OSError, ValueError, TypeError, AttributeError):  # missing, not JSON, not records of outcomes
+        return None
+    same = len(outcomes) == len(planned) and all((o.task, o.robot) == (p.task, p.target)
+                                                 for o, p in zip(outcomes, planned))
+    return outcomes if same else None
 
 
 def _digest(planned: list[PlannedTransfer]) -> str:
