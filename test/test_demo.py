@@ -33,6 +33,10 @@ def test_quick_demo_writes_a_report_with_table_i(tmp_path, cache):
     # The goals table says, per goal, what was achieved and by how much a missed one is missed.
     assert "## Goals" in report and "| C: mean direction error, target base | < 2 deg |" in report
     assert "| run time (--quick) | < 120 s |" in report
+    # Beside the run time, how fast the machine was: the same reference step timed before and after.
+    speed = re.search(r"a reference training step \(B's network, one thread, no section running\) took (\d+) ms "
+                      r"at the start and (\d+) ms at the end", report)
+    assert speed and all(int(ms) > 0 for ms in speed.groups()), report[-1500:]
     for name in ("C_blend.safetensors", "C_blend.loss.png", "C_base_to_grasp_arm.png"):
         assert (out / name).is_file(), name
     # The bags it trained from are real rosbag2 MCAP bags, cached for the next run.

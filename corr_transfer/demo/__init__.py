@@ -65,6 +65,9 @@ def run_demo(args: argparse.Namespace) -> int:
     steps = args.steps or (QUICK_STEPS if args.quick else DEFAULT_STEPS)
     settings = DemoSettings(steps=steps, seed=args.seed, out=out, cache=cache, progress=not args.no_progress,
                             task_cap=1 if args.quick else None)
+    from corr_transfer.demo.machine import reference_step_ms
+
+    step_at_start = reference_step_ms()  # before any section: how fast the machine is now (demo/machine.py)
     start, load_at_start = time.perf_counter(), _load()
     head = ["# corr_transfer demo report", "",
             f"`corr-transfer demo{' --quick' if args.quick else ''}`: {steps} training steps per model "
@@ -89,15 +92,19 @@ def run_demo(args: argparse.Namespace) -> int:
         print(f"[demo] {section} done ({result.seconds:.0f} s)", flush=True)
         write_report()
     total = time.perf_counter() - start
+    step_at_end = reference_step_ms()
+    speed = (f"a reference training step (B's network, one thread, no section running) took "
+             f"{step_at_start:.0f} ms at the start and {step_at_end:.0f} ms at the end")
     limit = TIME_GOAL_S[bool(args.quick)]
     if set(sections) == set(parse_sections(None, args.quick)) and steps == (
             QUICK_STEPS if args.quick else DEFAULT_STEPS):
         extra_goals.append(Goal(f"run time ({'--quick' if args.quick else 'default'})", f"< {limit:.0f} s",
-                                f"{total:.0f} s", total < limit, f"{total - limit:.0f} s over"))
+                                f"{total:.0f} s", total < limit, f"{total - limit:.0f} s over; {speed}"))
     timing = ["## Run time", "",
               f"Machine load (1-minute average): {load_at_start} at the start, {_load()} at the end "
               "(the machine may be shared: other work slows this run). "
-              f"Sections ran {how}, one torch thread each; the total is wall time.", "",
+              f"Sections ran {how}, one torch thread each; the total is wall time. The machine's speed "
+              f"varies by itself, whatever its load: {speed} (demo/machine.py).", "",
               "| section | seconds |", "|---|---|"]
     timing += [f"| {s} | {done[s].seconds:.0f} |" for s in sections] + [f"| total (wall) | {total:.0f} |", ""]
     lines = write_report(timing)
