@@ -37,6 +37,8 @@ def test_quick_demo_writes_a_report_with_table_i(tmp_path, cache):
     speed = re.search(r"a reference training step \(B's network, one thread, no section running\) took (\d+) ms "
                       r"at the start and (\d+) ms at the end", report)
     assert speed and all(int(ms) > 0 for ms in speed.groups()), report[-1500:]
+    # Which CPU and kernels computed the figures (corr_transfer/kernels.py pins them where it can).
+    assert re.search(r"on this CPU and kernel set: .+, torch CPU kernels [A-Z0-9_]+ \(", report), report[:800]
     for name in ("C_blend.safetensors", "C_blend.loss.png", "C_base_to_grasp_arm.png"):
         assert (out / name).is_file(), name
     # The bags it trained from are real rosbag2 MCAP bags, cached for the next run.

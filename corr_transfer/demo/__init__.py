@@ -66,6 +66,7 @@ def run_demo(args: argparse.Namespace) -> int:
     settings = DemoSettings(steps=steps, seed=args.seed, out=out, cache=cache, progress=not args.no_progress,
                             task_cap=1 if args.quick else None)
     from corr_transfer.demo.machine import reference_step_ms
+    from corr_transfer.kernels import cpu_model, kernel_description
 
     step_at_start = reference_step_ms()  # before any section: how fast the machine is now (demo/machine.py)
     start, load_at_start = time.perf_counter(), _load()
@@ -73,7 +74,9 @@ def run_demo(args: argparse.Namespace) -> int:
             f"`corr-transfer demo{' --quick' if args.quick else ''}`: {steps} training steps per model "
             f"(B: {B_STEPS_FACTOR}x that, C: {C_STEPS_FACTOR}x), seed {args.seed}, sections {', '.join(sections)}, "
             f"run {how}. "
-            "Every figure below was measured in this run.", ""]
+            "Every figure below was measured in this run, on this CPU and kernel set: "
+            f"{cpu_model()}, {kernel_description()}. Other kernels round differently and train other models "
+            "(corr_transfer/kernels.py).", ""]
     done: dict[str, SectionResult] = {}
     extra_goals: list[Goal] = []
     report = out / "README.md"
