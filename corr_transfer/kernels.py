@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import os
 import platform
+from collections.abc import MutableMapping
 
 PINNED = {
     "ATEN_CPU_CAPABILITY": "avx2",  # torch's own kernels (elementwise, reductions, the fused Adam)
@@ -41,7 +42,8 @@ def cpu_has_avx2(cpuinfo: str = "/proc/cpuinfo") -> bool:
     return False
 
 
-def pin_cpu_kernels(environ: os._Environ | dict = os.environ, cpuinfo: str = "/proc/cpuinfo") -> dict[str, str]:
+def pin_cpu_kernels(environ: MutableMapping[str, str] = os.environ,
+                    cpuinfo: str = "/proc/cpuinfo") -> dict[str, str]:
     """Set each of PINNED that is not set yet; return what was set (nothing without AVX2)."""
     if not cpu_has_avx2(cpuinfo):
         return {}
