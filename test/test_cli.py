@@ -119,5 +119,7 @@ def test_bad_inputs_give_one_clear_line(tmp_path, trained_model, source_bag, rob
                        str(source_bag), "--out", str(tmp_path / "o")), "another robot set", "arm3.joints")
     one_line_error(run("demo", "--jobs", "0", "--out", str(tmp_path / "o")), "--jobs must be at least 1")
     one_line_error(run("demo", "--experiments", "A,Z", "--out", str(tmp_path / "o")), "--experiments", "'Z'")
+    one_line_error(run("demo", "--seed", "1", "--seeds", "0,1", "--out", str(tmp_path / "o")), "--seed or --seeds")
+    one_line_error(run("demo", "--seeds", "0,x", "--out", str(tmp_path / "o")), "--seeds", "'0,x'")
     # Nothing was written by the failures.
     assert not (tmp_path / "o").exists()

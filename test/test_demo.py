@@ -101,6 +101,32 @@ def test_sections_run_in_parallel_worker_processes(tmp_path, cache):
     assert "[demo] C done" in proc.stdout and "[demo] external done" in proc.stdout
 
 
+def test_several_seeds_give_each_goal_per_seed(tmp_path, cache):
+    """--seeds: every section once per seed, in the worker pool; each seed's own report in its folder,
+    and a summary that gives each goal per seed and by how many seeds it was met."""
+    out = tmp_path / "report"
+    proc = run_demo("--quick", "--seeds", "0,1", "--steps", "30", "--out", str(out), "--cache", str(cache))
+    summary = (out / "README.md").read_text()
+    assert "| goal | target | seed 0 | seed 1 | met by |" in summary
+    assert "[demo] C (seed 0) done" in proc.stdout and "[demo] C (seed 1) done" in proc.stdout
+    assert "run time (--quick)" not in summary  # the run-time goal is a single run's
+    rows = {line.split(" | ")[0].lstrip("| "): [c.strip() for c in line.strip("|").split("|")]
+            for line in summary.splitlines() if line.startswith("| C: ")}
+    assert len(rows) == 4, summary
+    for seed in (0, 1):
+        report = (out / f"seed_{seed}" / "README.md").read_text()
+        assert f"seed {seed}, sections C" in report and "| 1 | 30 |" in report
+        for line in report.splitlines():
+            if line.startswith("| C: "):
+                name, _, achieved, met = (c.strip() for c in line.strip("|").split("|")[:4])
+                assert rows[name][2 + seed] == f"{achieved} ({'met' if met == 'yes' else 'missed'})"
+    for name, cells in rows.items():
+        assert cells[-1] == f"{sum(c.endswith('(met)') for c in cells[2:4])} of 2", name
+    # Two seeds, two trainings.
+    models = [(out / f"seed_{s}" / "C_blend.safetensors").read_bytes() for s in (0, 1)]
+    assert models[0] != models[1]
+
+
 def test_quick_b_section_scores_four_robots_against_their_ceiling(tmp_path, cache):
     """Experiment B end to end on one test place: B's own training (task normalisation, local mixup),
     every robot as source and target in PyBullet, the ceiling, the per-place table, and its ProMP

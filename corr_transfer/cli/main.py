@@ -151,7 +151,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--quick", action="store_true", help="a short run (CI): fewer steps and test cases")
     demo.add_argument("--out", default="corr_transfer_report", help="report folder (default: %(default)s)")
     demo.add_argument("--cache", default=None, help="dataset cache folder (default: ~/.cache/corr_transfer)")
-    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--seed", type=int, default=None, help="training seed (default: 0)")
+    demo.add_argument("--seeds", default=None, metavar="0,1,2",
+                      help="run every section once per seed; the report gives each goal per seed")
     demo.add_argument("--steps", type=int, default=None, help="training steps per model (default: by mode)")
     demo.add_argument("--experiments", default=None, metavar="A,B,C,external",
                       help="which sections to run (default: all; --quick: C)")

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import os
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from corr_transfer.demo.sections import SectionResult, run_sections
@@ -39,81 +40,153 @@ def parse_sections(text: str | None, quick: bool) -> list[str]:
     return [part for s in asked for part in (s, COMPANION_SECTIONS.get(s)) if part]
 
 
-def default_jobs(sections: list[str]) -> int:
-    """One worker process per CPU, no more than there are sections."""
-    return max(1, min(os.cpu_count() or 1, len(sections)))
+def parse_seeds(seeds: str | None, seed: int | None) -> list[int]:
+    """The seeds to run: --seeds '0,1,2' (distinct integers) or the one --seed (default 0)."""
+    if seeds is None:
+        return [0 if seed is None else seed]
+    if seed is not None:
+        raise ValueError("give either --seed or --seeds, not both")
+    try:
+        parsed = [int(part) for part in seeds.split(",") if part.strip()]
+    except ValueError:
+        raise ValueError(f"--seeds: expected comma-separated integers, got '{seeds}'") from None
+    if not parsed or len(set(parsed)) != len(parsed):
+        raise ValueError(f"--seeds: expected distinct comma-separated integers, got '{seeds}'")
+    return parsed
+
+
+def default_jobs(work: int) -> int:
+    """One worker process per CPU, no more than there are sections to run."""
+    return max(1, min(os.cpu_count() or 1, work))
+
+
+@dataclass
+class SeedReport:
+    """One seed's report (README.md in its folder), rewritten as each of its sections finishes."""
+
+    path: Path
+    head: list[str]
+    sections: list[str]
+    done: dict[str, SectionResult] = field(default_factory=dict)
+    extra_goals: list = field(default_factory=list)
+
+    @property
+    def goals(self) -> list:
+        return [g for s in self.sections if s in self.done for g in self.done[s].goals] + list(self.extra_goals)
+
+    def write(self, extra: list[str] = ()) -> list[str]:
+        from corr_transfer.demo.experiments import goal_table
+
+        body = [line for s in self.sections if s in self.done for line in self.done[s].lines]
+        lines = self.head + ["## Goals (the issue's) and what this run achieved", "",
+                             "Means over this run's test transfers (one seed); a missed goal says by how much.", "",
+                             *goal_table(self.goals)] + body + list(extra)
+        self.path.write_text("\n".join(lines))  # keep what is done if a later section fails
+        return lines
 
 
 def run_demo(args: argparse.Namespace) -> int:
     sections = parse_sections(args.experiments, args.quick)
-    jobs = default_jobs(sections) if args.jobs is None else args.jobs
+    seeds = parse_seeds(args.seeds, args.seed)
+    several = len(seeds) > 1
+    work_count = len(sections) * len(seeds)
+    jobs = default_jobs(work_count) if args.jobs is None else args.jobs
     if jobs < 1:
         raise ValueError(f"--jobs must be at least 1, got {jobs}")
-    jobs = min(jobs, len(sections))
+    jobs = min(jobs, work_count)
     how = "one after another in one process" if jobs == 1 else f"in {jobs} worker processes in parallel"
     from corr_transfer.demo.experiments import (  # PyBullet, torch: after the checks
         B_STEPS_FACTOR,
         C_STEPS_FACTOR,
         DemoSettings,
         Goal,
-        goal_table,
     )
+    from corr_transfer.demo.machine import reference_step_ms
+    from corr_transfer.kernels import cpu_model, kernel_description
+
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cache = Path(args.cache) if args.cache else Path.home() / ".cache" / "corr_transfer"
     cache.mkdir(parents=True, exist_ok=True)
     steps = args.steps or (QUICK_STEPS if args.quick else DEFAULT_STEPS)
-    settings = DemoSettings(steps=steps, seed=args.seed, out=out, cache=cache, progress=not args.no_progress,
-                            task_cap=1 if args.quick else None)
-    from corr_transfer.demo.machine import reference_step_ms
-    from corr_transfer.kernels import cpu_model, kernel_description
+    settings = {seed: DemoSettings(steps=steps, seed=seed, out=out / f"seed_{seed}" if several else out,
+                                   cache=cache, progress=not args.no_progress, task_cap=1 if args.quick else None)
+                for seed in seeds}
+    command = f"`corr-transfer demo{' --quick' if args.quick else ''}`"
+    machine = (f"on this CPU and kernel set: {cpu_model()}, {kernel_description()}. Other kernels round "
+               "differently and train other models (corr_transfer/kernels.py).")
+    reports = {}
+    for seed, st in settings.items():
+        st.out.mkdir(parents=True, exist_ok=True)
+        reports[seed] = SeedReport(st.out / "README.md", [
+            "# corr_transfer demo report", "",
+            f"{command}: {steps} training steps per model (B: {B_STEPS_FACTOR}x that, C: {C_STEPS_FACTOR}x), "
+            f"seed {seed}, sections {', '.join(sections)}, run {how}. "
+            f"Every figure below was measured in this run, {machine}", ""], sections)
 
     step_at_start = reference_step_ms()  # before any section: how fast the machine is now (demo/machine.py)
     start, load_at_start = time.perf_counter(), _load()
-    head = ["# corr_transfer demo report", "",
-            f"`corr-transfer demo{' --quick' if args.quick else ''}`: {steps} training steps per model "
-            f"(B: {B_STEPS_FACTOR}x that, C: {C_STEPS_FACTOR}x), seed {args.seed}, sections {', '.join(sections)}, "
-            f"run {how}. "
-            "Every figure below was measured in this run, on this CPU and kernel set: "
-            f"{cpu_model()}, {kernel_description()}. Other kernels round differently and train other models "
-            "(corr_transfer/kernels.py).", ""]
-    done: dict[str, SectionResult] = {}
-    extra_goals: list[Goal] = []
-    report = out / "README.md"
-
-    def write_report(extra: list[str] = ()) -> list[str]:
-        goals = [g for s in sections if s in done for g in done[s].goals]
-        body = [line for s in sections if s in done for line in done[s].lines]
-        lines = head + ["## Goals (the issue's) and what this run achieved", "",
-                        "Means over this run's test transfers (one seed); a missed goal says by how much.", "",
-                        *goal_table(goals + list(extra_goals))] + body + list(extra)
-        report.write_text("\n".join(lines))  # keep what is done if a later section fails
-        return lines
-
-    for section, result in run_sections(sections, settings, jobs):
-        done[section] = result
-        print(f"[demo] {section} done ({result.seconds:.0f} s)", flush=True)
-        write_report()
+    work = [(section, settings[seed]) for seed in seeds for section in sections]
+    for i, result in run_sections(work, jobs):
+        section, st = work[i]
+        reports[st.seed].done[section] = result
+        print(f"[demo] {section}{f' (seed {st.seed})' if several else ''} done ({result.seconds:.0f} s)", flush=True)
+        reports[st.seed].write()
     total = time.perf_counter() - start
     step_at_end = reference_step_ms()
     speed = (f"a reference training step (B's network, one thread, no section running) took "
              f"{step_at_start:.0f} ms at the start and {step_at_end:.0f} ms at the end")
     limit = TIME_GOAL_S[bool(args.quick)]
-    if set(sections) == set(parse_sections(None, args.quick)) and steps == (
+    if not several and set(sections) == set(parse_sections(None, args.quick)) and steps == (
             QUICK_STEPS if args.quick else DEFAULT_STEPS):
-        extra_goals.append(Goal(f"run time ({'--quick' if args.quick else 'default'})", f"< {limit:.0f} s",
-                                f"{total:.0f} s", total < limit, f"{total - limit:.0f} s over; {speed}"))
-    timing = ["## Run time", "",
-              f"Machine load (1-minute average): {load_at_start} at the start, {_load()} at the end "
-              "(the machine may be shared: other work slows this run). "
-              f"Sections ran {how}, one torch thread each; the total is wall time. The machine's speed "
-              f"varies by itself, whatever its load: {speed} (demo/machine.py).", "",
-              "| section | seconds |", "|---|---|"]
-    timing += [f"| {s} | {done[s].seconds:.0f} |" for s in sections] + [f"| total (wall) | {total:.0f} |", ""]
-    lines = write_report(timing)
+        reports[seeds[0]].extra_goals.append(Goal(
+            f"run time ({'--quick' if args.quick else 'default'})", f"< {limit:.0f} s", f"{total:.0f} s",
+            total < limit, f"{total - limit:.0f} s over; {speed}"))
+    machine_time = (f"Machine load (1-minute average): {load_at_start} at the start, {_load()} at the end "
+                    "(the machine may be shared: other work slows this run). "
+                    f"Sections ran {how}, one torch thread each; the total is wall time. The machine's speed "
+                    f"varies by itself, whatever its load: {speed} (demo/machine.py).")
+    for report in reports.values():
+        timing = ["## Run time", "", machine_time if not several else
+                  f"This seed's sections, out of a run of seeds {', '.join(map(str, seeds))} "
+                  f"({total:.0f} s of wall time in all: ../README.md).", "",
+                  "| section | seconds |", "|---|---|"]
+        timing += [f"| {s} | {report.done[s].seconds:.0f} |" for s in sections]
+        timing += [f"| total (wall) | {total:.0f} |", ""] if not several else [""]
+        lines = report.write(timing)
+    if several:
+        lines = _seeds_summary(out / "README.md", command, seeds, reports, machine, machine_time, total)
     print("\n".join(lines))
-    print(f"[demo] report written to {report} ({total:.0f} s)")
+    print(f"[demo] report written to {out / 'README.md'} ({total:.0f} s)")
     return 0
+
+
+def _seeds_summary(path: Path, command: str, seeds: list[int], reports: dict[int, SeedReport], machine: str,
+                   machine_time: str, total: float) -> list[str]:
+    """The report of a run over several seeds: each goal per seed, and by how many seeds it was met."""
+    per_seed = {seed: {g.name: g for g in reports[seed].goals} for seed in seeds}
+    first = reports[seeds[0]].goals
+    lines = ["# corr_transfer demo report, several seeds", "",
+             f"{command} for seeds {', '.join(map(str, seeds))}: one training per seed, otherwise as a single-seed "
+             f"run. Every figure below was measured in this run, {machine}", "",
+             "## Goals per seed", "",
+             "One training gives one sample: the same code with another seed, or on other numeric kernels, "
+             "trains another model, so a goal met by one seed only is not met reliably.", "",
+             "| goal | target | " + " | ".join(f"seed {s}" for s in seeds) + " | met by |",
+             "|---|---|" + "---|" * len(seeds) + "---|"]
+    for goal in first:
+        cells = [per_seed[s].get(goal.name) for s in seeds]
+        shown = [f"{g.achieved} ({'met' if g.met else 'missed'})" if g else "-" for g in cells]
+        lines.append(f"| {goal.name} | {goal.target} | " + " | ".join(shown) + f" | "
+                     f"{sum(bool(g and g.met) for g in cells)} of {len(seeds)} |")
+    lines += ["", "Each seed's full report: " + ", ".join(f"[seed {s}](seed_{s}/README.md)" for s in seeds), "",
+              "## Run time", "", machine_time, "",
+              "| section | " + " | ".join(f"seed {s} s" for s in seeds) + " |", "|---|" + "---|" * len(seeds)]
+    for section in reports[seeds[0]].sections:
+        lines.append(f"| {section} | " + " | ".join(f"{reports[s].done[section].seconds:.0f}" for s in seeds) + " |")
+    lines += [f"| total (wall, all seeds) | {total:.0f} |" + " |" * (len(seeds) - 1), ""]
+    path.write_text("\n".join(lines))
+    return lines
 
 
 def _load() -> str:

@@ -61,31 +61,37 @@ def _init_worker(lines, lock) -> None:
     progress.set_worker_line(line)
 
 
-def run_sections(sections: list[str], settings, jobs: int) -> Iterator[tuple[str, SectionResult]]:
-    """(section, result) as each finishes; with jobs == 1 in this process, in the given order."""
-    if jobs == 1 or len(sections) == 1:
-        for section in sections:
-            print(f"[demo] {section} ...", flush=True)
-            yield section, run_section(section, settings)
+def run_sections(work: list[tuple[str, object]], jobs: int) -> Iterator[tuple[int, SectionResult]]:
+    """(index into `work`, result) as each (section, settings) pair finishes; with jobs == 1 in this
+    process, in the given order. Several seeds are several pairs of the same section."""
+    several = len({settings.seed for _, settings in work}) > 1
+    label = {i: f"{section} (seed {settings.seed})" if several else section
+             for i, (section, settings) in enumerate(work)}
+    if jobs == 1 or len(work) == 1:
+        for i, (section, settings) in enumerate(work):
+            print(f"[demo] {label[i]} ...", flush=True)
+            yield i, run_section(section, settings)
         return
 
     # spawn, not fork: PyBullet and torch keep threads and global state a fork would copy half-made.
     context = multiprocessing.get_context("spawn")
-    order = sorted(sections, key=lambda s: SCHEDULE.index(s) if s in SCHEDULE else len(SCHEDULE))
+    # The longest sections first, each over all its seeds (sorted() keeps the seeds' order).
+    order = sorted(range(len(work)),
+                   key=lambda i: SCHEDULE.index(work[i][0]) if work[i][0] in SCHEDULE else len(SCHEDULE))
     with ProcessPoolExecutor(jobs, mp_context=context, initializer=_init_worker,
                              initargs=(context.Value("i", 0), context.RLock())) as pool:
-        pending: dict[Future, str] = {}
-        for section in order:
-            print(f"[demo] {section} ...", flush=True)
-            pending[pool.submit(run_section, section, settings)] = section
+        pending: dict[Future, int] = {}
+        for i in order:
+            print(f"[demo] {label[i]} ...", flush=True)
+            pending[pool.submit(run_section, *work[i])] = i
         while pending:
             finished, _ = wait(pending, return_when=FIRST_COMPLETED)
             for future in finished:
-                section = pending.pop(future)
+                i = pending.pop(future)
                 try:
                     result = future.result()
                 except BaseException:
                     for other in pending:
                         other.cancel()
                     raise
-                yield section, result
+                yield i, result
