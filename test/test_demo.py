@@ -103,11 +103,12 @@ def test_sections_run_in_parallel_worker_processes(tmp_path, cache):
 
 def test_several_seeds_give_each_goal_per_seed(tmp_path, cache):
     """--seeds: every section once per seed, in the worker pool; each seed's own report in its folder,
-    and a summary that gives each goal per seed and by how many seeds it was met."""
+    and a summary that gives each goal per seed, by how many seeds it was met, and what the average of
+    the seeds' models achieved (transferred and executed after the seeds)."""
     out = tmp_path / "report"
     proc = run_demo("--quick", "--seeds", "0,1", "--steps", "30", "--out", str(out), "--cache", str(cache))
     summary = (out / "README.md").read_text()
-    assert "| goal | target | seed 0 | seed 1 | met by |" in summary
+    assert "| goal | target | seed 0 | seed 1 | met by | average of the models |" in summary
     assert "[demo] C (seed 0) done" in proc.stdout and "[demo] C (seed 1) done" in proc.stdout
     assert "run time (--quick)" not in summary  # the run-time goal is a single run's
     rows = {line.split(" | ")[0].lstrip("| "): [c.strip() for c in line.strip("|").split("|")]
@@ -121,7 +122,8 @@ def test_several_seeds_give_each_goal_per_seed(tmp_path, cache):
                 name, _, achieved, met = (c.strip() for c in line.strip("|").split("|")[:4])
                 assert rows[name][2 + seed] == f"{achieved} ({'met' if met == 'yes' else 'missed'})"
     for name, cells in rows.items():
-        assert cells[-1] == f"{sum(c.endswith('(met)') for c in cells[2:4])} of 2", name
+        assert cells[4] == f"{sum(c.endswith('(met)') for c in cells[2:4])} of 2", name
+        assert re.fullmatch(r"[0-9.]+ (deg|cm) \((met|missed)\)", cells[5]), cells
     # Two seeds, two trainings.
     models = [(out / f"seed_{s}" / "C_blend.safetensors").read_bytes() for s in (0, 1)]
     assert models[0] != models[1]

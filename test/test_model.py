@@ -1,6 +1,7 @@
 """The blended CNMP: shapes, masking, the three methods, reproducibility, inference, model files."""
 
 import copy
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -10,6 +11,7 @@ from corr_transfer.data import synthetic
 from corr_transfer.model.batches import DemonstrationTensors
 from corr_transfer.model.checkpoint import ModelFileError, load_model, read_metadata, save_model
 from corr_transfer.model.correspondence import ConditioningError
+from corr_transfer.model.ensemble import ModelEnsemble
 from corr_transfer.model.methods import blend_weights, training_loss
 from corr_transfer.model.network import CorrespondenceNetwork, phase_encoding
 from corr_transfer.model.normalization import Normalizer
@@ -355,3 +357,28 @@ def test_phase_features_feed_the_decoder_sinusoids_of_the_phase_and_round_trip(t
     path = save_model(model, tmp_path / "p.safetensors")
     assert read_metadata(path)["phase_features"] == 3
     assert_same_predictions(model, load_model(path), synthetic_demos[0])
+
+
+def test_an_ensemble_averages_its_models_means_and_adds_their_spread(trained, synthetic_robots, synthetic_demos):
+    other = train(synthetic_demos, synthetic_robots, replace(SMALL, seed=SMALL.seed + 1), progress=False).model
+    members = [trained.model, other]
+    src = synthetic_demos[0].trajectories["arm2"]
+    cond, grid = {"arm2": (src.phases[[0, 40, 90]], src.states[[0, 40, 90]])}, np.linspace(0, 1, 30)
+    alone = [m.predict(cond, grid, robots=["arm3"])["arm3"] for m in members]
+    mean, std = ModelEnsemble(members).predict(cond, grid, robots=["arm3"])["arm3"]
+    np.testing.assert_allclose(mean, (alone[0][0] + alone[1][0]) / 2)
+    between = ((alone[0][0] - alone[1][0]) / 2) ** 2  # the variance of two means
+    np.testing.assert_allclose(std ** 2, (alone[0][1] ** 2 + alone[1][1] ** 2) / 2 + between, rtol=1e-6)
+    assert not np.allclose(alone[0][0], alone[1][0])  # two seeds, two models: the average is not either
+    # One model is itself; generated trajectories span its durations; another robot set is refused.
+    one = ModelEnsemble([trained.model]).transfer("arm2", *cond["arm2"], points=50)
+    direct = trained.model.transfer("arm2", *cond["arm2"], points=50)
+    for name, traj in direct.items():
+        np.testing.assert_array_equal(one[name].mean, traj.mean)
+        np.testing.assert_array_equal(one[name].times, traj.times)
+    spec = synthetic_robots.to_dict()
+    spec["robots"][0]["name"] = "renamed"
+    stranger = copy.copy(trained.model)
+    stranger.robots = robot_set_from_dict(spec, "other")
+    with pytest.raises(ValueError, match="another robot set"):
+        ModelEnsemble([trained.model, stranger])

@@ -155,36 +155,51 @@ def run_demo(args: argparse.Namespace) -> int:
         timing += [f"| total (wall) | {total:.0f} |", ""] if not several else [""]
         lines = report.write(timing)
     if several:
-        lines = _seeds_summary(out / "README.md", command, seeds, reports, machine, machine_time, total)
+        from corr_transfer.demo.ensemble import ENSEMBLE_SECTIONS, ensemble_goals
+
+        begun = time.perf_counter()
+        averaged = [g for section in sections if section in ENSEMBLE_SECTIONS
+                    for g in ensemble_goals(section, [settings[s].out for s in seeds], settings[seeds[0]])]
+        lines = _seeds_summary(out / "README.md", command, seeds, reports, averaged, machine, machine_time,
+                               total, time.perf_counter() - begun)
     print("\n".join(lines))
     print(f"[demo] report written to {out / 'README.md'} ({total:.0f} s)")
     return 0
 
 
-def _seeds_summary(path: Path, command: str, seeds: list[int], reports: dict[int, SeedReport], machine: str,
-                   machine_time: str, total: float) -> list[str]:
-    """The report of a run over several seeds: each goal per seed, and by how many seeds it was met."""
+def _seeds_summary(path: Path, command: str, seeds: list[int], reports: dict[int, SeedReport], averaged: list,
+                   machine: str, machine_time: str, total: float, averaging_seconds: float) -> list[str]:
+    """The report of a run over several seeds: each goal per seed, by how many seeds it was met, and
+    what the average of the seeds' models achieved."""
     per_seed = {seed: {g.name: g for g in reports[seed].goals} for seed in seeds}
+    per_seed["average"] = {g.name: g for g in averaged}
     first = reports[seeds[0]].goals
     lines = ["# corr_transfer demo report, several seeds", "",
              f"{command} for seeds {', '.join(map(str, seeds))}: one training per seed, otherwise as a single-seed "
              f"run. Every figure below was measured in this run, {machine}", "",
              "## Goals per seed", "",
              "One training gives one sample: the same code with another seed, or on other numeric kernels, "
-             "trains another model, so a goal met by one seed only is not met reliably.", "",
-             "| goal | target | " + " | ".join(f"seed {s}" for s in seeds) + " | met by |",
-             "|---|---|" + "---|" * len(seeds) + "---|"]
+             "trains another model, so a goal met by one seed only is not met reliably. The last column is "
+             "the average of the seeds' models (corr_transfer/model/ensemble.py: their generated means "
+             "averaged), transferred and executed as each seed's model was.", "",
+             "| goal | target | " + " | ".join(f"seed {s}" for s in seeds) + " | met by | average of the models |",
+             "|---|---|" + "---|" * len(seeds) + "---|---|"]
+
+    def shown(g) -> str:
+        return f"{g.achieved} ({'met' if g.met else 'missed'})" if g else "-"
+
     for goal in first:
         cells = [per_seed[s].get(goal.name) for s in seeds]
-        shown = [f"{g.achieved} ({'met' if g.met else 'missed'})" if g else "-" for g in cells]
-        lines.append(f"| {goal.name} | {goal.target} | " + " | ".join(shown) + f" | "
-                     f"{sum(bool(g and g.met) for g in cells)} of {len(seeds)} |")
+        lines.append(f"| {goal.name} | {goal.target} | " + " | ".join(shown(g) for g in cells) + f" | "
+                     f"{sum(bool(g and g.met) for g in cells)} of {len(seeds)} | "
+                     f"{shown(per_seed['average'].get(goal.name))} |")
     lines += ["", "Each seed's full report: " + ", ".join(f"[seed {s}](seed_{s}/README.md)" for s in seeds), "",
               "## Run time", "", machine_time, "",
               "| section | " + " | ".join(f"seed {s} s" for s in seeds) + " |", "|---|" + "---|" * len(seeds)]
     for section in reports[seeds[0]].sections:
         lines.append(f"| {section} | " + " | ".join(f"{reports[s].done[section].seconds:.0f}" for s in seeds) + " |")
-    lines += [f"| total (wall, all seeds) | {total:.0f} |" + " |" * (len(seeds) - 1), ""]
+    lines += [f"| total (wall, all seeds) | {total:.0f} |" + " |" * (len(seeds) - 1),
+              f"| the average of the models, after | {averaging_seconds:.0f} |" + " |" * (len(seeds) - 1), ""]
     path.write_text("\n".join(lines))
     return lines
 

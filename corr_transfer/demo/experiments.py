@@ -105,6 +105,33 @@ def goal_table(goals: list[Goal]) -> list[str]:
               for g in goals]
     return lines + [""]
 
+def a_goals(blend: tuple[float, float], acnmp: tuple[float, float], promp: tuple[float, float]) -> list[Goal]:
+    """A's goals from the test MSEs (base, arm) of blend, acnmp and the ProMP."""
+    goals = []
+    for i, part in enumerate(("base", "arm")):
+        ratio = blend[i] / acnmp[i]
+        goals.append(Goal(f"A: blend/acnmp test MSE, {part}", "<= 0.50", f"{ratio:.3f}", ratio <= 0.5,
+                          f"{ratio - 0.5:.3f} over (blend {blend[i]:.4g}, acnmp {acnmp[i]:.4g})"))
+        goals.append(Goal(f"A: blend vs ProMP test MSE, {part}", "blend < ProMP", f"{blend[i]:.4g} vs {promp[i]:.4g}",
+                          blend[i] < promp[i], f"blend {blend[i] / promp[i]:.1f}x ProMP's error"))
+    return goals
+
+
+def b_goal(target: str, error: float, own: float, why: str = "") -> Goal:
+    """B's goal for one target: its mean cup error (m), beside its own demonstration's."""
+    return Goal(f"B: mean cup error, target {target}", "< 3 cm", f"{_cm(error)} cm", error < 0.03,
+                f"{_cm(error - 0.03)} cm over (own demonstration: {_cm(own)} cm{why})")
+
+
+def c_goals(target: str, direction: float, position: float, own_direction: float, own_position: float,
+            why: str = "") -> list[Goal]:
+    """C's two goals for one target: mean direction (deg) and position (m) errors."""
+    return [Goal(f"C: mean direction error, target {target}", "< 2 deg", f"{direction:.2f} deg", direction < 2,
+                 f"{direction - 2:.2f} deg over (own demonstration: {own_direction:.2f} deg{why})"),
+            Goal(f"C: mean position error, target {target}", "< 4 cm", f"{_cm(position)} cm", position < 0.04,
+                 f"{_cm(position - 0.04)} cm over (own demonstration: {_cm(own_position)} cm{why})")]
+
+
 
 @dataclass
 class DemoSettings:
@@ -196,15 +223,7 @@ def experiment_a(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
                      f"{f'{paper[0]} / {paper[1]}' if paper else '-'} |")
     ratio = [summary["blend"][i] / summary["acnmp"][i] for i in range(2)]
     promp_better = [summary["blend"][i] < summary["promp"][i] for i in range(2)]
-    goals = []
-    for i, part in enumerate(("base", "arm")):
-        goals.append(Goal(f"A: blend/acnmp test MSE, {part}", "<= 0.50", f"{ratio[i]:.3f}", ratio[i] <= 0.5,
-                          f"{ratio[i] - 0.5:.3f} over (blend {summary['blend'][i]:.4g}, acnmp "
-                          f"{summary['acnmp'][i]:.4g})"))
-        factor = summary["blend"][i] / summary["promp"][i]
-        goals.append(Goal(f"A: blend vs ProMP test MSE, {part}", "blend < ProMP",
-                          f"{summary['blend'][i]:.4g} vs {summary['promp'][i]:.4g}", promp_better[i],
-                          f"blend {factor:.1f}x ProMP's error"))
+    goals = a_goals(summary["blend"], summary["acnmp"], summary["promp"])
     lines += ["", f"Goal: blend's error at most half of acnmp's at equal steps ({settings.steps}): "
               f"blend/acnmp = {ratio[0]:.3f} (base), {ratio[1]:.3f} (arm) -> "
               f"{'met' if max(ratio) <= 0.5 else 'not met'}; better than the ProMP baseline: "
@@ -367,8 +386,7 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
                 missed = sum(cup_missed(o) for o in group), len(group)
         blend = cells["blend"][0]
         why = f"; {missed[0]} of {missed[1]} runs missed the cup" if missed[0] else ""
-        goals.append(Goal(f"B: mean cup error, target {target}", "< 3 cm", f"{_cm(blend)} cm", blend < 0.03,
-                          f"{_cm(blend - 0.03)} cm over (own demonstration: {_cm(cells['demonstrated'][0])} cm{why})"))
+        goals.append(b_goal(target, blend, cells["demonstrated"][0], why))
         lines.append(f"| {target} | {_cm_pair(cells['blend'])} | {missed[0]}/{missed[1]} | "
                      f"{_cm_pair(cells['demonstrated'])} | "
                      f"{'yes' if blend < 0.03 else 'no, by ' + _cm(blend - 0.03)} |")
@@ -495,10 +513,7 @@ def experiment_c(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
             if method == "blend":
                 own_d, own_e, _, _ = means("demonstrated", target)
                 why = f"; {missed} of {count} runs missed the cup" if missed else ""
-                goals.append(Goal(f"C: mean direction error, target {target}", "< 2 deg", f"{d:.2f} deg", d < 2,
-                                  f"{d - 2:.2f} deg over (own demonstration: {own_d:.2f} deg{why})"))
-                goals.append(Goal(f"C: mean position error, target {target}", "< 4 cm", f"{_cm(e)} cm",
-                                  e < 0.04, f"{_cm(e - 0.04)} cm over (own demonstration: {_cm(own_e)} cm{why})"))
+                goals += c_goals(target, d, e, own_d, own_e, why)
             lines.append(f"| {method} | {target} | {d:.2f} | {_cm(e)} | "
                          f"{'met' if d < 2 and e < 0.04 else 'not met'} |")
     lines += ["", "Paper (mobile robot): mean directional error 2.2 deg, positional error 4.6 cm.", "",
