@@ -68,6 +68,31 @@ def test_transfer_writes_one_timed_command_per_other_robot(trained_model, source
     assert proc.returncode == 0 and "conditioned on 201 of 201" in proc.stdout
 
 
+def test_transfer_with_several_models_writes_their_average(trained_model, limited_model, source_bag,
+                                                          synthetic_bags, robots_yaml, tmp_path):
+    """Several MODEL files (one per training seed, say): the commands are the average of what each writes."""
+    second = tmp_path / "seed2.safetensors"
+    assert run("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(second), "--steps", "40",
+               "--seed", "2", "--aggregation", "weighted", "--phase-features", "2").returncode == 0
+
+    def positions(*models: Path) -> np.ndarray:
+        out = tmp_path / f"out_{len(list(tmp_path.iterdir()))}"
+        proc = run("transfer", *map(str, models), "--source", "arm2", "--bag", str(source_bag),
+                   "--times", "0,0.3,0.6,1", "--out", str(out))
+        assert proc.returncode == 0, proc.stderr
+        msg = next(m.ros_msg for m in read_ros2_messages(str(next(out.glob("*.mcap"))))
+                   if m.channel.topic == "/arm3/joint_trajectory")
+        return np.array([p.positions for p in msg.points])
+
+    alone = [positions(trained_model), positions(second)]
+    assert not np.allclose(alone[0], alone[1])
+    np.testing.assert_allclose(positions(trained_model, second), (alone[0] + alone[1]) / 2, rtol=1e-9, atol=1e-12)
+    proc = run("transfer", str(trained_model), str(limited_model), "--source", "arm2", "--bag", str(source_bag),
+               "--out", str(tmp_path / "refused"))
+    assert proc.returncode != 0 and "another robot set" in proc.stderr and str(limited_model) in proc.stderr
+    assert not (tmp_path / "refused").exists()
+
+
 def test_transfer_checks_joint_limits(limited_model, source_bag, tmp_path):
     """What goes into OUT_BAG is checked as transfer_node checks what it publishes."""
     from corr_transfer.data.trajectory import command_to_arrays
