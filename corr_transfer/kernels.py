@@ -1,7 +1,7 @@
 """The same figures on every x86-64 machine with AVX2: pin the numeric libraries' CPU kernels.
 
-torch (its own vectorised kernels, and MKL for matrix products) and numpy (OpenBLAS) choose
-their kernels by the CPU they find, and kernels of different vector widths round differently.
+torch (its own vectorised kernels, and MKL for matrix products) and numpy (its ufuncs, and
+OpenBLAS) choose their kernels by the CPU they find, and kernels of different vector widths round differently.
 Training amplifies a last-bit difference over thousands of steps into another model: forcing
 torch's kernels from AVX2 to its oldest set, on one machine, moved experiment C's weights after
 200 steps, and the whole demo's report differed between two machines running the same code. So
@@ -24,6 +24,7 @@ PINNED = {
     "MKL_CBWR": "AVX2,STRICT",  # MKL's matrix products; STRICT: independent of memory alignment
     "ONEDNN_MAX_CPU_ISA": "AVX2",  # oneDNN, which torch uses for some operators
     "OPENBLAS_CORETYPE": "Haswell",  # numpy's OpenBLAS (the first AVX2 core it knows)
+    "NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR",  # numpy's own ufunc kernels: AVX2 at most
 }
 
 
