@@ -1,7 +1,7 @@
 # transfer_node parameters (ros2 run corr_transfer transfer_node --ros-args --params-file transfer_node.yaml)
 transfer_node:
   ros__parameters:
-    model: ""                 # model file (.safetensors); its robot set is the node's robot set
+    model: ""                 # model file (.safetensors), or several comma-separated (their average); its robot set is the node's
     source: base              # the robot being watched (experiment C: base or grasp_arm)
     online: false             # true: re-condition and republish as observations arrive
     points: 100               # points per published trajectory

@@ -15,6 +15,7 @@ import pytest
 from corr_transfer.data import synthetic
 from corr_transfer.data.trajectory import command_to_arrays
 from corr_transfer.model.checkpoint import load_model
+from corr_transfer.model.ensemble import ModelEnsemble
 
 from ros_helpers import (
     PYTHON,
@@ -150,6 +151,17 @@ def test_model_swap_by_parameter_and_reload(client, io, models, node):
     assert not np.allclose(a, b)
     r = client.trigger(f"/{NODE}/reload")
     assert r.success and str(models[1]) in r.message
+    # Two files, comma-separated: the node transfers with their average (model/ensemble.py).
+    both = f"{models[0]},{models[1]}"
+    assert client.set_parameters(NODE, model=both)[0].successful
+    client.clear("/arm3/joint_trajectory")
+    r = client.trigger(f"/{NODE}/condition")
+    assert r.success, r.message
+    averaged = client.wait_for("/arm3/joint_trajectory")[-1]
+    ensemble = ModelEnsemble([load_model(m) for m in models])
+    expected = ensemble.transfer(SOURCE, ensemble.phase_of(SOURCE, stamps - stamps[0]), states, points=50)
+    _, values = command_to_arrays(ensemble.robots["arm3"], averaged)
+    assert np.allclose(values, expected["arm3"].mean, atol=1e-6) and not np.allclose(values, b, atol=1e-3)
     # A model announced on the trainer's topic is followed only when model_topic is set (it is not here).
     pub = client.publisher("/trainer_node/model", String, LATCHED)
     pub.publish(String(data=str(models[0])))

@@ -18,19 +18,18 @@ from corr_transfer.data.trajectory import write_commands_bag
 from corr_transfer.model.checkpoint import (
     ModelFileError,
     TrainingCheckpointError,
-    load_model,
     remove_stale_temporaries,
     remove_training_state,
     save_model,
     training_checkpoint_path,
 )
-from corr_transfer.model.correspondence import ConditioningError, CorrespondenceModel
-from corr_transfer.model.ensemble import ModelEnsemble
+from corr_transfer.model.correspondence import ConditioningError
+from corr_transfer.model.ensemble import load_models
 from corr_transfer.model.methods import METHODS
 from corr_transfer.model.network import AGGREGATIONS
 from corr_transfer.model.normalization import NORMALIZATIONS
 from corr_transfer.model.training import CheckpointMismatch, TrainConfig, constant_dimensions_note, resume_point, train
-from corr_transfer.robots import RobotSet, RobotSetError, load_robot_set
+from corr_transfer.robots import RobotSetError, load_robot_set
 
 # Errors a user can cause; they get one line and exit status 2, never a traceback.
 USER_ERRORS = (RobotSetError, DatasetError, BagError, DemonstrationError, ModelFileError, ConditioningError,
@@ -100,19 +99,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _models(paths: list[str], expected: RobotSet | None) -> CorrespondenceModel | ModelEnsemble:
-    """One model file, or the average of several trained on the same robot set."""
-    models = [load_model(path, expected_robots=expected) for path in paths]
-    for path, model in zip(paths[1:], models[1:]):
-        if model.robots.to_dict() != models[0].robots.to_dict():
-            raise CliError(f"{path} was trained on another robot set than {paths[0]}: models of different robots "
-                           "cannot be averaged")
-    return models[0] if len(models) == 1 else ModelEnsemble(models)
-
-
 def cmd_transfer(args: argparse.Namespace) -> int:
     expected = load_robot_set(args.robots) if args.robots else None
-    model = _models(args.model, expected)
+    model = load_models(args.model, expected)
     if args.source not in model.robots:
         raise CliError(f"unknown source robot '{args.source}' (model has {', '.join(model.robots.names)})")
     robot = model.robots[args.source]

@@ -10,11 +10,14 @@ deviation combines each model's own spread with the spread between their means.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 
 import numpy as np
 
 from corr_transfer.data.trajectory import GeneratedTrajectory
+from corr_transfer.model.checkpoint import ModelFileError, load_model
 from corr_transfer.model.correspondence import CorrespondenceModel, Observations, generate_trajectories
+from corr_transfer.robots import RobotSet
 
 
 class ModelEnsemble:
@@ -30,6 +33,12 @@ class ModelEnsemble:
         self.members = list(members)
         self.robots = robots
         self.durations = dict(members[0].durations)
+        self.method = f"average of {len(members)} models ({', '.join(sorted({m.method for m in members}))})"
+        self.info: dict = {}  # no one training to summarise
+
+    def phase_of(self, source: str, elapsed_seconds: np.ndarray) -> np.ndarray:
+        """Phase of observations `elapsed_seconds` after the first, by the source's demonstrated duration."""
+        return np.asarray(elapsed_seconds, dtype=np.float64) / self.durations[source]
 
     def predict(self, observations: Mapping[str, Observations], phases: np.ndarray,
                 robots: Sequence[str] | None = None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -47,3 +56,17 @@ class ModelEnsemble:
                  points: int = 100) -> dict[str, GeneratedTrajectory]:
         """Trajectories of every robot but `source`, from observations of `source` alone."""
         return generate_trajectories(self, source, phases, states, points)
+
+
+def load_models(paths: Sequence[str | Path], expected_robots: RobotSet | None = None
+                ) -> CorrespondenceModel | ModelEnsemble:
+    """One model file, or the average of several trained on the same robot set (ModelFileError naming
+    the file that does not fit)."""
+    if not paths:
+        raise ModelFileError("no model file given")
+    models = [load_model(Path(path), expected_robots=expected_robots) for path in paths]
+    for path, model in zip(paths[1:], models[1:]):
+        if model.robots.to_dict() != models[0].robots.to_dict():
+            raise ModelFileError(f"{path} was trained on another robot set than {paths[0]}: models of different "
+                                 "robots cannot be averaged")
+    return models[0] if len(models) == 1 else ModelEnsemble(models)

@@ -72,8 +72,9 @@ from corr_transfer.data.conditioning import nearest_indices, parse_phases
 from corr_transfer.data.limits import POLICIES, check_trajectories
 from corr_transfer.data.states import StateError, state_from_message, unwrap_yaw
 from corr_transfer.data.trajectory import build_command
-from corr_transfer.model.checkpoint import ModelFileError, load_model
+from corr_transfer.model.checkpoint import ModelFileError
 from corr_transfer.model.correspondence import ConditioningError, CorrespondenceModel
+from corr_transfer.model.ensemble import ModelEnsemble, load_models
 from corr_transfer.nodes.common import (
     LATCHED,
     RELIABLE,
@@ -145,7 +146,8 @@ class TransferNode(Node):
         super().__init__(NAME, **kwargs)
         self._types = ros_types()
         self._throttle = Throttle()
-        self.model_path = str(declare(self, "model", "", "path of the model file (.safetensors) to transfer with"))
+        self.model_path = str(declare(self, "model", "", "path of the model file (.safetensors) to transfer with; "
+                                      "several, comma-separated: their average"))
         self.source = str(declare(self, "source", "", "name of the source robot, as in the model's robot set"))
         self.online = bool(declare(self, "online", False, "re-condition and republish as observations arrive"))
         self.points = int(declare(self, "points", 100, "points per published trajectory"))
@@ -196,7 +198,7 @@ class TransferNode(Node):
         import torch
 
         torch.set_num_threads(max(1, threads))  # more threads only contend on a shared machine
-        self.model: CorrespondenceModel | None = None
+        self.model: CorrespondenceModel | ModelEnsemble | None = None
         self.model_error = "no model: set the 'model' parameter to a model file"
         self._buffer = ObservationBuffer(self.buffer_size)
         self._t0: float | None = None
@@ -243,7 +245,8 @@ class TransferNode(Node):
                 model, self.model_error = None, "no model: set the 'model' parameter to a model file"
             else:
                 try:
-                    model = load_model(Path(path).expanduser())
+                    # Several files, comma-separated: their average (model/ensemble.py).
+                    model = load_models([Path(p.strip()).expanduser() for p in path.split(",") if p.strip()])
                 except Exception as exc:  # ModelFileError, or anything a foreign file provokes: refuse it
                     if not isinstance(exc, ModelFileError):
                         exc = ModelFileError(f"{path}: cannot load: {exc!r}")
