@@ -27,9 +27,9 @@ class ModelEnsemble:
         if not members:
             raise ValueError("an ensemble needs at least one model")
         robots = members[0].robots
-        for i, model in enumerate(members[1:], 1):
-            if model.robots.to_dict() != robots.to_dict():
-                raise ValueError(f"model {i} was trained on another robot set than model 0: they cannot be averaged")
+        stranger = first_stranger(members)
+        if stranger is not None:
+            raise ValueError(f"model {stranger} was trained on another robot set than model 0: they cannot be averaged")
         self.members = list(members)
         self.robots = robots
         self.durations = dict(members[0].durations)
@@ -65,8 +65,14 @@ def load_models(paths: Sequence[str | Path], expected_robots: RobotSet | None = 
     if not paths:
         raise ModelFileError("no model file given")
     models = [load_model(Path(path), expected_robots=expected_robots) for path in paths]
-    for path, model in zip(paths[1:], models[1:]):
-        if model.robots.to_dict() != models[0].robots.to_dict():
-            raise ModelFileError(f"{path} was trained on another robot set than {paths[0]}: models of different "
-                                 "robots cannot be averaged")
+    stranger = first_stranger(models)
+    if stranger is not None:
+        raise ModelFileError(f"{paths[stranger]} was trained on another robot set than {paths[0]}: models of "
+                             "different robots cannot be averaged")
     return models[0] if len(models) == 1 else ModelEnsemble(models)
+
+
+def first_stranger(models: Sequence[CorrespondenceModel]) -> int | None:
+    """The index of the first model trained on another robot set than the first one (None if they agree)."""
+    first = models[0].robots.to_dict()
+    return next((i for i, model in enumerate(models) if model.robots.to_dict() != first), None)
