@@ -143,6 +143,9 @@ def test_bridge_and_transfer_restarts_resume_the_loop(client, model, tmp_path):
         transfer = start("transfer_node", tmp_path, transfer_params, "second")
         procs.append(transfer)
         wait_for_new_endpoint(client, "subscriber", old_subscribers)
+        # Discovered is not matched: on a loaded machine the new subscription met the bridge's publisher
+        # 2.6 s after start, and missed the first 0.7 s of the demonstration. The node logs the match.
+        assert transfer.wait_for_log(f"/{SOURCE}/odom: 1 publisher(s) matched", 60), transfer.log()
         third = one_transfer(client)
         assert third.split(" of ")[1].split()[0] == held, (first, third)
         for proc in (bridge, transfer):

@@ -34,7 +34,8 @@ Publishes (reliable, transient local, depth 1), for every robot of the model but
 
     ~/status                std_msgs/String JSON at `status_rate` Hz: observations held, received and
                             skipped, conditionings, receive lag (clock minus stamp) and conditioning
-                            time percentiles since the last status.
+                            time percentiles since the last status, and how many publishers of the
+                            source topic are matched (`source_publishers`).
 
 Services (std_srvs/Trigger)
     ~/condition   condition on the observations since the last reset and publish; the
@@ -62,6 +63,7 @@ import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import JumpThreshold, TimeJump
 from rclpy.duration import Duration
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile
@@ -313,8 +315,11 @@ class TransferNode(Node):
                 # Sensor-data QoS (best effort, volatile), with room to absorb a conditioning's pause.
                 qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=max(1, self.queue_depth),
                                  reliability=SENSOR.reliability, durability=SENSOR.durability)
-                self._subscription = self.create_subscription(message_class(robot.state_type), robot.state_topic,
-                                                              self._on_state, qos)
+                topic = robot.state_topic
+                self._subscription = self.create_subscription(
+                    message_class(robot.state_type), topic, self._on_state, qos,
+                    event_callbacks=SubscriptionEventCallbacks(matched=lambda status: self.get_logger().info(
+                        f"{topic}: {status.current_count} publisher(s) matched")))
                 targets = [f"{r.name} on {r.command_topic}" for r in model.robots if r.name != self.source]
                 self.get_logger().info(f"source '{robot.name}': listening on {robot.state_topic} "
                                        f"({robot.state_type}); targets: {'; '.join(targets)}")
@@ -536,6 +541,8 @@ class TransferNode(Node):
 
         record = {"model": self.model_path, "source": self.source, "online": self.online,
                   "held": len(self._buffer), "received": self._received, "skipped": self._skipped,
+                  # Publishers of the source topic matched now: 0 means nothing this node would hear.
+                  "source_publishers": self._subscription.get_publisher_count() if self._subscription else 0,
                   "decimations": self._buffer.decimations, "conditionings": self.conditionings,
                   "lag_s": stats(lags), "condition_ms": stats(times), "error": self.model_error}
         self._status_pub.publish(String(data=json.dumps(record)))
