@@ -316,7 +316,7 @@ def test_1khz_for_60_seconds_bounded_memory_no_growing_lag(client, node):
     # Best-effort sensor data: under load some is dropped by design (the figure goes to RELIABILITY.md).
     assert received >= 0.2 * sent, f"{received} of {sent} messages taken"
     assert last["held"] <= 20000 and last["decimations"] >= 1  # the buffer decimated instead of growing
-    assert last["source_publishers"] == 1  # the feeding publisher, matched
+    assert last["source_publishers"] >= 1  # the feeding publisher is matched (the module's earlier ones may be too)
     assert last["conditionings"] > 10  # it kept re-conditioning while loaded
     # Memory: after the first 10 s (buffer full, caches warm) RSS stays within a few MiB.
     steady = [rss for elapsed, rss, _ in samples if elapsed >= 10.0]
