@@ -12,21 +12,19 @@ from pathlib import Path
 import numpy as np
 
 from corr_transfer.demo.ceiling import demonstrated_runs
-from corr_transfer.demo.datasets import experiment_dataset, load_split
 from corr_transfer.demo.experiments import (
     DemoSettings,
     Goal,
-    _b_data,
     _transfer_all,
     a_goals,
     b_goal,
     c_goals,
+    experiment_data,
 )
 from corr_transfer.demo.transfers import transfer_mse
 from corr_transfer.model.checkpoint import load_model
 from corr_transfer.model.ensemble import ModelEnsemble
 from corr_transfer.model.promp_baseline import JointProMP
-from corr_transfer.sim.experiments import EXPERIMENTS
 
 ENSEMBLE_SECTIONS = ("A", "B", "C")  # the sections whose goals rest on a trained blend model
 
@@ -37,24 +35,14 @@ def _ensemble(folders: list[Path], name: str) -> ModelEnsemble:
 
 def ensemble_goals(section: str, folders: list[Path], settings: DemoSettings) -> list[Goal]:
     """`section`'s goals for the average of the models the seeds' runs saved in `folders`."""
+    if section not in ENSEMBLE_SECTIONS:
+        raise ValueError(f"section '{section}' has no trained model to average (choose from {ENSEMBLE_SECTIONS})")
+    exp, robots, train_demos, test_demos, tasks, folder = experiment_data(section, settings)
     if section == "A":
-        exp = EXPERIMENTS["A"]
-        robots = exp.robot_set()
-        train_demos, test_demos = load_split(exp, experiment_dataset(exp, settings.cache, settings.progress))
         mse = {method: transfer_mse(predictor, test_demos, robots) for method, predictor in (
             ("blend", _ensemble(folders, "A_blend.safetensors")), ("acnmp", _ensemble(folders, "A_acnmp.safetensors")),
             ("promp", JointProMP(robots).fit(train_demos)))}
         return a_goals(*((m["base"], m["arm"]) for m in (mse["blend"], mse["acnmp"], mse["promp"])))
-    if section == "B":
-        exp, robots, _, test_demos, tasks, folder = _b_data(settings)
-    elif section == "C":
-        exp = EXPERIMENTS["C"]
-        robots = exp.robot_set()
-        folder = experiment_dataset(exp, settings.cache, settings.progress)
-        _, test_demos = load_split(exp, folder)
-        tasks = {t.label: t for t in exp.test_tasks()}
-    else:
-        raise ValueError(f"section '{section}' has no trained model to average (choose from {ENSEMBLE_SECTIONS})")
     model = _ensemble(folders, f"{section}_blend.safetensors")
     runs = _transfer_all(exp, {"ensemble": model}, test_demos, tasks, settings)
     own = demonstrated_runs(exp, folder, test_demos, robots, settings.progress)  # cached by the seeds' runs

@@ -10,10 +10,12 @@ from __future__ import annotations
 import copy
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 from corr_transfer.data.dataset import dataset_digest
+from corr_transfer.data.demonstration import Demonstration
 from corr_transfer.demo.ceiling import demonstrated_runs
 from corr_transfer.demo.datasets import experiment_dataset, load_split
 from corr_transfer.demo.latents import LatentSnapshots
@@ -33,9 +35,10 @@ from corr_transfer.model.promp_baseline import JointProMP
 from corr_transfer.model.training import TrainConfig, train
 from corr_transfer.plots import plot_training, plot_transfer
 from corr_transfer.progress import progress_bar
+from corr_transfer.robots import RobotSet
 from corr_transfer.sim.core import wrap_angle
 from corr_transfer.sim.demonstrators import BASE_APPROACH_S, BASE_PUSH_S
-from corr_transfer.sim.experiments import EXPERIMENTS
+from corr_transfer.sim.experiments import EXPERIMENTS, CupTask, Experiment, PathTask
 
 # B's training beyond the paper's (model/normalization.py and model/batches.py say why). Measured
 # with the same 10 test places, seed 0, blend cup error cm (base / hook / grasp / kuka), after the
@@ -183,10 +186,7 @@ def _cm_pair(mean_max: tuple[float, float]) -> str:
 
 
 def experiment_a(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
-    exp = EXPERIMENTS["A"]
-    robots = exp.robot_set()
-    train_demos, test_demos = load_split(exp, experiment_dataset(exp, settings.cache, settings.progress))
-    tasks = {t.label: t for t in exp.test_tasks()}
+    exp, robots, train_demos, test_demos, tasks, _ = experiment_data("A", settings)
     lines = ["## A: same Cartesian path (base and 6-DOF arm around an obstacle)", "",
              f"{len(train_demos)} training and {len(test_demos)} test configurations; each test task is observed "
              "on one robot at the paper's 4 phases and transferred to the other, then executed in PyBullet.", "",
@@ -266,15 +266,25 @@ def _trajectory_plots(out: Path, name: str, model, demo, robots, lines: list[str
     lines.append("")
 
 
-def _b_data(settings: DemoSettings):
-    """B's experiment, robot set, training and test demonstrations (the first task_cap), test tasks and
-    dataset folder."""
-    exp = EXPERIMENTS["B"]
+class ExperimentData(NamedTuple):
+    """One experiment's demonstrations as the sections and the average of the models read them."""
+    exp: Experiment
+    robots: RobotSet
+    train_demos: list[Demonstration]
+    test_demos: list[Demonstration]
+    tasks: dict[str, CupTask | PathTask]  # test task label -> task
+    folder: Path  # the dataset's folder (its ceiling file is kept there)
+
+
+def experiment_data(name: str, settings: DemoSettings) -> ExperimentData:
+    """Experiment `name`'s cached dataset read back; B's test demonstrations capped at settings.task_cap."""
+    exp = EXPERIMENTS[name]
     folder = experiment_dataset(exp, settings.cache, settings.progress)
     train_demos, test_demos = load_split(exp, folder)
-    if settings.task_cap:
+    if name == "B" and settings.task_cap:
         test_demos = test_demos[:settings.task_cap]
-    return exp, exp.robot_set(), train_demos, test_demos, {t.label: t for t in exp.test_tasks()}, folder
+    return ExperimentData(exp, exp.robot_set(), train_demos, test_demos, {t.label: t for t in exp.test_tasks()},
+                          folder)
 
 
 def _worst_source(exp, model, runs: list[TransferRun], train_demos, test_demos, robots,
@@ -334,7 +344,7 @@ def _fitting_or_generalising(trained: float, tested: float, tasks: str) -> str:
 
 
 def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
-    exp, robots, train_demos, test_demos, tasks, folder = _b_data(settings)
+    exp, robots, train_demos, test_demos, tasks, folder = experiment_data("B", settings)
     checkpoints: list[tuple[int, dict]] = []
     steps = B_STEPS_FACTOR * settings.steps
     # Evaluations come every eval_every steps, which need not divide these marks: keep the
@@ -462,11 +472,7 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
 
 
 def experiment_c(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
-    exp = EXPERIMENTS["C"]
-    robots = exp.robot_set()
-    folder = experiment_dataset(exp, settings.cache, settings.progress)
-    train_demos, test_demos = load_split(exp, folder)
-    tasks = {t.label: t for t in exp.test_tasks()}
+    exp, robots, train_demos, test_demos, tasks, folder = experiment_data("C", settings)
     # Means fitted by squared error for the first 3/4 of training, the Gaussian likelihood
     # after: with the usual 500-step warm-up the likelihood let the arm's decoder give up on
     # its pull-direction joints (wide std, mean of the demos; arm self-reconstruction error
@@ -570,7 +576,7 @@ def _c_training_fit(exp, model, runs: list[TransferRun], train_demos, robots) ->
 def experiment_b_promp(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     """B's classical baseline, the joint ProMP, on the same test places: a section of its own so
     that it runs beside B's training in the other worker (B is the demo's critical path)."""
-    exp, robots, train_demos, test_demos, tasks, folder = _b_data(settings)
+    exp, robots, train_demos, test_demos, tasks, folder = experiment_data("B", settings)
     # First, for B's table: executed here, beside B's training, and cached for B (demo/ceiling.py).
     demonstrated_runs(exp, folder, test_demos, robots, settings.progress)
     runs = _transfer_all(exp, {"promp": JointProMP(robots).fit(train_demos)}, test_demos, tasks, settings)
