@@ -129,6 +129,18 @@ def test_several_seeds_give_each_goal_per_seed(tmp_path, cache):
     assert models[0] != models[1]
 
 
+def test_the_promp_baseline_runs_once_over_several_seeds():
+    """The ProMP has no seed: a run over seeds runs B-promp for the first seed only (every seed's
+    report gets that result), and every other section once per seed, B's companion right after B."""
+    from corr_transfer.demo import parse_sections, plan_work
+
+    sections = parse_sections("B,C", quick=False)
+    assert sections == ["B", "B-promp", "C"]
+    assert plan_work(sections, [3, 1, 2]) == [("B", 3), ("B-promp", 3), ("C", 3), ("B", 1), ("C", 1),
+                                              ("B", 2), ("C", 2)]
+    assert plan_work(sections, [0]) == [("B", 0), ("B-promp", 0), ("C", 0)]
+
+
 def test_quick_b_section_scores_four_robots_against_their_ceiling(tmp_path, cache):
     """Experiment B end to end on one test place: B's own training (task normalisation, local mixup),
     every robot as source and target in PyBullet, the ceiling, the per-place table, and its ProMP

@@ -26,6 +26,9 @@ QUICK_SECTIONS = ("C",)
 
 # A section that runs as two, so that the second can go to another worker: B's ProMP baseline.
 COMPANION_SECTIONS = {"B": "B-promp"}
+# Sections whose results do not depend on the seed (the ProMP has none): a run over several seeds
+# runs them for its first seed only and gives every seed's report that result.
+SEEDLESS_SECTIONS = ("B-promp",)
 
 
 def parse_sections(text: str | None, quick: bool) -> list[str]:
@@ -55,6 +58,12 @@ def parse_seeds(seeds: str | None, seed: int | None) -> list[int]:
     return parsed
 
 
+def plan_work(sections: list[str], seeds: list[int]) -> list[tuple[str, int]]:
+    """(section, seed) pairs to run: every section for every seed, a seedless one for the first seed."""
+    return [(section, seed) for seed in seeds for section in sections
+            if seed == seeds[0] or section not in SEEDLESS_SECTIONS]
+
+
 def default_jobs(work: int) -> int:
     """One worker process per CPU, no more than there are sections to run."""
     return max(1, min(os.cpu_count() or 1, work))
@@ -65,6 +74,7 @@ class SeedReport:
     """One seed's report (README.md in its folder), rewritten as each of its sections finishes."""
 
     path: Path
+    seed: int
     head: list[str]
     sections: list[str]
     done: dict[str, SectionResult] = field(default_factory=dict)
@@ -89,7 +99,8 @@ def run_demo(args: argparse.Namespace) -> int:
     sections = parse_sections(args.experiments, args.quick)
     seeds = parse_seeds(args.seeds, args.seed)
     several = len(seeds) > 1
-    work_count = len(sections) * len(seeds)
+    work = plan_work(sections, seeds)
+    work_count = len(work)
     jobs = default_jobs(work_count) if args.jobs is None else args.jobs
     if jobs < 1:
         raise ValueError(f"--jobs must be at least 1, got {jobs}")
@@ -118,7 +129,7 @@ def run_demo(args: argparse.Namespace) -> int:
     reports = {}
     for seed, st in settings.items():
         st.out.mkdir(parents=True, exist_ok=True)
-        reports[seed] = SeedReport(st.out / "README.md", [
+        reports[seed] = SeedReport(st.out / "README.md", seed, [
             "# corr_transfer demo report", "",
             f"{command}: {steps} training steps per model (B: {B_STEPS_FACTOR}x that, C: {C_STEPS_FACTOR}x), "
             f"seed {seed}, sections {', '.join(sections)}, run {how}. "
@@ -126,12 +137,13 @@ def run_demo(args: argparse.Namespace) -> int:
 
     step_at_start = reference_step_ms()  # before any section: how fast the machine is now (demo/machine.py)
     start, load_at_start = time.perf_counter(), _load()
-    work = [(section, settings[seed]) for seed in seeds for section in sections]
+    work = [(section, settings[seed]) for section, seed in work]
     for i, result in run_sections(work, jobs):
         section, st = work[i]
-        reports[st.seed].done[section] = result
         print(f"[demo] {section}{f' (seed {st.seed})' if several else ''} done ({result.seconds:.0f} s)", flush=True)
-        reports[st.seed].write()
+        for seed in (seeds if section in SEEDLESS_SECTIONS else [st.seed]):
+            reports[seed].done[section] = result
+            reports[seed].write()
     total = time.perf_counter() - start
     step_at_end = reference_step_ms()
     speed = (f"a reference training step (B's network, one thread, no section running) took "
@@ -151,7 +163,7 @@ def run_demo(args: argparse.Namespace) -> int:
                   f"This seed's sections, out of a run of seeds {', '.join(map(str, seeds))} "
                   f"({total:.0f} s of wall time in all: ../README.md).", "",
                   "| section | seconds |", "|---|---|"]
-        timing += [f"| {s} | {report.done[s].seconds:.0f} |" for s in sections]
+        timing += [f"| {s} | {_seconds(report, s, seeds[0])} |" for s in sections]
         timing += [f"| total (wall) | {total:.0f} |", ""] if not several else [""]
         lines = report.write(timing)
     if several:
@@ -197,11 +209,17 @@ def _seeds_summary(path: Path, command: str, seeds: list[int], reports: dict[int
               "## Run time", "", machine_time, "",
               "| section | " + " | ".join(f"seed {s} s" for s in seeds) + " |", "|---|" + "---|" * len(seeds)]
     for section in reports[seeds[0]].sections:
-        lines.append(f"| {section} | " + " | ".join(f"{reports[s].done[section].seconds:.0f}" for s in seeds) + " |")
+        lines.append(f"| {section} | " + " | ".join(_seconds(reports[s], section, seeds[0]) for s in seeds) + " |")
     lines += [f"| total (wall, all seeds) | {total:.0f} |" + " |" * (len(seeds) - 1),
               f"| the average of the models, after | {averaging_seconds:.0f} |" + " |" * (len(seeds) - 1), ""]
     path.write_text("\n".join(lines))
     return lines
+
+
+def _seconds(report: SeedReport, section: str, first_seed: int) -> str:
+    """A section's time in a seed's report; a seedless section ran once, for the first seed."""
+    seconds = f"{report.done[section].seconds:.0f}"
+    return seconds if section not in SEEDLESS_SECTIONS or report.seed == first_seed else f"(seed {first_seed}'s run)"
 
 
 def _load() -> str:
