@@ -9,3 +9,4 @@ recorder_node:
     depth: 1000               # subscription queue depth
     stop_grace: 3.5           # ~/stop: quiet seconds after which a topic counts as complete (> DDS heartbeat, 3 s)
     stop_timeout: 5.0         # ~/stop: most seconds to wait for messages sent before the request
+    match_timeout: 2.0        # ~/start: most seconds to wait for publishers on the graph to match

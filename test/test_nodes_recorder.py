@@ -110,6 +110,43 @@ def test_paired_recordings_make_a_dataset(tmp_path, client, publishers, robots_y
             assert np.allclose(read[demo.task].trajectories[name].stamps, demo.trajectories[name].stamps)
 
 
+def test_start_right_after_launch_records_from_the_first_message(tmp_path, client, publishers, robots_yaml):
+    """~/start called as soon as the recorder answers, before its periodic look for publishers: it
+    subscribes then and there and waits for the match, so a demonstration played the moment ~/start
+    returns is recorded whole (before, the start of it was lost: the subscription came 0.5 s later)."""
+    out = tmp_path / "data"
+    name = "rec_early"
+    proc = NodeProcess.module(NODE, tmp_path / f"{name}.log", name=name, params_file=write_params(
+        tmp_path / f"{name}.yaml", name, {"robots": str(robots_yaml), "output": str(out), "record": "arm2,arm3"}))
+    demo = demos(1, 3)[0]
+    try:
+        r = client.trigger(f"/{name}/start")  # waits for the service, not for the recorder's subscriptions
+        assert r.success and "no publisher yet" not in r.message and "not matched" not in r.message, r.message
+        play(publishers, demo, ["arm2", "arm3"])
+        r = client.trigger(f"/{name}/stop")
+        assert r.success and "arm2 201 messages" in r.message and "arm3 151 messages" in r.message, r.message
+    finally:
+        assert proc.stop(signal.SIGTERM) == 0, proc.log()
+
+
+def test_with_sim_time_standing_still_it_still_finds_publishers_and_records(tmp_path, client, publishers,
+                                                                             robots_yaml):
+    """use_sim_time with a simulator that publishes /clock only while it runs (bridge_node's
+    pause_when_idle): the recorder's own housekeeping runs on the machine's clock, so it still
+    subscribes while /clock stands still (on /clock, it had waited for the simulation to move)."""
+    out = tmp_path / "data"
+    proc = start_recorder(tmp_path, "rec_sim", robots_yaml, out, ["/arm2/joint_states"], record="arm2",
+                          use_sim_time=True)  # no /clock at all: the node's clock stays at 0
+    try:
+        assert client.trigger("/rec_sim/start").success
+        for i in range(40):
+            publishers["arm2"].publish(joint_state(["shoulder", "elbow"], [0.01 * i, 0.0], 30.0 + 0.01 * i))
+        r = client.trigger("/rec_sim/stop")
+        assert r.success and "arm2 40 messages" in r.message, r.message
+    finally:
+        assert proc.stop(signal.SIGTERM) == 0, proc.log()
+
+
 def test_robots_recorded_apart_pair_by_task(tmp_path, client, publishers, robots_yaml):
     out = tmp_path / "data"
     demo = demos(3, 9)[2]

@@ -97,6 +97,15 @@ def resolve_config(value: str) -> Path:
     return path
 
 
+def wall_timer(node: Node, period: float, callback):
+    """A timer on the machine's steady clock, not the node's: with use_sim_time the node's clock is
+    /clock, which stands still while a simulator is paused, and housekeeping (discovering topics,
+    flushing a bag, reporting status) must go on then."""
+    from rclpy.clock import Clock, ClockType
+
+    return node.create_timer(period, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+
 def declare(node: Node, name: str, default: Any, description: str, read_only: bool = False) -> Any:
     """Declare a parameter with its description and return its current value."""
     descriptor = ParameterDescriptor(description=description, read_only=read_only)

@@ -8,6 +8,10 @@ Subscribes
 Services (std_srvs/Trigger)
     ~/start   open a new bag in `output`, labelled with the `task` parameter under
               `corr_transfer.task` (so robots demonstrated apart pair up in the dataset).
+              It first subscribes to topics whose publishers have just appeared and waits
+              (at most `match_timeout`) until they are matched, so that a demonstration
+              started right after ~/start is recorded from its first message; the response
+              names the topics with no publisher yet or still unmatched.
     ~/stop    close it. Messages already received (queued but not yet handled) and those
               published before the request are drained into the bag first: nothing
               received before ~/stop is lost. A bag is written to `<name>.partial` and
@@ -53,7 +57,15 @@ from corr_transfer.data.bags import (
     recover_bag,
     unfinished_bags,
 )
-from corr_transfer.nodes.common import SERVICE_QOS, declare, log_response, message_class, resolve_config, run
+from corr_transfer.nodes.common import (
+    SERVICE_QOS,
+    declare,
+    log_response,
+    message_class,
+    resolve_config,
+    run,
+    wall_timer,
+)
 from corr_transfer.robots import Robot, RobotSetError, load_robot_set
 
 NAME = "recorder_node"
@@ -98,6 +110,9 @@ class RecorderNode(Node):
                                         "(or once a message published after the request arrives)"))
         self.stop_timeout = float(declare(self, "stop_timeout", 5.0,
                                           "~/stop: most seconds to wait for messages published before the request"))
+        self.match_timeout = float(declare(self, "match_timeout", 2.0,
+                                           "~/start: most seconds to wait for publishers seen on the "
+                                           "graph to match the recorder's subscriptions"))
         self.flush_period = float(declare(
             self, "flush_period", DEFAULT_FLUSH_PERIOD,
             "seconds a received message may wait in memory before it is written to the bag file: "
@@ -127,9 +142,9 @@ class RecorderNode(Node):
         self.create_service(Trigger, "~/start", self._srv_start, qos_profile=SERVICE_QOS)
         self.create_service(Trigger, "~/stop", self._srv_stop, qos_profile=SERVICE_QOS)
         self._discover()
-        self.create_timer(0.5, self._discover)
+        wall_timer(self, 0.5, self._discover)
         # Writes bound the wait while messages flow; this bounds it in quiet spells too.
-        self.create_timer(0.1, self._flush_tick)
+        wall_timer(self, 0.1, self._flush_tick)
         self._recover()
         names = ", ".join(f"{t.robot.name} ({t.robot.state_topic})" for t in self.topics) or "nothing"
         self.get_logger().info(f"ready: recording {names} into {self.output} on ~/start .. ~/stop "
@@ -145,7 +160,7 @@ class RecorderNode(Node):
                 self.output = Path(str(p.value)).expanduser()
             elif p.name == "prefix":
                 self.prefix = str(p.value)
-            elif p.name in ("stop_grace", "stop_timeout"):
+            elif p.name in ("stop_grace", "stop_timeout", "match_timeout"):
                 setattr(self, p.name, float(p.value))
             elif p.name == "flush_period":
                 if not _valid_period(p.value):
@@ -249,6 +264,20 @@ class RecorderNode(Node):
                 taken += 1
         return taken
 
+    def _match_publishers(self) -> list[str]:
+        """Subscribe now to topics whose publishers have appeared since the last look, and wait (at
+        most `match_timeout`) until every subscription is matched with the publishers the graph shows:
+        a recording started before that loses the first messages. Returns the topics still unmatched."""
+        self._discover()
+        deadline = time.monotonic() + self.match_timeout
+        while True:
+            unmatched = [t.robot.state_topic for t in self.topics if t.subscription is not None
+                         and t.subscription.get_publisher_count()
+                         < len(self.get_publishers_info_by_topic(t.robot.state_topic))]
+            if not unmatched or time.monotonic() >= deadline:
+                return unmatched
+            time.sleep(0.01)
+
     # --------------------------------------------------------------------- services
 
     def _next_path(self) -> Path:
@@ -276,6 +305,7 @@ class RecorderNode(Node):
             except (BagError, OSError) as exc:
                 response.success, response.message = False, f"cannot open a bag in {self.output}: {exc}"
             else:
+                unmatched = self._match_publishers()
                 self.bag_path, self._stop_ns, self._start_ns = path, None, time.time_ns()
                 for topic in self.topics:
                     topic.count = 0
@@ -283,7 +313,10 @@ class RecorderNode(Node):
                 response.success = True
                 response.message = (f"recording {', '.join(t.robot.name for t in self.topics)} to {path}"
                                     + (f" (task '{self.task}')" if self.task else " (no task label)")
-                                    + (f"; no publisher yet on {', '.join(silent)}" if silent else ""))
+                                    + (f"; no publisher yet on {', '.join(silent)}" if silent else "")
+                                    + (f"; not matched with its publishers within {self.match_timeout:g} s: "
+                                       f"{', '.join(unmatched)} (messages before the match are lost)"
+                                       if unmatched else ""))
         log_response(self, "~/start", response)
         return response
 

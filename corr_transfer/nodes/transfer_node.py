@@ -88,6 +88,7 @@ from corr_transfer.nodes.common import (
     message_class,
     ros_types,
     run,
+    wall_timer,
 )
 from corr_transfer.robots import MOBILE, Robot
 
@@ -231,7 +232,7 @@ class TransferNode(Node):
         status_rate = float(declare(self, "status_rate", 1.0, "~/status messages per second (0: none)",
                                     read_only=True))
         if status_rate > 0:
-            self.create_timer(1.0 / status_rate, self._publish_status)
+            wall_timer(self, 1.0 / status_rate, self._publish_status)  # also while a simulator is paused
         if self.model_topic:
             self.create_subscription(String, self.model_topic, self._on_model_announced, LATCHED)
         self.get_logger().info(f"ready: online={self.online}, services ~/condition ~/reset ~/reload"
