@@ -5,7 +5,7 @@ bridge_node:
     robots: ""                # comma-separated robots to simulate; empty: all of the experiment
     task: ""                  # task instance label, e.g. C-test-00; empty: the first test task
     publish_rate: 30.0        # JointState / Odometry messages per simulated second
-    real_time_factor: 1.0     # simulated seconds per wall second (above 1 needs publish_clock)
+    real_time_factor: 1.0     # simulated seconds per wall second (not 1 needs publish_clock); 0: as fast as possible; settable while running
     publish_clock: false      # publish /clock; run the other nodes with use_sim_time:=true
     outcome_rate: 2.0         # ~/outcome messages per wall second
     demo_robots: ""           # ~/play_demo plays the scripted demonstration on these; empty: all

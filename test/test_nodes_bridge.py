@@ -172,6 +172,23 @@ def test_plays_a_scripted_demonstration(client, bridge):
         assert outcome["robots"][robot]["success"], outcome
 
 
+def test_real_time_factor_changes_while_running(client, bridge):
+    """real_time_factor may be changed at run time, as in Gazebo: the world then keeps that pace
+    (never faster; a loaded machine may make it slower); a negative one is refused and changes nothing."""
+    refused = client.set_parameters("bridge_node", real_time_factor=-1.0)
+    assert not refused[0].successful and "real_time_factor must be 0" in refused[0].reason
+    assert all(r.successful for r in client.set_parameters("bridge_node", real_time_factor=0.5))
+    try:
+        assert bridge.wait_for_log("real_time_factor = 0.5", 10), bridge.log()
+        wall, sim = time.monotonic(), stamp_seconds(latest(client, "/clock").clock)
+        time.sleep(2.0)
+        advanced = stamp_seconds(latest(client, "/clock").clock) - sim
+        elapsed = time.monotonic() - wall
+        assert 0 < advanced <= 0.5 * elapsed + 0.15, (advanced, elapsed)  # 0.1 s: one tick's most
+    finally:
+        assert all(r.successful for r in client.set_parameters("bridge_node", real_time_factor=0.0))
+
+
 @pytest.mark.parametrize("name", ["A", "B", "C"])
 def test_config_robot_sets_match_the_simulation(name):
     """config/robots_<x>.yaml (what the recorder and trainer read) is the bridge's robot set."""

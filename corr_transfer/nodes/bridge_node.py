@@ -17,7 +17,8 @@ Publishes
                         simulated time (reliable, so a recorder loses nothing).
     /clock              rosgraph_msgs/Clock, when `publish_clock` is true: run the other nodes with
                         use_sim_time:=true, and the world may run faster than real time
-                        (`real_time_factor`) with every stamp still consistent.
+                        (`real_time_factor`, which may be changed while running; 0: as fast as
+                        the machine goes) with every stamp still consistent.
     ~/outcome           std_msgs/String JSON at `outcome_rate` Hz: per robot, the task score of
                         corr_transfer.sim (cup pose, goal error, direction error, or path error
                         for experiment A) and whether it is within the simulation's tolerance.
@@ -76,7 +77,7 @@ class BridgeNode(Node):
                                           read_only=True))
         self.real_time_factor = float(declare(self, "real_time_factor", 1.0,
                                               "simulated seconds per wall second (more than 1 needs "
-                                              "publish_clock); 0: as fast as possible", read_only=True))
+                                              "publish_clock); 0: as fast as possible"))
         self.publish_clock = bool(declare(self, "publish_clock", False, "publish /clock (simulated time)",
                                           read_only=True))
         if self.real_time_factor != 1.0 and not self.publish_clock:
@@ -389,6 +390,14 @@ class BridgeNode(Node):
                 except KeyError as exc:
                     return SetParametersResult(successful=False, reason=str(exc).strip('"'))
                 self.get_logger().info(f"task = {self.task.label} (call ~/reset_world to start it)")
+            elif p.name == "real_time_factor":
+                factor = float(p.value)
+                if not math.isfinite(factor) or factor < 0:
+                    return SetParametersResult(successful=False, reason=f"real_time_factor must be 0 (as fast as "
+                                                                        f"possible) or positive, got {p.value}")
+                self.real_time_factor = factor
+                self._anchor = (time.monotonic(), self._sim_clock)  # the new pace starts now, without a catch-up
+                self.get_logger().info(f"real_time_factor = {factor:g}")
             elif p.name == "demo_robots":
                 self.demo_robots = str(p.value)
             elif p.name == "settle_time":
