@@ -18,12 +18,15 @@ import time
 
 import pytest
 
+from corr_transfer.demo import DEFAULT_STEPS
+from corr_transfer.demo.experiments import C_STEPS_FACTOR, C_TRAINING
+
 from ros_helpers import NodeProcess, RosClient, bridge_events, pick_domain_id, wait_bridge_event, write_params
 
 EXPERIMENT = "C"
 SOURCE, TARGET = "base", "grasp_arm"
 TEST_TASK = "C-test-01"  # move the cup -60 degrees off the direction towards the arm
-STEPS = 3000
+STEPS = C_STEPS_FACTOR * DEFAULT_STEPS
 SIM = {"use_sim_time": True}
 
 
@@ -61,12 +64,11 @@ def nodes(tmp_path_factory, client):
         # while the slower base finishes. The task label pairs the two bags.
         "rec_base": {"robots": "robots_c.yaml", "output": str(data), "record": SOURCE, **SIM},
         "rec_arm": {"robots": "robots_c.yaml", "output": str(data), "record": TARGET, **SIM},
+        # C's training in the demo (demo/experiments.py), whose transfers meet the arm's goals:
+        # mixup between neighbouring directions, phase features, squared error for 3/4 of the steps.
         "trainer_node": {"robots": "robots_c.yaml", "dataset": str(data), "output": str(model), "steps": STEPS,
-                         "eval_every": 100, "batch_size": 8, "encoder_layers": [32, 64, 64],
-                         "decoder_layers": [64, 64], "validation_fraction": 0.0,
-                         # C's training in the demo (demo/experiments.py C_TRAINING): mixup only
-                         # between neighbouring directions, on half the samples.
-                         "mixup": 0.5, "mixup_neighbours": 2, **SIM},
+                         "mse_warmup": 3 * STEPS // 4, "eval_every": 100, "validation_fraction": 0.0,
+                         **C_TRAINING, **SIM},
         "transfer_node": {"source": SOURCE, "model_topic": "/trainer_node/model", **SIM},
     }
     procs = {}
@@ -126,22 +128,36 @@ def trained(client, nodes):
     """Record every training task through the bridge, then train on the bags through trainer_node."""
     procs, data, model = nodes
     recorders = {SOURCE: "rec_base", TARGET: "rec_arm"}
+    for robot, rec in recorders.items():  # the bridge started with them: wait until they have seen it
+        topic = "/base/odom" if robot == "base" else f"/{robot}/joint_states"
+        assert procs[rec].wait_for_log(f"subscribed to {topic}", 30), procs[rec].log()
     assert all(r.successful for r in client.set_parameters("bridge_node", demo_robots=""))
     for task in sim_tasks():
         new_world(client, task)
         for rec in recorders.values():
             assert all(r.successful for r in client.set_parameters(rec, task=task))
         since = events_so_far(client)
-        for rec in recorders.values():
-            ok(client.trigger(f"/{rec}/start"))
+        for rec in recorders.values():  # recording from the demonstration's first message
+            r = ok(client.trigger(f"/{rec}/start"))
+            assert "no publisher yet" not in r.message and "not matched" not in r.message, r.message
         ok(client.trigger("/bridge_node/play_demo"))  # both at once; each robot falls silent when it is done
         for robot in (TARGET, SOURCE):  # the arm's demonstration is the shorter one
             wait_event(client, "demo_finished", since, robot=robot)
             stop = ok(client.trigger(f"/{recorders[robot]}/stop"))
             assert robot in stop.message
     assert len([p for p in data.iterdir() if not p.name.endswith(".partial")]) == 2 * len(sim_tasks())
+    # Every demonstration whole: the scripted ones all take the same time (C: base 16 s, arm 9.1 s).
+    from corr_transfer.data.dataset import read_dataset
+    from corr_transfer.robots import load_robot_set
+
+    from ros_helpers import REPO
+
+    counts = {(d.task, name): len(t.stamps) for d in read_dataset(data, load_robot_set(
+        REPO / "config" / "robots_c.yaml")) for name, t in d.trajectories.items()}
+    assert len({n for (_, name), n in counts.items() if name == SOURCE}) == 1, counts
+    assert len({n for (_, name), n in counts.items() if name == TARGET}) == 1, counts
     ok(client.trigger("/trainer_node/train"))
-    client.wait_for("/trainer_node/progress", 1, 300, predicate=lambda m: '"done"' in m.data)
+    client.wait_for("/trainer_node/progress", 1, 900, predicate=lambda m: '"done"' in m.data)
     assert model.is_file()
     assert procs["transfer_node"].wait_for_log(f"model {model}", 30), procs["transfer_node"].log()
     return model
@@ -172,6 +188,10 @@ def test_online_transfer_without_a_service_call(client, nodes, trained):
     durations = load_model(trained).durations
     assert all(r.successful for r in client.set_parameters("bridge_node", demo_robots=SOURCE))
     new_world(client, TEST_TASK)
+    # In real time, as a robot runs: online, the arm executes what was conditioned on the base's
+    # observations so far, so the outcome depends on the node's latency in simulated seconds, and as
+    # fast as the machine goes a stall of the loaded machine would be seconds of simulated motion.
+    assert all(r.successful for r in client.set_parameters("bridge_node", real_time_factor=1.0))
     assert all(r.successful for r in client.set_parameters("transfer_node", online=True, online_min_phase=0.3))
     try:
         ok(client.trigger("/transfer_node/reset"))
@@ -186,3 +206,4 @@ def test_online_transfer_without_a_service_call(client, nodes, trained):
         assert result["success"], result
     finally:
         assert all(r.successful for r in client.set_parameters("transfer_node", online=False))
+        assert all(r.successful for r in client.set_parameters("bridge_node", real_time_factor=0.0))
