@@ -9,6 +9,7 @@ trainer_node:
     seed: 0
     batch_size: 32
     learning_rate: 0.001
+    lr_decay: 0.0             # final share of the steps over which the learning rate falls to 0 (0: constant)
     eval_every: 100           # progress messages and cancel checks happen at evaluations
     acnmp_lambda: 1.0
     refit: true               # after choosing the step count on held-out bags, refit on all

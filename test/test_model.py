@@ -382,3 +382,16 @@ def test_an_ensemble_averages_its_models_means_and_adds_their_spread(trained, sy
     stranger.robots = robot_set_from_dict(spec, "other")
     with pytest.raises(ValueError, match="another robot set"):
         ModelEnsemble([trained.model, stranger])
+
+
+def test_learning_rate_falls_by_a_half_cosine_over_the_last_share():
+    from corr_transfer.model.training import learning_rate_at
+
+    rates = [learning_rate_at(step, 100, 1e-3, 0.25) for step in range(1, 101)]
+    assert rates[:75] == [1e-3] * 75  # constant until the last quarter
+    assert rates[87 - 1] == pytest.approx(1e-3 * 0.5 * (1 + np.cos(np.pi * 12 / 25)))
+    assert all(a > b for a, b in zip(rates[75:], rates[76:])) and rates[-1] == pytest.approx(0.0, abs=1e-18)
+    assert [learning_rate_at(s, 100, 1e-3, 0.0) for s in (1, 100)] == [1e-3, 1e-3]
+    for bad in (-0.1, 1.5):
+        with pytest.raises(ValueError, match="lr_decay must be in"):
+            TrainConfig(lr_decay=bad).check()

@@ -35,8 +35,9 @@ from ros_helpers import NodeProcess, RosClient, pick_domain_id, write_params
 
 NODE = "trainer_node"
 SMALL = {"encoder_layers": [32, 64, 64], "decoder_layers": [64, 64], "batch_size": 8, "eval_every": 10}
+# lr_decay: the learning rate at a resumed step must be the uninterrupted run's (a function of the step).
 TINY = TrainConfig(steps=30, eval_every=10, batch_size=8, targets_per_sample=4, seed=2,
-                   encoder_layers=(32, 64, 64), decoder_layers=(64, 64))
+                   encoder_layers=(32, 64, 64), decoder_layers=(64, 64), lr_decay=0.5)
 
 
 class Killed(Exception):

@@ -49,7 +49,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     config = TrainConfig(method=args.method, seed=args.seed, acnmp_lambda=args.acnmp_lambda, refit=args.refit,
                          normalization=args.normalization, mixup_neighbours=args.mixup_neighbours,
-                         aggregation=args.aggregation, phase_features=args.phase_features)
+                         aggregation=args.aggregation, phase_features=args.phase_features,
+                         lr_decay=args.lr_decay)
     if args.steps is not None:
         config.steps = args.steps
     try:
@@ -183,6 +184,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--phase-features", type=int, default=TrainConfig.phase_features, metavar="F",
                     help="give the decoders sin and cos of the phase at F frequencies besides the phase "
                          "(0: the phase alone, the paper's; better in experiment C) (default: %(default)s)")
+    tr.add_argument("--lr-decay", type=float, default=TrainConfig.lr_decay, metavar="SHARE",
+                    help="lower the learning rate to 0 by a half cosine over this final share of the steps "
+                         "(0: constant; the demo uses 0.25) (default: %(default)s)")
     tr.add_argument("--refit", action=argparse.BooleanOptionalAction, default=TrainConfig.refit,
                     help="after choosing the step count on held-out data, retrain on all demonstrations "
                          "(default: %(default)s)")

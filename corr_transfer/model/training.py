@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import copy
 import json
+import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -63,6 +64,8 @@ class TrainConfig:
     # 1e-3, not 3e-4: at 3e-4 training can sit for thousands of steps on a plateau where the
     # decoders ignore the latent and output the demonstrations' mean (measured in experiment C).
     learning_rate: float = 1e-3
+    # Share of the final steps over which the learning rate falls to 0 by a half cosine (0: constant).
+    lr_decay: float = 0.0
     max_observations: int = 10
     targets_per_sample: int = 10
     grid_size: int = 128
@@ -98,6 +101,8 @@ class TrainConfig:
         check_phase_features(self.phase_features)
         if self.normalization not in NORMALIZATIONS:
             raise ValueError(f"unknown normalization '{self.normalization}' (choose from {', '.join(NORMALIZATIONS)})")
+        if not 0.0 <= self.lr_decay <= 1.0:
+            raise ValueError(f"lr_decay must be in [0, 1], got {self.lr_decay}")
         if not 0.0 <= self.validation_fraction < 1.0:
             raise ValueError("validation_fraction must be in [0, 1)")
 
@@ -157,6 +162,8 @@ def _fit(network: CorrespondenceNetwork, data: DemonstrationTensors, config: Tra
                        dynamic_ncols=True, initial=first - 1, total=steps)
     for step in bar:
         network.train()
+        for group in optimizer.param_groups:  # a function of the step alone: a resumed run sets the same
+            group["lr"] = learning_rate_at(step, steps, config.learning_rate, config.lr_decay)
         batch = data.sample(config.batch_size, config.max_observations, config.targets_per_sample, generator,
                             config.mixup, config.mixup_parts)
         loss, parts = training_loss(network, batch, config.method, generator, config.acnmp_lambda,
@@ -194,6 +201,15 @@ def _fit(network: CorrespondenceNetwork, data: DemonstrationTensors, config: Tra
     if validation is None:
         best_state, best_step = copy.deepcopy(network.state_dict()), history["step"][-1]
     return best_state, best_step, best_err, history
+
+
+def learning_rate_at(step: int, steps: int, rate: float, decay: float) -> float:
+    """The learning rate of `step` (1..steps): `rate`, falling to 0 by a half cosine over the last
+    `decay` share of the steps."""
+    start = steps * (1.0 - decay)
+    if decay <= 0 or step <= start:
+        return rate
+    return rate * 0.5 * (1.0 + math.cos(math.pi * (step - start) / (steps - start)))
 
 
 def _prefixed(tensors: dict[str, torch.Tensor], prefix: str) -> dict[str, torch.Tensor]:

@@ -75,6 +75,8 @@ class TrainerNode(Node):
         declare(self, "seed", _DEFAULTS.seed, "random seed")
         declare(self, "batch_size", _DEFAULTS.batch_size, "demonstrations per gradient step")
         declare(self, "learning_rate", _DEFAULTS.learning_rate, "Adam learning rate")
+        declare(self, "lr_decay", _DEFAULTS.lr_decay,
+                "final share of the steps over which the learning rate falls to 0 (half cosine; 0: constant)")
         declare(self, "eval_every", _DEFAULTS.eval_every,
                 "steps between evaluations (progress messages and cancel checks)")
         declare(self, "acnmp_lambda", _DEFAULTS.acnmp_lambda, "alignment loss weight (method acnmp)")
@@ -116,6 +118,7 @@ class TrainerNode(Node):
     def _config(self) -> TrainConfig:
         config = TrainConfig(method=str(self._p("method")), steps=int(self._p("steps")), seed=int(self._p("seed")),
                              batch_size=int(self._p("batch_size")), learning_rate=float(self._p("learning_rate")),
+                             lr_decay=float(self._p("lr_decay")),
                              eval_every=int(self._p("eval_every")), acnmp_lambda=float(self._p("acnmp_lambda")),
                              refit=bool(self._p("refit")), mixup=float(self._p("mixup")),
                              mse_warmup=int(self._p("mse_warmup")),
