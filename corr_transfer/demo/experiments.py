@@ -52,7 +52,11 @@ from corr_transfer.sim.experiments import EXPERIMENTS, CupTask, Experiment, Path
 # Pooling each encoder's observations by learned weights (model/network.py) then gives seeds 0 / 1 / 2:
 # 1.8 / 5.2 / 2.9 / 3.2, 2.7 / 5.6 / 2.9 / 3.1 and 2.8 / 5.7 / 2.8 / 3.3 (A and C got worse with it:
 # A's arm ratio 0.50 -> 0.64; C seeds 0-2 base 4.9 / 3.2 / 6.4 -> 6.1 / 12.4 / 4.7 deg: not used there).
-B_TRAINING = {"normalization": "task", "mixup_neighbours": 4, "aggregation": "weighted"}
+# These figures come from an earlier machine, whose kernels trained other models (kernels.py). On
+# this project's AMD EPYC, seeds 0 / 1 / 2 gave 2.4 / 6.1 / 2.9 / 3.7, 2.9 / 5.4 / 3.5 / 3.7, 2.9 /
+# 7.1 / 2.9 / 3.0; with the learning rate falling to 0 over the last quarter of the steps (lr_decay,
+# model/training.py) 2.3 / 4.6 / 2.7 / 3.0, 4.0 / 5.2 / 2.6 / 2.8, 2.2 / 5.0 / 2.7 / 2.9: 11 of 12 lower.
+B_TRAINING = {"normalization": "task", "mixup_neighbours": 4, "aggregation": "weighted", "lr_decay": 0.25}
 # B and C train longer than the demo's steps; the report header (demo/__init__.py) says by how much.
 B_STEPS_FACTOR, C_STEPS_FACTOR = 3, 2
 # C's training: mixup of each direction with its 2 neighbours, half the samples pure, twice the steps.
@@ -72,7 +76,12 @@ B_STEPS_FACTOR, C_STEPS_FACTOR = 3, 2
 # 3.17 / 10.1 and 0.88 / 1.4, 6.41 / 8.2 and 2.33 / 1.9). 6 frequencies: base 3.41 / 4.1, 4.63 / 6.5,
 # 4.62 / 3.1, arm 1.86 / 1.5, 3.97 / 2.2, 2.59 / 1.8. In A and B they did not help (A, 4 frequencies:
 # blend's base test MSE 0.0089 -> 0.0151 and acnmp as good as blend; B, 6: 2.0 / 5.6 / 3.1 / 3.1 cm).
-C_TRAINING = {"mixup": 0.5, "mixup_neighbours": 2, "phase_features": 3}
+# On this project's AMD EPYC (the figures above are an earlier machine's), seeds 0 / 1 / 2, base and
+# arm, deg / cm: 3.27 / 5.4 and 1.12 / 1.6, 2.96 / 5.2 and 2.71 / 2.0, 3.91 / 4.5 and 3.17 / 1.9; with
+# lr_decay 0.25 (the learning rate falling to 0 over the likelihood's last quarter; an average of the
+# weights over steps instead had made the base 26 deg off) 2.12 / 3.9 and 0.51 / 1.8, 2.65 / 3.6 and
+# 1.05 / 1.8, 4.33 / 4.7 and 1.11 / 1.6.
+C_TRAINING = {"mixup": 0.5, "mixup_neighbours": 2, "phase_features": 3, "lr_decay": 0.25}
 MEAN_DEMO = "mean of training demos"  # the baseline that ignores the observations
 # A's training, the same for blend, binary and acnmp: squared error on the means for every step,
 # with the std's likelihood kept off the layers the mean uses (isolate_std), and no mixup. With the
@@ -83,6 +92,9 @@ MEAN_DEMO = "mean of training demos"  # the baseline that ignores the observatio
 # 0.00053 / 0.0297 and 0.30 / 0.09, 0.28 / 0.21; with mixup 0.00033 / 0.0176, 0.00043 / 0.0296 and
 # 0.37 / 0.22, 0.45 / 0.40. Task normalisation with twice the steps had met both ratios too (0.29 /
 # 0.43), but its blend transferred exactly as well as the mean demonstration (1.01x / 1.10x).
+# lr_decay 0.25 (as B and C) was mixed here, seeds 0 / 1 / 2: blend's base test MSE 0.0088 / 0.0151 /
+# 0.0234 -> 0.0191 / 0.0206 / 0.0240, its arm's 0.00056 / 0.00053 / 0.00062 -> 0.00048 / 0.00050 /
+# 0.00050, the arm's blend/acnmp ratio 0.468 / 0.407 / 0.663 -> 0.504 / 0.403 / 0.369: not used.
 A_TRAINING = {"isolate_std": True, "mixup": 0.0}
 PAPER_A = {"blend": (3.426, 2.971), "acnmp": (6.430, 6.841)}  # test MSE (mobile, joint), paper units
 # Where the base's scripted push starts: after its approach (sim/demonstrators.push_poses).
@@ -372,7 +384,8 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
              f"training; every robot observed at the paper's 4 phases and transferred to each of the 3 others "
              f"({len(test_demos) * 3} runs per target robot and method). Score: the cup's final distance from "
              "the goal after the target executes the generated trajectory. Goal: mean under 3 cm per target.", "",
-             f"blend here trains for {steps} steps with three changes to the paper's method: states are "
+             f"blend here trains for {steps} steps (its learning rate falling to 0 over the last "
+             f"{B_TRAINING['lr_decay']:.0%}) with three changes to the paper's method: states are "
              "normalised as deviations from the mean demonstration, scaled by the spread between "
              f"demonstrations; mixup mixes each demonstration only with its {B_TRAINING['mixup_neighbours']} "
              "nearest (so that a mixture stays close to a real task); and each encoder pools its observations "
@@ -489,7 +502,8 @@ def experiment_c(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
         exp, folder, test_demos, robots, settings.progress)
     lines = ["## C: different complexity (cup pushed or pulled in different directions)", "",
              f"{len(train_demos)} training directions; tests at +-30 and +-60 degrees. blend here trains for "
-             f"{steps} steps, and half its samples mix a direction with one of its "
+             f"{steps} steps (its learning rate falling to 0 over the last {C_TRAINING['lr_decay']:.0%}), "
+             "and half its samples mix a direction with one of its "
              f"{C_TRAINING['mixup_neighbours']} neighbours (mixup); its decoders get sin and cos of the phase "
              f"at {C_TRAINING['phase_features']} frequencies besides the phase, so that they can follow the "
              "base's sharp turn onto its push line. Table I (target: the base, "
