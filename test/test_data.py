@@ -50,6 +50,25 @@ def test_joint_state_matched_by_name_and_yaw_unwrapped(tmp_path, synthetic_robot
     assert got.trajectories["arm3"].duration == pytest.approx(2.0)
 
 
+def test_a_base_facing_pi_reads_on_one_turn_in_every_bag(tmp_path, synthetic_robots):
+    """A heading of pi is +pi or -pi by the quaternion's last bit (the demo's bags read +pi,
+    bridge_node's odometry -pi, for the same start of experiment C): every demonstration's yaw
+    is put on the first one's turn, so a dataset mixing them trains on one heading, not two."""
+    yaw = np.pi - np.linspace(0.0, 1.5, 50)  # turning away from pi
+    arm = np.zeros((20, 2))
+    arm3 = np.zeros((20, 3))
+    for i, start in enumerate((np.pi, -np.pi)):  # the same motion, written from +pi and from -pi
+        turned = yaw + (start - np.pi)
+        base = np.column_stack([np.linspace(0, 1, 50), np.zeros(50), turned])
+        write_demonstration(tmp_path / f"b{i}", Demonstration(f"t{i}", {
+            "base": RobotTrajectory.uniform(base, 5.0, 10.0), "arm2": RobotTrajectory.uniform(arm, 2.0, 10.0),
+            "arm3": RobotTrajectory.uniform(arm3, 2.0, 10.0)}), synthetic_robots)
+    demos = read_dataset(tmp_path, synthetic_robots)
+    assert [d.task for d in demos] == ["t0", "t1"]
+    for demo in demos:
+        np.testing.assert_allclose(demo.trajectories["base"].states[:, 2], yaw, atol=1e-9)
+
+
 def test_messages_with_missing_joints_or_nan_are_skipped(tmp_path, synthetic_robots):
     robot = synthetic_robots["arm2"]
     with BagWriter(tmp_path / "d" / "b", task="t") as w:

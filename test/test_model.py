@@ -395,3 +395,19 @@ def test_learning_rate_falls_by_a_half_cosine_over_the_last_share():
     for bad in (-0.1, 1.5):
         with pytest.raises(ValueError, match="lr_decay must be in"):
             TrainConfig(lr_decay=bad).check()
+
+
+def test_a_base_observed_a_full_turn_away_transfers_the_same(trained, synthetic_demos):
+    """Observations of a base whose heading was read a full turn from the training data's
+    (+pi read as -pi) condition the model on the turn it was trained on: the same trajectories."""
+    demo = synthetic_demos[0]
+    traj = demo.trajectories["base"]
+    idx = np.linspace(0, len(traj.stamps) - 1, 5).round().astype(int)
+    phases, states = traj.phases[idx], traj.states[idx]
+    model = trained.model
+    expected = model.transfer("base", phases, states)
+    for turns in (-1, 1, 3):
+        shifted = states.copy()
+        shifted[:, 2] += 2 * np.pi * turns
+        for name, got in model.transfer("base", phases, shifted).items():
+            np.testing.assert_allclose(got.mean, expected[name].mean, atol=1e-5)

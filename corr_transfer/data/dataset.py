@@ -24,7 +24,15 @@ from corr_transfer.data.bags import (
     read_messages,
 )
 from corr_transfer.data.demonstration import Demonstration, DemonstrationError, RobotTrajectory
-from corr_transfer.data.states import StateError, quaternion_from_yaw, split_seconds, state_from_message, unwrap_yaw
+from corr_transfer.data.states import (
+    YAW,
+    StateError,
+    align_yaw,
+    quaternion_from_yaw,
+    split_seconds,
+    state_from_message,
+    unwrap_yaw,
+)
 from corr_transfer.robots import MOBILE, Robot, RobotSet
 
 
@@ -130,7 +138,24 @@ def read_dataset(folder: str | Path, robots: RobotSet) -> list[Demonstration]:
                                       sorted({str(p) for p, _ in parts.values()})))
     if not complete:
         raise DatasetError(f"{folder}: no paired demonstrations")
-    return complete
+    return align_yaw_turns(complete, robots)
+
+
+def align_yaw_turns(demos: list[Demonstration], robots: RobotSet) -> list[Demonstration]:
+    """Every mobile robot's yaw on the turn of its first demonstration's (data/states.align_yaw), so
+    that a base that starts facing +-pi is not trained on two headings a full turn apart."""
+    grid = np.linspace(0.0, 1.0, 64)
+    for robot in robots:
+        if robot.kind != MOBILE or not demos:
+            continue
+        first = demos[0].trajectories[robot.name]
+        reference = first.at_phases(grid)[:, YAW]
+        for demo in demos[1:]:
+            trajectory = demo.trajectories[robot.name]
+            aligned = align_yaw(robot, trajectory.states, np.interp(trajectory.phases, grid, reference))
+            if not np.array_equal(aligned, trajectory.states):
+                demo.trajectories[robot.name] = RobotTrajectory(trajectory.stamps, aligned)
+    return demos
 
 
 def dataset_digest(demos: list[Demonstration], robots: RobotSet) -> str:

@@ -68,10 +68,28 @@ def state_from_message(robot: Robot, msg) -> tuple[float, np.ndarray]:
     return stamp_seconds(msg.header.stamp), state
 
 
+YAW = 2  # index of yaw in a mobile robot's state (x, y, yaw)
+
+
+def align_yaw(robot: Robot, states: np.ndarray, reference_yaw: np.ndarray | float) -> np.ndarray:
+    """A mobile robot's states with the yaw moved by the whole turns (2 pi k, one k for the whole
+    sequence) that bring it nearest `reference_yaw` on average.
+
+    An unwrapped yaw takes its branch from its first sample, and a heading of pi reads as +pi or
+    -pi by the last bit of a quaternion: the same motion can come a full turn apart (experiment C's
+    base starts facing pi: the demo's bags read +pi, bridge_node's odometry -pi)."""
+    if robot.kind != MOBILE or len(states) == 0:
+        return states
+    out = np.array(states, dtype=np.float64, copy=True)
+    turns = np.round(np.mean(np.asarray(reference_yaw, dtype=np.float64) - out[:, YAW]) / (2.0 * math.pi))
+    out[:, YAW] += 2.0 * math.pi * turns
+    return out
+
+
 def unwrap_yaw(robot: Robot, states: np.ndarray) -> np.ndarray:
     """Make a mobile robot's yaw continuous over a trajectory (no jumps at +-pi)."""
     if robot.kind != MOBILE or len(states) == 0:
         return states
     out = np.array(states, dtype=np.float64, copy=True)
-    out[:, 2] = np.unwrap(out[:, 2])
+    out[:, YAW] = np.unwrap(out[:, YAW])
     return out
