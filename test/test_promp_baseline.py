@@ -40,3 +40,15 @@ def test_mean_demonstration_ignores_observations_and_transfer_mse_scores_it(synt
     assert set(errors) == set(synthetic_robots.names) and all(e > 0 for e in errors.values())
     promp = transfer_mse(JointProMP(synthetic_robots).fit(synthetic_demos), synthetic_demos, synthetic_robots)
     assert all(promp[n] < 0.5 * errors[n] for n in errors)
+
+
+def test_a_base_observed_a_full_turn_away_conditions_the_same(synthetic_robots, synthetic_demos):
+    """As the correspondence model: a base's heading read a full turn off is put on the fitted turn."""
+    promp = JointProMP(synthetic_robots).fit(synthetic_demos)
+    src = synthetic.demonstrate(synthetic.tasks(1, seed=42)[0]).trajectories["base"]
+    idx = np.linspace(0, len(src.phases) - 1, 5).astype(int)
+    expected = promp.transfer("base", src.phases[idx], src.states[idx])
+    shifted = src.states[idx].copy()
+    shifted[:, 2] -= 2 * np.pi
+    for name, got in promp.transfer("base", src.phases[idx], shifted).items():
+        np.testing.assert_allclose(got.mean, expected[name].mean, atol=1e-9)

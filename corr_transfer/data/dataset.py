@@ -25,7 +25,6 @@ from corr_transfer.data.bags import (
 )
 from corr_transfer.data.demonstration import Demonstration, DemonstrationError, RobotTrajectory
 from corr_transfer.data.states import (
-    YAW,
     StateError,
     align_yaw,
     quaternion_from_yaw,
@@ -144,15 +143,13 @@ def read_dataset(folder: str | Path, robots: RobotSet) -> list[Demonstration]:
 def align_yaw_turns(demos: list[Demonstration], robots: RobotSet) -> list[Demonstration]:
     """Every mobile robot's yaw on the turn of its first demonstration's (data/states.align_yaw), so
     that a base that starts facing +-pi is not trained on two headings a full turn apart."""
-    grid = np.linspace(0.0, 1.0, 64)
     for robot in robots:
         if robot.kind != MOBILE or not demos:
             continue
         first = demos[0].trajectories[robot.name]
-        reference = first.at_phases(grid)[:, YAW]
         for demo in demos[1:]:
             trajectory = demo.trajectories[robot.name]
-            aligned = align_yaw(robot, trajectory.states, np.interp(trajectory.phases, grid, reference))
+            aligned = align_yaw(robot, trajectory.states, first.at_phases(trajectory.phases))
             if not np.array_equal(aligned, trajectory.states):
                 demo.trajectories[robot.name] = RobotTrajectory(trajectory.stamps, aligned)
     return demos

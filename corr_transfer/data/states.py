@@ -71,9 +71,10 @@ def state_from_message(robot: Robot, msg) -> tuple[float, np.ndarray]:
 YAW = 2  # index of yaw in a mobile robot's state (x, y, yaw)
 
 
-def align_yaw(robot: Robot, states: np.ndarray, reference_yaw: np.ndarray | float) -> np.ndarray:
-    """A mobile robot's states with the yaw moved by the whole turns (2 pi k, one k for the whole
-    sequence) that bring it nearest `reference_yaw` on average.
+def align_yaw(robot: Robot, states: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """A mobile robot's states (n, D) with the yaw moved by the whole turns (2 pi k, one k for the
+    whole sequence) that bring it nearest the yaw of `reference` ((D,) or (n, D) states) on average;
+    other robots' states as they are.
 
     An unwrapped yaw takes its branch from its first sample, and a heading of pi reads as +pi or
     -pi by the last bit of a quaternion: the same motion can come a full turn apart (experiment C's
@@ -81,8 +82,8 @@ def align_yaw(robot: Robot, states: np.ndarray, reference_yaw: np.ndarray | floa
     if robot.kind != MOBILE or len(states) == 0:
         return states
     out = np.array(states, dtype=np.float64, copy=True)
-    turns = np.round(np.mean(np.asarray(reference_yaw, dtype=np.float64) - out[:, YAW]) / (2.0 * math.pi))
-    out[:, YAW] += 2.0 * math.pi * turns
+    reference_yaw = np.asarray(reference, dtype=np.float64)[..., YAW]
+    out[:, YAW] += 2.0 * math.pi * np.round(np.mean(reference_yaw - out[:, YAW]) / (2.0 * math.pi))
     return out
 
 

@@ -13,11 +13,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from corr_transfer.data.states import YAW, align_yaw
+from corr_transfer.data.states import align_yaw
 from corr_transfer.data.trajectory import GeneratedTrajectory
 from corr_transfer.model.network import CorrespondenceNetwork
 from corr_transfer.model.normalization import Normalizer
-from corr_transfer.robots import MOBILE, RobotSet
+from corr_transfer.robots import RobotSet
 
 # One robot's observations: phases (n,) in [0, 1] and states (n, D) in its own units.
 Observations = tuple[np.ndarray, np.ndarray]
@@ -52,8 +52,7 @@ class CorrespondenceModel:
             if n:
                 phases = np.asarray(o[0], dtype=np.float64)
                 # A base's heading on the turn the model was trained on, whichever turn it was read on.
-                states = align_yaw(spec, o[1], np.broadcast_to(norm.mean_at(phases), (n, size))[:, YAW]) \
-                    if spec.kind == MOBILE else o[1]
+                states = align_yaw(spec, o[1], norm.mean_at(phases))
                 rows[b, :n, 0] = phases
                 rows[b, :n, 1:] = norm.normalize(states, phases)
                 mask[b, :n] = 1.0

@@ -16,6 +16,7 @@ import numpy as np
 from movement_primitives.promp import ProMP
 
 from corr_transfer.data.demonstration import Demonstration
+from corr_transfer.data.states import align_yaw
 from corr_transfer.data.trajectory import GeneratedTrajectory
 from corr_transfer.model.correspondence import generate_trajectories
 from corr_transfer.model.normalization import Normalizer
@@ -68,7 +69,9 @@ class JointProMP:
         for name, (obs_phases, obs_states) in observations.items():
             r = self.robots.index(name)
             sl = self.slices[name]
-            normalized = self.normalizers[r].normalize(np.asarray(obs_states))
+            # A base's heading on the turn the ProMP was fitted on (data/states.align_yaw).
+            states = align_yaw(self.robots[name], np.asarray(obs_states), self.normalizers[r].mean)
+            normalized = self.normalizers[r].normalize(states)
             var = np.full(self.n_dims, _UNSEEN)
             var[sl] = self.observation_noise
             for t, state in zip(obs_phases, normalized):
