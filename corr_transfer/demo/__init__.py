@@ -99,8 +99,8 @@ def run_demo(args: argparse.Namespace) -> int:
     sections = parse_sections(args.experiments, args.quick)
     seeds = parse_seeds(args.seeds, args.seed)
     several = len(seeds) > 1
-    work = plan_work(sections, seeds)
-    work_count = len(work)
+    planned = plan_work(sections, seeds)
+    work_count = len(planned)
     jobs = default_jobs(work_count) if args.jobs is None else args.jobs
     if jobs < 1:
         raise ValueError(f"--jobs must be at least 1, got {jobs}")
@@ -137,7 +137,7 @@ def run_demo(args: argparse.Namespace) -> int:
 
     step_at_start = reference_step_ms()  # before any section: how fast the machine is now (demo/machine.py)
     start, load_at_start = time.perf_counter(), _load()
-    work = [(section, settings[seed]) for section, seed in work]
+    work = [(section, settings[seed]) for section, seed in planned]
     for i, result in run_sections(work, jobs):
         section, st = work[i]
         print(f"[demo] {section}{f' (seed {st.seed})' if several else ''} done ({result.seconds:.0f} s)", flush=True)
