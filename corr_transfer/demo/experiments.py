@@ -80,7 +80,8 @@ B_STEPS_FACTOR, C_STEPS_FACTOR = 3, 2
 # arm, deg / cm: 3.27 / 5.4 and 1.12 / 1.6, 2.96 / 5.2 and 2.71 / 2.0, 3.91 / 4.5 and 3.17 / 1.9; with
 # lr_decay 0.25 (the learning rate falling to 0 over the likelihood's last quarter; an average of the
 # weights over steps instead had made the base 26 deg off) 2.12 / 3.9 and 0.51 / 1.8, 2.65 / 3.6 and
-# 1.05 / 1.8, 4.33 / 4.7 and 1.11 / 1.6.
+# 1.05 / 1.8, 4.33 / 4.7 and 1.11 / 1.6. lr_decay 0.5, whose fall starts inside the squared-error part,
+# was worse: 8.47 / 3.9 and 3.22 / 1.6, 13.16 / 8.1 and 2.41 / 1.7, 4.03 / 4.0 and 1.46 / 1.6.
 C_TRAINING = {"mixup": 0.5, "mixup_neighbours": 2, "phase_features": 3, "lr_decay": 0.25}
 MEAN_DEMO = "mean of training demos"  # the baseline that ignores the observations
 # A's training, the same for blend, binary and acnmp: squared error on the means for every step,
