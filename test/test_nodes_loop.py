@@ -127,10 +127,15 @@ def new_world(client, task):
 def trained(client, nodes):
     """Record every training task through the bridge, then train on the bags through trainer_node."""
     procs, data, model = nodes
+    from corr_transfer.data.dataset import read_dataset
+    from corr_transfer.robots import load_robot_set
+
+    from ros_helpers import REPO
+
+    robots = load_robot_set(REPO / "config" / "robots_c.yaml")
     recorders = {SOURCE: "rec_base", TARGET: "rec_arm"}
     for robot, rec in recorders.items():  # the bridge started with them: wait until they have seen it
-        topic = "/base/odom" if robot == "base" else f"/{robot}/joint_states"
-        assert procs[rec].wait_for_log(f"subscribed to {topic}", 30), procs[rec].log()
+        assert procs[rec].wait_for_log(f"subscribed to {robots[robot].state_topic}", 30), procs[rec].log()
     assert all(r.successful for r in client.set_parameters("bridge_node", demo_robots=""))
     for task in sim_tasks():
         new_world(client, task)
@@ -147,13 +152,8 @@ def trained(client, nodes):
             assert robot in stop.message
     assert len([p for p in data.iterdir() if not p.name.endswith(".partial")]) == 2 * len(sim_tasks())
     # Every demonstration whole: the scripted ones all take the same time (C: base 16 s, arm 9.1 s).
-    from corr_transfer.data.dataset import read_dataset
-    from corr_transfer.robots import load_robot_set
-
-    from ros_helpers import REPO
-
-    counts = {(d.task, name): len(t.stamps) for d in read_dataset(data, load_robot_set(
-        REPO / "config" / "robots_c.yaml")) for name, t in d.trajectories.items()}
+    counts = {(d.task, name): len(t.stamps) for d in read_dataset(data, robots)
+              for name, t in d.trajectories.items()}
     assert len({n for (_, name), n in counts.items() if name == SOURCE}) == 1, counts
     assert len({n for (_, name), n in counts.items() if name == TARGET}) == 1, counts
     ok(client.trigger("/trainer_node/train"))
