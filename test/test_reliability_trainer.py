@@ -29,7 +29,14 @@ from corr_transfer.model.checkpoint import (
     remove_training_state,
     training_checkpoint_path,
 )
-from corr_transfer.model.training import CheckpointMismatch, TrainConfig, resume_point, train
+from corr_transfer.model.training import (
+    CheckpointMismatch,
+    TrainConfig,
+    _config_record,
+    checkpoint_differences,
+    resume_point,
+    train,
+)
 
 from ros_helpers import NodeProcess, RosClient, pick_domain_id, write_params
 
@@ -307,3 +314,11 @@ def test_sigkill_mid_training_keeps_the_old_model_and_resume_finishes(tmp_path, 
     config = TrainConfig(steps=200, batch_size=8, eval_every=10, encoder_layers=(32, 64, 64),
                          decoder_layers=(64, 64))
     assert same_weights(final, train(demos, robots, config, progress=False).model)
+
+
+def test_a_checkpoint_from_before_an_option_existed_counts_as_trained_with_its_default():
+    # A checkpoint written before lr_decay existed trained at a constant rate: lr_decay 0.
+    constant = TrainConfig(**{**TINY.__dict__, "lr_decay": 0.0})
+    meta = {"config": {k: v for k, v in _config_record(constant).items() if k != "lr_decay"}}
+    assert checkpoint_differences(meta, constant) == []
+    assert checkpoint_differences(meta, TINY) == ["lr_decay 0.0 in the checkpoint, now 0.5"]

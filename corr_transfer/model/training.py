@@ -247,7 +247,9 @@ def _config_record(config: TrainConfig) -> dict:
 def checkpoint_differences(meta: dict, config: TrainConfig, robots: RobotSet | None = None,
                            data_digest: str | None = None) -> list[str]:
     """Why a checkpoint's record does not fit this training ([] if it does); None skips a check."""
-    saved, now = meta.get("config", {}), json.loads(json.dumps(_config_record(config)))
+    now = json.loads(json.dumps(_config_record(config)))
+    # An option the checkpoint does not record was added since it was made: it trained with the default.
+    saved = {**json.loads(json.dumps(_config_record(TrainConfig()))), **meta.get("config", {})}
     diffs = [f"{k} {saved.get(k)!r} in the checkpoint, now {now.get(k)!r}"
              for k in sorted(set(saved) | set(now)) if saved.get(k) != now.get(k)]
     if robots is not None and meta.get("robots") != json.loads(json.dumps(robots.to_dict())):
