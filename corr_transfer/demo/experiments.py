@@ -82,7 +82,12 @@ B_STEPS_FACTOR, C_STEPS_FACTOR = 3, 2
 # weights over steps instead had made the base 26 deg off) 2.12 / 3.9 and 0.51 / 1.8, 2.65 / 3.6 and
 # 1.05 / 1.8, 4.33 / 4.7 and 1.11 / 1.6. lr_decay 0.5, whose fall starts inside the squared-error part,
 # was worse: 8.47 / 3.9 and 3.22 / 1.6, 13.16 / 8.1 and 2.41 / 1.7, 4.03 / 4.0 and 1.46 / 1.6.
-C_TRAINING = {"mixup": 0.5, "mixup_neighbours": 2, "phase_features": 3, "lr_decay": 0.25}
+# Shorter falls, seeds 0 / 1 / 2, base and arm, deg / cm: 0.2 2.03 / 3.1 and 0.60 / 1.7, 3.59 / 3.8
+# and 1.53 / 1.7, 2.53 / 4.2 and 1.24 / 1.6; 0.15 (this) 1.64 / 2.7 and 0.91 / 1.7, 3.13 / 3.9 and
+# 1.25 / 1.7, 2.33 / 3.1 and 1.46 / 1.6; 0.1 1.32 / 3.3 and 1.31 / 1.7, 2.35 / 4.1 and 1.24 / 1.7,
+# 3.84 / 4.1 and 1.76 / 1.7. Goals met per seed: 0.25 8 of 12, 0.2 8, 0.15 10, 0.1 7. The base's
+# mean direction error over the seeds: 3.03, 2.72, 2.37, 2.50 deg; the seeds spread wider than that.
+C_TRAINING = {"mixup": 0.5, "mixup_neighbours": 2, "phase_features": 3, "lr_decay": 0.15}
 MEAN_DEMO = "mean of training demos"  # the baseline that ignores the observations
 # A's training, the same for blend, binary and acnmp: squared error on the means for every step,
 # with the std's likelihood kept off the layers the mean uses (isolate_std), and no mixup. With the
@@ -96,6 +101,12 @@ MEAN_DEMO = "mean of training demos"  # the baseline that ignores the observatio
 # lr_decay 0.25 (as B and C) was mixed here, seeds 0 / 1 / 2: blend's base test MSE 0.0088 / 0.0151 /
 # 0.0234 -> 0.0191 / 0.0206 / 0.0240, its arm's 0.00056 / 0.00053 / 0.00062 -> 0.00048 / 0.00050 /
 # 0.00050, the arm's blend/acnmp ratio 0.468 / 0.407 / 0.663 -> 0.504 / 0.403 / 0.369: not used.
+# Also tried, seed 0 (blend test MSE base / arm; blend/acnmp base / arm): twice the steps for every
+# method 0.0225 / 0.00067, 0.43 / 1.17; encoders pooling by learned weights (as B) 0.0201 / 0.00061,
+# 0.16 / 0.62; those with task normalisation 0.0362 / 0.00036, 0.93 / 0.62. Conditioned on the arm's
+# own 4 observations, this blend's arm misses its own training demonstrations by as much as they
+# differ from each other (joint RMSE 0.036 / 0.050 rad against a spread of 0.034 / 0.046 on joints
+# 2 and 3): the arm's decoder gives the mean path whatever the latent, a fitting failure.
 A_TRAINING = {"isolate_std": True, "mixup": 0.0}
 PAPER_A = {"blend": (3.426, 2.971), "acnmp": (6.430, 6.841)}  # test MSE (mobile, joint), paper units
 # Where the base's scripted push starts: after its approach (sim/demonstrators.push_poses).
