@@ -204,3 +204,11 @@ def test_linear_probe_recovers_what_observations_tell_and_nothing_more():
     noise = rng.normal(size=(17, 6))
     blind = linear_probe_errors(noise[:7], y[:7], noise[7:], y[7:])
     assert blind.mean() > 10 * errors.mean() and blind.mean() > 0.05
+
+
+def test_a_goal_missed_by_under_a_millimetre_says_so_in_millimetres():
+    from corr_transfer.demo.experiments import b_goal, c_goals
+
+    assert b_goal("kuka", 0.0302, 0.0).gap.startswith("0.2 mm over")  # was "0.0 cm over"
+    assert b_goal("hook_arm", 0.046, 0.016).gap.startswith("1.6 cm over")
+    assert c_goals("base", 1.0, 0.0404, 0.5, 0.01)[1].gap.startswith("0.4 mm over")

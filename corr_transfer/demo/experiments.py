@@ -147,7 +147,7 @@ def a_goals(blend: tuple[float, float], acnmp: tuple[float, float], promp: tuple
 def b_goal(target: str, error: float, own: float, why: str = "") -> Goal:
     """B's goal for one target: its mean cup error (m), beside its own demonstration's."""
     return Goal(f"B: mean cup error, target {target}", "< 3 cm", f"{_cm(error)} cm", error < 0.03,
-                f"{_cm(error - 0.03)} cm over (own demonstration: {_cm(own)} cm{why})")
+                f"{_over(error - 0.03)} over (own demonstration: {_cm(own)} cm{why})")
 
 
 def c_goals(target: str, direction: float, position: float, own_direction: float, own_position: float,
@@ -156,7 +156,7 @@ def c_goals(target: str, direction: float, position: float, own_direction: float
     return [Goal(f"C: mean direction error, target {target}", "< 2 deg", f"{direction:.2f} deg", direction < 2,
                  f"{direction - 2:.2f} deg over (own demonstration: {own_direction:.2f} deg{why})"),
             Goal(f"C: mean position error, target {target}", "< 4 cm", f"{_cm(position)} cm", position < 0.04,
-                 f"{_cm(position - 0.04)} cm over (own demonstration: {_cm(own_position)} cm{why})")]
+                 f"{_over(position - 0.04)} over (own demonstration: {_cm(own_position)} cm{why})")]
 
 
 
@@ -203,6 +203,11 @@ def _runs_table(runs: list[TransferRun], key) -> dict:
 
 def _cm(x: float) -> str:
     return f"{100 * x:.1f}"
+
+
+def _over(metres: float) -> str:
+    """A miss's size: in cm, or in mm when it would read as 0.0 cm."""
+    return f"{100 * metres:.1f} cm" if metres >= 0.0005 else f"{1000 * metres:.1f} mm"
 
 
 def _cm_pair(mean_max: tuple[float, float]) -> str:
@@ -424,7 +429,7 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
         goals.append(b_goal(target, blend, cells["demonstrated"][0], why))
         lines.append(f"| {target} | {_cm_pair(cells['blend'])} | {missed[0]}/{missed[1]} | "
                      f"{_cm_pair(cells['demonstrated'])} | "
-                     f"{'yes' if blend < 0.03 else 'no, by ' + _cm(blend - 0.03)} |")
+                     f"{'yes' if blend < 0.03 else 'no, by ' + _over(blend - 0.03)} |")
     lines += ["", "Per robot pair (blend, mean cup error cm; rows: source, columns: target):", "",
               "| source \\ target | " + " | ".join(robots.names) + " |", "|---" * (len(robots) + 1) + "|"]
     for source in robots.names:
