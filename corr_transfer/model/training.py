@@ -247,12 +247,15 @@ def _config_record(config: TrainConfig) -> dict:
 def checkpoint_differences(meta: dict, config: TrainConfig, robots: RobotSet | None = None,
                            data_digest: str | None = None) -> list[str]:
     """Why a checkpoint's record does not fit this training ([] if it does); None skips a check."""
-    now = json.loads(json.dumps(_config_record(config)))
+    def as_stored(record: dict) -> dict:  # as the checkpoint's JSON metadata holds it
+        return json.loads(json.dumps(record))
+
+    now = as_stored(_config_record(config))
     # An option the checkpoint does not record was added since it was made: it trained with the default.
-    saved = {**json.loads(json.dumps(_config_record(TrainConfig()))), **meta.get("config", {})}
+    saved = {**as_stored(_config_record(TrainConfig())), **meta.get("config", {})}
     diffs = [f"{k} {saved.get(k)!r} in the checkpoint, now {now.get(k)!r}"
              for k in sorted(set(saved) | set(now)) if saved.get(k) != now.get(k)]
-    if robots is not None and meta.get("robots") != json.loads(json.dumps(robots.to_dict())):
+    if robots is not None and meta.get("robots") != as_stored(robots.to_dict()):
         diffs.append("another robot set")
     if data_digest is not None and meta.get("data_digest") != data_digest:
         diffs.append(f"another dataset (digest {str(meta.get('data_digest'))[:12]}, now {data_digest[:12]})")
