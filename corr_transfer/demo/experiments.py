@@ -56,6 +56,16 @@ from corr_transfer.sim.experiments import EXPERIMENTS, CupTask, Experiment, Path
 # this project's AMD EPYC, seeds 0 / 1 / 2 gave 2.4 / 6.1 / 2.9 / 3.7, 2.9 / 5.4 / 3.5 / 3.7, 2.9 /
 # 7.1 / 2.9 / 3.0; with the learning rate falling to 0 over the last quarter of the steps (lr_decay,
 # model/training.py) 2.3 / 4.6 / 2.7 / 3.0, 4.0 / 5.2 / 2.6 / 2.8, 2.2 / 5.0 / 2.7 / 2.9: 11 of 12 lower.
+# Tried on that, seed 0, aimed at the base as source (base -> hook arm 10.2 cm), none better there
+# (README, section B, has the figures): sin/cos phase features in the encoders' input, an MLP after the
+# pooling (Deep Sets' rho), mixup weights stretched past the pair, per-phase whitening of the base's
+# encoder input, the base's pose also given in its own heading's frame, mixup on 3/4 of the samples.
+# Worse variants of those (targets; base -> hook arm): the phase features in the base's encoder only
+# 2.6 / 6.3 / 2.7 / 2.7, 15.0; rho after mean pooling 8.6 / 7.7 / 8.8 / 9.9; lambda in [-0.5, 1.5]
+# 4.3 / 6.0 / 2.7 / 2.7; every encoder's input whitened 3.7 / 8.1 / 2.2 / 3.6; mixup on half the
+# samples 5.3 / 6.4 / 2.8 / 3.0; 10000 steps 1.7 / 17.1 / 4.8 / 3.7, 16.5. 8000 steps, seeds 0 / 1 / 2:
+# 2.0 / 5.1 / 2.6 / 2.9, 2.0 / 5.9 / 2.6 / 3.7, 2.4 / 5.0 / 2.7 / 2.6: 8 goals met against 7, the sum
+# of the 12 figures 39.5 against 40.0 cm; not worth B's extra time.
 B_TRAINING = {"normalization": "task", "mixup_neighbours": 4, "aggregation": "weighted", "lr_decay": 0.25}
 # B and C train longer than the demo's steps; the report header (demo/__init__.py) says by how much.
 B_STEPS_FACTOR, C_STEPS_FACTOR = 3, 2
@@ -106,7 +116,15 @@ MEAN_DEMO = "mean of training demos"  # the baseline that ignores the observatio
 # 0.16 / 0.62; those with task normalisation 0.0362 / 0.00036, 0.93 / 0.62. Conditioned on the arm's
 # own 4 observations, this blend's arm misses its own training demonstrations by as much as they
 # differ from each other (joint RMSE 0.036 / 0.050 rad against a spread of 0.034 / 0.046 on joints
-# 2 and 3): the arm's decoder gives the mean path whatever the latent, a fitting failure.
+# 2 and 3): the arm's decoder gives the mean path whatever the latent, a fitting failure. Seed 0,
+# blend's transfer MSE on the training tasks base / arm, then on the test tasks (this: 0.0226 /
+# 0.00030, 0.0088 / 0.00056; the ProMP 0.0032 / 0.000036, 0.0097 / 0.00011): task normalisation
+# fits the training tasks better than the ProMP on the base (0.0027 / 0.00012) but transfers worse
+# (0.0275 / 0.00038), and so with mixup (0.0176 / 0.00037), with mixup of 4 demonstrations (0.0228 /
+# 0.00048), with sin/cos phase features (0.0251 / 0.00066) or with the base's pose also in its
+# heading's frame (0.0259 / 0.00028). Phase features alone: 0.0147 / 0.00034; mixup of 4: 0.0132 /
+# 0.00072; the pose in the heading's frame: 0.0104 / 0.00098. It fits 6 demonstrations or
+# generalises from them, not both.
 A_TRAINING = {"isolate_std": True, "mixup": 0.0}
 PAPER_A = {"blend": (3.426, 2.971), "acnmp": (6.430, 6.841)}  # test MSE (mobile, joint), paper units
 # Where the base's scripted push starts: after its approach (sim/demonstrators.push_poses).
