@@ -63,7 +63,8 @@ from corr_transfer.sim.experiments import EXPERIMENTS, CupTask, Experiment, Path
 # Worse variants of those (targets; base -> hook arm): the phase features in the base's encoder only
 # 2.6 / 6.3 / 2.7 / 2.7, 15.0; rho after mean pooling 8.6 / 7.7 / 8.8 / 9.9; lambda in [-0.5, 1.5]
 # 4.3 / 6.0 / 2.7 / 2.7; every encoder's input whitened 3.7 / 8.1 / 2.2 / 3.6; mixup on half the
-# samples 5.3 / 6.4 / 2.8 / 3.0; 10000 steps 1.7 / 17.1 / 4.8 / 3.7, 16.5. 8000 steps, seeds 0 / 1 / 2:
+# samples 5.3 / 6.4 / 2.8 / 3.0; 10000 steps 1.7 / 17.1 / 4.8 / 3.7, 16.5; pooling by one learned weight
+# per latent channel instead of per observation 2.9 / 5.1 / 2.7 / 6.6, 12.2. 8000 steps, seeds 0 / 1 / 2:
 # 2.0 / 5.1 / 2.6 / 2.9, 2.0 / 5.9 / 2.6 / 3.7, 2.4 / 5.0 / 2.7 / 2.6: 8 goals met against 7, the sum
 # of the 12 figures 39.5 against 40.0 cm; not worth B's extra time.
 B_TRAINING = {"normalization": "task", "mixup_neighbours": 4, "aggregation": "weighted", "lr_decay": 0.25}
