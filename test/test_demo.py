@@ -164,6 +164,10 @@ def test_quick_b_section_scores_four_robots_against_their_ceiling(tmp_path, cach
     assert re.search(r"A ridge regression from each source's 4 observations to the cup's place, fitted on the "
                      r"training demonstrations, places the test cups within base [0-9.]+, hook_arm [0-9.]+, "
                      r"grasp_arm [0-9.]+, kuka [0-9.]+ cm \(mean\): \w+'s tell them", report)
+    # ... and how strongly each source's observations show the cup's distance against its bearing.
+    assert re.search(r"the 6 cm between their distances against the 15 deg between neighbouring bearings; 1: as "
+                     r"strongly\): base [0-9.]+, hook_arm [0-9.]+, grasp_arm [0-9.]+, kuka [0-9.]+: \w+'s show it",
+                     report)
     assert report.index("## B: different paths") < report.index("### B: the joint ProMP baseline")
     for target in ("base", "hook_arm", "grasp_arm", "kuka"):
         assert re.search(rf"\| {target} \| [0-9.]+ / [0-9.]+ \| \d+/3 \|\n", report), target
@@ -204,6 +208,20 @@ def test_linear_probe_recovers_what_observations_tell_and_nothing_more():
     noise = rng.normal(size=(17, 6))
     blind = linear_probe_errors(noise[:7], y[:7], noise[7:], y[7:])
     assert blind.mean() > 10 * errors.mean() and blind.mean() > 0.05
+
+
+def test_observation_slopes_measure_how_strongly_each_task_parameter_shows():
+    """demo/probes.py: the slopes are the norms of the linear map's rows, whatever the offset; a
+    parameter the observations ignore gets a slope near zero."""
+    import numpy as np
+
+    from corr_transfer.demo.probes import observation_slopes
+
+    rng = np.random.default_rng(1)
+    params = rng.uniform(-1.0, 1.0, (9, 3))
+    mapping = np.array([[3.0, 4.0, 0.0], [0.0, 0.5, 0.0], [0.0, 0.0, 0.0]])
+    features = params @ mapping + 7.0 + 1e-9 * rng.normal(size=(9, 3))
+    assert np.allclose(observation_slopes(features, params), [5.0, 0.5, 0.0], atol=1e-6)
 
 
 def test_a_goal_missed_by_under_a_millimetre_says_so_in_millimetres():

@@ -20,7 +20,7 @@ from corr_transfer.demo.ceiling import demonstrated_runs
 from corr_transfer.demo.datasets import experiment_dataset, load_split
 from corr_transfer.demo.latents import LatentSnapshots
 from corr_transfer.demo.plots import plot_latents, plot_progress, plot_snapshots
-from corr_transfer.demo.probes import linear_probe_errors, observed_features
+from corr_transfer.demo.probes import linear_probe_errors, observation_slopes, observed_features
 from corr_transfer.demo.transfers import (
     PAPER_OBSERVATIONS,
     MeanDemonstration,
@@ -361,7 +361,8 @@ def _worst_source(exp, model, runs: list[TransferRun], train_demos, test_demos, 
             + ", ".join(f"{t} {trained[t]:.1f}" for t in others) + " cm (test places: "
             + ", ".join(f"{t} {tested[t]:.1f}" for t in others) + " cm): "
             + _fitting_or_generalising(np.mean(list(trained.values())), np.mean(list(tested.values())), "places")
-            + " " + _cup_probe(exp, train_demos, test_demos, robots, worst, source_cm))
+            + " " + _cup_probe(exp, train_demos, test_demos, robots, worst, source_cm)
+            + " " + _distance_against_bearing(exp, train_demos, robots, worst))
 
 
 def _cup_probe(exp, train_demos, test_demos, robots, worst: str, source_cm: dict[str, float]) -> str:
@@ -380,6 +381,33 @@ def _cup_probe(exp, train_demos, test_demos, robots, worst: str, source_cm: dict
     places = ", ".join(f"{s} {v:.1f}" for s, v in probe.items())
     return (f"A ridge regression from each source's {len(PAPER_OBSERVATIONS)} observations to the cup's place, "
             f"fitted on the training demonstrations, places the test cups within {places} cm (mean): {verdict}.")
+
+
+def _distance_against_bearing(exp, train_demos, robots, worst: str) -> str:
+    """How strongly each source's observations change with the cup's distance from the goal, against
+    its bearing (demo/probes.py observation_slopes), over the steps the training places take in each:
+    a source that shows the distance only as small differences of its observations is read less well."""
+    offsets = np.array([np.subtract(exp.task(d.task).cup, exp.task(d.task).goal) for d in train_demos])
+    params = np.column_stack([np.degrees(np.arctan2(offsets[:, 1], offsets[:, 0])),
+                              100 * np.hypot(offsets[:, 0], offsets[:, 1])])
+    bearings, distances = (np.unique(np.round(params[:, k], 1)) for k in (0, 1))
+    if len(bearings) < 2 or len(distances) < 2:  # nothing to compare against
+        return ""
+    bearing_step, distance_step = float(np.diff(bearings).min()), float(np.ptp(distances))
+    ratio = {}
+    for s in robots.names:
+        per_degree, per_cm = observation_slopes(observed_features(train_demos, s), params)
+        ratio[s] = per_cm * distance_step / (per_degree * bearing_step)
+    faintest_other = min(ratio[s] for s in robots.names if s != worst)
+    if ratio[worst] < 0.5 * faintest_other:
+        verdict = (f"{worst}'s show it {faintest_other / ratio[worst]:.1f} times more faintly than any other "
+                   "source's, so the model must read it from small differences of its observations")
+    else:
+        verdict = f"{worst}'s show it about as strongly as the others'"
+    return ("Against the bearing, how strongly each source's observations show the cup's distance from the goal "
+            f"(least-squares slopes over the training places, the {distance_step:.0f} cm between their distances "
+            f"against the {bearing_step:.0f} deg between neighbouring bearings; 1: as strongly): "
+            + ", ".join(f"{s} {v:.2f}" for s, v in ratio.items()) + f": {verdict}.")
 
 
 def _fitting_or_generalising(trained: float, tested: float, tasks: str) -> str:

@@ -4,6 +4,8 @@ A model may transfer badly from one source because that robot's observations at 
 phases do not tell the tasks apart, or because it does not use what they tell. A ridge regression
 from the observed states to the task's parameters (a cup's place), fitted on the training
 demonstrations, separates the two: where it places the test tasks well, the information is there.
+How strongly the observations change with each of the task's parameters (observation_slopes) tells
+which of them a source shows only faintly.
 """
 
 from __future__ import annotations
@@ -38,3 +40,15 @@ def linear_probe_errors(train_x: np.ndarray, train_y: np.ndarray, test_x: np.nda
     weights = np.linalg.solve(x.T @ x + ridge * np.eye(x.shape[1]), x.T @ (train_y - y_mean))
     predicted = (test_x - mean) / std @ weights + y_mean
     return np.linalg.norm(predicted - test_y, axis=1)
+
+
+def observation_slopes(features: np.ndarray, params: np.ndarray) -> np.ndarray:
+    """(P,) how far the observed features move per unit of each task parameter.
+
+    The norm of each parameter's slope in the least-squares fit features ~ params + constant (rows:
+    demonstrations). The features keep the robot's own units (metres and radians for a base), so
+    compare the slopes of one robot with each other, not across robots.
+    """
+    design = np.column_stack([params, np.ones(len(params))])
+    slopes = np.linalg.lstsq(design, features, rcond=None)[0][:-1]
+    return np.linalg.norm(slopes, axis=1)
