@@ -66,7 +66,13 @@ from corr_transfer.sim.experiments import EXPERIMENTS, CupTask, Experiment, Path
 # samples 5.3 / 6.4 / 2.8 / 3.0; 10000 steps 1.7 / 17.1 / 4.8 / 3.7, 16.5; pooling by one learned weight
 # per latent channel instead of per observation 2.9 / 5.1 / 2.7 / 6.6, 12.2. 8000 steps, seeds 0 / 1 / 2:
 # 2.0 / 5.1 / 2.6 / 2.9, 2.0 / 5.9 / 2.6 / 3.7, 2.4 / 5.0 / 2.7 / 2.6: 8 goals met against 7, the sum
-# of the 12 figures 39.5 against 40.0 cm; not worth B's extra time.
+# of the 12 figures 39.5 against 40.0 cm; not worth B's extra time. Three encoder architectures, seed 0,
+# base -> hook arm 11.4-12.0 with the best variant of each (README): a wider base encoder, self-attention
+# among a robot's observations before pooling, a linear path beside the base's encoder MLP. Their other
+# variants: the wider encoder with a wider scorer (128, 128) 3.2 / 5.4 / 2.6 / 4.7, 12.3; attention with
+# the pooling weights scored from the attended latents 2.2 / 6.4 / 2.8 / 4.6, 13.9; a linear path beside
+# every encoder 2.3 / 6.4 / 3.1 / 4.8, 14.4. The base's observations show the cup's distance 4 times more
+# faintly than the arms' (the report's Why line; demo/probes.py observation_slopes).
 B_TRAINING = {"normalization": "task", "mixup_neighbours": 4, "aggregation": "weighted", "lr_decay": 0.25}
 # B and C train longer than the demo's steps; the report header (demo/__init__.py) says by how much.
 B_STEPS_FACTOR, C_STEPS_FACTOR = 3, 2
@@ -125,7 +131,10 @@ MEAN_DEMO = "mean of training demos"  # the baseline that ignores the observatio
 # 0.00048), with sin/cos phase features (0.0251 / 0.00066) or with the base's pose also in its
 # heading's frame (0.0259 / 0.00028). Phase features alone: 0.0147 / 0.00034; mixup of 4: 0.0132 /
 # 0.00072; the pose in the heading's frame: 0.0104 / 0.00098. It fits 6 demonstrations or
-# generalises from them, not both.
+# generalises from them, not both. A linear path beside every encoder MLP (latent = MLP(x) + W x), seeds
+# 0 / 1 / 2, test base / arm: 0.0144 / 0.00040, 0.0111 / 0.00048, 0.0137 / 0.00054 (this: 0.0088 / 0.00056,
+# 0.0151 / 0.00053, 0.0234 / 0.00062): the arm a little better, still 3.6-4.9x the ProMP, and a change to
+# the paper's network, so not used; self-attention among the observations, seed 0: 0.0294 / 0.00082.
 A_TRAINING = {"isolate_std": True, "mixup": 0.0}
 PAPER_A = {"blend": (3.426, 2.971), "acnmp": (6.430, 6.841)}  # test MSE (mobile, joint), paper units
 # Where the base's scripted push starts: after its approach (sim/demonstrators.push_poses).
