@@ -168,6 +168,10 @@ def test_quick_b_section_scores_four_robots_against_their_ceiling(tmp_path, cach
     assert re.search(r"the 6 cm between their distances against the 15 deg between neighbouring bearings; 1: as "
                      r"strongly\): base [0-9.]+, hook_arm [0-9.]+, grasp_arm [0-9.]+, kuka [0-9.]+: \w+'s show it",
                      report)
+    # ... and each target's own demonstrator planned at the place the probe reads, executed on the real cup.
+    assert re.search(r"Planned by each target's own demonstrator at the place that regression reads from \w+'s "
+                     r"observations \([0-9.]+-[0-9.]+ cm off\) and executed on the real cup, the cups end \w+ [0-9.]+ "
+                     r"\(\d missed\), \w+ [0-9.]+ \(\d missed\), \w+ [0-9.]+ \(\d missed\) cm from the goal: ", report)
     assert report.index("## B: different paths") < report.index("### B: the joint ProMP baseline")
     for target in ("base", "hook_arm", "grasp_arm", "kuka"):
         assert re.search(rf"\| {target} \| [0-9.]+ / [0-9.]+ \| \d+/3 \|\n", report), target

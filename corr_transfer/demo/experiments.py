@@ -8,7 +8,7 @@ what happened in simulation, not from loss values.
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import NamedTuple
 
@@ -20,7 +20,7 @@ from corr_transfer.demo.ceiling import demonstrated_runs
 from corr_transfer.demo.datasets import experiment_dataset, load_split
 from corr_transfer.demo.latents import LatentSnapshots
 from corr_transfer.demo.plots import plot_latents, plot_progress, plot_snapshots
-from corr_transfer.demo.probes import linear_probe_errors, observation_slopes, observed_features
+from corr_transfer.demo.probes import linear_probe, linear_probe_errors, observation_slopes, observed_features
 from corr_transfer.demo.transfers import (
     PAPER_OBSERVATIONS,
     MeanDemonstration,
@@ -371,7 +371,8 @@ def _worst_source(exp, model, runs: list[TransferRun], train_demos, test_demos, 
             + ", ".join(f"{t} {tested[t]:.1f}" for t in others) + " cm): "
             + _fitting_or_generalising(np.mean(list(trained.values())), np.mean(list(tested.values())), "places")
             + " " + _cup_probe(exp, train_demos, test_demos, robots, worst, source_cm)
-            + " " + _distance_against_bearing(exp, train_demos, robots, worst))
+            + " " + _distance_against_bearing(exp, train_demos, robots, worst)
+            + " " + _planned_at_probe(exp, train_demos, test_demos, robots, worst))
 
 
 def _cup_probe(exp, train_demos, test_demos, robots, worst: str, source_cm: dict[str, float]) -> str:
@@ -417,6 +418,33 @@ def _distance_against_bearing(exp, train_demos, robots, worst: str) -> str:
             f"(least-squares slopes over the training places, the {distance_step:.0f} cm between their distances "
             f"against the {bearing_step:.0f} deg between neighbouring bearings; 1: as strongly): "
             + ", ".join(f"{s} {v:.2f}" for s, v in ratio.items()) + f": {verdict}.")
+
+
+def _planned_at_probe(exp, train_demos, test_demos, robots, worst: str) -> str:
+    """Whether reading the cup's place from the worst source's observations as well as the linear probe
+    does would be enough: each other target's own demonstrator plans for the place the probe reads from
+    them, and that plan is executed on the real cup (no learned model in the loop)."""
+    train_y = np.array([exp.task(d.task).cup for d in train_demos])
+    read = linear_probe(observed_features(train_demos, worst), train_y, observed_features(test_demos, worst))
+    tasks = [exp.task(d.task) for d in test_demos]
+    off = 100 * np.linalg.norm(read - np.array([t.cup for t in tasks]), axis=1)
+    outcomes: dict[str, list] = {}
+    for target in (n for n in robots.names if n != worst):
+        for task, place in zip(tasks, read):
+            times, states = exp.reference(replace(task, cup=(float(place[0]), float(place[1]))), target)
+            outcomes.setdefault(target, []).append(exp.execute(task, target, times, states))
+    error_cm = {t: 100 * float(np.mean([o.goal_error_m for o in group])) for t, group in outcomes.items()}
+    over = [t for t, error in error_cm.items() if error >= 3.0]
+    if over:
+        verdict = (f"{', '.join(over)} {'lands' if len(over) == 1 else 'land'} 3 cm or more off even so: a transfer "
+                   f"from {worst} into {'it' if len(over) == 1 else 'them'} needs the place read more precisely than a "
+                   "linear regression on the same demonstrations reads it")
+    else:
+        verdict = f"every target lands within 3 cm so: what {worst}'s observations tell is enough for them"
+    return (f"Planned by each target's own demonstrator at the place that regression reads from {worst}'s "
+            f"observations ({off.min():.1f}-{off.max():.1f} cm off) and executed on the real cup, the cups end "
+            + ", ".join(f"{t} {error_cm[t]:.1f} ({sum(cup_missed(o) for o in g)} missed)" for t, g in outcomes.items())
+            + f" cm from the goal: {verdict}.")
 
 
 def _fitting_or_generalising(trained: float, tested: float, tasks: str) -> str:

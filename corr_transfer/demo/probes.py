@@ -26,9 +26,9 @@ def observed_features(demos: list[Demonstration], source: str,
     return np.stack([observe(demo, source, phases)[1].ravel() for demo in demos])
 
 
-def linear_probe_errors(train_x: np.ndarray, train_y: np.ndarray, test_x: np.ndarray, test_y: np.ndarray,
-                        ridge: float = PROBE_RIDGE) -> np.ndarray:
-    """Euclidean error per test row of a ridge regression y ~ x fitted on the training rows.
+def linear_probe(train_x: np.ndarray, train_y: np.ndarray, test_x: np.ndarray,
+                 ridge: float = PROBE_RIDGE) -> np.ndarray:
+    """The test rows' y predicted by a ridge regression y ~ x fitted on the training rows.
 
     Features are standardised and targets centred by the training rows (so the ridge shrinks the
     slopes, not the mean); a feature that never varies there (a robot's start pose) is left at zero
@@ -38,8 +38,13 @@ def linear_probe_errors(train_x: np.ndarray, train_y: np.ndarray, test_x: np.nda
     std = np.where(std > 1e-12, std, 1.0)
     x, y_mean = (train_x - mean) / std, train_y.mean(axis=0)
     weights = np.linalg.solve(x.T @ x + ridge * np.eye(x.shape[1]), x.T @ (train_y - y_mean))
-    predicted = (test_x - mean) / std @ weights + y_mean
-    return np.linalg.norm(predicted - test_y, axis=1)
+    return (test_x - mean) / std @ weights + y_mean
+
+
+def linear_probe_errors(train_x: np.ndarray, train_y: np.ndarray, test_x: np.ndarray, test_y: np.ndarray,
+                        ridge: float = PROBE_RIDGE) -> np.ndarray:
+    """Euclidean error per test row of linear_probe."""
+    return np.linalg.norm(linear_probe(train_x, train_y, test_x, ridge) - test_y, axis=1)
 
 
 def observation_slopes(features: np.ndarray, params: np.ndarray) -> np.ndarray:
