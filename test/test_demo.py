@@ -169,9 +169,16 @@ def test_quick_b_section_scores_four_robots_against_their_ceiling(tmp_path, cach
                      r"strongly\): base [0-9.]+, hook_arm [0-9.]+, grasp_arm [0-9.]+, kuka [0-9.]+: \w+'s show it",
                      report)
     # ... and each target's own demonstrator planned at the place the probe reads, executed on the real cup.
+    landed = r"\w+ [0-9.]+ \(\d missed\)"
     assert re.search(r"Planned by each target's own demonstrator at the place that regression reads from \w+'s "
-                     r"observations \([0-9.]+-[0-9.]+ cm off\) and executed on the real cup, the cups end \w+ [0-9.]+ "
-                     r"\(\d missed\), \w+ [0-9.]+ \(\d missed\), \w+ [0-9.]+ \(\d missed\) cm from the goal: ", report)
+                     r"observations \([0-9.]+(-[0-9.]+)? cm off\) and executed on the real cup, the cups end "
+                     rf"{landed}, {landed}, {landed} cm from the goal: ", report)
+    # A target that misses its goal and lands 3 cm or more off even planned so says that in the goal table.
+    over = re.search(r"cm from the goal: (\w+(?:, \w+)*) lands? 3 cm or more off even so", report)
+    for target in over.group(1).split(", ") if over else []:
+        row = re.search(rf"\| B: mean cup error, target {target} \| < 3 cm \| [0-9.]+ cm \| (yes|no) \|([^\n]*)",
+                        report)
+        assert row.group(1) == "yes" or "even its own demonstrator planned at the place" in row.group(2), row.group(0)
     assert report.index("## B: different paths") < report.index("### B: the joint ProMP baseline")
     for target in ("base", "hook_arm", "grasp_arm", "kuka"):
         assert re.search(rf"\| {target} \| [0-9.]+ / [0-9.]+ \| \d+/3 \|\n", report), target

@@ -344,11 +344,21 @@ def experiment_data(name: str, settings: DemoSettings) -> ExperimentData:
                           folder)
 
 
+class WorstSource(NamedTuple):
+    """B's Why line, the source it is about, and each target's cup error (cm) when planned by its own
+    demonstrator at the place a linear regression reads from that source's observations."""
+
+    text: str
+    source: str
+    planned_at_probe_cm: dict[str, float]
+
+
 def _worst_source(exp, model, runs: list[TransferRun], train_demos, test_demos, robots,
-                  diagnosed_tasks: int | None = None) -> str:
+                  diagnosed_tasks: int | None = None, progress: bool = False) -> WorstSource:
     """Why B's targets miss: the source whose transfers miss most, the targets' errors without it,
     its transfers on its own training tasks (as bad there: fitting, not generalising; the first
-    `diagnosed_tasks` are executed), and how well each source's observations place the test cups."""
+    `diagnosed_tasks` are executed), how well each source's observations place the test cups, and
+    whether the targets could be placed from the place they tell."""
     blend = [r for r in runs if r.method == "blend"]
 
     def mean_cm(group: list[TransferRun]) -> float:
@@ -360,10 +370,12 @@ def _worst_source(exp, model, runs: list[TransferRun], train_demos, test_demos, 
     without = {t: mean_cm([r for r in blend if r.target == t and r.source != worst]) for t in robots.names}
     train_tasks = {t.label: t for t in exp.train_tasks()}
     diagnosed = train_demos[:diagnosed_tasks]
-    on_train = [r for d in diagnosed for r in transfer_and_execute(exp, model, "blend", train_tasks[d.task], d, worst)]
+    on_train = [r for d in progress_bar(diagnosed, desc="why: training tasks", disable=not progress, unit="task")
+                for r in transfer_and_execute(exp, model, "blend", train_tasks[d.task], d, worst)]
     trained = {t: mean_cm([r for r in on_train if r.target == t]) for t in others}
     tested = {t: mean_cm([r for r in blend if r.source == worst and r.target == t]) for t in others}
-    return (f"Why: the source whose transfers miss most is {worst} ({source_cm[worst]:.1f} cm mean). Without its "
+    planned_text, planned_cm = _planned_at_probe(exp, train_demos, test_demos, robots, worst, progress)
+    text = (f"Why: the source whose transfers miss most is {worst} ({source_cm[worst]:.1f} cm mean). Without its "
             "transfers the targets' mean cup errors would be "
             + ", ".join(f"{t} {v:.1f}" for t, v in without.items()) + " cm. "
             f"Transferred from {worst} on its own {len(diagnosed)} training tasks the errors are "
@@ -371,8 +383,8 @@ def _worst_source(exp, model, runs: list[TransferRun], train_demos, test_demos, 
             + ", ".join(f"{t} {tested[t]:.1f}" for t in others) + " cm): "
             + _fitting_or_generalising(np.mean(list(trained.values())), np.mean(list(tested.values())), "places")
             + " " + _cup_probe(exp, train_demos, test_demos, robots, worst, source_cm)
-            + " " + _distance_against_bearing(exp, train_demos, robots, worst)
-            + " " + _planned_at_probe(exp, train_demos, test_demos, robots, worst))
+            + " " + _distance_against_bearing(exp, train_demos, robots, worst) + " " + planned_text)
+    return WorstSource(text, worst, planned_cm)
 
 
 def _cup_probe(exp, train_demos, test_demos, robots, worst: str, source_cm: dict[str, float]) -> str:
@@ -420,19 +432,22 @@ def _distance_against_bearing(exp, train_demos, robots, worst: str) -> str:
             + ", ".join(f"{s} {v:.2f}" for s, v in ratio.items()) + f": {verdict}.")
 
 
-def _planned_at_probe(exp, train_demos, test_demos, robots, worst: str) -> str:
+def _planned_at_probe(exp, train_demos, test_demos, robots, worst: str,
+                      progress: bool = False) -> tuple[str, dict[str, float]]:
     """Whether reading the cup's place from the worst source's observations as well as the linear probe
     does would be enough: each other target's own demonstrator plans for the place the probe reads from
-    them, and that plan is executed on the real cup (no learned model in the loop)."""
+    them, and that plan is executed on the real cup (no learned model in the loop). The sentence, and
+    each target's mean cup error so (cm)."""
     train_y = np.array([exp.task(d.task).cup for d in train_demos])
     read = linear_probe(observed_features(train_demos, worst), train_y, observed_features(test_demos, worst))
     tasks = [exp.task(d.task) for d in test_demos]
     off = 100 * np.linalg.norm(read - np.array([t.cup for t in tasks]), axis=1)
     outcomes: dict[str, list] = {}
-    for target in (n for n in robots.names if n != worst):
-        for task, place in zip(tasks, read):
-            times, states = exp.reference(replace(task, cup=(float(place[0]), float(place[1]))), target)
-            outcomes.setdefault(target, []).append(exp.execute(task, target, times, states))
+    jobs = [(target, task, place) for target in robots.names if target != worst for task, place in zip(tasks, read)]
+    for target, task, place in progress_bar(jobs, desc="why: plan at the probe's place", disable=not progress):
+        times, states = exp.reference(replace(task, cup=(float(place[0]), float(place[1]))), target)
+        outcomes.setdefault(target, []).append(exp.execute(task, target, times, states))
+    spread = f"{off.min():.1f}" if len(off) == 1 else f"{off.min():.1f}-{off.max():.1f}"
     error_cm = {t: 100 * float(np.mean([o.goal_error_m for o in group])) for t, group in outcomes.items()}
     over = [t for t, error in error_cm.items() if error >= 3.0]
     if over:
@@ -442,9 +457,9 @@ def _planned_at_probe(exp, train_demos, test_demos, robots, worst: str) -> str:
     else:
         verdict = f"every target lands within 3 cm so: what {worst}'s observations tell is enough for them"
     return (f"Planned by each target's own demonstrator at the place that regression reads from {worst}'s "
-            f"observations ({off.min():.1f}-{off.max():.1f} cm off) and executed on the real cup, the cups end "
+            f"observations ({spread} cm off) and executed on the real cup, the cups end "
             + ", ".join(f"{t} {error_cm[t]:.1f} ({sum(cup_missed(o) for o in g)} missed)" for t, g in outcomes.items())
-            + f" cm from the goal: {verdict}.")
+            + f" cm from the goal: {verdict}."), error_cm
 
 
 def _fitting_or_generalising(trained: float, tested: float, tasks: str) -> str:
@@ -480,6 +495,7 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     # B-promp, on the other worker, has most likely executed the ceiling by now (demo/ceiling.py).
     runs = _transfer_all(exp, predictors, test_demos, tasks, settings) + demonstrated_runs(
         exp, folder, test_demos, robots, settings.progress)
+    why_line = _worst_source(exp, model, runs, train_demos, test_demos, robots, settings.task_cap, settings.progress)
     lines = ["## B: different paths, four robots (cup retrieval)", "",
              f"{len(train_demos)} training demonstrations; {len(test_demos)} test cup positions not seen in "
              f"training; every robot observed at the paper's 4 phases and transferred to each of the 3 others "
@@ -510,6 +526,10 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
                 missed = sum(cup_missed(o) for o in group), len(group)
         blend = cells["blend"][0]
         why = f"; {missed[0]} of {missed[1]} runs missed the cup" if missed[0] else ""
+        planned = why_line.planned_at_probe_cm.get(target, 0.0)
+        if planned >= 3.0:
+            why += (f"; from {why_line.source}, even its own demonstrator planned at the place a linear regression "
+                    f"reads from {why_line.source}'s observations lands {planned:.1f} cm off")
         goals.append(b_goal(target, blend, cells["demonstrated"][0], why))
         lines.append(f"| {target} | {_cm_pair(cells['blend'])} | {missed[0]}/{missed[1]} | "
                      f"{_cm_pair(cells['demonstrated'])} | "
@@ -523,7 +543,7 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
                     and r.target == target]
             row.append(_cm(np.mean(errs)) if errs else "-")
         lines.append(f"| {source} | " + " | ".join(row) + " |")
-    lines += ["", _worst_source(exp, model, runs, train_demos, test_demos, robots, settings.task_cap)]
+    lines += ["", why_line.text]
     # Why grasps miss: where blend's generated trajectory closes the gripper (forward kinematics)
     # against where the demonstration closes it, in the table plane.
     truth_close = {}
