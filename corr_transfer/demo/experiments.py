@@ -172,10 +172,13 @@ def a_goals(blend: tuple[float, float], acnmp: tuple[float, float], promp: tuple
     return goals
 
 
+B_GOAL_ERROR_M = 0.03  # the issue's goal for B: mean cup error under 3 cm per target
+
+
 def b_goal(target: str, error: float, own: float, why: str = "") -> Goal:
     """B's goal for one target: its mean cup error (m), beside its own demonstration's."""
-    return Goal(f"B: mean cup error, target {target}", "< 3 cm", f"{_cm(error)} cm", error < 0.03,
-                f"{_over(error - 0.03)} over (own demonstration: {_cm(own)} cm{why})")
+    return Goal(f"B: mean cup error, target {target}", "< 3 cm", f"{_cm(error)} cm", error < B_GOAL_ERROR_M,
+                f"{_over(error - B_GOAL_ERROR_M)} over (own demonstration: {_cm(own)} cm{why})")
 
 
 def c_goals(target: str, direction: float, position: float, own_direction: float, own_position: float,
@@ -449,7 +452,7 @@ def _planned_at_probe(exp, train_demos, test_demos, robots, worst: str,
         outcomes.setdefault(target, []).append(exp.execute(task, target, times, states))
     spread = f"{off.min():.1f}" if len(off) == 1 else f"{off.min():.1f}-{off.max():.1f}"
     error_cm = {t: 100 * float(np.mean([o.goal_error_m for o in group])) for t, group in outcomes.items()}
-    over = [t for t, error in error_cm.items() if error >= 3.0]
+    over = [t for t, error in error_cm.items() if error >= 100 * B_GOAL_ERROR_M]
     if over:
         verdict = (f"{', '.join(over)} {'lands' if len(over) == 1 else 'land'} 3 cm or more off even so: a transfer "
                    f"from {worst} into {'it' if len(over) == 1 else 'them'} needs the place read more precisely than a "
@@ -527,13 +530,13 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
         blend = cells["blend"][0]
         why = f"; {missed[0]} of {missed[1]} runs missed the cup" if missed[0] else ""
         planned = why_line.planned_at_probe_cm.get(target, 0.0)
-        if planned >= 3.0:
+        if planned >= 100 * B_GOAL_ERROR_M:
             why += (f"; from {why_line.source}, even its own demonstrator planned at the place a linear regression "
                     f"reads from {why_line.source}'s observations lands {planned:.1f} cm off")
         goals.append(b_goal(target, blend, cells["demonstrated"][0], why))
         lines.append(f"| {target} | {_cm_pair(cells['blend'])} | {missed[0]}/{missed[1]} | "
                      f"{_cm_pair(cells['demonstrated'])} | "
-                     f"{'yes' if blend < 0.03 else 'no, by ' + _over(blend - 0.03)} |")
+                     f"{'yes' if blend < B_GOAL_ERROR_M else 'no, by ' + _over(blend - B_GOAL_ERROR_M)} |")
     lines += ["", "Per robot pair (blend, mean cup error cm; rows: source, columns: target):", "",
               "| source \\ target | " + " | ".join(robots.names) + " |", "|---" * (len(robots) + 1) + "|"]
     for source in robots.names:
