@@ -377,7 +377,9 @@ def _worst_source(exp, model, runs: list[TransferRun], train_demos, test_demos, 
                 for r in transfer_and_execute(exp, model, "blend", train_tasks[d.task], d, worst)]
     trained = {t: mean_cm([r for r in on_train if r.target == t]) for t in others}
     tested = {t: mean_cm([r for r in blend if r.source == worst and r.target == t]) for t in others}
-    planned_text, planned_cm = _planned_at_probe(exp, train_demos, test_demos, robots, worst, progress)
+    # Each source's states at the observation phases, (training, test) rows: the three probes below share them.
+    observed = {s: (observed_features(train_demos, s), observed_features(test_demos, s)) for s in robots.names}
+    planned_text, planned_cm = _planned_at_probe(exp, train_demos, test_demos, observed[worst], worst, progress)
     text = (f"Why: the source whose transfers miss most is {worst} ({source_cm[worst]:.1f} cm mean). Without its "
             "transfers the targets' mean cup errors would be "
             + ", ".join(f"{t} {v:.1f}" for t, v in without.items()) + " cm. "
@@ -385,19 +387,20 @@ def _worst_source(exp, model, runs: list[TransferRun], train_demos, test_demos, 
             + ", ".join(f"{t} {trained[t]:.1f}" for t in others) + " cm (test places: "
             + ", ".join(f"{t} {tested[t]:.1f}" for t in others) + " cm): "
             + _fitting_or_generalising(np.mean(list(trained.values())), np.mean(list(tested.values())), "places")
-            + " " + _cup_probe(exp, train_demos, test_demos, robots, worst, source_cm)
-            + " " + _distance_against_bearing(exp, train_demos, robots, worst) + " " + planned_text)
+            + " " + _cup_probe(exp, train_demos, test_demos, observed, worst, source_cm)
+            + " " + _distance_against_bearing(exp, train_demos, observed, worst) + " " + planned_text)
     return WorstSource(text, worst, planned_cm)
 
 
-def _cup_probe(exp, train_demos, test_demos, robots, worst: str, source_cm: dict[str, float]) -> str:
+def _cup_probe(exp, train_demos, test_demos, observed: dict[str, tuple[np.ndarray, np.ndarray]], worst: str,
+               source_cm: dict[str, float]) -> str:
     """Whether the worst source's observations tell the cup places apart (demo/probes.py), against the
-    least telling of the other sources and how well blend transfers from that one (source_cm)."""
+    least telling of the other sources and how well blend transfers from that one (source_cm).
+    observed: each source's observed features of the training and the test demonstrations."""
     train_y, test_y = (np.array([exp.task(d.task).cup for d in demos]) for demos in (train_demos, test_demos))
-    probe = {s: 100 * float(np.mean(linear_probe_errors(observed_features(train_demos, s), train_y,
-                                                         observed_features(test_demos, s), test_y)))
-             for s in robots.names}
-    vague = max((s for s in robots.names if s != worst), key=probe.get)
+    probe = {s: 100 * float(np.mean(linear_probe_errors(train_x, train_y, test_x, test_y)))
+             for s, (train_x, test_x) in observed.items()}
+    vague = max((s for s in probe if s != worst), key=probe.get)
     if probe[worst] <= 1.5 * probe[vague]:
         verdict = (f"{worst}'s tell them about as well as {vague}'s, from which blend's transfers miss by "
                    f"{source_cm[vague]:.1f} cm, so blend does not carry into the latent what {worst}'s tell")
@@ -408,7 +411,8 @@ def _cup_probe(exp, train_demos, test_demos, robots, worst: str, source_cm: dict
             f"fitted on the training demonstrations, places the test cups within {places} cm (mean): {verdict}.")
 
 
-def _distance_against_bearing(exp, train_demos, robots, worst: str) -> str:
+def _distance_against_bearing(exp, train_demos, observed: dict[str, tuple[np.ndarray, np.ndarray]],
+                              worst: str) -> str:
     """How strongly each source's observations change with the cup's distance from the goal, against
     its bearing (demo/probes.py observation_slopes), over the steps the training places take in each:
     a source that shows the distance only as small differences of its observations is read less well."""
@@ -420,10 +424,10 @@ def _distance_against_bearing(exp, train_demos, robots, worst: str) -> str:
         return ""
     bearing_step, distance_step = float(np.diff(bearings).min()), float(np.ptp(distances))
     ratio = {}
-    for s in robots.names:
-        per_degree, per_cm = observation_slopes(observed_features(train_demos, s), params)
+    for s, (train_x, _) in observed.items():
+        per_degree, per_cm = observation_slopes(train_x, params)
         ratio[s] = per_cm * distance_step / (per_degree * bearing_step)
-    faintest_other = min(ratio[s] for s in robots.names if s != worst)
+    faintest_other = min(v for s, v in ratio.items() if s != worst)
     if ratio[worst] < 0.5 * faintest_other:
         verdict = (f"{worst}'s show it {faintest_other / ratio[worst]:.1f} times more faintly than any other "
                    "source's, so the model must read it from small differences of its observations")
@@ -435,18 +439,19 @@ def _distance_against_bearing(exp, train_demos, robots, worst: str) -> str:
             + ", ".join(f"{s} {v:.2f}" for s, v in ratio.items()) + f": {verdict}.")
 
 
-def _planned_at_probe(exp, train_demos, test_demos, robots, worst: str,
+def _planned_at_probe(exp, train_demos, test_demos, observed: tuple[np.ndarray, np.ndarray], worst: str,
                       progress: bool = False) -> tuple[str, dict[str, float]]:
     """Whether reading the cup's place from the worst source's observations as well as the linear probe
     does would be enough: each other target's own demonstrator plans for the place the probe reads from
     them, and that plan is executed on the real cup (no learned model in the loop). The sentence, and
-    each target's mean cup error so (cm)."""
+    each target's mean cup error so (cm). observed: the worst source's observed features of the
+    training and the test demonstrations."""
     train_y = np.array([exp.task(d.task).cup for d in train_demos])
-    read = linear_probe(observed_features(train_demos, worst), train_y, observed_features(test_demos, worst))
+    read = linear_probe(observed[0], train_y, observed[1])
     tasks = [exp.task(d.task) for d in test_demos]
     off = 100 * np.linalg.norm(read - np.array([t.cup for t in tasks]), axis=1)
     outcomes: dict[str, list] = {}
-    jobs = [(target, task, place) for target in robots.names if target != worst for task, place in zip(tasks, read)]
+    jobs = [(target, task, place) for target in exp.robot_names if target != worst for task, place in zip(tasks, read)]
     for target, task, place in progress_bar(jobs, desc="why: plan at the probe's place", disable=not progress):
         times, states = exp.reference(replace(task, cup=(float(place[0]), float(place[1]))), target)
         outcomes.setdefault(target, []).append(exp.execute(task, target, times, states))
