@@ -212,7 +212,7 @@ def test_task_normalization_is_the_deviation_from_the_mean_demonstration():
     noise = 1e-9 * np.random.default_rng(0).standard_normal((3, 11, 3))
     demos = shared + offsets + noise  # dim 0 differs by tasks, dim 1 only by noise, dim 2 never moves
     norm = Normalizer.fit_task(demos)
-    assert norm.kind == "task" and norm.mean.shape == (11, 3)
+    assert norm.per_phase and norm.mean.shape == (11, 3)
     z = norm.normalize(demos, grid)
     np.testing.assert_allclose(norm.denormalize(z, grid), demos, atol=1e-12)
     assert z[..., 0].std() == pytest.approx(1.0)  # the tasks' difference at unit scale
@@ -228,11 +228,30 @@ def test_task_normalization_is_the_deviation_from_the_mean_demonstration():
         Normalizer.fit_kind("z", demos)
 
 
+def test_centred_normalization_keeps_each_dimensions_overall_scale():
+    grid = np.linspace(0.0, 1.0, 11)
+    shared = np.sin(3 * grid)[None, :, None] * np.array([1.0, 0.0])  # a wide arc in every task
+    offsets = np.array([-0.04, 0.0, 0.04])[:, None, None] * np.array([1.0, 1.0])  # both differ by 4 cm
+    demos = shared + offsets
+    norm = Normalizer.fit_kind("centred", demos)
+    assert norm.per_phase
+    np.testing.assert_allclose(norm.mean, demos.mean(axis=0))  # the shared arc is taken out exactly
+    np.testing.assert_allclose(norm.std, demos.reshape(-1, 2).std(axis=0))  # ... at the state's scale
+    z = norm.normalize(demos, grid)
+    np.testing.assert_allclose(norm.denormalize(z, grid), demos, atol=1e-12)
+    # The 4 cm differ by little against the arc's scale, and are the whole of dimension 1's.
+    assert z[..., 0].std() < 0.1 and z[..., 1].std() == pytest.approx(1.0)
+    task = Normalizer.fit_kind("task", demos)
+    assert task.normalize(demos, grid)[..., 0].std() == pytest.approx(1.0)  # where "task" scales them up
+
+
 def test_task_normalized_model_round_trips(tmp_path, synthetic_robots, synthetic_demos):
     config = TrainConfig(steps=40, eval_every=20, batch_size=8, targets_per_sample=4, seed=2,
                          normalization="task", mixup_neighbours=2)
+    centred = train(synthetic_demos, synthetic_robots, replace(config, normalization="centred"), progress=False).model
+    assert_same_predictions(centred, load_model(save_model(centred, tmp_path / "c.safetensors")), synthetic_demos[0])
     model = train(synthetic_demos, synthetic_robots, config, progress=False).model
-    assert model.normalizers[0].kind == "task"
+    assert model.normalizers[0].per_phase
     loaded = load_model(save_model(model, tmp_path / "m.safetensors"))
     assert loaded.normalizers[0].mean.shape == (config.grid_size, 3)
     assert loaded.hyperparameters["normalization"] == "task"

@@ -175,7 +175,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--normalization", choices=NORMALIZATIONS, default=TrainConfig.normalization,
                     help="state: each dimension's mean and std; task: deviations from the mean demonstration, "
                          "scaled by the spread between demonstrations (better when tasks differ by little "
-                         "against a large shared motion, as in experiment B) (default: %(default)s)")
+                         "against a large shared motion, as in experiment B); centred: deviations from the mean "
+                         "demonstration at each dimension's overall scale (experiment A) (default: %(default)s)")
     tr.add_argument("--mixup-neighbours", type=int, default=TrainConfig.mixup_neighbours, metavar="K",
                     help="mix each demonstration only with its K nearest (0: with any) (default: %(default)s)")
     tr.add_argument("--aggregation", choices=AGGREGATIONS, default=TrainConfig.aggregation,

@@ -107,6 +107,7 @@ def run_demo(args: argparse.Namespace) -> int:
     jobs = min(jobs, work_count)
     how = "one after another in one process" if jobs == 1 else f"in {jobs} worker processes in parallel"
     from corr_transfer.demo.experiments import (  # PyBullet, torch: after the checks
+        A_STEPS_FACTOR,
         B_STEPS_FACTOR,
         C_STEPS_FACTOR,
         DemoSettings,
@@ -131,8 +132,8 @@ def run_demo(args: argparse.Namespace) -> int:
         st.out.mkdir(parents=True, exist_ok=True)
         reports[seed] = SeedReport(st.out / "README.md", seed, [
             "# corr_transfer demo report", "",
-            f"{command}: {steps} training steps per model (B: {B_STEPS_FACTOR}x that, C: {C_STEPS_FACTOR}x), "
-            f"seed {seed}, sections {', '.join(sections)}, run {how}. "
+            f"{command}: {steps} training steps per model (A: {A_STEPS_FACTOR}x that, B: {B_STEPS_FACTOR}x, "
+            f"C: {C_STEPS_FACTOR}x), seed {seed}, sections {', '.join(sections)}, run {how}. "
             f"Every figure below was measured in this run, {machine}", ""], sections)
 
     step_at_start = reference_step_ms()  # before any section: how fast the machine is now (demo/machine.py)

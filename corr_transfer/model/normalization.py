@@ -3,7 +3,7 @@
 Joint angles in radians and base positions in metres differ in scale; the network
 sees zero-mean, unit-variance states so that no robot dominates the loss.
 
-Two kinds (TrainConfig.normalization):
+Three kinds (TrainConfig.normalization):
 
 - "state": each dimension's mean and std over all samples of all demonstrations.
 - "task": each dimension's deviation from the demonstrations' mean trajectory at the
@@ -14,6 +14,15 @@ Two kinds (TrainConfig.normalization):
   network, like any regression under a loss on the whole state, learns it last: in
   experiment B the grasping arms' shoulder and elbow (the cup's distance) were left at
   the mean while the base yaw (its bearing) was learned.
+- "centred": the same deviation from the mean trajectory, scaled by the dimension's
+  std over all samples as in "state". The shared motion is then exact for free, and
+  each dimension's differences between tasks keep the share of the loss their size
+  gives them. In experiment A the arm's base and wrist joints sweep 0.47 rad (std) in
+  every task and differ by 0.015 rad between tasks: with "state" the decoder
+  reproduced the sweep about 0.03 rad off, more than the tasks differ; with "task"
+  every dimension's differences were scaled to unit size (the base's position along
+  its route 20-fold), and the network fitted the six training tasks' small
+  differences in them better than it transferred to new ones.
 """
 
 from __future__ import annotations
@@ -30,7 +39,7 @@ CONSTANT_STD = 1e-3
 # "task": a dimension whose demonstrations hardly differ is scaled by at least this share of
 # its overall std, so that simulator noise in it is not blown up to the scale of real differences.
 TASK_SPREAD_FLOOR = 0.05
-NORMALIZATIONS = ("state", "task")
+NORMALIZATIONS = ("state", "task", "centred")
 
 
 def constant_dimensions(samples: np.ndarray) -> np.ndarray:
@@ -53,16 +62,23 @@ class Normalizer:
         return cls(flat.mean(axis=0), np.where(constant_dimensions(flat), 1.0, std))
 
     @classmethod
-    def fit_task(cls, trajectories: np.ndarray) -> Normalizer:
+    def fit_task(cls, trajectories: np.ndarray, spread_floor: float = TASK_SPREAD_FLOOR) -> Normalizer:
         """Fit on (N, G, D) demonstrations on G evenly spaced phases: deviations from their mean
-        trajectory, scaled by their spread across demonstrations (pooled over phases)."""
+        trajectory, scaled by their spread across demonstrations (pooled over phases), and by at
+        least `spread_floor` times the dimension's overall std."""
         x = np.asarray(trajectories, dtype=np.float64)
         if x.ndim != 3:
             raise ValueError(f"need (demonstrations, phases, dimensions), got shape {x.shape}")
         overall = x.reshape(-1, x.shape[-1]).std(axis=0)
         spread = np.sqrt(x.var(axis=0).mean(axis=0))
-        std = np.where(constant_dimensions(x), 1.0, np.maximum(spread, TASK_SPREAD_FLOOR * overall))
+        std = np.where(constant_dimensions(x), 1.0, np.maximum(spread, spread_floor * overall))
         return cls(x.mean(axis=0), std)
+
+    @classmethod
+    def fit_centred(cls, trajectories: np.ndarray) -> Normalizer:
+        """Deviations of (N, G, D) demonstrations from their mean trajectory, at each dimension's
+        overall scale (the spread across demonstrations never exceeds it)."""
+        return cls.fit_task(trajectories, spread_floor=1.0)
 
     @classmethod
     def fit_kind(cls, kind: str, trajectories: np.ndarray) -> Normalizer:
@@ -70,18 +86,21 @@ class Normalizer:
             return cls.fit(trajectories)
         if kind == "task":
             return cls.fit_task(trajectories)
+        if kind == "centred":
+            return cls.fit_centred(trajectories)
         raise ValueError(f"unknown normalization '{kind}' (choose from {', '.join(NORMALIZATIONS)})")
 
     @property
-    def kind(self) -> str:
-        return "task" if np.ndim(self.mean) == 2 else "state"
+    def per_phase(self) -> bool:
+        """Whether the mean is a trajectory over phase ("task", "centred") or one state ("state")."""
+        return np.ndim(self.mean) == 2
 
     def mean_at(self, phases: np.ndarray | None) -> np.ndarray:
         """The mean at `phases` (..., D), or the constant mean; phases outside [0, 1] take the ends'."""
         if np.ndim(self.mean) == 1:
             return self.mean
         if phases is None:
-            raise ValueError("a task normalisation needs the phases of the states")
+            raise ValueError("a per-phase normalisation needs the phases of the states")
         grid = np.linspace(0.0, 1.0, self.mean.shape[0])
         t = np.asarray(phases, dtype=np.float64)
         flat = np.stack([np.interp(t.ravel(), grid, self.mean[:, d]) for d in range(self.mean.shape[1])], axis=-1)

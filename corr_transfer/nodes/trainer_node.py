@@ -88,7 +88,8 @@ class TrainerNode(Node):
         declare(self, "mixup_neighbours", _DEFAULTS.mixup_neighbours,
                 "mix each demonstration only with its k nearest (0: with any)")
         declare(self, "normalization", _DEFAULTS.normalization,
-                "state: per-dimension mean and std; task: deviations from the mean demonstration")
+                "state: per-dimension mean and std; task: deviations from the mean demonstration, scaled by "
+                "the demonstrations' spread; centred: the same deviations at the state's scale")
         declare(self, "aggregation", _DEFAULTS.aggregation,
                 "mean: encoders average their observations (the paper's); weighted: by a learned score")
         declare(self, "phase_features", _DEFAULTS.phase_features,
