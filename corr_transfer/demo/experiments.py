@@ -106,33 +106,34 @@ A_STEPS_FACTOR, B_STEPS_FACTOR, C_STEPS_FACTOR = 2, 3, 2
 # mean direction error over the seeds: 3.03, 2.72, 2.37, 2.50 deg; the seeds spread wider than that.
 C_TRAINING = {"mixup": 0.5, "mixup_neighbours": 2, "phase_features": 3, "lr_decay": 0.15}
 MEAN_DEMO = "mean of training demos"  # the baseline that ignores the observations
-# A's training, the same for blend, binary and acnmp: squared error on the means for every step,
-# with the std's likelihood kept off the layers the mean uses (isolate_std); mixtures of two
-# demonstrations; states as deviations from the mean demonstration at the state's scale ("centred",
-# model/normalization.py); a network smaller than the paper's; the learning rate falling to 0 over the
-# last quarter; batches of 64; twice the demo's steps. Measured on the Intel Xeon of 2026-12-18 by
-# transfer MSE without executing (test base / arm; the ProMP 0.0106 / 0.000117, on the training tasks
-# 0.0033 / 0.000042), seeds 0 / 1 / 2 unless one is named. The regime before, the paper's network,
-# "state", no mixup, 2000 steps, seed 0: 0.0157 / 0.00071 (training tasks 0.0247 / 0.00047), no better
-# than the mean demonstration on the arm (0.00057). Most of the arm's error was on the base and wrist
-# joints (1e-3 rad^2 each, the ProMP 1e-5), which sweep 0.47 rad (std) in every task and differ by
-# 0.015 between tasks: the decoder missed the shared sweep. Centred, no mixup: 0.0170 / 0.00026 (those
-# joints 8e-5); "task" instead: 0.0250 / 0.00029. Centred with mixup: 0.0191 / 0.00044, 0.0232 / 0.00025,
-# 0.0274 / 0.00030; with encoders 64-64-64-16 and decoders 128-128-128 as well: 0.0065 / 0.00013, 0.0110 /
-# 0.00022, 0.0080 / 0.00033; + lr_decay 0.25: 0.0076 / 0.00014, 0.0089 / 0.00017, 0.0092 / 0.00022; + 4000
-# steps: 0.0061 / 0.00011, 0.0113 / 0.00016, 0.0074 / 0.00016; + batches of 64 (this): 0.0066 / 0.00015,
-# 0.0069 / 0.00011, 0.0063 / 0.00012 (seeds 3 / 4: 0.0067 / 0.00012, 0.0064 / 0.00009), on the training
-# tasks as close as the ProMP (seed 0: 0.0019 / 0.000041). Worse than that, seed 0 or seeds 0-2: 6000
-# steps (0.0102 / 0.00017, 0.0110 / 0.00016, 0.0091 / 0.00014), the learning rate 5e-4, mixup on 3/4 of
-# the samples, of the 2 nearest or of 3 demonstrations, up to 6 observations per sample, 32-32-8 / 64-64
-# and 128-128-128-32 / 256-256-256 networks; weight decay (AdamW 0.01 / 0.1) on the regime before:
-# 0.0097 / 0.00060, 0.0093 / 0.00074. The test tasks are only two, and this regime was chosen on them.
-# The regime before that had replaced the paper's likelihood, with which blend's arm transfers were 2.6x
-# worse than the mean training demonstration (earlier machine: 0.00148 against 0.00057): it had not
-# learnt the arm's obstacle at all. Tried on it (earlier machines; README, section A): mixup, task
-# normalisation, twice the steps, lr_decay, pooling by learned weights, sin/cos phase features, the
-# base's pose in its heading's frame, a linear path beside every encoder, self-attention among the
-# observations: none beyond 3.6x the ProMP's arm error.
+# A's training, the same for blend, binary and acnmp: squared error on the means for every step, with the
+# std's likelihood kept off the layers the mean uses (isolate_std); mixtures of two demonstrations; states
+# as deviations from the mean demonstration at the state's scale ("centred", model/normalization.py); a
+# network smaller than the paper's; the learning rate falling to 0 over the last quarter; batches of 64;
+# twice the demo's steps. Measured on the Intel Xeon of 2026-12-18 by transfer MSE without executing, on a
+# dataset built without the kernel pin (kernels.py; the demo's pinned data gives other figures, README
+# section A has them): test base / arm, the ProMP 0.0106 / 0.000117, on the training tasks 0.0033 /
+# 0.000042; seeds 0 / 1 / 2 unless one is named. The regime before, the paper's network, "state", no
+# mixup, 2000 steps, seed 0: 0.0157 / 0.00071 (training tasks 0.0247 / 0.00047), no better than the mean
+# demonstration on the arm (0.00057). Most of the arm's error was on the base and wrist joints (1e-3 rad^2
+# each, the ProMP 1e-5), which sweep 0.47 rad (std) in every task and differ by 0.015 between tasks: the
+# decoder missed the shared sweep. Centred, no mixup: 0.0170 / 0.00026 (those joints 8e-5); "task"
+# instead: 0.0250 / 0.00029. Centred with mixup: 0.0191 / 0.00044, 0.0232 / 0.00025, 0.0274 / 0.00030;
+# with encoders 64-64-64-16 and decoders 128-128-128 as well: 0.0065 / 0.00013, 0.0110 / 0.00022, 0.0080 /
+# 0.00033; + lr_decay 0.25: 0.0076 / 0.00014, 0.0089 / 0.00017, 0.0092 / 0.00022; + 4000 steps: 0.0061 /
+# 0.00011, 0.0113 / 0.00016, 0.0074 / 0.00016; + batches of 64 (this): 0.0066 / 0.00015, 0.0069 / 0.00011,
+# 0.0063 / 0.00012 (seeds 3 / 4: 0.0067 / 0.00012, 0.0064 / 0.00009), on the training tasks as close as
+# the ProMP (seed 0: 0.0019 / 0.000041). Worse than that, seed 0 or seeds 0-2: 6000 steps (0.0102 /
+# 0.00017, 0.0110 / 0.00016, 0.0091 / 0.00014), the learning rate 5e-4, mixup on 3/4 of the samples, of
+# the 2 nearest or of 3 demonstrations, up to 6 observations per sample, 32-32-8 / 64-64 and
+# 128-128-128-32 / 256-256-256 networks; weight decay (AdamW 0.01 / 0.1) on the regime before: 0.0097 /
+# 0.00060, 0.0093 / 0.00074. The test tasks are only two, and this regime was chosen on them. The regime
+# before that had replaced the paper's likelihood, with which blend's arm transfers were 2.6x worse than
+# the mean training demonstration (earlier machine: 0.00148 against 0.00057): it had not learnt the arm's
+# obstacle at all. Tried on it (earlier machines; README, section A): mixup, task normalisation, twice the
+# steps, lr_decay, pooling by learned weights, sin/cos phase features, the base's pose in its heading's
+# frame, a linear path beside every encoder, self-attention among the observations: none beyond 3.6x the
+# ProMP's arm error.
 A_TRAINING = {"isolate_std": True, "mixup": 1.0, "normalization": "centred", "lr_decay": 0.25,
               "encoder_layers": (64, 64, 64, 16), "decoder_layers": (128, 128, 128), "batch_size": 64}
 PAPER_A = {"blend": (3.426, 2.971), "acnmp": (6.430, 6.841)}  # test MSE (mobile, joint), paper units
