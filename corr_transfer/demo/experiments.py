@@ -104,6 +104,9 @@ A_STEPS_FACTOR, B_STEPS_FACTOR, C_STEPS_FACTOR = 2, 3, 2
 # 1.25 / 1.7, 2.33 / 3.1 and 1.46 / 1.6; 0.1 1.32 / 3.3 and 1.31 / 1.7, 2.35 / 4.1 and 1.24 / 1.7,
 # 3.84 / 4.1 and 1.76 / 1.7. Goals met per seed: 0.25 8 of 12, 0.2 8, 0.15 10, 0.1 7. The base's
 # mean direction error over the seeds: 3.03, 2.72, 2.37, 2.50 deg; the seeds spread wider than that.
+# Centred states (as A, model/normalization.py), on the Intel Xeon of 2026-12-18, seeds 0 / 1 / 2, base and
+# arm direction deg: 5.06 / 4.04 / 1.31 and 2.75 / 1.33 / 3.66, against 2.85 / 2.88 / 2.28 and 1.61 / 1.74 /
+# 0.85 with this: 8 of the 12 goals met against 9, not used.
 C_TRAINING = {"mixup": 0.5, "mixup_neighbours": 2, "phase_features": 3, "lr_decay": 0.15}
 MEAN_DEMO = "mean of training demos"  # the baseline that ignores the observations
 # A's training, the same for blend, binary and acnmp: squared error on the means for every step, with the
