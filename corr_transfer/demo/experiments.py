@@ -118,16 +118,18 @@ MEAN_DEMO = "mean of training demos"  # the baseline that ignores the observatio
 # section A has them): test base / arm, the ProMP 0.0106 / 0.000117, on the training tasks 0.0033 /
 # 0.000042; seeds 0 / 1 / 2 unless one is named. The regime before, the paper's network, "state", no
 # mixup, 2000 steps, seed 0: 0.0157 / 0.00071 (training tasks 0.0247 / 0.00047), no better than the mean
-# demonstration on the arm (0.00057). Most of the arm's error was on the base and wrist joints (1e-3 rad^2
-# each, the ProMP 1e-5), which sweep 0.47 rad (std) in every task and differ by 0.015 between tasks: the
-# decoder missed the shared sweep. Centred, no mixup: 0.0170 / 0.00026 (those joints 8e-5); "task"
-# instead: 0.0250 / 0.00029. Centred with mixup: 0.0191 / 0.00044, 0.0232 / 0.00025, 0.0274 / 0.00030;
-# with encoders 64-64-64-16 and decoders 128-128-128 as well: 0.0065 / 0.00013, 0.0110 / 0.00022, 0.0080 /
-# 0.00033; + lr_decay 0.25: 0.0076 / 0.00014, 0.0089 / 0.00017, 0.0092 / 0.00022; + 4000 steps: 0.0061 /
-# 0.00011, 0.0113 / 0.00016, 0.0074 / 0.00016; + batches of 64 (this): 0.0066 / 0.00015, 0.0069 / 0.00011,
-# 0.0063 / 0.00012 (seeds 3 / 4: 0.0067 / 0.00012, 0.0064 / 0.00009), on the training tasks as close as
-# the ProMP (seed 0: 0.0019 / 0.000041). Worse than that, seed 0 or seeds 0-2: 6000 steps (0.0102 /
-# 0.00017, 0.0110 / 0.00016, 0.0091 / 0.00014), the learning rate 5e-4, mixup on 3/4 of the samples, of
+# demonstration on the arm (0.00057). On the test tasks most of its arm error was on the shoulder and
+# elbow, which carry the obstacle; on the training tasks, on the base and wrist joints, which sweep 0.47
+# rad (std) in every task and differ by 0.015 between tasks (README, section A, has the per-joint figures
+# on the pinned data): the decoder missed the shared sweep. A small network on the unpinned data, "state":
+# those joints 1e-3 rad^2 each, the ProMP 1e-5. Centred, no mixup: 0.0170 / 0.00026 (those joints 8e-5);
+# "task" instead: 0.0250 / 0.00029. Centred with mixup: 0.0191 / 0.00044, 0.0232 / 0.00025, 0.0274 /
+# 0.00030; with encoders 64-64-64-16 and decoders 128-128-128 as well: 0.0065 / 0.00013, 0.0110 / 0.00022,
+# 0.0080 / 0.00033; + lr_decay 0.25: 0.0076 / 0.00014, 0.0089 / 0.00017, 0.0092 / 0.00022; + 4000 steps:
+# 0.0061 / 0.00011, 0.0113 / 0.00016, 0.0074 / 0.00016; + batches of 64 (this): 0.0066 / 0.00015, 0.0069 /
+# 0.00011, 0.0063 / 0.00012 (seeds 3 / 4: 0.0067 / 0.00012, 0.0064 / 0.00009), on the training tasks as
+# close as the ProMP (seed 0: 0.0019 / 0.000041). Worse than that, seed 0 or seeds 0-2: 6000 steps (0.0102
+# / 0.00017, 0.0110 / 0.00016, 0.0091 / 0.00014), the learning rate 5e-4, mixup on 3/4 of the samples, of
 # the 2 nearest or of 3 demonstrations, up to 6 observations per sample, 32-32-8 / 64-64 and
 # 128-128-128-32 / 256-256-256 networks; weight decay (AdamW 0.01 / 0.1) on the regime before: 0.0097 /
 # 0.00060, 0.0093 / 0.00074. The test tasks are only two, and this regime was chosen on them. The regime

@@ -18,11 +18,11 @@ Three kinds (TrainConfig.normalization):
   std over all samples as in "state". The shared motion is then exact for free, and
   each dimension's differences between tasks keep the share of the loss their size
   gives them. In experiment A the arm's base and wrist joints sweep 0.47 rad (std) in
-  every task and differ by 0.015 rad between tasks: with "state" the decoder
-  reproduced the sweep about 0.03 rad off, more than the tasks differ; with "task"
-  every dimension's differences were scaled to unit size (the base's position along
-  its route 20-fold), and the network fitted the six training tasks' small
-  differences in them better than it transferred to new ones.
+  every task and differ by 0.015 rad between tasks: with "state" the paper's decoder
+  missed that sweep by 0.018 rad (RMS) on the training tasks, more than the tasks
+  differ; with "task" every dimension's differences were scaled to unit size (the
+  base's position along its route 20-fold), and the network fitted the six training
+  tasks' small differences in them better than it transferred to new ones.
 """
 
 from __future__ import annotations
