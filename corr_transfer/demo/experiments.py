@@ -74,7 +74,7 @@ from corr_transfer.sim.experiments import EXPERIMENTS, CupTask, Experiment, Path
 # every encoder 2.3 / 6.4 / 3.1 / 4.8, 14.4. The base's observations show the cup's distance 4 times more
 # faintly than the arms' (the report's Why line; demo/probes.py observation_slopes).
 B_TRAINING = {"normalization": "task", "mixup_neighbours": 4, "aggregation": "weighted", "lr_decay": 0.25}
-# B and C train longer than the demo's steps; the report header (demo/__init__.py) says by how much.
+# A, B and C train longer than the demo's steps; the report header (demo/__init__.py) says by how much.
 A_STEPS_FACTOR, B_STEPS_FACTOR, C_STEPS_FACTOR = 2, 3, 2
 # C's training: mixup of each direction with its 2 neighbours, half the samples pure, twice the steps.
 # With mixup over any pair (a pull at -90 mixed with one at +90 is no pull) C had none; between
@@ -237,6 +237,10 @@ def _runs_table(runs: list[TransferRun], key) -> dict:
     return groups
 
 
+def _layers(sizes) -> str:
+    return "-".join(str(n) for n in sizes)
+
+
 def _cm(x: float) -> str:
     return f"{100 * x:.1f}"
 
@@ -258,9 +262,10 @@ def experiment_a(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
              "blend, binary and acnmp train alike: the means by squared error for every step, the standard "
              "deviations by the likelihood on their own output weights only (so that it cannot hold the means "
              "at the demonstrations' average, as it did here with the paper's loss), on mixtures of two "
-             "demonstrations, each state as its deviation from the mean demonstration (`centred`), with a "
-             "network smaller than the paper's (encoders 64-64-64-16, decoders 128-128-128) and the learning "
-             "rate falling to 0 over the last quarter of the steps.", ""]
+             "demonstrations, each state as its deviation from the mean demonstration "
+             f"(`{A_TRAINING['normalization']}`), with a network smaller than the paper's (encoders "
+             f"{_layers(A_TRAINING['encoder_layers'])}, decoders {_layers(A_TRAINING['decoder_layers'])}) and the "
+             f"learning rate falling to 0 over the last {A_TRAINING['lr_decay']:.0%} of the steps.", ""]
     predictors: dict[str, object] = {}
     infos: dict[str, dict] = {}
     snapshots = {m: LatentSnapshots(test_demos[0]) for m in ("blend", "binary")}

@@ -97,7 +97,7 @@ class Normalizer:
 
     def mean_at(self, phases: np.ndarray | None) -> np.ndarray:
         """The mean at `phases` (..., D), or the constant mean; phases outside [0, 1] take the ends'."""
-        if np.ndim(self.mean) == 1:
+        if not self.per_phase:
             return self.mean
         if phases is None:
             raise ValueError("a per-phase normalisation needs the phases of the states")
