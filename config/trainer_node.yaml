@@ -15,8 +15,9 @@ trainer_node:
     refit: true               # after choosing the step count on held-out bags, refit on all
     mixup: 1.0                # share of samples mixing two paired demonstrations
     mse_warmup: 500           # first steps fit the means by squared error
+    isolate_std: false        # in those steps the std's likelihood trains only the std's own output weights
     mixup_neighbours: 0       # mix each demonstration only with its k nearest (0: with any)
-    normalization: state      # state | task (deviations from the mean demonstration)
+    normalization: state      # state | task | centred (deviations from the mean demonstration)
     aggregation: mean         # mean | weighted (encoders pool observations by a learned score)
     phase_features: 0         # sin/cos frequencies of the phase for the decoders (0: the phase alone)
     encoder_layers: [32, 64, 64, 128, 256, 128]   # the paper's appendix

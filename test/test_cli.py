@@ -39,6 +39,46 @@ def test_train_writes_model_and_loss_curve(trained_model):
     assert curve.is_file() and curve.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_every_training_option_reaches_the_model_file(synthetic_bags, robots_yaml, tmp_path):
+    """The options beyond the paper's (experiment A's regime among them) are the command line's too."""
+    from corr_transfer.model.checkpoint import read_metadata
+
+    out = tmp_path / "a_regime.safetensors"
+    proc = run("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(out), "--steps", "30",
+               "--normalization", "centred", "--mixup", "0.5", "--mse-warmup", "30", "--isolate-std",
+               "--encoder-layers", "16,16,8", "--decoder-layers", "24,24", "--batch-size", "4",
+               "--learning-rate", "0.002", "--lr-decay", "0.25", "--validation-fraction", "0",
+               "--eval-every", "10", "--threads", "1", "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    assert "kept the final step 30: none held out (validation_fraction 0)" in proc.stdout
+    meta = read_metadata(out)
+    assert meta["encoder_layers"] == [16, 16, 8] and meta["decoder_layers"] == [24, 24]
+    hyper = meta["hyperparameters"]
+    assert {k: hyper[k] for k in ("normalization", "mixup", "mse_warmup", "isolate_std", "batch_size",
+                                  "learning_rate", "lr_decay", "validation_fraction", "eval_every")} == {
+        "normalization": "centred", "mixup": 0.5, "mse_warmup": 30, "isolate_std": True, "batch_size": 4,
+        "learning_rate": 0.002, "lr_decay": 0.25, "validation_fraction": 0.0, "eval_every": 10}
+
+
+def test_a_training_written_as_a_command_line_parses_back_to_itself():
+    """train_flags (what the demo's report prints) and the parser agree, option for option."""
+    from corr_transfer.cli.main import build_parser
+    from corr_transfer.cli.train_options import OPTIONS, config_from_args, train_flags
+    from corr_transfer.model.training import TrainConfig
+
+    config = TrainConfig(method="acnmp", steps=123, seed=4, acnmp_lambda=0.5, normalization="task", mixup=0.25,
+                         mixup_neighbours=3, mse_warmup=7, isolate_std=True, aggregation="weighted",
+                         phase_features=2, encoder_layers=(8, 4), decoder_layers=(6,), batch_size=5,
+                         learning_rate=3e-4, lr_decay=0.1, validation_fraction=0.0, eval_every=9, refit=False)
+    flags = train_flags(config)
+    assert all(option.flag in flags or "--no-" + option.flag[2:] in flags for option in OPTIONS)
+    args = build_parser().parse_args(["train", "DATA", "--robots", "r.yaml", "--out", "m", *flags])
+    assert config_from_args(args) == config
+    assert train_flags(TrainConfig()) == []
+    with pytest.raises(ValueError, match="no option for grid_size"):
+        train_flags(TrainConfig(grid_size=64))
+
+
 @pytest.fixture(scope="module")
 def source_bag(tmp_path_factory, synthetic_robots) -> Path:
     task = synthetic.tasks(1, seed=99)[0]
@@ -129,6 +169,15 @@ def test_bad_inputs_give_one_clear_line(tmp_path, trained_model, source_bag, rob
                    "robot-set file not found")
     one_line_error(run("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(tmp_path / "o"),
                        "--mixup-neighbours", "-1"), "mixup_neighbours", "non-negative")
+    one_line_error(run("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(tmp_path / "o"),
+                       "--learning-rate", "0"), "learning_rate must be positive")
+    one_line_error(run("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(tmp_path / "o"),
+                       "--threads", "0"), "--threads must be at least 1")
+    # argparse's own refusals come with the usage line, and name the option and what is wrong with it.
+    proc = run("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(tmp_path / "o"),
+               "--encoder-layers", "64,x")
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert "--encoder-layers: '64,x' is not a comma-separated list of layer sizes" in proc.stderr
     one_line_error(run("transfer", str(trained_model), "--source", "drone", "--bag", str(source_bag),
                        "--out", str(tmp_path / "o")), "unknown source robot 'drone'")
     one_line_error(run("transfer", str(trained_model), "--source", "base", "--bag", str(source_bag),

@@ -3,11 +3,14 @@
 import json
 import os
 import re
+import shlex
 import shutil
 import subprocess
 import sys
 
+import numpy as np
 import pytest
+from safetensors.numpy import load_file
 
 EXE = shutil.which("corr-transfer", path=os.path.dirname(sys.executable)) or "corr-transfer"
 
@@ -44,6 +47,14 @@ def test_quick_demo_writes_a_report_with_table_i(tmp_path, cache):
     # The bags it trained from are real rosbag2 MCAP bags, cached for the next run.
     bags = list(cache.glob("experiment_C_*/train/*/metadata.yaml"))
     assert len(bags) == 7
+    # The command the report gives for its training writes the demo's model, to the bit, from those bags.
+    command = shlex.split(next(line for line in report.splitlines() if line.startswith("    corr-transfer train")))
+    command[command.index("--out") + 1] = str(tmp_path / "by_cli.safetensors")
+    proc = subprocess.run([EXE, *command[1:], "--quiet"], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    demo_weights, cli_weights = load_file(out / "C_blend.safetensors"), load_file(tmp_path / "by_cli.safetensors")
+    assert demo_weights.keys() == cli_weights.keys()
+    assert all(np.array_equal(demo_weights[k], cli_weights[k]) for k in demo_weights)
     # The ceiling: each robot executing its own demonstration of the test tasks in PyBullet meets
     # the C goals, so what blend misses is the model's, and the report says where it misses.
     for target in ("base", "grasp_arm"):

@@ -34,7 +34,8 @@ def trainer(tmp_path_factory, dataset, client):
     folder = tmp_path_factory.mktemp("trainer")
     params = write_params(folder / "params.yaml", NODE, {"dataset": str(dataset[0]), "robots": str(dataset[1]),
                                                         "output": str(folder / "out" / "model.safetensors"),
-                                                        "steps": 40, "phase_features": 2, **SMALL})
+                                                        "steps": 40, "phase_features": 2, "isolate_std": True,
+                                                        "normalization": "centred", **SMALL})
     proc = NodeProcess.module(NODE, folder / "node.log", params_file=params)
     assert proc.wait_for_log("ready"), proc.log()
     yield proc, folder / "out" / "model.safetensors"
@@ -72,7 +73,9 @@ def test_train_in_background_then_announce(client, trainer, tmp_path):
         assert refit == sorted(refit)
         model = load_model(model_path)
         assert model.robots.names == ["base", "arm2", "arm3"]
-        assert model.network.phase_features == 2  # the node's parameter reaches the model
+        # The node's parameters reach the model.
+        assert model.network.phase_features == 2 and model.hyperparameters["isolate_std"] is True
+        assert model.hyperparameters["normalization"] == "centred"
         assert [p.name for p in model_path.parent.iterdir()] == ["model.safetensors"]  # no temporary left over
         assert client.wait_for(f"/{NODE}/model")[-1].data == str(model_path)
         assert transfer.wait_for_log(f"model {model_path}"), transfer.log()

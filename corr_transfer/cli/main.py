@@ -8,7 +8,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 
+from corr_transfer.cli.train_options import add_train_options, config_from_args
 from corr_transfer.data.bags import BagError
 from corr_transfer.data.conditioning import nearest_indices, parse_phases
 from corr_transfer.data.dataset import DatasetError, dataset_digest, read_dataset, read_robot
@@ -25,10 +27,7 @@ from corr_transfer.model.checkpoint import (
 )
 from corr_transfer.model.correspondence import ConditioningError
 from corr_transfer.model.ensemble import load_models
-from corr_transfer.model.methods import METHODS
-from corr_transfer.model.network import AGGREGATIONS
-from corr_transfer.model.normalization import NORMALIZATIONS
-from corr_transfer.model.training import CheckpointMismatch, TrainConfig, constant_dimensions_note, resume_point, train
+from corr_transfer.model.training import CheckpointMismatch, constant_dimensions_note, resume_point, train
 from corr_transfer.robots import RobotSetError, load_robot_set
 
 # Errors a user can cause; they get one line and exit status 2, never a traceback.
@@ -47,12 +46,11 @@ def loss_curve_path(model_path: Path) -> Path:
 def cmd_train(args: argparse.Namespace) -> int:
     from corr_transfer.plots import plot_training
 
-    config = TrainConfig(method=args.method, seed=args.seed, acnmp_lambda=args.acnmp_lambda, refit=args.refit,
-                         normalization=args.normalization, mixup_neighbours=args.mixup_neighbours,
-                         aggregation=args.aggregation, phase_features=args.phase_features,
-                         lr_decay=args.lr_decay)
-    if args.steps is not None:
-        config.steps = args.steps
+    config = config_from_args(args)
+    if args.threads is not None:
+        if args.threads < 1:
+            raise CliError(f"--threads must be at least 1, got {args.threads}")
+        torch.set_num_threads(args.threads)
     try:
         config.check()
     except ValueError as exc:
@@ -167,33 +165,13 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("data_dir", metavar="DATA_DIR")
     tr.add_argument("--robots", required=True, metavar="ROBOTS.yaml", help="robot-set file")
     tr.add_argument("--out", required=True, metavar="MODEL", help="model file to write (.safetensors)")
-    tr.add_argument("--steps", type=int, default=None, help=f"training steps (default {TrainConfig.steps})")
-    tr.add_argument("--seed", type=int, default=0)
-    tr.add_argument("--method", choices=METHODS, default="blend")
-    tr.add_argument("--acnmp-lambda", type=float, default=TrainConfig.acnmp_lambda,
-                    help="weight of the latent alignment loss (acnmp only)")
-    tr.add_argument("--normalization", choices=NORMALIZATIONS, default=TrainConfig.normalization,
-                    help="state: each dimension's mean and std; task: deviations from the mean demonstration, "
-                         "scaled by the spread between demonstrations (better when tasks differ by little "
-                         "against a large shared motion, as in experiment B); centred: deviations from the mean "
-                         "demonstration at each dimension's overall scale (experiment A) (default: %(default)s)")
-    tr.add_argument("--mixup-neighbours", type=int, default=TrainConfig.mixup_neighbours, metavar="K",
-                    help="mix each demonstration only with its K nearest (0: with any) (default: %(default)s)")
-    tr.add_argument("--aggregation", choices=AGGREGATIONS, default=TrainConfig.aggregation,
-                    help="how each encoder pools its observations: mean (the paper's) or weighted (by a learned "
-                         "score per observation; better in experiment B) (default: %(default)s)")
-    tr.add_argument("--phase-features", type=int, default=TrainConfig.phase_features, metavar="F",
-                    help="give the decoders sin and cos of the phase at F frequencies besides the phase "
-                         "(0: the phase alone, the paper's; better in experiment C) (default: %(default)s)")
-    tr.add_argument("--lr-decay", type=float, default=TrainConfig.lr_decay, metavar="SHARE",
-                    help="lower the learning rate to 0 by a half cosine over this final share of the steps "
-                         "(0: constant; the demo uses 0.25) (default: %(default)s)")
-    tr.add_argument("--refit", action=argparse.BooleanOptionalAction, default=TrainConfig.refit,
-                    help="after choosing the step count on held-out data, retrain on all demonstrations "
-                         "(default: %(default)s)")
+    add_train_options(tr)
     tr.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
                     help="continue from the checkpoint MODEL.training that an interrupted run left (it must be "
                          "for the same settings and data); --no-resume starts afresh (default: %(default)s)")
+    tr.add_argument("--threads", type=int, default=None, metavar="N",
+                    help="torch CPU threads (default: torch's own choice); the thread count changes the last "
+                         "bits of the sums, so the same model needs the same count")
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.set_defaults(func=cmd_train)
 

@@ -13,7 +13,10 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
+import torch
+import yaml
 
+from corr_transfer.cli.train_options import train_command
 from corr_transfer.data.dataset import dataset_digest
 from corr_transfer.data.demonstration import Demonstration
 from corr_transfer.demo.ceiling import demonstrated_runs
@@ -207,17 +210,31 @@ class DemoSettings:
     checkpoints: int = 4  # Fig. 11 points
 
 
-def _train(method: str, demos, robots, settings: DemoSettings, on_eval=None, steps: int | None = None,
+def _train(method: str, data: ExperimentData, settings: DemoSettings, on_eval=None, steps: int | None = None,
            **overrides) -> tuple[CorrespondenceModel, dict]:
+    """Train on the experiment's training demonstrations; info has the history, the summary, and the
+    `corr-transfer train` command that trains the same model from the bags (`command`)."""
     # The experiments have 6-7 demonstrations: holding 1-2 out chose badly in simulation and
     # the refit could fall back onto the mean-output plateau, so here every demonstration
     # trains for `steps` (the CLI's default keeps held-out selection).
     steps = steps or settings.steps
     config = TrainConfig(method=method, steps=steps, seed=settings.seed,
                          eval_every=max(10, steps // 30), validation_fraction=0.0, **overrides)
+    demos, robots = data.train_demos, data.robots
     result = train(demos, robots, config, progress=settings.progress, data_digest=dataset_digest(demos, robots),
                    on_eval=on_eval)
-    return result.model, {"history": result.history, "summary": result.summary}
+    name = data.exp.name
+    robots_file = settings.out / f"robots_{name}.yaml"
+    robots_file.write_text(yaml.safe_dump(robots.to_dict(), sort_keys=False))
+    command = train_command(config, data.folder / "train", robots_file,
+                            settings.out / f"{name}_{method}.safetensors", threads=torch.get_num_threads())
+    return result.model, {"history": result.history, "summary": result.summary, "command": command}
+
+
+def command_line(info: dict, more: str = "") -> list[str]:
+    """The report's lines giving the command that trains a section's model from its bags."""
+    return ["The same training from the bags, as a user runs it on their own data (on this machine it writes "
+            "the same weights):", "", f"    {info['command']}", "", *([more, ""] if more else [])]
 
 
 def _transfer_all(exp, predictors: dict, test_demos, tasks: dict, settings: DemoSettings) -> list[TransferRun]:
@@ -255,7 +272,8 @@ def _cm_pair(mean_max: tuple[float, float]) -> str:
 
 
 def experiment_a(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
-    exp, robots, train_demos, test_demos, tasks, _ = experiment_data("A", settings)
+    data = experiment_data("A", settings)
+    exp, robots, train_demos, test_demos, tasks, _ = data
     lines = ["## A: same Cartesian path (base and 6-DOF arm around an obstacle)", "",
              f"{len(train_demos)} training and {len(test_demos)} test configurations; each test task is observed "
              "on one robot at the paper's 4 phases and transferred to the other, then executed in PyBullet.", "",
@@ -272,11 +290,13 @@ def experiment_a(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     steps = A_STEPS_FACTOR * settings.steps
     for method in ("blend", "binary", "acnmp"):
         snap = snapshots.get(method)
-        model, info = _train(method, train_demos, robots, settings, snap.record if snap else None, steps=steps,
+        model, info = _train(method, data, settings, snap.record if snap else None, steps=steps,
                              mse_warmup=steps, **A_TRAINING)
         predictors[method], infos[method] = model, info
         save_model(model, settings.out / f"A_{method}.safetensors")
         plot_training(info["history"], settings.out / f"A_{method}.loss.png", title=f"experiment A, {method}")
+    lines += command_line(infos["blend"], "binary and acnmp train by the same command with `--method binary` or "
+                          "`--method acnmp`.")
     predictors["promp"] = JointProMP(robots).fit(train_demos)
     predictors[MEAN_DEMO] = MeanDemonstration(train_demos, robots)
     runs = _transfer_all(exp, predictors, test_demos, tasks, settings)
@@ -494,7 +514,8 @@ def _fitting_or_generalising(trained: float, tested: float, tasks: str) -> str:
 
 
 def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
-    exp, robots, train_demos, test_demos, tasks, folder = experiment_data("B", settings)
+    data = experiment_data("B", settings)
+    exp, robots, train_demos, test_demos, tasks, folder = data
     checkpoints: list[tuple[int, dict]] = []
     steps = B_STEPS_FACTOR * settings.steps
     # Evaluations come every eval_every steps, which need not divide these marks: keep the
@@ -509,8 +530,7 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
 
     # Squared-error means for 3/4 of training, as in C (see there). Measured, seed 0: cup error cm
     # base 3.2 -> 5.4, hook 5.6 -> 1.8, grasp 1.6 -> 1.3, kuka 2.9 -> 2.5 (one seed, on the 3 test places B had then).
-    model, info = _train("blend", train_demos, robots, settings, keep, steps, mse_warmup=3 * steps // 4,
-                         **B_TRAINING)
+    model, info = _train("blend", data, settings, keep, steps, mse_warmup=3 * steps // 4, **B_TRAINING)
     save_model(model, settings.out / "B_blend.safetensors")
     plot_training(info["history"], settings.out / "B_blend.loss.png", title="experiment B, blend")
     predictors = {"blend": model}  # the ProMP baseline is section B-promp, run beside this one
@@ -530,6 +550,7 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
              "nearest (so that a mixture stays close to a real task); and each encoder pools its observations "
              "by learned weights instead of a plain mean (so that the observations that tell the cup's place "
              "apart are not diluted by those that are the same for every task).", "",
+             *command_line(info),
              "Beside them, each target executing its own demonstration of the test task (resampled to the "
              "100 points a generated trajectory has): what that misses is lost to the controller and the "
              "simulator, what blend misses beyond it is the model's. A missed cup is a run that never "
@@ -628,7 +649,8 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
 
 
 def experiment_c(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
-    exp, robots, train_demos, test_demos, tasks, folder = experiment_data("C", settings)
+    data = experiment_data("C", settings)
+    exp, robots, train_demos, test_demos, tasks, folder = data
     # Means fitted by squared error for the first 3/4 of training, the Gaussian likelihood
     # after: with the usual 500-step warm-up the likelihood let the arm's decoder give up on
     # its pull-direction joints (wide std, mean of the demos; arm self-reconstruction error
@@ -636,8 +658,7 @@ def experiment_c(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     # Measured, 2000 steps, no mixup, seeds 0-2: mean dir. error base 15.6 -> 12.7 deg, arm 26.2 -> 8.2
     # deg; squared error throughout was worse for the base (69 deg), which needs the likelihood's precision.
     steps = C_STEPS_FACTOR * settings.steps
-    model, info = _train("blend", train_demos, robots, settings, steps=steps, mse_warmup=3 * steps // 4,
-                         **C_TRAINING)
+    model, info = _train("blend", data, settings, steps=steps, mse_warmup=3 * steps // 4, **C_TRAINING)
     save_model(model, settings.out / "C_blend.safetensors")
     plot_training(info["history"], settings.out / "C_blend.loss.png", title="experiment C, blend")
     predictors = {"blend": model, "promp": JointProMP(robots).fit(train_demos)}
@@ -649,8 +670,8 @@ def experiment_c(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
              "and half its samples mix a direction with one of its "
              f"{C_TRAINING['mixup_neighbours']} neighbours (mixup); its decoders get sin and cos of the phase "
              f"at {C_TRAINING['phase_features']} frequencies besides the phase, so that they can follow the "
-             "base's sharp turn onto its push line. Table I (target: the base, "
-             "source: the arm), ours beside the paper's:", "",
+             "base's sharp turn onto its push line.", "", *command_line(info),
+             "Table I (target: the base, source: the arm), ours beside the paper's:", "",
              "| case | desired deg | outcome deg | dir. error deg | pos. error cm | paper outcome | paper dir. error |"
              " paper pos. error cm |", "|---|---|---|---|---|---|---|---|"]
     for i, demo in enumerate(test_demos, 1):
@@ -733,7 +754,8 @@ def _c_training_fit(exp, model, runs: list[TransferRun], train_demos, robots) ->
 def experiment_b_promp(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     """B's classical baseline, the joint ProMP, on the same test places: a section of its own so
     that it runs beside B's training in the other worker (B is the demo's critical path)."""
-    exp, robots, train_demos, test_demos, tasks, folder = experiment_data("B", settings)
+    data = experiment_data("B", settings)
+    exp, robots, train_demos, test_demos, tasks, folder = data
     # First, for B's table: executed here, beside B's training, and cached for B (demo/ceiling.py).
     demonstrated_runs(exp, folder, test_demos, robots, settings.progress)
     runs = _transfer_all(exp, {"promp": JointProMP(robots).fit(train_demos)}, test_demos, tasks, settings)

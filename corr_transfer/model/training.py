@@ -101,6 +101,12 @@ class TrainConfig:
         check_phase_features(self.phase_features)
         if self.normalization not in NORMALIZATIONS:
             raise ValueError(f"unknown normalization '{self.normalization}' (choose from {', '.join(NORMALIZATIONS)})")
+        if not self.learning_rate > 0:
+            raise ValueError(f"learning_rate must be positive, got {self.learning_rate}")
+        for name in ("encoder_layers", "decoder_layers"):
+            sizes = getattr(self, name)
+            if not sizes or min(sizes) < 1:
+                raise ValueError(f"{name} must be one or more sizes of at least 1, got {list(sizes)}")
         if not 0.0 <= self.lr_decay <= 1.0:
             raise ValueError(f"lr_decay must be in [0, 1], got {self.lr_decay}")
         if not 0.0 <= self.validation_fraction < 1.0:
@@ -406,8 +412,9 @@ def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | No
         reason = (f"kept step {best_step} of {stopped}: lowest held-out transfer error "
                   f"({best_err:.4g}, normalised MSE) on {len(val_idx)} demonstration(s) not trained on")
     else:
-        reason = (f"kept the final step {best_step}: only {len(demos)} demonstration(s), "
-                  f"too few to hold any out")
+        why = ("none held out (validation_fraction 0)" if config.validation_fraction == 0
+               else f"only {len(demos)} demonstration(s), too few to hold any out")
+        reason = f"kept the final step {best_step}: {why}"
     if config.refit and val_idx:
         # Same number of steps on all the data: the held-out ones were only for choosing.
         normalizers, constant = _normalizers(demos, names, config)

@@ -85,6 +85,8 @@ class TrainerNode(Node):
         declare(self, "refit", _DEFAULTS.refit, "after choosing the step count on held-out data, refit on all")
         declare(self, "mixup", _DEFAULTS.mixup, "share of training samples mixing two paired demonstrations")
         declare(self, "mse_warmup", _DEFAULTS.mse_warmup, "first steps fit the means by squared error")
+        declare(self, "isolate_std", _DEFAULTS.isolate_std,
+                "in those steps the std's likelihood trains only the std's own output weights")
         declare(self, "mixup_neighbours", _DEFAULTS.mixup_neighbours,
                 "mix each demonstration only with its k nearest (0: with any)")
         declare(self, "normalization", _DEFAULTS.normalization,
@@ -122,7 +124,7 @@ class TrainerNode(Node):
                              lr_decay=float(self._p("lr_decay")),
                              eval_every=int(self._p("eval_every")), acnmp_lambda=float(self._p("acnmp_lambda")),
                              refit=bool(self._p("refit")), mixup=float(self._p("mixup")),
-                             mse_warmup=int(self._p("mse_warmup")),
+                             mse_warmup=int(self._p("mse_warmup")), isolate_std=bool(self._p("isolate_std")),
                              mixup_neighbours=int(self._p("mixup_neighbours")),
                              normalization=str(self._p("normalization")), aggregation=str(self._p("aggregation")),
                              phase_features=int(self._p("phase_features")),
