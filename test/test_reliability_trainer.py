@@ -13,7 +13,6 @@ import json
 import os
 import signal
 import time
-from dataclasses import dataclass
 
 import pytest
 import torch
@@ -155,26 +154,18 @@ def test_damaged_checkpoint_is_refused_and_a_stray_temporary_is_harmless(tmp_pat
         train(demos, synthetic_robots, TINY, progress=False, data_digest=digest, checkpoint=ckpt)
 
 
-@dataclass
-class SmallCliConfig(TrainConfig):
-    """The CLI's TrainConfig with a small network, so that the CLI path runs in seconds."""
-
-    eval_every: int = 10
-    batch_size: int = 8
-    targets_per_sample: int = 4
-    encoder_layers: tuple[int, ...] = (32, 64, 64)
-    decoder_layers: tuple[int, ...] = (64, 64)
+# The CLI with a small network, so that its path runs in seconds.
+SMALL_CLI = ["--eval-every", "10", "--batch-size", "8", "--encoder-layers", "32,64,64", "--decoder-layers", "64,64"]
 
 
-def test_cli_train_resumes_refuses_and_cleans_up(tmp_path, monkeypatch, capsys, synthetic_bags, robots_yaml,
-                                                 synthetic_robots):
+def test_cli_train_resumes_refuses_and_cleans_up(tmp_path, capsys, synthetic_bags, robots_yaml, synthetic_robots):
     from corr_transfer.cli import main as cli
 
-    monkeypatch.setattr(cli, "TrainConfig", SmallCliConfig)
     torch.set_num_threads(1)
     demos = read_dataset(synthetic_bags, synthetic_robots)
     digest = dataset_digest(demos, synthetic_robots)
-    config = SmallCliConfig(steps=30, seed=1)
+    config = TrainConfig(steps=30, seed=1, eval_every=10, batch_size=8, encoder_layers=(32, 64, 64),
+                         decoder_layers=(64, 64))
     reference = train(demos, synthetic_robots, config, progress=False, data_digest=digest)
     out = tmp_path / "model.safetensors"
     ckpt = training_checkpoint_path(out)
@@ -182,7 +173,7 @@ def test_cli_train_resumes_refuses_and_cleans_up(tmp_path, monkeypatch, capsys, 
         train(demos, synthetic_robots, config, progress=False, on_step=kill_at("select", 20), data_digest=digest,
               checkpoint=ckpt)
     args = ["train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(out), "--steps", "30",
-            "--quiet"]
+            "--quiet", *SMALL_CLI]
     capsys.readouterr()
     assert cli.main([*args, "--seed", "2"]) == 2  # another seed: refused in one line, nothing written
     err = capsys.readouterr().err
