@@ -1,0 +1,121 @@
+"""Leave-one-out transfer accuracy of a training regime, beside the ProMP and the mean demonstration.
+
+The demo scores experiment A on its 2 test configurations and the ACNMP experiment-4 data (real
+data from another group) on its 1 test task, so a training regime chosen on them can be chosen
+for them. This leaves each task out in turn, trains on all the others, transfers to the task left
+out and prints the error, for the paper's training and experiment A's, side by side in one run:
+
+    python benchmarks/bench_leave_one_out.py --data acnmp4 --seeds 0      # 13 folds, about 25 min
+    python benchmarks/bench_leave_one_out.py --data A --seeds 0           # 8 folds, about 15 min
+
+acnmp4: 3-DOF -> 4-DOF on the test protocol's 11 observation steps, with `corr-transfer train`'s
+held-out selection (12 training tasks per fold). A: both directions on the paper's 4 phases, every
+demonstration trained on, as the demo does (7 per fold). Errors are mean squared, in rad^2 (joints)
+and the base's mixed units (x, y in m, yaw in rad), as the demo's tables.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from corr_transfer.data import external
+from corr_transfer.data.demonstration import Demonstration
+from corr_transfer.demo.experiments import A_STEPS_FACTOR, A_TRAINING, DemoSettings, experiment_data
+from corr_transfer.demo.external_data import external_transfer_mse, simple_predictors
+from corr_transfer.demo.transfers import MeanDemonstration, transfer_mse
+from corr_transfer.model.promp_baseline import JointProMP
+from corr_transfer.model.training import TrainConfig, train
+from corr_transfer.robots import RobotSet
+
+MEAN = "mean demonstration"
+STEPS = 2000  # the demo's default steps; A's regime trains A_STEPS_FACTOR times as long, as in the demo
+
+
+def regime(name: str, seed: int, validation_fraction: float) -> TrainConfig:
+    if name == "paper":
+        overrides: dict = {"steps": STEPS}
+    elif name == "A":
+        steps = A_STEPS_FACTOR * STEPS
+        overrides = {"steps": steps, "mse_warmup": steps, **A_TRAINING}
+    else:
+        raise SystemExit(f"unknown regime '{name}' (paper, A)")
+    return TrainConfig(seed=seed, eval_every=max(10, overrides["steps"] // 30),
+                       validation_fraction=validation_fraction, **overrides)
+
+
+Score = Callable[[object, list[Demonstration], Demonstration], dict[str, float]]
+# Predictors that are not models (the external section's ridge regression): fold -> name -> target -> error.
+Extra = Callable[[list[Demonstration], Demonstration], dict[str, dict[str, float]]]
+
+
+def acnmp4_folds() -> tuple[RobotSet, list[Demonstration], Score, Extra, float]:
+    data = external.load()
+
+    def score(predictor, train_demos, left_out) -> dict[str, float]:
+        fold = external.AcnmpExperiment4(data.robots, train_demos, left_out)
+        return {"arm4": external_transfer_mse(predictor, fold)}
+
+    def extra(train_demos, left_out) -> dict[str, dict[str, float]]:
+        found = simple_predictors(external.AcnmpExperiment4(data.robots, train_demos, left_out))
+        return {name: {"arm4": mse} for name, mse in found.items() if not name.startswith("mean")}
+    return data.robots, data.train + [data.test], score, extra, TrainConfig.validation_fraction
+
+
+def a_folds(cache: Path) -> tuple[RobotSet, list[Demonstration], Score, Extra, float]:
+    _, robots, train_demos, test_demos, _, _ = experiment_data("A", DemoSettings(steps=STEPS, cache=cache,
+                                                                                 progress=False))
+
+    def score(predictor, _train, left_out) -> dict[str, float]:
+        return transfer_mse(predictor, [left_out], robots)
+    return robots, train_demos + test_demos, score, lambda _train, _left_out: {}, 0.0
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--data", choices=("acnmp4", "A"), default="acnmp4")
+    parser.add_argument("--seeds", default="0", help="comma-separated training seeds")
+    parser.add_argument("--regimes", default="paper,A", help="comma-separated: paper, A")
+    parser.add_argument("--folds", default=None, help="comma-separated tasks to leave out, from 1 (default: all)")
+    parser.add_argument("--cache", type=Path, default=Path.home() / ".cache" / "corr_transfer",
+                        help="the demo's dataset cache (experiment A's bags are built there if missing)")
+    args = parser.parse_args()
+    robots, tasks, score, extra, validation = acnmp4_folds() if args.data == "acnmp4" else a_folds(args.cache)
+    seeds, regimes = [int(s) for s in args.seeds.split(",")], args.regimes.split(",")
+    folds = [int(f) - 1 for f in args.folds.split(",")] if args.folds else range(len(tasks))
+    rows: dict[str, list[dict[str, float]]] = {}
+    for i in folds:
+        left_out = tasks[i]
+        rest = [t for j, t in enumerate(tasks) if j != i]
+        rows.setdefault("ProMP", []).append(score(JointProMP(robots).fit(rest), rest, left_out))
+        rows.setdefault(MEAN, []).append(score(MeanDemonstration(rest, robots), rest, left_out))
+        for name, errors in extra(rest, left_out).items():
+            rows.setdefault(name, []).append(errors)
+        for name in regimes:
+            for seed in seeds:
+                t0 = time.perf_counter()
+                model = train(rest, robots, regime(name, seed, validation), progress=False).model
+                rows.setdefault(f"blend, {name}'s training, seed {seed}", []).append(score(model, rest, left_out))
+                figures = ", ".join(f"{k} {v:.5f}" for k, v in rows[f"blend, {name}'s training, seed {seed}"][-1]
+                                    .items())
+                print(f"fold {i + 1}/{len(tasks)} ({left_out.task}) {name} seed {seed}: {figures} "
+                      f"({time.perf_counter() - t0:.0f} s)", flush=True)
+    targets = list(rows["ProMP"][0])
+    print(f"\n{args.data}: {len(folds)} of {len(tasks)} folds, mean squared transfer error on the task left out")
+    print("| predictor | " + " | ".join(f"{t}: mean over folds | folds under the mean demonstration | "
+                                       f"folds under the ProMP" for t in targets) + " |")
+    print("|---|" + "---|---|---|" * len(targets))
+    for name, fold_scores in rows.items():
+        cells = []
+        for t in targets:
+            errors = np.array([r[t] for r in fold_scores])
+            cells += [f"{errors.mean():.5f}"] + [f"{int((errors < np.array([r[t] for r in rows[other]])).sum())} "
+                                                  f"of {len(errors)}" for other in (MEAN, "ProMP")]
+        print(f"| {name} | " + " | ".join(cells) + " |")
+
+if __name__ == "__main__":
+    main()
