@@ -75,6 +75,13 @@ def test_a_training_written_as_a_command_line_parses_back_to_itself():
     args = build_parser().parse_args(["train", "DATA", "--robots", "r.yaml", "--out", "m", *flags])
     assert config_from_args(args) == config
     assert train_flags(TrainConfig()) == []
+    # Every training the demo runs has its command line (the report prints it).
+    from corr_transfer.demo.experiments import A_TRAINING, B_TRAINING, C_TRAINING
+
+    for training in (A_TRAINING, B_TRAINING, C_TRAINING):
+        demo_config = TrainConfig(steps=40, mse_warmup=30, validation_fraction=0.0, eval_every=10, **training)
+        args = build_parser().parse_args(["train", "D", "--robots", "r", "--out", "m", *train_flags(demo_config)])
+        assert config_from_args(args) == demo_config
     with pytest.raises(ValueError, match="no option for grid_size"):
         train_flags(TrainConfig(grid_size=64))
 

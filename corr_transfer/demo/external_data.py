@@ -88,4 +88,6 @@ def run_external(out: Path, cache: Path, steps: int, seed: int, progress: bool =
     lines.append(f"| joint ProMP (movement_primitives) | {external_transfer_mse(promp, data):.4f} | - | - |")
     for name, mse in simple_predictors(data).items():
         lines.append(f"| {name} | {mse:.4f} | - | - |")
-    return lines + [""]
+    return lines + ["", "One test task is few, and this one lies close to the mean of the others. "
+                    "`benchmarks/bench_leave_one_out.py` leaves each of the 13 tasks out in turn and trains on "
+                    "the other 12 (the README has its figures).", ""]
