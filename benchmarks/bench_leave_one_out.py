@@ -25,7 +25,8 @@ import numpy as np
 
 from corr_transfer.data import external
 from corr_transfer.data.demonstration import Demonstration
-from corr_transfer.demo.experiments import A_STEPS_FACTOR, A_TRAINING, DemoSettings, experiment_data
+from corr_transfer.demo import DEFAULT_STEPS
+from corr_transfer.demo.experiments import DemoSettings, a_training, experiment_data
 from corr_transfer.demo.external_data import external_transfer_mse, simple_predictors
 from corr_transfer.demo.transfers import MeanDemonstration, transfer_mse
 from corr_transfer.model.promp_baseline import JointProMP
@@ -33,15 +34,14 @@ from corr_transfer.model.training import TrainConfig, train
 from corr_transfer.robots import RobotSet
 
 MEAN = "mean demonstration"
-STEPS = 2000  # the demo's default steps; A's regime trains A_STEPS_FACTOR times as long, as in the demo
 
 
 def regime(name: str, seed: int, validation_fraction: float) -> TrainConfig:
+    # The demo's default steps; A's regime trains longer, as in the demo.
     if name == "paper":
-        overrides: dict = {"steps": STEPS}
+        overrides: dict = {"steps": DEFAULT_STEPS}
     elif name == "A":
-        steps = A_STEPS_FACTOR * STEPS
-        overrides = {"steps": steps, "mse_warmup": steps, **A_TRAINING}
+        overrides = a_training(DEFAULT_STEPS)
     else:
         raise SystemExit(f"unknown regime '{name}' (paper, A)")
     return TrainConfig(seed=seed, eval_every=max(10, overrides["steps"] // 30),
@@ -67,7 +67,7 @@ def acnmp4_folds() -> tuple[RobotSet, list[Demonstration], Score, Extra, float]:
 
 
 def a_folds(cache: Path) -> tuple[RobotSet, list[Demonstration], Score, Extra, float]:
-    _, robots, train_demos, test_demos, _, _ = experiment_data("A", DemoSettings(steps=STEPS, cache=cache,
+    _, robots, train_demos, test_demos, _, _ = experiment_data("A", DemoSettings(steps=DEFAULT_STEPS, cache=cache,
                                                                                  progress=False))
 
     def score(predictor, _train, left_out) -> dict[str, float]:
@@ -99,9 +99,9 @@ def main() -> None:
             for seed in seeds:
                 t0 = time.perf_counter()
                 model = train(rest, robots, regime(name, seed, validation), progress=False).model
-                rows.setdefault(f"blend, {name}'s training, seed {seed}", []).append(score(model, rest, left_out))
-                figures = ", ".join(f"{k} {v:.5f}" for k, v in rows[f"blend, {name}'s training, seed {seed}"][-1]
-                                    .items())
+                errors = score(model, rest, left_out)
+                rows.setdefault(f"blend, {name}'s training, seed {seed}", []).append(errors)
+                figures = ", ".join(f"{k} {v:.5f}" for k, v in errors.items())
                 print(f"fold {i + 1}/{len(tasks)} ({left_out.task}) {name} seed {seed}: {figures} "
                       f"({time.perf_counter() - t0:.0f} s)", flush=True)
     targets = list(rows["ProMP"][0])
@@ -116,6 +116,7 @@ def main() -> None:
             cells += [f"{errors.mean():.5f}"] + [f"{int((errors < np.array([r[t] for r in rows[other]])).sum())} "
                                                   f"of {len(errors)}" for other in (MEAN, "ProMP")]
         print(f"| {name} | " + " | ".join(cells) + " |")
+
 
 if __name__ == "__main__":
     main()

@@ -144,6 +144,15 @@ MEAN_DEMO = "mean of training demos"  # the baseline that ignores the observatio
 # ProMP's arm error.
 A_TRAINING = {"isolate_std": True, "mixup": 1.0, "normalization": "centred", "lr_decay": 0.25,
               "encoder_layers": (64, 64, 64, 16), "decoder_layers": (128, 128, 128), "batch_size": 64}
+
+
+def a_training(demo_steps: int) -> dict:
+    """A's TrainConfig settings for a demo of `demo_steps` steps: A_STEPS_FACTOR times as many,
+    the means by squared error for all of them, and A_TRAINING."""
+    steps = A_STEPS_FACTOR * demo_steps
+    return {"steps": steps, "mse_warmup": steps, **A_TRAINING}
+
+
 PAPER_A = {"blend": (3.426, 2.971), "acnmp": (6.430, 6.841)}  # test MSE (mobile, joint), paper units
 # Where the base's scripted push starts: after its approach (sim/demonstrators.push_poses).
 PUSH_START_PHASE = BASE_APPROACH_S / (BASE_APPROACH_S + BASE_PUSH_S)
@@ -287,11 +296,10 @@ def experiment_a(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     predictors: dict[str, object] = {}
     infos: dict[str, dict] = {}
     snapshots = {m: LatentSnapshots(test_demos[0]) for m in ("blend", "binary")}
-    steps = A_STEPS_FACTOR * settings.steps
+    training = a_training(settings.steps)
     for method in ("blend", "binary", "acnmp"):
         snap = snapshots.get(method)
-        model, info = _train(method, data, settings, snap.record if snap else None, steps=steps,
-                             mse_warmup=steps, **A_TRAINING)
+        model, info = _train(method, data, settings, snap.record if snap else None, **training)
         predictors[method], infos[method] = model, info
         save_model(model, settings.out / f"A_{method}.safetensors")
         plot_training(info["history"], settings.out / f"A_{method}.loss.png", title=f"experiment A, {method}")
@@ -318,7 +326,7 @@ def experiment_a(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     ratio = [summary["blend"][i] / summary["acnmp"][i] for i in range(2)]
     promp_better = [summary["blend"][i] < summary["promp"][i] for i in range(2)]
     goals = a_goals(summary["blend"], summary["acnmp"], summary["promp"])
-    lines += ["", f"Goal: blend's error at most half of acnmp's at equal steps ({steps}): "
+    lines += ["", f"Goal: blend's error at most half of acnmp's at equal steps ({training['steps']}): "
               f"blend/acnmp = {ratio[0]:.3f} (base), {ratio[1]:.3f} (arm) -> "
               f"{'met' if max(ratio) <= 0.5 else 'not met'}; better than the ProMP baseline: "
               f"base {'yes' if promp_better[0] else 'no'}, arm {'yes' if promp_better[1] else 'no'}.",
