@@ -12,6 +12,7 @@ trainer_node:
     lr_decay: 0.0             # final share of the steps over which the learning rate falls to 0 (0: constant)
     eval_every: 100           # progress messages and cancel checks happen at evaluations
     acnmp_lambda: 1.0
+    validation_fraction: 0.2  # share of bags held out to choose the step kept (0: train on all, keep the last)
     refit: true               # after choosing the step count on held-out bags, refit on all
     mixup: 1.0                # share of samples mixing two paired demonstrations
     mse_warmup: 500           # first steps fit the means by squared error

@@ -76,6 +76,7 @@ def test_train_in_background_then_announce(client, trainer, tmp_path):
         # The node's parameters reach the model.
         assert model.network.phase_features == 2 and model.hyperparameters["isolate_std"] is True
         assert model.hyperparameters["normalization"] == "centred"
+        assert {k: model.hyperparameters[k] for k in SMALL} == SMALL  # layer lists too (tuples in TrainConfig)
         assert [p.name for p in model_path.parent.iterdir()] == ["model.safetensors"]  # no temporary left over
         assert client.wait_for(f"/{NODE}/model")[-1].data == str(model_path)
         assert transfer.wait_for_log(f"model {model_path}"), transfer.log()

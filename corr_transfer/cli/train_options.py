@@ -109,6 +109,24 @@ def add_train_options(parser: argparse.ArgumentParser) -> None:
                                 metavar=option.metavar, default=getattr(_DEFAULTS, option.field), help=helptext)
 
 
+def parameter_default(option: TrainOption) -> bool | int | float | str | list[int]:
+    """The option's default as a ROS parameter value (trainer_node): layer sizes as a list of ints."""
+    value = getattr(_DEFAULTS, option.field)
+    return list(value) if isinstance(value, tuple) else value
+
+
+def field_value(option: TrainOption, value: object) -> object:
+    """A ROS parameter's value as the option's TrainConfig field: an integer given for a float
+    field is taken as that float, layer sizes as a tuple. A value of another kind is returned as it
+    is, for TrainConfig.check to refuse by name."""
+    default = getattr(_DEFAULTS, option.field)
+    if isinstance(default, tuple):
+        return tuple(int(v) for v in value) if isinstance(value, (list, tuple)) else value
+    if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    return value
+
+
 def config_from_args(args: argparse.Namespace) -> TrainConfig:
     """The TrainConfig a parsed command line asks for; unchecked (TrainConfig.check says what is wrong)."""
     return TrainConfig(**{option.field: getattr(args, option.field) for option in OPTIONS})

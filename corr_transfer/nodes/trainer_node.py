@@ -45,8 +45,8 @@ from rclpy.node import Node
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from corr_transfer.cli.train_options import OPTIONS, field_value, parameter_default
 from corr_transfer.model.checkpoint import TrainingCheckpointError, training_checkpoint_path
-from corr_transfer.model.methods import METHODS
 from corr_transfer.model.training import CheckpointMismatch, TrainConfig, constant_dimensions_note, resume_point
 from corr_transfer.nodes.common import (
     LATCHED,
@@ -60,7 +60,6 @@ from corr_transfer.nodes.common import (
 )
 
 NAME = "trainer_node"
-_DEFAULTS = TrainConfig()
 _FINAL = ("done", "failed", "cancelled")
 
 
@@ -70,34 +69,9 @@ class TrainerNode(Node):
         declare(self, "robots", "", "robot-set YAML file the dataset is recorded for")
         declare(self, "dataset", "", "folder of rosbag2 MCAP demonstration bags (as recorder_node writes)")
         declare(self, "output", "model.safetensors", "model file to write (atomically)")
-        declare(self, "method", _DEFAULTS.method, f"training method: {', '.join(METHODS)}")
-        declare(self, "steps", _DEFAULTS.steps, "gradient steps")
-        declare(self, "seed", _DEFAULTS.seed, "random seed")
-        declare(self, "batch_size", _DEFAULTS.batch_size, "demonstrations per gradient step")
-        declare(self, "learning_rate", _DEFAULTS.learning_rate, "Adam learning rate")
-        declare(self, "lr_decay", _DEFAULTS.lr_decay,
-                "final share of the steps over which the learning rate falls to 0 (half cosine; 0: constant)")
-        declare(self, "eval_every", _DEFAULTS.eval_every,
-                "steps between evaluations (progress messages and cancel checks)")
-        declare(self, "acnmp_lambda", _DEFAULTS.acnmp_lambda, "alignment loss weight (method acnmp)")
-        declare(self, "validation_fraction", _DEFAULTS.validation_fraction,
-                "share of demonstrations held out to choose the kept step (0: train on all, keep the last)")
-        declare(self, "refit", _DEFAULTS.refit, "after choosing the step count on held-out data, refit on all")
-        declare(self, "mixup", _DEFAULTS.mixup, "share of training samples mixing two paired demonstrations")
-        declare(self, "mse_warmup", _DEFAULTS.mse_warmup, "first steps fit the means by squared error")
-        declare(self, "isolate_std", _DEFAULTS.isolate_std,
-                "in those steps the std's likelihood trains only the std's own output weights")
-        declare(self, "mixup_neighbours", _DEFAULTS.mixup_neighbours,
-                "mix each demonstration only with its k nearest (0: with any)")
-        declare(self, "normalization", _DEFAULTS.normalization,
-                "state: per-dimension mean and std; task: deviations from the mean demonstration, scaled by "
-                "the demonstrations' spread; centred: the same deviations at the state's scale")
-        declare(self, "aggregation", _DEFAULTS.aggregation,
-                "mean: encoders average their observations (the paper's); weighted: by a learned score")
-        declare(self, "phase_features", _DEFAULTS.phase_features,
-                "sin/cos frequencies of the phase given to the decoders besides the phase (0: the paper's)")
-        declare(self, "encoder_layers", list(_DEFAULTS.encoder_layers), "encoder hidden layer sizes")
-        declare(self, "decoder_layers", list(_DEFAULTS.decoder_layers), "decoder hidden layer sizes")
+        for option in OPTIONS:  # every `corr-transfer train` option, as a parameter of the field's name
+            choices = f" (one of {', '.join(option.choices)})" if option.choices else ""
+            declare(self, option.field, parameter_default(option), option.help + choices)
         declare(self, "threads", 1, "torch CPU threads for training (leave cores for the other nodes)")
         declare(self, "save_on_cancel", False, "write the best model so far when cancelled")
         declare(self, "resume", True,
@@ -119,18 +93,7 @@ class TrainerNode(Node):
         return self.get_parameter(name).value
 
     def _config(self) -> TrainConfig:
-        config = TrainConfig(method=str(self._p("method")), steps=int(self._p("steps")), seed=int(self._p("seed")),
-                             batch_size=int(self._p("batch_size")), learning_rate=float(self._p("learning_rate")),
-                             lr_decay=float(self._p("lr_decay")),
-                             eval_every=int(self._p("eval_every")), acnmp_lambda=float(self._p("acnmp_lambda")),
-                             refit=bool(self._p("refit")), mixup=float(self._p("mixup")),
-                             mse_warmup=int(self._p("mse_warmup")), isolate_std=bool(self._p("isolate_std")),
-                             mixup_neighbours=int(self._p("mixup_neighbours")),
-                             normalization=str(self._p("normalization")), aggregation=str(self._p("aggregation")),
-                             phase_features=int(self._p("phase_features")),
-                             validation_fraction=float(self._p("validation_fraction")),
-                             encoder_layers=tuple(int(v) for v in self._p("encoder_layers")),
-                             decoder_layers=tuple(int(v) for v in self._p("decoder_layers")))
+        config = TrainConfig(**{option.field: field_value(option, self._p(option.field)) for option in OPTIONS})
         config.check()
         return config
 
