@@ -116,14 +116,10 @@ def parameter_default(option: TrainOption) -> bool | int | float | str | list[in
 
 
 def field_value(option: TrainOption, value: object) -> object:
-    """A ROS parameter's value as the option's TrainConfig field: an integer given for a float
-    field is taken as that float, layer sizes as a tuple. A value of another kind is returned as it
-    is, for TrainConfig.check to refuse by name."""
-    default = getattr(_DEFAULTS, option.field)
-    if isinstance(default, tuple):
-        return tuple(int(v) for v in value) if isinstance(value, (list, tuple)) else value
-    if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
-        return float(value)
+    """A ROS parameter's value as the option's TrainConfig field: layer sizes as a tuple. (rclpy has
+    already refused a value of another type than the default's, naming the parameter.)"""
+    if isinstance(getattr(_DEFAULTS, option.field), tuple):
+        return tuple(int(v) for v in value)
     return value
 
 
