@@ -21,6 +21,7 @@ trainer_node:
     normalization: state      # state | task | centred (deviations from the mean demonstration)
     aggregation: mean         # mean | weighted (encoders pool observations by a learned score)
     phase_features: 0         # sin/cos frequencies of the phase for the decoders (0: the phase alone)
+    linear_paths: 0           # phase bumps of a linear path beside each encoder and decoder (0: none)
     encoder_layers: [32, 64, 64, 128, 256, 128]   # the paper's appendix
     decoder_layers: [512, 216, 128, 32]
     threads: 1                # torch CPU threads

@@ -48,11 +48,12 @@ def test_every_training_option_reaches_the_model_file(synthetic_bags, robots_yam
                "--normalization", "centred", "--mixup", "0.5", "--mse-warmup", "30", "--isolate-std",
                "--encoder-layers", "16,16,8", "--decoder-layers", "24,24", "--batch-size", "4",
                "--learning-rate", "0.002", "--lr-decay", "0.25", "--validation-fraction", "0",
-               "--eval-every", "10", "--threads", "1", "--quiet")
+               "--eval-every", "10", "--linear-paths", "4", "--threads", "1", "--quiet")
     assert proc.returncode == 0, proc.stderr
     assert "kept the final step 30: none held out (validation_fraction 0)" in proc.stdout
     meta = read_metadata(out)
     assert meta["encoder_layers"] == [16, 16, 8] and meta["decoder_layers"] == [24, 24]
+    assert meta["linear_paths"] == 4
     hyper = meta["hyperparameters"]
     assert {k: hyper[k] for k in ("normalization", "mixup", "mse_warmup", "isolate_std", "batch_size",
                                   "learning_rate", "lr_decay", "validation_fraction", "eval_every")} == {
@@ -68,7 +69,7 @@ def test_a_training_written_as_a_command_line_parses_back_to_itself():
 
     config = TrainConfig(method="acnmp", steps=123, seed=4, acnmp_lambda=0.5, normalization="task", mixup=0.25,
                          mixup_neighbours=3, mse_warmup=7, isolate_std=True, aggregation="weighted",
-                         phase_features=2, encoder_layers=(8, 4), decoder_layers=(6,), batch_size=5,
+                         phase_features=2, linear_paths=3, encoder_layers=(8, 4), decoder_layers=(6,), batch_size=5,
                          learning_rate=3e-4, lr_decay=0.1, validation_fraction=0.0, eval_every=9, refit=False)
     flags = train_flags(config)
     assert all(option.flag in flags or "--no-" + option.flag[2:] in flags for option in OPTIONS)

@@ -13,7 +13,7 @@ from corr_transfer.model.checkpoint import ModelFileError, load_model, read_meta
 from corr_transfer.model.correspondence import ConditioningError
 from corr_transfer.model.ensemble import ModelEnsemble
 from corr_transfer.model.methods import blend_weights, training_loss
-from corr_transfer.model.network import CorrespondenceNetwork, phase_encoding
+from corr_transfer.model.network import CorrespondenceNetwork, phase_bumps, phase_encoding
 from corr_transfer.model.normalization import Normalizer
 from corr_transfer.model.training import TrainConfig, constant_dimensions_note, train
 from corr_transfer.robots import robot_set_from_dict
@@ -375,6 +375,43 @@ def test_phase_features_feed_the_decoder_sinusoids_of_the_phase_and_round_trip(t
     model = train(synthetic_demos, synthetic_robots, config, progress=False).model
     path = save_model(model, tmp_path / "p.safetensors")
     assert read_metadata(path)["phase_features"] == 3
+    assert_same_predictions(model, load_model(path), synthetic_demos[0])
+
+
+def test_linear_paths_add_a_phase_varying_linear_map_beside_each_mlp_and_round_trip(tmp_path, synthetic_robots,
+                                                                                      synthetic_demos):
+    bumps = phase_bumps(torch.tensor([0.0, 0.5, 1.0]), 3)
+    torch.testing.assert_close(bumps.sum(-1), torch.ones(3))
+    assert bumps.argmax(-1).tolist() == [0, 1, 2]  # each centre's own bump is the largest there
+    torch.manual_seed(0)
+    plain = CorrespondenceNetwork([2, 3], encoder_layers=(16, 8), decoder_layers=(16,))
+    torch.manual_seed(0)
+    net = CorrespondenceNetwork([2, 3], encoder_layers=(16, 8), decoder_layers=(16,), linear_paths=4)
+    obs, mask = torch.randn(2, 5, 3), torch.ones(2, 5)
+    latent, grid = torch.randn(2, 8), torch.rand(2, 6)
+    # Switched off at the start: the same initial MLPs (the paths draw nothing) and the same outputs.
+    assert torch.equal(net.encode(0, obs, mask), plain.encode(0, obs, mask))
+    assert torch.equal(net.decode(1, latent, grid)[0], plain.decode(1, latent, grid)[0])
+    with torch.no_grad():
+        net.encoder_paths[0].normal_()
+        net.decoder_paths[1].normal_()
+    b = phase_bumps(obs[..., 0], 4)  # (2, 5, 4)
+    expected = plain.encode(0, obs, mask) + torch.einsum("bok,bod,kdh->bh", b, obs[..., 1:], net.encoder_paths[0]) / 5
+    torch.testing.assert_close(net.encode(0, obs, mask), expected)
+    mean, std = net.decode(1, latent, grid)
+    base_mean, base_std = plain.decode(1, latent, grid)
+    torch.testing.assert_close(mean - base_mean, torch.einsum("btk,bh,khd->btd", phase_bumps(grid, 4), latent,
+                                                              net.decoder_paths[1]))
+    assert torch.equal(std, base_std)  # the paths are the mean's
+    for bad in (lambda: CorrespondenceNetwork([2], linear_paths=1), TrainConfig(linear_paths=-2).check):
+        with pytest.raises(ValueError, match="linear_paths"):
+            bad()
+
+    config = TrainConfig(steps=40, eval_every=20, batch_size=8, targets_per_sample=4, seed=2, linear_paths=4)
+    model = train(synthetic_demos, synthetic_robots, config, progress=False).model
+    assert all(p.abs().sum() > 0 for p in model.network.decoder_paths)  # trained, not left at zero
+    path = save_model(model, tmp_path / "l.safetensors")
+    assert read_metadata(path)["linear_paths"] == 4
     assert_same_predictions(model, load_model(path), synthetic_demos[0])
 
 

@@ -75,6 +75,9 @@ OPTIONS = (
     TrainOption("--phase-features", "phase_features", "give the decoders sin and cos of the phase at F "
                 "frequencies besides the phase (0: the phase alone, the paper's; better in experiment C)", int,
                 metavar="F"),
+    TrainOption("--linear-paths", "linear_paths", "a linear path beside each encoder and decoder, its weights "
+                "varying with the phase over K bumps, so that the network can represent the linear regression a "
+                "ProMP makes (0: none, the paper's; better in experiment A)", int, metavar="K"),
     TrainOption("--encoder-layers", "encoder_layers", "each encoder's layer sizes, the last being the latent's; "
                 "the default is the paper's", parse_layers, metavar="N,N,...", text=_layers_text),
     TrainOption("--decoder-layers", "decoder_layers", "each decoder's hidden layer sizes; the default is the paper's",

@@ -142,8 +142,15 @@ MEAN_DEMO = "mean of training demos"  # the baseline that ignores the observatio
 # steps, lr_decay, pooling by learned weights, sin/cos phase features, the base's pose in its heading's
 # frame, a linear path beside every encoder, self-attention among the observations: none beyond 3.6x the
 # ProMP's arm error.
+# Linear paths (model/network.py), 8 phase bumps, on the pinned data of the Intel Xeon, 2026-12-18, seeds 0 / 1 /
+# 2, test base / arm: 0.0055 / 0.000111, 0.0057 / 0.000153, 0.0054 / 0.000104, against 0.0079 / 0.000141,
+# 0.0060 / 0.000186, 0.0062 / 0.000127 without (the ProMP 0.0097 / 0.000114); A's goals met 4 / 2 / 4 of 4,
+# against 2 / 2 / 3. Left out in turn (benchmarks/bench_leave_one_out.py --data A), seed 0: 0.00476 /
+# 0.00017 against 0.0053 / 0.00020 without, under the ProMP on the base on 7 of 8 folds (6 without); seed 1:
+# 0.00466 / 0.00017. On the arm still twice the ProMP's error left out in turn.
 A_TRAINING = {"isolate_std": True, "mixup": 1.0, "normalization": "centred", "lr_decay": 0.25,
-              "encoder_layers": (64, 64, 64, 16), "decoder_layers": (128, 128, 128), "batch_size": 64}
+              "encoder_layers": (64, 64, 64, 16), "decoder_layers": (128, 128, 128), "batch_size": 64,
+              "linear_paths": 8}
 
 
 def a_training(demo_steps: int) -> dict:
@@ -291,8 +298,11 @@ def experiment_a(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
              "at the demonstrations' average, as it did here with the paper's loss), on mixtures of two "
              "demonstrations, each state as its deviation from the mean demonstration "
              f"(`{A_TRAINING['normalization']}`), with a network smaller than the paper's (encoders "
-             f"{_layers(A_TRAINING['encoder_layers'])}, decoders {_layers(A_TRAINING['decoder_layers'])}) and the "
-             f"learning rate falling to 0 over the last {A_TRAINING['lr_decay']:.0%} of the steps.", ""]
+             f"{_layers(A_TRAINING['encoder_layers'])}, decoders {_layers(A_TRAINING['decoder_layers'])}), beside "
+             "each encoder and decoder a linear path whose weights vary with the phase over "
+             f"{A_TRAINING['linear_paths']} bumps (so that the network can make the linear regression a ProMP "
+             "makes, and add to it what is not linear), and the learning rate falling to 0 over the last "
+             f"{A_TRAINING['lr_decay']:.0%} of the steps.", ""]
     predictors: dict[str, object] = {}
     infos: dict[str, dict] = {}
     snapshots = {m: LatentSnapshots(test_demos[0]) for m in ("blend", "binary")}

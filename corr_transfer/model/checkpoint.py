@@ -48,6 +48,7 @@ def save_model(model: CorrespondenceModel, path: str | Path) -> Path:
         "decoder_layers": _layer_sizes(model.network.decoders[0])[1:-1],
         "aggregation": model.network.aggregation,
         "phase_features": model.network.phase_features,
+        "linear_paths": model.network.linear_paths,
         "info": model.info,
     }
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -140,12 +141,12 @@ def load_model(path: str | Path, expected_robots: RobotSet | None = None) -> Cor
             tensors = {k: f.get_tensor(k) for k in f.keys()}
     except (SafetensorError, OSError, ValueError) as exc:
         raise ModelFileError(f"{path}: damaged model weights: {exc}") from None
-    # Models saved before the aggregation or phase features were recorded pooled by the plain
-    # mean and gave their decoders the bare phase.
+    # Models saved before the aggregation, phase features or linear paths were recorded pooled by
+    # the plain mean, gave their decoders the bare phase and had no linear paths.
     try:
         network = CorrespondenceNetwork([r.state_size for r in robots], meta["encoder_layers"],
                                         meta["decoder_layers"], meta.get("aggregation", "mean"),
-                                        meta.get("phase_features", 0))
+                                        meta.get("phase_features", 0), meta.get("linear_paths", 0))
     except ValueError as exc:
         raise ModelFileError(f"{path}: {exc}") from None
     state = {k[4:]: v for k, v in tensors.items() if k.startswith("net.")}

@@ -6,6 +6,14 @@ averaged over its (masked) observations into L_r: a plain mean as in the paper, 
 L = sum_r p_r L_r. Decoder Q_r maps (L, t) to the mean and standard deviation of
 robot r's state at phase t (t alone as in the paper, or with sin/cos features of t:
 phase_encoding). Sizes default to the paper's appendix.
+
+With linear_paths K > 0, each encoder and decoder has a linear path beside its MLP, its
+weights a function of the phase (K normalised Gaussian bumps over [0, 1]): an observation's
+latent gains sum_k b_k(t) W_k s, a decoder's mean gains sum_k b_k(t) A_k L. Together they can
+represent a linear regression from the observed states to the generated ones, phase by phase,
+which is what a ProMP conditioned on observations is; the MLPs add what is not linear. With
+six demonstrations a network alone extrapolates past the tasks it was shown less well than such
+a regression (experiment A). Both paths start at zero, so training starts from the MLPs alone.
 """
 
 from __future__ import annotations
@@ -50,6 +58,19 @@ def phase_encoding(phases: torch.Tensor, frequencies: int) -> torch.Tensor:
     return torch.cat([t, torch.sin(angles), torch.cos(angles)], dim=-1)
 
 
+def check_linear_paths(bumps: int) -> None:
+    """Raise ValueError unless `bumps` (of phase_bumps) is 0 (no linear paths) or at least 2."""
+    if bumps < 0 or bumps == 1:
+        raise ValueError(f"linear_paths must be 0 (none) or at least 2 phase bumps, got {bumps}")
+
+
+def phase_bumps(phases: torch.Tensor, bumps: int) -> torch.Tensor:
+    """(..., K): K Gaussian bumps centred evenly over [0, 1], one spacing wide, summing to 1."""
+    centres = torch.linspace(0.0, 1.0, bumps, dtype=phases.dtype)
+    b = torch.exp(-0.5 * ((phases.unsqueeze(-1) - centres) * (bumps - 1)).square())
+    return b / b.sum(dim=-1, keepdim=True)
+
+
 def check_aggregation(aggregation: str) -> None:
     """Raise ValueError unless `aggregation` is one of AGGREGATIONS."""
     if aggregation not in AGGREGATIONS:
@@ -69,10 +90,12 @@ def mlp(sizes: Sequence[int]) -> nn.Sequential:
 class CorrespondenceNetwork(nn.Module):
     def __init__(self, state_sizes: Sequence[int], encoder_layers: Sequence[int] = ENCODER_LAYERS,
                  decoder_layers: Sequence[int] = DECODER_LAYERS, aggregation: str = "mean",
-                 phase_features: int = 0):
+                 phase_features: int = 0, linear_paths: int = 0):
         super().__init__()
         check_aggregation(aggregation)
         check_phase_features(phase_features)
+        check_linear_paths(linear_paths)
+        self.linear_paths = int(linear_paths)  # phase bumps of the linear paths (0: none, the paper's)
         self.phase_features = int(phase_features)  # sinusoid frequencies of the decoders' phase input
         self.state_sizes = list(state_sizes)
         self.latent_size = int(encoder_layers[-1])
@@ -84,6 +107,10 @@ class CorrespondenceNetwork(nn.Module):
                                       for d in state_sizes)
         if aggregation == "weighted":  # built last, so "mean" networks draw the same initial weights as before
             self.scorers = nn.ModuleList(mlp([1 + d, *SCORE_LAYERS, 1]) for d in state_sizes)
+        if self.linear_paths:  # zeros: they draw nothing from the generator, and start switched off
+            k, h = self.linear_paths, self.latent_size
+            self.encoder_paths = nn.ParameterList(nn.Parameter(torch.zeros(k, d, h)) for d in state_sizes)
+            self.decoder_paths = nn.ParameterList(nn.Parameter(torch.zeros(k, h, d)) for d in state_sizes)
 
     @property
     def robot_count(self) -> int:
@@ -96,6 +123,9 @@ class CorrespondenceNetwork(nn.Module):
         Samples without any observation get a zero latent.
         """
         latents = self.encoders[robot](obs)
+        if self.linear_paths:
+            bumps = phase_bumps(obs[..., 0], self.linear_paths)
+            latents = latents + torch.einsum("bok,bod,kdh->boh", bumps, obs[..., 1:], self.encoder_paths[robot])
         if self.aggregation == "weighted":
             # Padding gets a finite -1e9, not -inf: a sample without observations then gets
             # uniform weights, zeroed by the mask, instead of NaN.
@@ -151,6 +181,9 @@ class CorrespondenceNetwork(nn.Module):
             raw = F.linear(out.detach(), last.weight[d:], last.bias[d:])
         else:
             mean, raw = last(out).chunk(2, dim=-1)
+        if self.linear_paths:
+            bumps = phase_bumps(phases, self.linear_paths)
+            mean = mean + torch.einsum("btk,bh,khd->btd", bumps, latent, self.decoder_paths[robot])
         return mean, F.softplus(raw) + MIN_STD
 
     def forward(self, obs: Sequence[torch.Tensor], masks: Sequence[torch.Tensor], weights: torch.Tensor,

@@ -49,6 +49,7 @@ from corr_transfer.model.network import (
     ENCODER_LAYERS,
     CorrespondenceNetwork,
     check_aggregation,
+    check_linear_paths,
     check_phase_features,
 )
 from corr_transfer.model.normalization import CONSTANT_STD, NORMALIZATIONS, Normalizer, constant_dimensions
@@ -85,6 +86,7 @@ class TrainConfig:
     decoder_layers: tuple[int, ...] = DECODER_LAYERS
     aggregation: str = "mean"  # how an encoder pools its observations (model/network.py)
     phase_features: int = 0  # sinusoid frequencies added to the decoders' phase input (model/network.py)
+    linear_paths: int = 0  # phase bumps of a linear path beside each encoder and decoder (0: none; network.py)
     # "task": states as deviations from the demonstrations' mean trajectory (model/normalization.py)
     normalization: str = "state"
 
@@ -99,6 +101,7 @@ class TrainConfig:
                              "non-negative")
         check_aggregation(self.aggregation)
         check_phase_features(self.phase_features)
+        check_linear_paths(self.linear_paths)
         if self.normalization not in NORMALIZATIONS:
             raise ValueError(f"unknown normalization '{self.normalization}' (choose from {', '.join(NORMALIZATIONS)})")
         if not self.learning_rate > 0:
@@ -319,7 +322,7 @@ def _constant_names(robots: RobotSet, constant: dict[str, np.ndarray]) -> dict[s
 def _network(robots: RobotSet, config: TrainConfig) -> CorrespondenceNetwork:
     """A freshly initialised network of the configured shape (draws from torch's global generator)."""
     return CorrespondenceNetwork([r.state_size for r in robots], config.encoder_layers, config.decoder_layers,
-                                 config.aggregation, config.phase_features)
+                                 config.aggregation, config.phase_features, config.linear_paths)
 
 
 def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | None = None,
