@@ -143,11 +143,11 @@ MEAN_DEMO = "mean of training demos"  # the baseline that ignores the observatio
 # frame, a linear path beside every encoder, self-attention among the observations: none beyond 3.6x the
 # ProMP's arm error.
 # Linear paths (model/network.py), 8 phase bumps, on the pinned data of the Intel Xeon, 2026-12-18, seeds 0 / 1 /
-# 2, test base / arm: 0.0055 / 0.000111, 0.0057 / 0.000153, 0.0054 / 0.000104, against 0.0079 / 0.000141,
-# 0.0060 / 0.000186, 0.0062 / 0.000127 without (the ProMP 0.0097 / 0.000114); A's goals met 4 / 2 / 4 of 4,
-# against 2 / 2 / 3. Left out in turn (benchmarks/bench_leave_one_out.py --data A), seed 0: 0.00476 /
-# 0.00017 against 0.0053 / 0.00020 without, under the ProMP on the base on 7 of 8 folds (6 without); seed 1:
-# 0.00466 / 0.00017. On the arm still twice the ProMP's error left out in turn.
+# 2, test base / arm: 0.0059 / 0.000107, 0.0067 / 0.000147, 0.0055 / 0.000113, against 0.0079 / 0.000141,
+# 0.0060 / 0.000186, 0.0062 / 0.000127 without (the ProMP 0.0097 / 0.000114); A's goals met 3 / 2 / 4 of 4,
+# against 2 / 2 / 3. Left out in turn (benchmarks/bench_leave_one_out.py --data A), seed 0: 0.0045 / 0.00016
+# against 0.0053 / 0.00020 without (a scratch copy of the paths, seed 1: 0.0047 / 0.00017); on the arm still
+# twice the ProMP's error left out in turn. On ACNMP experiment 4 left out in turn, seed 0: 0.133 against 0.135.
 A_TRAINING = {"isolate_std": True, "mixup": 1.0, "normalization": "centred", "lr_decay": 0.25,
               "encoder_layers": (64, 64, 64, 16), "decoder_layers": (128, 128, 128), "batch_size": 64,
               "linear_paths": 8}
