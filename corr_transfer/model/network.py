@@ -123,9 +123,11 @@ class CorrespondenceNetwork(nn.Module):
         Samples without any observation get a zero latent.
         """
         latents = self.encoders[robot](obs)
-        if self.linear_paths:
+        if self.linear_paths:  # sum_k b_k(t) W_k s as one product (not einsum: its order would follow opt_einsum)
             bumps = phase_bumps(obs[..., 0], self.linear_paths)
-            latents = latents + torch.einsum("bok,bod,kdh->boh", bumps, obs[..., 1:], self.encoder_paths[robot])
+            paths = self.encoder_paths[robot]
+            features = (bumps.unsqueeze(-1) * obs[..., 1:].unsqueeze(-2)).flatten(-2)  # (B, O, K * D)
+            latents = latents + features @ paths.reshape(-1, paths.shape[-1])
         if self.aggregation == "weighted":
             # Padding gets a finite -1e9, not -inf: a sample without observations then gets
             # uniform weights, zeroed by the mask, instead of NaN.
@@ -181,9 +183,11 @@ class CorrespondenceNetwork(nn.Module):
             raw = F.linear(out.detach(), last.weight[d:], last.bias[d:])
         else:
             mean, raw = last(out).chunk(2, dim=-1)
-        if self.linear_paths:
-            bumps = phase_bumps(phases, self.linear_paths)
-            mean = mean + torch.einsum("btk,bh,khd->btd", bumps, latent, self.decoder_paths[robot])
+        if self.linear_paths:  # sum_k b_k(t) A_k L: the latent through every A_k first, once per sample
+            paths = self.decoder_paths[robot]  # (K, H, D)
+            k, h, d = paths.shape
+            per_bump = (latent @ paths.permute(1, 0, 2).reshape(h, k * d)).view(-1, k, d)  # (B, K, D)
+            mean = mean + torch.bmm(phase_bumps(phases, k), per_bump)
         return mean, F.softplus(raw) + MIN_STD
 
     def forward(self, obs: Sequence[torch.Tensor], masks: Sequence[torch.Tensor], weights: torch.Tensor,
