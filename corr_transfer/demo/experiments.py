@@ -143,11 +143,12 @@ MEAN_DEMO = "mean of training demos"  # the baseline that ignores the observatio
 # frame, a linear path beside every encoder, self-attention among the observations: none beyond 3.6x the
 # ProMP's arm error.
 # Linear paths (model/network.py), 8 phase bumps, on the pinned data of the Intel Xeon, 2026-12-18, seeds 0 / 1 /
-# 2, test base / arm: 0.0059 / 0.000107, 0.0067 / 0.000147, 0.0055 / 0.000113, against 0.0079 / 0.000141,
-# 0.0060 / 0.000186, 0.0062 / 0.000127 without (the ProMP 0.0097 / 0.000114); A's goals met 3 / 2 / 4 of 4,
-# against 2 / 2 / 3. Left out in turn (benchmarks/bench_leave_one_out.py --data A), seed 0: 0.0045 / 0.00016
-# against 0.0053 / 0.00020 without (a scratch copy of the paths, seed 1: 0.0047 / 0.00017); on the arm still
-# twice the ProMP's error left out in turn. On ACNMP experiment 4 left out in turn, seed 0: 0.133 against 0.135.
+# 2, test base / arm: 0.0058 / 0.000106, 0.0066 / 0.000148, 0.0050 / 0.000109, against 0.0079 / 0.000141,
+# 0.0060 / 0.000186, 0.0062 / 0.000127 without (the ProMP 0.0097 / 0.000114); A's goals met 4 / 2 / 4 of 4,
+# against 2 / 2 / 3. Left out in turn (benchmarks/bench_leave_one_out.py --data A), seed 0: 0.0051 / 0.00016
+# against 0.0053 / 0.00020 without; on the arm still twice the ProMP's error left out in turn. A first form of
+# the paths (einsum, summed in another order): seeds 0 / 1 left out 0.0045 / 0.00016 and 0.0047 / 0.00017, and on
+# ACNMP experiment 4 left out in turn, seed 0, 0.133 against 0.135 without.
 A_TRAINING = {"isolate_std": True, "mixup": 1.0, "normalization": "centred", "lr_decay": 0.25,
               "encoder_layers": (64, 64, 64, 16), "decoder_layers": (128, 128, 128), "batch_size": 64,
               "linear_paths": 8}
