@@ -25,7 +25,7 @@ import numpy as np
 
 from corr_transfer.data import external
 from corr_transfer.data.demonstration import Demonstration
-from corr_transfer.demo import DEFAULT_STEPS
+from corr_transfer.demo import DEFAULT_STEPS, eval_every
 from corr_transfer.demo.experiments import DemoSettings, a_training, experiment_data
 from corr_transfer.demo.external_data import external_transfer_mse, simple_predictors
 from corr_transfer.demo.transfers import MeanDemonstration, transfer_mse
@@ -44,7 +44,7 @@ def regime(name: str, seed: int, validation_fraction: float) -> TrainConfig:
         overrides = a_training(DEFAULT_STEPS)
     else:
         raise SystemExit(f"unknown regime '{name}' (paper, A)")
-    return TrainConfig(seed=seed, eval_every=max(10, overrides["steps"] // 30),
+    return TrainConfig(seed=seed, eval_every=eval_every(overrides["steps"]),
                        validation_fraction=validation_fraction, **overrides)
 
 

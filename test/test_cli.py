@@ -87,7 +87,6 @@ def test_a_training_written_as_a_command_line_parses_back_to_itself():
         train_flags(TrainConfig(grid_size=64))
 
 
-
 def test_trainer_node_config_lists_every_training_option_at_its_default():
     """config/trainer_node.yaml, which the package installs, sets each option to the default the
     node declares (the CLI's), so copying it changes nothing until the user edits a value."""
@@ -101,6 +100,7 @@ def test_trainer_node_config_lists_every_training_option_at_its_default():
         {option.field: parameter_default(option) for option in OPTIONS}
     layers = next(option for option in OPTIONS if option.field == "encoder_layers")
     assert field_value(layers, [8, 4]) == (8, 4)
+
 
 @pytest.fixture(scope="module")
 def source_bag(tmp_path_factory, synthetic_robots) -> Path:

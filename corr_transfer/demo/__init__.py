@@ -19,6 +19,14 @@ from corr_transfer.demo.sections import SectionResult, run_sections
 # 2 cores (model selection on held-out demonstrations keeps the best step anyway).
 DEFAULT_STEPS = 2000
 QUICK_STEPS = 300
+
+
+def eval_every(steps: int) -> int:
+    """The demo's evaluation period for a training of `steps` steps: about 30 evaluations (loss
+    curve points, checkpoints), and none closer than 10 steps apart."""
+    return max(10, steps // 30)
+
+
 TIME_GOAL_S = {False: 600.0, True: 120.0}  # the issue's run-time goals: default, --quick
 ALL_SECTIONS = ("A", "B", "C", "external")
 QUICK_SECTIONS = ("C",)

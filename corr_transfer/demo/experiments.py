@@ -19,6 +19,7 @@ import yaml
 from corr_transfer.cli.train_options import train_command
 from corr_transfer.data.dataset import dataset_digest
 from corr_transfer.data.demonstration import Demonstration
+from corr_transfer.demo import eval_every
 from corr_transfer.demo.ceiling import demonstrated_runs
 from corr_transfer.demo.datasets import experiment_dataset, load_split
 from corr_transfer.demo.latents import LatentSnapshots
@@ -236,7 +237,7 @@ def _train(method: str, data: ExperimentData, settings: DemoSettings, on_eval=No
     # trains for `steps` (the CLI's default keeps held-out selection).
     steps = steps or settings.steps
     config = TrainConfig(method=method, steps=steps, seed=settings.seed,
-                         eval_every=max(10, steps // 30), validation_fraction=0.0, **overrides)
+                         eval_every=eval_every(steps), validation_fraction=0.0, **overrides)
     demos, robots = data.train_demos, data.robots
     result = train(demos, robots, config, progress=settings.progress, data_digest=dataset_digest(demos, robots),
                    on_eval=on_eval)

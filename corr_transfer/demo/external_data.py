@@ -13,6 +13,7 @@ import numpy as np
 
 from corr_transfer.data import external
 from corr_transfer.data.dataset import dataset_digest, read_dataset
+from corr_transfer.demo import eval_every
 from corr_transfer.model.checkpoint import save_model
 from corr_transfer.model.promp_baseline import JointProMP
 from corr_transfer.model.training import TrainConfig, train
@@ -67,7 +68,7 @@ def run_external(out: Path, cache: Path, steps: int, seed: int, progress: bool =
              "| predictor | test MSE | train s | model kept |", "|---|---|---|---|"]
     # blend only: the method comparison is experiment A's; three trainings here took half the demo's time.
     for method in ("blend",):
-        config = TrainConfig(method=method, seed=seed, steps=steps, eval_every=max(10, steps // 30))
+        config = TrainConfig(method=method, seed=seed, steps=steps, eval_every=eval_every(steps))
         t0 = time.perf_counter()
         result = train(demos, data.robots, config, progress=progress, data_digest=dataset_digest(demos, data.robots))
         seconds = time.perf_counter() - t0
