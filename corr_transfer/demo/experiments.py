@@ -61,7 +61,7 @@ from corr_transfer.sim.experiments import EXPERIMENTS, CupTask, Experiment, Path
 # 7.1 / 2.9 / 3.0; with the learning rate falling to 0 over the last quarter of the steps (lr_decay,
 # model/training.py) 2.3 / 4.6 / 2.7 / 3.0, 4.0 / 5.2 / 2.6 / 2.8, 2.2 / 5.0 / 2.7 / 2.9: 11 of 12 lower.
 # Tried on that, seed 0, aimed at the base as source (base -> hook arm 10.2 cm), none better there
-# (README, section B, has the figures): sin/cos phase features in the encoders' input, an MLP after the
+# (docs/RESULTS.md, section B, has the figures): sin/cos phase features in the encoders' input, an MLP after the
 # pooling (Deep Sets' rho), mixup weights stretched past the pair, per-phase whitening of the base's
 # encoder input, the base's pose also given in its own heading's frame, mixup on 3/4 of the samples.
 # Worse variants of those (targets; base -> hook arm): the phase features in the base's encoder only
@@ -71,7 +71,7 @@ from corr_transfer.sim.experiments import EXPERIMENTS, CupTask, Experiment, Path
 # per latent channel instead of per observation 2.9 / 5.1 / 2.7 / 6.6, 12.2. 8000 steps, seeds 0 / 1 / 2:
 # 2.0 / 5.1 / 2.6 / 2.9, 2.0 / 5.9 / 2.6 / 3.7, 2.4 / 5.0 / 2.7 / 2.6: 8 goals met against 7, the sum
 # of the 12 figures 39.5 against 40.0 cm; not worth B's extra time. Three encoder architectures, seed 0,
-# base -> hook arm 11.4-12.0 with the best variant of each (README): a wider base encoder, self-attention
+# base -> hook arm 11.4-12.0 with the best variant of each (docs/RESULTS.md): a wider base encoder, self-attention
 # among a robot's observations before pooling, a linear path beside the base's encoder MLP. Their other
 # variants: the wider encoder with a wider scorer (128, 128) 3.2 / 5.4 / 2.6 / 4.7, 12.3; attention with
 # the pooling weights scored from the attended latents 2.2 / 6.4 / 2.8 / 4.6, 13.9; a linear path beside
@@ -111,20 +111,25 @@ A_STEPS_FACTOR, B_STEPS_FACTOR, C_STEPS_FACTOR = 2, 3, 2
 # Centred states (as A, model/normalization.py), on the Intel Xeon of 2026-12-18, seeds 0 / 1 / 2, base and
 # arm direction deg: 5.06 / 4.04 / 1.31 and 2.75 / 1.33 / 3.66, against 2.85 / 2.88 / 2.28 and 1.61 / 1.74 /
 # 0.85 with this: 8 of the 12 goals met against 9, not used.
-C_TRAINING = {"mixup": 0.5, "mixup_neighbours": 2, "phase_features": 3, "lr_decay": 0.15}
+# Linear paths (model/network.py, as in A), 8 phase bumps, on the Intel Xeon of 2026-12-18, seeds 0 / 1 / 2 / 3 /
+# 4, base direction deg / position cm: 0.94 / 2.8, 2.11 / 3.2, 3.44 / 3.1, 1.54 / 1.9, 2.11 / 4.1 (mean 2.03 /
+# 3.0), against 2.85 / 3.0, 2.88 / 3.7, 2.28 / 3.4, 2.84 / 3.6, 4.97 / 3.9 (mean 3.16 / 3.5) without; the arm
+# 1.75 / 1.2, 1.51 / 1.1, 1.04 / 1.1, 1.68 / 1.3, 1.01 / 1.2 against 1.61 / 1.7, 1.74 / 1.8, 0.85 / 1.5, 2.49 /
+# 1.9, 1.51 / 1.7; C's goals met 16 of 20 against 14, for 5 % more of C's time (this).
+C_TRAINING = {"mixup": 0.5, "mixup_neighbours": 2, "phase_features": 3, "lr_decay": 0.15, "linear_paths": 8}
 MEAN_DEMO = "mean of training demos"  # the baseline that ignores the observations
 # A's training, the same for blend, binary and acnmp: squared error on the means for every step, with the
 # std's likelihood kept off the layers the mean uses (isolate_std); mixtures of two demonstrations; states
 # as deviations from the mean demonstration at the state's scale ("centred", model/normalization.py); a
 # network smaller than the paper's; the learning rate falling to 0 over the last quarter; batches of 64;
 # twice the demo's steps. Measured on the Intel Xeon of 2026-12-18 by transfer MSE without executing, on a
-# dataset built without the kernel pin (kernels.py; the demo's pinned data gives other figures, README
+# dataset built without the kernel pin (kernels.py; the demo's pinned data gives other figures, docs/RESULTS.md
 # section A has them): test base / arm, the ProMP 0.0106 / 0.000117, on the training tasks 0.0033 /
 # 0.000042; seeds 0 / 1 / 2 unless one is named. The regime before, the paper's network, "state", no
 # mixup, 2000 steps, seed 0: 0.0157 / 0.00071 (training tasks 0.0247 / 0.00047), no better than the mean
 # demonstration on the arm (0.00057). On the test tasks most of its arm error was on the shoulder and
 # elbow, which carry the obstacle; on the training tasks, on the base and wrist joints, which sweep 0.47
-# rad (std) in every task and differ by 0.015 between tasks (README, section A, has the per-joint figures
+# rad (std) in every task and differ by 0.015 between tasks (docs/RESULTS.md, section A, has the per-joint figures
 # on the pinned data): the decoder missed the shared sweep. A small network on the unpinned data, "state":
 # those joints 1e-3 rad^2 each, the ProMP 1e-5. Centred, no mixup: 0.0170 / 0.00026 (those joints 8e-5);
 # "task" instead: 0.0250 / 0.00029. Centred with mixup: 0.0191 / 0.00044, 0.0232 / 0.00025, 0.0274 /
@@ -139,7 +144,7 @@ MEAN_DEMO = "mean of training demos"  # the baseline that ignores the observatio
 # 0.00060, 0.0093 / 0.00074. The test tasks are only two, and this regime was chosen on them. The regime
 # before that had replaced the paper's likelihood, with which blend's arm transfers were 2.6x worse than
 # the mean training demonstration (earlier machine: 0.00148 against 0.00057): it had not learnt the arm's
-# obstacle at all. Tried on it (earlier machines; README, section A): mixup, task normalisation, twice the
+# obstacle at all. Tried on it (earlier machines; docs/RESULTS.md, section A): mixup, task normalisation, twice the
 # steps, lr_decay, pooling by learned weights, sin/cos phase features, the base's pose in its heading's
 # frame, a linear path beside every encoder, self-attention among the observations: none beyond 3.6x the
 # ProMP's arm error.
@@ -690,7 +695,9 @@ def experiment_c(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
              "and half its samples mix a direction with one of its "
              f"{C_TRAINING['mixup_neighbours']} neighbours (mixup); its decoders get sin and cos of the phase "
              f"at {C_TRAINING['phase_features']} frequencies besides the phase, so that they can follow the "
-             "base's sharp turn onto its push line.", "", *command_line(info),
+             "base's sharp turn onto its push line; beside each encoder and decoder runs a linear path whose "
+             f"weights vary with the phase over {C_TRAINING['linear_paths']} bumps, as in A.", "",
+             *command_line(info),
              "Table I (target: the base, source: the arm), ours beside the paper's:", "",
              "| case | desired deg | outcome deg | dir. error deg | pos. error cm | paper outcome | paper dir. error |"
              " paper pos. error cm |", "|---|---|---|---|---|---|---|---|"]

@@ -91,4 +91,4 @@ def run_external(out: Path, cache: Path, steps: int, seed: int, progress: bool =
         lines.append(f"| {name} | {mse:.4f} | - | - |")
     return lines + ["", "One test task is few, and this one lies close to the mean of the others. "
                     "`benchmarks/bench_leave_one_out.py` leaves each of the 13 tasks out in turn and trains on "
-                    "the other 12 (the README has its figures).", ""]
+                    "the other 12 (the project README's benchmarks table has its figures).", ""]
