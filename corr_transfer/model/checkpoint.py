@@ -38,6 +38,8 @@ def save_model(model: CorrespondenceModel, path: str | Path) -> Path:
     for name, norm in zip(model.robots.names, model.normalizers):
         tensors[f"norm.{name}.mean"] = torch.tensor(norm.mean, dtype=torch.float64)
         tensors[f"norm.{name}.std"] = torch.tensor(norm.std, dtype=torch.float64)
+        if norm.constant_std is not None:
+            tensors[f"norm.{name}.constant_std"] = torch.tensor(norm.constant_std, dtype=torch.float64)
     meta = {
         "format": FORMAT,
         "robots": model.robots.to_dict(),
@@ -155,8 +157,10 @@ def load_model(path: str | Path, expected_robots: RobotSet | None = None) -> Cor
     except RuntimeError as exc:
         raise ModelFileError(f"{path}: weights do not fit the recorded network: {exc}") from None
     try:
+        # Files written before constant dimensions were held at their mean have no constant_std.
         normalizers = [Normalizer(tensors[f"norm.{n}.mean"].numpy().astype(np.float64),
-                                  tensors[f"norm.{n}.std"].numpy().astype(np.float64)) for n in robots.names]
+                                  tensors[f"norm.{n}.std"].numpy().astype(np.float64),
+                                  _optional(tensors, f"norm.{n}.constant_std")) for n in robots.names]
     except KeyError as exc:
         raise ModelFileError(f"{path}: missing normalisation {exc}") from None
     return CorrespondenceModel(robots, network, normalizers, {k: float(v) for k, v in meta["durations"].items()},
@@ -234,3 +238,8 @@ def remove_training_state(path: str | Path) -> bool:
     existed = path.exists()
     path.unlink(missing_ok=True)
     return existed
+
+
+def _optional(tensors: dict[str, torch.Tensor], key: str) -> np.ndarray | None:
+    """A float64 array of the tensor under `key`, or None when the file has none."""
+    return tensors[key].numpy().astype(np.float64) if key in tensors else None

@@ -113,7 +113,7 @@ class CorrespondenceModel:
             r = self.robots.index(name)
             mean, std = self.network.decode(r, latents, t)
             norm = self.normalizers[r]
-            out[name] = (norm.denormalize(mean.numpy(), phases), norm.denormalize_std(std.numpy()))
+            out[name] = norm.generated(mean.numpy(), std.numpy(), phases)
         return out
 
     def predict(self, observations: Mapping[str, Observations], phases: np.ndarray,

@@ -53,13 +53,19 @@ def constant_dimensions(samples: np.ndarray) -> np.ndarray:
 class Normalizer:
     mean: np.ndarray  # (D,), or (G, D): a mean trajectory on G evenly spaced phases over [0, 1]
     std: np.ndarray  # (D,)
+    # (D,) the demonstrations' own std where a dimension is taken as constant (constant_dimensions),
+    # NaN where it is learned; None: none is. A constant dimension is generated as its mean with
+    # this std: the network's output there is its residual (measured: the xArm's joint 4, which
+    # moves by 7e-5 rad, came out wiggling by 5 mrad), not anything the demonstrations show.
+    constant_std: np.ndarray | None = None
 
     @classmethod
     def fit(cls, samples: np.ndarray) -> Normalizer:
         """Fit on states of shape (..., D)."""
         flat = np.asarray(samples, dtype=np.float64).reshape(-1, samples.shape[-1])
         std = flat.std(axis=0)
-        return cls(flat.mean(axis=0), np.where(constant_dimensions(flat), 1.0, std))
+        constant = constant_dimensions(flat)
+        return cls(flat.mean(axis=0), np.where(constant, 1.0, std), _constant_std(flat, constant))
 
     @classmethod
     def fit_task(cls, trajectories: np.ndarray, spread_floor: float = TASK_SPREAD_FLOOR) -> Normalizer:
@@ -71,8 +77,9 @@ class Normalizer:
             raise ValueError(f"need (demonstrations, phases, dimensions), got shape {x.shape}")
         overall = x.reshape(-1, x.shape[-1]).std(axis=0)
         spread = np.sqrt(x.var(axis=0).mean(axis=0))
-        std = np.where(constant_dimensions(x), 1.0, np.maximum(spread, spread_floor * overall))
-        return cls(x.mean(axis=0), std)
+        constant = constant_dimensions(x)
+        std = np.where(constant, 1.0, np.maximum(spread, spread_floor * overall))
+        return cls(x.mean(axis=0), std, _constant_std(x, constant))
 
     @classmethod
     def fit_centred(cls, trajectories: np.ndarray) -> Normalizer:
@@ -109,8 +116,34 @@ class Normalizer:
     def normalize(self, states: np.ndarray, phases: np.ndarray | None = None) -> np.ndarray:
         return (np.asarray(states) - self.mean_at(phases)) / self.std
 
+    @property
+    def constant(self) -> np.ndarray:
+        """(D,) True where the dimension is taken as constant and generated as its mean."""
+        if self.constant_std is None:
+            return np.zeros(np.shape(self.std), dtype=bool)
+        return ~np.isnan(self.constant_std)
+
     def denormalize(self, states: np.ndarray, phases: np.ndarray | None = None) -> np.ndarray:
         return np.asarray(states) * self.std + self.mean_at(phases)
 
     def denormalize_std(self, std: np.ndarray) -> np.ndarray:
         return np.asarray(std) * self.std
+
+    def generated(self, mean: np.ndarray, std: np.ndarray,
+                  phases: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """A model's normalised mean and std (..., T, D) at `phases` in the robot's units, each
+        constant dimension held at its mean with the demonstrations' std."""
+        out_mean, out_std = self.denormalize(mean, phases), self.denormalize_std(std)
+        held = self.constant
+        if not held.any():
+            return out_mean, out_std
+        out_mean = np.where(held, np.broadcast_to(self.mean_at(phases), out_mean.shape), out_mean)
+        return out_mean, np.where(held, self.constant_std, out_std)
+
+
+def _constant_std(samples: np.ndarray, constant: np.ndarray) -> np.ndarray | None:
+    """The `constant` dimensions' std over all samples (..., D), NaN elsewhere; None if none is."""
+    if not constant.any():
+        return None
+    std = np.asarray(samples, dtype=np.float64).reshape(-1, samples.shape[-1]).std(axis=0)
+    return np.where(constant, std, np.nan)

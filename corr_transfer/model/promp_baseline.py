@@ -85,5 +85,5 @@ class JointProMP:
         for name in robots if robots is not None else self.robots.names:
             r = self.robots.index(name)
             sl = self.slices[name]
-            out[name] = (self.normalizers[r].denormalize(mean[:, sl]), self.normalizers[r].denormalize_std(std[:, sl]))
+            out[name] = self.normalizers[r].generated(mean[:, sl], std[:, sl])
         return out

@@ -309,7 +309,8 @@ def constant_dimensions_note(summary: dict) -> str:
     if not held:
         return ""
     named = "; ".join(f"{robot}: {', '.join(dims)}" for robot, dims in held.items())
-    return f"taken as constant, not scaled up (std under {CONSTANT_STD:g} over the demonstrations): {named}"
+    return (f"taken as constant, not scaled up, and generated as the demonstrations' mean (std under "
+            f"{CONSTANT_STD:g} over them): {named}")
 
 
 def _constant_names(robots: RobotSet, constant: dict[str, np.ndarray]) -> dict[str, list[str]]:
