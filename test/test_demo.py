@@ -54,7 +54,8 @@ def test_quick_demo_writes_a_report_with_table_i(tmp_path, cache):
     assert proc.returncode == 0, proc.stderr[-2000:]
     demo_weights, cli_weights = load_file(out / "C_blend.safetensors"), load_file(tmp_path / "by_cli.safetensors")
     assert demo_weights.keys() == cli_weights.keys()
-    assert all(np.array_equal(demo_weights[k], cli_weights[k]) for k in demo_weights)
+    # (norm.*.constant_std holds NaN where a dimension is learned: NaN equals NaN here.)
+    assert all(np.array_equal(demo_weights[k], cli_weights[k], equal_nan=True) for k in demo_weights)
     # The ceiling: each robot executing its own demonstration of the test tasks in PyBullet meets
     # the C goals, so what blend misses is the model's, and the report says where it misses.
     for target in ("base", "grasp_arm"):
