@@ -56,7 +56,7 @@ class Normalizer:
     # (D,) the demonstrations' own std where a dimension is taken as constant (constant_dimensions),
     # NaN where it is learned; None: none is. A constant dimension is generated as its mean with
     # this std: the network's output there is its residual (measured: the xArm's joint 4, which
-    # moves by 7e-5 rad, came out wiggling by 5 mrad), not anything the demonstrations show.
+    # moves by 7e-5 rad, came out moving 3-8 mrad), not anything the demonstrations show.
     constant_std: np.ndarray | None = None
 
     @classmethod
@@ -65,7 +65,7 @@ class Normalizer:
         flat = np.asarray(samples, dtype=np.float64).reshape(-1, samples.shape[-1])
         std = flat.std(axis=0)
         constant = constant_dimensions(flat)
-        return cls(flat.mean(axis=0), np.where(constant, 1.0, std), _constant_std(flat, constant))
+        return cls(flat.mean(axis=0), np.where(constant, 1.0, std), _constant_std(std, constant))
 
     @classmethod
     def fit_task(cls, trajectories: np.ndarray, spread_floor: float = TASK_SPREAD_FLOOR) -> Normalizer:
@@ -79,7 +79,7 @@ class Normalizer:
         spread = np.sqrt(x.var(axis=0).mean(axis=0))
         constant = constant_dimensions(x)
         std = np.where(constant, 1.0, np.maximum(spread, spread_floor * overall))
-        return cls(x.mean(axis=0), std, _constant_std(x, constant))
+        return cls(x.mean(axis=0), std, _constant_std(overall, constant))
 
     @classmethod
     def fit_centred(cls, trajectories: np.ndarray) -> Normalizer:
@@ -141,9 +141,6 @@ class Normalizer:
         return out_mean, np.where(held, self.constant_std, out_std)
 
 
-def _constant_std(samples: np.ndarray, constant: np.ndarray) -> np.ndarray | None:
-    """The `constant` dimensions' std over all samples (..., D), NaN elsewhere; None if none is."""
-    if not constant.any():
-        return None
-    std = np.asarray(samples, dtype=np.float64).reshape(-1, samples.shape[-1]).std(axis=0)
-    return np.where(constant, std, np.nan)
+def _constant_std(overall: np.ndarray, constant: np.ndarray) -> np.ndarray | None:
+    """(D,) each `constant` dimension's std over all samples (`overall`), NaN elsewhere; None if none is."""
+    return np.where(constant, overall, np.nan) if constant.any() else None
