@@ -205,20 +205,20 @@ def test_training_names_the_dimensions_it_takes_as_constant(tmp_path, synthetic_
     # and so after a round trip through the model file; the moving joints are the network's.
     src = demos[0].trajectories["arm2"]
     cond, grid = {"arm2": (src.phases[[0, 40, 90]], src.states[[0, 40, 90]])}, np.linspace(0, 1, 30)
-    held = [s.states[:, 0] for d in demos for s in [d.trajectories[robot.name]]]
+    held = np.concatenate([d.trajectories[robot.name].states[:, 0] for d in demos])
     for model in (result.model, load_model(save_model(result.model, tmp_path / "m.safetensors"))):
         mean, std = model.predict(cond, grid)[robot.name]
         norm = model.normalizers[1]
         assert np.all(mean[:, 0] == norm.mean[0]) and np.all(std[:, 0] == norm.constant_std[0])
-        assert abs(norm.mean[0] - np.concatenate(held).mean()) < 1e-6  # the demonstrations' (on the grid)
-        assert np.concatenate(held).std() / 2 < norm.constant_std[0] < 2 * np.concatenate(held).std()
+        assert abs(norm.mean[0] - held.mean()) < 1e-6  # the demonstrations' (on the grid)
+        assert held.std() / 2 < norm.constant_std[0] < 2 * held.std()
         assert mean[:, 1:].std(axis=0).min() > 1e-3 and std[:, 1:].min() > 0
     # A file written before constant dimensions were held has no constant_std: it loads, and generates
     # what its network outputs in every dimension.
     old = copy.deepcopy(result.model)
     old.normalizers[1].constant_std = None
     mean = load_model(save_model(old, tmp_path / "old.safetensors")).predict(cond, grid)[robot.name][0]
-    assert np.abs(mean[:, 0] - np.concatenate(held).mean()).max() > 1e-6
+    assert np.abs(mean[:, 0] - held.mean()).max() > 1e-6
     assert train(synthetic_demos, synthetic_robots, TrainConfig(steps=10, eval_every=10, validation_fraction=0.0),
                  progress=False).summary["constant_dimensions"] == {}
 

@@ -133,12 +133,12 @@ class Normalizer:
                   phases: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """A model's normalised mean and std (..., T, D) at `phases` in the robot's units, each
         constant dimension held at its mean with the demonstrations' std."""
-        out_mean, out_std = self.denormalize(mean, phases), self.denormalize_std(std)
+        centre = self.mean_at(phases)  # interpolated once: decode runs on every transfer
+        out_mean, out_std = np.asarray(mean) * self.std + centre, self.denormalize_std(std)
         held = self.constant
         if not held.any():
             return out_mean, out_std
-        out_mean = np.where(held, np.broadcast_to(self.mean_at(phases), out_mean.shape), out_mean)
-        return out_mean, np.where(held, self.constant_std, out_std)
+        return np.where(held, centre, out_mean), np.where(held, self.constant_std, out_std)
 
 
 def _constant_std(overall: np.ndarray, constant: np.ndarray) -> np.ndarray | None:
