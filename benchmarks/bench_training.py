@@ -1,5 +1,6 @@
-"""Training speed: batched trainer against the published one-sample-per-step loop, and
-how a step's cost grows with the number of robots for blend against acnmp.
+"""Training speed: batched trainer against the published one-sample-per-step loop, how a
+step's cost grows with the number of robots for blend against acnmp, the fused Adam, and
+denormal floats flushed to zero (what train() does) against computed.
 
     python benchmarks/bench_training.py [--seconds S]
 
@@ -9,6 +10,7 @@ Prints figures and ratios measured side by side in this one run.
 from __future__ import annotations
 
 import argparse
+import copy
 import time
 
 import numpy as np
@@ -102,6 +104,45 @@ def optimizer_cost(robot_count: int, fused: bool, steps: int = 200) -> tuple[flo
     return adam, (time.perf_counter() - start) / 30 * 1e3
 
 
+def denormal_moments(optimizer: torch.optim.Adam) -> tuple[int, int]:
+    """(Adam first moments in the denormal range, all of them)."""
+    moments = torch.cat([s["exp_avg"].flatten() for s in optimizer.state.values()])
+    tiny = (moments != 0) & (moments.abs() < torch.finfo(torch.float32).tiny)
+    return int(tiny.sum()), moments.numel()
+
+
+def denormal_cost(robots, demos, steps: int, chunk: int = 100) -> dict[str, tuple[float, float, int]]:
+    """{"computed" / "flushed": (ms per Adam step, ms per backward + Adam, most denormal moments seen)}.
+
+    Two identical trainings from one initialisation, one with denormals computed and one with them
+    flushed, in alternating chunks of steps so that a change in the machine's speed hits both alike.
+    Denormals come in a wave: a ReLU that stops firing leaves its weights' moments decaying by 0.9 a
+    step, through the denormal range some 800 steps later and to zero some 150 after that."""
+    data, _ = tensors(robots, demos)
+    torch.manual_seed(0)
+    net = CorrespondenceNetwork([r.state_size for r in robots])
+    runs = {}
+    for mode in ("computed", "flushed"):
+        copy_net = copy.deepcopy(net)
+        copy_opt = torch.optim.Adam(copy_net.parameters(), lr=TrainConfig().learning_rate, fused=True)
+        runs[mode] = (copy_net, copy_opt, torch.Generator().manual_seed(0), [0.0, 0.0, 0])
+    for _ in range(steps // chunk):
+        for mode, (copy_net, copy_opt, g, tally) in runs.items():
+            torch.set_flush_denormal(mode == "flushed")
+            for _ in range(chunk):
+                loss, _ = training_loss(copy_net, data.sample(32, 10, 10, g), "blend", g)
+                copy_opt.zero_grad(set_to_none=True)
+                start = time.perf_counter()
+                loss.backward()
+                middle = time.perf_counter()
+                copy_opt.step()
+                tally[0] += time.perf_counter() - middle
+                tally[1] += time.perf_counter() - start
+            torch.set_flush_denormal(False)
+            tally[2] = max(tally[2], denormal_moments(copy_opt)[0])
+    return {mode: (a / steps * 1e3, w / steps * 1e3, most) for mode, (_, _, _, (a, w, most)) in runs.items()}
+
+
 def tying_cost(robot_count: int, method: str, repeats: int = 200) -> float:
     """ms for the part that ties latents together, forward and backward: blend's convex
     combination (one pass over R latents) or acnmp's pairwise alignment (R(R-1)/2 terms)."""
@@ -169,6 +210,15 @@ def main() -> None:
         fa, fs = optimizer_cost(count, True)
         print(f"{count:6d} | {la:10.2f} | {fa:11.2f} | {la / fa:5.1f} | {ls:10.1f} | {fs:11.1f} | {ls / fs:5.2f}")
 
+    print("\n## denormal floats: computed (the CPU's default) against flushed to zero (train()), ms")
+    steps = 2000
+    cost = denormal_cost(robots, demos, steps)
+    (ca, cs, cn), (fa, fs, fn) = cost["computed"], cost["flushed"]
+    weights = sum(p.numel() for p in CorrespondenceNetwork([r.state_size for r in robots]).parameters())
+    print(f"(two trainings of {steps} steps side by side; most denormal Adam first moments at once: computed {cn}, "
+          f"flushed {fn}, of {weights})")
+    print("computed: Adam | flushed: Adam | ratio | computed: backward + Adam | flushed: backward + Adam | ratio")
+    print(f"{ca:14.2f} | {fa:13.2f} | {ca / fa:5.1f} | {cs:25.1f} | {fs:24.1f} | {cs / fs:5.2f}")
 
 if __name__ == "__main__":
     main()

@@ -485,3 +485,14 @@ def test_a_base_observed_a_full_turn_away_transfers_the_same(trained, synthetic_
         shifted[:, 2] += 2 * np.pi * turns
         for name, got in model.transfer("base", phases, shifted).items():
             np.testing.assert_allclose(got.mean, expected[name].mean, atol=1e-5)
+
+
+def test_training_flushes_denormal_floats_and_leaves_the_cpu_as_it_found_it(synthetic_robots, synthetic_demos):
+    # A stalled weight's Adam moment decays into the denormal range, where the CPU is many times slower
+    # (benchmarks/bench_training.py): training reads and writes those values as zero, and only training.
+    denormal = torch.tensor([1e-39])
+    seen = []
+    train(synthetic_demos, synthetic_robots, replace(SMALL, steps=40, eval_every=20), progress=False,
+          on_step=lambda steps, status: seen.append(float(denormal * 1.0)) or True)
+    assert seen and all(v == 0.0 for v in seen)
+    assert float(denormal * 1.0) == pytest.approx(1e-39, rel=1e-6)

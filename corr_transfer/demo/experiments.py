@@ -77,7 +77,16 @@ from corr_transfer.sim.experiments import EXPERIMENTS, CupTask, Experiment, Path
 # the pooling weights scored from the attended latents 2.2 / 6.4 / 2.8 / 4.6, 13.9; a linear path beside
 # every encoder 2.3 / 6.4 / 3.1 / 4.8, 14.4. The base's observations show the cup's distance 4 times more
 # faintly than the arms' (the report's Why line; demo/probes.py observation_slopes).
-B_TRAINING = {"normalization": "task", "mixup_neighbours": 4, "aggregation": "weighted", "lr_decay": 0.25}
+# Batches of 48 instead of 32 (this), the Intel Xeon of 2026-12-18, seeds 0 / 1 / 2, B's targets base / hook arm /
+# grasping arm / KUKA cm: 2.3 / 5.2 / 1.7 / 2.8, 2.2 / 5.3 / 2.5 / 3.0 (just under), 2.1 / 5.6 / 2.7 / 2.7 against
+# 2.3 / 5.6 / 1.9 / 3.7, 2.8 / 5.3 / 2.6 / 3.8, 2.2 / 5.4 / 2.7 / 4.8: the KUKA met by every seed, B's goals 9 of 12
+# against 5.
+# Batches of 64: 2.3 / 5.2 / 2.8 / 2.9, 2.0 / 5.0 / 2.6 / 2.8, 2.2 / 5.1 / 2.6 / 2.9, as many goals with more margin
+# on the KUKA, but B's section took 566 s of a 568-s default run (427 s of 429 with 32), too close to the 10 minutes.
+# 64 for half the steps (the samples of 32 x 6000): 2.3 / 5.6 / 2.8 / 4.7, 2.4 / 6.1 / 2.9 / 3.0 on seeds 0 / 1. So
+# what helps is a less noisy gradient at each of the 6000 steps; more steps of 32 did not (above).
+B_TRAINING = {"normalization": "task", "mixup_neighbours": 4, "aggregation": "weighted", "lr_decay": 0.25,
+              "batch_size": 48}
 # A, B and C train longer than the demo's steps; the report header (demo/__init__.py) says by how much.
 A_STEPS_FACTOR, B_STEPS_FACTOR, C_STEPS_FACTOR = 2, 3, 2
 # C's training: mixup of each direction with its 2 neighbours, half the samples pure, twice the steps.
