@@ -577,9 +577,9 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
              f"training; every robot observed at the paper's 4 phases and transferred to each of the 3 others "
              f"({len(test_demos) * 3} runs per target robot and method). Score: the cup's final distance from "
              "the goal after the target executes the generated trajectory. Goal: mean under 3 cm per target.", "",
-             f"blend here trains for {steps} steps (its learning rate falling to 0 over the last "
-             f"{B_TRAINING['lr_decay']:.0%}) with three changes to the paper's method: states are "
-             "normalised as deviations from the mean demonstration, scaled by the spread between "
+             f"blend here trains for {steps} steps in batches of {B_TRAINING['batch_size']} (its learning rate "
+             f"falling to 0 over the last {B_TRAINING['lr_decay']:.0%}) with three changes to the paper's method: "
+             "states are normalised as deviations from the mean demonstration, scaled by the spread between "
              f"demonstrations; mixup mixes each demonstration only with its {B_TRAINING['mixup_neighbours']} "
              "nearest (so that a mixture stays close to a real task); and each encoder pools its observations "
              "by learned weights instead of a plain mean (so that the observations that tell the cup's place "
