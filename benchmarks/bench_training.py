@@ -220,5 +220,6 @@ def main() -> None:
     print("computed: Adam | flushed: Adam | ratio | computed: backward + Adam | flushed: backward + Adam | ratio")
     print(f"{ca:14.2f} | {fa:13.2f} | {ca / fa:5.1f} | {cs:25.1f} | {fs:24.1f} | {cs / fs:5.2f}")
 
+
 if __name__ == "__main__":
     main()

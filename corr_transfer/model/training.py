@@ -143,10 +143,11 @@ def denormals_flushed() -> Iterator[None]:
     """Inside: denormal floats (below 1.2e-38) are read and written as zero on this thread.
 
     A weight whose gradient stops (a ReLU that no longer fires) leaves Adam's first moment decaying
-    by 0.9 a step into the denormal range, where the CPU computes up to a hundred times slower:
-    measured on experiment B's network, Adam's step went from 2.2 to 10-11 ms after 900-2400 steps
-    and back to 2.9 ms flushed (benchmarks/bench_training.py measures it side by side). Values that
-    small change no weight. torch cannot tell the mode it was in; it is left off afterwards, its default.
+    by 0.9 a step into the denormal range, which the CPU computes several times slower: measured on
+    experiment B's network, Adam's step went from 2.2 to 10-11 ms after 900-2400 steps, and was 2.9 ms
+    flushed (benchmarks/bench_training.py measures it side by side). Values that small change no
+    weight: B's trained model is the same to the bit. torch cannot tell the mode it was in, so it is
+    left off afterwards, its default. Used as a decorator on the training loop.
     """
     torch.set_flush_denormal(True)
     try:
@@ -155,6 +156,7 @@ def denormals_flushed() -> Iterator[None]:
         torch.set_flush_denormal(False)
 
 
+@denormals_flushed()
 def _fit(network: CorrespondenceNetwork, data: DemonstrationTensors, config: TrainConfig, steps: int,
          validation: DemonstrationTensors | None, progress: bool, label: str,
          on_step: Callable[[int, dict], bool] | None,
@@ -187,45 +189,44 @@ def _fit(network: CorrespondenceNetwork, data: DemonstrationTensors, config: Tra
         best_state = _prefixed(tensors, "best.") or best_state
     bar = progress_bar(range(first, steps + 1), desc=label, disable=not progress, unit="step",
                        dynamic_ncols=True, initial=first - 1, total=steps)
-    with denormals_flushed():
-        for step in bar:
-            network.train()
-            for group in optimizer.param_groups:  # a function of the step alone: a resumed run sets the same
-                group["lr"] = learning_rate_at(step, steps, config.learning_rate, config.lr_decay)
-            batch = data.sample(config.batch_size, config.max_observations, config.targets_per_sample, generator,
-                                config.mixup, config.mixup_parts)
-            loss, parts = training_loss(network, batch, config.method, generator, config.acnmp_lambda,
-                                        step <= config.mse_warmup, config.isolate_std)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-            running += float(loss.detach())
-            if step % config.eval_every == 0 or step == steps:
-                count = step - (history["step"][-1] if history["step"] else 0)
-                history["step"].append(step)
-                history["loss"].append(running / count)
-                running = 0.0
-                status = {"step": step, "loss": history["loss"][-1], "stage": stage}
-                if validation is not None:
-                    err = mean_transfer_error(transfer_error_matrix(network, validation, config.eval_observations))
-                    history["val_step"].append(step)
-                    history["val_error"].append(err)
-                    status["val_error"] = err
-                    if err < best_err:
-                        best_state, best_step, best_err = copy.deepcopy(network.state_dict()), step, err
-                if on_checkpoint is not None:
-                    tensors = {f"net.{k}": v for k, v in network.state_dict().items()}
-                    tensors.update(_adam_tensors(optimizer))
-                    tensors["rng.generator"], tensors["rng.torch"] = generator.get_state(), torch.get_rng_state()
-                    if validation is not None:  # without validation the best is the last: no need to store it
-                        tensors.update({f"best.{k}": v for k, v in best_state.items()})
-                    on_checkpoint(tensors, {"stage": stage, "step": step, "steps": steps, "running": running,
-                                            "history": history, "best_step": best_step, "best_err": best_err})
-                bar.set_postfix({k: f"{v:.3g}" for k, v in status.items() if k not in ("step", "stage")})
-                if on_eval is not None:
-                    on_eval(step, network)
-                if on_step is not None and not on_step(steps, status):
-                    break
+    for step in bar:
+        network.train()
+        for group in optimizer.param_groups:  # a function of the step alone: a resumed run sets the same
+            group["lr"] = learning_rate_at(step, steps, config.learning_rate, config.lr_decay)
+        batch = data.sample(config.batch_size, config.max_observations, config.targets_per_sample, generator,
+                            config.mixup, config.mixup_parts)
+        loss, parts = training_loss(network, batch, config.method, generator, config.acnmp_lambda,
+                                    step <= config.mse_warmup, config.isolate_std)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        running += float(loss.detach())
+        if step % config.eval_every == 0 or step == steps:
+            count = step - (history["step"][-1] if history["step"] else 0)
+            history["step"].append(step)
+            history["loss"].append(running / count)
+            running = 0.0
+            status = {"step": step, "loss": history["loss"][-1], "stage": stage}
+            if validation is not None:
+                err = mean_transfer_error(transfer_error_matrix(network, validation, config.eval_observations))
+                history["val_step"].append(step)
+                history["val_error"].append(err)
+                status["val_error"] = err
+                if err < best_err:
+                    best_state, best_step, best_err = copy.deepcopy(network.state_dict()), step, err
+            if on_checkpoint is not None:
+                tensors = {f"net.{k}": v for k, v in network.state_dict().items()}
+                tensors.update(_adam_tensors(optimizer))
+                tensors["rng.generator"], tensors["rng.torch"] = generator.get_state(), torch.get_rng_state()
+                if validation is not None:  # without validation the best is the last: no need to store it
+                    tensors.update({f"best.{k}": v for k, v in best_state.items()})
+                on_checkpoint(tensors, {"stage": stage, "step": step, "steps": steps, "running": running,
+                                        "history": history, "best_step": best_step, "best_err": best_err})
+            bar.set_postfix({k: f"{v:.3g}" for k, v in status.items() if k not in ("step", "stage")})
+            if on_eval is not None:
+                on_eval(step, network)
+            if on_step is not None and not on_step(steps, status):
+                break
     if validation is None:
         best_state, best_step = copy.deepcopy(network.state_dict()), history["step"][-1]
     return best_state, best_step, best_err, history
