@@ -117,7 +117,11 @@ def denormal_cost(robots, demos, steps: int, chunk: int = 100) -> dict[str, tupl
     Two identical trainings from one initialisation, one with denormals computed and one with them
     flushed, in alternating chunks of steps so that a change in the machine's speed hits both alike.
     Denormals come in a wave: a ReLU that stops firing leaves its weights' moments decaying by 0.9 a
-    step, through the denormal range some 800 steps later and to zero some 150 after that."""
+    step, through the denormal range some 800 steps later and to zero some 150 after that.
+    On one torch thread, as the demo trains: the flush reaches only the thread that sets it, so
+    with more threads the others still compute their share of the denormals."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
     data, _ = tensors(robots, demos)
     torch.manual_seed(0)
     net = CorrespondenceNetwork([r.state_size for r in robots])
@@ -140,6 +144,7 @@ def denormal_cost(robots, demos, steps: int, chunk: int = 100) -> dict[str, tupl
                 tally[1] += time.perf_counter() - start
             torch.set_flush_denormal(False)
             tally[2] = max(tally[2], denormal_moments(copy_opt)[0])
+    torch.set_num_threads(threads)
     return {mode: (a / steps * 1e3, w / steps * 1e3, most) for mode, (_, _, _, (a, w, most)) in runs.items()}
 
 
@@ -215,8 +220,8 @@ def main() -> None:
     cost = denormal_cost(robots, demos, steps)
     (ca, cs, cn), (fa, fs, fn) = cost["computed"], cost["flushed"]
     weights = sum(p.numel() for p in CorrespondenceNetwork([r.state_size for r in robots]).parameters())
-    print(f"(two trainings of {steps} steps side by side; most denormal Adam first moments at once: computed {cn}, "
-          f"flushed {fn}, of {weights})")
+    print(f"(one torch thread, two trainings of {steps} steps side by side; most denormal Adam first moments "
+          f"at once: computed {cn}, flushed {fn}, of {weights})")
     print("computed: Adam | flushed: Adam | ratio | computed: backward + Adam | flushed: backward + Adam | ratio")
     print(f"{ca:14.2f} | {fa:13.2f} | {ca / fa:5.1f} | {cs:25.1f} | {fs:24.1f} | {cs / fs:5.2f}")
 
