@@ -10,6 +10,7 @@ Prints figures and ratios measured side by side in this one run.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import time
 
@@ -22,7 +23,7 @@ from corr_transfer.model.evaluation import mean_transfer_error, transfer_error_m
 from corr_transfer.model.methods import training_loss
 from corr_transfer.model.network import CorrespondenceNetwork
 from corr_transfer.model.normalization import Normalizer
-from corr_transfer.model.training import TrainConfig
+from corr_transfer.model.training import TrainConfig, denormals_flushed
 
 from bench_common import random_robot_set, smooth_demos
 
@@ -111,8 +112,9 @@ def denormal_moments(optimizer: torch.optim.Adam) -> tuple[int, int]:
     return int(tiny.sum()), moments.numel()
 
 
-def denormal_cost(robots, demos, steps: int, chunk: int = 100) -> dict[str, tuple[float, float, int]]:
-    """{"computed" / "flushed": (ms per Adam step, ms per backward + Adam, most denormal moments seen)}.
+def denormal_cost(robots, demos, steps: int, chunk: int = 100) -> dict[str, tuple[float, float, int, int]]:
+    """{"computed" / "flushed": (ms per Adam step, ms per backward + Adam, most denormal moments seen,
+    all moments)}; the flushed one through train()'s own denormals_flushed.
 
     Two identical trainings from one initialisation, one with denormals computed and one with them
     flushed, in alternating chunks of steps so that a change in the machine's speed hits both alike.
@@ -132,20 +134,20 @@ def denormal_cost(robots, demos, steps: int, chunk: int = 100) -> dict[str, tupl
         runs[mode] = (copy_net, copy_opt, torch.Generator().manual_seed(0), [0.0, 0.0, 0])
     for _ in range(steps // chunk):
         for mode, (copy_net, copy_opt, g, tally) in runs.items():
-            torch.set_flush_denormal(mode == "flushed")
-            for _ in range(chunk):
-                loss, _ = training_loss(copy_net, data.sample(32, 10, 10, g), "blend", g)
-                copy_opt.zero_grad(set_to_none=True)
-                start = time.perf_counter()
-                loss.backward()
-                middle = time.perf_counter()
-                copy_opt.step()
-                tally[0] += time.perf_counter() - middle
-                tally[1] += time.perf_counter() - start
-            torch.set_flush_denormal(False)
+            with denormals_flushed() if mode == "flushed" else contextlib.nullcontext():
+                for _ in range(chunk):
+                    loss, _ = training_loss(copy_net, data.sample(32, 10, 10, g), "blend", g)
+                    copy_opt.zero_grad(set_to_none=True)
+                    start = time.perf_counter()
+                    loss.backward()
+                    middle = time.perf_counter()
+                    copy_opt.step()
+                    tally[0] += time.perf_counter() - middle
+                    tally[1] += time.perf_counter() - start
             tally[2] = max(tally[2], denormal_moments(copy_opt)[0])
     torch.set_num_threads(threads)
-    return {mode: (a / steps * 1e3, w / steps * 1e3, most) for mode, (_, _, _, (a, w, most)) in runs.items()}
+    weights = denormal_moments(runs["computed"][1])[1]
+    return {mode: (a / steps * 1e3, w / steps * 1e3, most, weights) for mode, (_, _, _, (a, w, most)) in runs.items()}
 
 
 def tying_cost(robot_count: int, method: str, repeats: int = 200) -> float:
@@ -218,8 +220,7 @@ def main() -> None:
     print("\n## denormal floats: computed (the CPU's default) against flushed to zero (train()), ms")
     steps = 2000
     cost = denormal_cost(robots, demos, steps)
-    (ca, cs, cn), (fa, fs, fn) = cost["computed"], cost["flushed"]
-    weights = sum(p.numel() for p in CorrespondenceNetwork([r.state_size for r in robots]).parameters())
+    (ca, cs, cn, weights), (fa, fs, fn, _) = cost["computed"], cost["flushed"]
     print(f"(one torch thread, two trainings of {steps} steps side by side; most denormal Adam first moments "
           f"at once: computed {cn}, flushed {fn}, of {weights})")
     print("computed: Adam | flushed: Adam | ratio | computed: backward + Adam | flushed: backward + Adam | ratio")
