@@ -125,7 +125,15 @@ A_STEPS_FACTOR, B_STEPS_FACTOR, C_STEPS_FACTOR = 2, 3, 2
 # 3.0), against 2.85 / 3.0, 2.88 / 3.7, 2.28 / 3.4, 2.84 / 3.6, 4.97 / 3.9 (mean 3.16 / 3.5) without; the arm
 # 1.75 / 1.2, 1.51 / 1.1, 1.04 / 1.1, 1.68 / 1.3, 1.01 / 1.2 against 1.61 / 1.7, 1.74 / 1.8, 0.85 / 1.5, 2.49 /
 # 1.9, 1.51 / 1.7; C's goals met 16 of 20 against 14, for 5 % more of C's time (this).
-C_TRAINING = {"mixup": 0.5, "mixup_neighbours": 2, "phase_features": 3, "lr_decay": 0.15, "linear_paths": 8}
+# Batches of 64 instead of 32 (as B gained from 48: a less noisy gradient at every step), on the AMD EPYC of
+# 2026-12-18, seeds 0 / 1 / 2 / 3 / 4, base direction deg / position cm: 1.66 / 2.4, 1.19 / 3.8, 0.70 / 4.04,
+# 1.82 / 3.1, 1.36 / 4.1 (mean 1.35 / 3.48), against 2.84 / 4.0, 1.63 / 2.7, 3.33 / 3.0, 3.07 / 3.6, 1.52 / 3.5
+# (mean 2.48 / 3.36) with 32; the arm's direction 1.71, 0.60, 0.78, 1.92, 0.76 against 1.93, 1.31, 1.83, 0.87,
+# 0.86 deg, its position 0.9-1.4 cm either way. C's goals met 18 of 20 against 17: the base's direction on every
+# seed instead of 2, its position missed twice by 0.4 and 1 mm. Batches of 48, seeds 0 / 1 / 2: base 2.32 / 2.6,
+# 2.61 / 3.6, 1.84 / 3.2, arm 1.12, 1.33, 0.64 deg. A step of 64 costs C 1.5x one of 32 (126 -> 191 s alone).
+C_TRAINING = {"mixup": 0.5, "mixup_neighbours": 2, "phase_features": 3, "lr_decay": 0.15, "linear_paths": 8,
+              "batch_size": 64}
 MEAN_DEMO = "mean of training demos"  # the baseline that ignores the observations
 # A's training, the same for blend, binary and acnmp: squared error on the means for every step, with the
 # std's likelihood kept off the layers the mean uses (isolate_std); mixtures of two demonstrations; states
@@ -700,7 +708,8 @@ def experiment_c(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
         exp, folder, test_demos, robots, settings.progress)
     lines = ["## C: different complexity (cup pushed or pulled in different directions)", "",
              f"{len(train_demos)} training directions; tests at +-30 and +-60 degrees. blend here trains for "
-             f"{steps} steps (its learning rate falling to 0 over the last {C_TRAINING['lr_decay']:.0%}), "
+             f"{steps} steps in batches of {C_TRAINING['batch_size']} (its learning rate falling to 0 over the last "
+             f"{C_TRAINING['lr_decay']:.0%}), "
              "and half its samples mix a direction with one of its "
              f"{C_TRAINING['mixup_neighbours']} neighbours (mixup); its decoders get sin and cos of the phase "
              f"at {C_TRAINING['phase_features']} frequencies besides the phase, so that they can follow the "

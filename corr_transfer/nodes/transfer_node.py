@@ -206,11 +206,7 @@ class TransferNode(Node):
         self._buffer = ObservationBuffer(self.buffer_size)
         self._t0: float | None = None
         self._online_origin: float | None = None
-        self._last_stamp = -math.inf
-        self._skipped = 0
-        self._last_skip = ""
-        self._past_end_warned = False
-        self._dirty = False
+        self._reset()  # the rest of the per-task state, as a reset leaves it
         self._subscription = None
         self._command_pubs: dict[tuple[str, str], object] = {}
         self.conditionings = 0
@@ -379,7 +375,7 @@ class TransferNode(Node):
         count = len(self._buffer)
         self._buffer.clear()
         self._t0 = None
-        self._online_origin: float | None = None
+        self._online_origin = None
         self._last_stamp = -math.inf
         self._skipped = 0
         self._last_skip = ""
