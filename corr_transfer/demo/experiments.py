@@ -132,6 +132,8 @@ A_STEPS_FACTOR, B_STEPS_FACTOR, C_STEPS_FACTOR = 2, 3, 2
 # 0.86 deg, its position 0.9-1.4 cm either way. C's goals met 18 of 20 against 17: the base's direction on every
 # seed instead of 2, its position missed twice by 0.4 and 1 mm. Batches of 48, seeds 0 / 1 / 2: base 2.32 / 2.6,
 # 2.61 / 3.6, 1.84 / 3.2, arm 1.12, 1.33, 0.64 deg. A step of 64 costs C 1.5x one of 32 (126 -> 191 s alone).
+# It fits the outer training directions worse: the base re-executed there 5.86 / 8.83 / 24.68 / 2.29 / 8.82 deg
+# off (worst at +-75 or -90 deg) against 1.87 / 2.91 / 3.36 / 14.11 / 4.68 with 32 (docs/RESULTS.md, section C).
 C_TRAINING = {"mixup": 0.5, "mixup_neighbours": 2, "phase_features": 3, "lr_decay": 0.15, "linear_paths": 8,
               "batch_size": 64}
 MEAN_DEMO = "mean of training demos"  # the baseline that ignores the observations
