@@ -28,7 +28,7 @@ import math
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -44,77 +44,13 @@ from corr_transfer.model.checkpoint import (
 )
 from corr_transfer.model.correspondence import CorrespondenceModel
 from corr_transfer.model.evaluation import mean_transfer_error, transfer_error_matrix
-from corr_transfer.model.methods import METHODS, training_loss
-from corr_transfer.model.network import (
-    DECODER_LAYERS,
-    ENCODER_LAYERS,
-    CorrespondenceNetwork,
-    check_aggregation,
-    check_linear_paths,
-    check_phase_features,
-)
-from corr_transfer.model.normalization import CONSTANT_STD, NORMALIZATIONS, Normalizer, constant_dimensions
+from corr_transfer.model.config import TrainConfig
+from corr_transfer.model.methods import training_loss
+from corr_transfer.model.network import CorrespondenceNetwork
+from corr_transfer.model.normalization import CONSTANT_STD, Normalizer, constant_dimensions
+from corr_transfer import settings
 from corr_transfer.progress import progress_bar
 from corr_transfer.robots import RobotSet
-
-
-@dataclass
-class TrainConfig:
-    method: str = "blend"
-    steps: int = 2000
-    batch_size: int = 32
-    # 1e-3, not 3e-4: at 3e-4 training can sit for thousands of steps on a plateau where the
-    # decoders ignore the latent and output the demonstrations' mean (measured in experiment C).
-    learning_rate: float = 1e-3
-    # Share of the final steps over which the learning rate falls to 0 by a half cosine (0: constant).
-    lr_decay: float = 0.0
-    max_observations: int = 10
-    targets_per_sample: int = 10
-    grid_size: int = 128
-    seed: int = 0
-    acnmp_lambda: float = 1.0
-    eval_every: int = 100
-    eval_observations: int = 5
-    validation_fraction: float = 0.2
-    min_demos_for_validation: int = 4
-    refit: bool = True
-    mixup: float = 1.0  # share of samples that mix paired demonstrations (0 = off)
-    mixup_parts: int = 2  # demonstrations per mixture
-    mixup_neighbours: int = 0  # mix a demonstration only with its k nearest (0 = with any; model/batches.py)
-    mse_warmup: int = 500  # first steps fit the means by squared error (0 = off)
-    isolate_std: bool = False  # in those steps the std's likelihood trains only its own weights (methods.py)
-    encoder_layers: tuple[int, ...] = ENCODER_LAYERS
-    decoder_layers: tuple[int, ...] = DECODER_LAYERS
-    aggregation: str = "mean"  # how an encoder pools its observations (model/network.py)
-    phase_features: int = 0  # sinusoid frequencies added to the decoders' phase input (model/network.py)
-    linear_paths: int = 0  # phase bumps of a linear path beside each encoder and decoder (0: none; network.py)
-    # "task": states as deviations from the demonstrations' mean trajectory (model/normalization.py)
-    normalization: str = "state"
-
-    def check(self) -> None:
-        if self.method not in METHODS:
-            raise ValueError(f"unknown method '{self.method}' (choose from {', '.join(METHODS)})")
-        for name in ("steps", "batch_size", "max_observations", "targets_per_sample", "grid_size", "eval_every"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
-        if not 0.0 <= self.mixup <= 1.0 or self.mixup_parts < 1 or self.mse_warmup < 0 or self.mixup_neighbours < 0:
-            raise ValueError("mixup must be in [0, 1], mixup_parts at least 1, mse_warmup and mixup_neighbours "
-                             "non-negative")
-        check_aggregation(self.aggregation)
-        check_phase_features(self.phase_features)
-        check_linear_paths(self.linear_paths)
-        if self.normalization not in NORMALIZATIONS:
-            raise ValueError(f"unknown normalization '{self.normalization}' (choose from {', '.join(NORMALIZATIONS)})")
-        if not self.learning_rate > 0:
-            raise ValueError(f"learning_rate must be positive, got {self.learning_rate}")
-        for name in ("encoder_layers", "decoder_layers"):
-            sizes = getattr(self, name)
-            if not sizes or min(sizes) < 1:
-                raise ValueError(f"{name} must be one or more sizes of at least 1, got {list(sizes)}")
-        if not 0.0 <= self.lr_decay <= 1.0:
-            raise ValueError(f"lr_decay must be in [0, 1], got {self.lr_decay}")
-        if not 0.0 <= self.validation_fraction < 1.0:
-            raise ValueError("validation_fraction must be in [0, 1)")
 
 
 @dataclass
@@ -270,7 +206,7 @@ class CheckpointMismatch(ValueError):
 
 
 def _config_record(config: TrainConfig) -> dict:
-    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(config).items()}
+    return settings.record(config)
 
 
 def checkpoint_differences(meta: dict, config: TrainConfig, robots: RobotSet | None = None,

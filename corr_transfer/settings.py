@@ -1,0 +1,222 @@
+"""Settings defined once, as pydantic models, and derived everywhere else.
+
+A settings class (TrainConfig, SearchConfig) declares each setting once: name, type, default,
+allowed range and one line of help. From that one declaration this module derives the
+command-line flags of `corr-transfer train`, the YAML files under config/train/, `--set KEY=VALUE`
+parsing and the specs the trainer node turns into ROS parameter descriptors; none keeps a copy.
+
+Precedence is the usual one: the class's defaults < a YAML file < flags and --set. Unknown keys
+and out-of-range values raise SettingsError naming the key, before anything runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import types
+import typing
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal, TypeVar
+
+import yaml
+from pydantic import BaseModel, ValidationError
+from pydantic.fields import FieldInfo
+
+Settings = TypeVar("Settings", bound=BaseModel)
+
+
+class SettingsError(ValueError):
+    """A setting that does not exist, or a value it does not take; says which and why."""
+
+
+@dataclass(frozen=True)
+class SettingSpec:
+    """One setting as the command line, a ROS parameter and a YAML file see it."""
+
+    name: str
+    kind: type  # bool, int, float, str, or tuple (of ints)
+    default: Any
+    help: str
+    choices: tuple[str, ...] | None = None
+    minimum: float | None = None
+    maximum: float | None = None
+
+    @property
+    def flag(self) -> str:
+        return "--" + self.name.replace("_", "-")
+
+    @property
+    def range_text(self) -> str:
+        if self.choices:
+            return "one of " + ", ".join(self.choices)
+        if self.minimum is None and self.maximum is None:
+            return ""
+        low = "-inf" if self.minimum is None else _number(self.minimum)
+        high = "inf" if self.maximum is None else _number(self.maximum)
+        return f"in [{low}, {high}]"
+
+    def parse(self, text: str) -> Any:
+        """A value as written on a command line or after --set KEY=."""
+        try:
+            if self.kind is bool:
+                lowered = text.strip().lower()
+                if lowered not in ("true", "false", "1", "0", "yes", "no"):
+                    raise ValueError
+                return lowered in ("true", "1", "yes")
+            if self.kind is tuple:
+                return tuple(int(part) for part in text.split(","))
+            return self.kind(text)
+        except ValueError:
+            example = {bool: "true or false", tuple: "a comma-separated list such as 64,64,16"}
+            raise SettingsError(f"{self.name}: '{text}' is not {example.get(self.kind, self.kind.__name__)}") from None
+
+    def text(self, value: Any) -> str:
+        """A value as the command line writes it."""
+        if self.kind is tuple:
+            return ",".join(str(v) for v in value)
+        if self.kind is bool:
+            return "true" if value else "false"
+        return str(value)
+
+
+def _number(value: float) -> str:
+    return str(int(value)) if float(value).is_integer() else f"{value:g}"
+
+
+def _bound(info: FieldInfo, names: tuple[str, ...]) -> float | None:
+    for meta in info.metadata:
+        for name in names:
+            value = getattr(meta, name, None)
+            if value is not None:
+                return float(value)
+    return None
+
+
+def _kind(annotation: Any) -> tuple[type, tuple[str, ...] | None]:
+    if typing.get_origin(annotation) is Literal:
+        return str, tuple(typing.get_args(annotation))
+    if typing.get_origin(annotation) is tuple:
+        return tuple, None
+    if annotation in (bool, int, float, str):
+        return annotation, None
+    if isinstance(annotation, types.UnionType):
+        raise TypeError(f"settings take no optional types ({annotation})")
+    raise TypeError(f"unsupported setting type {annotation}")
+
+
+def specs(cls: type[BaseModel]) -> list[SettingSpec]:
+    """Every setting of `cls`, in declaration order."""
+    out = []
+    for name, info in cls.model_fields.items():
+        kind, choices = _kind(info.annotation)
+        out.append(SettingSpec(name, kind, info.get_default(call_default_factory=True), info.description or "",
+                               choices, _bound(info, ("ge", "gt")), _bound(info, ("le", "lt"))))
+    return out
+
+
+def _readable(error: ValidationError) -> str:
+    parts = []
+    for item in error.errors():
+        key = ".".join(str(p) for p in item["loc"]) or "settings"
+        message = item["msg"].removeprefix("Value error, ")
+        if item["type"] == "extra_forbidden":
+            message = "no such setting"
+        parts.append(f"{key}: {message}" + ("" if item["type"] == "extra_forbidden" else f" (got {item['input']!r})"))
+    return "; ".join(parts)
+
+
+def build(cls: type[Settings], *layers: dict[str, Any]) -> Settings:
+    """`cls` from its defaults overridden by each layer in turn; SettingsError names every bad key."""
+    merged: dict[str, Any] = {}
+    for layer in layers:
+        merged.update(layer)
+    unknown = sorted(set(merged) - set(cls.model_fields))
+    if unknown:
+        raise SettingsError(f"unknown setting{'s' * (len(unknown) > 1)} {', '.join(unknown)} "
+                            f"(known: {', '.join(cls.model_fields)})")
+    try:
+        return cls.model_validate(merged)
+    except ValidationError as exc:
+        raise SettingsError(_readable(exc)) from None
+
+
+def record(settings: BaseModel) -> dict[str, Any]:
+    """The settings as plain JSON/YAML values (tuples as lists)."""
+    return settings.model_dump(mode="json")
+
+
+def changed(settings: BaseModel) -> dict[str, Any]:
+    """Only the settings that differ from their class's defaults (as plain values)."""
+    defaults = record(type(settings)())
+    return {k: v for k, v in record(settings).items() if defaults[k] != v}
+
+
+def read_yaml(path: str | Path, cls: type[BaseModel]) -> dict[str, Any]:
+    """A settings file's mapping, its keys checked against `cls` (values are checked by build)."""
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except FileNotFoundError:
+        raise SettingsError(f"{path}: no such settings file") from None
+    except yaml.YAMLError as exc:
+        raise SettingsError(f"{path}: not valid YAML ({exc})") from None
+    if not isinstance(data, dict):
+        raise SettingsError(f"{path}: a settings file holds a mapping of setting: value")
+    unknown = sorted(set(data) - set(cls.model_fields))
+    if unknown:
+        raise SettingsError(f"{path}: unknown setting{'s' * (len(unknown) > 1)} {', '.join(unknown)}")
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+
+
+def parse_assignments(items: list[str], cls: type[BaseModel]) -> dict[str, Any]:
+    """['steps=300', 'normalization=task'] -> {'steps': 300, 'normalization': 'task'}."""
+    by_name = {spec.name: spec for spec in specs(cls)}
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        key = key.strip().replace("-", "_")
+        if not sep:
+            raise SettingsError(f"--set {item}: write KEY=VALUE")
+        if key not in by_name:
+            raise SettingsError(f"--set {item}: unknown setting '{key}'")
+        out[key] = by_name[key].parse(text)
+    return out
+
+
+def add_flags(parser: argparse.ArgumentParser | argparse._ArgumentGroup, cls: type[BaseModel]) -> None:
+    """One flag per setting. Its default is SUPPRESS, so a parsed namespace holds only the flags
+    given: they override a YAML file, and `--recipe auto` leaves them out of its search."""
+    for spec in specs(cls):
+        extra = f", {spec.range_text}" if spec.range_text and not spec.choices else ""
+        helptext = f"{spec.help} (default: {spec.text(spec.default)}{extra})".replace("%", "%%")
+        if spec.kind is bool:
+            parser.add_argument(spec.flag, dest=spec.name, action=argparse.BooleanOptionalAction,
+                                default=argparse.SUPPRESS, help=helptext)
+        else:
+            def parse(text: str, spec: SettingSpec = spec) -> Any:
+                try:
+                    return spec.parse(text)
+                except SettingsError as exc:
+                    raise argparse.ArgumentTypeError(str(exc)) from None
+            metavar = "N,N,..." if spec.kind is tuple else spec.name.upper()
+            parser.add_argument(spec.flag, dest=spec.name, type=parse, choices=spec.choices, default=argparse.SUPPRESS,
+                                metavar=None if spec.choices else metavar, help=helptext)
+
+
+def given_flags(args: argparse.Namespace, cls: type[BaseModel]) -> dict[str, Any]:
+    """The settings of `cls` that the command line gave explicitly."""
+    return {name: getattr(args, name) for name in cls.model_fields if hasattr(args, name)}
+
+
+def flags_for(values: dict[str, Any], cls: type[BaseModel]) -> list[str]:
+    """The command-line flags that set `values` (the inverse of add_flags)."""
+    out: list[str] = []
+    for spec in specs(cls):
+        if spec.name not in values:
+            continue
+        value = values[spec.name]
+        if spec.kind is bool:
+            out.append(spec.flag if value else "--no-" + spec.flag[2:])
+        else:
+            out += [spec.flag, spec.text(tuple(value) if spec.kind is tuple else value)]
+    return out
