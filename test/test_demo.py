@@ -27,11 +27,27 @@ def run_demo(*args: str) -> subprocess.CompletedProcess:
     return proc
 
 
+def c_case_rows() -> tuple[str, str]:
+    """The first and last rows' openings of C's Table I: the case and its drawn test direction."""
+    from corr_transfer.sim.experiments import EXPERIMENTS
+
+    angles = [t.desired_angle_deg for t in EXPERIMENTS["C"].test_tasks()]
+    return f"| 1 | {angles[0]:.1f} |", f"| {len(angles)} | {angles[-1]:.1f} |"
+
+
 def test_quick_demo_writes_a_report_with_table_i(tmp_path, cache):
     out = tmp_path / "report"
     run_demo("--quick", "--out", str(out), "--cache", str(cache))
     report = (out / "README.md").read_text()
-    assert "## C: different complexity" in report and "| 1 | 30 |" in report and "| 4 | 60 |" in report
+    first, last = c_case_rows()
+    assert "## C: different complexity" in report and first in report and last in report
+    # The paper's Table I is quoted as the paper's, on its own directions, not matched to ours.
+    assert "| paper case | desired deg |" in report and "| 2 | -60 | -62.082 | 2.082 | 5.9 |" in report
+    # Which preset trained, that it was chosen on earlier test tasks, and that these are fresh draws.
+    assert "Training: the preset `experiment_c` (config/train/experiment_c.yaml), here for 600 steps" in report
+    assert "which are no longer reported" in report and "TEST_TASK_SEED = 20261220" in report
+    assert "A, B and C train with their presets (A `experiment_a`, 600 steps, B `experiment_b`, 900 steps, " \
+           "C `experiment_c`, 600 steps: each preset at 300/2000 of its steps)" in report
     assert "| promp | base |" in report and "## Run time" in report
     # The goals table says, per goal, what was achieved and by how much a missed one is missed.
     assert "## Goals" in report and "| C: mean direction error, target base | < 2 deg |" in report
@@ -61,6 +77,11 @@ def test_quick_demo_writes_a_report_with_table_i(tmp_path, cache):
     for target in ("base", "grasp_arm"):
         row = re.search(rf"\| demonstrated \| {target} \| ([0-9.]+) \| ([0-9.]+) \|", report)
         assert row and float(row.group(1)) < 2.0 and float(row.group(2)) < 4.0, row
+    # Table I gives the base's own demonstration beside each case.
+    own = re.findall(r"^\| \d \| -?[0-9.]+ \| (?:[-0-9.]+|not moved) \| [0-9.]+ \| [0-9.]+ \| ([0-9.]+) \| [0-9.]+ \|$",
+                     report, re.MULTILINE)
+    base_row = re.search(r"\| demonstrated \| base \| ([0-9.]+) \|", report)
+    assert len(own) == 4 and abs(np.mean([float(x) for x in own]) - float(base_row.group(1))) < 0.011, own
     assert "own demonstration:" in report and "Where the base's push starts (phase 0.75)" in report
     # Why C misses: blend's transfers re-executed on a training direction (--quick: one), fitting or generalising.
     assert re.search(r"Why: blend's transfers re-executed on its own 1 training direction\(s\), .* "
@@ -128,7 +149,7 @@ def test_several_seeds_give_each_goal_per_seed(tmp_path, cache):
     assert len(rows) == 4, summary
     for seed in (0, 1):
         report = (out / f"seed_{seed}" / "README.md").read_text()
-        assert f"seed {seed}, sections C" in report and "| 1 | 30 |" in report
+        assert f"seed {seed}, sections C" in report and c_case_rows()[0] in report
         for line in report.splitlines():
             if line.startswith("| C: "):
                 name, _, achieved, met = (c.strip() for c in line.strip("|").split("|")[:4])
@@ -166,7 +187,8 @@ def test_quick_b_section_scores_four_robots_against_their_ceiling(tmp_path, cach
         # Each target executing its own demonstration of the test place retrieves the cup.
         row = re.search(rf"\| {target} \| [0-9.]+ / [0-9.]+ \| \d+/3 \| ([0-9.]+) / [0-9.]+ \|", report)
         assert row and float(row.group(1)) < 3.0, (target, row)
-    assert re.search(r"\| B-test-00 \| 0.531, -0.096 \| 4.3 \| [0-9.]+ \| \d+ \| [0-9.]+ \|", report)
+    assert re.search(r"\| B-test-00 \| 0.524, -0.037 \| 2.3 \| [0-9.]+ \| \d+ \| [0-9.]+ \|", report)
+    assert "Training: the preset `experiment_b` (config/train/experiment_b.yaml), here for 60 steps" in report
     assert (out / "B_blend.safetensors").is_file() and (out / "B_snapshots.png").is_file()
     assert "in 2 worker processes in parallel" in report
     # Why targets miss: the worst source, and its transfers re-executed on a training task.
@@ -210,6 +232,7 @@ def test_a_section_scores_blend_against_its_baselines_and_says_why(tmp_path, cac
     for method in ("blend", "binary", "acnmp", "promp", "mean of training demos"):
         assert re.search(rf"\| {method} \| [0-9.]+ \| [0-9.]+ \| [0-9.]+ \| [0-9.]+ \| \d+/4 \|", report), method
     assert "| A: blend/acnmp test MSE, arm | <= 0.50 |" in report
+    assert "Training: the preset `experiment_a` (config/train/experiment_a.yaml), here for 40 steps" in report
     why = re.search(r"Why: against the mean of training demos, which ignores what it observes, blend's test MSE "
                     r"is ([0-9.]+)x \(base\) and ([0-9.]+)x \(arm\).*On its own 6 training tasks", report)
     assert why and all(float(x) > 0 for x in why.groups()), report[-3000:]
@@ -253,3 +276,22 @@ def test_a_goal_missed_by_under_a_millimetre_says_so_in_millimetres():
     assert b_goal("kuka", 0.0302, 0.0).gap.startswith("0.2 mm over")  # was "0.0 cm over"
     assert b_goal("hook_arm", 0.046, 0.016).gap.startswith("1.6 cm over")
     assert c_goals("base", 1.0, 0.0404, 0.5, 0.01)[1].gap.startswith("0.4 mm over")
+
+
+def test_each_experiment_trains_its_preset_scaled_to_the_run():
+    """A default run trains each experiment's preset as the file gives it; --quick and --steps scale its
+    steps and squared-error warm-up by their share of DEFAULT_STEPS. No training setting is kept in the
+    demo's code, and no demo module imports the command line's."""
+    from pathlib import Path
+
+    import corr_transfer.demo as demo
+    from corr_transfer.demo.experiments import PRESETS, preset_training
+    from corr_transfer.model.presets import load_preset
+
+    assert PRESETS == {"A": "experiment_a", "B": "experiment_b", "C": "experiment_c"}
+    for name, preset in PRESETS.items():
+        assert preset_training(name) == load_preset(preset)
+    assert {n: preset_training(n, demo.QUICK_STEPS)["steps"] for n in PRESETS} == {"A": 600, "B": 900, "C": 600}
+    assert {n: preset_training(n, 20)["mse_warmup"] for n in PRESETS} == {"A": 40, "B": 45, "C": 30}
+    for module in Path(demo.__file__).parent.glob("*.py"):
+        assert "corr_transfer.cli" not in module.read_text(), module.name

@@ -15,8 +15,8 @@ from pathlib import Path
 
 from corr_transfer.demo.sections import SectionResult, run_sections
 
-# Training steps per experiment: chosen so the default run fits in ~10 minutes on
-# 2 cores (model selection on held-out demonstrations keeps the best step anyway).
+# The demo's unit of training length: a default run trains A, B and C's presets at their own steps, the
+# external section for this many; --quick and --steps scale all of them by their share of it.
 DEFAULT_STEPS = 2000
 QUICK_STEPS = 300
 
@@ -115,11 +115,10 @@ def run_demo(args: argparse.Namespace) -> int:
     jobs = min(jobs, work_count)
     how = "one after another in one process" if jobs == 1 else f"in {jobs} worker processes in parallel"
     from corr_transfer.demo.experiments import (  # PyBullet, torch: after the checks
-        A_STEPS_FACTOR,
-        B_STEPS_FACTOR,
-        C_STEPS_FACTOR,
+        PRESETS,
         DemoSettings,
         Goal,
+        preset_steps,
     )
     from corr_transfer.demo.machine import reference_step_ms
     from corr_transfer.kernels import cpu_model, kernel_description
@@ -140,8 +139,10 @@ def run_demo(args: argparse.Namespace) -> int:
         st.out.mkdir(parents=True, exist_ok=True)
         reports[seed] = SeedReport(st.out / "README.md", seed, [
             "# corr_transfer demo report", "",
-            f"{command}: {steps} training steps per model (A: {A_STEPS_FACTOR}x that, B: {B_STEPS_FACTOR}x, "
-            f"C: {C_STEPS_FACTOR}x), seed {seed}, sections {', '.join(sections)}, run {how}. "
+            f"{command}: A, B and C train with their presets ("
+            + ", ".join(f"{n} `{p}`, {preset_steps(n, steps)} steps" for n, p in PRESETS.items())
+            + f"{'' if steps == DEFAULT_STEPS else f': each preset at {steps}/{DEFAULT_STEPS} of its steps'}), "
+            f"the external section {steps} steps, seed {seed}, sections {', '.join(sections)}, run {how}. "
             f"Every figure below was measured in this run, {machine}", ""], sections)
 
     step_at_start = reference_step_ms()  # before any section: how fast the machine is now (demo/machine.py)

@@ -16,10 +16,9 @@ import numpy as np
 import torch
 import yaml
 
-from corr_transfer.cli.train_options import train_command
 from corr_transfer.data.dataset import dataset_digest
 from corr_transfer.data.demonstration import Demonstration
-from corr_transfer.demo import eval_every
+from corr_transfer.demo import DEFAULT_STEPS, eval_every
 from corr_transfer.demo.ceiling import demonstrated_runs
 from corr_transfer.demo.datasets import experiment_dataset, load_split
 from corr_transfer.demo.latents import LatentSnapshots
@@ -34,163 +33,44 @@ from corr_transfer.demo.transfers import (
     transfer_mse,
 )
 from corr_transfer.model.checkpoint import save_model
+from corr_transfer.model.config import TrainConfig, train_command
 from corr_transfer.model.correspondence import CorrespondenceModel
+from corr_transfer.model.presets import load_preset, scaled_to
 from corr_transfer.model.promp_baseline import JointProMP
-from corr_transfer.model.training import TrainConfig, train
+from corr_transfer.model.training import train
 from corr_transfer.plots import plot_training, plot_transfer
 from corr_transfer.progress import progress_bar
 from corr_transfer.robots import RobotSet
+from corr_transfer.settings import build
 from corr_transfer.sim.core import wrap_angle
 from corr_transfer.sim.demonstrators import BASE_APPROACH_S, BASE_PUSH_S
-from corr_transfer.sim.experiments import EXPERIMENTS, CupTask, Experiment, PathTask
+from corr_transfer.sim.experiments import EXPERIMENTS, TEST_TASK_SEED, CupTask, Experiment, PathTask
 
-# B's training beyond the paper's (model/normalization.py and model/batches.py say why). Measured
-# with the same 10 test places, seed 0, blend cup error cm (base / hook / grasp / kuka), after the
-# KUKA fix: paper's training 7.3 / 12.1 / 2.5 / 8.0; task normalisation 5.1 / 13.7 / 2.6 / 4.7 (joint
-# MSE of the arms 2-8x lower); + mixup with the 4 nearest 2.9 / 9.5 / 2.7 / 5.2; + twice the steps
-# 2.6 / 5.6 / 2.2 / 4.1. Arm-to-arm transfers then reached 1.0-2.1 cm. Part of that leaned on the xArm's
-# joint 4, which moves by 3e-5 rad with the cup's side and was scaled up to unit variance; taken as
-# constant (model/normalization.py CONSTANT_STD), seeds 0 / 1 / 2 give 3.7 / 8.2 / 3.1 / 8.1,
-# 3.0 / 9.8 / 3.2 / 5.5 and 3.8 / 6.9 / 3.1 / 4.7: the base and the grasping arm as sources miss.
-# Three times the steps (6000) then give seeds 0 / 1: 2.7 / 5.8 / 2.6 / 4.2 and 3.3 / 5.9 / 3.0 / 4.1.
-# Pooling each encoder's observations by learned weights (model/network.py) then gives seeds 0 / 1 / 2:
-# 1.8 / 5.2 / 2.9 / 3.2, 2.7 / 5.6 / 2.9 / 3.1 and 2.8 / 5.7 / 2.8 / 3.3 (A and C got worse with it:
-# A's arm ratio 0.50 -> 0.64; C seeds 0-2 base 4.9 / 3.2 / 6.4 -> 6.1 / 12.4 / 4.7 deg: not used there).
-# These figures come from an earlier machine, whose kernels trained other models (kernels.py). On
-# this project's AMD EPYC, seeds 0 / 1 / 2 gave 2.4 / 6.1 / 2.9 / 3.7, 2.9 / 5.4 / 3.5 / 3.7, 2.9 /
-# 7.1 / 2.9 / 3.0; with the learning rate falling to 0 over the last quarter of the steps (lr_decay,
-# model/training.py) 2.3 / 4.6 / 2.7 / 3.0, 4.0 / 5.2 / 2.6 / 2.8, 2.2 / 5.0 / 2.7 / 2.9: 11 of 12 lower.
-# Tried on that, seed 0, aimed at the base as source (base -> hook arm 10.2 cm), none better there
-# (docs/RESULTS.md, section B, has the figures): sin/cos phase features in the encoders' input, an MLP after the
-# pooling (Deep Sets' rho), mixup weights stretched past the pair, per-phase whitening of the base's
-# encoder input, the base's pose also given in its own heading's frame, mixup on 3/4 of the samples.
-# Worse variants of those (targets; base -> hook arm): the phase features in the base's encoder only
-# 2.6 / 6.3 / 2.7 / 2.7, 15.0; rho after mean pooling 8.6 / 7.7 / 8.8 / 9.9; lambda in [-0.5, 1.5]
-# 4.3 / 6.0 / 2.7 / 2.7; every encoder's input whitened 3.7 / 8.1 / 2.2 / 3.6; mixup on half the
-# samples 5.3 / 6.4 / 2.8 / 3.0; 10000 steps 1.7 / 17.1 / 4.8 / 3.7, 16.5; pooling by one learned weight
-# per latent channel instead of per observation 2.9 / 5.1 / 2.7 / 6.6, 12.2. 8000 steps, seeds 0 / 1 / 2:
-# 2.0 / 5.1 / 2.6 / 2.9, 2.0 / 5.9 / 2.6 / 3.7, 2.4 / 5.0 / 2.7 / 2.6: 8 goals met against 7, the sum
-# of the 12 figures 39.5 against 40.0 cm; not worth B's extra time. Three encoder architectures, seed 0,
-# base -> hook arm 11.4-12.0 with the best variant of each (docs/RESULTS.md): a wider base encoder, self-attention
-# among a robot's observations before pooling, a linear path beside the base's encoder MLP. Their other
-# variants: the wider encoder with a wider scorer (128, 128) 3.2 / 5.4 / 2.6 / 4.7, 12.3; attention with
-# the pooling weights scored from the attended latents 2.2 / 6.4 / 2.8 / 4.6, 13.9; a linear path beside
-# every encoder 2.3 / 6.4 / 3.1 / 4.8, 14.4. The base's observations show the cup's distance 4 times more
-# faintly than the arms' (the report's Why line; demo/probes.py observation_slopes).
-# Batches of 48 instead of 32 (this), the Intel Xeon of 2026-12-18, seeds 0 / 1 / 2, B's targets base / hook arm /
-# grasping arm / KUKA cm: 2.3 / 5.2 / 1.7 / 2.8, 2.2 / 5.3 / 2.5 / 3.0 (just under), 2.1 / 5.6 / 2.7 / 2.7 against
-# 2.3 / 5.6 / 1.9 / 3.7, 2.8 / 5.3 / 2.6 / 3.8, 2.2 / 5.4 / 2.7 / 4.8: the KUKA met by every seed, B's goals 9 of 12
-# against 5.
-# Batches of 64: 2.3 / 5.2 / 2.8 / 2.9, 2.0 / 5.0 / 2.6 / 2.8, 2.2 / 5.1 / 2.6 / 2.9, as many goals with more margin
-# on the KUKA, but B's section took 566 s of a 568-s default run (427 s of 429 with 32), too close to the 10 minutes.
-# 64 for half the steps (the samples of 32 x 6000): 2.3 / 5.6 / 2.8 / 4.7, 2.4 / 6.1 / 2.9 / 3.0 on seeds 0 / 1. So
-# what helps is a less noisy gradient at each of the 6000 steps; more steps of 32 did not (above).
-B_TRAINING = {"normalization": "task", "mixup_neighbours": 4, "aggregation": "weighted", "lr_decay": 0.25,
-              "batch_size": 48}
-# A, B and C train longer than the demo's steps; the report header (demo/__init__.py) says by how much.
-A_STEPS_FACTOR, B_STEPS_FACTOR, C_STEPS_FACTOR = 2, 3, 2
-# C's training: mixup of each direction with its 2 neighbours, half the samples pure, twice the steps.
-# With mixup over any pair (a pull at -90 mixed with one at +90 is no pull) C had none; between
-# neighbouring directions a mixture is close to a push or pull in the direction between them.
-# Measured, seeds 0 / 1 / 2, mean direction error deg (base / grasp_arm): 2000 steps, no mixup,
-# seed 0 5.5 / 6.1; 4000 steps, no mixup 3.2 / 5.4, 15.5 / 12.1, 9.3 / 9.2; + mixup with the 2
-# neighbours on every sample 18.3 / 1.6, 10.6 / 1.0, 8.9 / 0.5; on half the samples (this)
-# 3.8 / 1.5, 14.8 / 1.0, 3.7 / 3.1; and with the xArm's joint 4 taken as constant (it moves by 7e-5
-# rad; model/normalization.py CONSTANT_STD) 4.9 / 2.3, 3.2 / 0.9, 6.4 / 2.3. Three times the steps
-# was no better: seeds 0 / 1 2.5 / 5.7 and 10.2 / 2.6. That C missed on its training directions too
-# (seed 0: base 7.13 deg, and 3.6 cm off at the push start from its own observations) was fitting:
-# the base turns onto its push line within 5 % of the phase, with a turn that grows with the direction,
-# and a decoder given the bare phase rounds it off. With sin/cos of the phase at 3 frequencies
-# (model/network.py phase_encoding), seeds 0 / 1 / 2, base and arm, deg / cm: 1.48 / 4.1 and
-# 1.53 / 1.7, 1.32 / 3.7 and 2.46 / 2.2, 3.71 / 4.9 and 3.40 / 2.0 (before: 4.88 / 6.5 and 2.26 / 1.3,
-# 3.17 / 10.1 and 0.88 / 1.4, 6.41 / 8.2 and 2.33 / 1.9). 6 frequencies: base 3.41 / 4.1, 4.63 / 6.5,
-# 4.62 / 3.1, arm 1.86 / 1.5, 3.97 / 2.2, 2.59 / 1.8. In A and B they did not help (A, 4 frequencies:
-# blend's base test MSE 0.0089 -> 0.0151 and acnmp as good as blend; B, 6: 2.0 / 5.6 / 3.1 / 3.1 cm).
-# On this project's AMD EPYC (the figures above are an earlier machine's), seeds 0 / 1 / 2, base and
-# arm, deg / cm: 3.27 / 5.4 and 1.12 / 1.6, 2.96 / 5.2 and 2.71 / 2.0, 3.91 / 4.5 and 3.17 / 1.9; with
-# lr_decay 0.25 (the learning rate falling to 0 over the likelihood's last quarter; an average of the
-# weights over steps instead had made the base 26 deg off) 2.12 / 3.9 and 0.51 / 1.8, 2.65 / 3.6 and
-# 1.05 / 1.8, 4.33 / 4.7 and 1.11 / 1.6. lr_decay 0.5, whose fall starts inside the squared-error part,
-# was worse: 8.47 / 3.9 and 3.22 / 1.6, 13.16 / 8.1 and 2.41 / 1.7, 4.03 / 4.0 and 1.46 / 1.6.
-# Shorter falls, seeds 0 / 1 / 2, base and arm, deg / cm: 0.2 2.03 / 3.1 and 0.60 / 1.7, 3.59 / 3.8
-# and 1.53 / 1.7, 2.53 / 4.2 and 1.24 / 1.6; 0.15 (this) 1.64 / 2.7 and 0.91 / 1.7, 3.13 / 3.9 and
-# 1.25 / 1.7, 2.33 / 3.1 and 1.46 / 1.6; 0.1 1.32 / 3.3 and 1.31 / 1.7, 2.35 / 4.1 and 1.24 / 1.7,
-# 3.84 / 4.1 and 1.76 / 1.7. Goals met per seed: 0.25 8 of 12, 0.2 8, 0.15 10, 0.1 7. The base's
-# mean direction error over the seeds: 3.03, 2.72, 2.37, 2.50 deg; the seeds spread wider than that.
-# Centred states (as A, model/normalization.py), on the Intel Xeon of 2026-12-18, seeds 0 / 1 / 2, base and
-# arm direction deg: 5.06 / 4.04 / 1.31 and 2.75 / 1.33 / 3.66, against 2.85 / 2.88 / 2.28 and 1.61 / 1.74 /
-# 0.85 with this: 8 of the 12 goals met against 9, not used.
-# Linear paths (model/network.py, as in A), 8 phase bumps, on the Intel Xeon of 2026-12-18, seeds 0 / 1 / 2 / 3 /
-# 4, base direction deg / position cm: 0.94 / 2.8, 2.11 / 3.2, 3.44 / 3.1, 1.54 / 1.9, 2.11 / 4.1 (mean 2.03 /
-# 3.0), against 2.85 / 3.0, 2.88 / 3.7, 2.28 / 3.4, 2.84 / 3.6, 4.97 / 3.9 (mean 3.16 / 3.5) without; the arm
-# 1.75 / 1.2, 1.51 / 1.1, 1.04 / 1.1, 1.68 / 1.3, 1.01 / 1.2 against 1.61 / 1.7, 1.74 / 1.8, 0.85 / 1.5, 2.49 /
-# 1.9, 1.51 / 1.7; C's goals met 16 of 20 against 14, for 5 % more of C's time (this).
-# Batches of 64 instead of 32 (as B gained from 48: a less noisy gradient at every step), on the AMD EPYC of
-# 2026-12-18, seeds 0 / 1 / 2 / 3 / 4, base direction deg / position cm: 1.66 / 2.4, 1.19 / 3.8, 0.70 / 4.04,
-# 1.82 / 3.1, 1.36 / 4.1 (mean 1.35 / 3.48), against 2.84 / 4.0, 1.63 / 2.7, 3.33 / 3.0, 3.07 / 3.6, 1.52 / 3.5
-# (mean 2.48 / 3.36) with 32; the arm's direction 1.71, 0.60, 0.78, 1.92, 0.76 against 1.93, 1.31, 1.83, 0.87,
-# 0.86 deg, its position 0.9-1.4 cm either way. C's goals met 18 of 20 against 17: the base's direction on every
-# seed instead of 2, its position missed twice by 0.4 and 1 mm. Batches of 48, seeds 0 / 1 / 2: base 2.32 / 2.6,
-# 2.61 / 3.6, 1.84 / 3.2, arm 1.12, 1.33, 0.64 deg. A step of 64 costs C 1.5x one of 32 (126 -> 191 s alone).
-# It fits the outer training directions worse: the base re-executed there 5.86 / 8.83 / 24.68 / 2.29 / 8.82 deg
-# off (worst at +-75 or -90 deg) against 1.87 / 2.91 / 3.36 / 14.11 / 4.68 with 32 (docs/RESULTS.md, section C).
-C_TRAINING = {"mixup": 0.5, "mixup_neighbours": 2, "phase_features": 3, "lr_decay": 0.15, "linear_paths": 8,
-              "batch_size": 64}
+# Each experiment trains with its preset under config/train/ (each file says how it was chosen); a
+# default run trains it as it is, --quick and --steps scale its steps by their share of DEFAULT_STEPS.
+PRESETS = {"A": "experiment_a", "B": "experiment_b", "C": "experiment_c"}
 MEAN_DEMO = "mean of training demos"  # the baseline that ignores the observations
-# A's training, the same for blend, binary and acnmp: squared error on the means for every step, with the
-# std's likelihood kept off the layers the mean uses (isolate_std); mixtures of two demonstrations; states
-# as deviations from the mean demonstration at the state's scale ("centred", model/normalization.py); a
-# network smaller than the paper's; the learning rate falling to 0 over the last quarter; batches of 64;
-# twice the demo's steps. Measured on the Intel Xeon of 2026-12-18 by transfer MSE without executing, on a
-# dataset built without the kernel pin (kernels.py; the demo's pinned data gives other figures, docs/RESULTS.md
-# section A has them): test base / arm, the ProMP 0.0106 / 0.000117, on the training tasks 0.0033 /
-# 0.000042; seeds 0 / 1 / 2 unless one is named. The regime before, the paper's network, "state", no
-# mixup, 2000 steps, seed 0: 0.0157 / 0.00071 (training tasks 0.0247 / 0.00047), no better than the mean
-# demonstration on the arm (0.00057). On the test tasks most of its arm error was on the shoulder and
-# elbow, which carry the obstacle; on the training tasks, on the base and wrist joints, which sweep 0.47
-# rad (std) in every task and differ by 0.015 between tasks (docs/RESULTS.md, section A, has the per-joint figures
-# on the pinned data): the decoder missed the shared sweep. A small network on the unpinned data, "state":
-# those joints 1e-3 rad^2 each, the ProMP 1e-5. Centred, no mixup: 0.0170 / 0.00026 (those joints 8e-5);
-# "task" instead: 0.0250 / 0.00029. Centred with mixup: 0.0191 / 0.00044, 0.0232 / 0.00025, 0.0274 /
-# 0.00030; with encoders 64-64-64-16 and decoders 128-128-128 as well: 0.0065 / 0.00013, 0.0110 / 0.00022,
-# 0.0080 / 0.00033; + lr_decay 0.25: 0.0076 / 0.00014, 0.0089 / 0.00017, 0.0092 / 0.00022; + 4000 steps:
-# 0.0061 / 0.00011, 0.0113 / 0.00016, 0.0074 / 0.00016; + batches of 64 (this): 0.0066 / 0.00015, 0.0069 /
-# 0.00011, 0.0063 / 0.00012 (seeds 3 / 4: 0.0067 / 0.00012, 0.0064 / 0.00009), on the training tasks as
-# close as the ProMP (seed 0: 0.0019 / 0.000041). Worse than that, seed 0 or seeds 0-2: 6000 steps (0.0102
-# / 0.00017, 0.0110 / 0.00016, 0.0091 / 0.00014), the learning rate 5e-4, mixup on 3/4 of the samples, of
-# the 2 nearest or of 3 demonstrations, up to 6 observations per sample, 32-32-8 / 64-64 and
-# 128-128-128-32 / 256-256-256 networks; weight decay (AdamW 0.01 / 0.1) on the regime before: 0.0097 /
-# 0.00060, 0.0093 / 0.00074. The test tasks are only two, and this regime was chosen on them. The regime
-# before that had replaced the paper's likelihood, with which blend's arm transfers were 2.6x worse than
-# the mean training demonstration (earlier machine: 0.00148 against 0.00057): it had not learnt the arm's
-# obstacle at all. Tried on it (earlier machines; docs/RESULTS.md, section A): mixup, task normalisation, twice the
-# steps, lr_decay, pooling by learned weights, sin/cos phase features, the base's pose in its heading's
-# frame, a linear path beside every encoder, self-attention among the observations: none beyond 3.6x the
-# ProMP's arm error.
-# Linear paths (model/network.py), 8 phase bumps, on the pinned data of the Intel Xeon, 2026-12-18, seeds 0 / 1 /
-# 2, test base / arm: 0.0058 / 0.000106, 0.0066 / 0.000148, 0.0050 / 0.000109, against 0.0079 / 0.000141,
-# 0.0060 / 0.000186, 0.0062 / 0.000127 without (the ProMP 0.0097 / 0.000114); A's goals met 4 / 2 / 4 of 4,
-# against 2 / 2 / 3. Left out in turn (benchmarks/bench_leave_one_out.py --data A), seed 0: 0.0051 / 0.00016
-# against 0.0053 / 0.00020 without; on the arm still twice the ProMP's error left out in turn. A first form of
-# the paths (einsum, summed in another order): seeds 0 / 1 left out 0.0045 / 0.00016 and 0.0047 / 0.00017, and on
-# ACNMP experiment 4 left out in turn, seed 0, 0.133 against 0.135 without.
-A_TRAINING = {"isolate_std": True, "mixup": 1.0, "normalization": "centred", "lr_decay": 0.25,
-              "encoder_layers": (64, 64, 64, 16), "decoder_layers": (128, 128, 128), "batch_size": 64,
-              "linear_paths": 8}
 
 
-def a_training(demo_steps: int) -> dict:
-    """A's TrainConfig settings for a demo of `demo_steps` steps: A_STEPS_FACTOR times as many,
-    the means by squared error for all of them, and A_TRAINING."""
-    steps = A_STEPS_FACTOR * demo_steps
-    return {"steps": steps, "mse_warmup": steps, **A_TRAINING}
+def preset_training(name: str, demo_steps: int = DEFAULT_STEPS) -> dict:
+    """Experiment `name`'s preset settings for a demo of `demo_steps` steps: the preset's own step count
+    (and squared-error warm-up) scaled by demo_steps / DEFAULT_STEPS."""
+    values = load_preset(PRESETS[name])
+    own = int(values.get("steps", TrainConfig().steps))
+    return scaled_to(values, max(1, round(own * demo_steps / DEFAULT_STEPS)))
+
+
+def preset_steps(name: str, demo_steps: int = DEFAULT_STEPS) -> int:
+    """The steps experiment `name` trains for in a demo of `demo_steps` steps."""
+    return int(preset_training(name, demo_steps)["steps"])
 
 
 PAPER_A = {"blend": (3.426, 2.971), "acnmp": (6.430, 6.841)}  # test MSE (mobile, joint), paper units
 # Where the base's scripted push starts: after its approach (sim/demonstrators.push_poses).
 PUSH_START_PHASE = BASE_APPROACH_S / (BASE_APPROACH_S + BASE_PUSH_S)
-PAPER_TABLE_I = {30: (26.739, 3.261, 0.0226), -60: (-62.082, 2.082, 0.0587), -30: (-29.646, 0.354, 0.0514),
-                 60: (63.176, 3.176, 0.0514)}  # desired -> (outcome, dir. error deg, pos. error m)
+# The paper's Table I, in its order: (desired deg, outcome deg, dir. error deg, pos. error m).
+PAPER_TABLE_I = ((30, 26.739, 3.261, 0.0226), (-60, -62.082, 2.082, 0.0587), (-30, -29.646, 0.354, 0.0514),
+                 (60, 63.176, 3.176, 0.0514))
 
 
 @dataclass
@@ -252,31 +132,43 @@ class DemoSettings:
     checkpoints: int = 4  # Fig. 11 points
 
 
-def _train(method: str, data: ExperimentData, settings: DemoSettings, on_eval=None, steps: int | None = None,
-           **overrides) -> tuple[CorrespondenceModel, dict]:
-    """Train on the experiment's training demonstrations; info has the history, the summary, and the
-    `corr-transfer train` command that trains the same model from the bags (`command`)."""
-    # The experiments have 6-7 demonstrations: holding 1-2 out chose badly in simulation and
-    # the refit could fall back onto the mean-output plateau, so here every demonstration
-    # trains for `steps` (the CLI's default keeps held-out selection).
-    steps = steps or settings.steps
-    config = TrainConfig(method=method, steps=steps, seed=settings.seed,
-                         eval_every=eval_every(steps), validation_fraction=0.0, **overrides)
+def _train(method: str, data: ExperimentData, settings: DemoSettings,
+           on_eval=None) -> tuple[CorrespondenceModel, dict]:
+    """Train on the experiment's training demonstrations with its preset; info has the history, the
+    summary, the TrainConfig (`config`) and the `corr-transfer train` command that trains the same model
+    from the bags (`command`)."""
+    name = data.exp.name
+    preset = preset_training(name, settings.steps)
+    # Every demonstration trains (validation_fraction 0): holding 1-2 of 6-7 out chose badly here.
+    config = build(TrainConfig, preset, {"method": method, "seed": settings.seed,
+                                         "eval_every": eval_every(preset["steps"]), "validation_fraction": 0.0})
     demos, robots = data.train_demos, data.robots
     result = train(demos, robots, config, progress=settings.progress, data_digest=dataset_digest(demos, robots),
                    on_eval=on_eval)
-    name = data.exp.name
     robots_file = settings.out / f"robots_{name}.yaml"
     robots_file.write_text(yaml.safe_dump(robots.to_dict(), sort_keys=False))
+    # Every setting as a flag over the defaults: the command stays this training if the preset file changes.
     command = train_command(config, data.folder / "train", robots_file,
-                            settings.out / f"{name}_{method}.safetensors", threads=torch.get_num_threads())
-    return result.model, {"history": result.history, "summary": result.summary, "command": command}
+                            settings.out / f"{name}_{method}.safetensors", threads=torch.get_num_threads(),
+                            recipe="defaults")
+    return result.model, {"history": result.history, "summary": result.summary, "command": command,
+                          "config": config}
+
+
+def preset_text(name: str, steps: int, what: str) -> str:
+    """The report's sentence on experiment `name`'s training preset and how it was chosen."""
+    preset = PRESETS[name]
+    return (f"Training: the preset `{preset}` (config/train/{preset}.yaml), here for {steps} steps. It was chosen "
+            f"by hand on earlier test {what} of this experiment, which are no longer reported; the test {what} "
+            f"below were drawn afterwards from a fresh seed (TEST_TASK_SEED = {TEST_TASK_SEED}, "
+            "corr_transfer/sim/experiments.py), and nothing was chosen by looking at errors on them.")
 
 
 def command_line(info: dict, more: str = "") -> list[str]:
     """The report's lines giving the command that trains a section's model from its bags."""
     return ["The same training from the bags, as a user runs it on their own data (on this machine it writes "
-            "the same weights):", "", f"    {info['command']}", "", *([more, ""] if more else [])]
+            "the same weights; every setting of the preset is given as a flag):", "", f"    {info['command']}", "",
+            *([more, ""] if more else [])]
 
 
 def _transfer_all(exp, predictors: dict, test_demos, tasks: dict, settings: DemoSettings) -> list[TransferRun]:
@@ -316,26 +208,26 @@ def _cm_pair(mean_max: tuple[float, float]) -> str:
 def experiment_a(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     data = experiment_data("A", settings)
     exp, robots, train_demos, test_demos, tasks, _ = data
+    cfg = build(TrainConfig, preset_training("A", settings.steps))
     lines = ["## A: same Cartesian path (base and 6-DOF arm around an obstacle)", "",
              f"{len(train_demos)} training and {len(test_demos)} test configurations; each test task is observed "
              "on one robot at the paper's 4 phases and transferred to the other, then executed in PyBullet.", "",
-             "blend, binary and acnmp train alike: the means by squared error for every step, the standard "
-             "deviations by the likelihood on their own output weights only (so that it cannot hold the means "
-             "at the demonstrations' average, as it did here with the paper's loss), on mixtures of two "
-             "demonstrations, each state as its deviation from the mean demonstration "
-             f"(`{A_TRAINING['normalization']}`), with a network smaller than the paper's (encoders "
-             f"{_layers(A_TRAINING['encoder_layers'])}, decoders {_layers(A_TRAINING['decoder_layers'])}), beside "
-             "each encoder and decoder a linear path whose weights vary with the phase over "
-             f"{A_TRAINING['linear_paths']} bumps (so that the network can make the linear regression a ProMP "
-             "makes, and add to it what is not linear), and the learning rate falling to 0 over the last "
-             f"{A_TRAINING['lr_decay']:.0%} of the steps.", ""]
+             preset_text("A", cfg.steps, "configurations"), "",
+             f"blend, binary and acnmp train alike: the means by squared error for {cfg.mse_warmup} of the "
+             f"{cfg.steps} steps, the standard deviations by the likelihood on their own output weights only "
+             f"({'on' if cfg.isolate_std else 'off'}: so that it cannot hold the means at the demonstrations' average, "
+             "as the paper's loss did here), on mixtures of two demonstrations, each state normalised as "
+             f"`{cfg.normalization}`, with encoders {_layers(cfg.encoder_layers)} and decoders "
+             f"{_layers(cfg.decoder_layers)} (the paper's are larger), beside each encoder and decoder a linear path "
+             f"whose weights vary with the phase over {cfg.linear_paths} bumps (so that the network can make the "
+             "linear regression a ProMP makes, and add to it what is not linear), and the learning rate falling to 0 "
+             f"over the last {cfg.lr_decay:.0%} of the steps.", ""]
     predictors: dict[str, object] = {}
     infos: dict[str, dict] = {}
     snapshots = {m: LatentSnapshots(test_demos[0]) for m in ("blend", "binary")}
-    training = a_training(settings.steps)
     for method in ("blend", "binary", "acnmp"):
         snap = snapshots.get(method)
-        model, info = _train(method, data, settings, snap.record if snap else None, **training)
+        model, info = _train(method, data, settings, snap.record if snap else None)
         predictors[method], infos[method] = model, info
         save_model(model, settings.out / f"A_{method}.safetensors")
         plot_training(info["history"], settings.out / f"A_{method}.loss.png", title=f"experiment A, {method}")
@@ -362,7 +254,7 @@ def experiment_a(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     ratio = [summary["blend"][i] / summary["acnmp"][i] for i in range(2)]
     promp_better = [summary["blend"][i] < summary["promp"][i] for i in range(2)]
     goals = a_goals(summary["blend"], summary["acnmp"], summary["promp"])
-    lines += ["", f"Goal: blend's error at most half of acnmp's at equal steps ({training['steps']}): "
+    lines += ["", f"Goal: blend's error at most half of acnmp's at equal steps ({cfg.steps}): "
               f"blend/acnmp = {ratio[0]:.3f} (base), {ratio[1]:.3f} (arm) -> "
               f"{'met' if max(ratio) <= 0.5 else 'not met'}; better than the ProMP baseline: "
               f"base {'yes' if promp_better[0] else 'no'}, arm {'yes' if promp_better[1] else 'no'}.",
@@ -561,7 +453,8 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     data = experiment_data("B", settings)
     exp, robots, train_demos, test_demos, tasks, folder = data
     checkpoints: list[tuple[int, dict]] = []
-    steps = B_STEPS_FACTOR * settings.steps
+    cfg = build(TrainConfig, preset_training("B", settings.steps))
+    steps = cfg.steps
     # Evaluations come every eval_every steps, which need not divide these marks: keep the
     # first evaluation at or past each mark, and the last one.
     marks = [steps * (i + 1) // settings.checkpoints for i in range(settings.checkpoints)]
@@ -572,9 +465,7 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
                 marks.pop(0)
             checkpoints.append((step, copy.deepcopy(model.network.state_dict())))
 
-    # Squared-error means for 3/4 of training, as in C (see there). Measured, seed 0: cup error cm
-    # base 3.2 -> 5.4, hook 5.6 -> 1.8, grasp 1.6 -> 1.3, kuka 2.9 -> 2.5 (one seed, on the 3 test places B had then).
-    model, info = _train("blend", data, settings, keep, steps, mse_warmup=3 * steps // 4, **B_TRAINING)
+    model, info = _train("blend", data, settings, keep)
     save_model(model, settings.out / "B_blend.safetensors")
     plot_training(info["history"], settings.out / "B_blend.loss.png", title="experiment B, blend")
     predictors = {"blend": model}  # the ProMP baseline is section B-promp, run beside this one
@@ -587,13 +478,15 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
              f"training; every robot observed at the paper's 4 phases and transferred to each of the 3 others "
              f"({len(test_demos) * 3} runs per target robot and method). Score: the cup's final distance from "
              "the goal after the target executes the generated trajectory. Goal: mean under 3 cm per target.", "",
-             f"blend here trains for {steps} steps in batches of {B_TRAINING['batch_size']} (its learning rate "
-             f"falling to 0 over the last {B_TRAINING['lr_decay']:.0%}) with three changes to the paper's method: "
-             "states are normalised as deviations from the mean demonstration, scaled by the spread between "
-             f"demonstrations; mixup mixes each demonstration only with its {B_TRAINING['mixup_neighbours']} "
-             "nearest (so that a mixture stays close to a real task); and each encoder pools its observations "
-             "by learned weights instead of a plain mean (so that the observations that tell the cup's place "
-             "apart are not diluted by those that are the same for every task).", "",
+             preset_text("B", steps, "places"), "",
+             f"blend here trains for {steps} steps in batches of {cfg.batch_size} (the means by squared error for "
+             f"the first {cfg.mse_warmup}, its learning rate falling to 0 over the last {cfg.lr_decay:.0%}) with "
+             f"three changes to the paper's method: states are normalised as `{cfg.normalization}` (deviations from "
+             "the mean demonstration, scaled by the spread between demonstrations); mixup mixes each demonstration "
+             f"only with its {cfg.mixup_neighbours} nearest (so that a mixture stays close to a real task); and each "
+             f"encoder pools its observations `{cfg.aggregation}` (by learned weights instead of a plain mean, so "
+             "that the observations that tell the cup's place apart are not diluted by those that are the same "
+             "for every task).", "",
              *command_line(info),
              "Beside them, each target executing its own demonstration of the test task (resampled to the "
              "100 points a generated trajectory has): what that misses is lost to the controller and the "
@@ -695,40 +588,40 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
 def experiment_c(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     data = experiment_data("C", settings)
     exp, robots, train_demos, test_demos, tasks, folder = data
-    # Means fitted by squared error for the first 3/4 of training, the Gaussian likelihood
-    # after: with the usual 500-step warm-up the likelihood let the arm's decoder give up on
-    # its pull-direction joints (wide std, mean of the demos; arm self-reconstruction error
-    # 0.11-0.42 normalised on the training demos), and 2 of 3 seeds pulled 15-47 deg off.
-    # Measured, 2000 steps, no mixup, seeds 0-2: mean dir. error base 15.6 -> 12.7 deg, arm 26.2 -> 8.2
-    # deg; squared error throughout was worse for the base (69 deg), which needs the likelihood's precision.
-    steps = C_STEPS_FACTOR * settings.steps
-    model, info = _train("blend", data, settings, steps=steps, mse_warmup=3 * steps // 4, **C_TRAINING)
+    cfg = build(TrainConfig, preset_training("C", settings.steps))
+    model, info = _train("blend", data, settings)
     save_model(model, settings.out / "C_blend.safetensors")
     plot_training(info["history"], settings.out / "C_blend.loss.png", title="experiment C, blend")
     predictors = {"blend": model, "promp": JointProMP(robots).fit(train_demos)}
     runs = _transfer_all(exp, predictors, test_demos, tasks, settings) + demonstrated_runs(
         exp, folder, test_demos, robots, settings.progress)
+    directions = ", ".join(f"{tasks[d.task].desired_angle_deg:.1f}" for d in test_demos)
     lines = ["## C: different complexity (cup pushed or pulled in different directions)", "",
-             f"{len(train_demos)} training directions; tests at +-30 and +-60 degrees. blend here trains for "
-             f"{steps} steps in batches of {C_TRAINING['batch_size']} (its learning rate falling to 0 over the last "
-             f"{C_TRAINING['lr_decay']:.0%}), "
-             "and half its samples mix a direction with one of its "
-             f"{C_TRAINING['mixup_neighbours']} neighbours (mixup); its decoders get sin and cos of the phase "
-             f"at {C_TRAINING['phase_features']} frequencies besides the phase, so that they can follow the "
-             "base's sharp turn onto its push line; beside each encoder and decoder runs a linear path whose "
-             f"weights vary with the phase over {C_TRAINING['linear_paths']} bumps, as in A.", "",
-             *command_line(info),
-             "Table I (target: the base, source: the arm), ours beside the paper's:", "",
-             "| case | desired deg | outcome deg | dir. error deg | pos. error cm | paper outcome | paper dir. error |"
-             " paper pos. error cm |", "|---|---|---|---|---|---|---|---|"]
+             f"{len(train_demos)} training directions; tests at {directions} degrees.", "",
+             preset_text("C", cfg.steps, "directions"), "",
+             f"blend here trains for {cfg.steps} steps in batches of {cfg.batch_size} (the means by squared error "
+             f"for the first {cfg.mse_warmup}, its learning rate falling to 0 over the last {cfg.lr_decay:.0%}), "
+             f"and {cfg.mixup:.0%} of its samples mix a direction with one of its {cfg.mixup_neighbours} neighbours "
+             f"(mixup); its decoders get sin and cos of the phase at {cfg.phase_features} frequencies besides the "
+             "phase, so that they can follow the base's sharp turn onto its push line; beside each encoder and "
+             f"decoder runs a linear path whose weights vary with the phase over {cfg.linear_paths} bumps, as in A.",
+             "", *command_line(info),
+             "Table I (target: the base, source: the arm), on this run's test directions; beside each, the base "
+             "executing its own demonstration of it:", "",
+             "| case | desired deg | outcome deg | dir. error deg | pos. error cm | own demonstration: dir. error deg "
+             "| own demonstration: pos. error cm |", "|---|---|---|---|---|---|---|"]
     for i, demo in enumerate(test_demos, 1):
-        run = next(r for r in runs if r.method == "blend" and r.task == demo.task and r.target == "base")
-        o = run.outcome
-        p = PAPER_TABLE_I.get(int(round(o.desired_angle_deg)), (float("nan"),) * 3)
+        o = next(r.outcome for r in runs if r.method == "blend" and r.task == demo.task and r.target == "base")
+        own = next(r.outcome for r in runs if r.method == "demonstrated" and r.task == demo.task and r.target == "base")
         # A cup that did not move has no direction: its angle is that of simulator jitter.
         outcome = "not moved" if cup_missed(o) else f"{o.outcome_angle_deg:.2f}"
-        lines.append(f"| {i} | {o.desired_angle_deg:.0f} | {outcome} | {o.direction_error_deg:.2f} | "
-                     f"{_cm(o.goal_error_m)} | {p[0]} | {p[1]} | {_cm(p[2])} |")
+        lines.append(f"| {i} | {o.desired_angle_deg:.1f} | {outcome} | {o.direction_error_deg:.2f} | "
+                     f"{_cm(o.goal_error_m)} | {own.direction_error_deg:.2f} | {_cm(own.goal_error_m)} |")
+    lines += ["", "The paper's Table I, quoted as the paper's: its test directions were other ones (the demo's "
+              "earlier test directions, on which C's preset was chosen), so its rows are not matched to ours.", "",
+              "| paper case | desired deg | outcome deg | dir. error deg | pos. error cm |", "|---|---|---|---|---|"]
+    lines += [f"| {i} | {desired:.0f} | {outcome} | {error} | {_cm(position)} |"
+              for i, (desired, outcome, error, position) in enumerate(PAPER_TABLE_I, 1)]
     lines += ["", "| method | target | mean dir. error deg | mean pos. error cm | goal (< 2 deg, < 4 cm) |",
               "|---|---|---|---|---|"]
     goals = []

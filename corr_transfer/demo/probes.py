@@ -15,8 +15,7 @@ import numpy as np
 from corr_transfer.data.demonstration import Demonstration
 from corr_transfer.demo.transfers import PAPER_OBSERVATIONS, observe
 
-# On standardised features. Experiment B, the base's test cups: 1.5 / 1.1 / 1.5 cm with 1e-3 / 0.1 / 1
-# (the hook arm's 1.1 / 1.0 / 0.8): the same verdict at any of them.
+# On standardised features; the probe's verdict did not depend on it over 1e-3 to 1 (CHANGELOG.md).
 PROBE_RIDGE = 0.1
 
 

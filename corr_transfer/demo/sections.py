@@ -2,9 +2,8 @@
 
 The sections share nothing but the dataset cache (B and B-promp the same folder: the
 first to need it builds it, the other waits; demo/datasets.py).
-On this 2-core machine two processes with one torch thread each ran the default
-demo in 418 s of wall time, for 745 s of section time; a second torch thread in
-one process gained only ~25 % on a quiet machine and stalled under load.
+One process per core with one torch thread each uses a small machine better than one
+process with several threads (CHANGELOG.md has the timings).
 Sections start in SCHEDULE's order: the longest first, except that B-promp comes before C because
 it executes the ceiling B reads after its training (demo/ceiling.py).
 """
@@ -19,8 +18,7 @@ from dataclasses import dataclass, field
 
 from corr_transfer import progress
 
-# Seconds per section in a quiet default run on this machine (two workers): B 402, A 132, C 99,
-# B-promp 65, external 49.
+# The longest sections first (CHANGELOG.md has a default run's section times).
 SCHEDULE = ("B", "A", "B-promp", "C", "external")
 
 
@@ -38,8 +36,7 @@ def run_section(section: str, settings) -> SectionResult:
     from corr_transfer.demo.experiments import EXPERIMENT_SECTIONS
     from corr_transfer.demo.external_data import run_external
 
-    # One thread: these networks are small; on a shared 2-core machine two threads wait on each
-    # other (measured under load: 78-154 ms per B training step with one thread, 266-701 ms with two).
+    # One thread: these networks are small, and on a shared machine two threads wait on each other.
     torch.set_num_threads(1)
     progress.set_prefix(f"{section}: ")
     start = time.perf_counter()

@@ -29,6 +29,27 @@ from corr_transfer.sim.scoring import Outcome, direction_deg, path_errors
 SETTLE = 0.75  # seconds simulated after a trajectory ends, so a pushed cup comes to rest
 TOWARD_ROBOT = math.pi  # C's angles are measured from the direction pointing at the arm (-x)
 
+# The test tasks of A, B and C come from this seed, drawn once on 2026-12-20. No setting, preset or
+# code path was chosen by looking at errors on these tasks (the presets under config/train/ were tuned
+# on earlier, hand-written test tasks, which are no longer reported: CHANGELOG.md).
+TEST_TASK_SEED = 20261220
+TEST_STREAMS = ("A", "B", "C")  # one sub-stream of the seed per experiment, in this order
+
+
+def draw_test_tasks(experiment: str, count: int, low: list[float], high: list[float], decimals: list[int],
+                    distance, margin: float) -> list[tuple[float, ...]]:
+    """`count` task parameter vectors drawn uniformly in [low, high] (rounded to `decimals`) from the
+    experiment's sub-stream of TEST_TASK_SEED, each at least `margin` (by `distance`) from every training
+    task and every earlier draw: a test task is never a copy of a training one."""
+    stream = np.random.SeedSequence(TEST_TASK_SEED).spawn(len(TEST_STREAMS))[TEST_STREAMS.index(experiment)]
+    rng = np.random.default_rng(stream)
+    drawn: list[tuple[float, ...]] = []
+    while len(drawn) < count:
+        params = tuple(round(float(v), d) for v, d in zip(rng.uniform(low, high), decimals))
+        if distance(params, drawn) >= margin:
+            drawn.append(params)
+    return drawn
+
 
 @dataclass(frozen=True)
 class CupTask:
@@ -336,11 +357,22 @@ class CupExperiment(Experiment):
 B_GOAL = (0.3, 0.0)
 # Cup positions around the goal: (bearing from the goal in degrees, distance in metres).
 B_TRAIN = [(-45, 0.22), (-30, 0.28), (-15, 0.22), (0, 0.28), (15, 0.22), (30, 0.28), (45, 0.22)]
-# Ten test places, each at least 4.3 cm from every training place: six between the training
-# bearings, four at a training bearing with the other distance (the issue asks for 30 runs per
-# robot pair; ten places x 3 sources give 30 per target robot).
-B_TEST = [(-22.5, 0.25), (7.5, 0.25), (37.5, 0.25), (-37.5, 0.25), (-7.5, 0.25), (22.5, 0.25),
-          (-30, 0.22), (0, 0.22), (15, 0.28), (-15, 0.28)]
+B_TEST_MARGIN_M = 0.02  # a test cup at least this far from every training cup (and other test cup)
+
+
+def _b_cup(bearing: float, dist: float) -> tuple[float, float]:
+    b = math.radians(bearing)
+    return (round(B_GOAL[0] + dist * math.cos(b), 4), round(B_GOAL[1] + dist * math.sin(b), 4))
+
+
+def _b_nearest(params: tuple[float, ...], drawn: list[tuple[float, ...]]) -> float:
+    cup = np.array(_b_cup(*params))
+    return min(float(np.linalg.norm(cup - np.array(_b_cup(*other)))) for other in B_TRAIN + drawn)
+
+
+# Ten test places (the issue asks for 30 runs per robot pair; ten places x 3 sources give 30 per
+# target robot), drawn in the span of the training places: bearing in degrees, distance in metres.
+B_TEST = draw_test_tasks("B", 10, [-45.0, 0.22], [45.0, 0.28], [1, 3], _b_nearest, B_TEST_MARGIN_M)
 
 
 class ExperimentB(CupExperiment):
@@ -351,9 +383,7 @@ class ExperimentB(CupExperiment):
 
     @staticmethod
     def _task(label: str, bearing: float, dist: float) -> CupTask:
-        b = math.radians(bearing)
-        cup = (B_GOAL[0] + dist * math.cos(b), B_GOAL[1] + dist * math.sin(b))
-        return CupTask(label, (round(cup[0], 4), round(cup[1], 4)), B_GOAL)
+        return CupTask(label, _b_cup(bearing, dist), B_GOAL)
 
     def train_tasks(self) -> list[CupTask]:
         return [self._task(f"B-{i:02d}", b, r) for i, (b, r) in enumerate(B_TRAIN)]
@@ -365,7 +395,11 @@ class ExperimentB(CupExperiment):
 C_CUP = (0.5, 0.0)
 C_DISTANCE = 0.2
 C_TRAIN = [-90.0, -75.0, -45.0, 0.0, 45.0, 75.0, 90.0]
-C_TEST = [30.0, -60.0, -30.0, 60.0]  # the paper's Table I order
+C_TEST_MARGIN_DEG = 5.0  # a test direction at least this far from every training (and other test) one
+# Four test directions (as the paper's Table I has), drawn in the span of the training directions.
+C_TEST = [angle for (angle,) in draw_test_tasks(
+    "C", 4, [-90.0], [90.0], [1],
+    lambda p, drawn: min(abs(p[0] - other) for other in C_TRAIN + [d[0] for d in drawn]), C_TEST_MARGIN_DEG)]
 
 
 class ExperimentC(CupExperiment):
@@ -396,7 +430,19 @@ A_SCALE = 0.12  # arm path = this scale of the base path, turned -90 degrees, of
 A_ORIGIN = np.array([0.33, 0.24])
 A_PEN_Z = 0.06
 A_TRAIN = [(0.35, -0.1), (0.35, 0.1), (0.45, -0.1), (0.55, 0.1), (0.65, -0.1), (0.65, 0.1)]
-A_TEST = [(0.45, 0.1), (0.55, -0.1)]
+A_TEST_MARGIN_M = 0.1  # a test obstacle's centre at least this far from every training (and other test) one
+
+
+def _a_obstacle(fraction: float, offset: float) -> np.ndarray:
+    return np.array([fraction * A_LENGTH, offset])
+
+
+def _a_nearest(params: tuple[float, ...], drawn: list[tuple[float, ...]]) -> float:
+    return min(float(np.linalg.norm(_a_obstacle(*params) - _a_obstacle(*other))) for other in A_TRAIN + drawn)
+
+
+# Two test obstacles (fraction of the route, offset to its left in metres), drawn in the training span.
+A_TEST = draw_test_tasks("A", 2, [0.35, -0.1], [0.65, 0.1], [3, 3], _a_nearest, A_TEST_MARGIN_M)
 
 
 def a_path(task: PathTask, n: int = 400) -> np.ndarray:
