@@ -151,8 +151,9 @@ def changed(settings: BaseModel) -> dict[str, Any]:
     return {k: v for k, v in record(settings).items() if defaults[k] != v}
 
 
-def read_yaml(path: str | Path, cls: type[BaseModel]) -> dict[str, Any]:
-    """A settings file's mapping, its keys checked against `cls` (values are checked by build)."""
+def read_yaml(path: str | Path, *classes: type[BaseModel]) -> dict[str, Any]:
+    """A settings file's mapping, its keys checked against those of `classes` (values are checked by
+    build)."""
     path = Path(path)
     try:
         data = yaml.safe_load(path.read_text()) or {}
@@ -162,15 +163,22 @@ def read_yaml(path: str | Path, cls: type[BaseModel]) -> dict[str, Any]:
         raise SettingsError(f"{path}: not valid YAML ({exc})") from None
     if not isinstance(data, dict):
         raise SettingsError(f"{path}: a settings file holds a mapping of setting: value")
-    unknown = sorted(set(data) - set(cls.model_fields))
+    known = set().union(*(cls.model_fields for cls in classes))
+    unknown = sorted(set(data) - known)
     if unknown:
-        raise SettingsError(f"{path}: unknown setting{'s' * (len(unknown) > 1)} {', '.join(unknown)}")
+        raise SettingsError(f"{path}: unknown setting{'s' * (len(unknown) > 1)} {', '.join(map(str, unknown))}")
     return {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
 
 
-def parse_assignments(items: list[str], cls: type[BaseModel]) -> dict[str, Any]:
+def split(values: dict[str, Any], cls: type[BaseModel]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(the values that are settings of `cls`, the others)."""
+    return ({k: v for k, v in values.items() if k in cls.model_fields},
+            {k: v for k, v in values.items() if k not in cls.model_fields})
+
+
+def parse_assignments(items: list[str], *classes: type[BaseModel]) -> dict[str, Any]:
     """['steps=300', 'normalization=task'] -> {'steps': 300, 'normalization': 'task'}."""
-    by_name = {spec.name: spec for spec in specs(cls)}
+    by_name = {spec.name: spec for cls in classes for spec in specs(cls)}
     out: dict[str, Any] = {}
     for item in items:
         key, sep, text = item.partition("=")

@@ -23,8 +23,8 @@ def run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
 @pytest.fixture(scope="module")
 def trained_model(tmp_path_factory, synthetic_bags, robots_yaml) -> Path:
     out = tmp_path_factory.mktemp("model") / "model.safetensors"
-    proc = run("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(out), "--steps", "80",
-               "--seed", "1", "--aggregation", "weighted", "--phase-features", "2")
+    proc = run("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(out), "--recipe", "defaults",
+               "--steps", "80", "--seed", "1", "--aggregation", "weighted", "--phase-features", "2")
     assert proc.returncode == 0, proc.stderr
     assert "held-out" in proc.stdout and "kept" in proc.stdout
     return out
@@ -44,8 +44,8 @@ def test_every_training_option_reaches_the_model_file(synthetic_bags, robots_yam
     from corr_transfer.model.checkpoint import read_metadata
 
     out = tmp_path / "a_regime.safetensors"
-    proc = run("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(out), "--steps", "30",
-               "--normalization", "centred", "--mixup", "0.5", "--mse-warmup", "30", "--isolate-std",
+    proc = run("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(out), "--recipe", "defaults",
+               "--steps", "30", "--normalization", "centred", "--mixup", "0.5", "--mse-warmup", "30", "--isolate-std",
                "--encoder-layers", "16,16,8", "--decoder-layers", "24,24", "--batch-size", "4",
                "--learning-rate", "0.002", "--lr-decay", "0.25", "--validation-fraction", "0",
                "--eval-every", "10", "--linear-paths", "4", "--threads", "1", "--quiet")
@@ -62,44 +62,83 @@ def test_every_training_option_reaches_the_model_file(synthetic_bags, robots_yam
 
 
 def test_a_training_written_as_a_command_line_parses_back_to_itself():
-    """train_flags (what the demo's report prints) and the parser agree, option for option."""
-    from corr_transfer.cli.main import build_parser
-    from corr_transfer.cli.train_options import OPTIONS, config_from_args, train_flags
-    from corr_transfer.model.training import TrainConfig
+    """train_command (what the demo's report prints) and the parser agree, setting for setting."""
+    from corr_transfer import settings
+    from corr_transfer.cli.main import build_parser, resolve_settings
+    from corr_transfer.model.config import TrainConfig, train_command
 
     config = TrainConfig(method="acnmp", steps=123, seed=4, acnmp_lambda=0.5, normalization="task", mixup=0.25,
                          mixup_neighbours=3, mse_warmup=7, isolate_std=True, aggregation="weighted",
                          phase_features=2, linear_paths=3, encoder_layers=(8, 4), decoder_layers=(6,), batch_size=5,
-                         learning_rate=3e-4, lr_decay=0.1, validation_fraction=0.0, eval_every=9, refit=False)
-    flags = train_flags(config)
-    assert all(option.flag in flags or "--no-" + option.flag[2:] in flags for option in OPTIONS)
-    args = build_parser().parse_args(["train", "DATA", "--robots", "r.yaml", "--out", "m", *flags])
-    assert config_from_args(args) == config
-    assert train_flags(TrainConfig()) == []
-    # Every training the demo runs has its command line (the report prints it).
-    from corr_transfer.demo.experiments import A_TRAINING, B_TRAINING, C_TRAINING
-
-    for training in (A_TRAINING, B_TRAINING, C_TRAINING):
-        demo_config = TrainConfig(steps=40, mse_warmup=30, validation_fraction=0.0, eval_every=10, **training)
-        args = build_parser().parse_args(["train", "D", "--robots", "r", "--out", "m", *train_flags(demo_config)])
-        assert config_from_args(args) == demo_config
-    with pytest.raises(ValueError, match="no option for grid_size"):
-        train_flags(TrainConfig(grid_size=64))
+                         learning_rate=3e-4, lr_decay=0.1, validation_fraction=0.0, eval_every=9, refit=False,
+                         grid_size=64, targets_per_sample=3)
+    words = train_command(config, "DATA", "r.yaml", "m").split()[2:]
+    assert all(spec.flag in words or "--no-" + spec.flag[2:] in words
+               for spec in settings.specs(TrainConfig) if getattr(config, spec.name) != spec.default)
+    _, parsed, _ = resolve_settings(build_parser().parse_args(["train", *words]))
+    assert parsed == config
+    _, parsed, _ = resolve_settings(build_parser().parse_args(
+        ["train", "D", "--robots", "r", "--out", "m", "--recipe", "defaults"]))
+    assert parsed == TrainConfig()
 
 
-def test_trainer_node_config_lists_every_training_option_at_its_default():
-    """config/trainer_node.yaml, which the package installs, sets each option to the default the
-    node declares (the CLI's), so copying it changes nothing until the user edits a value."""
+def test_settings_resolve_defaults_then_recipe_then_file_then_flags(tmp_path):
+    """defaults < --recipe < --config FILE < flags and --set; with auto, what the user gave is fixed."""
+    from corr_transfer.cli.main import build_parser, resolve_settings
+    from corr_transfer.model.presets import load_preset
+
+    file = tmp_path / "mine.yaml"
+    file.write_text("steps: 700\nbatch_size: 8\nfolds: 4\nlearning_rate: 0.002\n")
+
+    def resolve(*extra):
+        return resolve_settings(build_parser().parse_args(["train", "D", "--robots", "r", "--out", "m", *extra]))
+
+    fixed, config, search = resolve("--recipe", "experiment_b", "--config", str(file), "--batch-size", "16",
+                                    "--set", "mixup=0.3")
+    preset = load_preset("experiment_b")
+    assert config.normalization == preset["normalization"] == "task"  # from the recipe
+    assert config.steps == 700 and config.learning_rate == 0.002  # the file over the recipe
+    assert config.batch_size == 16 and config.mixup == 0.3  # flags and --set over the file
+    assert search.folds == 4 and fixed == {"steps": 700, "batch_size": 16, "learning_rate": 0.002, "mixup": 0.3}
+    fixed, config, _ = resolve("--config", str(file), "--steps", "50")
+    assert config is None and fixed == {"steps": 50, "batch_size": 8, "learning_rate": 0.002}
+
+
+@pytest.mark.parametrize("words, says", [
+    (["--set", "stepz=3"], "unknown setting 'stepz'"),
+    (["--set", "mixup=2"], "mixup: Input should be less than or equal to 1"),
+    (["--recipe", "nonesuch"], "unknown recipe 'nonesuch'"),
+    (["--set", "steps"], "write KEY=VALUE"),
+    (["--set", "encoder_layers=8,x"], "encoder_layers: '8,x' is not a comma-separated list"),
+])
+def test_a_bad_setting_is_named_before_anything_is_read(synthetic_bags, robots_yaml, tmp_path, words, says):
+    out = tmp_path / "m.safetensors"
+    proc = run("train", str(tmp_path / "no_such_folder"), "--robots", str(robots_yaml), "--out", str(out), *words)
+    assert proc.returncode == 2 and says in proc.stderr, proc.stderr
+    assert "Traceback" not in proc.stderr and not out.exists()
+
+
+def test_a_bad_settings_file_names_the_key(robots_yaml, tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("steps: 10\nlearnig_rate: 0.1\n")
+    proc = run("train", str(tmp_path), "--robots", str(robots_yaml), "--out", str(tmp_path / "m"), "--config", str(bad))
+    assert proc.returncode == 2 and "unknown setting learnig_rate" in proc.stderr, proc.stderr
+
+
+def test_trainer_node_config_lists_every_setting_at_its_default():
+    """config/trainer_node.yaml, which the package installs, sets each setting to its default (the CLI's),
+    so copying it changes nothing until the user edits a value."""
     import yaml
 
-    from corr_transfer.cli.train_options import OPTIONS, field_value, parameter_default
+    from corr_transfer import settings
+    from corr_transfer.model.config import SearchConfig, TrainConfig
 
     shipped = yaml.safe_load((Path(__file__).parents[1] / "config" / "trainer_node.yaml").read_text())
     params = shipped["trainer_node"]["ros__parameters"]
-    assert {option.field: params.get(option.field, "(missing)") for option in OPTIONS} == \
-        {option.field: parameter_default(option) for option in OPTIONS}
-    layers = next(option for option in OPTIONS if option.field == "encoder_layers")
-    assert field_value(layers, [8, 4]) == (8, 4)
+    specs = settings.specs(TrainConfig) + settings.specs(SearchConfig)
+    assert {s.name: params.get(s.name, "(missing)") for s in specs} == \
+        {s.name: list(s.default) if s.kind is tuple else s.default for s in specs}
+    assert params["recipe"] == "auto"
 
 
 @pytest.fixture(scope="module")
@@ -135,7 +174,8 @@ def test_transfer_with_several_models_writes_their_average(trained_model, limite
                                                           synthetic_bags, robots_yaml, tmp_path):
     """Several MODEL files (one per training seed, say): the commands are the average of what each writes."""
     second = tmp_path / "seed2.safetensors"
-    assert run("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(second), "--steps", "40",
+    assert run("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(second), "--recipe", "defaults",
+               "--steps", "40",
                "--seed", "2", "--aggregation", "weighted", "--phase-features", "2").returncode == 0
 
     def positions(*models: Path) -> np.ndarray:
@@ -191,16 +231,16 @@ def test_bad_inputs_give_one_clear_line(tmp_path, trained_model, source_bag, rob
     one_line_error(run("train", str(synthetic_bags), "--robots", str(tmp_path / "r.yaml"), "--out", "m"),
                    "robot-set file not found")
     one_line_error(run("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(tmp_path / "o"),
-                       "--mixup-neighbours", "-1"), "mixup_neighbours", "non-negative")
+                       "--mixup-neighbours", "-1"), "mixup_neighbours", "greater than or equal to 0")
     one_line_error(run("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(tmp_path / "o"),
-                       "--learning-rate", "0"), "learning_rate must be positive")
+                       "--learning-rate", "0"), "learning_rate", "greater than 0")
     one_line_error(run("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(tmp_path / "o"),
                        "--threads", "0"), "--threads must be at least 1")
     # argparse's own refusals come with the usage line, and name the option and what is wrong with it.
     proc = run("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(tmp_path / "o"),
                "--encoder-layers", "64,x")
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
-    assert "--encoder-layers: '64,x' is not a comma-separated list of layer sizes" in proc.stderr
+    assert "--encoder-layers: encoder_layers: '64,x' is not a comma-separated list" in proc.stderr
     one_line_error(run("transfer", str(trained_model), "--source", "drone", "--bag", str(source_bag),
                        "--out", str(tmp_path / "o")), "unknown source robot 'drone'")
     one_line_error(run("transfer", str(trained_model), "--source", "base", "--bag", str(source_bag),

@@ -172,7 +172,8 @@ def test_cli_train_resumes_refuses_and_cleans_up(tmp_path, capsys, synthetic_bag
     with pytest.raises(Killed):  # what `corr-transfer train` leaves when killed at select step 20
         train(demos, synthetic_robots, config, progress=False, on_step=kill_at("select", 20), data_digest=digest,
               checkpoint=ckpt)
-    args = ["train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(out), "--steps", "30",
+    args = ["train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(out), "--recipe", "defaults",
+            "--steps", "30",
             "--quiet", *SMALL_CLI]
     capsys.readouterr()
     assert cli.main([*args, "--seed", "2"]) == 2  # another seed: refused in one line, nothing written

@@ -1,8 +1,9 @@
-"""The `corr-transfer` command: demo, train, transfer (spellings are a contract: DESIGN.md)."""
+"""The `corr-transfer` command: demo, train, transfer, inspect (spellings are a contract: DESIGN.md)."""
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -10,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from corr_transfer.cli.train_options import add_train_options, config_from_args
+from corr_transfer import settings
 from corr_transfer.data.bags import BagError
 from corr_transfer.data.conditioning import nearest_indices, parse_phases
 from corr_transfer.data.dataset import DatasetError, dataset_digest, read_dataset, read_robot
@@ -20,19 +21,23 @@ from corr_transfer.data.trajectory import write_commands_bag
 from corr_transfer.model.checkpoint import (
     ModelFileError,
     TrainingCheckpointError,
+    read_metadata,
     remove_stale_temporaries,
     remove_training_state,
     save_model,
     training_checkpoint_path,
 )
+from corr_transfer.model.config import SearchConfig, TrainConfig
 from corr_transfer.model.correspondence import ConditioningError
 from corr_transfer.model.ensemble import load_models
+from corr_transfer.model.presets import load_preset
+from corr_transfer.model.search import search_and_train
 from corr_transfer.model.training import CheckpointMismatch, constant_dimensions_note, resume_point, train
 from corr_transfer.robots import RobotSetError, load_robot_set
 
 # Errors a user can cause; they get one line and exit status 2, never a traceback.
-USER_ERRORS = (RobotSetError, DatasetError, BagError, DemonstrationError, ModelFileError, ConditioningError,
-               FileNotFoundError, FileExistsError, ValueError)
+USER_ERRORS = (settings.SettingsError, RobotSetError, DatasetError, BagError, DemonstrationError, ModelFileError,
+               ConditioningError, FileNotFoundError, FileExistsError, ValueError)
 
 
 class CliError(Exception):
@@ -43,58 +48,127 @@ def loss_curve_path(model_path: Path) -> Path:
     return model_path.with_name(model_path.stem + ".loss.png")
 
 
+def resolve_settings(args: argparse.Namespace) -> tuple[dict, TrainConfig | None, SearchConfig]:
+    """(the training settings the user fixed, the config of a fixed recipe or None for auto, the search's
+    settings): defaults < recipe < --config FILE < flags and --set, checked before any data is read."""
+    from_file = settings.read_yaml(args.config, TrainConfig, SearchConfig) if args.config else {}
+    assigned = settings.parse_assignments(args.set or [], TrainConfig, SearchConfig)
+    train_file, search_file = settings.split(from_file, TrainConfig)
+    train_set, search_set = settings.split(assigned, TrainConfig)
+    fixed = {**train_file, **settings.given_flags(args, TrainConfig), **train_set}
+    search = settings.build(SearchConfig, search_file, settings.given_flags(args, SearchConfig), search_set)
+    if args.recipe == "auto":
+        settings.build(TrainConfig, fixed)
+        return fixed, None, search
+    return fixed, settings.build(TrainConfig, load_preset(args.recipe), fixed), search
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     from corr_transfer.plots import plot_training
 
-    config = config_from_args(args)
     if args.threads is not None:
         if args.threads < 1:
             raise CliError(f"--threads must be at least 1, got {args.threads}")
         torch.set_num_threads(args.threads)
-    try:
-        config.check()
-    except ValueError as exc:
-        raise CliError(str(exc)) from None
+    fixed, config, search = resolve_settings(args)
     robots = load_robot_set(args.robots)
     demos = read_dataset(args.data_dir, robots)
     out = Path(args.out)
     if out.is_dir():
         raise CliError(f"--out {out} is a folder; give a model file path (e.g. model.safetensors)")
-    print(f"training '{config.method}' on {len(demos)} paired demonstrations of "
-          f"{len(robots)} robots ({', '.join(robots.names)}) from {args.data_dir}", file=sys.stderr)
+    method = (config or settings.build(TrainConfig, fixed)).method
+    how = f"recipe {args.recipe}" if config else (
+        f"settings chosen by {search.folds}-fold cross-validation (budget {search.search_budget:g} s, "
+        f"at most {search.search_trials} trials)")
+    print(f"training '{method}' on {len(demos)} paired demonstrations of {len(robots)} robots "
+          f"({', '.join(robots.names)}) from {args.data_dir}, {how}", file=sys.stderr)
     digest = dataset_digest(demos, robots)
     ckpt = training_checkpoint_path(out)
     for stale in remove_stale_temporaries(out):
         print(f"removed {stale}, left by an interrupted run", file=sys.stderr)
-    if args.resume:
+    if args.resume and config is not None:
         try:
             point = resume_point(ckpt, config, robots, digest)
         except (CheckpointMismatch, TrainingCheckpointError) as exc:
             raise CliError(f"{exc}; --no-resume starts afresh (replacing it)") from None
         if point is not None:
             print(f"resuming from the checkpoint at {point['stage']} step {point['step']} ({ckpt})", file=sys.stderr)
-    elif ckpt.exists():
+    elif ckpt.exists() and not args.resume:
         print(f"starting afresh (--no-resume): replacing the checkpoint {ckpt}", file=sys.stderr)
     try:
-        result = train(demos, robots, config, progress=not args.quiet, data_digest=digest,
-                       checkpoint=ckpt, resume=args.resume)
+        if config is None:
+            result = search_and_train(demos, robots, search, fixed, progress=not args.quiet, data_digest=digest,
+                                      checkpoint=ckpt, resume=args.resume)
+        else:
+            result = train(demos, robots, config, progress=not args.quiet, data_digest=digest,
+                           checkpoint=ckpt, resume=args.resume)
+    except CheckpointMismatch as exc:
+        raise CliError(f"{exc}; --no-resume starts afresh (replacing it)") from None
     except KeyboardInterrupt:
         if ckpt.exists():
             print(f"checkpoint kept in {ckpt}: the same command resumes from it", file=sys.stderr)
         raise
     save_model(result.model, out)
     remove_training_state(ckpt)  # after the model is in place, so a kill in between can still resume
-    curve = plot_training(result.history, loss_curve_path(out), title=f"{config.method}: {out.name}")
+    curve = plot_training(result.history, loss_curve_path(out), title=f"{method}: {out.name}")
     s = result.summary
-    held = f"{s['held_out_error']:.4g} (normalised MSE)" if s["held_out_error"] is not None else "n/a"
+    held = f"{s['held_out_error']:.4g}" if s["held_out_error"] is not None else "n/a"
     print(f"model      {out}\n"
           f"loss curve {curve}\n"
           f"method     {s['method']}, {s['steps_run']} steps in {s['seconds']:.1f} s, "
           f"final loss {s['final_loss']:.4g}\n"
           f"held-out   transfer error {held}\n"
           f"kept       {s['selection']}")
+    if "search" in s:
+        print("search     " + search_summary(s["search"]).replace("\n", "\n           "))
     if note := constant_dimensions_note(s):
         print(f"constant   {note}")
+    return 0
+
+
+def search_summary(record: dict, every_trial: bool = False) -> str:
+    """A few lines on a search record: trials run, the winner and its settings (and each trial)."""
+    states = [t["state"] for t in record["trials"]]
+    counts = ", ".join(f"{states.count(s)} {s.lower()}" for s in sorted(set(states)))
+    winner = record["winner"]
+    lines = [f"{len(states)} trials ({counts}) in {record['seconds']:.0f} s of a {record['budget_s']:g} s budget, "
+             f"{record['folds']}-fold; study {record['study']}" + (f" in {record['storage']}" if record["storage"]
+                                                                  else ""),
+             f"winner: trial {winner['number']}" + (f" (preset {winner['preset']})" if winner.get("preset") else "")
+             + f", score {winner['score']:.4g}, stopped at step {winner['best_step']}",
+             "its settings: " + (", ".join(f"{k}={v}" for k, v in sorted((winner["settings"] or {}).items()))
+                                 or "the defaults")]
+    if every_trial:
+        lines.append(f"{'trial':>5}  {'state':<8} {'score':>9} {'seconds':>7}  preset / settings")
+        for t in record["trials"]:
+            score = f"{t['score']:.4g}" if t["score"] is not None else "-"
+            what = t.get("preset") or ", ".join(f"{k}={v}" for k, v in sorted((t.get("settings") or {}).items()))
+            lines.append(f"{t['number']:>5}  {t['state']:<8} {score:>9} {t.get('seconds') or 0:>7}  {what}")
+    return "\n".join(lines)
+
+
+def cmd_inspect(args: argparse.Namespace) -> int:
+    meta = read_metadata(args.model)
+    if args.json:
+        print(json.dumps(meta, indent=2, default=str))
+        return 0
+    info = meta.get("info", {})
+    robots = meta["robots"]["robots"]
+    print(f"model       {args.model}\n"
+          f"method      {meta['method']}\n"
+          f"robots      " + ", ".join(f"{r['name']} ({r['kind']})" for r in robots) + "\n"
+          "durations   " + ", ".join(f"{k} {v:.2f} s" for k, v in meta["durations"].items()))
+    if info:
+        print(f"trained     {info.get('steps_run')} steps in {info.get('seconds', 0):.1f} s on "
+              f"{len(info.get('train_demos') or [])} demonstrations; {info.get('selection')}")
+    hyper = meta.get("hyperparameters", {})
+    print("settings    (resolved; * differs from the defaults)")
+    defaults = settings.record(TrainConfig())
+    for name, value in hyper.items():
+        mark = "*" if defaults.get(name, value) != value else " "
+        print(f"  {mark} {name:<26} {value}")
+    if "search" in info:
+        print("search      " + search_summary(info["search"], every_trial=True).replace("\n", "\n            "))
     return 0
 
 
@@ -165,7 +239,17 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("data_dir", metavar="DATA_DIR")
     tr.add_argument("--robots", required=True, metavar="ROBOTS.yaml", help="robot-set file")
     tr.add_argument("--out", required=True, metavar="MODEL", help="model file to write (.safetensors)")
-    add_train_options(tr)
+    tr.add_argument("--recipe", default="auto", metavar="auto|NAME|FILE",
+                    help="auto: choose the settings by cross-validation over the demonstrations (those you set "
+                         "are kept); NAME: a preset of config/train/ (defaults, paper, ...); FILE: a YAML preset "
+                         "(default: %(default)s)")
+    tr.add_argument("--config", default=None, metavar="FILE",
+                    help="YAML file of settings (training and search); overrides the recipe, flags override it")
+    tr.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="one setting, as in a --config file (repeatable); overrides --config")
+    settings.add_flags(tr.add_argument_group("training settings (docs/cli.md; a given one is not searched)"),
+                       TrainConfig)
+    settings.add_flags(tr.add_argument_group("settings search (--recipe auto)"), SearchConfig)
     tr.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
                     help="continue from the checkpoint MODEL.training that an interrupted run left (it must be "
                          "for the same settings and data); --no-resume starts afresh (default: %(default)s)")
@@ -191,6 +275,11 @@ def build_parser() -> argparse.ArgumentParser:
                          "robot's trajectory (default: %(default)s)")
     tf.add_argument("--force", action="store_true", help="overwrite OUT_BAG if it exists")
     tf.set_defaults(func=cmd_transfer)
+
+    ins = sub.add_parser("inspect", help="what a model file holds: robots, resolved settings, search record")
+    ins.add_argument("model", metavar="MODEL")
+    ins.add_argument("--json", action="store_true", help="the whole metadata record as JSON")
+    ins.set_defaults(func=cmd_inspect)
     return parser
 
 

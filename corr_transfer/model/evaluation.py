@@ -46,3 +46,30 @@ def mean_transfer_error(errors: np.ndarray) -> float:
     """Mean over all source -> other-target pairs (the diagonal left out)."""
     off = ~np.eye(len(errors), dtype=bool)
     return float(errors[off].mean())
+
+
+def state_scales(demos: list, names: list[str], grid: np.ndarray, floor: float = 1e-3) -> dict[str, np.ndarray]:
+    """Per robot, each dimension's std over the demonstrations' states on `grid` (at least `floor`):
+    a fixed unit to compare models whatever normalisation each trained with."""
+    scales = {}
+    for name in names:
+        states = np.stack([d.trajectories[name].at_phases(grid) for d in demos])
+        scales[name] = np.maximum(states.reshape(-1, states.shape[-1]).std(axis=0), floor)
+    return scales
+
+
+def scaled_transfer_error(model, demos: list, scales: dict[str, np.ndarray], observations: int,
+                          grid: np.ndarray) -> float:
+    """Mean over source -> other-target pairs of the squared error on `grid`, each dimension in units of
+    `scales` (state_scales of the training demonstrations), with `observations` evenly spaced observations
+    of the source. `model` is a CorrespondenceModel or anything with its `latents` and `decode`."""
+    names = model.robots.names
+    seen = grid[evenly_spaced(len(grid), observations).numpy()]
+    truth = {n: np.stack([d.trajectories[n].at_phases(grid) for d in demos]) for n in names}
+    errors = []
+    for source in names:
+        conditions = [{source: (seen, d.trajectories[source].at_phases(seen))} for d in demos]
+        targets = [n for n in names if n != source]
+        decoded = model.decode(model.latents(conditions), grid, targets)
+        errors += [float((((decoded[t][0] - truth[t]) / scales[t]) ** 2).mean()) for t in targets]
+    return float(np.mean(errors))

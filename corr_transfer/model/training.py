@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from corr_transfer import settings
 from corr_transfer.data.demonstration import Demonstration
 from corr_transfer.model.batches import DemonstrationTensors
 from corr_transfer.model.checkpoint import (
@@ -42,13 +43,12 @@ from corr_transfer.model.checkpoint import (
     remove_training_state,
     save_training_state,
 )
+from corr_transfer.model.config import TrainConfig
 from corr_transfer.model.correspondence import CorrespondenceModel
 from corr_transfer.model.evaluation import mean_transfer_error, transfer_error_matrix
-from corr_transfer.model.config import TrainConfig
 from corr_transfer.model.methods import training_loss
 from corr_transfer.model.network import CorrespondenceNetwork
 from corr_transfer.model.normalization import CONSTANT_STD, Normalizer, constant_dimensions
-from corr_transfer import settings
 from corr_transfer.progress import progress_bar
 from corr_transfer.robots import RobotSet
 
@@ -285,8 +285,14 @@ def _network(robots: RobotSet, config: TrainConfig) -> CorrespondenceNetwork:
 def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | None = None,
           progress: bool = True, on_step: Callable[[int, dict], bool] | None = None,
           data_digest: str = "", on_eval: Callable[[int, CorrespondenceModel], None] | None = None,
-          checkpoint: str | Path | None = None, resume: bool = True) -> TrainResult:
+          checkpoint: str | Path | None = None, resume: bool = True, held_out: list[int] | None = None,
+          stop_at: int | None = None) -> TrainResult:
     """Fit a correspondence model on paired demonstrations.
+
+    `held_out`: indices of the demonstrations to choose the step on, instead of the seeded
+    validation_fraction split (cross-validation folds, model/search.py). `stop_at`: end the
+    first stage at this step (an evaluation step), keeping the learning-rate schedule of
+    config.steps: a refit that repeats the step a search chose.
 
     `on_step(total_steps, status)` is called at every evaluation; returning False
     stops training early (the best model so far is kept).
@@ -317,7 +323,11 @@ def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | No
     torch.manual_seed(config.seed)
     names = robots.names
     hyper = _config_record(config)
-    train_idx, val_idx = split_demonstrations(demos, config)
+    if held_out is not None:
+        val_idx = sorted(set(held_out))
+        train_idx = [i for i in range(len(demos)) if i not in set(val_idx)]
+    else:
+        train_idx, val_idx = split_demonstrations(demos, config)
     # Normalise by the training demonstrations only, so validation stays unseen.
     normalizers, constant = _normalizers([demos[i] for i in train_idx], names, config)
     train_data = DemonstrationTensors([demos[i] for i in train_idx], names, normalizers, config.grid_size,
@@ -364,8 +374,12 @@ def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | No
     else:
         if saved:
             check_normalizers(normalizers)
+        select_step = on_step
+        if stop_at is not None:
+            def select_step(total: int, status: dict) -> bool:
+                return status["step"] < stop_at and (on_step is None or on_step(total, status))
         best_state, best_step, best_err, history = _fit(
-            network, train_data, config, config.steps, val_data, progress, f"train {config.method}", on_step, live,
+            network, train_data, config, config.steps, val_data, progress, f"train {config.method}", select_step, live,
             resume=saved, on_checkpoint=checkpointer(normalizers, None))
     stopped = history["step"][-1] if history["step"] else 0
     if val_idx:

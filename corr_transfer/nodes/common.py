@@ -106,6 +106,38 @@ def wall_timer(node: Node, period: float, callback):
     return node.create_timer(period, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
 
+def declare_settings(node: Node, specs: list) -> None:
+    """One parameter per setting (corr_transfer.settings.SettingSpec), its descriptor carrying the
+    setting's help, choices and range, so `ros2 param describe` shows what the CLI's --help does."""
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange
+
+    for spec in specs:
+        descriptor = ParameterDescriptor(description=spec.help + (f" ({spec.range_text})" if spec.range_text else ""))
+        low, high = spec.minimum, spec.maximum
+        if spec.kind is int and (low is not None or high is not None):
+            descriptor.integer_range = [IntegerRange(from_value=int(low if low is not None else -(2**63)),
+                                                     to_value=int(high if high is not None else 2**63 - 1), step=0)]
+        elif spec.kind is float and (low is not None or high is not None):
+            descriptor.floating_point_range = [FloatingPointRange(
+                from_value=float(low if low is not None else -1e308),
+                to_value=float(high if high is not None else 1e308), step=0.0)]
+        if spec.choices:
+            descriptor.additional_constraints = "one of " + ", ".join(spec.choices)
+        default = list(spec.default) if spec.kind is tuple else spec.default
+        node.declare_parameter(spec.name, default, descriptor)
+
+
+def setting_values(node: Node, specs: list) -> dict[str, Any]:
+    """The settings whose parameters differ from their defaults (what the user set), as settings values."""
+    values = {}
+    for spec in specs:
+        value = node.get_parameter(spec.name).value
+        value = tuple(int(v) for v in value) if spec.kind is tuple else value
+        if value != spec.default:
+            values[spec.name] = value
+    return values
+
+
 def declare(node: Node, name: str, default: Any, description: str, read_only: bool = False) -> Any:
     """Declare a parameter with its description and return its current value."""
     descriptor = ParameterDescriptor(description=description, read_only=read_only)

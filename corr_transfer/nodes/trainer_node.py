@@ -8,9 +8,15 @@ Services (std_srvs/Trigger)
                and end it: its checkpoint is deleted, and no model is written unless
                `save_on_cancel` is true. (Stopping the node, SIGINT/SIGTERM, keeps the checkpoint.)
 
+Settings: `recipe` (auto: settings chosen by cross-validation over the bags, model/search.py; or a
+preset name or YAML file), then one parameter per training and search setting, of the same name,
+range and help as `corr-transfer train`'s flags (corr_transfer/model/config.py). With auto, the
+parameters set away from their defaults are kept and the others searched.
+
 Publishes
     ~/progress  std_msgs/String, one small JSON object per event:
-                {"state": "reading"|"training"|"saving"|"done"|"failed"|"cancelled",
+                {"state": "reading"|"searching"|"training"|"saving"|"done"|"failed"|"cancelled",
+                 "trial", "trials", "fold", "folds", "score", "best" (while searching),
                  "step", "steps", "loss", "val_error", "model", "message", "elapsed"}
                 and, when ~/train continued a checkpoint, "resumed": the step it resumed at
                 (in the first "training" message, whose message says "resumed at step N", and in "done").
@@ -45,18 +51,22 @@ from rclpy.node import Node
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from corr_transfer.cli.train_options import OPTIONS, field_value, parameter_default
+from corr_transfer import settings
 from corr_transfer.model.checkpoint import TrainingCheckpointError, training_checkpoint_path
-from corr_transfer.model.training import CheckpointMismatch, TrainConfig, constant_dimensions_note, resume_point
+from corr_transfer.model.config import SearchConfig, TrainConfig
+from corr_transfer.model.presets import load_preset
+from corr_transfer.model.training import CheckpointMismatch, constant_dimensions_note, resume_point
 from corr_transfer.nodes.common import (
     LATCHED,
     RELIABLE,
     SERVICE_QOS,
     Throttle,
     declare,
+    declare_settings,
     log_response,
     resolve_config,
     run,
+    setting_values,
 )
 
 NAME = "trainer_node"
@@ -69,9 +79,11 @@ class TrainerNode(Node):
         declare(self, "robots", "", "robot-set YAML file the dataset is recorded for")
         declare(self, "dataset", "", "folder of rosbag2 MCAP demonstration bags (as recorder_node writes)")
         declare(self, "output", "model.safetensors", "model file to write (atomically)")
-        for option in OPTIONS:  # every `corr-transfer train` option, as a parameter of the field's name
-            choices = f" (one of {', '.join(option.choices)})" if option.choices else ""
-            declare(self, option.field, parameter_default(option), option.help + choices)
+        declare(self, "recipe", "auto", "auto: choose the settings by cross-validation over the bags (those set "
+                "here, away from their defaults, are kept); or a preset of config/train/ or a YAML file")
+        # Every `corr-transfer train` setting, as a parameter of the same name, range and help.
+        self._train_specs, self._search_specs = settings.specs(TrainConfig), settings.specs(SearchConfig)
+        declare_settings(self, self._train_specs + self._search_specs)
         declare(self, "threads", 1, "torch CPU threads for training (leave cores for the other nodes)")
         declare(self, "save_on_cancel", False, "write the best model so far when cancelled")
         declare(self, "resume", True,
@@ -92,10 +104,15 @@ class TrainerNode(Node):
     def _p(self, name: str):
         return self.get_parameter(name).value
 
-    def _config(self) -> TrainConfig:
-        config = TrainConfig(**{option.field: field_value(option, self._p(option.field)) for option in OPTIONS})
-        config.check()
-        return config
+    def _config(self) -> tuple[dict, TrainConfig | None, SearchConfig]:
+        """(the settings set here, a fixed recipe's config or None for auto, the search's settings), checked."""
+        fixed = setting_values(self, self._train_specs)
+        search = settings.build(SearchConfig, setting_values(self, self._search_specs))
+        recipe = str(self._p("recipe"))
+        if recipe == "auto":
+            settings.build(TrainConfig, fixed)
+            return fixed, None, search
+        return fixed, settings.build(TrainConfig, load_preset(recipe), fixed), search
 
     def _publish(self, state: str, **fields) -> None:
         if state in _FINAL:
@@ -113,7 +130,7 @@ class TrainerNode(Node):
             response.success, response.message = False, "a training is already running; ~/cancel it first"
         else:
             try:
-                config = self._config()
+                fixed, config, search = self._config()
                 robots, dataset = str(self._p("robots")), str(self._p("dataset"))
                 output = Path(str(self._p("output"))).expanduser()
                 if not robots:
@@ -122,19 +139,22 @@ class TrainerNode(Node):
                     raise ValueError("no dataset: set the 'dataset' parameter to a folder of bags")
                 if output.is_dir():
                     raise ValueError(f"output {output} is a folder; give a model file path")
-                resuming = self._resume_note(config, output)
+                resuming = self._resume_note(config, output) if config is not None else ""
             except ValueError as exc:
                 response.success, response.message = False, str(exc)
             else:
                 self._cancel.clear()
                 self._ended.clear()
                 self._started = time.monotonic()
-                self._thread = threading.Thread(target=self._work, args=(config, robots, dataset, output),
-                                                name="training", daemon=True)
+                self._thread = threading.Thread(target=self._work, name="training", daemon=True,
+                                                args=(fixed, config, search, robots, dataset, output))
                 self._thread.start()
                 response.success = True
-                response.message = (f"training '{config.method}' for {config.steps} steps on {dataset} "
-                                    f"into {output}{resuming}; progress on {self._progress.topic_name}")
+                what = (f"'{config.method}' for {config.steps} steps" if config is not None else
+                        f"with settings chosen by {search.folds}-fold cross-validation (at most "
+                        f"{search.search_budget:g} s, {search.search_trials} trials)")
+                response.message = (f"training {what} on {dataset} into {output}{resuming}; progress on "
+                                    f"{self._progress.topic_name}")
         return log_response(self, "~/train", response)
 
     def _resume_note(self, config: TrainConfig, output: Path) -> str:
@@ -164,11 +184,13 @@ class TrainerNode(Node):
 
     # ------------------------------------------------------------- background work
 
-    def _work(self, config: TrainConfig, robots_file: str, dataset: str, output: Path) -> None:
+    def _work(self, fixed: dict, config: TrainConfig | None, search: SearchConfig, robots_file: str, dataset: str,
+              output: Path) -> None:
         import torch
 
         from corr_transfer.data.dataset import dataset_digest, read_dataset
         from corr_transfer.model.checkpoint import remove_stale_temporaries, remove_training_state, save_model
+        from corr_transfer.model.search import search_and_train
         from corr_transfer.model.training import train
         from corr_transfer.robots import load_robot_set
 
@@ -184,7 +206,7 @@ class TrainerNode(Node):
             for stale in remove_stale_temporaries(output):
                 log.info(f"removed {stale}, left by a node killed while writing")
             point = None
-            if resume:
+            if resume and config is not None:
                 try:
                     point = resume_point(ckpt, config, robots, digest)
                 except (CheckpointMismatch, TrainingCheckpointError) as exc:
@@ -193,8 +215,10 @@ class TrainerNode(Node):
                 text += f"; resumed at step {point['step']} ({point['stage']}) from {ckpt}"
                 self._publish("training", step=point["step"], steps=point["steps"], stage=point["stage"],
                               resumed=point["step"], message=text)
-            else:
+            elif config is not None:
                 self._publish("training", step=0, steps=config.steps, message=text)
+            else:
+                self._publish("searching", trial=0, trials=search.search_trials, message=text)
             log.info(f"training on {text}")
 
             def on_step(total: int, status: dict) -> bool:
@@ -207,8 +231,21 @@ class TrainerNode(Node):
                     log.info(line)
                 return not self._cancel.is_set()
 
-            result = train(demos, robots, config, progress=False, on_step=on_step, data_digest=digest,
-                           checkpoint=ckpt, resume=resume)
+            def on_trial(status: dict) -> None:
+                self._publish("searching", **{k: float(v) if k in ("score", "best") else int(v)
+                                              for k, v in status.items()})
+                line = self._throttle("trial", f"search trial {status['trial']}, fold {status['fold']}/"
+                                      f"{status['folds']}: score {status['score']:.4g}, best {status['best']:.4g}")
+                if line:
+                    log.info(line)
+
+            if config is None:
+                result = search_and_train(demos, robots, search, fixed, progress=False, data_digest=digest,
+                                          on_trial=on_trial, should_stop=self._cancel.is_set, on_step=on_step,
+                                          checkpoint=ckpt, resume=resume)
+            else:
+                result = train(demos, robots, config, progress=False, on_step=on_step, data_digest=digest,
+                               checkpoint=ckpt, resume=resume)
             cancelled, closing = self._cancel.is_set(), self._closing
             if cancelled:
                 if closing:
@@ -232,12 +269,15 @@ class TrainerNode(Node):
                        f"{s['selection']}")
             if note := constant_dimensions_note(s):
                 message += f"; {note}"
-            self._publish("done", model=str(output), step=s["steps_run"], steps=config.steps,
+            self._publish("done", model=str(output), step=s["steps_run"], steps=result.model.hyperparameters["steps"],
                           loss=s["final_loss"], val_error=s["held_out_error"], message=message,
                           **({"resumed": s["resumed_from"]["step"]} if s["resumed_from"] else {}))
             self._announce.publish(String(data=str(output)))
             log.info(f"wrote {output}: {message}")
         except Exception as exc:  # a bad dataset or setting: report it, keep the node up
+            if self._cancel.is_set():  # cancelled during the search, before any trial completed
+                self._publish("cancelled", message=f"cancelled during the settings search; no model written ({exc})")
+                return
             reason = str(exc) if isinstance(exc, (ValueError, OSError)) else repr(exc)
             self._publish("failed", message=reason)
             log.error(f"training failed: {reason}")

@@ -1,0 +1,323 @@
+"""`--recipe auto`: training settings chosen by cross-validation over the training demonstrations.
+
+Each trial is one set of settings, scored by K-fold cross-validation over whole demonstrations:
+train on K-1 folds, transfer every source robot's observations of each held-out demonstration to
+the other robots, and measure the squared error in units of each dimension's spread over the
+training demonstrations (a unit that does not depend on the trial's normalisation, so that trials
+with different normalisations compare). The trial's score is the lowest, over evaluation steps,
+of that error averaged over the folds; the step it falls at is the step the refit stops at.
+
+Optuna's TPE sampler proposes settings; the presets under config/train/ are its first trials, so
+the winner is never worse on this score than the best preset that fitted in the budget. A trial
+whose first fold is worse than the median of earlier trials at the same step is pruned. After the
+search, the winning settings train once on all demonstrations up to the chosen step.
+
+Settings the user gave (flags, --set, --config) are fixed, not searched. Deterministic for a
+seed in one process when the trial limit, not the time budget, ends the search.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import optuna
+
+from corr_transfer import settings
+from corr_transfer.data.demonstration import Demonstration
+from corr_transfer.model.config import SearchConfig, TrainConfig
+from corr_transfer.model.evaluation import scaled_transfer_error, state_scales
+from corr_transfer.model.network import DECODER_LAYERS, ENCODER_LAYERS
+from corr_transfer.model.presets import load_preset, preset_names
+from corr_transfer.model.training import TrainResult, train
+from corr_transfer.progress import progress_bar
+from corr_transfer.robots import RobotSet
+
+# Network shapes the search chooses between: the paper's, and a smaller one (a third of the cost).
+NETWORKS = {
+    "paper": (ENCODER_LAYERS, DECODER_LAYERS),
+    "small": ((64, 64, 64, 16), (128, 128, 128)),
+}
+STEPS = (500, 1000, 2000, 4000, 6000)
+BATCH_SIZES = (16, 32, 48, 64)
+# The space searched, for docs/method.md and the search record: setting -> how it is drawn.
+SPACE = {
+    "steps": f"one of {list(STEPS)}",
+    "network": "encoder and decoder sizes, one of " + ", ".join(NETWORKS),
+    "batch_size": f"one of {list(BATCH_SIZES)}",
+    "learning_rate": "log-uniform in [3e-4, 3e-3]",
+    "lr_decay": "uniform in [0, 0.3]",
+    "normalization": "state, task or centred",
+    "mixup": "uniform in [0, 1]",
+    "mixup_neighbours": "one of [0, 2, 4]",
+    "mse_warmup": "a share of the steps, uniform in [0, 1]",
+    "isolate_std": "true or false",
+    "aggregation": "mean or weighted",
+    "phase_features": "one of [0, 3]",
+    "linear_paths": "one of [0, 8]",
+    "acnmp_lambda": "log-uniform in [0.01, 10] (acnmp only)",
+}
+# Settings that shape the search itself and are never searched.
+_NOT_SEARCHED = {"seed", "method", "eval_every", "validation_fraction", "refit", "min_demos_for_validation"}
+PRESET_TRIALS = ("defaults", "paper", "experiment_a", "experiment_b", "experiment_c")
+
+
+class SearchError(ValueError):
+    """The search cannot run on this data (too few demonstrations for the folds)."""
+
+
+@dataclass
+class SearchOutcome:
+    config: TrainConfig  # the winner, as the refit trains it
+    stop_at: int  # the evaluation step the refit stops at
+    record: dict = field(default_factory=dict)  # every trial, the winner, the budget used
+
+
+def _suggest(trial: optuna.Trial, fixed: dict[str, Any], method: str) -> dict[str, Any]:
+    """Values for every searched setting the user did not fix."""
+    values: dict[str, Any] = {}
+
+    def pick(name: str, draw: Callable[[], Any]) -> None:
+        if name not in fixed:
+            values[name] = draw()
+
+    pick("steps", lambda: trial.suggest_categorical("steps", STEPS))
+    if "encoder_layers" not in fixed and "decoder_layers" not in fixed:
+        encoder, decoder = NETWORKS[trial.suggest_categorical("network", tuple(NETWORKS))]
+        values.update(encoder_layers=encoder, decoder_layers=decoder)
+    pick("batch_size", lambda: trial.suggest_categorical("batch_size", BATCH_SIZES))
+    pick("learning_rate", lambda: trial.suggest_float("learning_rate", 3e-4, 3e-3, log=True))
+    pick("lr_decay", lambda: trial.suggest_float("lr_decay", 0.0, 0.3))
+    pick("normalization", lambda: trial.suggest_categorical("normalization", ("state", "task", "centred")))
+    pick("mixup", lambda: trial.suggest_float("mixup", 0.0, 1.0))
+    pick("mixup_neighbours", lambda: trial.suggest_categorical("mixup_neighbours", (0, 2, 4)))
+    if "mse_warmup" not in fixed:
+        steps = values.get("steps", fixed.get("steps", TrainConfig().steps))
+        values["mse_warmup"] = round(trial.suggest_float("warmup_share", 0.0, 1.0) * steps)
+    pick("isolate_std", lambda: trial.suggest_categorical("isolate_std", (False, True)))
+    pick("aggregation", lambda: trial.suggest_categorical("aggregation", ("mean", "weighted")))
+    pick("phase_features", lambda: trial.suggest_categorical("phase_features", (0, 3)))
+    pick("linear_paths", lambda: trial.suggest_categorical("linear_paths", (0, 8)))
+    if method == "acnmp":
+        pick("acnmp_lambda", lambda: trial.suggest_float("acnmp_lambda", 0.01, 10.0, log=True))
+    return values
+
+
+def _preset_params(values: dict[str, Any], fixed: dict[str, Any]) -> dict[str, Any]:
+    """A preset as the trial parameters that reproduce it (for enqueue_trial), its values clamped into
+    the space; the settings the user fixed are left to the user."""
+    config = TrainConfig().model_copy(update={k: v for k, v in values.items() if k in TrainConfig.model_fields})
+    params: dict[str, Any] = {
+        "steps": min(STEPS, key=lambda s: abs(s - config.steps)),
+        "batch_size": min(BATCH_SIZES, key=lambda b: abs(b - config.batch_size)),
+        "learning_rate": float(np.clip(config.learning_rate, 3e-4, 3e-3)),
+        "lr_decay": float(np.clip(config.lr_decay, 0.0, 0.3)),
+        "normalization": config.normalization, "mixup": config.mixup,
+        "mixup_neighbours": min((0, 2, 4), key=lambda k: abs(k - config.mixup_neighbours)),
+        "warmup_share": min(1.0, config.mse_warmup / config.steps), "isolate_std": config.isolate_std,
+        "aggregation": config.aggregation, "phase_features": 3 if config.phase_features else 0,
+        "linear_paths": 8 if config.linear_paths else 0, "acnmp_lambda": float(np.clip(config.acnmp_lambda, 0.01, 10)),
+    }
+    network = [name for name, (enc, dec) in NETWORKS.items()
+               if tuple(config.encoder_layers) == enc and tuple(config.decoder_layers) == dec]
+    if network:
+        params["network"] = network[0]
+    for name in fixed:
+        params.pop(name, None)
+    if "mse_warmup" in fixed:
+        params.pop("warmup_share", None)
+    return params
+
+
+def folds(count: int, k: int, seed: int) -> list[list[int]]:
+    """K seeded folds of demonstration indices, as even in size as they can be."""
+    if count < k:
+        raise SearchError(f"{k}-fold cross-validation needs at least {k} paired demonstrations, got {count} "
+                          f"(lower --folds, or train a fixed --recipe)")
+    order = np.random.default_rng(seed).permutation(count)
+    return [sorted(order[i::k].tolist()) for i in range(k)]
+
+
+def study_name(demos: list[Demonstration], robots: RobotSet, method: str, fixed: dict[str, Any],
+               data_digest: str) -> str:
+    """A name that only the same data, robot set, method and fixed settings share."""
+    key = json.dumps({"data": data_digest or [d.task for d in demos], "robots": robots.to_dict(), "method": method,
+                      "fixed": {k: list(v) if isinstance(v, tuple) else v for k, v in sorted(fixed.items())}},
+                     sort_keys=True, default=str)
+    return "corr_transfer-" + hashlib.sha256(key.encode()).hexdigest()[:16]
+
+
+def _trial_record(trial: optuna.trial.FrozenTrial) -> dict[str, Any]:
+    return {"number": trial.number, "state": trial.state.name, "params": trial.params,
+            "score": trial.value, "preset": trial.user_attrs.get("preset"),
+            "fold_scores": trial.user_attrs.get("fold_scores"), "best_step": trial.user_attrs.get("best_step"),
+            "settings": trial.user_attrs.get("settings"), "seconds": trial.user_attrs.get("seconds"),
+            "worker": trial.user_attrs.get("worker")}
+
+
+def search_settings(demos: list[Demonstration], robots: RobotSet, search: SearchConfig | None = None,
+                    fixed: dict[str, Any] | None = None, progress: bool = True, data_digest: str = "",
+                    on_trial: Callable[[dict], None] | None = None,
+                    should_stop: Callable[[], bool] | None = None) -> SearchOutcome:
+    """Choose training settings by K-fold cross-validation over `demos` (module docstring).
+
+    `fixed`: settings the user gave, kept as they are. `on_trial(status)` is called after every fold
+    with {"trial", "trials", "fold", "folds", "score", "best"}. `should_stop()` is asked at every
+    evaluation: True ends the running trial and the search (the trainer node's cancel).
+    """
+    search = search or SearchConfig()
+    fixed = dict(fixed or {})
+    base = settings.build(TrainConfig, fixed)  # checks the fixed settings before any work
+    splits = folds(len(demos), search.folds, base.seed)
+    grid = np.linspace(0.0, 1.0, base.grid_size)
+    names = robots.names
+    fold_data = []
+    for held in splits:
+        train_part = [d for i, d in enumerate(demos) if i not in held]
+        fold_data.append((held, [demos[i] for i in held], state_scales(train_part, names, grid)))
+    start = time.monotonic()
+    stop = {"asked": False}
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    name = search.study_name or study_name(demos, robots, base.method, fixed, data_digest)
+    study = _open_study(name, search.study_storage, base.seed)
+    presets = [p for p in PRESET_TRIALS if p in preset_names()]
+    for preset in presets:
+        study.enqueue_trial(_preset_params(load_preset(preset), fixed), user_attrs={"preset": preset},
+                            skip_if_exists=True)
+    bar = progress_bar(total=search.search_trials, desc=f"search {base.method}", disable=not progress, unit="trial",
+                       dynamic_ncols=True)
+
+    def objective(trial: optuna.Trial) -> float:
+        began = time.monotonic()
+        values = {**fixed, **_suggest(trial, fixed, base.method)}
+        config = settings.build(TrainConfig, values, {"refit": False, "validation_fraction": 0.0})
+        trial.set_user_attr("settings", settings.changed(config))
+        trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")
+        per_step: list[dict[int, float]] = []
+        for k, (held, held_demos, scales) in enumerate(fold_data):
+            curve: dict[int, float] = {}
+
+            def score(step: int, model, curve: dict[int, float] = curve, held_demos=held_demos, scales=scales,
+                      first: bool = k == 0) -> None:
+                if should_stop is not None and should_stop():
+                    stop["asked"] = True
+                    raise optuna.TrialPruned()
+                if time.monotonic() - start > search.search_budget and _best_value(study) is not None:
+                    raise optuna.TrialPruned()  # over budget, and a completed trial to fall back on
+                curve[step] = scaled_transfer_error(model, held_demos, scales, config.eval_observations, grid)
+                if first:
+                    trial.report(curve[step], step)
+                    if trial.should_prune():
+                        raise optuna.TrialPruned()
+            train(demos, robots, config, progress=False, data_digest=data_digest, on_eval=score, held_out=held)
+            per_step.append(curve)
+            steps = sorted(set.intersection(*(set(c) for c in per_step)))
+            mean = {s: float(np.mean([c[s] for c in per_step])) for s in steps}
+            best_step = min(mean, key=mean.__getitem__)
+            trial.set_user_attr("fold_scores", [min(c.values()) for c in per_step])
+            trial.set_user_attr("best_step", best_step)
+            trial.set_user_attr("seconds", round(time.monotonic() - began, 1))
+            best = _best_value(study)
+            status = {"trial": trial.number, "trials": search.search_trials, "fold": k + 1, "folds": len(splits),
+                      "score": mean[best_step], "best": mean[best_step] if best is None else min(best, mean[best_step])}
+            if on_trial is not None:
+                on_trial(status)
+        return mean[best_step]
+
+    def after_trial(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
+        bar.update(1)
+        best = _best_value(study)
+        if best is not None:
+            bar.set_postfix(best=f"{best:.4g}")
+        done = [t for t in study.trials if t.state.is_finished()]
+        if stop["asked"] or len(done) >= search.search_trials or time.monotonic() - start >= search.search_budget:
+            study.stop()
+
+    try:
+        study.optimize(objective, n_trials=search.search_trials, callbacks=[after_trial], catch=(ValueError,))
+    finally:
+        bar.close()
+    if search.study_storage:
+        _wait_for_running(study, search.search_budget)
+    complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    if not complete:
+        raise SearchError("the settings search was cancelled before any trial completed" if stop["asked"] else
+                          "no trial of the settings search completed (raise --search-budget)")
+    winner = min(complete, key=lambda t: (t.value, t.number))
+    config = settings.build(TrainConfig, winner.user_attrs["settings"], fixed,
+                            {"refit": False, "validation_fraction": 0.0})
+    record = {
+        "study": name, "storage": search.study_storage or None, "folds": len(splits), "fold_members":
+        [[demos[i].task for i in held] for held in splits], "budget_s": search.search_budget,
+        "trial_limit": search.search_trials, "seconds": round(time.monotonic() - start, 1),
+        "fixed": {k: list(v) if isinstance(v, tuple) else v for k, v in fixed.items()},
+        "space": SPACE, "score": "cross-validated transfer MSE, each dimension in units of its spread over the "
+        "training folds' demonstrations", "winner": _trial_record(winner), "cancelled": stop["asked"],
+        "trials": [_trial_record(t) for t in study.trials if t.state.is_finished()],
+    }
+    return SearchOutcome(config, int(winner.user_attrs["best_step"]), record)
+
+
+def _open_study(name: str, storage: str, seed: int) -> optuna.Study:
+    """The named study, created or joined. Two processes creating one new SQLite storage at the same moment
+    can both try to write its schema, and one fails: it then joins what the other made."""
+    for attempt in range(5):
+        try:
+            return optuna.create_study(
+                study_name=name, storage=storage or None, load_if_exists=True, direction="minimize",
+                sampler=optuna.samplers.TPESampler(seed=seed, n_startup_trials=len(PRESET_TRIALS) + 3),
+                pruner=optuna.pruners.MedianPruner(n_startup_trials=3, n_warmup_steps=0))
+        except Exception:
+            if not storage or attempt == 4:
+                raise
+            time.sleep(0.5 + attempt)
+    raise AssertionError("unreachable")
+
+
+def _best_value(study: optuna.Study) -> float | None:
+    values = [t.value for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    return min(values) if values else None
+
+
+def _wait_for_running(study: optuna.Study, budget: float) -> None:
+    """With a shared study, wait until the other processes' trials have finished, so every process
+    refits the same winner; a process that died leaves its trial RUNNING, so the wait is bounded."""
+    deadline = time.monotonic() + max(60.0, budget)
+    while time.monotonic() < deadline:
+        if not study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
+            return
+        time.sleep(1.0)
+
+
+def search_and_train(demos: list[Demonstration], robots: RobotSet, search: SearchConfig | None = None,
+                     fixed: dict[str, Any] | None = None, progress: bool = True, data_digest: str = "",
+                     on_trial: Callable[[dict], None] | None = None, should_stop: Callable[[], bool] | None = None,
+                     **train_options: Any) -> TrainResult:
+    """search_settings, then the winner trained on every demonstration up to its chosen step.
+
+    `train_options` go to train() for the refit (checkpoint, resume, on_step, on_eval). The search
+    record is in the result's summary (and so in the model file's metadata) under "search".
+    """
+    outcome = search_settings(demos, robots, search, fixed, progress, data_digest, on_trial, should_stop)
+    result = train(demos, robots, outcome.config, progress=progress, data_digest=data_digest,
+                   stop_at=outcome.stop_at, **train_options)
+    winner = outcome.record["winner"]
+    preset = f" (the preset '{winner['preset']}')" if winner.get("preset") else ""
+    result.summary["selection"] = (
+        f"settings of trial {winner['number']}{preset} of {len(outcome.record['trials'])}, chosen by "
+        f"{outcome.record['folds']}-fold cross-validation (score {winner['score']:.4g}); refit on all "
+        f"{len(demos)} demonstrations to step {outcome.stop_at}")
+    result.summary["kept_step"] = outcome.stop_at
+    result.summary["held_out_error"] = winner["score"]
+    result.summary["search"] = outcome.record
+    result.model.info = result.summary
+    return result
+

@@ -1,0 +1,131 @@
+"""`--recipe auto`: the settings search by cross-validation, in process and as `corr-transfer train` runs it."""
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import optuna
+import pytest
+import torch
+
+from corr_transfer.model.config import SearchConfig
+from corr_transfer.model.search import PRESET_TRIALS, SearchError, folds, search_and_train, search_settings
+
+EXE = shutil.which("corr-transfer", path=os.path.dirname(sys.executable)) or "corr-transfer"
+# Small trainings: the search's choices are what is tested, not the network's accuracy.
+FIXED = {"steps": 40, "eval_every": 20, "targets_per_sample": 4}
+SMALL_CLI = ["--steps", "40", "--eval-every", "20", "--targets-per-sample", "4", "--threads", "1", "--quiet"]
+
+
+def test_folds_cover_every_demonstration_once():
+    split = folds(8, 3, seed=5)
+    assert sorted(i for fold in split for i in fold) == list(range(8))
+    assert [len(f) for f in split] == [3, 3, 2] and split == folds(8, 3, seed=5) and split != folds(8, 3, seed=6)
+    with pytest.raises(SearchError, match="at least 4 paired demonstrations"):
+        folds(3, 4, seed=0)
+
+
+def test_the_search_tries_the_presets_first_keeps_the_fixed_settings_and_records_every_trial(
+        synthetic_demos, synthetic_robots):
+    torch.set_num_threads(1)
+    search = SearchConfig(search_trials=len(PRESET_TRIALS) + 2, folds=2)
+    result = search_and_train(synthetic_demos, synthetic_robots, search, FIXED, progress=False)
+    record = result.summary["search"]
+    trials = record["trials"]
+    assert len(trials) == search.search_trials
+    assert [t["preset"] for t in trials[:len(PRESET_TRIALS)]] == list(PRESET_TRIALS)
+    assert all(t["preset"] is None for t in trials[len(PRESET_TRIALS):])  # then TPE's own proposals
+    complete = [t for t in trials if t["state"] == "COMPLETE"]
+    assert complete and all(len(t["fold_scores"]) == 2 and np.isfinite(t["score"]) for t in complete)
+    # The winner is the best completed trial, and the model is that trial's settings refit on everything.
+    assert record["winner"]["score"] == min(t["score"] for t in complete)
+    assert all(t["settings"]["steps"] == 40 and t["settings"]["eval_every"] == 20 for t in trials)
+    hyper = result.model.hyperparameters
+    for key, value in record["winner"]["settings"].items():
+        assert hyper[key] == value, key
+    assert result.summary["kept_step"] == record["winner"]["best_step"] == result.summary["steps_run"]
+    assert result.model.info["search"] is record
+    # The trials differ in what was searched: normalisation, network, mixup ...
+    assert len({(t["settings"].get("normalization"), t["settings"].get("mixup")) for t in trials}) > 3
+
+
+def test_the_search_is_deterministic_for_a_seed(synthetic_demos, synthetic_robots):
+    torch.set_num_threads(1)
+    search = SearchConfig(search_trials=len(PRESET_TRIALS) + 1, folds=2)
+    runs = [search_settings(synthetic_demos, synthetic_robots, search, {**FIXED, "seed": 3}, progress=False)
+            for _ in range(2)]
+    first, second = ([(t["params"], t["score"], t["state"]) for t in r.record["trials"]] for r in runs)
+    assert first == second
+    assert runs[0].config == runs[1].config and runs[0].stop_at == runs[1].stop_at
+    other = search_settings(synthetic_demos, synthetic_robots, search, {**FIXED, "seed": 4}, progress=False)
+    assert other.record["trials"][-1]["params"] != first[-1][0]  # the sampler's first own draw follows the seed
+
+
+def test_a_cancelled_search_ends_at_once(synthetic_demos, synthetic_robots):
+    asked = []
+
+    def should_stop(after: int) -> bool:
+        asked.append(1)
+        return len(asked) > after
+
+    search, fixed = SearchConfig(search_trials=50, folds=2, search_budget=1e6), {**FIXED, "steps": 200}
+    with pytest.raises(SearchError, match="cancelled before any trial completed"):
+        search_settings(synthetic_demos, synthetic_robots, search, fixed, progress=False,
+                        should_stop=lambda: should_stop(3))
+    asked.clear()  # the first trial is 2 folds of 10 evaluations: cancelled in the second trial's first fold
+    outcome = search_settings(synthetic_demos, synthetic_robots, search, fixed, progress=False,
+                              should_stop=lambda: should_stop(25))
+    assert outcome.record["cancelled"] and [t["state"] for t in outcome.record["trials"]] == ["COMPLETE", "PRUNED"]
+
+
+def run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([EXE, *args], capture_output=True, text=True, timeout=900)
+
+
+def test_train_searches_by_default_and_inspect_shows_the_record(synthetic_bags, robots_yaml, tmp_path):
+    """No --recipe: `corr-transfer train` searches; the model file holds the record; inspect shows it."""
+    from corr_transfer.model.checkpoint import read_metadata
+
+    out = tmp_path / "auto.safetensors"
+    proc = run("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(out), *SMALL_CLI,
+               "--search-trials", "6", "--folds", "2")
+    assert proc.returncode == 0, proc.stderr
+    assert "settings chosen by 2-fold cross-validation" in proc.stderr
+    assert "6 trials" in proc.stdout and "winner: trial" in proc.stdout
+    info = read_metadata(out)["info"]
+    assert len(info["search"]["trials"]) == 6 and info["search"]["folds"] == 2
+    shown = run("inspect", str(out))
+    assert shown.returncode == 0, shown.stderr
+    assert "search" in shown.stdout and "defaults" in shown.stdout and "experiment_a" in shown.stdout
+    assert shown.stdout.count("COMPLETE") + shown.stdout.count("PRUNED") >= 6
+    assert "* steps                      40" in shown.stdout  # the resolved settings, marked where not default
+
+
+def test_two_processes_share_one_study_and_write_one_model(synthetic_bags, robots_yaml, tmp_path):
+    """--study-storage: two `train` processes work on one SQLite study, both run trials, and both refit
+    the study's one winner: the same weights."""
+    from corr_transfer.model.checkpoint import load_model, read_metadata
+
+    storage = f"sqlite:///{tmp_path / 'study.db'}"
+    common = [str(synthetic_bags), "--robots", str(robots_yaml), *SMALL_CLI, "--search-trials", "8", "--folds", "2",
+              "--study-storage", storage, "--study-name", "shared"]
+    procs = [subprocess.Popen([EXE, "train", *common, "--out", str(tmp_path / f"m{i}.safetensors")],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for i in range(2)]
+    for proc in procs:
+        _, err = proc.communicate(timeout=900)
+        assert proc.returncode == 0, err
+    study = optuna.load_study(study_name="shared", storage=storage)
+    finished = [t for t in study.trials if t.state.is_finished()]
+    assert len(finished) >= 8
+    workers = {t.user_attrs["worker"] for t in finished}
+    assert len(workers) == 2, workers  # both processes ran trials
+    winners = [read_metadata(tmp_path / f"m{i}.safetensors")["info"]["search"]["winner"]["number"] for i in range(2)]
+    assert winners[0] == winners[1]
+    models = [load_model(tmp_path / f"m{i}.safetensors") for i in range(2)]
+    for (name, a), (_, b) in zip(models[0].network.state_dict().items(), models[1].network.state_dict().items()):
+        assert torch.equal(a, b), name
+    assert len({t.params.get("normalization") for t in finished if t.user_attrs.get("preset")}) >= 2
+    assert Path(tmp_path / "study.db").stat().st_size > 0
