@@ -46,15 +46,20 @@ def test_quick_demo_writes_a_report_with_table_i(tmp_path, cache):
     # Which preset trained, that it was chosen on earlier test tasks, and that these are fresh draws.
     assert "Training: the preset `experiment_c` (config/train/experiment_c.yaml), here for 600 steps" in report
     assert "which are no longer reported" in report and "TEST_TASK_SEED = 20261220" in report
-    assert "A, B and C train with their presets (A `experiment_a`, 600 steps, B `experiment_b`, 900 steps, " \
-           "C `experiment_c`, 600 steps: each preset at 300/2000 of its steps)" in report
+    assert (
+        "A, B and C train with their presets (A `experiment_a`, 600 steps, B `experiment_b`, 900 steps, "
+        "C `experiment_c`, 600 steps: each preset at 300/2000 of its steps)" in report
+    )
     assert "| promp | base |" in report and "## Run time" in report
     # The goals table says, per goal, what was achieved and by how much a missed one is missed.
     assert "## Goals" in report and "| C: mean direction error, target base | < 2 deg |" in report
     assert "| run time (--quick) | < 120 s |" in report
     # Beside the run time, how fast the machine was: the same reference step timed before and after.
-    speed = re.search(r"a reference training step \(B's network, one thread, no section running\) took (\d+) ms "
-                      r"at the start and (\d+) ms at the end", report)
+    speed = re.search(
+        r"a reference training step \(B's network, one thread, no section running\) took (\d+) ms "
+        r"at the start and (\d+) ms at the end",
+        report,
+    )
     assert speed and all(int(ms) > 0 for ms in speed.groups()), report[-1500:]
     # Which CPU and kernels computed the figures (corr_transfer/kernels.py pins them where it can).
     assert re.search(r"on this CPU and kernel set: .+, torch CPU kernels [A-Z0-9_]+ \(", report), report[:800]
@@ -78,16 +83,22 @@ def test_quick_demo_writes_a_report_with_table_i(tmp_path, cache):
         row = re.search(rf"\| demonstrated \| {target} \| ([0-9.]+) \| ([0-9.]+) \|", report)
         assert row and float(row.group(1)) < 2.0 and float(row.group(2)) < 4.0, row
     # Table I gives the base's own demonstration beside each case.
-    own = re.findall(r"^\| \d \| -?[0-9.]+ \| (?:[-0-9.]+|not moved) \| [0-9.]+ \| [0-9.]+ \| ([0-9.]+) \| [0-9.]+ \|$",
-                     report, re.MULTILINE)
+    own = re.findall(
+        r"^\| \d \| -?[0-9.]+ \| (?:[-0-9.]+|not moved) \| [0-9.]+ \| [0-9.]+ \| ([0-9.]+) \| [0-9.]+ \|$",
+        report,
+        re.MULTILINE,
+    )
     base_row = re.search(r"\| demonstrated \| base \| ([0-9.]+) \|", report)
     assert len(own) == 4 and abs(np.mean([float(x) for x in own]) - float(base_row.group(1))) < 0.011, own
     assert "own demonstration:" in report and "Where the base's push starts (phase 0.75)" in report
     # Why C misses: blend's transfers re-executed on a training direction (--quick: one), fitting or generalising.
-    assert re.search(r"Why: blend's transfers re-executed on its own 1 training direction\(s\), .* "
-                     r"Target base: [0-9.]+ deg / [0-9.]+ cm \(test: "
-                     r"[0-9.]+ deg / [0-9.]+ cm; worst training direction -?[0-9]+ deg, [0-9.]+ deg off\), .*"
-                     r"(fitting|generalising to new directions)", report), report
+    assert re.search(
+        r"Why: blend's transfers re-executed on its own 1 training direction\(s\), .* "
+        r"Target base: [0-9.]+ deg / [0-9.]+ cm \(test: "
+        r"[0-9.]+ deg / [0-9.]+ cm; worst training direction -?[0-9]+ deg, [0-9.]+ deg off\), .*"
+        r"(fitting|generalising to new directions)",
+        report,
+    ), report
 
 
 def test_ceiling_is_executed_once_then_read_back_as_it_was(cache, monkeypatch):
@@ -108,8 +119,11 @@ def test_ceiling_is_executed_once_then_read_back_as_it_was(cache, monkeypatch):
     again = demonstrated_runs(exp, folder, test_demos, exp.robot_set(), progress=False)
 
     def scores(runs):
-        return [{k: v for k, v in vars(r.outcome).items() if k not in ("executed_path", "image", "cpu_seconds")}
-                for r in runs]
+        return [
+            {k: v for k, v in vars(r.outcome).items() if k not in ("executed_path", "image", "cpu_seconds")}
+            for r in runs
+        ]
+
     assert scores(again) == scores(first) and all(r.outcome.goal_error_m is not None for r in again)
     assert [r.demo_mse for r in again] == [r.demo_mse for r in first]
     # A damaged file is not trusted: the outcomes are executed again and the file replaced.
@@ -122,8 +136,9 @@ def test_ceiling_is_executed_once_then_read_back_as_it_was(cache, monkeypatch):
 
 def test_sections_run_in_parallel_worker_processes(tmp_path, cache):
     out = tmp_path / "report"
-    proc = run_demo("--experiments", "external,C", "--steps", "30", "--jobs", "2", "--out", str(out),
-                    "--cache", str(cache))
+    proc = run_demo(
+        "--experiments", "external,C", "--steps", "30", "--jobs", "2", "--out", str(out), "--cache", str(cache)
+    )
     report = (out / "README.md").read_text()
     assert "in 2 worker processes in parallel" in report
     # Sections come in the order asked for, whichever worker finished first.
@@ -144,8 +159,11 @@ def test_several_seeds_give_each_goal_per_seed(tmp_path, cache):
     assert "| goal | target | seed 0 | seed 1 | met by | average of the models |" in summary
     assert "[demo] C (seed 0) done" in proc.stdout and "[demo] C (seed 1) done" in proc.stdout
     assert "run time (--quick)" not in summary  # the run-time goal is a single run's
-    rows = {line.split(" | ")[0].lstrip("| "): [c.strip() for c in line.strip("|").split("|")]
-            for line in summary.splitlines() if line.startswith("| C: ")}
+    rows = {
+        line.split(" | ")[0].lstrip("| "): [c.strip() for c in line.strip("|").split("|")]
+        for line in summary.splitlines()
+        if line.startswith("| C: ")
+    }
     assert len(rows) == 4, summary
     for seed in (0, 1):
         report = (out / f"seed_{seed}" / "README.md").read_text()
@@ -169,8 +187,15 @@ def test_the_promp_baseline_runs_once_over_several_seeds():
 
     sections = parse_sections("B,C", quick=False)
     assert sections == ["B", "B-promp", "C"]
-    assert plan_work(sections, [3, 1, 2]) == [("B", 3), ("B-promp", 3), ("C", 3), ("B", 1), ("C", 1),
-                                              ("B", 2), ("C", 2)]
+    assert plan_work(sections, [3, 1, 2]) == [
+        ("B", 3),
+        ("B-promp", 3),
+        ("C", 3),
+        ("B", 1),
+        ("C", 1),
+        ("B", 2),
+        ("C", 2),
+    ]
     assert plan_work(sections, [0]) == [("B", 0), ("B-promp", 0), ("C", 0)]
 
 
@@ -192,26 +217,38 @@ def test_quick_b_section_scores_four_robots_against_their_ceiling(tmp_path, cach
     assert (out / "B_blend.safetensors").is_file() and (out / "B_snapshots.png").is_file()
     assert "in 2 worker processes in parallel" in report
     # Why targets miss: the worst source, and its transfers re-executed on a training task.
-    assert re.search(r"Why: the source whose transfers miss most is \w+ \([0-9.]+ cm mean\)\. .* on its own 1 "
-                     r"training tasks the errors are", report)
+    assert re.search(
+        r"Why: the source whose transfers miss most is \w+ \([0-9.]+ cm mean\)\. .* on its own 1 "
+        r"training tasks the errors are",
+        report,
+    )
     # ... and whether its observations tell the cup places apart (a linear probe on all 7 training bags).
-    assert re.search(r"A ridge regression from each source's 4 observations to the cup's place, fitted on the "
-                     r"training demonstrations, places the test cups within base [0-9.]+, hook_arm [0-9.]+, "
-                     r"grasp_arm [0-9.]+, kuka [0-9.]+ cm \(mean\): \w+'s tell them", report)
+    assert re.search(
+        r"A ridge regression from each source's 4 observations to the cup's place, fitted on the "
+        r"training demonstrations, places the test cups within base [0-9.]+, hook_arm [0-9.]+, "
+        r"grasp_arm [0-9.]+, kuka [0-9.]+ cm \(mean\): \w+'s tell them",
+        report,
+    )
     # ... and how strongly each source's observations show the cup's distance against its bearing.
-    assert re.search(r"the 6 cm between their distances against the 15 deg between neighbouring bearings; 1: as "
-                     r"strongly\): base [0-9.]+, hook_arm [0-9.]+, grasp_arm [0-9.]+, kuka [0-9.]+: \w+'s show it",
-                     report)
+    assert re.search(
+        r"the 6 cm between their distances against the 15 deg between neighbouring bearings; 1: as "
+        r"strongly\): base [0-9.]+, hook_arm [0-9.]+, grasp_arm [0-9.]+, kuka [0-9.]+: \w+'s show it",
+        report,
+    )
     # ... and each target's own demonstrator planned at the place the probe reads, executed on the real cup.
     landed = r"\w+ [0-9.]+ \(\d missed\)"
-    assert re.search(r"Planned by each target's own demonstrator at the place that regression reads from \w+'s "
-                     r"observations \([0-9.]+(-[0-9.]+)? cm off\) and executed on the real cup, the cups end "
-                     rf"{landed}, {landed}, {landed} cm from the goal: ", report)
+    assert re.search(
+        r"Planned by each target's own demonstrator at the place that regression reads from \w+'s "
+        r"observations \([0-9.]+(-[0-9.]+)? cm off\) and executed on the real cup, the cups end "
+        rf"{landed}, {landed}, {landed} cm from the goal: ",
+        report,
+    )
     # A target that misses its goal and lands 3 cm or more off even planned so says that in the goal table.
     over = re.search(r"cm from the goal: (\w+(?:, \w+)*) lands? 3 cm or more off even so", report)
     for target in over.group(1).split(", ") if over else []:
-        row = re.search(rf"\| B: mean cup error, target {target} \| < 3 cm \| [0-9.]+ cm \| (yes|no) \|([^\n]*)",
-                        report)
+        row = re.search(
+            rf"\| B: mean cup error, target {target} \| < 3 cm \| [0-9.]+ cm \| (yes|no) \|([^\n]*)", report
+        )
         assert row.group(1) == "yes" or "even its own demonstrator planned at the place" in row.group(2), row.group(0)
     assert report.index("## B: different paths") < report.index("### B: the joint ProMP baseline")
     for target in ("base", "hook_arm", "grasp_arm", "kuka"):
@@ -233,8 +270,11 @@ def test_a_section_scores_blend_against_its_baselines_and_says_why(tmp_path, cac
         assert re.search(rf"\| {method} \| [0-9.]+ \| [0-9.]+ \| [0-9.]+ \| [0-9.]+ \| \d+/4 \|", report), method
     assert "| A: blend/acnmp test MSE, arm | <= 0.50 |" in report
     assert "Training: the preset `experiment_a` (config/train/experiment_a.yaml), here for 40 steps" in report
-    why = re.search(r"Why: against the mean of training demos, which ignores what it observes, blend's test MSE "
-                    r"is ([0-9.]+)x \(base\) and ([0-9.]+)x \(arm\).*On its own 6 training tasks", report)
+    why = re.search(
+        r"Why: against the mean of training demos, which ignores what it observes, blend's test MSE "
+        r"is ([0-9.]+)x \(base\) and ([0-9.]+)x \(arm\).*On its own 6 training tasks",
+        report,
+    )
     assert why and all(float(x) > 0 for x in why.groups()), report[-3000:]
     assert (out / "A_blend.safetensors").is_file() and (out / "A_latent_pca.png").is_file()
 

@@ -93,25 +93,30 @@ def test_test_tasks_are_fresh_draws_inside_the_training_span() -> None:
     angles = [t.desired_angle_deg for t in C.test_tasks()]
     assert all(-90 <= a <= 90 for a in angles)
     for i, a in enumerate(angles):
-        others = sim.C_TRAIN + angles[:i] + angles[i + 1:]
+        others = sim.C_TRAIN + angles[:i] + angles[i + 1 :]
         assert min(abs(a - o) for o in others) >= sim.C_TEST_MARGIN_DEG, a
     # B: bearing in [-45, 45] deg and distance in [0.22, 0.28] m from the goal, cups B_TEST_MARGIN_M apart.
     cups = np.array([t.cup for t in B.train_tasks() + B.test_tasks()])
     for bearing, dist in sim.B_TEST:
         assert -45 <= bearing <= 45 and 0.22 <= dist <= 0.28
     gaps = np.linalg.norm(cups[:, None] - cups[None], axis=2) + np.eye(len(cups))
-    assert gaps[len(B.train_tasks()):].min() >= sim.B_TEST_MARGIN_M - 1e-4  # cups are rounded to 0.1 mm
+    assert gaps[len(B.train_tasks()) :].min() >= sim.B_TEST_MARGIN_M - 1e-4  # cups are rounded to 0.1 mm
     # A: obstacle at a fraction in [0.35, 0.65] of the route and an offset in [-0.1, 0.1] m.
     for t in A.test_tasks():
         assert 0.35 <= t.fraction <= 0.65 and -0.1 <= t.offset <= 0.1
         others = [o for o in A.train_tasks() + A.test_tasks() if o.label != t.label]
-        assert min(np.hypot(sim.A_LENGTH * (t.fraction - o.fraction), t.offset - o.offset) for o in others) \
+        assert (
+            min(np.hypot(sim.A_LENGTH * (t.fraction - o.fraction), t.offset - o.offset) for o in others)
             >= sim.A_TEST_MARGIN_M
+        )
     # The same seed draws the same tasks; each experiment has its own stream.
-    assert sim.draw_test_tasks("C", 4, [-90.0], [90.0], [1], lambda p, d: 1.0, 0.0) != \
-        sim.draw_test_tasks("B", 4, [-90.0], [90.0], [1], lambda p, d: 1.0, 0.0)
-    assert sim.draw_test_tasks("A", 2, [0.35, -0.1], [0.65, 0.1], [3, 3], sim._a_nearest, sim.A_TEST_MARGIN_M) \
+    assert sim.draw_test_tasks("C", 4, [-90.0], [90.0], [1], lambda p, d: 1.0, 0.0) != sim.draw_test_tasks(
+        "B", 4, [-90.0], [90.0], [1], lambda p, d: 1.0, 0.0
+    )
+    assert (
+        sim.draw_test_tasks("A", 2, [0.35, -0.1], [0.65, 0.1], [3, 3], sim._a_nearest, sim.A_TEST_MARGIN_M)
         == sim.A_TEST
+    )
     assert sim.TEST_TASK_SEED == 20261220
 
 

@@ -68,8 +68,12 @@ def parse_seeds(seeds: str | None, seed: int | None) -> list[int]:
 
 def plan_work(sections: list[str], seeds: list[int]) -> list[tuple[str, int]]:
     """(section, seed) pairs to run: every section for every seed, a seedless one for the first seed."""
-    return [(section, seed) for seed in seeds for section in sections
-            if seed == seeds[0] or section not in SEEDLESS_SECTIONS]
+    return [
+        (section, seed)
+        for seed in seeds
+        for section in sections
+        if seed == seeds[0] or section not in SEEDLESS_SECTIONS
+    ]
 
 
 def default_jobs(work: int) -> int:
@@ -96,9 +100,18 @@ class SeedReport:
         from corr_transfer.demo.experiments import goal_table
 
         body = [line for s in self.sections if s in self.done for line in self.done[s].lines]
-        lines = self.head + ["## Goals (the issue's) and what this run achieved", "",
-                             "Means over this run's test transfers (one seed); a missed goal says by how much.", "",
-                             *goal_table(self.goals)] + body + list(extra)
+        lines = (
+            self.head
+            + [
+                "## Goals (the issue's) and what this run achieved",
+                "",
+                "Means over this run's test transfers (one seed); a missed goal says by how much.",
+                "",
+                *goal_table(self.goals),
+            ]
+            + body
+            + list(extra)
+        )
         self.path.write_text("\n".join(lines))  # keep what is done if a later section fails
         return lines
 
@@ -128,22 +141,40 @@ def run_demo(args: argparse.Namespace) -> int:
     cache = Path(args.cache) if args.cache else Path.home() / ".cache" / "corr_transfer"
     cache.mkdir(parents=True, exist_ok=True)
     steps = args.steps or (QUICK_STEPS if args.quick else DEFAULT_STEPS)
-    settings = {seed: DemoSettings(steps=steps, seed=seed, out=out / f"seed_{seed}" if several else out,
-                                   cache=cache, progress=not args.no_progress, task_cap=1 if args.quick else None)
-                for seed in seeds}
+    settings = {
+        seed: DemoSettings(
+            steps=steps,
+            seed=seed,
+            out=out / f"seed_{seed}" if several else out,
+            cache=cache,
+            progress=not args.no_progress,
+            task_cap=1 if args.quick else None,
+        )
+        for seed in seeds
+    }
     command = f"`corr-transfer demo{' --quick' if args.quick else ''}`"
-    machine = (f"on this CPU and kernel set: {cpu_model()}, {kernel_description()}. Other kernels round "
-               "differently and train other models (corr_transfer/kernels.py).")
+    machine = (
+        f"on this CPU and kernel set: {cpu_model()}, {kernel_description()}. Other kernels round "
+        "differently and train other models (corr_transfer/kernels.py)."
+    )
     reports = {}
     for seed, st in settings.items():
         st.out.mkdir(parents=True, exist_ok=True)
-        reports[seed] = SeedReport(st.out / "README.md", seed, [
-            "# corr_transfer demo report", "",
-            f"{command}: A, B and C train with their presets ("
-            + ", ".join(f"{n} `{p}`, {preset_steps(n, steps)} steps" for n, p in PRESETS.items())
-            + f"{'' if steps == DEFAULT_STEPS else f': each preset at {steps}/{DEFAULT_STEPS} of its steps'}), "
-            f"the external section {steps} steps, seed {seed}, sections {', '.join(sections)}, run {how}. "
-            f"Every figure below was measured in this run, {machine}", ""], sections)
+        reports[seed] = SeedReport(
+            st.out / "README.md",
+            seed,
+            [
+                "# corr_transfer demo report",
+                "",
+                f"{command}: A, B and C train with their presets ("
+                + ", ".join(f"{n} `{p}`, {preset_steps(n, steps)} steps" for n, p in PRESETS.items())
+                + f"{'' if steps == DEFAULT_STEPS else f': each preset at {steps}/{DEFAULT_STEPS} of its steps'}), "
+                f"the external section {steps} steps, seed {seed}, sections {', '.join(sections)}, run {how}. "
+                f"Every figure below was measured in this run, {machine}",
+                "",
+            ],
+            sections,
+        )
 
     step_at_start = reference_step_ms()  # before any section: how fast the machine is now (demo/machine.py)
     start, load_at_start = time.perf_counter(), _load()
@@ -151,28 +182,48 @@ def run_demo(args: argparse.Namespace) -> int:
     for i, result in run_sections(work, jobs):
         section, st = work[i]
         print(f"[demo] {section}{f' (seed {st.seed})' if several else ''} done ({result.seconds:.0f} s)", flush=True)
-        for seed in (seeds if section in SEEDLESS_SECTIONS else [st.seed]):
+        for seed in seeds if section in SEEDLESS_SECTIONS else [st.seed]:
             reports[seed].done[section] = result
             reports[seed].write()
     total = time.perf_counter() - start
     step_at_end = reference_step_ms()
-    speed = (f"a reference training step (B's network, one thread, no section running) took "
-             f"{step_at_start:.0f} ms at the start and {step_at_end:.0f} ms at the end")
+    speed = (
+        f"a reference training step (B's network, one thread, no section running) took "
+        f"{step_at_start:.0f} ms at the start and {step_at_end:.0f} ms at the end"
+    )
     limit = TIME_GOAL_S[bool(args.quick)]
-    if not several and set(sections) == set(parse_sections(None, args.quick)) and steps == (
-            QUICK_STEPS if args.quick else DEFAULT_STEPS):
-        reports[seeds[0]].extra_goals.append(Goal(
-            f"run time ({'--quick' if args.quick else 'default'})", f"< {limit:.0f} s", f"{total:.0f} s",
-            total < limit, f"{total - limit:.0f} s over; {speed}"))
-    machine_time = (f"Machine load (1-minute average): {load_at_start} at the start, {_load()} at the end "
-                    "(the machine may be shared: other work slows this run). "
-                    f"Sections ran {how}, one torch thread each; the total is wall time. The machine's speed "
-                    f"varies by itself, whatever its load: {speed} (demo/machine.py).")
+    if (
+        not several
+        and set(sections) == set(parse_sections(None, args.quick))
+        and steps == (QUICK_STEPS if args.quick else DEFAULT_STEPS)
+    ):
+        reports[seeds[0]].extra_goals.append(
+            Goal(
+                f"run time ({'--quick' if args.quick else 'default'})",
+                f"< {limit:.0f} s",
+                f"{total:.0f} s",
+                total < limit,
+                f"{total - limit:.0f} s over; {speed}",
+            )
+        )
+    machine_time = (
+        f"Machine load (1-minute average): {load_at_start} at the start, {_load()} at the end "
+        "(the machine may be shared: other work slows this run). "
+        f"Sections ran {how}, one torch thread each; the total is wall time. The machine's speed "
+        f"varies by itself, whatever its load: {speed} (demo/machine.py)."
+    )
     for report in reports.values():
-        timing = ["## Run time", "", machine_time if not several else
-                  f"This seed's sections, out of a run of seeds {', '.join(map(str, seeds))} "
-                  f"({total:.0f} s of wall time in all: ../README.md).", "",
-                  "| section | seconds |", "|---|---|"]
+        timing = [
+            "## Run time",
+            "",
+            machine_time
+            if not several
+            else f"This seed's sections, out of a run of seeds {', '.join(map(str, seeds))} "
+            f"({total:.0f} s of wall time in all: ../README.md).",
+            "",
+            "| section | seconds |",
+            "|---|---|",
+        ]
         timing += [f"| {s} | {_seconds(report, s, seeds[0])} |" for s in sections]
         timing += [f"| total (wall) | {total:.0f} |", ""] if not several else [""]
         lines = report.write(timing)
@@ -180,48 +231,89 @@ def run_demo(args: argparse.Namespace) -> int:
         from corr_transfer.demo.ensemble import ENSEMBLE_SECTIONS, ensemble_goals
 
         begun = time.perf_counter()
-        averaged = [g for section in sections if section in ENSEMBLE_SECTIONS
-                    for g in ensemble_goals(section, [settings[s].out for s in seeds], settings[seeds[0]])]
-        lines = _seeds_summary(out / "README.md", command, seeds, reports, averaged, machine, machine_time,
-                               total, time.perf_counter() - begun)
+        averaged = [
+            g
+            for section in sections
+            if section in ENSEMBLE_SECTIONS
+            for g in ensemble_goals(section, [settings[s].out for s in seeds], settings[seeds[0]])
+        ]
+        lines = _seeds_summary(
+            out / "README.md",
+            command,
+            seeds,
+            reports,
+            averaged,
+            machine,
+            machine_time,
+            total,
+            time.perf_counter() - begun,
+        )
     print("\n".join(lines))
     print(f"[demo] report written to {out / 'README.md'} ({total:.0f} s)")
     return 0
 
 
-def _seeds_summary(path: Path, command: str, seeds: list[int], reports: dict[int, SeedReport], averaged: list,
-                   machine: str, machine_time: str, total: float, averaging_seconds: float) -> list[str]:
+def _seeds_summary(
+    path: Path,
+    command: str,
+    seeds: list[int],
+    reports: dict[int, SeedReport],
+    averaged: list,
+    machine: str,
+    machine_time: str,
+    total: float,
+    averaging_seconds: float,
+) -> list[str]:
     """The report of a run over several seeds: each goal per seed, by how many seeds it was met, and
     what the average of the seeds' models achieved."""
     per_seed = {seed: {g.name: g for g in reports[seed].goals} for seed in seeds}
     per_seed["average"] = {g.name: g for g in averaged}
     first = reports[seeds[0]].goals
-    lines = ["# corr_transfer demo report, several seeds", "",
-             f"{command} for seeds {', '.join(map(str, seeds))}: one training per seed, otherwise as a single-seed "
-             f"run. Every figure below was measured in this run, {machine}", "",
-             "## Goals per seed", "",
-             "One training gives one sample: the same code with another seed, or on other numeric kernels, "
-             "trains another model, so a goal met by one seed only is not met reliably. The last column is "
-             "the average of the seeds' models (corr_transfer/model/ensemble.py: their generated means "
-             "averaged), transferred and executed as each seed's model was.", "",
-             "| goal | target | " + " | ".join(f"seed {s}" for s in seeds) + " | met by | average of the models |",
-             "|---|---|" + "---|" * len(seeds) + "---|---|"]
+    lines = [
+        "# corr_transfer demo report, several seeds",
+        "",
+        f"{command} for seeds {', '.join(map(str, seeds))}: one training per seed, otherwise as a single-seed "
+        f"run. Every figure below was measured in this run, {machine}",
+        "",
+        "## Goals per seed",
+        "",
+        "One training gives one sample: the same code with another seed, or on other numeric kernels, "
+        "trains another model, so a goal met by one seed only is not met reliably. The last column is "
+        "the average of the seeds' models (corr_transfer/model/ensemble.py: their generated means "
+        "averaged), transferred and executed as each seed's model was.",
+        "",
+        "| goal | target | " + " | ".join(f"seed {s}" for s in seeds) + " | met by | average of the models |",
+        "|---|---|" + "---|" * len(seeds) + "---|---|",
+    ]
 
     def shown(g) -> str:
         return f"{g.achieved} ({'met' if g.met else 'missed'})" if g else "-"
 
     for goal in first:
         cells = [per_seed[s].get(goal.name) for s in seeds]
-        lines.append(f"| {goal.name} | {goal.target} | " + " | ".join(shown(g) for g in cells) + f" | "
-                     f"{sum(bool(g and g.met) for g in cells)} of {len(seeds)} | "
-                     f"{shown(per_seed['average'].get(goal.name))} |")
-    lines += ["", "Each seed's full report: " + ", ".join(f"[seed {s}](seed_{s}/README.md)" for s in seeds), "",
-              "## Run time", "", machine_time, "",
-              "| section | " + " | ".join(f"seed {s} s" for s in seeds) + " |", "|---|" + "---|" * len(seeds)]
+        lines.append(
+            f"| {goal.name} | {goal.target} | " + " | ".join(shown(g) for g in cells) + f" | "
+            f"{sum(bool(g and g.met) for g in cells)} of {len(seeds)} | "
+            f"{shown(per_seed['average'].get(goal.name))} |"
+        )
+    lines += [
+        "",
+        "Each seed's full report: " + ", ".join(f"[seed {s}](seed_{s}/README.md)" for s in seeds),
+        "",
+        "## Run time",
+        "",
+        machine_time,
+        "",
+        "| section | " + " | ".join(f"seed {s} s" for s in seeds) + " |",
+        "|---|" + "---|" * len(seeds),
+    ]
     for section in reports[seeds[0]].sections:
         lines.append(f"| {section} | " + " | ".join(_seconds(reports[s], section, seeds[0]) for s in seeds) + " |")
-    lines += [f"| total (wall, all seeds) | {total:.0f} |" + " |" * (len(seeds) - 1),
-              f"| the average of the models, after | {averaging_seconds:.0f} |" + " |" * (len(seeds) - 1), ""]
+    lines += [
+        f"| total (wall, all seeds) | {total:.0f} |" + " |" * (len(seeds) - 1),
+        f"| the average of the models, after | {averaging_seconds:.0f} |" + " |" * (len(seeds) - 1),
+        "",
+    ]
     path.write_text("\n".join(lines))
     return lines
 

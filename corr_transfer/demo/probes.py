@@ -19,14 +19,14 @@ from corr_transfer.demo.transfers import PAPER_OBSERVATIONS, observe
 PROBE_RIDGE = 0.1
 
 
-def observed_features(demos: list[Demonstration], source: str,
-                      phases: np.ndarray = PAPER_OBSERVATIONS) -> np.ndarray:
+def observed_features(demos: list[Demonstration], source: str, phases: np.ndarray = PAPER_OBSERVATIONS) -> np.ndarray:
     """(N, O * D): each demonstration's source states at the observation phases, flattened."""
     return np.stack([observe(demo, source, phases)[1].ravel() for demo in demos])
 
 
-def linear_probe(train_x: np.ndarray, train_y: np.ndarray, test_x: np.ndarray,
-                 ridge: float = PROBE_RIDGE) -> np.ndarray:
+def linear_probe(
+    train_x: np.ndarray, train_y: np.ndarray, test_x: np.ndarray, ridge: float = PROBE_RIDGE
+) -> np.ndarray:
     """The test rows' y predicted by a ridge regression y ~ x fitted on the training rows.
 
     Features are standardised and targets centred by the training rows (so the ridge shrinks the
@@ -40,8 +40,9 @@ def linear_probe(train_x: np.ndarray, train_y: np.ndarray, test_x: np.ndarray,
     return (test_x - mean) / std @ weights + y_mean
 
 
-def linear_probe_errors(train_x: np.ndarray, train_y: np.ndarray, test_x: np.ndarray, test_y: np.ndarray,
-                        ridge: float = PROBE_RIDGE) -> np.ndarray:
+def linear_probe_errors(
+    train_x: np.ndarray, train_y: np.ndarray, test_x: np.ndarray, test_y: np.ndarray, ridge: float = PROBE_RIDGE
+) -> np.ndarray:
     """Euclidean error per test row of linear_probe."""
     return np.linalg.norm(linear_probe(train_x, train_y, test_x, ridge) - test_y, axis=1)
 

@@ -41,8 +41,7 @@ def run_section(section: str, settings) -> SectionResult:
     progress.set_prefix(f"{section}: ")
     start = time.perf_counter()
     if section == "external":
-        lines, goals = run_external(settings.out, settings.cache, settings.steps, settings.seed,
-                                    settings.progress), []
+        lines, goals = run_external(settings.out, settings.cache, settings.steps, settings.seed, settings.progress), []
     else:
         lines, goals = EXPERIMENT_SECTIONS[section](settings)
     return SectionResult(lines, goals, time.perf_counter() - start)
@@ -62,8 +61,9 @@ def run_sections(work: list[tuple[str, object]], jobs: int) -> Iterator[tuple[in
     """(index into `work`, result) as each (section, settings) pair finishes; with jobs == 1 in this
     process, in the given order. Several seeds are several pairs of the same section."""
     several = len({settings.seed for _, settings in work}) > 1
-    label = {i: f"{section} (seed {settings.seed})" if several else section
-             for i, (section, settings) in enumerate(work)}
+    label = {
+        i: f"{section} (seed {settings.seed})" if several else section for i, (section, settings) in enumerate(work)
+    }
     if jobs == 1 or len(work) == 1:
         for i, (section, settings) in enumerate(work):
             print(f"[demo] {label[i]} ...", flush=True)
@@ -73,10 +73,12 @@ def run_sections(work: list[tuple[str, object]], jobs: int) -> Iterator[tuple[in
     # spawn, not fork: PyBullet and torch keep threads and global state a fork would copy half-made.
     context = multiprocessing.get_context("spawn")
     # The longest sections first, each over all its seeds (sorted() keeps the seeds' order).
-    order = sorted(range(len(work)),
-                   key=lambda i: SCHEDULE.index(work[i][0]) if work[i][0] in SCHEDULE else len(SCHEDULE))
-    with ProcessPoolExecutor(jobs, mp_context=context, initializer=_init_worker,
-                             initargs=(context.Value("i", 0), context.RLock())) as pool:
+    order = sorted(
+        range(len(work)), key=lambda i: SCHEDULE.index(work[i][0]) if work[i][0] in SCHEDULE else len(SCHEDULE)
+    )
+    with ProcessPoolExecutor(
+        jobs, mp_context=context, initializer=_init_worker, initargs=(context.Value("i", 0), context.RLock())
+    ) as pool:
         pending: dict[Future, int] = {}
         for i in order:
             print(f"[demo] {label[i]} ...", flush=True)

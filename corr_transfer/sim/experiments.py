@@ -36,8 +36,9 @@ TEST_TASK_SEED = 20261220
 TEST_STREAMS = ("A", "B", "C")  # one sub-stream of the seed per experiment, in this order
 
 
-def draw_test_tasks(experiment: str, count: int, low: list[float], high: list[float], decimals: list[int],
-                    distance, margin: float) -> list[tuple[float, ...]]:
+def draw_test_tasks(
+    experiment: str, count: int, low: list[float], high: list[float], decimals: list[int], distance, margin: float
+) -> list[tuple[float, ...]]:
     """`count` task parameter vectors drawn uniformly in [low, high] (rounded to `decimals`) from the
     experiment's sub-stream of TEST_TASK_SEED, each at least `margin` (by `distance`) from every training
     task and every earlier draw: a test task is never a copy of a training one."""
@@ -84,8 +85,7 @@ class PathTask:
 class Cell:
     """One robot and its copy of the task scene in a private DIRECT physics client."""
 
-    def __init__(self, experiment: Experiment, task, robot_name: str,
-                 start: np.ndarray | None = None) -> None:
+    def __init__(self, experiment: Experiment, task, robot_name: str, start: np.ndarray | None = None) -> None:
         self.experiment = experiment
         self.name = robot_name
         self.kind = experiment.kinds[robot_name]
@@ -101,7 +101,7 @@ class Cell:
         else:
             self.robot = Arm(self.cid, SPECS[self.kind])
             if start is not None:
-                self.robot.reset_joints(np.asarray(start)[:len(self.robot.spec.joints)])
+                self.robot.reset_joints(np.asarray(start)[: len(self.robot.spec.joints)])
         experiment.populate(self, task)
         if isinstance(self.robot, Arm):
             self.robot.cup = self.cup
@@ -114,8 +114,9 @@ class Cell:
             pb.stepSimulation(physicsClientId=self.cid)
             self.time += TIMESTEP
             if self.obstacle is not None and not self.collided:
-                self.collided = any(pb.getContactPoints(b, self.obstacle, physicsClientId=self.cid)
-                                    for b in self.robot.bodies)
+                self.collided = any(
+                    pb.getContactPoints(b, self.obstacle, physicsClientId=self.cid) for b in self.robot.bodies
+                )
 
     def cup_pose(self) -> tuple[float, float, float] | None:
         return None if self.cup is None else body_xy_yaw(self.cid, self.cup)
@@ -124,8 +125,7 @@ class Cell:
         target, dist, yaw, pitch = self.experiment.camera(self.kind)
         view = pb.computeViewMatrixFromYawPitchRoll(target, dist, yaw, pitch, 0, 2, physicsClientId=self.cid)
         proj = pb.computeProjectionMatrixFOV(60, width / height, 0.05, 20, physicsClientId=self.cid)
-        img = pb.getCameraImage(width, height, view, proj, renderer=pb.ER_TINY_RENDERER,
-                                physicsClientId=self.cid)
+        img = pb.getCameraImage(width, height, view, proj, renderer=pb.ER_TINY_RENDERER, physicsClientId=self.cid)
         return np.reshape(np.asarray(img[2], dtype=np.uint8), (height, width, 4))[:, :, :3]
 
     def close(self) -> None:
@@ -140,8 +140,9 @@ class Cell:
             pass
 
 
-def _run(cell: Cell, times: np.ndarray, states: np.ndarray, rate: float, settle: float = SETTLE
-         ) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+def _run(
+    cell: Cell, times: np.ndarray, states: np.ndarray, rate: float, settle: float = SETTLE
+) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
     """Execute a trajectory from the cell's current time, recording the state at `rate` Hz.
 
     Returns (stamps from 0, states, task-space points at every recorded sample).
@@ -220,17 +221,29 @@ class Experiment:
             try:
                 for name, kind in self.kinds.items():
                     if kind == "base":
-                        entries.append({"name": name, "kind": MOBILE, "state_topic": f"/{name}/odom",
-                                        "command_topic": f"/{name}/plan"})
+                        entries.append(
+                            {
+                                "name": name,
+                                "kind": MOBILE,
+                                "state_topic": f"/{name}/odom",
+                                "command_topic": f"/{name}/plan",
+                            }
+                        )
                         continue
                     arm = Arm(cid, SPECS[kind])
-                    limits = {j: [float(lo), float(hi)]
-                              for j, lo, hi in zip(arm.joint_names, arm.lower, arm.upper)}
+                    limits = {j: [float(lo), float(hi)] for j, lo, hi in zip(arm.joint_names, arm.lower, arm.upper)}
                     if arm.spec.has_gripper:
                         limits[GRIPPER] = [0.0, 1.0]
-                    entries.append({"name": name, "kind": MANIPULATOR, "joints": list(arm.dimensions),
-                                    "state_topic": f"/{name}/joint_states",
-                                    "command_topic": f"/{name}/joint_trajectory", "joint_limits": limits})
+                    entries.append(
+                        {
+                            "name": name,
+                            "kind": MANIPULATOR,
+                            "joints": list(arm.dimensions),
+                            "state_topic": f"/{name}/joint_states",
+                            "command_topic": f"/{name}/joint_trajectory",
+                            "joint_limits": limits,
+                        }
+                    )
             finally:
                 pb.disconnect(cid)
             self._robot_set = robot_set_from_dict({"robots": entries}, f"experiment {self.name}")
@@ -263,7 +276,7 @@ class Experiment:
         try:
             times, states = self.plan(cell, task)
             if isinstance(cell.robot, Arm):
-                cell.robot.reset_joints(states[0, :len(cell.robot.spec.joints)])
+                cell.robot.reset_joints(states[0, : len(cell.robot.spec.joints)])
                 cell.step(5)
             stamps, recorded, points = _run(cell, times, states, self.rate(robot_name))
             outcome = self._outcome(cell, task, stamps, points, cpu)
@@ -276,8 +289,7 @@ class Experiment:
         names = [robot_name] if robot_name else self.robot_names
         return Demonstration(task.label, {n: self.demonstrate_robot(task, n)[0] for n in names})
 
-    def execute(self, task, robot_name: str, times: np.ndarray, states: np.ndarray,
-                snapshot: bool = False) -> Outcome:
+    def execute(self, task, robot_name: str, times: np.ndarray, states: np.ndarray, snapshot: bool = False) -> Outcome:
         """Run a trajectory (times in s from its start, states (T, D) in the robot's dimension
         order) on one robot in a fresh world for `task`, starting at its first state; score it."""
         cpu = time.process_time()
@@ -285,8 +297,9 @@ class Experiment:
         states = np.asarray(states, dtype=float)
         expected = self.robot_set()[robot_name].state_size
         if states.ndim != 2 or states.shape != (len(times), expected):
-            raise ValueError(f"robot '{robot_name}' needs states of shape ({len(times)}, {expected}), "
-                             f"got {states.shape}")
+            raise ValueError(
+                f"robot '{robot_name}' needs states of shape ({len(times)}, {expected}), got {states.shape}"
+            )
         cell = Cell(self, task, robot_name, start=states[0])
         try:
             stamps, _, points = _run(cell, times, states, self.rate(robot_name))
@@ -397,9 +410,18 @@ C_DISTANCE = 0.2
 C_TRAIN = [-90.0, -75.0, -45.0, 0.0, 45.0, 75.0, 90.0]
 C_TEST_MARGIN_DEG = 5.0  # a test direction at least this far from every training (and other test) one
 # Four test directions (as the paper's Table I has), drawn in the span of the training directions.
-C_TEST = [angle for (angle,) in draw_test_tasks(
-    "C", 4, [-90.0], [90.0], [1],
-    lambda p, drawn: min(abs(p[0] - other) for other in C_TRAIN + [d[0] for d in drawn]), C_TEST_MARGIN_DEG)]
+C_TEST = [
+    angle
+    for (angle,) in draw_test_tasks(
+        "C",
+        4,
+        [-90.0],
+        [90.0],
+        [1],
+        lambda p, drawn: min(abs(p[0] - other) for other in C_TRAIN + [d[0] for d in drawn]),
+        C_TEST_MARGIN_DEG,
+    )
+]
 
 
 class ExperimentC(CupExperiment):
@@ -412,8 +434,9 @@ class ExperimentC(CupExperiment):
     def _task(label: str, angle: float) -> CupTask:
         a = TOWARD_ROBOT + math.radians(angle)
         goal = (C_CUP[0] + C_DISTANCE * math.cos(a), C_CUP[1] + C_DISTANCE * math.sin(a))
-        return CupTask(label, C_CUP, (round(goal[0], 4), round(goal[1], 4)), handle=TOWARD_ROBOT,
-                       desired_angle_deg=angle)
+        return CupTask(
+            label, C_CUP, (round(goal[0], 4), round(goal[1], 4)), handle=TOWARD_ROBOT, desired_angle_deg=angle
+        )
 
     def train_tasks(self) -> list[CupTask]:
         return [self._task(f"C-{i:02d}", a) for i, a in enumerate(C_TRAIN)]
@@ -449,7 +472,7 @@ def a_path(task: PathTask, n: int = 400) -> np.ndarray:
     """The task's path (n, 2) in the base's frame: straight, bulging left around the obstacle."""
     x = np.linspace(0.0, A_LENGTH, n)
     peak = task.offset + A_CLEARANCE
-    y = peak * np.exp(-((x - task.fraction * A_LENGTH) / A_WIDTH) ** 2)
+    y = peak * np.exp(-(((x - task.fraction * A_LENGTH) / A_WIDTH) ** 2))
     return np.stack([x, y], axis=1)
 
 
@@ -490,12 +513,13 @@ class ExperimentA(Experiment):
         if cell.kind != "base":
             # Lower than the flange: only the tool can touch it, as only the base's body can.
             centre, radius, height = to_arm_frame(centre), A_OBSTACLE_RADIUS * A_SCALE, 0.12
-        col = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=radius, height=height,
-                                      physicsClientId=cell.cid)
-        vis = pb.createVisualShape(pb.GEOM_CYLINDER, radius=radius, length=height, rgbaColor=[0.2, 0.4, 1, 1],
-                                   physicsClientId=cell.cid)
-        cell.obstacle = pb.createMultiBody(0.0, col, vis, [centre[0, 0], centre[0, 1], height / 2],
-                                           physicsClientId=cell.cid)
+        col = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=radius, height=height, physicsClientId=cell.cid)
+        vis = pb.createVisualShape(
+            pb.GEOM_CYLINDER, radius=radius, length=height, rgbaColor=[0.2, 0.4, 1, 1], physicsClientId=cell.cid
+        )
+        cell.obstacle = pb.createMultiBody(
+            0.0, col, vis, [centre[0, 0], centre[0, 1], height / 2], physicsClientId=cell.cid
+        )
 
     def plan(self, cell: Cell, task: PathTask) -> tuple[np.ndarray, np.ndarray]:
         path = self.task_path(task, cell.name)
@@ -505,8 +529,9 @@ class ExperimentA(Experiment):
         if cell.kind == "base":
             poses[:, 2] = np.unwrap(poses[:, 2])
             return times, poses
-        rows = np.column_stack([poses[:, :2], np.full(len(times), A_PEN_Z), np.full(len(times), math.pi),
-                                np.zeros(len(times))])
+        rows = np.column_stack(
+            [poses[:, :2], np.full(len(times), A_PEN_Z), np.full(len(times), math.pi), np.zeros(len(times))]
+        )
         return times, cell.robot.plan(rows)
 
     def score(self, cell: Cell, task: PathTask, outcome: Outcome, points: list[np.ndarray]) -> None:
