@@ -3,7 +3,8 @@
 The demo scores experiment A on its 2 test configurations and the ACNMP experiment-4 data (real
 data from another group) on its 1 test task, so a training regime chosen on them can be chosen
 for them. This leaves each task out in turn, trains on all the others, transfers to the task left
-out and prints the error, for the paper's training and experiment A's, side by side in one run:
+out and prints the error, for each named preset of config/train/ (the paper's settings, the project's
+defaults, experiment A's), side by side in one run:
 
     python benchmarks/bench_leave_one_out.py --data acnmp4 --seeds 0      # 13 folds, about 25 min
     python benchmarks/bench_leave_one_out.py --data A --seeds 0           # 8 folds, about 15 min
@@ -23,29 +24,27 @@ from pathlib import Path
 
 import numpy as np
 
+from corr_transfer import settings
 from corr_transfer.data import external
 from corr_transfer.data.demonstration import Demonstration
 from corr_transfer.demo import DEFAULT_STEPS, eval_every
-from corr_transfer.demo.experiments import DemoSettings, a_training, experiment_data
+from corr_transfer.demo.experiments import DemoSettings, experiment_data
 from corr_transfer.demo.external_data import external_transfer_mse, simple_predictors
 from corr_transfer.demo.transfers import MeanDemonstration, transfer_mse
+from corr_transfer.model.config import TrainConfig
+from corr_transfer.model.presets import load_preset
 from corr_transfer.model.promp_baseline import JointProMP
-from corr_transfer.model.training import TrainConfig, train
+from corr_transfer.model.training import train
 from corr_transfer.robots import RobotSet
 
 MEAN = "mean demonstration"
 
 
 def regime(name: str, seed: int, validation_fraction: float) -> TrainConfig:
-    # The demo's default steps; A's regime trains longer, as in the demo.
-    if name == "paper":
-        overrides: dict = {"steps": DEFAULT_STEPS}
-    elif name == "A":
-        overrides = a_training(DEFAULT_STEPS)
-    else:
-        raise SystemExit(f"unknown regime '{name}' (paper, A)")
-    return TrainConfig(seed=seed, eval_every=eval_every(overrides["steps"]),
-                       validation_fraction=validation_fraction, **overrides)
+    """A preset of config/train/ by name, as `corr-transfer train --recipe NAME` trains it."""
+    values = load_preset(name)
+    return settings.build(TrainConfig, values, {"seed": seed, "validation_fraction": validation_fraction,
+                                                "eval_every": eval_every(values.get("steps", TrainConfig().steps))})
 
 
 Score = Callable[[object, list[Demonstration], Demonstration], dict[str, float]]
@@ -63,7 +62,7 @@ def acnmp4_folds() -> tuple[RobotSet, list[Demonstration], Score, Extra, float]:
     def extra(train_demos, left_out) -> dict[str, dict[str, float]]:
         found = simple_predictors(external.AcnmpExperiment4(data.robots, train_demos, left_out))
         return {name: {"arm4": mse} for name, mse in found.items() if not name.startswith("mean")}
-    return data.robots, data.train + [data.test], score, extra, TrainConfig.validation_fraction
+    return data.robots, data.train + [data.test], score, extra, TrainConfig().validation_fraction
 
 
 def a_folds(cache: Path) -> tuple[RobotSet, list[Demonstration], Score, Extra, float]:
@@ -79,7 +78,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--data", choices=("acnmp4", "A"), default="acnmp4")
     parser.add_argument("--seeds", default="0", help="comma-separated training seeds")
-    parser.add_argument("--regimes", default="paper,A", help="comma-separated: paper, A")
+    parser.add_argument("--regimes", default="paper,defaults,experiment_a",
+                        help="comma-separated presets of config/train/ (default: %(default)s)")
     parser.add_argument("--folds", default=None, help="comma-separated tasks to leave out, from 1 (default: all)")
     parser.add_argument("--cache", type=Path, default=Path.home() / ".cache" / "corr_transfer",
                         help="the demo's dataset cache (experiment A's bags are built there if missing)")
@@ -100,7 +100,7 @@ def main() -> None:
                 t0 = time.perf_counter()
                 model = train(rest, robots, regime(name, seed, validation), progress=False).model
                 errors = score(model, rest, left_out)
-                rows.setdefault(f"blend, {name}'s training, seed {seed}", []).append(errors)
+                rows.setdefault(f"blend, preset {name}, seed {seed}", []).append(errors)
                 figures = ", ".join(f"{k} {v:.5f}" for k, v in errors.items())
                 print(f"fold {i + 1}/{len(tasks)} ({left_out.task}) {name} seed {seed}: {figures} "
                       f"({time.perf_counter() - t0:.0f} s)", flush=True)

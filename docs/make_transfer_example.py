@@ -1,21 +1,20 @@
-"""Regenerate docs/transfer_example.png (the README's picture): train on ACNMP experiment 4 with
-experiment A's training (better on average than the paper's over leave-one-out of its 13 tasks:
-benchmarks/bench_leave_one_out.py),
-transfer the test task 3-DOF -> 4-DOF on its 11 original observation points.
+"""Regenerate docs/transfer_example.png (the README's picture): train on ACNMP experiment 4's 12 training
+tasks with `--recipe auto` (settings chosen by cross-validation over those tasks alone), then transfer
+the test task 3-DOF -> 4-DOF on its 11 original observation points, measured once.
 
     .venv/bin/python docs/make_transfer_example.py
 """
 
+import torch
+
 from corr_transfer.data import external
-from corr_transfer.demo import DEFAULT_STEPS
-from corr_transfer.demo.experiments import a_training
 from corr_transfer.demo.external_data import external_transfer
-from corr_transfer.model.training import TrainConfig, train
+from corr_transfer.model.search import search_and_train
 from corr_transfer.plots import plot_transfer
 
 data = external.load()
-# As experiment A trains in the demo's default run.
-result = train(data.train, data.robots, TrainConfig(seed=0, **a_training(DEFAULT_STEPS)), progress=True)
+torch.set_num_threads(1)
+result = search_and_train(data.train, data.robots, progress=True)
 mean, std = external_transfer(result.model, data)
 truth, src = data.test.trajectories["arm4"], data.test.trajectories["arm3"]
 obs = external.TEST_OBSERVATION_STEPS

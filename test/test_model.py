@@ -1,7 +1,6 @@
 """The blended CNMP: shapes, masking, the three methods, reproducibility, inference, model files."""
 
 import copy
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -266,7 +265,7 @@ def test_centred_normalization_keeps_each_dimensions_overall_scale():
 def test_task_normalized_model_round_trips(tmp_path, synthetic_robots, synthetic_demos):
     config = TrainConfig(steps=40, eval_every=20, batch_size=8, targets_per_sample=4, seed=2,
                          normalization="task", mixup_neighbours=2)
-    centred = train(synthetic_demos, synthetic_robots, replace(config, normalization="centred"), progress=False).model
+    centred = train(synthetic_demos, synthetic_robots, config.replace(normalization="centred"), progress=False).model
     assert_same_predictions(centred, load_model(save_model(centred, tmp_path / "c.safetensors")), synthetic_demos[0])
     model = train(synthetic_demos, synthetic_robots, config, progress=False).model
     assert model.normalizers[0].per_phase
@@ -276,7 +275,7 @@ def test_task_normalized_model_round_trips(tmp_path, synthetic_robots, synthetic
     assert_same_predictions(model, loaded, synthetic_demos[0])
     for bad in ({"normalization": "z"}, {"mixup_neighbours": -1}):
         with pytest.raises(ValueError):
-            TrainConfig(**bad).check()
+            TrainConfig(**bad)
 
 
 def test_local_mixup_mixes_only_nearest_demonstrations(synthetic_robots):
@@ -339,8 +338,8 @@ def test_weighted_aggregation_pools_by_learned_scores_and_round_trips(tmp_path, 
     assert read_metadata(path)["aggregation"] == "weighted"
     loaded = load_model(path)
     assert_same_predictions(model, loaded, synthetic_demos[0])
-    with pytest.raises(ValueError, match="unknown aggregation"):
-        TrainConfig(aggregation="max").check()
+    with pytest.raises(ValueError, match="aggregation"):
+        TrainConfig(aggregation="max")
 
 
 def test_isolated_std_gets_the_same_values_but_trains_only_its_own_weights(synthetic_robots, synthetic_demos):
@@ -385,7 +384,7 @@ def test_phase_features_feed_the_decoder_sinusoids_of_the_phase_and_round_trip(t
     mean, _ = net.decode(1, latent, grid)
     inputs = torch.cat([latent.unsqueeze(1).expand(-1, 7, -1), phase_encoding(grid, 3)], dim=-1)
     torch.testing.assert_close(mean, net.decoders[1](inputs)[..., :3], rtol=1e-5, atol=1e-5)
-    for bad in (lambda: CorrespondenceNetwork([2], phase_features=-1), TrainConfig(phase_features=-1).check):
+    for bad in (lambda: CorrespondenceNetwork([2], phase_features=-1), lambda: TrainConfig(phase_features=-1)):
         with pytest.raises(ValueError, match="phase_features"):
             bad()
 
@@ -421,7 +420,7 @@ def test_linear_paths_add_a_phase_varying_linear_map_beside_each_mlp_and_round_t
     torch.testing.assert_close(mean - base_mean, torch.einsum("btk,bh,khd->btd", phase_bumps(grid, 4), latent,
                                                               net.decoder_paths[1]))
     assert torch.equal(std, base_std)  # the paths are the mean's
-    for bad in (lambda: CorrespondenceNetwork([2], linear_paths=1), TrainConfig(linear_paths=-2).check):
+    for bad in (lambda: CorrespondenceNetwork([2], linear_paths=1), lambda: TrainConfig(linear_paths=-2)):
         with pytest.raises(ValueError, match="linear_paths"):
             bad()
 
@@ -434,7 +433,7 @@ def test_linear_paths_add_a_phase_varying_linear_map_beside_each_mlp_and_round_t
 
 
 def test_an_ensemble_averages_its_models_means_and_adds_their_spread(trained, synthetic_robots, synthetic_demos):
-    other = train(synthetic_demos, synthetic_robots, replace(SMALL, seed=SMALL.seed + 1), progress=False).model
+    other = train(synthetic_demos, synthetic_robots, SMALL.replace(seed=SMALL.seed + 1), progress=False).model
     members = [trained.model, other]
     src = synthetic_demos[0].trajectories["arm2"]
     cond, grid = {"arm2": (src.phases[[0, 40, 90]], src.states[[0, 40, 90]])}, np.linspace(0, 1, 30)
@@ -467,8 +466,8 @@ def test_learning_rate_falls_by_a_half_cosine_over_the_last_share():
     assert all(a > b for a, b in zip(rates[75:], rates[76:])) and rates[-1] == pytest.approx(0.0, abs=1e-18)
     assert [learning_rate_at(s, 100, 1e-3, 0.0) for s in (1, 100)] == [1e-3, 1e-3]
     for bad in (-0.1, 1.5):
-        with pytest.raises(ValueError, match="lr_decay must be in"):
-            TrainConfig(lr_decay=bad).check()
+        with pytest.raises(ValueError, match="lr_decay"):
+            TrainConfig(lr_decay=bad)
 
 
 def test_a_base_observed_a_full_turn_away_transfers_the_same(trained, synthetic_demos):
@@ -492,7 +491,7 @@ def test_training_flushes_denormal_floats_and_leaves_the_cpu_as_it_found_it(synt
     # (benchmarks/bench_training.py): training reads and writes those values as zero, and only training.
     denormal = torch.tensor([1e-39])
     seen = []
-    train(synthetic_demos, synthetic_robots, replace(SMALL, steps=40, eval_every=20), progress=False,
+    train(synthetic_demos, synthetic_robots, SMALL.replace(steps=40, eval_every=20), progress=False,
           on_step=lambda steps, status: seen.append(float(denormal * 1.0)) or True)
     assert seen and all(v == 0.0 for v in seen)
     assert float(denormal * 1.0) == pytest.approx(1e-39, rel=1e-6)

@@ -18,15 +18,11 @@ import time
 
 import pytest
 
-from corr_transfer.demo import DEFAULT_STEPS
-from corr_transfer.demo.experiments import C_STEPS_FACTOR, C_TRAINING
-
 from ros_helpers import NodeProcess, RosClient, bridge_events, pick_domain_id, wait_bridge_event, write_params
 
 EXPERIMENT = "C"
 SOURCE, TARGET = "base", "grasp_arm"
-TEST_TASK = "C-test-01"  # move the cup -60 degrees off the direction towards the arm
-STEPS = C_STEPS_FACTOR * DEFAULT_STEPS
+TEST_TASK = "C-test-01"  # a direction drawn from the demo's test-task stream (sim/experiments.py)
 SIM = {"use_sim_time": True}
 
 
@@ -64,11 +60,9 @@ def nodes(tmp_path_factory, client):
         # while the slower base finishes. The task label pairs the two bags.
         "rec_base": {"robots": "robots_c.yaml", "output": str(data), "record": SOURCE, **SIM},
         "rec_arm": {"robots": "robots_c.yaml", "output": str(data), "record": TARGET, **SIM},
-        # C's training in the demo (demo/experiments.py), whose transfers meet the arm's goals:
-        # mixup between neighbouring directions, phase features, squared error for 3/4 of the steps.
-        "trainer_node": {"robots": "robots_c.yaml", "dataset": str(data), "output": str(model), "steps": STEPS,
-                         "mse_warmup": 3 * STEPS // 4, "eval_every": 100, "validation_fraction": 0.0,
-                         **C_TRAINING, **SIM},
+        # C's preset, as the demo trains it (config/train/experiment_c.yaml).
+        "trainer_node": {"robots": "robots_c.yaml", "dataset": str(data), "output": str(model),
+                         "recipe": "experiment_c", "eval_every": 100, "validation_fraction": 0.0, **SIM},
         "transfer_node": {"source": SOURCE, "model_topic": "/trainer_node/model", **SIM},
     }
     procs = {}

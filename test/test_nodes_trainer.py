@@ -33,6 +33,7 @@ def client():
 def trainer(tmp_path_factory, dataset, client):
     folder = tmp_path_factory.mktemp("trainer")
     params = write_params(folder / "params.yaml", NODE, {"dataset": str(dataset[0]), "robots": str(dataset[1]),
+                                                        "recipe": "defaults",
                                                         "output": str(folder / "out" / "model.safetensors"),
                                                         "steps": 40, "phase_features": 2, "isolate_std": True,
                                                         "normalization": "centred", **SMALL})
@@ -112,3 +113,30 @@ def test_bad_dataset_fails_with_a_reason(client, trainer, tmp_path):
     assert all(r.successful for r in client.set_parameters(NODE, method="nonsense"))
     r = client.trigger(f"/{NODE}/train")
     assert not r.success and "unknown method" in r.message
+
+
+def test_recipe_auto_searches_reports_each_fold_and_keeps_what_was_set(tmp_path, dataset, client):
+    """recipe auto (the node's default): ~/train runs the cross-validated search, publishes each fold's
+    score as "searching", and writes a model whose metadata holds the search record; the parameters
+    set away from their defaults are kept in every trial."""
+    out = tmp_path / "auto.safetensors"
+    params = write_params(tmp_path / "params.yaml", NODE, {
+        "dataset": str(dataset[0]), "robots": str(dataset[1]), "output": str(out), "steps": 40,
+        "eval_every": 20, "targets_per_sample": 4, "search_trials": 6, "folds": 2})
+    proc = NodeProcess.module(NODE, tmp_path / "node.log", params_file=params)
+    try:
+        assert proc.wait_for_log("ready"), proc.log()
+        client.clear(f"/{NODE}/progress")
+        r = client.trigger(f"/{NODE}/train")
+        assert r.success and "cross-validation" in r.message, r.message
+        done = wait_state(client, "done", timeout=600)
+        searching = progress(client, "searching")
+        folds = [p for p in searching if "fold" in p]
+        assert {p["fold"] for p in folds} == {1, 2} and all(p["best"] <= p["score"] + 1e-12 for p in folds)
+        assert "cross-validation" in done["message"]
+        model = load_model(out)
+        record = model.info["search"]
+        assert len(record["trials"]) == 6 and all(t["settings"]["steps"] == 40 for t in record["trials"])
+        assert model.hyperparameters["eval_every"] == 20
+    finally:
+        assert proc.stop(signal.SIGTERM) == 0, proc.log()

@@ -168,7 +168,7 @@ def _trainer_params(tmp_path) -> dict:
     for i, task in enumerate(synthetic.tasks(4, seed=5)):
         write_demonstration(tmp_path / "data" / f"demo_{i}", synthetic.demonstrate(task, 10.0 * i), robots)
     (tmp_path / "robots.yaml").write_text(yaml.safe_dump(robots.to_dict(), sort_keys=False))
-    return {"dataset": str(tmp_path / "data"), "robots": str(tmp_path / "robots.yaml"),
+    return {"dataset": str(tmp_path / "data"), "robots": str(tmp_path / "robots.yaml"), "recipe": "defaults",
             "output": str(tmp_path / "model.safetensors"), "steps": 100000, "eval_every": 10, "batch_size": 4,
             "encoder_layers": [16, 16], "decoder_layers": [16, 16]}
 

@@ -212,6 +212,7 @@ def wait_progress(client, predicate, timeout=120.0) -> dict:
 def start(folder, dataset, steps: int, tag: str) -> NodeProcess:
     params = write_params(folder / f"{tag}.yaml", NODE, {
         "dataset": str(dataset[0]), "robots": str(dataset[1]), "output": str(folder / "out" / "model.safetensors"),
+        "recipe": "defaults",
         "steps": steps, "threads": 1, **SMALL})
     proc = NodeProcess.module(NODE, folder / f"{tag}.log", params_file=params)
     assert proc.wait_for_log("ready"), proc.log()

@@ -91,9 +91,6 @@ class TrainConfig(BaseModel):
         """A copy with `changes`, checked like any other (SettingsError names a bad key)."""
         return settings.build(TrainConfig, settings.record(self), changes)
 
-    def check(self) -> None:
-        """Construction already checked every field; kept so callers can say where they rely on it."""
-
 
 class SearchConfig(BaseModel):
     """How `--recipe auto` searches (model/search.py)."""

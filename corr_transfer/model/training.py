@@ -306,7 +306,6 @@ def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | No
     kill between the two still leaves something to resume from.
     """
     config = config or TrainConfig()
-    config.check()
     if len(demos) < 2:
         raise ValueError(f"need at least 2 paired demonstrations, got {len(demos)}")
     start = time.perf_counter()
