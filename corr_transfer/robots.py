@@ -16,11 +16,30 @@ A robot set is a YAML file (see DESIGN.md)::
 
 The state of a mobile robot is (x, y, yaw) from nav_msgs/Odometry; the state of a
 manipulator is its joint positions from sensor_msgs/JointState, taken by joint name.
+
+Optional keys for real robots (files without them keep working, and a model's robot set
+may differ from the deployed one in these alone; RobotSet.differences ignores them):
+
+manipulators
+    controllers        {controller: [joints]}: ros2_control joint_trajectory_controllers, each
+                       taking its joint group on `<controller>/joint_trajectory` (its action
+                       `<controller>/follow_joint_trajectory`); every joint in exactly one, so a
+                       gripper gets a controller of its own. Or {controller: {joints: [...],
+                       topic: ..., action: ...}} for other names.
+    velocity_limits    {joint: rad/s}: a trajectory faster than this is refused.
+    max_start_jump     rad: a trajectory starting further than this from the arm's current
+                       joint state (any joint) is refused.
+mobile bases
+    cmd_vel_topic      geometry_msgs/TwistStamped velocity commands from the path tracker.
+    velocity_limits    {linear: m/s, angular: rad/s} for the tracker.
+    acceleration_limits {linear: m/s^2, angular: rad/s^2} for the tracker.
+    max_start_jump     m: a path starting further than this from the base's odometry is refused.
 """
 
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,11 +52,44 @@ KINDS = (MOBILE, MANIPULATOR)
 MOBILE_DIMENSIONS = ("x", "y", "yaw")
 
 _REQUIRED = ("name", "kind", "state_topic", "command_topic")
-_OPTIONAL = ("joints", "joint_limits", "frame_id")
+_OPTIONAL = ("joints", "joint_limits", "frame_id", "controllers", "velocity_limits", "acceleration_limits",
+             "max_start_jump", "cmd_vel_topic")
+_MANIPULATOR_ONLY = ("controllers",)
+_MOBILE_ONLY = ("cmd_vel_topic", "acceleration_limits")
+BASE_LIMIT_KEYS = ("linear", "angular")
+_NAME = re.compile(r"^/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$")
 
 
 class RobotSetError(ValueError):
     """A robot-set file or description is malformed; the message names what and where."""
+
+
+@dataclass(frozen=True)
+class Controller:
+    """A ros2_control joint_trajectory_controller driving a group of a manipulator's joints."""
+
+    name: str  # absolute, e.g. /arm_controller
+    joints: tuple[str, ...]
+    topic: str = ""  # default <name>/joint_trajectory
+    action: str = ""  # default <name>/follow_joint_trajectory
+
+    @property
+    def trajectory_topic(self) -> str:
+        return self.topic or f"{self.name}/joint_trajectory"
+
+    @property
+    def action_name(self) -> str:
+        return self.action or f"{self.name}/follow_joint_trajectory"
+
+    def to_dict(self) -> Any:
+        if not self.topic and not self.action:
+            return list(self.joints)
+        out: dict[str, Any] = {"joints": list(self.joints)}
+        if self.topic:
+            out["topic"] = self.topic
+        if self.action:
+            out["action"] = self.action
+        return out
 
 
 @dataclass(frozen=True)
@@ -50,6 +102,12 @@ class Robot:
     # Per state dimension (lower, upper); absent entries are unbounded.
     joint_limits: dict[str, tuple[float, float]] = field(default_factory=dict)
     frame_id: str = "odom"
+    controllers: tuple[Controller, ...] = ()
+    # Manipulators: per joint (rad/s); mobile bases: 'linear' (m/s) and 'angular' (rad/s).
+    velocity_limits: dict[str, float] = field(default_factory=dict)
+    acceleration_limits: dict[str, float] = field(default_factory=dict)  # mobile: linear, angular
+    max_start_jump: float | None = None
+    cmd_vel_topic: str = ""
 
     @property
     def dimensions(self) -> tuple[str, ...]:
@@ -87,7 +145,21 @@ class Robot:
             out["joint_limits"] = {k: list(v) for k, v in self.joint_limits.items()}
         if self.frame_id != "odom":
             out["frame_id"] = self.frame_id
+        if self.controllers:
+            out["controllers"] = {c.name: c.to_dict() for c in self.controllers}
+        if self.velocity_limits:
+            out["velocity_limits"] = dict(self.velocity_limits)
+        if self.acceleration_limits:
+            out["acceleration_limits"] = dict(self.acceleration_limits)
+        if self.max_start_jump is not None:
+            out["max_start_jump"] = self.max_start_jump
+        if self.cmd_vel_topic:
+            out["cmd_vel_topic"] = self.cmd_vel_topic
         return out
+
+    def joint_velocity_limits(self) -> list[float]:
+        """A manipulator's velocity limit per joint, in joint order (infinite where none is given)."""
+        return [self.velocity_limits.get(j, math.inf) for j in self.joints]
 
 
 @dataclass(frozen=True)
@@ -170,17 +242,96 @@ def robot_set_from_dict(data: Any, source: str = "<robot set>") -> RobotSet:
         for key in ("state_topic", "command_topic"):
             if not entry[key].startswith("/"):
                 raise RobotSetError(f"{where}: field '{key}' must be an absolute topic name")
+        for key in _MANIPULATOR_ONLY if kind == MOBILE else _MOBILE_ONLY:
+            if key in entry:
+                raise RobotSetError(f"{where}: field '{key}' is only for kind "
+                                    f"'{MANIPULATOR if kind == MOBILE else MOBILE}'")
         limits = _parse_limits(entry.get("joint_limits", {}), joints if joints else MOBILE_DIMENSIONS, where)
+        cmd_vel = entry.get("cmd_vel_topic", "")
+        if cmd_vel and (not isinstance(cmd_vel, str) or not _NAME.match(cmd_vel) or not cmd_vel.startswith("/")):
+            raise RobotSetError(f"{where}: field 'cmd_vel_topic' must be an absolute topic name, got {cmd_vel!r}")
+        jump = entry.get("max_start_jump")
+        if jump is not None and (isinstance(jump, bool) or not isinstance(jump, (int, float))
+                                 or not math.isfinite(jump) or jump <= 0):
+            raise RobotSetError(f"{where}: field 'max_start_jump' must be a positive number "
+                                f"({'rad' if joints else 'm'}), got {jump!r}")
+        speed_keys = joints if joints else BASE_LIMIT_KEYS
         robots.append(Robot(name=entry["name"], kind=kind, state_topic=entry["state_topic"],
                             command_topic=entry["command_topic"], joints=joints,
-                            joint_limits=limits, frame_id=str(entry.get("frame_id", "odom"))))
+                            joint_limits=limits, frame_id=str(entry.get("frame_id", "odom")),
+                            controllers=_parse_controllers(entry.get("controllers"), joints, where),
+                            velocity_limits=_parse_rates(entry.get("velocity_limits"), "velocity_limits",
+                                                         speed_keys, where),
+                            acceleration_limits=_parse_rates(entry.get("acceleration_limits"), "acceleration_limits",
+                                                             BASE_LIMIT_KEYS, where),
+                            max_start_jump=None if jump is None else float(jump), cmd_vel_topic=cmd_vel))
     names = [r.name for r in robots]
     if len(set(names)) != len(names):
         raise RobotSetError(f"{source}: robot names must be unique, got {names}")
     topics = [r.state_topic for r in robots] + [r.command_topic for r in robots]
     if len(set(topics)) != len(topics):
         raise RobotSetError(f"{source}: every state_topic and command_topic must be distinct")
+    outputs = [(r.name, t) for r in robots for t in
+               [c.trajectory_topic for c in r.controllers] + ([r.cmd_vel_topic] if r.cmd_vel_topic else [])]
+    for name, topic in outputs:
+        if topic in topics or [t for _, t in outputs].count(topic) > 1:
+            raise RobotSetError(f"{source}: robot '{name}': output topic {topic} (a controller's or cmd_vel_topic) "
+                                f"is used twice, or is also a state_topic or command_topic")
     return RobotSet(tuple(robots))
+
+
+def _parse_controllers(raw: Any, joints: tuple[str, ...], where: str) -> tuple[Controller, ...]:
+    if raw is None:
+        return ()
+    if not isinstance(raw, dict) or not raw:
+        raise RobotSetError(f"{where}: field 'controllers' must map controller names to lists of joints, "
+                            f"e.g. {{arm_controller: [joint1, joint2], gripper_controller: [gripper]}}")
+    controllers: list[Controller] = []
+    owner: dict[str, str] = {}
+    for name, spec in raw.items():
+        if not isinstance(name, str) or not _NAME.match(name):
+            raise RobotSetError(f"{where}: controllers: '{name}' is not a valid ROS name")
+        topic = action = ""
+        if isinstance(spec, dict):
+            unknown = set(spec) - {"joints", "topic", "action"}
+            if unknown:
+                raise RobotSetError(f"{where}: controllers['{name}']: unknown field(s) {sorted(unknown)} "
+                                    f"(allowed: joints, topic, action)")
+            topic, action, spec = spec.get("topic", ""), spec.get("action", ""), spec.get("joints")
+            for key, value in (("topic", topic), ("action", action)):
+                if value and (not isinstance(value, str) or not value.startswith("/") or not _NAME.match(value)):
+                    raise RobotSetError(f"{where}: controllers['{name}'].{key} must be an absolute ROS name, "
+                                        f"got {value!r}")
+        if not isinstance(spec, list) or not spec or not all(isinstance(j, str) for j in spec):
+            raise RobotSetError(f"{where}: controllers['{name}'] must list the joints it drives")
+        for joint in spec:
+            if joint not in joints:
+                raise RobotSetError(f"{where}: controllers['{name}'] names joint '{joint}', not one of {list(joints)}")
+            if joint in owner:
+                raise RobotSetError(f"{where}: joint '{joint}' is in two controllers ('{owner[joint]}', '{name}')")
+            owner[joint] = name
+        full = name if name.startswith("/") else "/" + name
+        controllers.append(Controller(name=full, joints=tuple(spec), topic=topic, action=action))
+    missing = [j for j in joints if j not in owner]
+    if missing:
+        raise RobotSetError(f"{where}: joint(s) {missing} are in no controller (give each joint group a controller, "
+                            f"e.g. the gripper its own)")
+    return tuple(controllers)
+
+
+def _parse_rates(raw: Any, key: str, names: tuple[str, ...], where: str) -> dict[str, float]:
+    if raw is None:
+        return {}
+    if not isinstance(raw, dict):
+        raise RobotSetError(f"{where}: field '{key}' must map {list(names)} to positive numbers")
+    out: dict[str, float] = {}
+    for name, value in raw.items():
+        if name not in names:
+            raise RobotSetError(f"{where}: {key} names '{name}', not one of {list(names)}")
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+            raise RobotSetError(f"{where}: {key}['{name}'] must be a positive number, got {value!r}")
+        out[name] = float(value)
+    return out
 
 
 def _parse_limits(raw: Any, dims: tuple[str, ...], where: str) -> dict[str, tuple[float, float]]:
