@@ -138,10 +138,78 @@ def setting_values(node: Node, specs: list) -> dict[str, Any]:
     return values
 
 
-def declare(node: Node, name: str, default: Any, description: str, read_only: bool = False) -> Any:
-    """Declare a parameter with its description and return its current value."""
+def declare(node: Node, name: str, default: Any, description: str, read_only: bool = False, *,
+            minimum: float | None = None, maximum: float | None = None,
+            choices: tuple[str, ...] | None = None) -> Any:
+    """Declare a parameter with its description and return its current value.
+
+    `minimum` / `maximum` go into the descriptor's integer or floating-point range (rclpy then
+    refuses values outside it, at start-up and when set), `choices` into its constraints text.
+    """
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange
+
     descriptor = ParameterDescriptor(description=description, read_only=read_only)
+    if minimum is not None or maximum is not None:
+        if isinstance(default, bool) or not isinstance(default, (int, float)):
+            raise TypeError(f"parameter '{name}': a range needs a numeric default")
+        if isinstance(default, int):
+            descriptor.integer_range = [IntegerRange(
+                from_value=int(minimum if minimum is not None else -(2**63)),
+                to_value=int(maximum if maximum is not None else 2**63 - 1), step=0)]
+        else:
+            descriptor.floating_point_range = [FloatingPointRange(
+                from_value=float(minimum if minimum is not None else -1e308),
+                to_value=float(maximum if maximum is not None else 1e308), step=0.0)]
+    if choices:
+        descriptor.additional_constraints = "one of " + ", ".join(choices)
     return node.declare_parameter(name, default, descriptor).value
+
+
+# diagnostic_msgs/DiagnosticStatus levels
+DIAG_OK, DIAG_WARN, DIAG_ERROR, DIAG_STALE = 0, 1, 2, 3
+
+
+class Diagnostics:
+    """/diagnostics (diagnostic_msgs/DiagnosticArray) for a node, as ROS tools (rqt_robot_monitor,
+    diagnostic_aggregator) read it: every `period` seconds of the machine's steady clock (so also
+    while a simulator is paused), `collect()` gives [(what, level, message, {key: value})] and
+    each becomes a DiagnosticStatus named "<node>: <what>". A collector that fails is reported
+    as an ERROR status instead of stopping the node.
+    """
+
+    def __init__(self, node: Node, collect: Callable[[], list[tuple[str, int, str, dict]]],
+                 period: float = 1.0, hardware_id: str = "") -> None:
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+        self._types = DiagnosticArray, DiagnosticStatus, KeyValue
+        self.node = node
+        self.collect = collect
+        self.hardware_id = hardware_id or node.get_name()
+        self.publisher = node.create_publisher(DiagnosticArray, "/diagnostics", RELIABLE)
+        self.timer = wall_timer(node, period, self.publish) if period > 0 else None
+
+    def publish(self) -> None:
+        DiagnosticArray, DiagnosticStatus, KeyValue = self._types
+        try:
+            entries = list(self.collect())
+        except Exception as exc:  # a bug in the collector must not take the node down
+            entries = [("diagnostics", DIAG_ERROR, f"cannot collect diagnostics: {exc!r}", {})]
+        msg = DiagnosticArray()
+        msg.header.stamp = self.node.get_clock().now().to_msg()
+        for what, level, message, values in entries:
+            status = DiagnosticStatus(level=bytes([int(level)]), name=f"{self.node.get_name()}: {what}",
+                                      message=str(message), hardware_id=self.hardware_id)
+            status.values = [KeyValue(key=str(k), value=_diag_value(v)) for k, v in values.items()]
+            msg.status.append(status)
+        self.publisher.publish(msg)
+
+
+def _diag_value(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return str(value)
 
 
 class Throttle:
