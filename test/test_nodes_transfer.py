@@ -53,9 +53,15 @@ def test_condition_publishes_every_target_with_std(client, io, models, node):
     base = client.wait_for("/base/plan")[-1]
     _, base_values = command_to_arrays(model.robots["base"], base)
     assert np.allclose(base_values[:, :2], expected["base"].mean[:, :2], atol=0.1)
-    std = client.wait_for("/arm3/joint_trajectory/std")[-1]
-    _, std_values = command_to_arrays(model.robots["arm3"], std)
+    # The uncertainty on its own topic, of a type no controller executes: rows are the command's points.
+    std = client.wait_for(f"/{NODE}/arm3/std")[-1]
+    assert [(d.label, d.size) for d in std.layout.dim] == [("points", 50), ("j1,j2,j3", 3)]
+    std_values = np.array(std.data).reshape(50, 3)
     assert np.all(std_values > 0) and np.allclose(std_values, expected["arm3"].std, rtol=0.2, atol=0.01)
+    base_std = client.wait_for(f"/{NODE}/base/std")[-1]
+    assert base_std.layout.dim[1].label == "x,y,yaw" and len(base_std.data) == 150
+    # Nothing is published on the old <command_topic>/std, which carried the command's own type.
+    assert not client.node.get_publishers_info_by_topic("/arm3/joint_trajectory/std")
     # ~/reset forgets: conditioning again has nothing to work with.
     reset(client)
     r = client.trigger(f"/{NODE}/condition")

@@ -52,12 +52,13 @@ def io(client, node):
     """Subscriptions to every target topic and a publisher on the source's state topic."""
     from nav_msgs.msg import Path
     from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
     from trajectory_msgs.msg import JointTrajectory
 
     from corr_transfer.nodes.common import SENSOR
 
-    for topic, kind in (("/base/plan", Path), ("/base/plan/std", Path),
-                        ("/arm3/joint_trajectory", JointTrajectory), ("/arm3/joint_trajectory/std", JointTrajectory)):
+    for topic, kind in (("/base/plan", Path), (f"/{NODE}/base/std", Float64MultiArray),
+                        ("/arm3/joint_trajectory", JointTrajectory), (f"/{NODE}/arm3/std", Float64MultiArray)):
         client.subscribe(topic, kind)
     pub = client.publisher("/arm2/joint_states", JointState, SENSOR)
     client.wait_for_subscribers(pub)

@@ -12,9 +12,19 @@ Subscribes, per robot (reliable, volatile)
                         that has already ended is ignored. Malformed trajectories are logged
                         and ignored.
 
+    <cmd_vel_topic>     geometry_msgs/TwistStamped, bases, with `base_input: cmd_vel`: the base is
+                        driven by velocity commands (forward speed, yaw rate) as a real
+                        differential-drive base's driver is, stopping 0.5 s after the last
+                        one; a Path on its command_topic is then not executed (it only keeps the
+                        simulation running, with pause_when_idle). The topic is the robot
+                        set's cmd_vel_topic, else /<robot>/cmd_vel. Non-finite commands are
+                        ignored with a warning.
+
 Publishes
     <state_topic>       sensor_msgs/JointState or nav_msgs/Odometry at `publish_rate` Hz of
-                        simulated time (reliable, so a recorder loses nothing).
+                        simulated time (reliable, so a recorder loses nothing). After
+                        ~/reset_world every robot's state is published once, even while paused,
+                        so that subscribers (transfer_node) know where the reset put it.
     /clock              rosgraph_msgs/Clock, when `publish_clock` is true: run the other nodes with
                         use_sim_time:=true, and the world may run faster than real time
                         (`real_time_factor`, which may be changed while running; 0: as fast as
@@ -25,6 +35,9 @@ Publishes
     ~/<robot>/cup_pose  geometry_msgs/PoseStamped of that robot's cup (cup experiments).
     ~/events            std_msgs/String JSON: reset, demo_started, demo_finished (one per robot, when
                         its demonstration ends: stop its recorder then), command (a trajectory started).
+    /diagnostics        diagnostic_msgs/DiagnosticArray every `diagnostics_period` s: simulated time,
+                        real-time factor reached, ticks behind, robots running, commands taken and
+                        ignored, the last error.
 
 Services (std_srvs/Trigger)
     ~/reset_world       fresh cells for the current `task` parameter (set it first to change task).
@@ -57,8 +70,21 @@ from std_srvs.srv import Trigger
 
 from corr_transfer.data.states import quaternion_from_yaw, split_seconds, stamp_seconds
 from corr_transfer.data.trajectory import command_to_arrays
-from corr_transfer.nodes.common import RELIABLE, SERVICE_QOS, Throttle, declare, log_response, message_class, run
+from corr_transfer.nodes.common import (
+    DIAG_OK,
+    DIAG_WARN,
+    RELIABLE,
+    SERVICE_QOS,
+    Diagnostics,
+    Throttle,
+    declare,
+    log_response,
+    message_class,
+    run,
+)
 from corr_transfer.robots import MOBILE, Robot
+
+BASE_INPUTS = ("path", "cmd_vel")
 
 NAME = "bridge_node"
 
@@ -99,7 +125,16 @@ class BridgeNode(Node):
                                             read_only=True))
         self.settle_time = float(declare(self, "settle_time", 2.0,
                                          "pause_when_idle: seconds simulated after a trajectory ends "
-                                         "(a pushed cup comes to rest)"))
+                                         "(a pushed cup comes to rest)", minimum=0.0))
+        self.base_input = str(declare(self, "base_input", "path",
+                                      "what drives a simulated base: 'path' (it follows the timed nav_msgs/Path "
+                                      "on its command_topic) or 'cmd_vel' (geometry_msgs/TwistStamped velocity "
+                                      "commands, as a real base driver takes)", read_only=True, choices=BASE_INPUTS))
+        if self.base_input not in BASE_INPUTS:
+            raise ValueError(f"base_input must be one of {', '.join(BASE_INPUTS)}, got '{self.base_input}'")
+        diagnostics_period = float(declare(self, "diagnostics_period", 1.0,
+                                           "seconds between /diagnostics messages (0: none)", read_only=True,
+                                           minimum=0.0))
         if name not in sim.EXPERIMENTS:
             raise ValueError(f"unknown experiment '{name}' (choose from {', '.join(sim.EXPERIMENTS)})")
         self.experiment = sim.EXPERIMENTS[name]
@@ -119,11 +154,21 @@ class BridgeNode(Node):
         self._busy: dict[str, float] = {}  # pause_when_idle: robot -> simulated time until which it runs
         self._next_publish = 0.0
         self._state_pubs = {}
+        self._counts = {"commands": 0, "ignored": 0, "cmd_vel": 0}
+        self._error = ("", -1e9)
+        self.cmd_vel_topics: dict[str, str] = {}
         for robot in self.robots:
             self._state_pubs[robot.name] = self.create_publisher(message_class(robot.state_type), robot.state_topic,
                                                                  RELIABLE)
             self.create_subscription(message_class(robot.command_type), robot.command_topic,
                                      lambda msg, r=robot: self._on_command(r, msg), RELIABLE)
+            if robot.kind == MOBILE and self.base_input == "cmd_vel":
+                from geometry_msgs.msg import TwistStamped
+
+                topic = robot.cmd_vel_topic or f"/{robot.name}/cmd_vel"
+                self.cmd_vel_topics[robot.name] = topic
+                self.create_subscription(TwistStamped, topic, lambda msg, r=robot: self._on_cmd_vel(r, msg),
+                                         RELIABLE)
         self._clock_pub = None
         if self.publish_clock:
             from rosgraph_msgs.msg import Clock
@@ -147,10 +192,15 @@ class BridgeNode(Node):
         self.create_timer(0.005, self._tick)
         if self.outcome_rate > 0:
             self.create_timer(1.0 / self.outcome_rate, self._publish_outcome)
+        self._diag_anchor = (time.monotonic(), self._clock_base + self._sim_clock, 0, 0)
+        self.diagnostics = Diagnostics(self, self._diagnostics, diagnostics_period) if diagnostics_period > 0 \
+            else None
         self.get_logger().info(
             f"ready: experiment {name}, task {self.task.label}, robots {', '.join(names)}; "
             f"states at {self.publish_rate:g} Hz, real-time factor {self.real_time_factor:g}"
-            + (", publishing /clock" if self.publish_clock else ""))
+            + (", publishing /clock" if self.publish_clock else "")
+            + (f"; bases driven by velocity commands on {', '.join(self.cmd_vel_topics.values())}"
+               if self.cmd_vel_topics else ""))
 
     # ---------------------------------------------------------------------- time
 
@@ -269,19 +319,32 @@ class BridgeNode(Node):
             else:
                 start = stamp_seconds(msg.header.stamp)
         except (ValueError, IndexError, AttributeError) as exc:
-            text = self._throttle(f"bad-{robot.name}", f"ignored a malformed command for '{robot.name}' "
-                                                       f"on {robot.command_topic}: {exc}")
+            self._counts["ignored"] += 1
+            self._last_error = f"ignored a malformed command for '{robot.name}' on {robot.command_topic}: {exc}"
+            text = self._throttle(f"bad-{robot.name}", self._last_error)
             if text:
                 self.get_logger().warning(text)
             return
         start = start if start > 0 else self.now()
         ended = self.now() - (start + float(times[-1] - times[0]))
         if ended > 0:  # like a trajectory controller: a goal that is over is not executed (no jump to its end)
+            self._counts["ignored"] += 1
             text = self._throttle(f"stale-{robot.name}", f"ignored a trajectory for '{robot.name}' on "
                                                          f"{robot.command_topic} that ended {ended:.3f} s ago "
                                                          f"(start {start:.3f} s, clock {self.now():.3f} s)")
             if text:
                 self.get_logger().warning(text)
+            return
+        self._counts["commands"] += 1
+        if robot.kind == MOBILE and robot.name in self.cmd_vel_topics:
+            # Driven by cmd_vel: the plan is not executed, but while it runs the base has work to do.
+            end = self._sim_clock + max(0.0, start - self.now()) + float(times[-1] - times[0]) + self.settle_time
+            self._busy[robot.name] = max(self._busy.get(robot.name, -math.inf), end)
+            text = self._throttle(f"cmd-{robot.name}", f"'{robot.name}': a plan of {len(times)} poses over "
+                                                       f"{times[-1] - times[0]:.2f} s (driven by "
+                                                       f"{self.cmd_vel_topics[robot.name]}, not by the plan)")
+            if text:
+                self.get_logger().info(text)
             return
         self._pending[robot.name] = (start, times - times[0], states)
         self._start_pending()
@@ -289,6 +352,27 @@ class BridgeNode(Node):
                                                    f"{times[-1] - times[0]:.2f} s from {start:.3f} s")
         if text:
             self.get_logger().info(text)
+
+    def _on_cmd_vel(self, robot: Robot, msg) -> None:
+        try:
+            v, w = float(msg.twist.linear.x), float(msg.twist.angular.z)
+            if not (math.isfinite(v) and math.isfinite(w)):
+                raise ValueError(f"non-finite velocity ({v}, {w})")
+        except (ValueError, AttributeError, TypeError) as exc:
+            self._counts["ignored"] += 1
+            self._last_error = f"ignored a bad velocity command for '{robot.name}': {exc}"
+            text = self._throttle(f"bad-vel-{robot.name}", self._last_error)
+            if text:
+                self.get_logger().warning(text)
+            return
+        cell = self.world.cells.get(robot.name)
+        if cell is None or not hasattr(cell.robot, "set_velocity"):
+            return
+        cell.robot.set_velocity(v, w, cell.time)
+        self._counts["cmd_vel"] += 1
+        self._moved.add(robot.name)
+        # Simulated while commands come (and a moment after: the driver's timeout, then at rest).
+        self._busy[robot.name] = max(self._busy.get(robot.name, -math.inf), self._sim_clock + 0.5 + self.settle_time)
 
     def _start_pending(self) -> None:
         """Start every received trajectory whose start time has come, part-way if it is late."""
@@ -345,8 +429,12 @@ class BridgeNode(Node):
             self._anchor = (time.monotonic(), self._sim_clock)
             response.success, response.message = True, f"world reset for task {self.task.label}"
             self._event("reset")
+            # Where the reset put every robot, even while paused (a real robot always says where it is).
+            self._publish_states([r.name for r in self.robots])
+            self._points = {n: [] for n in self._points}
         except Exception as exc:
             response.success, response.message = False, f"reset failed: {exc!r}"
+            self._last_error = response.message
         log_response(self, "~/reset_world", response)
         return response
 
@@ -379,22 +467,30 @@ class BridgeNode(Node):
                                 + ", ".join(f"{n} ({d:.2f} s)" for n, d in durations.items()))
         except Exception as exc:
             response.success, response.message = False, f"cannot play the demonstration: {exc!r}"
+            self._last_error = response.message
         log_response(self, "~/play_demo", response)
         return response
 
     def _on_set_parameters(self, params) -> SetParametersResult:
+        # Validated as a whole first: a call that fails changes nothing.
+        task = None
         for p in params:
             if p.name == "task":
                 try:
-                    self.task = self._task(str(p.value))
+                    task = self._task(str(p.value))
                 except KeyError as exc:
                     return SetParametersResult(successful=False, reason=str(exc).strip('"'))
-                self.get_logger().info(f"task = {self.task.label} (call ~/reset_world to start it)")
             elif p.name == "real_time_factor":
                 factor = float(p.value)
                 if not math.isfinite(factor) or factor < 0:
                     return SetParametersResult(successful=False, reason=f"real_time_factor must be 0 (as fast as "
                                                                         f"possible) or positive, got {p.value}")
+        for p in params:
+            if p.name == "task":
+                self.task = task
+                self.get_logger().info(f"task = {self.task.label} (call ~/reset_world to start it)")
+            elif p.name == "real_time_factor":
+                factor = float(p.value)
                 self.real_time_factor = factor
                 self._anchor = (time.monotonic(), self._sim_clock)  # the new pace starts now, without a catch-up
                 self.get_logger().info(f"real_time_factor = {factor:g}")
@@ -450,6 +546,39 @@ class BridgeNode(Node):
             o = msg.pose.orientation
             o.x, o.y, o.z, o.w = quaternion_from_yaw(float(pose[2]))
             self._cup_pubs[name].publish(msg)
+
+    @property
+    def _last_error(self) -> str:
+        return self._error[0]
+
+    @_last_error.setter
+    def _last_error(self, text: str) -> None:
+        self._error = (text, time.monotonic())
+
+    @property
+    def _last_error_time(self) -> float:
+        return self._error[1]
+
+    def _diagnostics(self) -> list:
+        wall0, sim0, ticks0, behind0 = self._diag_anchor
+        wall, sim = time.monotonic(), self._clock_base + self._sim_clock
+        ticks, behind = self._stats["ticks"] - ticks0, self._stats["behind"] - behind0
+        self._diag_anchor = (wall, sim, self._stats["ticks"], self._stats["behind"])
+        rate = (sim - sim0) / (wall - wall0) if wall > wall0 else 0.0
+        running = self._running()
+        level, message = DIAG_OK, f"simulating {', '.join(running) or 'nothing (paused)'}"
+        if ticks and behind / ticks > 0.5 and self.real_time_factor > 0:
+            level, message = DIAG_WARN, f"behind real-time factor {self.real_time_factor:g} in {behind} of {ticks} " \
+                                        "ticks"
+        if self._last_error and time.monotonic() - self._last_error_time < 30.0:  # a recent error: say so
+            level, message = DIAG_WARN, f"{message}; {self._last_error}"
+        values = {"experiment": self.experiment.name, "task": self.task.label, "simulated time (s)": sim,
+                  "real-time factor set": self.real_time_factor, "real-time factor reached": rate,
+                  "ticks behind": f"{behind} of {ticks}", "robots running": ", ".join(running),
+                  "trajectories pending": len(self._pending), "commands taken": self._counts["commands"],
+                  "velocity commands taken": self._counts["cmd_vel"], "commands ignored": self._counts["ignored"],
+                  "base input": self.base_input, "last error": self._last_error or "none"}
+        return [("simulation", level, message, values)]
 
     def close(self) -> None:
         ticks = max(1, self._stats["ticks"])

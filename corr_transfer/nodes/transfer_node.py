@@ -1,8 +1,17 @@
-"""transfer_node: watch the source robot, publish what every other robot should do.
+"""transfer_node: watch the source robot, drive every other robot to do the same task.
 
-The ROS side of CorrespondenceModel.transfer (DESIGN.md, "ROS interface"):
+The ROS side of CorrespondenceModel.transfer (DESIGN.md, "ROS interface"). A lifecycle
+node (rclpy.lifecycle): `configure` loads the model and checks it against the robot set,
+`activate` subscribes and lets output out, `deactivate` stops output (and any base it
+drives), `cleanup` unloads. With `autostart` (the default) it configures and activates
+itself, so `ros2 run corr_transfer transfer_node` works in one step; otherwise drive it
+with `ros2 lifecycle set /transfer_node configure|activate|deactivate|cleanup`.
 
-Subscribes
+Robot set: the model's own (model.robots), or the `robots` file, which must match it in
+robots, kinds, joints and state/command topics and may add what a real robot needs
+(robots.py: controllers, cmd_vel_topic, velocity and acceleration limits, max_start_jump).
+
+Subscribes (while active)
     <source state_topic>    sensor_msgs/JointState or nav_msgs/Odometry (sensor-data QoS).
                             The first observation after a reset is phase 0; a stamp maps to
                             phase by the source's demonstrated duration in the model
@@ -12,46 +21,75 @@ Subscribes
                             clock) are logged and skipped. When the clock jumps back (a
                             simulator restarted, with use_sim_time), the observations are
                             forgotten as on ~/reset.
+    <target state_topic>    every other robot's current state (sensor-data QoS): where its
+                            trajectory starts (below) and, for a base, the path tracker's odometry.
     <model_topic>           std_msgs/String, optional: a model path announced by trainer_node;
                             the node switches to it as if the `model` parameter had changed.
 
-Publishes (reliable, transient local, depth 1), for every robot of the model but the source
-    <command_topic>         trajectory_msgs/JointTrajectory (arms) or nav_msgs/Path (bases):
-                            the predicted mean over the target's demonstrated duration, checked
-                            first (corr_transfer.data.limits): never non-finite, and within the
-                            robot set's joint_limits, clipped or refused by `limit_policy`;
-                            the ~/condition response says which.
-    <command_topic>/std     the same message type, holding the prediction's standard
-                            deviation instead of the mean (per joint; x, y and yaw for a base)
-                            for a user who wants to see the uncertainty.
+Publishes (while active), for every robot of the model but the source
+    <command_topic>         trajectory_msgs/JointTrajectory (arms) or nav_msgs/Path (bases),
+                            reliable, transient local (a late subscriber gets the last one):
+                            the predicted mean over the target's demonstrated duration, started
+                            from the target's current state (`approach_time`), checked first:
+                            never non-finite, within the robot set's joint_limits (clipped or
+                            refused by `limit_policy`), refused past max_start_jump or a joint's
+                            velocity limit; the ~/condition response says which.
+    <controller>/joint_trajectory   with `controllers` in the robot set: each joint group's
+                            part of the same trajectory (trajectory_msgs/JointTrajectory,
+                            reliable, volatile, so a controller started later does not run an
+                            old one), e.g. the arm's joints to /arm_controller/joint_trajectory
+                            and the gripper's to its own controller. With
+                            `controller_interface: action` and control_msgs installed, a
+                            FollowJointTrajectory goal to <controller>/follow_joint_trajectory
+                            instead (its result is logged and in /diagnostics); without
+                            control_msgs the node says so once and uses the topics.
+    <cmd_vel_topic>         geometry_msgs/TwistStamped at `control_rate` Hz for a base with a
+                            cmd_vel_topic: a path tracker (corr_transfer.data.tracking: pure
+                            pursuit within the base's velocity, acceleration and yaw-rate
+                            limits) drives it along the published Path from its odometry, then
+                            stops it; zero when odometry is older than `odom_timeout`, on
+                            deactivate and when the clock jumps back.
+    ~/<robot>/std           std_msgs/Float64MultiArray (a type no controller executes; reliable,
+                            transient local): the prediction's standard deviation at the
+                            command's points, row i for point i; layout dim[0] "points" (T),
+                            dim[1] the dimension names, comma-separated (joints; x,y,yaw).
 
     A trajectory's start (JointTrajectory header stamp, first Path pose stamp) is "now +
     start_delay" for ~/condition. In online mode every republication after a reset keeps one
     start, so the targets follow one time line while predictions improve: the time of the
     first publication (`online_start: first_publication`, after the source has reached
     `online_min_phase`) or the source's first observation (`first_observation`: the
-    targets move in step with the source).
+    targets move in step with the source); they start from the targets' states at the first
+    publication.
 
-    ~/status                std_msgs/String JSON at `status_rate` Hz: observations held, received and
-                            skipped, conditionings, receive lag (clock minus stamp) and conditioning
-                            time percentiles since the last status, and how many publishers of the
-                            source topic are matched (`source_publishers`).
+    ~/status                std_msgs/String JSON at `status_rate` Hz: lifecycle state, observations
+                            held, received and skipped, conditionings, receive lag and
+                            conditioning time percentiles since the last status, matched
+                            publishers of the source topic.
+    /diagnostics            diagnostic_msgs/DiagnosticArray every `diagnostics_period` s: the model
+                            (loaded, lifecycle state), conditioning (last latency, observations
+                            held of buffer_size, skipped), each target (current state, last
+                            output, tracker), the last error.
 
-Services (std_srvs/Trigger)
+Services (std_srvs/Trigger; in every lifecycle state, answering why not when not active)
     ~/condition   condition on the observations since the last reset and publish; the
                   response says what was published, or why nothing was (no model, no
-                  observations, ...): success=false, never a crash.
+                  observations, inactive, ...): success=false, never a crash.
     ~/reset       forget the observations; the next one is phase 0 again.
     ~/reload      read the `model` file again (e.g. after retraining); keeps the observations.
+    ~/change_state, ~/get_state, ...   the lifecycle services (lifecycle_msgs).
 
-Parameters (config/transfer_node.yaml): `model`, `source`, `online` and the tuning below.
-Setting `model` or `source` at run time swaps them without restarting the node; a model
-that cannot be loaded is refused and the old one kept. The robot set is the one the model
-was trained on (model.robots).
+Parameters (config/transfer_node.yaml): `model`, `source`, `online` and the tuning below,
+with ranges and choices in their descriptors; those unsafe to change at run time are
+read-only. A set-parameters call is validated as a whole before anything is applied (with
+SetParametersAtomically, all or nothing; the plain SetParameters service sets each
+parameter alone, as ROS defines it). Setting `model`, `source` or `robots` at run time
+swaps them without restarting; one that cannot be loaded is refused and the old one kept.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import sys
@@ -64,35 +102,46 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import JumpThreshold, TimeJump
 from rclpy.duration import Duration
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from corr_transfer.data.approach import check_velocities, start_from
 from corr_transfer.data.conditioning import nearest_indices, parse_phases
-from corr_transfer.data.limits import POLICIES, check_trajectories
+from corr_transfer.data.limits import POLICIES, check_trajectory
 from corr_transfer.data.states import StateError, state_from_message, unwrap_yaw
+from corr_transfer.data.tracking import DONE, PathTracker, TrackerLimits, TrackerSettings
 from corr_transfer.data.trajectory import build_command
 from corr_transfer.model.checkpoint import ModelFileError
 from corr_transfer.model.correspondence import ConditioningError, CorrespondenceModel
 from corr_transfer.model.ensemble import ModelEnsemble, load_models
 from corr_transfer.nodes.common import (
+    DIAG_ERROR,
+    DIAG_OK,
+    DIAG_WARN,
     LATCHED,
     RELIABLE,
     SENSOR,
     SERVICE_QOS,
+    Diagnostics,
     Throttle,
     declare,
     log_response,
     message_class,
+    resolve_config,
     ros_types,
     run,
     wall_timer,
 )
-from corr_transfer.robots import MOBILE, Robot
+from corr_transfer.robots import MOBILE, Robot, RobotSet, RobotSetError, load_robot_set
 
 NAME = "transfer_node"
+# Parameters held under another attribute name (self.model is the loaded model).
+ATTRIBUTES = {"model": "model_path"}
+ONLINE_STARTS = ("first_publication", "first_observation")
+CONTROLLER_INTERFACES = ("topic", "action")
 
 
 class ObservationBuffer:
@@ -144,77 +193,54 @@ class ObservationBuffer:
         return self._elapsed[: self._n].copy(), self._states[: self._n].copy()
 
 
-class TransferNode(Node):
+@dataclasses.dataclass
+class TargetState:
+    """A target robot's latest state: stamp (s, node clock), state, when it was taken (steady s)."""
+
+    stamp: float
+    state: np.ndarray
+    received: float
+
+
+class TransferNode(LifecycleNode):
     def __init__(self, **kwargs) -> None:
         super().__init__(NAME, **kwargs)
         self._types = ros_types()
         self._throttle = Throttle()
-        self.model_path = str(declare(self, "model", "", "path of the model file (.safetensors) to transfer with; "
-                                      "several, comma-separated: their average"))
-        self.source = str(declare(self, "source", "", "name of the source robot, as in the model's robot set"))
-        self.online = bool(declare(self, "online", False, "re-condition and republish as observations arrive"))
-        self.points = int(declare(self, "points", 100, "points per published trajectory"))
-        self.online_rate = float(declare(self, "online_rate", 20.0,
-                                         "online mode: most re-conditionings per second (Hz)", read_only=True))
-        self.min_observations = int(declare(self, "min_observations", 1,
-                                            "online mode: observations needed before the first publication"))
-        self.online_min_phase = float(declare(self, "online_min_phase", 0.0,
-                                              "online mode: publish once the source has reached this phase"))
-        self.online_start = str(declare(self, "online_start", "first_publication",
-                                        "online mode: start of the trajectories, 'first_publication' "
-                                        "or 'first_observation'"))
-        self.max_conditioning = int(declare(self, "max_conditioning", 100,
-                                            "most observations given to the model (spread evenly over those held)"))
-        self.condition_phases = str(declare(self, "condition_phases", "",
-                                            "comma-separated phases to condition at (nearest observations); "
-                                            "empty: all observations"))
-        self.queue_depth = int(declare(self, "queue_depth", 50,
-                                       "source subscription queue (sensor-data QoS, best effort): messages "
-                                       "that may wait while the node conditions", read_only=True))
-        self.buffer_size = int(declare(self, "buffer_size", 20000,
-                                       "most observations held; beyond, every second one is dropped",
-                                       read_only=True))
-        self.max_phase = float(declare(self, "max_phase", 1.5, "observations past this phase are skipped "
-                                                               "(the source ran longer than demonstrated)"))
-        self.start_delay = float(declare(self, "start_delay", 0.0,
-                                         "~/condition: seconds from now to the trajectories' start"))
-        self.publish_std = bool(declare(self, "publish_std", True, "also publish <command_topic>/std"))
-        self.limit_policy = str(declare(self, "limit_policy", "clip",
-                                        "generated values outside the robot set's joint_limits: 'clip' "
-                                        "them, or 'refuse' that robot's trajectory"))
-        if self.limit_policy not in POLICIES:
-            self.get_logger().error(f"limit_policy '{self.limit_policy}' is not one of {', '.join(POLICIES)}: "
-                                    "using 'refuse'")
-            self.limit_policy = "refuse"
-        self.max_stamp_age = float(declare(self, "max_stamp_age", 60.0,
-                                           "skip observations stamped more than this many seconds before the "
-                                           "node's clock (0: no check; replay old bags with use_sim_time)"))
-        self.max_stamp_lead = float(declare(self, "max_stamp_lead", 1.0,
-                                            "skip observations stamped more than this many seconds after the "
-                                            "node's clock (0: no check)"))
-        self.model_topic = str(declare(self, "model_topic", "",
-                                       "std_msgs/String topic announcing new model paths to switch to "
-                                       "(e.g. /trainer_node/model); empty: none", read_only=True))
-
-        threads = int(declare(self, "threads", 1, "torch CPU threads for inference (small networks: 1 is fastest)",
-                              read_only=True))
+        d = self._declare_parameters()
         import torch
 
-        torch.set_num_threads(max(1, threads))  # more threads only contend on a shared machine
+        torch.set_num_threads(max(1, d["threads"]))  # more threads only contend on a shared machine
         self.model: CorrespondenceModel | ModelEnsemble | None = None
-        self.model_error = "no model: set the 'model' parameter to a model file"
+        self.robot_set: RobotSet | None = None  # the deployed robot set (model's, or the `robots` file)
+        self.model_error = "not configured"
+        self.lifecycle = "unconfigured"
         self._buffer = ObservationBuffer(self.buffer_size)
         self._t0: float | None = None
         self._online_origin: float | None = None
+        self._start_states: dict[str, np.ndarray | None] = {}
         self._reset()  # the rest of the per-task state, as a reset leaves it
         self._subscription = None
-        self._command_pubs: dict[tuple[str, str], object] = {}
+        self._target_subs: dict[str, object] = {}
+        self._current: dict[str, TargetState] = {}
+        self._pubs: dict[tuple[str, str], object] = {}  # (topic, type) -> publisher
+        self._trackers: dict[str, PathTracker] = {}
+        self._action_clients: dict[str, object] = {}
+        self._action_results: dict[str, str] = {}
+        self._outputs: dict[str, str] = {}  # robot -> what happened to its last trajectory
+        self._tracker_notes: dict[str, str] = {}
+        self._timers: list = []
+        self._model_sub = None
         self.conditionings = 0
         self._received = 0
         self._lags: deque[float] = deque(maxlen=5000)
         self._condition_ms: deque[float] = deque(maxlen=1000)
+        self._last_condition_ms: float | None = None
+        self._last_result = ""
+        self._error = ("", -1e9)
+        self._said_no_control_msgs = False
+        self._follow_joint_trajectory = None
 
-        self._load(self.model_path, self.source, initial=True)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.create_service(Trigger, "~/condition", self._srv_condition, qos_profile=SERVICE_QOS)
         self.create_service(Trigger, "~/reset", self._srv_reset, qos_profile=SERVICE_QOS)
@@ -223,62 +249,285 @@ class TransferNode(Node):
         self._jump_handle = self.get_clock().create_jump_callback(
             JumpThreshold(min_forward=None, min_backward=Duration(seconds=-0.5), on_clock_change=False),
             post_callback=self._on_clock_jump)
-        self._timer = self.create_timer(1.0 / max(self.online_rate, 1e-3), self._online_tick)
         self._status_pub = self.create_publisher(String, "~/status", RELIABLE)
-        status_rate = float(declare(self, "status_rate", 1.0, "~/status messages per second (0: none)",
-                                    read_only=True))
-        if status_rate > 0:
-            wall_timer(self, 1.0 / status_rate, self._publish_status)  # also while a simulator is paused
-        if self.model_topic:
-            self.create_subscription(String, self.model_topic, self._on_model_announced, LATCHED)
-        self.get_logger().info(f"ready: online={self.online}, services ~/condition ~/reset ~/reload"
+        if d["status_rate"] > 0:
+            wall_timer(self, 1.0 / d["status_rate"], self._publish_status)  # also while a simulator is paused
+        self.diagnostics = (Diagnostics(self, self._diagnostics, d["diagnostics_period"])
+                            if d["diagnostics_period"] > 0 else None)
+        state = "unconfigured (autostart false: configure and activate it through ~/change_state)"
+        if self.autostart:
+            if self.trigger_configure() == TransitionCallbackReturn.SUCCESS:
+                self.trigger_activate()
+            state = self.lifecycle + ("" if self.lifecycle == "active" else f": {self.model_error}")
+        self.get_logger().info(f"ready: {state}; online={self.online}, services ~/condition ~/reset ~/reload"
                                + (f", following models announced on {self.model_topic}" if self.model_topic else ""))
+
+    # ------------------------------------------------------------------ parameters
+
+    def _declare_parameters(self) -> dict:
+        """Every parameter, with its range or choices; the read-only ones are returned, the rest set on self."""
+        def p(name, default, text, read_only=False, **limits):
+            value = declare(self, name, default, text, read_only, **limits)
+            if not read_only:
+                setattr(self, ATTRIBUTES.get(name, name), value)
+            return value
+
+        p("model", "", "path of the model file (.safetensors) to transfer with; several, comma-separated: "
+                       "their average")
+        p("source", "", "name of the source robot, as in the model's robot set")
+        p("robots", "", "robot-set file matching the model's robots, adding what real robots need (controllers, "
+                        "cmd_vel_topic, limits); empty: the model's own robot set")
+        p("online", False, "re-condition and republish as observations arrive")
+        p("points", 100, "points per published trajectory", minimum=2, maximum=100000)
+        p("min_observations", 1, "online mode: observations needed before the first publication", minimum=1)
+        p("online_min_phase", 0.0, "online mode: publish once the source has reached this phase",
+          minimum=0.0, maximum=10.0)
+        p("online_start", "first_publication", "online mode: start of the trajectories", choices=ONLINE_STARTS)
+        p("max_conditioning", 100, "most observations given to the model (spread evenly over those held; "
+                                   "0: all)", minimum=0)
+        p("condition_phases", "", "comma-separated phases to condition at (nearest observations); empty: all "
+                                  "observations")
+        p("max_phase", 1.5, "observations past this phase are skipped (the source ran longer than demonstrated)",
+          minimum=0.0)
+        p("start_delay", 0.0, "~/condition: seconds from now to the trajectories' start", minimum=0.0,
+          maximum=3600.0)
+        p("publish_std", True, "also publish the standard deviations on ~/<robot>/std (Float64MultiArray)")
+        p("limit_policy", "clip", "generated values outside the robot set's joint_limits: 'clip' them, or "
+                                  "'refuse' that robot's trajectory", choices=POLICIES)
+        p("max_stamp_age", 60.0, "skip observations stamped more than this many seconds before the node's clock "
+                                 "(0: no check; replay old bags with use_sim_time)", minimum=0.0)
+        p("max_stamp_lead", 1.0, "skip observations stamped more than this many seconds after the node's clock "
+                                 "(0: no check)", minimum=0.0)
+        p("approach_time", 1.0, "seconds in which a trajectory goes from the target's current state to the "
+                                "generated one (0: start at the generated start)", minimum=0.0, maximum=600.0)
+        p("require_current_state", False, "refuse a target's trajectory while its current state is unknown "
+                                          "(false: publish it as generated, and say so)")
+        p("max_state_age", 0.0, "a target state stamped more than this many seconds before the node's clock "
+                                "counts as unknown (0: the latest one counts, however old)", minimum=0.0)
+        p("odom_timeout", 1.0, "path tracker: seconds without odometry (steady clock) before it stops the base",
+          minimum=0.0)
+        p("lookahead_time", TrackerSettings.lookahead_time, "path tracker: seconds ahead on the path it steers "
+                                                            "to", minimum=0.0, maximum=10.0)
+        p("goal_tolerance", TrackerSettings.goal_tolerance, "path tracker: metres from the path's end at "
+                                                            "which it stops", minimum=0.001, maximum=10.0)
+        d = {
+            "online_rate": p("online_rate", 20.0, "online mode: most re-conditionings per second (Hz)", True,
+                             minimum=0.01, maximum=1000.0),
+            "queue_depth": p("queue_depth", 50, "source subscription queue (sensor-data QoS, best effort): "
+                                                "messages that may wait while the node conditions", True,
+                             minimum=1, maximum=100000),
+            "buffer_size": p("buffer_size", 20000, "most observations held; beyond, every second one is dropped",
+                             True, minimum=16, maximum=10_000_000),
+            "model_topic": p("model_topic", "", "std_msgs/String topic announcing new model paths to switch to "
+                                                "(e.g. /trainer_node/model); empty: none", True),
+            "threads": p("threads", 1, "torch CPU threads for inference (small networks: 1 is fastest)", True,
+                         minimum=1, maximum=256),
+            "status_rate": p("status_rate", 1.0, "~/status messages per second (0: none)", True, minimum=0.0,
+                             maximum=100.0),
+            "diagnostics_period": p("diagnostics_period", 1.0, "seconds between /diagnostics messages (0: none)",
+                                    True, minimum=0.0, maximum=3600.0),
+            "control_rate": p("control_rate", 20.0, "path tracker: velocity commands per second (Hz)", True,
+                              minimum=1.0, maximum=1000.0),
+            "controller_interface": p("controller_interface", "topic", "with controllers in the robot set: "
+                                      "'topic' (<controller>/joint_trajectory) or 'action' (FollowJointTrajectory "
+                                      "goals; needs control_msgs, else the topic)", True,
+                                      choices=CONTROLLER_INTERFACES),
+            "autostart": p("autostart", True, "configure and activate at start-up (false: wait for the lifecycle "
+                                              "transitions)", True),
+        }
+        for name in ("online_rate", "queue_depth", "buffer_size", "model_topic", "control_rate",
+                     "controller_interface", "autostart"):
+            setattr(self, name, d[name])
+        return d
+
+    def _check_values(self, values: dict) -> str | None:
+        """Why these new values are not acceptable, or None (nothing is applied here)."""
+        for name, value in values.items():
+            if name == "condition_phases":
+                try:
+                    parse_phases(str(value))
+                except ValueError as exc:
+                    return str(exc)
+            elif name == "online_start" and value not in ONLINE_STARTS:
+                return f"online_start must be one of {', '.join(ONLINE_STARTS)}, got '{value}'"
+            elif name == "limit_policy" and value not in POLICIES:
+                return f"limit_policy must be one of {', '.join(POLICIES)}, got '{value}'"
+            elif name == "points" and int(value) < 2:
+                return "points must be at least 2"
+            elif isinstance(value, float) and not math.isfinite(value):
+                return f"{name} must be finite, got {value}"
+        return None
+
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        """All of a call's values checked first, the model loaded if it changes, and only then applied."""
+        values = {p.name: p.value for p in params}
+        why = self._check_values(values)
+        prepared = None
+        if why is None and self.lifecycle in ("inactive", "active") and {"model", "source", "robots"} & set(values):
+            path = str(values.get("model", self.model_path))
+            source = str(values.get("source", self.source))
+            robots = str(values.get("robots", self.robots))
+            try:
+                prepared = self._prepare(path, source, robots, force="model" in values)
+            except ValueError as exc:
+                why = str(exc)
+        if why is not None:
+            self._set_error(f"refused {', '.join(sorted(values))} change: {why}")
+            self.get_logger().error(self._error[0])
+            return SetParametersResult(successful=False, reason=why)
+        for name, value in values.items():
+            attr = ATTRIBUTES.get(name, name)
+            if prepared is not None and name in ("model", "source", "robots"):
+                continue  # _apply below sets them, seeing what changed
+            if hasattr(self, attr):
+                setattr(self, attr, type(getattr(self, attr))(value))
+            self.get_logger().info(f"{name} = {value}")
+        if prepared is not None:
+            self._apply(*prepared)
+        elif "publish_std" in values and self.lifecycle in ("inactive", "active"):
+            self._setup_outputs()
+        if {"lookahead_time", "goal_tolerance"} & set(values):
+            for tracker in self._trackers.values():
+                tracker.settings = self._tracker_settings()
+        return SetParametersResult(successful=True)
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            model, path, source, robots_file, robots = self._prepare(self.model_path, self.source, self.robots,
+                                                                     force=True)
+        except ValueError as exc:
+            self.model_error = f"configure failed: {exc}"
+            self._set_error(self.model_error)
+            self.get_logger().error(self.model_error)
+            return TransitionCallbackReturn.FAILURE
+        self.lifecycle = "inactive"
+        self._apply(model, path, source, robots_file, robots)
+        if self.model_topic and self._model_sub is None:
+            self._model_sub = self.create_subscription(String, self.model_topic, self._on_model_announced, LATCHED)
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.lifecycle = "active"
+        self._setup_inputs(resubscribe=True)
+        self._timers = [self.create_timer(1.0 / max(self.online_rate, 1e-3), self._online_tick),
+                        self.create_timer(1.0 / max(self.control_rate, 1e-3), self._control_tick)]
+        self.get_logger().info("active: subscribing and publishing")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._stop_output("deactivated")
+        self.lifecycle = "inactive"
+        self.get_logger().info("inactive: no subscriptions, no output")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._unload()
+        self.get_logger().info("unconfigured: model unloaded")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        if self.lifecycle == "active":
+            self._stop_output("shutting down")
+        self._unload()
+        self.lifecycle = "finalized"
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.get_logger().error(f"lifecycle error in state {state.label}: unloading")
+        try:
+            self._stop_output("error")
+            self._unload()
+        except Exception as exc:
+            self.get_logger().error(f"while recovering: {exc!r}")
+        return TransitionCallbackReturn.SUCCESS
+
+    def _stop_output(self, why: str) -> None:
+        """No subscriptions, timers or trajectories any more; every base this node drives stopped."""
+        self.lifecycle = "inactive"
+        for timer in self._timers:
+            self.destroy_timer(timer)
+        self._timers = []
+        self._stop_bases(why, force=True)
+        self._teardown_inputs()
+
+    def _unload(self) -> None:
+        self._teardown_inputs()
+        for key in list(self._pubs):
+            self.destroy_publisher(self._pubs.pop(key))
+        self._trackers.clear()
+        self._action_clients.clear()
+        if self._model_sub is not None:
+            self.destroy_subscription(self._model_sub)
+            self._model_sub = None
+        self.model, self.robot_set = None, None
+        self.model_error = "not configured"
+        self.lifecycle = "unconfigured"
+        self._reset()
+
+    def close(self) -> None:
+        """On shutdown (common.run): stop any base this node drives."""
+        if self.lifecycle == "active":
+            self._stop_bases("shutting down", force=True)
 
     # ----------------------------------------------------------------- model and source
 
-    def _load(self, path: str, source: str, initial: bool = False, force: bool = False) -> str | None:
-        """Switch to (path, source); returns why not (the old state is kept), or None on success."""
+    def _prepare(self, path: str, source: str, robots_file: str, force: bool = False):
+        """(model, path, source, robots file, deployed robot set) for these values, loaded and checked;
+        ValueError saying why not. Nothing is changed here."""
         model = self.model
-        if path != self.model_path or force or model is None:
-            if not path:
-                model, self.model_error = None, "no model: set the 'model' parameter to a model file"
-            else:
+        if force or path != self.model_path or model is None:
+            model = None
+            if path:
                 try:
                     # Several files, comma-separated: their average (model/ensemble.py).
                     model = load_models([Path(p.strip()).expanduser() for p in path.split(",") if p.strip()])
                 except Exception as exc:  # ModelFileError, or anything a foreign file provokes: refuse it
                     if not isinstance(exc, ModelFileError):
                         exc = ModelFileError(f"{path}: cannot load: {exc!r}")
-                    if initial:
-                        self.model_error = f"no model: {exc}"
-                        self.get_logger().error(f"cannot load model: {exc}")
-                    return str(exc)
+                    raise ValueError(str(exc)) from None
+        robots = None if model is None else model.robots
+        if robots_file:
+            try:
+                deployed = load_robot_set(resolve_config(robots_file))
+            except RobotSetError as exc:
+                raise ValueError(str(exc)) from None
+            if model is not None:
+                diffs = model.robots.differences(deployed)
+                if diffs:
+                    raise ValueError(f"robot set {robots_file} does not match the model's: {'; '.join(diffs)}")
+            robots = deployed
         if model is not None and source and source not in model.robots:
-            reason = f"unknown source robot '{source}' (model has {', '.join(model.robots.names)})"
-            if initial:
-                self.model, self.model_path, self.source = model, path, source
-                self.model_error = reason
-                self.get_logger().error(reason)
-            return reason
+            raise ValueError(f"unknown source robot '{source}' (model has {', '.join(model.robots.names)})")
+        return model, path, source, robots_file, robots
+
+    def _apply(self, model, path: str, source: str, robots_file: str, robots: RobotSet | None) -> None:
         before = (self.source, self._source_key())
-        self.model, self.model_path, self.source = model, path, source
-        resubscribe = initial or before != (self.source, self._source_key())
+        self.model, self.model_path, self.source, self.robots, self.robot_set = model, path, source, robots_file, \
+            robots
         if model is None:
-            self._setup_topics(resubscribe)
-            self.get_logger().warning(self.model_error)
-            return None
-        if not source:
+            self.model_error = "no model: set the 'model' parameter to a model file"
+        elif not source:
             self.model_error = f"no source: set the 'source' parameter to one of {', '.join(model.robots.names)}"
-            self.get_logger().error(self.model_error)
         else:
             self.model_error = ""
-        self._setup_topics(resubscribe)
+        self._setup_outputs()
+        if self.lifecycle == "active":
+            self._setup_inputs(resubscribe=before != (self.source, self._source_key()))
+        elif before != (self.source, self._source_key()):
+            self._reset()
+        if model is None:
+            self.get_logger().warning(self.model_error)
+            return
+        if self.model_error:
+            self.get_logger().error(self.model_error)
         s = model.info
         self.get_logger().info(
             f"model {path}: method {model.method}, robots {', '.join(model.robots.names)} "
             f"(demonstrated durations {', '.join(f'{n} {d:.2f} s' for n, d in model.durations.items())})"
-            + (f", trained on {len(s.get('train_demos', []))} demonstrations" if s else ""))
-        return None
+            + (f", trained on {len(s.get('train_demos', []))} demonstrations" if s else "")
+            + (f"; robot set {robots_file}" if robots_file else ""))
 
     def _source_key(self) -> tuple[str, str] | None:
         if self.model is None or self.source not in self.model.robots:
@@ -286,29 +535,81 @@ class TransferNode(Node):
         robot = self.model.robots[self.source]
         return robot.state_topic, robot.state_type
 
-    def _setup_topics(self, resubscribe: bool) -> None:
-        model = self.model
-        wanted: dict[tuple[str, str], Robot] = {}
-        if self._source_key() is not None:
-            for robot in model.robots:
-                if robot.name == self.source:
-                    continue
-                wanted[(robot.command_topic, robot.command_type)] = robot
-                if self.publish_std:
-                    wanted[(robot.command_topic + "/std", robot.command_type)] = robot
-        for key in list(self._command_pubs):
+    def _targets(self) -> list[Robot]:
+        if self.robot_set is None or self._source_key() is None:
+            return []
+        return [r for r in self.robot_set if r.name != self.source]
+
+    def _setup_outputs(self) -> None:
+        """Publishers for every target's outputs (created at configure; output is let out only while active)."""
+        from geometry_msgs.msg import TwistStamped
+        from std_msgs.msg import Float64MultiArray
+        from trajectory_msgs.msg import JointTrajectory
+
+        wanted: dict[tuple[str, str], tuple[type, QoSProfile]] = {}
+        trackers: dict[str, PathTracker] = {}
+        use_actions = self._actions_available()
+        for robot in self._targets():
+            wanted[(robot.command_topic, robot.command_type)] = (message_class(robot.command_type), LATCHED)
+            if self.publish_std:
+                wanted[(f"~/{robot.name}/std", "std")] = (Float64MultiArray, LATCHED)
+            for controller in robot.controllers:
+                if not use_actions:
+                    wanted[(controller.trajectory_topic, "controller")] = (JointTrajectory, RELIABLE)
+            if robot.kind == MOBILE and robot.cmd_vel_topic:
+                wanted[(robot.cmd_vel_topic, "cmd_vel")] = (TwistStamped, RELIABLE)
+                old = self._trackers.get(robot.name)
+                trackers[robot.name] = old if old is not None and old.limits == TrackerLimits.of(robot) else \
+                    PathTracker(TrackerLimits.of(robot), self._tracker_settings())
+        for key in list(self._pubs):
             if key not in wanted:
-                self.destroy_publisher(self._command_pubs.pop(key))
-        for key in wanted:
-            if key not in self._command_pubs:
-                self._command_pubs[key] = self.create_publisher(message_class(key[1]), key[0], LATCHED)
+                self.destroy_publisher(self._pubs.pop(key))
+        for key, (msg_type, qos) in wanted.items():
+            if key not in self._pubs:
+                self._pubs[key] = self.create_publisher(msg_type, key[0], qos)
+        self._trackers = trackers
+        if use_actions:
+            self._setup_action_clients()
+
+    def _tracker_settings(self) -> TrackerSettings:
+        return dataclasses.replace(TrackerSettings(), lookahead_time=float(self.lookahead_time),
+                                   goal_tolerance=float(self.goal_tolerance))
+
+    def _actions_available(self) -> bool:
+        if self.controller_interface != "action":
+            return False
+        if self._follow_joint_trajectory is None:
+            try:
+                from control_msgs.action import FollowJointTrajectory
+            except ImportError:
+                if not self._said_no_control_msgs:
+                    self._said_no_control_msgs = True
+                    self.get_logger().warning("controller_interface is 'action' but control_msgs is not installed: "
+                                              "sending trajectories on the controllers' joint_trajectory topics")
+                return False
+            self._follow_joint_trajectory = FollowJointTrajectory
+        return True
+
+    def _setup_action_clients(self) -> None:
+        from rclpy.action import ActionClient
+
+        wanted = {c.action_name for r in self._targets() for c in r.controllers}
+        for name in list(self._action_clients):
+            if name not in wanted:
+                self._action_clients.pop(name).destroy()
+        for name in wanted:
+            if name not in self._action_clients:
+                self._action_clients[name] = ActionClient(self, self._follow_joint_trajectory, name)
+
+    def _setup_inputs(self, resubscribe: bool) -> None:
+        """The source's subscription (resubscribed when it changed) and every target's state subscription."""
         if resubscribe:
             if self._subscription is not None:
                 self.destroy_subscription(self._subscription)
                 self._subscription = None
             self._reset()
             if self._source_key() is not None:
-                robot = model.robots[self.source]
+                robot = self.model.robots[self.source]
                 # Sensor-data QoS (best effort, volatile), with room to absorb a conditioning's pause.
                 qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=max(1, self.queue_depth),
                                  reliability=SENSOR.reliability, durability=SENSOR.durability)
@@ -317,52 +618,45 @@ class TransferNode(Node):
                     message_class(robot.state_type), topic, self._on_state, qos,
                     event_callbacks=SubscriptionEventCallbacks(matched=lambda status: self.get_logger().info(
                         f"{topic}: {status.current_count} publisher(s) matched")))
-                targets = [f"{r.name} on {r.command_topic}" for r in model.robots if r.name != self.source]
+                targets = [f"{r.name} on {r.command_topic}" for r in self._targets()]
                 self.get_logger().info(f"source '{robot.name}': listening on {robot.state_topic} "
                                        f"({robot.state_type}); targets: {'; '.join(targets)}")
+        wanted = {r.name: r for r in self._targets()}
+        for name in list(self._target_subs):
+            if name not in wanted or self._target_subs[name][0] != wanted[name].state_topic:
+                self.destroy_subscription(self._target_subs.pop(name)[1])
+                self._current.pop(name, None)
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=SENSOR.reliability,
+                         durability=SENSOR.durability)
+        for name, robot in wanted.items():
+            if name not in self._target_subs:
+                sub = self.create_subscription(message_class(robot.state_type), robot.state_topic,
+                                               lambda msg, r=robot: self._on_target_state(r, msg), qos)
+                self._target_subs[name] = (robot.state_topic, sub)
 
-    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
-        values = {p.name: p.value for p in params}
-        if "model" in values or "source" in values:
-            path = str(values.get("model", self.model_path))
-            source = str(values.get("source", self.source))
-            why = self._load(path, source, force="model" in values)
-            if why is not None:
-                self.get_logger().error(f"refused {', '.join(sorted(values))} change: {why}")
-                return SetParametersResult(successful=False, reason=why)
-        for name in ("online", "online_min_phase", "online_start", "points", "min_observations", "max_conditioning",
-                     "max_phase", "start_delay", "condition_phases", "publish_std", "limit_policy",
-                     "max_stamp_age", "max_stamp_lead"):
-            if name not in values:
-                continue
-            if name == "condition_phases":
-                try:
-                    parse_phases(str(values[name]))
-                except ValueError as exc:
-                    return SetParametersResult(successful=False, reason=str(exc))
-            if name == "online_start" and values[name] not in ("first_publication", "first_observation"):
-                return SetParametersResult(successful=False,
-                                           reason="online_start must be first_publication or first_observation")
-            if name == "limit_policy" and values[name] not in POLICIES:
-                return SetParametersResult(successful=False, reason=f"limit_policy must be one of {POLICIES}")
-            if name == "points" and int(values[name]) < 2:
-                return SetParametersResult(successful=False, reason="points must be at least 2")
-            setattr(self, name, type(getattr(self, name))(values[name]))
-            if name == "publish_std":
-                self._setup_topics(resubscribe=False)
-            self.get_logger().info(f"{name} = {values[name]}")
-        return SetParametersResult(successful=True)
+    def _teardown_inputs(self) -> None:
+        if self._subscription is not None:
+            self.destroy_subscription(self._subscription)
+            self._subscription = None
+        for _, sub in self._target_subs.values():
+            self.destroy_subscription(sub)
+        self._target_subs.clear()
+        self._current.clear()
 
     def _on_model_announced(self, msg: String) -> None:
         path = msg.data.strip()
         if not path:
             return
+        if self.lifecycle == "unconfigured":
+            self.get_logger().info(f"model announced on {self.model_topic} while unconfigured: {path} (kept for "
+                                   "configure)")
         if path == self.model_path and self.model is not None:
             # The trainer retrained into the same file: every announcement is a new model.
             self.get_logger().info(f"model announced again on {self.model_topic}: reloading {path}")
-            why = self._load(path, self.source, force=True)
-            if why is not None:
-                self.get_logger().error(f"kept the current model: {why}")
+            try:
+                self._apply(*self._prepare(path, self.source, self.robots, force=True))
+            except ValueError as exc:
+                self.get_logger().error(f"kept the current model: {exc}")
             return
         self.get_logger().info(f"new model announced on {self.model_topic}: {path}")
         result = self.set_parameters([Parameter("model", value=path)])[0]
@@ -376,6 +670,7 @@ class TransferNode(Node):
         self._buffer.clear()
         self._t0 = None
         self._online_origin = None
+        self._start_states = {}
         self._last_stamp = -math.inf
         self._skipped = 0
         self._last_skip = ""
@@ -385,12 +680,17 @@ class TransferNode(Node):
 
     def _on_clock_jump(self, jump: TimeJump) -> None:
         count = self._reset()
+        self._current.clear()  # the old world's states and times mean nothing now
+        self._stop_bases("the clock jumped back")
         self.get_logger().warning(f"the clock jumped back by {-jump.delta.nanoseconds * 1e-9:.3f} s (simulation "
                                   f"restarted?): forgot {count} observation(s); the next one is phase 0")
 
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
     def _on_state(self, msg) -> None:
         model, robot = self.model, self.model.robots[self.source] if self.model and self.source else None
-        if robot is None:
+        if robot is None or self.lifecycle != "active":
             return
         try:
             stamp, state = state_from_message(robot, msg)
@@ -400,7 +700,7 @@ class TransferNode(Node):
         except Exception as exc:  # anything else a malformed message can cause
             self._skip("bad", f"skipped an unreadable message on {robot.state_topic}: {exc!r}")
             return
-        now = self.get_clock().now().nanoseconds * 1e-9
+        now = self._now()
         if stamp <= 0.0:  # unset header: the receive time is the best we have
             stamp = now
         if now > 0.0:  # zero: simulated time not received yet, nothing to compare with
@@ -438,6 +738,17 @@ class TransferNode(Node):
         # Receive lag (the clock when the message was taken minus its stamp): meaningful when both use one clock.
         self._lags.append(now - stamp)
 
+    def _on_target_state(self, robot: Robot, msg) -> None:
+        try:
+            stamp, state = state_from_message(robot, msg)
+        except Exception as exc:  # StateError, or anything a malformed message causes: skip it
+            text = self._throttle(f"target-{robot.name}", f"skipped a message on {robot.state_topic} (current "
+                                                          f"state of '{robot.name}'): {exc}")
+            if text:
+                self.get_logger().warning(text)
+            return
+        self._current[robot.name] = TargetState(stamp if stamp > 0 else self._now(), state, time.monotonic())
+
     def _skip(self, key: str, text: str) -> None:
         self._skipped += 1
         self._last_skip = text
@@ -445,10 +756,37 @@ class TransferNode(Node):
         if text:
             self.get_logger().warning(text)
 
+    def _set_error(self, text: str) -> None:
+        self._error = (text, time.monotonic())
+
     # ---------------------------------------------------------------------- transfer
+
+    def _current_state(self, robot: Robot) -> tuple[np.ndarray | None, str]:
+        """The target's current state, or None and why it is not known."""
+        entry = self._current.get(robot.name)
+        if entry is None:
+            return None, f"no current state of '{robot.name}' on {robot.state_topic} yet"
+        age = self._now() - entry.stamp
+        if 0 < self.max_state_age < age:
+            return None, (f"the current state of '{robot.name}' on {robot.state_topic} is {age:.2f} s old "
+                          f"(max_state_age {self.max_state_age:g} s)")
+        return entry.state, ""
+
+    def _start_state(self, robot: Robot, online: bool) -> tuple[np.ndarray | None, str]:
+        """Where this target's trajectory starts: its current state, or (online republications) its state at
+        the first publication since the reset, as the trajectory's start time stays the same."""
+        if online and robot.name in self._start_states:
+            return self._start_states[robot.name], ""
+        state, why = self._current_state(robot)
+        if online:
+            self._start_states[robot.name] = state
+        return state, why
 
     def condition(self, online: bool = False) -> tuple[bool, str]:
         """Condition on the held observations and publish; (success, what was done or why not)."""
+        if self.lifecycle != "active":
+            why = f"{NAME} is {self.lifecycle}" + (f" ({self.model_error})" if self.model_error else "")
+            return False, why + ": activate it (lifecycle transitions configure, activate) to condition"
         model = self.model
         if model is None or self.model_error:
             return False, self.model_error or "no model loaded"
@@ -476,37 +814,195 @@ class TransferNode(Node):
         elif online and self._online_origin is not None:
             start_seconds = self._online_origin
         else:
-            start_seconds = self.get_clock().now().nanoseconds * 1e-9 + self.start_delay
+            start_seconds = self._now() + self.start_delay
             if online:
                 self._online_origin = start_seconds
         published, notes = [], []
-        for name, check in check_trajectories(model.robots, trajectories, self.limit_policy).items():
-            target, trajectory = model.robots[name], check.trajectory
-            if check.note:
-                notes.append(f"{name} {check.note}")
-            pub = self._command_pubs.get((target.command_topic, target.command_type))
-            if pub is None or trajectory is None:
+        for target in self._targets():
+            trajectory = trajectories.get(target.name)
+            if trajectory is None:
                 continue
-            pub.publish(build_command(self._types, target, trajectory, start_seconds))
-            std_pub = self._command_pubs.get((target.command_topic + "/std", target.command_type))
-            if std_pub is not None:
-                std_pub.publish(build_command(self._types, target, trajectory, start_seconds, trajectory.std))
-            published.append(f"{name} on {target.command_topic} ({len(trajectory.times)} points over "
+            trajectory, said = self._checked(target, trajectory, online)
+            notes += [f"{target.name} {note}" for note in said]
+            if trajectory is None:
+                self._outputs[target.name] = said[-1]
+                continue
+            where = self._publish_trajectory(target, trajectory, start_seconds)
+            self._outputs[target.name] = f"published on {where}"
+            published.append(f"{target.name} on {where} ({len(trajectory.times)} points over "
                              f"{trajectory.duration:.2f} s, mean std {float(np.mean(trajectory.std)):.3g})")
         self.conditionings += 1
-        self._condition_ms.append(1e3 * (time.perf_counter() - start))
+        took = 1e3 * (time.perf_counter() - start)
+        self._condition_ms.append(took)
+        self._last_condition_ms = took
         self._dirty = False
         text = (f"conditioned on {len(idx)} of {len(self._buffer)} observation(s) of '{robot.name}' "
-                f"(phase {phases[0]:.2f}..{phases[-1]:.2f}) in {1e3 * (time.perf_counter() - start):.1f} ms; "
+                f"(phase {phases[0]:.2f}..{phases[-1]:.2f}) in {took:.1f} ms; "
                 + (f"published {'; '.join(published)}" if published else "published nothing")
                 + (f"; {'; '.join(notes)}" if notes else ""))
+        self._last_result = text
         return bool(published), text
+
+    def _checked(self, robot: Robot, trajectory, online: bool):
+        """(the trajectory to send or None, [what was changed, or last, why it was refused])."""
+        notes = []
+        current, why = self._start_state(robot, online)
+        if current is None:
+            if self.require_current_state:
+                return None, [f"refused: {why} (require_current_state)"]
+            notes.append(f"starts at the generated start, unchecked: {why}")
+        else:
+            start = start_from(robot, trajectory, current, self.approach_time)
+            if start.refused:
+                return None, [start.note]
+            trajectory = start.trajectory
+            if start.note:
+                notes.append(start.note)
+        check = check_trajectory(robot, trajectory, self.limit_policy)
+        if check.refused:
+            return None, notes + [check.note]
+        if check.note:
+            notes.append(check.note)
+        too_fast = check_velocities(robot, check.trajectory)
+        if too_fast:
+            return None, notes + [too_fast + (f" (approach_time {self.approach_time:g} s)"
+                                              if current is not None else "")]
+        return check.trajectory, notes
+
+    def _publish_trajectory(self, robot: Robot, trajectory, start_seconds: float) -> str:
+        """Send one target's trajectory everywhere it goes; returns where, for the response."""
+        msg = build_command(self._types, robot, trajectory, start_seconds)
+        self._pubs[(robot.command_topic, robot.command_type)].publish(msg)
+        where = [robot.command_topic]
+        std_pub = self._pubs.get((f"~/{robot.name}/std", "std"))
+        if std_pub is not None:
+            std_pub.publish(self._std_message(robot, trajectory.std))
+        for controller in robot.controllers:
+            part = self._controller_part(robot, controller, msg)
+            client = self._action_clients.get(controller.action_name)
+            if client is not None:
+                where.append(self._send_goal(controller.action_name, client, part))
+            else:
+                self._pubs[(controller.trajectory_topic, "controller")].publish(part)
+                where.append(controller.trajectory_topic)
+        tracker = self._trackers.get(robot.name)
+        if tracker is not None:
+            tracker.set_path(trajectory.times, trajectory.mean, start_seconds)
+            self._tracker_notes.pop(robot.name, None)
+            where.append(f"{robot.cmd_vel_topic} (tracking)")
+        return ", ".join(where)
+
+    def _std_message(self, robot: Robot, std: np.ndarray):
+        from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+        msg = Float64MultiArray()
+        rows, cols = std.shape
+        msg.layout.dim = [MultiArrayDimension(label="points", size=rows, stride=rows * cols),
+                          MultiArrayDimension(label=",".join(robot.dimensions), size=cols, stride=cols)]
+        msg.data = np.ascontiguousarray(std, dtype=np.float64).ravel().tolist()
+        return msg
+
+    def _controller_part(self, robot: Robot, controller, msg):
+        """The controller's joints of a full JointTrajectory (same header and timing)."""
+        columns = [robot.joints.index(j) for j in controller.joints]
+        empty = self._types.float_array([])
+        points = [self._types.JointTrajectoryPoint(
+            positions=[p.positions[i] for i in columns], velocities=empty, accelerations=empty, effort=empty,
+            time_from_start=p.time_from_start) for p in msg.points]
+        return self._types.JointTrajectory(header=msg.header, joint_names=list(controller.joints), points=points)
+
+    def _send_goal(self, action: str, client, trajectory) -> str:
+        if not client.server_is_ready():
+            self._action_results[action] = "no action server"
+            text = self._throttle(f"action-{action}", f"no action server on {action}: goal not sent")
+            if text:
+                self.get_logger().warning(text)
+            return f"{action} (no server: not sent)"
+        goal = self._follow_joint_trajectory.Goal()
+        goal.trajectory = trajectory
+        future = client.send_goal_async(goal)
+
+        def accepted(fut, action=action):
+            handle = fut.result()
+            if handle is None or not handle.accepted:
+                self._action_results[action] = "goal rejected"
+                self.get_logger().warning(f"{action}: goal rejected")
+                return
+            self._action_results[action] = "executing"
+            handle.get_result_async().add_done_callback(lambda res, action=action: self._goal_done(action, res))
+
+        future.add_done_callback(accepted)
+        return f"{action} (goal)"
+
+    def _goal_done(self, action: str, future) -> None:
+        result = future.result().result
+        code = int(getattr(result, "error_code", 0))
+        text = "succeeded" if code == 0 else f"error {code}: {getattr(result, 'error_string', '')}"
+        self._action_results[action] = text
+        self.get_logger().info(f"{action}: {text}")
+
+    # -------------------------------------------------------------------- base tracker
+
+    def _control_tick(self) -> None:
+        """One velocity command per tracked base, from its latest odometry."""
+        if self.lifecycle != "active":
+            return
+        from geometry_msgs.msg import TwistStamped
+
+        now = self._now()
+        for name, tracker in self._trackers.items():
+            if not (tracker.active or tracker.moving):
+                continue
+            robot = self.robot_set[name]
+            entry = self._current.get(name)
+            if entry is None or (self.odom_timeout > 0 and time.monotonic() - entry.received > self.odom_timeout):
+                tracker.stop()
+                note = f"stopped: no odometry on {robot.state_topic} for {self.odom_timeout:g} s"
+                self._tracker_notes[name] = note
+                self._set_error(f"'{name}' {note}")
+                self.get_logger().error(f"'{name}' {note}")
+                v = w = 0.0
+            else:
+                was = tracker.status
+                v, w = tracker.update(now, entry.state)
+                if tracker.status != was and not tracker.active:
+                    end = tracker.end_pose
+                    miss = math.hypot(entry.state[0] - end[0], entry.state[1] - end[1])
+                    note = f"{tracker.status}: {miss:.3f} m from the path's end"
+                    self._tracker_notes[name] = note
+                    log = self.get_logger().info if tracker.status == DONE else self.get_logger().warning
+                    log(f"'{name}' {note}")
+            msg = TwistStamped()
+            msg.header.stamp = self.get_clock().now().to_msg()
+            msg.header.frame_id = "base_link"
+            msg.twist.linear.x, msg.twist.angular.z = float(v), float(w)
+            self._pubs[(robot.cmd_vel_topic, "cmd_vel")].publish(msg)
+
+    def _stop_bases(self, why: str, force: bool = False) -> None:
+        from geometry_msgs.msg import TwistStamped
+
+        for name, tracker in self._trackers.items():
+            if not (tracker.active or tracker.moving or force):
+                continue
+            tracker.stop()
+            pub = self._pubs.get((self.robot_set[name].cmd_vel_topic, "cmd_vel")) if self.robot_set else None
+            if pub is not None:
+                msg = TwistStamped()
+                msg.header.stamp = self.get_clock().now().to_msg()
+                msg.header.frame_id = "base_link"
+                pub.publish(msg)  # zero: stop
+            self._tracker_notes[name] = f"stopped ({why})"
+
+    # ---------------------------------------------------------------------- services
 
     def _srv_condition(self, request, response):
         try:
             response.success, response.message = self.condition()
         except Exception as exc:  # the contract: a reason, never a crash
             response.success, response.message = False, f"internal error while conditioning: {exc!r}"
+            self._set_error(response.message)
+        if not response.success:
+            self._last_result = response.message
         return log_response(self, "~/condition", response)
 
     def _srv_reset(self, request, response):
@@ -518,11 +1014,17 @@ class TransferNode(Node):
     def _srv_reload(self, request, response):
         if not self.model_path:
             response.success, response.message = False, "no 'model' parameter set: nothing to reload"
+        elif self.lifecycle == "unconfigured":
+            response.success, response.message = False, f"{NAME} is unconfigured: configure it to load the model"
         else:
-            why = self._load(self.model_path, self.source, force=True)
-            response.success = why is None
-            response.message = f"reloaded {self.model_path}" if why is None else f"kept the old model: {why}"
+            try:
+                self._apply(*self._prepare(self.model_path, self.source, self.robots, force=True))
+                response.success, response.message = True, f"reloaded {self.model_path}"
+            except ValueError as exc:
+                response.success, response.message = False, f"kept the old model: {exc}"
         return log_response(self, "~/reload", response, failure="error")
+
+    # ----------------------------------------------------------------------- reports
 
     def _publish_status(self) -> None:
         """What the node holds and how far behind it runs, since the last status (for operators, benchmarks)."""
@@ -537,12 +1039,56 @@ class TransferNode(Node):
                     "max": float(values.max()), "n": int(len(values))}
 
         record = {"model": self.model_path, "source": self.source, "online": self.online,
+                  "lifecycle": self.lifecycle,
                   "held": len(self._buffer), "received": self._received, "skipped": self._skipped,
                   # Publishers of the source topic matched now: 0 means nothing this node would hear.
                   "source_publishers": self._subscription.get_publisher_count() if self._subscription else 0,
                   "decimations": self._buffer.decimations, "conditionings": self.conditionings,
                   "lag_s": stats(lags), "condition_ms": stats(times), "error": self.model_error}
         self._status_pub.publish(String(data=json.dumps(record)))
+
+    def _diagnostics(self) -> list:
+        entries = []
+        loaded = self.model is not None
+        if self.lifecycle == "unconfigured":
+            level = DIAG_ERROR if self.model_error.startswith("configure failed") else DIAG_WARN
+        else:
+            level = DIAG_OK if loaded and not self.model_error else DIAG_WARN
+        message = (f"{self.lifecycle}: " + (self.model_error or f"model loaded, source '{self.source}'"))
+        entries.append(("model", level, message, {
+            "lifecycle state": self.lifecycle, "model loaded": loaded, "model": self.model_path or "none",
+            "method": getattr(self.model, "method", "") if loaded else "", "source": self.source,
+            "robot set": self.robots or ("the model's" if loaded else "none"),
+            "robots": ", ".join(self.robot_set.names) if self.robot_set else ""}))
+        recent_error = self._error[0] if time.monotonic() - self._error[1] < 30.0 else ""
+        last = self._last_condition_ms
+        entries.append(("conditioning", DIAG_WARN if recent_error else DIAG_OK,
+                        recent_error or (f"last condition {last:.1f} ms" if last is not None else "no condition yet"), {
+            "last condition latency (ms)": last if last is not None else "none",
+            "conditionings": self.conditionings, "online": self.online,
+            "observations held": len(self._buffer), "buffer size": self.buffer_size,
+            "source queue depth": self.queue_depth, "observations received": self._received,
+            "messages skipped": self._skipped, "last skip": self._last_skip or "none",
+            "buffer decimations": self._buffer.decimations,
+            "source publishers": self._subscription.get_publisher_count() if self._subscription else 0,
+            "last result": self._last_result[:500] or "none", "last error": self._error[0] or "none"}))
+        for robot in self._targets():
+            state, why = self._current_state(robot)
+            output = self._outputs.get(robot.name, "nothing yet")
+            values = {"current state": "unknown" if state is None else " ".join(f"{v:.4g}" for v in state),
+                      "state topic": robot.state_topic, "last output": output[:500]}
+            tracker = self._trackers.get(robot.name)
+            if tracker is not None:
+                values["tracker"] = tracker.status
+                values["tracker note"] = self._tracker_notes.get(robot.name, "")
+                values["cmd_vel (v, w)"] = f"{tracker.v:.3f} {tracker.w:.3f}"
+            for c in robot.controllers:
+                if c.action_name in self._action_results:
+                    values[c.action_name] = self._action_results[c.action_name]
+            level = DIAG_WARN if output.startswith("refused") or "stopped: no odometry" in \
+                self._tracker_notes.get(robot.name, "") else DIAG_OK
+            entries.append((f"target {robot.name}", level, why or output[:200], values))
+        return entries
 
     def _online_tick(self) -> None:
         if not (self.online and self._dirty) or len(self._buffer) < max(1, self.min_observations):
@@ -554,6 +1100,7 @@ class TransferNode(Node):
             ok, text = self.condition(online=True)
         except Exception as exc:
             ok, text = False, f"internal error while conditioning: {exc!r}"
+            self._set_error(text)
         if ok:
             text = self._throttle("online", f"online: {text}")
             if text:

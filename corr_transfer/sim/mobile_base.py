@@ -30,6 +30,7 @@ WHEEL_FRICTION = 1.0  # the URDF value; 0.5 did not help turning and hurt replay
 LOOKAHEAD = 0.3  # s
 MAX_SPEED = 0.6  # m/s at the rim
 MAX_TURN = 1.5  # rad/s
+CMD_VEL_TIMEOUT = 0.5  # s without a velocity command before the base stops
 
 
 class MobileBase:
@@ -52,6 +53,9 @@ class MobileBase:
                                      force=WHEEL_FORCE, physicsClientId=cid)
         self.reference: TimedReference | None = None
         self.start_time = 0.0
+        # Velocity mode (a base driver's cmd_vel): (v m/s, w rad/s, time received); stops
+        # CMD_VEL_TIMEOUT s after the last command, as real drivers do when commands stop.
+        self.velocity: tuple[float, float, float] | None = None
         self.gains = (2.0, 4.0, 3.0)  # along-track (1/s), cross-track (1/m), heading (1/s)
 
     def _weld_cradle(self) -> int:
@@ -99,9 +103,22 @@ class MobileBase:
         states[:, 2] = np.unwrap(states[:, 2])
         self.reference = TimedReference(times, states)
         self.start_time = now
+        self.velocity = None
+
+    def set_velocity(self, v: float, w: float, now: float) -> None:
+        """Drive at forward speed v (m/s) and yaw rate w (rad/s) from `now` on, as a
+        differential-drive base driver does with a Twist; replaces any trajectory."""
+        self.reference = None
+        self.velocity = (float(v), float(w), float(now))
 
     def control(self, now: float) -> None:
-        """Kanayama-style tracking of the reference pose at time `now`."""
+        """Kanayama-style tracking of the reference pose at time `now` (or the velocity command)."""
+        if self.velocity is not None:
+            v, w, since = self.velocity
+            if now - since > CMD_VEL_TIMEOUT:
+                v = w = 0.0
+            self._drive(v, w)
+            return
         if self.reference is None:
             self._drive(0.0, 0.0)
             return
