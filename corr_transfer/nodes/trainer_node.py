@@ -8,6 +8,17 @@ Services (std_srvs/Trigger)
                and end it: its checkpoint is deleted, and no model is written unless
                `save_on_cancel` is true. (Stopping the node, SIGINT/SIGTERM, keeps the checkpoint.)
 
+Action (corr_transfer_interfaces/action/Train, where that package is built: see nodes/interfaces.py)
+    ~/train_model  the same training as ~/train, with the dataset, robot set, output, recipe and
+               settings (a YAML mapping and KEY=VALUE items, over the node's parameters) in the goal;
+               empty goal fields take the parameters. A goal is rejected while any training runs
+               (from ~/train or another goal). Feedback: each ~/progress record but the last, typed
+               (state, stage, step/steps, trial/trials, fold/folds, score, best score, loss). Cancel
+               stops it as ~/cancel does (no model written, checkpoint deleted) and ends the goal
+               CANCELED; the result holds the model path, held-out error, final loss and steps run.
+               ~/cancel on a goal's training ends the goal ABORTED with the same message. Without the
+               package the node logs once that the typed interfaces are unavailable and runs without.
+
 Settings: `recipe` (auto: settings chosen by cross-validation over the bags, model/search.py; or a
 preset name or YAML file), then one parameter per training and search setting, of the same name,
 range and help as `corr-transfer train`'s flags (corr_transfer/model/config.py). With auto, the
@@ -45,8 +56,10 @@ import json
 import sys
 import threading
 import time
+from collections import deque
 from pathlib import Path
 
+import yaml
 from rclpy.node import Node
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -56,6 +69,7 @@ from corr_transfer.model.checkpoint import TrainingCheckpointError, training_che
 from corr_transfer.model.config import SearchConfig, TrainConfig
 from corr_transfer.model.presets import load_preset
 from corr_transfer.model.training import CheckpointMismatch, constant_dimensions_note, resume_point
+from corr_transfer.nodes import interfaces
 from corr_transfer.nodes.common import (
     LATCHED,
     RELIABLE,
@@ -71,6 +85,47 @@ from corr_transfer.nodes.common import (
 
 NAME = "trainer_node"
 _FINAL = ("done", "failed", "cancelled")
+STARTED, BUSY, INVALID = "started", "busy", "invalid"
+
+
+class _Run:
+    """One training, as the Train action follows it: progress records not yet sent as feedback,
+    the final record, and the training summary once a model is written."""
+
+    def __init__(self, for_goal: bool) -> None:
+        self.for_goal = for_goal
+        self.records: deque[dict] = deque()
+        self.final: dict | None = None
+        self.summary: dict | None = None
+        self.carried: dict = {}
+
+
+class _NextCycle:
+    """Awaitable that hands control back to the executor once: the execute coroutine polls with it.
+
+    The node spins a SingleThreadedExecutor (nodes/common.run). rclpy resumes a pending coroutine
+    task at each spin, after waiting on the wait set (at most run()'s 0.1 s, or until the training
+    thread triggers the node's guard condition): feedback and the result go out from the executor's
+    thread, and the node keeps serving ~/train, ~/cancel, parameters and cancel requests meanwhile.
+    """
+
+    def __await__(self):
+        yield
+
+
+def _settings_yaml(text: str) -> dict:
+    """A goal's config_yaml: a mapping of settings, checked like a --config file's (values by build)."""
+    try:
+        data = yaml.safe_load(text) or {}
+    except yaml.YAMLError as exc:
+        raise settings.SettingsError(f"config_yaml is not valid YAML ({exc})") from None
+    if not isinstance(data, dict):
+        raise settings.SettingsError("config_yaml holds a mapping of setting: value")
+    known = set(TrainConfig.model_fields) | set(SearchConfig.model_fields)
+    unknown = sorted(set(map(str, data)) - known)
+    if unknown:
+        raise settings.SettingsError(f"config_yaml: unknown setting{'s' * (len(unknown) > 1)} {', '.join(unknown)}")
+    return {str(k): tuple(v) if isinstance(v, list) else v for k, v in data.items()}
 
 
 class TrainerNode(Node):
@@ -99,63 +154,160 @@ class TrainerNode(Node):
         self._closing = False  # a cancel from close() (node shutdown) keeps the checkpoint; ~/cancel does not
         self._throttle = Throttle(5.0)
         self._started = 0.0
-        self.get_logger().info("ready: ~/train to start, ~/cancel to stop; progress on ~/progress")
+        self._run: _Run | None = None
+        self._goal: tuple[_Run | None, str] | None = None  # what the last accepted goal started, or why not
+        self._iface = interfaces.typed(self.get_logger())
+        self._action = None
+        if self._iface is not None:
+            from rclpy.action import ActionServer
+
+            # Wakes the executor when the training thread has feedback or a result for a goal.
+            self._wake = self.create_guard_condition(lambda: None)
+            self._action = ActionServer(self, self._iface.action.Train, "~/train_model", self._execute_goal,
+                                        goal_callback=self._on_goal, cancel_callback=self._on_cancel_request)
+        self.get_logger().info("ready: ~/train to start, ~/cancel to stop; progress on ~/progress"
+                               + ("; action ~/train_model" if self._action is not None else ""))
 
     def _p(self, name: str):
         return self.get_parameter(name).value
 
-    def _config(self) -> tuple[dict, TrainConfig | None, SearchConfig]:
-        """(the settings set here, a fixed recipe's config or None for auto, the search's settings), checked."""
+    def _config(self, goal=None) -> tuple[dict, TrainConfig | None, SearchConfig]:
+        """(the settings set here, a fixed recipe's config or None for auto, the search's settings), checked.
+
+        A Train goal's recipe replaces the parameter; its config_yaml, then its settings, go over the
+        parameters set here."""
         fixed = setting_values(self, self._train_specs)
-        search = settings.build(SearchConfig, setting_values(self, self._search_specs))
+        search_values = setting_values(self, self._search_specs)
         recipe = str(self._p("recipe"))
+        if goal is not None:
+            recipe = goal.recipe.strip() or recipe
+            layer = _settings_yaml(goal.config_yaml) if goal.config_yaml.strip() else {}
+            try:
+                layer.update(settings.parse_assignments(list(goal.settings), TrainConfig, SearchConfig))
+            except settings.SettingsError as exc:  # it names the item as a --set flag: name the goal's field
+                raise settings.SettingsError(str(exc).replace("--set ", "settings item ", 1)) from None
+            train_layer, search_layer = settings.split(layer, TrainConfig)
+            fixed.update(train_layer)
+            search_values.update(search_layer)
+        search = settings.build(SearchConfig, search_values)
         if recipe == "auto":
             settings.build(TrainConfig, fixed)
             return fixed, None, search
         return fixed, settings.build(TrainConfig, load_preset(recipe), fixed), search
 
     def _publish(self, state: str, **fields) -> None:
-        if state in _FINAL:
-            self._ended.set()
         record = {"state": state, "elapsed": round(time.monotonic() - self._started, 3), **fields}
         self._progress.publish(String(data=json.dumps(record)))
+        run = self._run  # runs never overlap: a new one starts only once this thread has ended
+        if run is not None and run.for_goal:
+            if state in _FINAL:
+                run.final = record  # after every feedback record: the goal sees them all first
+            else:
+                run.records.append(record)
+            self._wake.trigger()
+        if state in _FINAL:
+            self._ended.set()
 
     # --------------------------------------------------------------------- services
 
     def _srv_train(self, request, response):
+        outcome, response.message = self._start()
+        response.success = outcome == STARTED
+        return log_response(self, "~/train", response)
+
+    def _running(self) -> bool:
         if self._thread is not None and self._thread.is_alive() and self._ended.is_set():
             # A client that saw "done"/"cancelled" and calls again at once must not be refused.
             self._thread.join(5.0)
-        if self._thread is not None and self._thread.is_alive():
-            response.success, response.message = False, "a training is already running; ~/cancel it first"
+        return self._thread is not None and self._thread.is_alive()
+
+    def _start(self, goal=None) -> tuple[str, str]:
+        """Start a training in the background (for ~/train, or a Train goal): (STARTED, BUSY or
+        INVALID, what was started or why not)."""
+        if self._running():
+            return BUSY, "a training is already running; ~/cancel it first"
+        try:
+            fixed, config, search = self._config(goal)
+            robots = (goal.robots.strip() if goal is not None else "") or str(self._p("robots"))
+            dataset = (goal.dataset.strip() if goal is not None else "") or str(self._p("dataset"))
+            output = Path((goal.output.strip() if goal is not None else "") or str(self._p("output"))).expanduser()
+            if not robots:
+                raise ValueError("no robot set: set the 'robots' parameter" + (" or the goal's robots"
+                                                                                if goal is not None else ""))
+            if not dataset:
+                raise ValueError("no dataset: set the 'dataset' parameter to a folder of bags"
+                                 + (" or the goal's dataset" if goal is not None else ""))
+            if output.is_dir():
+                raise ValueError(f"output {output} is a folder; give a model file path")
+            resuming = self._resume_note(config, output) if config is not None else ""
+        except ValueError as exc:
+            return INVALID, str(exc)
+        self._cancel.clear()
+        self._ended.clear()
+        self._started = time.monotonic()
+        self._run = _Run(for_goal=goal is not None)
+        self._thread = threading.Thread(target=self._work, name="training", daemon=True,
+                                        args=(fixed, config, search, robots, dataset, output))
+        self._thread.start()
+        what = (f"'{config.method}' for {config.steps} steps" if config is not None else
+                f"with settings chosen by {search.folds}-fold cross-validation (at most "
+                f"{search.search_budget:g} s, {search.search_trials} trials)")
+        return STARTED, (f"training {what} on {dataset} into {output}{resuming}; progress on "
+                         f"{self._progress.topic_name}")
+
+    # ---------------------------------------------------------------- Train action
+
+    def _on_goal(self, goal):
+        """Accept a goal unless a training runs; a goal with bad settings is accepted and aborted with
+        the reason in its result (a rejection could not say why)."""
+        from rclpy.action import GoalResponse
+
+        outcome, message = self._start(goal)
+        if outcome == BUSY:
+            self.get_logger().warning(f"~/train_model: goal rejected: {message}")
+            return GoalResponse.REJECT
+        self._goal = (self._run if outcome == STARTED else None, message)
+        log = self.get_logger()
+        if outcome == STARTED:
+            log.info(f"~/train_model: goal accepted: {message}")
         else:
-            try:
-                fixed, config, search = self._config()
-                robots, dataset = str(self._p("robots")), str(self._p("dataset"))
-                output = Path(str(self._p("output"))).expanduser()
-                if not robots:
-                    raise ValueError("no robot set: set the 'robots' parameter")
-                if not dataset:
-                    raise ValueError("no dataset: set the 'dataset' parameter to a folder of bags")
-                if output.is_dir():
-                    raise ValueError(f"output {output} is a folder; give a model file path")
-                resuming = self._resume_note(config, output) if config is not None else ""
-            except ValueError as exc:
-                response.success, response.message = False, str(exc)
-            else:
-                self._cancel.clear()
-                self._ended.clear()
-                self._started = time.monotonic()
-                self._thread = threading.Thread(target=self._work, name="training", daemon=True,
-                                                args=(fixed, config, search, robots, dataset, output))
-                self._thread.start()
-                response.success = True
-                what = (f"'{config.method}' for {config.steps} steps" if config is not None else
-                        f"with settings chosen by {search.folds}-fold cross-validation (at most "
-                        f"{search.search_budget:g} s, {search.search_trials} trials)")
-                response.message = (f"training {what} on {dataset} into {output}{resuming}; progress on "
-                                    f"{self._progress.topic_name}")
-        return log_response(self, "~/train", response)
+            log.warning(f"~/train_model: goal accepted, to be aborted: {message}")
+        return GoalResponse.ACCEPT
+
+    def _on_cancel_request(self, goal_handle):
+        from rclpy.action import CancelResponse
+
+        run = self._run
+        if run is None or not run.for_goal or run.final is not None or not self._running():
+            return CancelResponse.REJECT  # nothing of this goal runs any more: its result is on the way
+        self._cancel.set()
+        self.get_logger().info("~/train_model: cancel requested: training stops at its next evaluation")
+        return CancelResponse.ACCEPT
+
+    async def _execute_goal(self, goal_handle):
+        iface = self._iface
+        run, message = self._goal if self._goal is not None else (None, "no training was started for this goal")
+        self._goal = None
+        if run is None:
+            goal_handle.abort()
+            return iface.action.Train.Result(success=False, message=message, held_out_error=float("nan"),
+                                             final_loss=float("nan"), resumed_from_step=-1)
+        while True:
+            final = run.final  # read before sending: every feedback record came before it
+            while run.records:
+                goal_handle.publish_feedback(interfaces.train_feedback(iface, run.records.popleft(), run.carried))
+            if final is not None:
+                break
+            await _NextCycle()
+        result = interfaces.train_result(iface, final, run.summary)
+        if goal_handle.is_cancel_requested:
+            goal_handle.canceled()
+        elif final["state"] == "done":
+            goal_handle.succeed()
+        else:  # failed, or cancelled by ~/cancel or the node stopping
+            goal_handle.abort()
+        self.get_logger().info(f"~/train_model: goal {final['state']}: {result.message}")
+        return result
 
     def _resume_note(self, config: TrainConfig, output: Path) -> str:
         """What ~/train will do with a checkpoint left beside `output`; raises if it must refuse.
@@ -265,6 +417,8 @@ class TrainerNode(Node):
                 # Only now: a kill between the end of training and the rename must still find it.
                 remove_training_state(ckpt)
             s = result.summary
+            if self._run is not None:
+                self._run.summary = s
             message = (f"{s['steps_run']} steps in {s['seconds']:.1f} s, final loss {s['final_loss']:.4g}; "
                        f"{s['selection']}")
             if note := constant_dimensions_note(s):
