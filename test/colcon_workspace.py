@@ -1,4 +1,5 @@
-"""A real colcon build of this package into a temporary workspace, and `ros2 run`-style lookup."""
+"""A real colcon build of this package and its interface package into a temporary workspace, and
+`ros2 run`-style lookup."""
 
 from __future__ import annotations
 
@@ -10,29 +11,55 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 EXECUTABLES = ("corr-transfer", "recorder_node", "trainer_node", "transfer_node", "bridge_node")
+PACKAGES = ("corr_transfer", "corr_transfer_interfaces")
+# What run.sh built and put on the paths: kept out of the workspace's build and environment.
+RUN_SH_WORKSPACE = REPO / ".colcon"
+
+
+def _without_run_sh_workspace(env: dict[str, str]) -> dict[str, str]:
+    out = dict(env)
+    for key in ("PYTHONPATH", "LD_LIBRARY_PATH", "AMENT_PREFIX_PATH", "CMAKE_PREFIX_PATH"):
+        if key in out:
+            out[key] = os.pathsep.join(p for p in out[key].split(os.pathsep)
+                                       if p and not Path(p).is_relative_to(RUN_SH_WORKSPACE))
+    return out
 
 
 def colcon_build(workspace: Path) -> Path:
-    """Build into `workspace` (src/ holds a link to the repo); return the install folder."""
+    """Build both packages with one `colcon build` into `workspace`; return the install folder.
+
+    src/ holds a link to the repo and one to its corr_transfer_interfaces folder: colcon's crawl
+    stops at the repo's own package.xml, so the nested package needs its own entry, as in a ROS
+    user's workspace (`colcon build --base-paths src src/corr_transfer/corr_transfer_interfaces`
+    does the same from a plain clone). The ament_cmake/rosidl packages come from the ros-jazzy-*
+    wheels, an ament prefix at the venv's root that only AMENT_PREFIX_PATH makes colcon search.
+    """
     src = workspace / "src"
     src.mkdir(parents=True, exist_ok=True)
-    link = src / "corr_transfer"
-    if not link.exists():
-        link.symlink_to(REPO)
+    for name, target in (("corr_transfer", REPO), ("corr_transfer_interfaces", REPO / "corr_transfer_interfaces")):
+        link = src / name
+        if not link.exists():
+            link.symlink_to(target)
     colcon = shutil.which("colcon", path=os.path.dirname(sys.executable))
     assert colcon, "colcon is not installed in this environment"
+    env = _without_run_sh_workspace(dict(os.environ))
+    env["AMENT_PREFIX_PATH"] = sys.prefix
+    env.setdefault("MAKEFLAGS", f"-j{os.cpu_count() or 1}")
     proc = subprocess.run([colcon, "build", "--base-paths", "src", "--build-base", "build",
                            "--install-base", "install", "--event-handlers", "console_direct-"],
-                          cwd=workspace, capture_output=True, text=True, timeout=600)
+                          cwd=workspace, capture_output=True, text=True, timeout=900, env=env)
     if proc.returncode != 0:
         raise RuntimeError(f"colcon build failed:\n{proc.stdout}\n{proc.stderr}")
+    built = [line.split()[2] for line in proc.stdout.splitlines() if line.startswith("Finished <<<")]
+    assert sorted(built) == sorted(PACKAGES), f"colcon built {built}:\n{proc.stdout}"
     return workspace / "install"
 
 
 def sourced_environment(install: Path) -> dict[str, str]:
     """The environment after `. install/setup.sh`, as a ROS user's shell has it."""
+    env = _without_run_sh_workspace({k: v for k, v in os.environ.items() if k not in ("AMENT_PREFIX_PATH",)})
     proc = subprocess.run(["bash", "-c", f". '{install}/setup.sh' && env -0"], capture_output=True, timeout=60,
-                          env={k: v for k, v in os.environ.items() if k not in ("AMENT_PREFIX_PATH",)})
+                          env=env)
     assert proc.returncode == 0, proc.stderr
     env = dict(item.split("=", 1) for item in proc.stdout.decode().split("\0") if "=" in item)
     # The repo must not shadow the installed package: ros2 run uses what colcon installed.

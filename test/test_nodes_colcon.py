@@ -1,9 +1,11 @@
-"""A real colcon build of the package, then every node started the way `ros2 run` starts it.
+"""A real colcon build of both packages (corr_transfer and corr_transfer_interfaces, one command),
+then every node started the way `ros2 run` starts it.
 
 `ros2 run corr_transfer <exe>` finds the package prefix through the ament index
 (ament_index_python.get_package_prefix) and runs <prefix>/lib/corr_transfer/<exe>;
 we do exactly that, in the environment `install/setup.sh` gives, and check each
-node answers on its services.
+node answers on its services, and the trainer on its typed Train action (whose
+interfaces come from the same workspace).
 """
 
 from __future__ import annotations
@@ -57,12 +59,34 @@ def test_install_layout(workspace):
     assert out.stdout.strip().startswith(str(ws / "install")), out.stdout + out.stderr
 
 
+def test_interfaces_package(workspace):
+    """corr_transfer_interfaces is installed beside corr_transfer, indexed, and usable in the sourced
+    environment: its Python from the workspace, its type support libraries found (no RPATH: through
+    the LD_LIBRARY_PATH that setup.sh sets)."""
+    ws, env = workspace
+    prefix = ws / "install" / "corr_transfer_interfaces"
+    index = prefix / "share" / "ament_index" / "resource_index"
+    assert (index / "packages" / "corr_transfer_interfaces").is_file()
+    listed = set((index / "rosidl_interfaces" / "corr_transfer_interfaces").read_text().split())
+    assert {"msg/TransferStatus.msg", "msg/TrajectoryStd.msg", "msg/RobotObservations.msg", "srv/Condition.srv",
+            "action/Train.action"} <= listed, listed
+    assert str(prefix) in env["AMENT_PREFIX_PATH"].split(os.pathsep)
+    code = ("import corr_transfer_interfaces as p; "
+            "from corr_transfer_interfaces.action import Train; from corr_transfer_interfaces.srv import Condition; "
+            "from corr_transfer_interfaces.msg import TransferStatus; "
+            "from rclpy.type_support import check_for_type_support; "
+            "[check_for_type_support(t) for t in (Train, Condition, TransferStatus)]; print(p.__file__)")
+    out = subprocess.run([str(REPO / ".venv" / "bin" / "python"), "-c", code], env=env, capture_output=True,
+                         text=True, timeout=60, cwd="/")
+    assert out.returncode == 0 and out.stdout.strip().startswith(str(prefix)), out.stdout + out.stderr
+
+
 def start(workspace, exe, tmp_path, *args):
     ws, env = workspace
     path = ros2_run_executable(env, exe)
     installed = ws / "install" / "corr_transfer" / "share" / "corr_transfer" / "config" / f"{exe}.yaml"
-    run_env = node_env({k: env[k] for k in ("AMENT_PREFIX_PATH", "PYTHONPATH") if k in env})
-    run_env["PYTHONPATH"] = env.get("PYTHONPATH", "")  # the installed package, not the source tree
+    run_env = node_env({k: env[k] for k in ("AMENT_PREFIX_PATH", "PYTHONPATH", "LD_LIBRARY_PATH") if k in env})
+    run_env["PYTHONPATH"] = env.get("PYTHONPATH", "")  # the installed packages, not the source tree
     # The installed parameter file first, then the test's overrides.
     proc = NodeProcess([str(path), "--ros-args", "--params-file", str(installed), *args], tmp_path / f"{exe}.log",
                        env=run_env, cwd=tmp_path)
@@ -107,8 +131,38 @@ def test_trainer_node(workspace, client, tmp_path):
         assert client.trigger("/trainer_node/train").success
         failed = client.wait_for("/trainer_node/progress", 1, predicate=lambda m: "failed" in m.data)
         assert "not found" in json.loads(failed[-1].data)["message"]
+        # The typed Train action, on the interfaces installed in this workspace.
+        assert "action ~/train_model" in proc.log() and "typed interfaces unavailable" not in proc.log(), proc.log()
+        train_action_fails_on_a_missing_dataset(client, tmp_path / "none")
     finally:
         assert proc.stop(signal.SIGINT) == 0, proc.log()
+
+
+def train_action_fails_on_a_missing_dataset(client, dataset: Path) -> None:
+    import time
+
+    from action_msgs.msg import GoalStatus
+    from rclpy.action import ActionClient
+
+    from corr_transfer.nodes.interfaces import typed
+
+    iface = typed()
+    assert iface is not None, "corr_transfer_interfaces is not importable in the test process (run via run.sh)"
+    action = ActionClient(client.node, iface.action.Train, "/trainer_node/train_model")
+    assert action.wait_for_server(timeout_sec=30.0)
+    time.sleep(1.0)  # let the server's reply writers match this client (ros2/rmw_fastrtps#392)
+
+    def wait(future):
+        deadline = time.monotonic() + 60.0
+        while not future.done():
+            assert time.monotonic() < deadline, "no answer from /trainer_node/train_model"
+            time.sleep(0.02)
+        return future.result()
+
+    handle = wait(action.send_goal_async(iface.action.Train.Goal(dataset=str(dataset))))
+    assert handle.accepted
+    answer = wait(handle.get_result_async())
+    assert answer.status == GoalStatus.STATUS_ABORTED and "not found" in answer.result.message, answer.result
 
 
 def test_bridge_node(workspace, client, tmp_path):
