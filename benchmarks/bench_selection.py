@@ -153,17 +153,20 @@ def search_function() -> tuple[Callable | None, str]:
     return (found, "") if callable(found) else (None, "n/a (no search_and_train in the search module)")
 
 
-def run_auto(bench: Bench, budget: float, seed: int, steps: int | None) -> Row:
-    """search_and_train within `budget` seconds of search (plus the refit); `steps`, when given, is fixed
-    (not searched), as a user's --steps would be, so that a short run's trials are short too."""
+def run_auto(bench: Bench, budget: float, seed: int, steps: int | None, method: str = "blend") -> Row:
+    """search_and_train within `budget` seconds of search (plus the refit) for `method`; `steps`, when given,
+    is fixed (not searched), as a user's --steps would be, so that a short run's trials are short too."""
+    label = "auto" if method == "blend" else f"auto, {method}"
     found, why = search_function()
     if found is None:
-        return Row("auto", note=why)
+        return Row(label, note=why)
     values = {"search_budget": budget}
     if "seed" in SearchConfig.model_fields:
         values["seed"] = seed
     search = settings.build(SearchConfig, values)
-    fixed = {"seed": seed} if steps is None else {"seed": seed, "steps": steps, "eval_every": max(10, steps // 30)}
+    fixed = {"seed": seed, "method": method}
+    if steps is not None:
+        fixed.update(steps=steps, eval_every=max(10, steps // 30))
     kwargs = {"fixed": fixed, "progress": False, "data_digest": ""}
     accepted = inspect.signature(found).parameters
     kwargs = {k: v for k, v in kwargs.items() if k in accepted}
@@ -172,9 +175,9 @@ def run_auto(bench: Bench, budget: float, seed: int, steps: int | None) -> Row:
         result = found(bench.train, bench.robots, search, **kwargs)
     except Exception as exc:
         traceback.print_exc()
-        return Row("auto", note=f"failed: {type(exc).__name__}: {exc}")
+        return Row(label, note=f"failed: {type(exc).__name__}: {exc}")
     row = bench.score(result.model)
-    row.predictor, row.seconds = "auto", time.perf_counter() - t0
+    row.predictor, row.seconds = label, time.perf_counter() - t0
     record = result.summary.get("search", {}) if isinstance(result.summary, dict) else {}
     record = record if isinstance(record, dict) else {}
     trials, winner = record.get("trials"), record.get("winner")
@@ -196,7 +199,7 @@ def run_auto(bench: Bench, budget: float, seed: int, steps: int | None) -> Row:
         for k, v in dict(result.model.hyperparameters).items()
         if k in defaults
         and defaults[k] != v
-        and k not in ("seed", "eval_every", "refit", "validation_fraction", *(("steps",) if steps else ()))
+        and k not in ("seed", "method", "eval_every", "refit", "validation_fraction", *(("steps",) if steps else ()))
     }
     row.chosen = ", ".join(f"{k}={v}" for k, v in chosen.items()) if chosen else "TrainConfig's defaults"
     return row
@@ -252,6 +255,8 @@ def main() -> None:
         default=None,
         help="seconds of settings search for auto per data set (default: SearchConfig's)",
     )
+    parser.add_argument("--methods", default="blend,binary,acnmp",
+                        help="methods that each get the same settings search and budget (default: %(default)s)")
     parser.add_argument("--train", type=int, default=10, help="training demonstrations per generated world")
     parser.add_argument("--test", type=int, default=10, help="test tasks per generated world")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
@@ -283,8 +288,10 @@ def main() -> None:
     start = time.perf_counter()
     for name in names:
         bench = acnmp4_bench() if name == "acnmp4" else world_bench(world(name, args.seed, args.train, args.test))
-        rows = [run_auto(bench, budget, args.seed, auto_steps)]
-        print(f"[bench] {name} auto: {rows[-1].seconds:.0f} s {rows[-1].note}", flush=True)
+        rows = []
+        for method in [m.strip() for m in args.methods.split(",") if m.strip()]:
+            rows.append(run_auto(bench, budget, args.seed, auto_steps, method))
+            print(f"[bench] {name} {rows[-1].predictor}: {rows[-1].seconds:.0f} s {rows[-1].note}", flush=True)
         for preset, config in configs.items():
             rows.append(
                 timed(

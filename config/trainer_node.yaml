@@ -36,6 +36,7 @@ trainer_node:
     search_budget: 240.0
     search_trials: 24
     folds: 3
+    search_jobs: 2
     study_storage: ""
     study_name: ""
     threads: 1                # torch CPU threads

@@ -112,26 +112,33 @@ def test_bad_dataset_fails_with_a_reason(client, trainer, tmp_path):
     assert proc.alive()
     assert all(r.successful for r in client.set_parameters(NODE, method="nonsense"))
     r = client.trigger(f"/{NODE}/train")
-    assert not r.success and "unknown method" in r.message
+    assert not r.success and "method" in r.message and "'nonsense'" in r.message
 
 
 def test_recipe_auto_searches_reports_each_fold_and_keeps_what_was_set(tmp_path, dataset, client):
     """recipe auto (the node's default): ~/train runs the cross-validated search, publishes each fold's
     score as "searching", and writes a model whose metadata holds the search record; the parameters
     set away from their defaults are kept in every trial."""
-    out = tmp_path / "auto.safetensors"
-    params = write_params(tmp_path / "params.yaml", NODE, {
+    from std_msgs.msg import String
+
+    from corr_transfer.nodes.common import RELIABLE
+
+    name, out = "trainer_auto", tmp_path / "auto.safetensors"
+    params = write_params(tmp_path / "params.yaml", name, {
         "dataset": str(dataset[0]), "robots": str(dataset[1]), "output": str(out), "steps": 40,
         "eval_every": 20, "targets_per_sample": 4, "search_trials": 6, "folds": 2})
-    proc = NodeProcess.module(NODE, tmp_path / "node.log", params_file=params)
+    topic = f"/{name}/progress"
+    client.subscribe(topic, String, RELIABLE)
+    proc = NodeProcess.module(NODE, tmp_path / "node.log", params_file=params, name=name)
     try:
         assert proc.wait_for_log("ready"), proc.log()
-        client.clear(f"/{NODE}/progress")
-        r = client.trigger(f"/{NODE}/train")
+        r = client.trigger(f"/{name}/train")
         assert r.success and "cross-validation" in r.message, r.message
-        done = wait_state(client, "done", timeout=600)
-        searching = progress(client, "searching")
-        folds = [p for p in searching if "fold" in p]
+        client.wait_for(topic, 1, 600, predicate=lambda m: json.loads(m.data)["state"] in ("done", "failed"))
+        messages = [json.loads(m.data) for m in client.wait_for(topic, 0)]
+        done = messages[-1]
+        assert done["state"] == "done", done
+        folds = [p for p in messages if p["state"] == "searching" and "fold" in p]
         assert {p["fold"] for p in folds} == {1, 2} and all(p["best"] <= p["score"] + 1e-12 for p in folds)
         assert "cross-validation" in done["message"]
         model = load_model(out)

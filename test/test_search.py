@@ -71,7 +71,7 @@ def test_a_cancelled_search_ends_at_once(synthetic_demos, synthetic_robots):
         asked.append(1)
         return len(asked) > after
 
-    search, fixed = SearchConfig(search_trials=50, folds=2, search_budget=1e6), {**FIXED, "steps": 200}
+    search, fixed = SearchConfig(search_trials=50, folds=2, search_budget=600_000), {**FIXED, "steps": 200}
     with pytest.raises(SearchError, match="cancelled before any trial completed"):
         search_settings(synthetic_demos, synthetic_robots, search, fixed, progress=False,
                         should_stop=lambda: should_stop(3))
@@ -129,3 +129,13 @@ def test_two_processes_share_one_study_and_write_one_model(synthetic_bags, robot
         assert torch.equal(a, b), name
     assert len({t.params.get("normalization") for t in finished if t.user_attrs.get("preset")}) >= 2
     assert Path(tmp_path / "study.db").stat().st_size > 0
+
+
+def test_folds_in_worker_processes_score_as_in_one(synthetic_demos, synthetic_robots):
+    """search_jobs only changes where a fold trains: the trials' scores are the same to the bit."""
+    fixed = {**FIXED, "seed": 2}
+    one, two = (search_settings(synthetic_demos, synthetic_robots,
+                                SearchConfig(search_trials=3, folds=2, search_jobs=jobs), fixed, progress=False)
+                for jobs in (1, 2))
+    assert [t["fold_scores"] for t in one.record["trials"]] == [t["fold_scores"] for t in two.record["trials"]]
+    assert one.config == two.config

@@ -102,6 +102,8 @@ class SearchConfig(BaseModel):
     search_trials: int = Field(24, ge=1, le=100_000, description="most trials the search runs (this process's; with "
                                "a shared study, the study's total)")
     folds: int = Field(3, ge=2, le=50, description="cross-validation folds over whole demonstrations")
+    search_jobs: int = Field(2, ge=1, le=256, description="processes that train a trial's folds side by side (at "
+                             "most one per fold; the results do not depend on it)")
     study_storage: str = Field("", description="an Optuna storage URL (e.g. sqlite:///study.db) so that several "
                                "processes or machines work on one study ('': in memory)")
     study_name: str = Field("", description="the study's name in that storage ('': one derived from the data, the "

@@ -12,23 +12,28 @@ the winner is never worse on this score than the best preset that fitted in the 
 whose first fold is worse than the median of earlier trials at the same step is pruned. After the
 search, the winning settings train once on all demonstrations up to the chosen step.
 
-Settings the user gave (flags, --set, --config) are fixed, not searched. Deterministic for a
-seed in one process when the trial limit, not the time budget, ends the search.
+Settings the user gave (flags, --set, --config) are fixed, not searched. A trial's folds after the
+first train in `search_jobs - 1` worker processes beside it, each on one thread, so the scores do
+not depend on how many there are. Deterministic for a seed when the trial limit, not the time
+budget, ends the search (and, with a shared study, when one process runs it).
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import multiprocessing
 import os
 import socket
 import time
 from collections.abc import Callable
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import optuna
+import torch
 
 from corr_transfer import settings
 from corr_transfer.data.demonstration import Demonstration
@@ -195,42 +200,59 @@ def search_settings(demos: list[Demonstration], robots: RobotSet, search: Search
     bar = progress_bar(total=search.search_trials, desc=f"search {base.method}", disable=not progress, unit="trial",
                        dynamic_ncols=True)
 
+    def fold_status(trial: optuna.Trial, curves: list[dict[int, float]], began: float) -> float:
+        """Record the folds scored so far on the trial; report them; return the trial's score so far."""
+        steps = sorted(set.intersection(*(set(c) for c in curves)))
+        mean = {s: float(np.mean([c[s] for c in curves])) for s in steps}
+        best_step = min(mean, key=mean.__getitem__)
+        trial.set_user_attr("fold_scores", [min(c.values()) for c in curves])
+        trial.set_user_attr("best_step", best_step)
+        trial.set_user_attr("seconds", round(time.monotonic() - began, 1))
+        best = _best_value(study)
+        if on_trial is not None:
+            on_trial({"trial": trial.number, "trials": search.search_trials, "fold": len(curves),
+                      "folds": len(splits), "score": mean[best_step],
+                      "best": mean[best_step] if best is None else min(best, mean[best_step])})
+        return mean[best_step]
+
     def objective(trial: optuna.Trial) -> float:
         began = time.monotonic()
         values = {**fixed, **_suggest(trial, fixed, base.method)}
         config = settings.build(TrainConfig, values, {"refit": False, "validation_fraction": 0.0})
         trial.set_user_attr("settings", settings.changed(config))
         trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")
-        per_step: list[dict[int, float]] = []
-        for k, (held, held_demos, scales) in enumerate(fold_data):
-            curve: dict[int, float] = {}
 
-            def score(step: int, model, curve: dict[int, float] = curve, held_demos=held_demos, scales=scales,
-                      first: bool = k == 0) -> None:
-                if should_stop is not None and should_stop():
-                    stop["asked"] = True
+        def check(step: int, score: float | None = None) -> None:
+            """At every evaluation of the first fold: cancel, budget, pruning."""
+            if should_stop is not None and should_stop():
+                stop["asked"] = True
+                raise optuna.TrialPruned()
+            if time.monotonic() - start > search.search_budget and _best_value(study) is not None:
+                raise optuna.TrialPruned()  # over budget, and a completed trial to fall back on
+            if score is not None:
+                trial.report(score, step)
+                if trial.should_prune():
                     raise optuna.TrialPruned()
-                if time.monotonic() - start > search.search_budget and _best_value(study) is not None:
-                    raise optuna.TrialPruned()  # over budget, and a completed trial to fall back on
-                curve[step] = scaled_transfer_error(model, held_demos, scales, config.eval_observations, grid)
-                if first:
-                    trial.report(curve[step], step)
-                    if trial.should_prune():
-                        raise optuna.TrialPruned()
-            train(demos, robots, config, progress=False, data_digest=data_digest, on_eval=score, held_out=held)
-            per_step.append(curve)
-            steps = sorted(set.intersection(*(set(c) for c in per_step)))
-            mean = {s: float(np.mean([c[s] for c in per_step])) for s in steps}
-            best_step = min(mean, key=mean.__getitem__)
-            trial.set_user_attr("fold_scores", [min(c.values()) for c in per_step])
-            trial.set_user_attr("best_step", best_step)
-            trial.set_user_attr("seconds", round(time.monotonic() - began, 1))
-            best = _best_value(study)
-            status = {"trial": trial.number, "trials": search.search_trials, "fold": k + 1, "folds": len(splits),
-                      "score": mean[best_step], "best": mean[best_step] if best is None else min(best, mean[best_step])}
-            if on_trial is not None:
-                on_trial(status)
-        return mean[best_step]
+
+        # The other folds go to the worker processes at once; the first runs here, where it can prune.
+        ended = pool.new_flag() if pool else None
+        pending = [pool.submit(settings.record(config), held, scales, ended) for held, _, scales in fold_data[1:]] \
+            if pool else []
+        curves: list[dict[int, float]] = []
+        try:
+            for k, (held, held_demos, scales) in enumerate(fold_data if not pool else fold_data[:1]):
+                curves.append(fold_curve(demos, robots, config, held, held_demos, scales, grid, data_digest,
+                                         check if k == 0 else None))
+                score = fold_status(trial, curves, began)
+            for future in pending:
+                curves.append(future.result())
+                score = fold_status(trial, curves, began)
+        finally:
+            if ended is not None:
+                ended.set()  # a pruned or failed trial's folds stop at their next evaluation
+                for future in pending:
+                    future.exception()
+        return score
 
     def after_trial(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
         bar.update(1)
@@ -241,10 +263,17 @@ def search_settings(demos: list[Demonstration], robots: RobotSet, search: Search
         if stop["asked"] or len(done) >= search.search_trials or time.monotonic() - start >= search.search_budget:
             study.stop()
 
+    jobs = min(search.search_jobs, len(splits))
+    pool = FoldPool(jobs - 1, demos, robots, data_digest) if jobs > 1 else None
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # every fold on one thread, here as in the workers: the same bits either way
     try:
         study.optimize(objective, n_trials=search.search_trials, callbacks=[after_trial], catch=(ValueError,))
     finally:
         bar.close()
+        torch.set_num_threads(threads)
+        if pool:
+            pool.close()
     if search.study_storage:
         _wait_for_running(study, search.search_budget)
     complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
@@ -264,6 +293,68 @@ def search_settings(demos: list[Demonstration], robots: RobotSet, search: Search
         "trials": [_trial_record(t) for t in study.trials if t.state.is_finished()],
     }
     return SearchOutcome(config, int(winner.user_attrs["best_step"]), record)
+
+
+class _FoldEnded(Exception):
+    """A worker's fold was told to stop: its trial was pruned or cancelled."""
+
+
+def fold_curve(demos: list[Demonstration], robots: RobotSet, config: TrainConfig, held: list[int],
+               held_demos: list[Demonstration], scales: dict[str, np.ndarray], grid: np.ndarray, data_digest: str,
+               check: Callable[[int, float | None], None] | None = None,
+               ended: Callable[[], bool] | None = None) -> dict[int, float]:
+    """Train on every demonstration but `held`; the held-out transfer error at each evaluation step.
+    `check(step, score)` may raise to end the trial (the first fold); `ended()` ends a worker's fold."""
+    curve: dict[int, float] = {}
+
+    def score(step: int, model) -> None:
+        if ended is not None and ended():
+            raise _FoldEnded
+        if check is not None:
+            check(step, None)
+        curve[step] = scaled_transfer_error(model, held_demos, scales, config.eval_observations, grid)
+        if check is not None:
+            check(step, curve[step])
+    try:
+        train(demos, robots, config, progress=False, data_digest=data_digest, on_eval=score, held_out=held)
+    except _FoldEnded:
+        pass
+    return curve
+
+
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_start(demos: list[Demonstration], robots: RobotSet, data_digest: str) -> None:
+    torch.set_num_threads(1)  # as the search's own fold: same results whichever process trains a fold
+    _WORKER.update(demos=demos, robots=robots, data_digest=data_digest)
+
+
+def _worker_fold(record: dict, held: list[int], scales: dict[str, np.ndarray], ended) -> dict[int, float]:
+    demos, grid = _WORKER["demos"], np.linspace(0.0, 1.0, int(record["grid_size"]))
+    return fold_curve(demos, _WORKER["robots"], TrainConfig.model_validate(record), held, [demos[i] for i in held],
+                      scales, grid, _WORKER["data_digest"], ended=ended.is_set)
+
+
+class FoldPool:
+    """Worker processes that train the folds after the first, so a trial's folds use every core."""
+
+    def __init__(self, workers: int, demos: list[Demonstration], robots: RobotSet, data_digest: str) -> None:
+        # spawn, not fork: torch keeps threads and state a fork would copy half-made.
+        context = multiprocessing.get_context("spawn")
+        self._manager = context.Manager()
+        self._executor = ProcessPoolExecutor(workers, mp_context=context, initializer=_worker_start,
+                                             initargs=(demos, robots, data_digest))
+
+    def new_flag(self):
+        return self._manager.Event()
+
+    def submit(self, record: dict, held: list[int], scales: dict[str, np.ndarray], ended) -> Future:
+        return self._executor.submit(_worker_fold, record, held, scales, ended)
+
+    def close(self) -> None:
+        self._executor.shutdown(wait=True, cancel_futures=True)
+        self._manager.shutdown()
 
 
 def _open_study(name: str, storage: str, seed: int) -> optuna.Study:
