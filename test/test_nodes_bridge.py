@@ -199,3 +199,20 @@ def test_config_robot_sets_match_the_simulation(name):
 
     assert load_robot_set(REPO / "config" / f"robots_{name.lower()}.yaml").to_dict() == \
         EXPERIMENTS[name].robot_set().to_dict()
+
+
+def test_diagnostics_and_states_after_a_reset(client, bridge):
+    """/diagnostics says what the simulation does; ~/reset_world announces every robot's state at once."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    client.subscribe("/diagnostics", DiagnosticArray, RELIABLE)
+    msg = client.wait_for("/diagnostics", 1, 20, predicate=lambda m: any(
+        s.name == "bridge_node: simulation" for s in m.status))[-1]
+    status = next(s for s in msg.status if s.name == "bridge_node: simulation")
+    values = {kv.key: kv.value for kv in status.values}
+    assert values["experiment"] == "C" and values["base input"] == "path"
+    assert float(values["simulated time (s)"]) > 0 and "commands ignored" in values
+    assert int(values["commands ignored"]) >= 4  # the malformed and stale ones of the test above
+    client.clear(f"/{BASE}/odom")
+    assert client.trigger("/bridge_node/reset_world").success
+    assert client.wait_for(f"/{BASE}/odom", 1, 10)

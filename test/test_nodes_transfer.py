@@ -242,3 +242,241 @@ def test_mobile_source_by_odometry(client, io, node, models):
         assert node.alive()
     finally:
         assert client.set_parameters(NODE, source=SOURCE)[0].successful
+
+
+# ------------------------------------------------------------------ lifecycle, parameters, outputs
+
+
+def synthetic_robots_file(path, **extra):
+    """The synthetic robot set (the models' own) plus deployment keys per robot: {robot: {key: value}}."""
+    import yaml
+
+    spec = synthetic.robot_set().to_dict()
+    for robot in spec["robots"]:
+        robot.update(extra.get(robot["name"], {}))
+    path.write_text(yaml.safe_dump(spec, sort_keys=False))
+    return path
+
+
+def lifecycle(client, node_name, transition=None):
+    """The node's lifecycle state label after `transition` (a lifecycle_msgs Transition id), via its services."""
+    from lifecycle_msgs.srv import ChangeState, GetState
+
+    if transition is not None:
+        request = ChangeState.Request()
+        request.transition.id = transition
+        result = client.call(ChangeState, f"/{node_name}/change_state", request)
+        if not result.success:
+            return "failed"
+    return client.call(GetState, f"/{node_name}/get_state").current_state.label
+
+
+def test_lifecycle_transitions_through_the_lifecycle_services(client, io, models, tmp_path):
+    """autostart false: the node waits unconfigured; configure, activate, deactivate, cleanup driven from
+    this process through lifecycle_msgs/srv/ChangeState and GetState. Here also: controller_interface
+    'action' without control_msgs falls back to the topics and says so once; arm3's joint groups go to
+    their own controllers."""
+    from lifecycle_msgs.msg import Transition
+    from trajectory_msgs.msg import JointTrajectory
+
+    name = "managed"
+    robots = synthetic_robots_file(tmp_path / "robots.yaml", arm3={"controllers": {
+        "/managed_arm/arm_controller": ["j1", "j2"], "/managed_arm/gripper_controller": ["j3"]}})
+    params = write_params(tmp_path / "p.yaml", name, {"model": "/nonexistent/model.safetensors", "source": SOURCE,
+                                                     "robots": str(robots), "autostart": False,
+                                                     "controller_interface": "action", "points": 50})
+    proc = NodeProcess([PYTHON, "-m", "corr_transfer.nodes.transfer_node", *ros_args(params),
+                        "-r", f"__node:={name}"], tmp_path / "managed.log")
+    from corr_transfer.nodes.common import RELIABLE
+
+    for topic in ("/managed_arm/arm_controller/joint_trajectory", "/managed_arm/gripper_controller/joint_trajectory"):
+        client.subscribe(topic, JointTrajectory, RELIABLE)  # volatile, as a controller's subscription
+    try:
+        assert proc.wait_for_log("ready: unconfigured"), proc.log()
+        assert lifecycle(client, name) == "unconfigured"
+        r = client.trigger(f"/{name}/condition")
+        assert not r.success and "unconfigured" in r.message, r.message
+        # configure loads the model: a missing file fails the transition, and the node stays unconfigured.
+        assert lifecycle(client, name, Transition.TRANSITION_CONFIGURE) == "failed"
+        assert lifecycle(client, name) == "unconfigured"
+        r = client.trigger(f"/{name}/condition")
+        assert "configure failed" in r.message and "not found" in r.message, r.message
+        # Parameters may be set while unconfigured; configure then loads what they say.
+        assert client.set_parameters(name, model=str(models[0]))[0].successful
+        assert lifecycle(client, name, Transition.TRANSITION_CONFIGURE) == "inactive"
+        assert proc.wait_for_log(f"model {models[0]}"), proc.log()
+        r = client.trigger(f"/{name}/condition")
+        assert not r.success and "inactive" in r.message, r.message
+        # activate: it subscribes and publishes.
+        assert lifecycle(client, name, Transition.TRANSITION_ACTIVATE) == "active"
+        assert proc.wait_for_log("/arm2/joint_states: 1 publisher(s) matched"), proc.log()
+        time.sleep(0.5)
+        reset(client)
+        stamps, states = demo_states(5)
+        publish_demo(client, io, stamps, states)
+        r = client.trigger(f"/{name}/condition")
+        assert r.success, r.message + proc.log()
+        assert ("arm3 on /arm3/joint_trajectory, /managed_arm/arm_controller/joint_trajectory, "
+                "/managed_arm/gripper_controller/joint_trajectory") in r.message, r.message
+        full = client.wait_for("/arm3/joint_trajectory")[-1]
+        arm = client.wait_for("/managed_arm/arm_controller/joint_trajectory")[-1]
+        gripper = client.wait_for("/managed_arm/gripper_controller/joint_trajectory")[-1]
+        assert list(arm.joint_names) == ["j1", "j2"] and list(gripper.joint_names) == ["j3"]
+        assert arm.header.stamp == full.header.stamp and len(arm.points) == len(full.points) == 50
+        for a, g, f in zip(arm.points, gripper.points, full.points):
+            assert list(a.positions) + list(g.positions) == list(f.positions)
+            assert a.time_from_start == f.time_from_start
+        # deactivate: no output, ~/condition says why; the observations no longer come in.
+        assert lifecycle(client, name, Transition.TRANSITION_DEACTIVATE) == "inactive"
+        client.clear("/managed_arm/arm_controller/joint_trajectory")
+        r = client.trigger(f"/{name}/condition")
+        assert not r.success and "inactive" in r.message, r.message
+        time.sleep(0.5)
+        assert not client.messages["/managed_arm/arm_controller/joint_trajectory"]
+        # cleanup unloads; configure and activate again work.
+        assert lifecycle(client, name, Transition.TRANSITION_CLEANUP) == "unconfigured"
+        assert "model unloaded" in proc.log()
+        assert lifecycle(client, name, Transition.TRANSITION_CONFIGURE) == "inactive"
+        assert lifecycle(client, name, Transition.TRANSITION_ACTIVATE) == "active"
+        r = client.trigger(f"/{name}/condition")
+        assert not r.success and "no observations" in r.message, r.message
+        assert proc.alive()
+    finally:
+        assert proc.stop(signal.SIGINT) == 0, proc.log()
+    log = proc.log()
+    assert log.count("control_msgs is not installed") == 1, log
+    assert "Traceback" not in log
+
+
+def test_set_parameters_is_validated_as_a_whole(client, node):
+    """online:=true with points:=1 in one call changes nothing (before, online was applied, then points
+    refused); likewise with a bad limit_policy, which only the node's own check catches."""
+    import json
+
+    from rcl_interfaces.msg import ParameterType
+    from rcl_interfaces.srv import DescribeParameters, GetParameters, SetParametersAtomically
+    from rclpy.parameter import Parameter
+    from std_msgs.msg import String
+
+    from corr_transfer.nodes.common import RELIABLE
+
+    client.subscribe(f"/{NODE}/status", String, RELIABLE)
+
+    def atomically(**values):
+        request = SetParametersAtomically.Request()
+        request.parameters = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
+        return client.call(SetParametersAtomically, f"/{NODE}/set_parameters_atomically", request).result
+
+    def online_now():
+        request = GetParameters.Request(names=["online"])
+        declared = client.call(GetParameters, f"/{NODE}/get_parameters", request).values[0].bool_value
+        client.clear(f"/{NODE}/status")
+        status = json.loads(client.wait_for(f"/{NODE}/status", 1, 10)[-1].data)
+        return declared, status["online"]
+
+    assert online_now() == (False, False)
+    for bad in ({"online": True, "points": 1}, {"online": True, "limit_policy": "wrap"},
+                {"online": True, "condition_phases": "0.5,2"}, {"online": True, "model": "/no/such/file"}):
+        result = atomically(**bad)
+        assert not result.successful, bad
+        assert online_now() == (False, False), (bad, result.reason)  # nothing applied, in the node either
+    # A good call applies every value.
+    assert atomically(online=True, points=60).successful
+    try:
+        assert online_now() == (True, True)
+    finally:
+        assert atomically(online=False, points=50).successful
+    # Ranges and read-only flags are in the descriptors, for `ros2 param describe`.
+    request = DescribeParameters.Request(names=["points", "approach_time", "queue_depth", "online_start", "autostart"])
+    points, approach, queue, start, autostart = client.call(DescribeParameters, f"/{NODE}/describe_parameters",
+                                                            request).descriptors
+    assert points.type == ParameterType.PARAMETER_INTEGER and points.integer_range[0].from_value == 2
+    assert approach.floating_point_range[0].from_value == 0.0 and not approach.read_only
+    assert queue.read_only and autostart.read_only
+    assert "first_publication" in start.additional_constraints
+    assert not client.set_parameters(NODE, queue_depth=5)[0].successful  # read-only at run time
+
+
+def test_trajectories_start_from_the_target_state_or_are_refused(client, io, node, tmp_path):
+    """arm3's current state (its joint_states) is where its trajectory starts; past max_start_jump it is
+    refused; a base with cmd_vel_topic is driven, and stopped when its odometry stops."""
+    from geometry_msgs.msg import TwistStamped
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import JointState
+
+    from corr_transfer.nodes.common import RELIABLE, SENSOR
+
+    from ros_helpers import odometry
+
+    client.subscribe("/base/cmd_vel", TwistStamped, RELIABLE)
+    arm3 = client.publisher("/arm3/joint_states", JointState, SENSOR)
+    base = client.publisher("/base/odom", Odometry, SENSOR)
+    client.wait_for_subscribers(arm3)
+    client.wait_for_subscribers(base)
+    time.sleep(0.5)
+    here = [0.3, -0.2, 0.1]
+    for _ in range(3):  # best effort: one may be lost
+        arm3.publish(joint_state(["j3", "j1", "j2"], [here[2], here[0], here[1]], time.time()))
+        time.sleep(0.05)
+    reset(client)
+    stamps, states = demo_states(6)
+    publish_demo(client, io, stamps, states)
+    r = client.trigger(f"/{NODE}/condition")
+    assert r.success and "arm3 starts where it is" in r.message, r.message
+    assert "base starts at the generated start, unchecked: no current state of 'base'" in r.message, r.message
+    first = client.wait_for("/arm3/joint_trajectory")[-1].points[0]
+    assert np.allclose(first.positions, here, atol=1e-9)
+    # A robot set with a small max_start_jump for arm3 and a cmd_vel_topic for the base.
+    robots = synthetic_robots_file(tmp_path / "robots.yaml", arm3={"max_start_jump": 0.01},
+                                   base={"cmd_vel_topic": "/base/cmd_vel", "velocity_limits": {"linear": 0.3}})
+    assert client.set_parameters(NODE, robots=str(robots))[0].successful
+    try:
+        plan = client.wait_for("/base/plan")[-1].poses[0].pose.position
+        for _ in range(3):
+            base.publish(odometry(plan.x + 0.05, plan.y, 0.0, time.time()))
+            time.sleep(0.05)
+        client.clear("/base/cmd_vel")
+        r = client.trigger(f"/{NODE}/condition")
+        assert "arm3 refused: starts" in r.message and "max_start_jump 0.01 rad" in r.message, r.message
+        assert "base on /base/plan, /base/cmd_vel (tracking)" in r.message, r.message
+        # The tracker drives at 20 Hz within the base's limits, and stops it once the odometry is 1 s old.
+        commands = client.wait_for("/base/cmd_vel", 5, 10)
+        assert all(abs(m.twist.linear.x) <= 0.3 + 1e-9 for m in commands)
+        assert node.wait_for_log("'base' stopped: no odometry on /base/odom for 1 s", 10), node.log()
+        time.sleep(0.3)
+        last = client.wait_for("/base/cmd_vel")[-1]
+        assert last.twist.linear.x == 0.0 and last.twist.angular.z == 0.0
+        # A robot set that does not match the model is refused and the old one kept.
+        wrong = synthetic_robots_file(tmp_path / "wrong.yaml", arm3={"joints": ["j1", "j2"]})
+        refused = client.set_parameters(NODE, robots=str(wrong))[0]
+        assert not refused.successful and "does not match the model's" in refused.reason, refused.reason
+    finally:
+        assert client.set_parameters(NODE, robots="")[0].successful
+
+
+def test_diagnostics(client, io, node):
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from corr_transfer.nodes.common import RELIABLE
+
+    client.subscribe("/diagnostics", DiagnosticArray, RELIABLE)
+    reset(client)
+    stamps, states = demo_states(7)
+    publish_demo(client, io, stamps, states)
+    assert client.trigger(f"/{NODE}/condition").success
+
+    def ours(msg):
+        return any(s.name.startswith(f"{NODE}: ") for s in msg.status)
+
+    msg = client.wait_for("/diagnostics", 1, 10, predicate=lambda m: ours(m) and any(
+        kv.key == "last condition latency (ms)" and kv.value != "none" for s in m.status for kv in s.values))[-1]
+    status = {s.name: s for s in msg.status}
+    assert set(status) >= {f"{NODE}: model", f"{NODE}: conditioning", f"{NODE}: target arm3", f"{NODE}: target base"}
+    model = status[f"{NODE}: model"]
+    assert model.level == b"\x00" and model.message.startswith("active: model loaded")
+    values = {kv.key: kv.value for kv in status[f"{NODE}: conditioning"].values}
+    assert float(values["last condition latency (ms)"]) > 0
+    assert int(values["observations held"]) > 0 and values["buffer size"] == "20000"
+    assert values["source queue depth"] == "50"
+    target = {kv.key: kv.value for kv in status[f"{NODE}: target arm3"].values}
+    assert target["last output"].startswith("published on /arm3/joint_trajectory")

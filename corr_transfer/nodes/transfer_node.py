@@ -229,7 +229,7 @@ class TransferNode(LifecycleNode):
         self._action_results: dict[str, str] = {}
         self._outputs: dict[str, str] = {}  # robot -> what happened to its last trajectory
         self._tracker_notes: dict[str, str] = {}
-        self._timers: list = []
+        self._lifecycle_timers: list = []
         self._model_sub = None
         self.conditionings = 0
         self._received = 0
@@ -411,7 +411,7 @@ class TransferNode(LifecycleNode):
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.lifecycle = "active"
         self._setup_inputs(resubscribe=True)
-        self._timers = [self.create_timer(1.0 / max(self.online_rate, 1e-3), self._online_tick),
+        self._lifecycle_timers = [self.create_timer(1.0 / max(self.online_rate, 1e-3), self._online_tick),
                         self.create_timer(1.0 / max(self.control_rate, 1e-3), self._control_tick)]
         self.get_logger().info("active: subscribing and publishing")
         return TransitionCallbackReturn.SUCCESS
@@ -446,9 +446,9 @@ class TransferNode(LifecycleNode):
     def _stop_output(self, why: str) -> None:
         """No subscriptions, timers or trajectories any more; every base this node drives stopped."""
         self.lifecycle = "inactive"
-        for timer in self._timers:
+        for timer in self._lifecycle_timers:
             self.destroy_timer(timer)
-        self._timers = []
+        self._lifecycle_timers = []
         self._stop_bases(why, force=True)
         self._teardown_inputs()
 
