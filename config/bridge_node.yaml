@@ -13,3 +13,5 @@ bridge_node:
     pause_when_idle: false    # simulate only while a demonstration or trajectory runs (use with publish_clock)
     settle_time: 2.0          # pause_when_idle: seconds simulated after a trajectory ends
     teleport_to_start: true   # an arm that has not moved since the reset starts at its trajectory's first state
+    base_input: path          # path: a base follows its nav_msgs/Path; cmd_vel: driven by TwistStamped on /<robot>/cmd_vel
+    diagnostics_period: 1.0   # /diagnostics every this many seconds (0: none)

@@ -3,6 +3,9 @@ transfer_node:
   ros__parameters:
     model: ""                 # model file (.safetensors), or several comma-separated (their average); its robot set is the node's
     source: base              # the robot being watched (experiment C: base or grasp_arm)
+    robots: ""                # robot-set file matching the model's, adding controllers, cmd_vel_topic, limits
+                              # (e.g. robots_c_ros2_control.yaml); empty: the model's own robot set
+    autostart: true           # configure and activate at start-up; false: wait for lifecycle transitions
     online: false             # true: re-condition and republish as observations arrive
     points: 100               # points per published trajectory
     online_rate: 20.0         # online: most re-conditionings per second
@@ -15,10 +18,20 @@ transfer_node:
     buffer_size: 20000        # most observations held (then every second one is dropped)
     max_phase: 1.5            # observations past this phase are skipped until ~/reset
     start_delay: 0.0          # ~/condition: seconds from now to the trajectories' start
-    publish_std: true         # also publish <command_topic>/std
+    publish_std: true         # also publish ~/<robot>/std (std_msgs/Float64MultiArray: points x dimensions)
     limit_policy: clip        # generated values past the robot set's joint_limits: clip, or refuse that robot
     max_stamp_age: 60.0       # skip observations stamped this many seconds before the clock (0: off)
     max_stamp_lead: 1.0       # skip observations stamped this many seconds after the clock (0: off)
+    approach_time: 1.0        # s from a target's current state to the generated trajectory (0: start at its start)
+    require_current_state: false   # true: refuse a target whose current state is unknown
+    max_state_age: 0.0        # a target state older than this (s, node clock) counts as unknown (0: any age)
+    controller_interface: topic    # with controllers: topic (<controller>/joint_trajectory) or action
+                                   # (FollowJointTrajectory; needs control_msgs, else the topic)
+    control_rate: 20.0        # path tracker: TwistStamped commands per second on a base's cmd_vel_topic
+    odom_timeout: 1.0         # path tracker: stop the base after this long without odometry (s)
+    lookahead_time: 0.8       # path tracker: steer to the path this many seconds ahead
+    goal_tolerance: 0.03      # path tracker: stop within this distance of the path's end (m)
+    diagnostics_period: 1.0   # /diagnostics every this many seconds (0: none)
     threads: 1                # torch CPU threads for inference
     status_rate: 1.0          # ~/status messages per second (0: none)
     model_topic: ""           # follow models announced by trainer_node, e.g. /trainer_node/model
