@@ -85,7 +85,7 @@ def test_messages_with_missing_joints_or_nan_are_skipped(tmp_path, synthetic_rob
 
     rec = read_robot(tmp_path / "d" / "b", robot)
     assert len(rec.trajectory.stamps) == 8
-    assert sum(rec.skipped.values()) == 2
+    assert rec.skipped == {"missing joints": 1, "non-finite state": 1}  # counted by kind (StateError.kind)
 
 
 def test_dataset_errors_name_the_bag(tmp_path, synthetic_robots, synthetic_demos):

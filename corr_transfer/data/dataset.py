@@ -65,7 +65,7 @@ def read_robot(path: Path, robot: Robot) -> RobotRecording:
         try:
             stamp, state = state_from_message(robot, item.msg)
         except StateError as exc:
-            skipped[str(exc).split(" (")[0]] += 1
+            skipped[exc.kind] += 1
             last_error = str(exc)
             continue
         stamps.append(stamp if stamp > 0 else item.stamp_ns * 1e-9)
