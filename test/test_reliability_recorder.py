@@ -527,3 +527,65 @@ def test_second_recorder_leaves_a_live_partial_alone(tmp_path, client, publisher
             assert second.stop() == 0, second.log()
     assert sorted(p.name for p in out.iterdir()) == ["live_arm2+base_000"]
     assert "recovered" not in second.log()
+
+
+def test_bad_odometry_flood_is_left_out_and_counted_by_kind(tmp_path, client, publishers, robots_yaml):
+    """Issue 28's flood: Odometry whose quaternion is zero, infinite or scaled by 2, among good ones. The
+    recorder writes only the good ones, warns once per kind (throttled, each under its own text) and
+    ~/stop counts each kind; `skip_bad: false` records everything as received."""
+    from ros_helpers import odometry
+
+    out = tmp_path / "data"
+    proc = start_recorder(tmp_path, "rec_flood", robots_yaml, out, task="flood")
+    bad = {"zero quaternion": (0.0, 0.0, 0.0, 0.0), "non-finite quaternion": (0.0, 0.0, float("inf"), float("inf")),
+           "non-unit quaternion": (0.0, 0.0, 2 * np.sin(np.pi / 4), 2 * np.cos(np.pi / 4))}
+    sent_good, sent_bad = [], {k: 0 for k in bad}
+    try:
+        r = client.trigger("/rec_flood/start")
+        assert r.success, r.message
+        for i in range(400):
+            stamp = 7000.0 + 0.01 * i
+            msg = odometry(0.01 * i, 0.0, 0.002 * i, stamp)
+            if i % 4:  # three of four bad
+                kind = list(bad)[i % 3]
+                o = msg.pose.pose.orientation
+                o.x, o.y, o.z, o.w = bad[kind]
+                sent_bad[kind] += 1
+            else:
+                sent_good.append(stamp)
+            publishers["base"].publish(msg)
+            publishers["arm2"].publish(joint_state_msg(stamp))
+            time.sleep(0.002)
+        r = client.trigger("/rec_flood/stop")
+        assert r.success, r.message
+        assert "left out as unusable: /base/odom: " in r.message, r.message
+        for kind, n in sent_bad.items():
+            assert f"{n} {kind}" in r.message, r.message
+        assert f"base {len(sent_good)} messages" in r.message and "arm2 400 messages" in r.message, r.message
+        log = proc.log()
+        assert "zero orientation quaternion" in log and "non-finite orientation quaternion" in log, log
+        assert "has norm 2; a rotation has norm 1" in log, log
+        # Throttled per kind: a few reports each, not one per message.
+        assert log.count("not recording a message on /base/odom") <= 3 * 3, log
+        # With skip_bad off, the same flood is recorded as received.
+        assert client.set_parameters("rec_flood", skip_bad=False)[0].successful
+        assert client.trigger("/rec_flood/start").success
+        for i in range(40):
+            msg = odometry(0.0, 0.0, 0.0, 7100.0 + 0.01 * i)
+            msg.pose.pose.orientation.w = 0.0
+            publishers["base"].publish(msg)
+            time.sleep(0.002)
+        r = client.trigger("/rec_flood/stop")
+        assert r.success and "base 40 messages" in r.message and "unusable" not in r.message, r.message
+    finally:
+        assert proc.stop() == 0, proc.log()
+    bag = out / "flood_arm2+base_000"
+    stamps = [stamp_of(m) for m in mcap_complete(bag)[BASE.state_topic]]
+    assert np.allclose(stamps, sent_good)
+    assert len(read_robot(bag, BASE).trajectory.stamps) == len(sent_good)
+
+
+def joint_state_msg(stamp: float):
+    from ros_helpers import joint_state
+
+    return joint_state(ARM.joints, [0.0, 0.0], stamp)

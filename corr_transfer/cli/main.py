@@ -1,4 +1,4 @@
-"""The `corr-transfer` command: demo, train, transfer, inspect (spellings are a contract: DESIGN.md)."""
+"""The `corr-transfer` command: demo, train, transfer, inspect, repair (spellings are a contract: DESIGN.md)."""
 
 from __future__ import annotations
 
@@ -208,6 +208,16 @@ def cmd_transfer(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_repair(args: argparse.Namespace) -> int:
+    """Make crashed recordings readable (corr_transfer/data/repair.py): 0 when every bag is readable."""
+    from corr_transfer.data.repair import repair
+
+    outcomes = [o for path in args.bag for o in repair(path, force=args.force)]
+    for outcome in outcomes:
+        print(f"{outcome.status}: {outcome.text}", file=sys.stdout if outcome.ok else sys.stderr)
+    return 0 if all(o.ok for o in outcomes) else 1
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from corr_transfer.demo import run_demo
 
@@ -280,6 +290,16 @@ def build_parser() -> argparse.ArgumentParser:
     ins.add_argument("model", metavar="MODEL")
     ins.add_argument("--json", action="store_true", help="the whole metadata record as JSON")
     ins.set_defaults(func=cmd_inspect)
+
+    rep = sub.add_parser("repair", help="make crashed recordings readable (like `ros2 bag reindex`): a killed "
+                                        "recorder's .partial bag, or a bag without metadata.yaml or cut short")
+    rep.add_argument("bag", metavar="BAG", nargs="+",
+                     help="a bag folder, a .partial folder, or a folder of bags (each unfinished or damaged one "
+                          "in it is repaired; complete ones are left as they are)")
+    rep.add_argument("--force", action="store_true",
+                     help="repair a bag under its final name even if its .mcap changed in the last seconds "
+                          "(by default taken as still being written); never use it on a bag being recorded")
+    rep.set_defaults(func=cmd_repair)
     return parser
 
 

@@ -8,7 +8,8 @@ different bags.
 Writing is crash-safe: a bag grows in `<name>.partial/` and is renamed to `<name>` only
 once complete, and with a `flush_period` every message reaches the file within that time.
 A writer killed mid-bag leaves a `.partial` folder that `recover_bag` turns into a
-complete bag (every message that reached the file; the unfinished tail is dropped).
+complete bag (every message that reached the file; the unfinished tail is dropped);
+corr_transfer.data.repair (`corr-transfer repair`) applies it to bags and folders.
 """
 
 from __future__ import annotations
@@ -594,7 +595,8 @@ def _remove_partial(partial: Path, mcap_file: Path | None) -> None:
         _log.warning("%s: recovered, but left the folder (holds other files: %s)", partial, exc)
 
 
-def recover_bag(partial: str | Path, dest: str | Path | None = None) -> RecoveredBag:
+def recover_bag(partial: str | Path, dest: str | Path | None = None,
+                custom_data: Mapping[str, str] | None = None, remove_empty: bool = True) -> RecoveredBag:
     """Turn a `.partial` bag left by a writer that died into a complete bag.
 
     Every complete record of the truncated .mcap is copied (schemas, channels with their
@@ -607,7 +609,10 @@ def recover_bag(partial: str | Path, dest: str | Path | None = None) -> Recovere
     `dest` defaults to the partial's name without `.partial`, or `<name>_recovered[_N]`
     if that is taken. Raises BagInUseError if a live writer holds the partial, and
     BagError if it is not a readable MCAP partial (it is then left untouched).
-    A partial holding no complete message is removed and reported with path None.
+    A partial holding no complete message is removed and reported with path None (with
+    `remove_empty` False it is left as it is and BagError raised). `custom_data` goes into the
+    bag's custom_data over what the file itself records (a damaged bag's metadata.yaml, which a
+    user may have edited: corr_transfer.data.repair).
     """
     partial = Path(partial)
     if not partial.is_dir():
@@ -643,7 +648,11 @@ def recover_bag(partial: str | Path, dest: str | Path | None = None) -> Recovere
         for _ in _records(f, scan):
             pass
         recording_id, custom = scan.recording()
+        custom = {**custom, **{str(k): str(v) for k, v in (custom_data or {}).items()}}
         task = custom.get(TASK_KEY)
+        if not scan.messages and not remove_empty:
+            raise BagError(f"{partial}: holds no complete message to recover"
+                           + (f" ({scan.problem})" if scan.problem else ""))
         if not scan.messages:
             _remove_partial(partial, source)
             return RecoveredBag(partial, None, {}, task, scan.dropped, problem=scan.problem)
@@ -767,8 +776,8 @@ def _unfinished(path: Path) -> bool:
 
 def _refuse_unfinished(path: Path) -> None:
     if path.name.endswith(PARTIAL_SUFFIX):
-        raise BagError(f"{path}: an unfinished bag (its writer stopped before closing it); recover it with "
-                       f"corr_transfer.data.bags.recover_bag, or restart recorder_node on its folder")
+        raise BagError(f"{path}: an unfinished bag (its writer stopped before closing it); make it readable "
+                       f"with `corr-transfer repair {path}`, or restart recorder_node on its folder")
     if path.name.endswith(RECOVERING_SUFFIX):
         raise BagError(f"{path}: an interrupted recovery (the .partial it copies is still there)")
 
@@ -789,8 +798,8 @@ def find_bags(folder: str | Path) -> list[Path]:
     unfinished = [p.name for p in dirs if _unfinished(p)]
     if unfinished:
         _log.warning("%s: skipping unfinished bag(s) %s (a recorder stopped without closing them; "
-                     "restarting recorder_node on this folder, or corr_transfer.data.bags.recover_bag, "
-                     "turns them into complete bags)", folder, ", ".join(unfinished))
+                     "`corr-transfer repair %s`, or restarting recorder_node on this folder, "
+                     "turns them into complete bags)", folder, ", ".join(unfinished), folder)
     bags = [p for p in dirs if not _unfinished(p) and is_bag(p)]
     if not bags:
         strays = [p.name for p in dirs if not _unfinished(p) and any(p.glob("*.mcap"))]

@@ -4,6 +4,10 @@ Subscribes
     every state_topic of the robot set in `robots` (or of the robots named in `record`),
     as the publishers offer them: reliable when every publisher is reliable, best effort
     otherwise (like `ros2 bag record`). Messages are kept serialised (raw CDR) as received.
+    With `skip_bad` (the default) a message that gives no state is not written: the check is
+    the dataset reader's and transfer_node's (corr_transfer.data.states.state_from_message: a
+    JointState lacking a joint or holding NaN, an Odometry whose orientation is no rotation, ...);
+    a throttled warning names each kind of fault under its own text, and ~/stop counts them.
 
 Services (std_srvs/Trigger)
     ~/start   open a new bag in `output`, labelled with the `task` parameter under
@@ -51,14 +55,14 @@ from corr_transfer.data.bags import (
     PARTIAL_SUFFIX,
     RECOVERING_SUFFIX,
     BagError,
-    BagInUseError,
     BagWriter,
     qos_profile,
-    recover_bag,
-    unfinished_bags,
 )
+from corr_transfer.data.repair import repair_folder
+from corr_transfer.data.states import StateError, state_from_message
 from corr_transfer.nodes.common import (
     SERVICE_QOS,
+    Throttle,
     declare,
     log_response,
     message_class,
@@ -84,6 +88,7 @@ class TopicRecorder:
         self.reliable = False
         self.offered = None  # rosbags Qos to record
         self.count = 0
+        self.skipped: dict[str, int] = {}  # kind of fault -> messages not written, this bag
         self.last_received = 0.0  # monotonic
         self.seen_after_stop = False
 
@@ -117,6 +122,10 @@ class RecorderNode(Node):
             self, "flush_period", DEFAULT_FLUSH_PERIOD,
             "seconds a received message may wait in memory before it is written to the bag file: "
             "what a crash can lose (0: write each message at once: ~5x the write cost and 2x the file size)"))
+        self.skip_bad = bool(declare(self, "skip_bad", True,
+                                     "leave out messages that give no state (what the dataset reader and "
+                                     "transfer_node skip: missing joints, NaN, an orientation that is no rotation)"))
+        self._throttle = Throttle()
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.topics: list[TopicRecorder] = []
         self.subset = False
@@ -162,6 +171,8 @@ class RecorderNode(Node):
                 self.prefix = str(p.value)
             elif p.name in ("stop_grace", "stop_timeout", "match_timeout"):
                 setattr(self, p.name, float(p.value))
+            elif p.name == "skip_bad":
+                self.skip_bad = bool(p.value)
             elif p.name == "flush_period":
                 if not _valid_period(p.value):
                     return SetParametersResult(successful=False,
@@ -182,23 +193,16 @@ class RecorderNode(Node):
             self.writer.flush_if_due()
 
     def _recover(self) -> None:
-        """Turn `.partial` bags that dead recorders left in the output folder into complete bags."""
-        try:
-            partials = unfinished_bags(self.output)
-        except OSError as exc:
-            self.get_logger().warning(f"cannot look for unfinished bags in {self.output}: {exc}")
-            return
-        for partial in partials:
-            if self.writer is not None and partial == self.writer.staging:
-                continue  # our own recording
-            try:
-                result = recover_bag(partial)
-            except BagInUseError:
-                self.get_logger().info(f"left {partial} alone: another recorder is writing it")
-            except (BagError, OSError) as exc:
-                self.get_logger().error(f"could not recover {partial}, left it as it is: {exc}")
-            else:
-                self.get_logger().warning(f"recovered an unfinished recording: {result.describe()}")
+        """Turn `.partial` bags that dead recorders left in the output folder into complete bags
+        (the step `corr-transfer repair FOLDER` runs: corr_transfer.data.repair.repair_folder)."""
+        own = self.writer.staging if self.writer is not None else None
+        for outcome in repair_folder(self.output, skip=[own] if own else ()):
+            if outcome.status == "in use":
+                self.get_logger().info(f"left {outcome.path} alone: another recorder is writing it")
+            elif outcome.status == "failed":
+                self.get_logger().error(f"could not recover {outcome.path}, left it as it is: {outcome.text}")
+            elif outcome.status == "repaired":
+                self.get_logger().warning(f"recovered an unfinished recording: {outcome.text}")
 
     # ---------------------------------------------------------------- subscriptions
 
@@ -240,10 +244,30 @@ class RecorderNode(Node):
             return  # published after ~/stop: belongs to no demonstration
         if sent and sent < self._start_ns:
             return  # published before ~/start
+        if self.skip_bad and not self._usable(topic, data):
+            return
         if topic.count == 0:
             self.writer.add_topic(topic.robot.state_topic, topic.robot.state_type, topic.offered)
         self.writer.write_raw(topic.robot.state_topic, data, received or time.time_ns(), sent or None)
         topic.count += 1
+
+    def _usable(self, topic: TopicRecorder, data: bytes) -> bool:
+        """Does the message give the robot's state? If not, count it by kind and warn (throttled per kind)."""
+        from rclpy.serialization import deserialize_message
+
+        try:
+            state_from_message(topic.robot, deserialize_message(data, message_class(topic.robot.state_type)))
+            return True
+        except StateError as exc:
+            kind, text = exc.kind, str(exc)
+        except Exception as exc:  # not even decodable as its type
+            kind, text = "undecodable message", f"cannot decode it as {topic.robot.state_type}: {exc!r}"
+        topic.skipped[kind] = topic.skipped.get(kind, 0) + 1
+        report = self._throttle(f"{topic.robot.state_topic}: {kind}",
+                                f"not recording a message on {topic.robot.state_topic}: {text}")
+        if report:
+            self.get_logger().warning(report)
+        return False
 
     def _drain(self) -> int:
         """Take every message already queued on our subscriptions (not yet handed to a callback)."""
@@ -309,6 +333,7 @@ class RecorderNode(Node):
                 self.bag_path, self._stop_ns, self._start_ns = path, None, time.time_ns()
                 for topic in self.topics:
                     topic.count = 0
+                    topic.skipped = {}
                 silent = [t.robot.state_topic for t in self.topics if t.subscription is None]
                 response.success = True
                 response.message = (f"recording {', '.join(t.robot.name for t in self.topics)} to {path}"
@@ -346,17 +371,20 @@ class RecorderNode(Node):
         writer, path = self.writer, self.bag_path
         self.writer, self._stop_ns = None, None
         counts = {t.robot.name: t.count for t in self.topics}
+        skipped = "; ".join(f"{t.robot.state_topic}: " + ", ".join(f"{n} {k}" for k, n in sorted(t.skipped.items()))
+                            for t in self.topics if t.skipped)
+        skipped = f"; left out as unusable: {skipped}" if skipped else ""
         if not any(counts.values()):
             writer.abort()
             topics = ", ".join(t.robot.state_topic for t in self.topics)
-            return False, f"no messages received on {topics}; nothing written"
+            return False, f"no {'usable ' if skipped else ''}messages received on {topics}; nothing written{skipped}"
         try:
             writer.close()
         except Exception as exc:  # the data stays in the .partial folder; the next start recovers it
             return False, f"could not finish {path}: {exc!r}; its data is kept in {writer.staging}"
         missing = [n for n, c in counts.items() if not c]
         return True, (f"wrote {path}: " + ", ".join(f"{n} {c} messages" for n, c in counts.items() if c)
-                      + (f"; nothing from {', '.join(missing)}" if missing else ""))
+                      + (f"; nothing from {', '.join(missing)}" if missing else "") + skipped)
 
     def close(self) -> None:
         """On shutdown, keep what was recorded rather than lose the demonstration."""
