@@ -970,8 +970,11 @@ class TransferNode(LifecycleNode):
                     miss = math.hypot(entry.state[0] - end[0], entry.state[1] - end[1])
                     note = f"{tracker.status}: {miss:.3f} m from the path's end"
                     self._tracker_notes[name] = note
-                    log = self.get_logger().info if tracker.status == DONE else self.get_logger().warning
-                    log(f"'{name}' {note}")
+                    # One call line per severity: rclpy refuses a call site that changes severity.
+                    if tracker.status == DONE:
+                        self.get_logger().info(f"'{name}' {note}")
+                    else:
+                        self.get_logger().warning(f"'{name}' {note}")
             msg = TwistStamped()
             msg.header.stamp = self.get_clock().now().to_msg()
             msg.header.frame_id = "base_link"
