@@ -15,6 +15,7 @@ setup(
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", glob("config/*.yaml")),
         (f"share/{PACKAGE}/config/train", glob("config/train/*.yaml")),
+        (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
         (f"share/{PACKAGE}/models", glob("models/*.safetensors") + glob("models/*.yaml")),
     ],
     package_data={PACKAGE: ["datasets/*/*.npy", "datasets/*/*.md"]},
