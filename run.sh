@@ -62,16 +62,18 @@ PY
 
 # `colcon build` of both packages, with one command, into .colcon/ (a ROS workspace: source
 # .colcon/install/setup.bash for `ros2 run`). corr_transfer is symlink-installed, so its
-# installed copy follows the source tree; the build runs again only when the interfaces,
-# the package metadata or what is installed changed (a stamp). The generated libraries carry
+# installed copy follows the source tree; the build runs again only when the interfaces, what
+# setup.py installs, or the ROS and build wheels' pins changed (a stamp). The generated libraries carry
 # no RPATH: LD_LIBRARY_PATH and PYTHONPATH are exported here, before any Python starts.
 # Only corr_transfer_interfaces goes on AMENT_PREFIX_PATH: config files resolve as before.
 build_interfaces() {
     local ws="$ROOT/.colcon" stamp prefix site
     prefix="$ws/install/corr_transfer_interfaces"
-    stamp="$ws/.built-$( { find corr_transfer_interfaces config models -type f | LC_ALL=C sort; \
+    stamp="$ws/.built-$( { { find corr_transfer_interfaces config models launch resource -type f 2>/dev/null || true; } \
+            | LC_ALL=C sort; \
         cat corr_transfer_interfaces/package.xml corr_transfer_interfaces/CMakeLists.txt \
-            corr_transfer_interfaces/*/* requirements.txt setup.py setup.cfg package.xml; } \
+            corr_transfer_interfaces/*/* setup.py setup.cfg; \
+        grep -E "^(ros-jazzy-|colcon-|empy|lark|catkin)" requirements.txt || true; } \
         | sha256sum | cut -c1-16)"
     if [ ! -f "$stamp" ]; then
         mkdir -p "$ws"

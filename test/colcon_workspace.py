@@ -14,6 +14,9 @@ EXECUTABLES = ("corr-transfer", "recorder_node", "trainer_node", "transfer_node"
 PACKAGES = ("corr_transfer", "corr_transfer_interfaces")
 # What run.sh built and put on the paths: kept out of the workspace's build and environment.
 RUN_SH_WORKSPACE = REPO / ".colcon"
+# The first build of this test session, reused by later callers: the rosidl build takes minutes on
+# two shared cores, and every caller builds the same sources.
+_session_build: list[Path] = []
 
 
 def _without_run_sh_workspace(env: dict[str, str]) -> dict[str, str]:
@@ -33,7 +36,12 @@ def colcon_build(workspace: Path) -> Path:
     user's workspace (`colcon build --base-paths src src/corr_transfer/corr_transfer_interfaces`
     does the same from a plain clone). The ament_cmake/rosidl packages come from the ros-jazzy-*
     wheels, an ament prefix at the venv's root that only AMENT_PREFIX_PATH makes colcon search.
+
+    Once per test session: a later call returns the first call's install folder (its workspace
+    is that folder's parent), whatever `workspace` it is given.
     """
+    if _session_build:
+        return _session_build[0]
     src = workspace / "src"
     src.mkdir(parents=True, exist_ok=True)
     for name, target in (("corr_transfer", REPO), ("corr_transfer_interfaces", REPO / "corr_transfer_interfaces")):
@@ -52,6 +60,7 @@ def colcon_build(workspace: Path) -> Path:
         raise RuntimeError(f"colcon build failed:\n{proc.stdout}\n{proc.stderr}")
     built = [line.split()[2] for line in proc.stdout.splitlines() if line.startswith("Finished <<<")]
     assert sorted(built) == sorted(PACKAGES), f"colcon built {built}:\n{proc.stdout}"
+    _session_build.append(workspace / "install")
     return workspace / "install"
 
 

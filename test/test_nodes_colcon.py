@@ -25,9 +25,8 @@ from ros_helpers import REPO, NodeProcess, RosClient, node_env, pick_domain_id, 
 @pytest.fixture(scope="module")
 def workspace(tmp_path_factory):
     """colcon build into a fresh workspace, and the environment `. install/setup.sh` gives."""
-    ws = tmp_path_factory.mktemp("ws")
-    install = colcon_build(ws)
-    return ws, sourced_environment(install)
+    install = colcon_build(tmp_path_factory.mktemp("ws"))  # the session's build, if test_package made it
+    return install.parent, sourced_environment(install)
 
 
 def ros2_run_executable(env: dict[str, str], exe: str) -> Path:
