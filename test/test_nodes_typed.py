@@ -113,6 +113,10 @@ def test_goal_gives_feedback_and_the_model(train_client, client, trainer, datase
     from corr_transfer.model.checkpoint import load_model
 
     output = tmp_path / "out" / "model.safetensors"
+    # ~/train without robots or dataset parameters refuses at once; calling it first also matches this
+    # client's route to it, so that the call during the goal below cannot be slowed past the goal's end.
+    r = client.trigger(f"/{NODE}/train")
+    assert not r.success and "no robot set" in r.message, r.message
     feedback: list = []
     handle = train_client.send(train_client.goal(*dataset, output), feedback)
     assert handle.accepted
