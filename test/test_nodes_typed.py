@@ -1,6 +1,7 @@
-"""The typed interfaces (corr_transfer_interfaces): the trainer's Train action over real DDS, with the
-node started from its installed executable; the conversions of nodes/interfaces.py; and the node
-starting without the package.
+"""The typed interfaces (corr_transfer_interfaces) over real DDS, with the nodes started from their
+installed executables: the trainer's Train action, transfer_node's ~/condition_observations service
+(Condition.srv) and ~/status_typed (TransferStatus); the conversions of nodes/interfaces.py; and both
+nodes starting without the package.
 
 corr_transfer_interfaces is built by `bash run.sh` (colcon, into .colcon/), which also sets
 LD_LIBRARY_PATH and PYTHONPATH for it: run the suite through run.sh.
@@ -22,7 +23,16 @@ import pytest
 
 from corr_transfer.nodes import interfaces
 
-from ros_helpers import REPO, NodeProcess, RosClient, node_env, pick_domain_id, train_synthetic_model, write_params
+from ros_helpers import (
+    REPO,
+    NodeProcess,
+    RosClient,
+    joint_state,
+    node_env,
+    pick_domain_id,
+    train_synthetic_model,
+    write_params,
+)
 
 NODE = "trainer_node"
 ACTION = f"/{NODE}/train_model"
@@ -185,14 +195,20 @@ def test_goal_with_bad_settings_is_aborted_with_the_reason(train_client, trainer
     assert not (tmp_path / "m.safetensors").exists()
 
 
-def test_node_starts_without_the_interfaces(tmp_path):
-    """A bare pip install has no corr_transfer_interfaces: the node starts, says so once, and serves ~/train."""
+def bare_env() -> dict[str, str]:
+    """The nodes' environment without corr_transfer_interfaces, as after a bare pip install."""
     built = REPO / ".colcon"
     env = node_env()
     for key in ("PYTHONPATH", "LD_LIBRARY_PATH", "AMENT_PREFIX_PATH"):
         env[key] = os.pathsep.join(p for p in env.get(key, "").split(os.pathsep)
                                    if p and not Path(p).resolve().is_relative_to(built.resolve())
                                    and "corr_transfer_interfaces" not in p)
+    return env
+
+
+def test_node_starts_without_the_interfaces(tmp_path):
+    """A bare pip install has no corr_transfer_interfaces: the node starts, says so once, and serves ~/train."""
+    env = bare_env()
     proc = NodeProcess([installed(NODE), "--ros-args", "-r", "__node:=trainer_bare"], tmp_path / "node.log",
                        env=env, cwd=tmp_path)
     try:
@@ -215,10 +231,15 @@ def test_node_starts_without_the_interfaces(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def model(tmp_path_factory):
+def model_file(tmp_path_factory) -> Path:
+    return train_synthetic_model(tmp_path_factory.mktemp("typed_model") / "m.safetensors")
+
+
+@pytest.fixture(scope="module")
+def model(model_file):
     from corr_transfer.model.checkpoint import load_model
 
-    return load_model(train_synthetic_model(tmp_path_factory.mktemp("typed_model") / "m.safetensors"))
+    return load_model(model_file)
 
 
 def test_condition_request_round_trip(iface, model):
@@ -312,3 +333,347 @@ def test_transfer_status_from_the_json_record(iface):
     assert not interfaces.transfer_status(iface, {"model": "", "error": "no model"}, 0.0).model_loaded
     samples = interfaces.percentiles(iface, [1.0, 2.0, 3.0])
     assert samples.n == 3 and samples.max == 3.0 and samples.p50 == 2.0
+
+
+# ----------------------------------------------------------------------- transfer_node, typed
+
+
+TRANSFER = "typed_transfer"  # transfer_node under another name (the usual remapping)
+SERVICE = f"/{TRANSFER}/condition_observations"
+
+
+@pytest.fixture(scope="module")
+def transfer(iface, client, model_file, tmp_path_factory):
+    """transfer_node from its installed executable, on the module's model, source arm2."""
+    folder = tmp_path_factory.mktemp("typed_transfer")
+    params = write_params(folder / "params.yaml", TRANSFER, {"model": str(model_file), "source": "arm2",
+                                                             "points": 50, "max_conditioning": 1000,
+                                                             "status_rate": 5.0, "threads": 1})
+    proc = NodeProcess([installed("transfer_node"), "--ros-args", "--params-file", str(params),
+                        "-r", f"__node:={TRANSFER}"], folder / "node.log", cwd=folder)
+    try:
+        assert proc.wait_for_log("ready"), proc.log()
+        assert "~/condition_observations" in proc.log(), proc.log()
+        yield proc
+    finally:
+        assert proc.stop(signal.SIGINT) == 0, proc.log()
+
+
+@pytest.fixture(scope="module")
+def outputs(iface, client, transfer):
+    """The test client's subscriptions to the node's outputs and statuses."""
+    from nav_msgs.msg import Path as PathMsg
+    from std_msgs.msg import Float64MultiArray, String
+    from trajectory_msgs.msg import JointTrajectory
+
+    from corr_transfer.nodes.common import RELIABLE
+
+    for topic, kind in (("/arm3/joint_trajectory", JointTrajectory), ("/base/plan", PathMsg),
+                        (f"/{TRANSFER}/arm3/std", Float64MultiArray)):
+        client.subscribe(topic, kind)
+    # The statuses are reliable and volatile: a transient-local subscription would not match them.
+    client.subscribe(f"/{TRANSFER}/status", String, RELIABLE)
+    client.subscribe(f"/{TRANSFER}/status_typed", iface.msg.TransferStatus, RELIABLE)
+    client.wait_for(f"/{TRANSFER}/status_typed")
+    return client
+
+
+def task_demo(index: int = 5):
+    from corr_transfer.data import synthetic
+
+    return synthetic.demonstrate(synthetic.tasks(10, seed=42)[index], start_time=200.0 + 20 * index)
+
+
+def source_request(iface, model, demo, robot: str = "arm2", count: int = 15, **fields):
+    """A Condition request with `count` of the demonstration's observations of `robot`, spread over it;
+    also (phases, states) as CorrespondenceModel.transfer takes them."""
+    traj = demo.trajectories[robot]
+    pick = np.linspace(0, len(traj.stamps) - 1, count).round().astype(int)
+    stamps, states = traj.stamps[pick], traj.states[pick]
+    request = iface.srv.Condition.Request(**fields)
+    request.observations = [interfaces.observations_message(iface, model.robots[robot], stamps, states)]
+    request.start = interfaces.time_msg(float(traj.stamps[0]))
+    return request, model.phase_of(robot, stamps - traj.stamps[0]), states
+
+
+def condition(client, iface, request):
+    return client.call(iface.srv.Condition, SERVICE, request, timeout=60.0)
+
+
+def command_of(message, robot):
+    return message.path if robot.kind == "mobile" else message.joint_trajectory
+
+
+def assert_matches(model, message, expected, start: float, atol: float = 1e-5) -> None:
+    """A TargetTrajectory holds the model's trajectory (mean, times, std) started at `start`."""
+    from corr_transfer.data.states import stamp_seconds
+    from corr_transfer.data.trajectory import command_to_arrays
+
+    robot = model.robots[message.robot]
+    assert not message.refused and message.kind == robot.kind, message.note
+    command = command_of(message, robot)
+    times, values = command_to_arrays(robot, command)
+    np.testing.assert_allclose(times, expected.times, atol=1e-6)
+    if robot.kind == "mobile":
+        np.testing.assert_allclose(values[:, :2], expected.mean[:, :2], atol=atol)
+        yaw_error = (values[:, 2] - expected.mean[:, 2] + math.pi) % (2 * math.pi) - math.pi
+        np.testing.assert_allclose(yaw_error, 0.0, atol=atol)
+        assert stamp_seconds(command.poses[0].header.stamp) == pytest.approx(start, abs=1e-6)
+    else:
+        assert list(command.joint_names) == list(robot.joints)
+        np.testing.assert_allclose(values, expected.mean, atol=atol)
+        assert stamp_seconds(command.header.stamp) == pytest.approx(start, abs=1e-6)
+    std_times, names, std = interfaces.std_arrays(message.std)
+    assert message.std.robot == robot.name and names == list(robot.dimensions)
+    np.testing.assert_allclose(std, expected.std, rtol=1e-4, atol=1e-7)
+    np.testing.assert_allclose(std_times, expected.times, atol=1e-6)
+    assert np.all(std > 0)
+
+
+def test_condition_observations_give_what_the_model_gives(iface, outputs, transfer, model):
+    """One source's observations in the call: every other robot's trajectory and std, as
+    CorrespondenceModel.transfer gives them for the same observations; nothing published."""
+    client = outputs
+    request, phases, states = source_request(iface, model, task_demo(), points=40,
+                                             trajectory_start=interfaces.time_msg(1000.5))
+    response = condition(client, iface, request)
+    assert response.success, response.message + transfer.log()
+    expected = model.transfer("arm2", phases, states, points=40)
+    assert [t.robot for t in response.trajectories] == ["base", "arm3"]  # the model's order, source left out
+    for message in response.trajectories:
+        assert_matches(model, message, expected[message.robot], 1000.5)
+        # The same checks as ~/condition: no current state of the target here, so it starts as generated.
+        assert "no current state" in message.note, message.note
+    assert "15 of 15 observation(s) of 'arm2'" in response.message and "not published" in response.message
+    # points 0: the node's `points` (50); the node's own held observations are neither used nor needed.
+    request.points = 0
+    response = condition(client, iface, request)
+    assert response.success and len(response.trajectories[1].joint_trajectory.points) == 50
+    time.sleep(0.5)
+    for topic in ("/arm3/joint_trajectory", "/base/plan"):  # publish false: nothing sent
+        assert not [m for m in client.wait_for(topic, 0) if stamp_of(m) == pytest.approx(1000.5)], topic
+
+
+def stamp_of(message) -> float:
+    from corr_transfer.data.states import stamp_seconds
+
+    return stamp_seconds(message.poses[0].header.stamp if hasattr(message, "poses") else message.header.stamp)
+
+
+def test_several_observed_robots_blend_by_their_weights(iface, outputs, model):
+    client = outputs
+    demo = task_demo(6)
+    arm2, base = demo.trajectories["arm2"], demo.trajectories["base"]
+    start = min(float(arm2.stamps[0]), float(base.stamps[0]))
+    pick = {n: np.linspace(0, len(demo.trajectories[n].stamps) - 1, 10).round().astype(int) for n in ("arm2", "base")}
+    observed = {n: (model.phase_of(n, demo.trajectories[n].stamps[pick[n]] - start),
+                    demo.trajectories[n].states[pick[n]]) for n in ("arm2", "base")}
+    grid = np.linspace(0.0, 1.0, 30)
+    results = {}
+    for weights in ({"arm2": 3.0, "base": 1.0}, {"arm2": 0.0, "base": 0.0}):
+        request = iface.srv.Condition.Request(points=30, start=interfaces.time_msg(start))
+        request.observations = [
+            interfaces.observations_message(iface, model.robots[n], demo.trajectories[n].stamps[pick[n]],
+                                            demo.trajectories[n].states[pick[n]], weight=weights[n])
+            for n in ("arm2", "base")]
+        response = condition(client, iface, request)
+        assert response.success, response.message
+        assert [t.robot for t in response.trajectories] == ["arm3"]
+        blend = weights if any(weights.values()) else None  # all zero: equal shares
+        mean, std = model.predict(observed, grid, weights=blend, robots=["arm3"])["arm3"]
+        from corr_transfer.data.trajectory import command_to_arrays
+
+        _, values = command_to_arrays(model.robots["arm3"], response.trajectories[0].joint_trajectory)
+        np.testing.assert_allclose(values, mean, atol=1e-5)
+        np.testing.assert_allclose(interfaces.std_arrays(response.trajectories[0].std)[2], std, rtol=1e-4,
+                                   atol=1e-7)
+        assert ("blended by weights" if blend else "equal shares") in response.message, response.message
+        results[bool(blend)] = values
+    assert not np.allclose(results[True], results[False], atol=1e-4)  # the weights matter
+
+
+def test_bad_requests_say_why_and_change_nothing(iface, outputs, transfer, model):
+    from nav_msgs.msg import Odometry
+
+    client = outputs
+    demo = task_demo(7)
+    good, _, _ = source_request(iface, model, demo, publish=True)
+    arm2 = good.observations[0]
+    marker = interfaces.time_msg(4242.0)  # every bad request's trajectory start: none may be published
+
+    def bad(**changes):
+        request, _, _ = source_request(iface, model, demo, publish=True, trajectory_start=marker)
+        for key, value in changes.items():
+            setattr(request, key, value)
+        return request
+
+    def with_sample(edit):
+        entry = interfaces.observations_message(iface, model.robots["arm2"],
+                                                [s.header.stamp.sec + s.header.stamp.nanosec * 1e-9
+                                                 for s in arm2.joint_states],
+                                                np.array([list(s.position) for s in arm2.joint_states]))
+        edit(entry.joint_states[3])
+        return [entry]
+
+    def base_with(orientation):
+        entry = interfaces.observations_message(iface, model.robots["base"], demo.trajectories["base"].stamps[:5],
+                                                demo.trajectories["base"].states[:5])
+        o = entry.odometry[2].pose.pose.orientation
+        o.x, o.y, o.z, o.w = orientation
+        return [entry]
+
+    def rename(msg):
+        msg.name = ["shoulder", "wrist"]
+
+    def nan(msg):
+        msg.position = [float("nan"), 0.1]
+
+    cases = [
+        (bad(observations=[]), "no observations in the request"),
+        (bad(observations=[iface.msg.RobotObservations(robot="drone", joint_states=list(arm2.joint_states))]),
+         "unknown robot 'drone'"),
+        (bad(observations=with_sample(rename)), "joint_states[3]: JointState lacks joint(s) ['elbow']"),
+        (bad(observations=with_sample(nan)), "joint_states[3]: non-finite state"),
+        (bad(observations=base_with((0.0, 0.0, 0.0, 0.0))), "zero orientation quaternion"),
+        (bad(observations=base_with((0.0, 0.0, float("inf"), 1.0))), "non-finite orientation quaternion"),
+        (bad(observations=base_with((0.0, 0.0, 0.8, 1.2))), "has norm"),
+        (bad(observations=[iface.msg.RobotObservations(robot="base", odometry=[Odometry()],
+                                                       joint_states=list(arm2.joint_states))]),
+         "fill odometry, not joint_states"),
+        (bad(points=1), "points must be 0"),
+        (bad(targets=["arm9"]), "unknown target robot(s) arm9"),
+        (bad(targets=["arm2", "arm3"]), "no outputs for arm2 (it is the node's source 'arm2')"),
+    ]
+    before = latest_status(client, time.perf_counter())
+    for request, reason in cases:
+        response = condition(client, iface, request)
+        assert not response.success and reason in response.message, (reason, response.message)
+        assert response.message.startswith("bad request: ") and not response.trajectories
+        assert transfer.alive()
+    after = latest_status(client, time.perf_counter())
+    assert after.conditionings == before.conditionings and after.error == ""
+    time.sleep(0.5)
+    for topic in ("/arm3/joint_trajectory", "/base/plan"):
+        assert not [m for m in client.wait_for(topic, 0) if stamp_of(m) == pytest.approx(4242.0)], topic
+    # Still serving, and a good request is answered.
+    good.publish = False
+    response = condition(client, iface, good)
+    assert response.success and len(response.trajectories) == 2, response.message
+    r = client.trigger(f"/{TRANSFER}/condition")  # the Trigger contract is untouched
+    assert not r.success and "no observations" in r.message
+
+
+def latest_status(client, since: float, timeout: float = 10.0):
+    """The first TransferStatus received after perf_counter() `since`."""
+    topic = f"/{TRANSFER}/status_typed"
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with client._lock:
+            later = [m for t, m in client.messages.get(topic, []) if t > since]
+        if later:
+            return later[0]
+        time.sleep(0.02)
+    raise TimeoutError(f"no {topic} within {timeout} s")
+
+
+def test_typed_status_beside_the_json_one(iface, outputs, transfer, model, model_file):
+    import json
+
+    client = outputs
+    request, _, _ = source_request(iface, model, task_demo(8))
+    called = time.perf_counter()
+    assert condition(client, iface, request).success
+    first = latest_status(client, time.perf_counter())
+    time.sleep(0.5)  # idle: the figures below stay put between ticks
+    typed = client.wait_for(f"/{TRANSFER}/status_typed")[-1]
+    record = json.loads(client.wait_for(f"/{TRANSFER}/status")[-1].data)
+    assert typed.state == "active" == record["lifecycle"] and typed.model_loaded
+    assert typed.model == str(model_file) == record["model"] and typed.source == "arm2" == record["source"]
+    assert not typed.online and typed.error == "" == record["error"]
+    for key in ("held", "received", "skipped", "decimations", "conditionings", "source_publishers"):
+        assert getattr(typed, key) == record[key], key
+    assert typed.conditionings >= 1 and typed.buffer_capacity == 20000 and typed.queue_depth == 50
+    assert math.isfinite(typed.last_condition_ms) and typed.last_condition_ms > 0
+    assert abs(typed.last_condition_stamp.sec - time.time()) < 60.0
+    assert abs(typed.header.stamp.sec + typed.header.stamp.nanosec * 1e-9 - time.time()) < 5.0
+    assert typed.lag_s.n == 0 and math.isnan(typed.lag_s.p50)  # no observations on the topic
+    with client._lock:
+        since = [m for t, m in client.messages[f"/{TRANSFER}/status_typed"] if t > called]
+    assert sum(m.condition_ms.n for m in since) >= 1 and first is not None
+
+
+def test_publish_true_sends_what_condition_sends_from_the_current_state(iface, outputs, transfer, model):
+    """publish: true takes ~/condition's path: started from the target's current state (approach_time),
+    then on the command and std topics; require_current_state refuses a target whose state is unknown."""
+    from sensor_msgs.msg import JointState
+
+    from corr_transfer.data.trajectory import command_to_arrays
+    from corr_transfer.nodes.common import SENSOR
+
+    client = outputs
+    request, phases, states = source_request(iface, model, task_demo(9), points=60, publish=False)
+    expected = model.transfer("arm2", phases, states, points=60)["arm3"]
+    current = expected.mean[0] + np.array([0.2, -0.1, 0.05])  # away from the generated start
+    pub = client.publisher("/arm3/joint_states", JointState, SENSOR)
+    client.wait_for_subscribers(pub)
+    deadline = time.monotonic() + 20.0
+    while True:  # best effort: until the node has taken a current state of arm3
+        pub.publish(joint_state(["j1", "j2", "j3"], current, time.time()))
+        time.sleep(0.2)
+        response = condition(client, iface, request)
+        arm3 = response.trajectories[1]
+        if "starts where it is" in arm3.note:
+            break
+        assert time.monotonic() < deadline, arm3.note
+    try:
+        request.publish = True
+        request.trajectory_start = interfaces.time_msg(5000.25)
+        response = condition(client, iface, request)
+        assert response.success, response.message
+        assert "/arm3/joint_trajectory" in response.message and "/base/plan" in response.message
+        arm3 = response.trajectories[1]
+        times, values = command_to_arrays(model.robots["arm3"], arm3.joint_trajectory)
+        np.testing.assert_allclose(values[0], current, atol=1e-9)  # begins where the arm is
+        joined = times >= 1.0  # approach_time 1 s: from then on, exactly the generated trajectory
+        np.testing.assert_allclose(values[joined], expected.mean[joined], atol=1e-5)
+        published = client.wait_for("/arm3/joint_trajectory", predicate=lambda m: stamp_of(m) == pytest.approx(
+            5000.25))[-1]
+        assert [list(p.positions) for p in published.points] == [list(p.positions)
+                                                                 for p in arm3.joint_trajectory.points]
+        plan = client.wait_for("/base/plan", predicate=lambda m: stamp_of(m) == pytest.approx(5000.25))[-1]
+        assert len(plan.poses) == 60 and len(response.trajectories[0].path.poses) == 60
+        std = client.wait_for(f"/{TRANSFER}/arm3/std", predicate=lambda m: m.layout.dim[0].size == 60)[-1]
+        np.testing.assert_allclose(np.array(std.data).reshape(60, 3), interfaces.std_arrays(arm3.std)[2])
+        # require_current_state: the base (no odometry here) is refused with the reason, the arm is not.
+        assert all(r.successful for r in client.set_parameters(TRANSFER, require_current_state=True))
+        request.publish = False
+        response = condition(client, iface, request)
+        base, arm3 = response.trajectories
+        assert response.success and not arm3.refused
+        assert base.refused and "require_current_state" in base.note and not base.path.poses
+        assert len(interfaces.std_arrays(base.std)[2]) == 60  # the refused prediction's std, still reported
+    finally:
+        # The arm's state no longer counts (later tests see no current state), and the default back.
+        assert all(r.successful for r in client.set_parameters(TRANSFER, require_current_state=False,
+                                                               max_state_age=0.001))
+    assert transfer.alive()
+
+
+def test_transfer_node_starts_without_the_interfaces(client, model_file, tmp_path):
+    """Without corr_transfer_interfaces, transfer_node says so once and has no typed service or status."""
+    name = "transfer_bare"
+    proc = NodeProcess([installed("transfer_node"), "--ros-args", "-p", f"model:={model_file}", "-p", "source:=arm2",
+                        "-r", f"__node:={name}"], tmp_path / "node.log", env=bare_env(), cwd=tmp_path)
+    try:
+        assert proc.wait_for_log("ready"), proc.log()
+        log = proc.log()
+        assert log.count("typed interfaces unavailable") == 1, log
+        assert "~/condition_observations" not in log
+        r = client.trigger(f"/{name}/condition")  # the Trigger services work as before
+        assert not r.success and "no observations" in r.message
+        services = dict(client.node.get_service_names_and_types())
+        assert f"/{name}/condition" in services and f"/{name}/condition_observations" not in services
+        assert not client.node.get_publishers_info_by_topic(f"/{name}/status_typed")
+        assert client.node.get_publishers_info_by_topic(f"/{name}/status")
+    finally:
+        assert proc.stop(signal.SIGINT) == 0, proc.log()

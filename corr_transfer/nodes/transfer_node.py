@@ -66,17 +66,35 @@ Publishes (while active), for every robot of the model but the source
                             held, received and skipped, conditionings, receive lag and
                             conditioning time percentiles since the last status, matched
                             publishers of the source topic.
+    ~/status_typed          corr_transfer_interfaces/msg/TransferStatus (reliable), beside ~/status
+                            at the same rate and from the same record, plus what the JSON leaves
+                            out (buffer capacity, queue depth, last skip, last conditioning's
+                            duration and time). Only where corr_transfer_interfaces is built.
     /diagnostics            diagnostic_msgs/DiagnosticArray every `diagnostics_period` s: the model
                             (loaded, lifecycle state), conditioning (last latency, observations
                             held of buffer_size, skipped), each target (current state, last
                             output, tracker), the last error.
 
-Services (std_srvs/Trigger; in every lifecycle state, answering why not when not active)
+Services (std_srvs/Trigger unless said; in every lifecycle state, answering why not when not active)
     ~/condition   condition on the observations since the last reset and publish; the
                   response says what was published, or why nothing was (no model, no
                   observations, inactive, ...): success=false, never a crash.
     ~/reset       forget the observations; the next one is phase 0 again.
     ~/reload      read the `model` file again (e.g. after retraining); keeps the observations.
+    ~/condition_observations   corr_transfer_interfaces/srv/Condition, only where that package is
+                  built (otherwise the node says so once and has no such service): the
+                  observations come in the request (one robot, or several blended by their
+                  `weight`s, equal shares when all are 0), and the response holds every target's
+                  JointTrajectory or Path with its TrajectoryStd, in the model's robot order. The
+                  observations the node holds are neither used nor cleared; stamps are not
+                  checked against the node's clock (a recording may be passed), only for phase.
+                  Each trajectory goes through ~/condition's checks (start from the target's
+                  current state, limits, velocities; a refused one has `refused` and a `note`),
+                  so the response is what would be sent; `publish: true` also sends it exactly
+                  as ~/condition does (every target must be one the node drives, not its
+                  source). Bad requests (unknown robot, missing joints, non-finite values, bad
+                  quaternions, no observations, bad points) give success=false with the reason
+                  and change nothing. Counted in the status's conditionings and timings.
     ~/change_state, ~/get_state, ...   the lifecycle services (lifecycle_msgs).
 
 Parameters (config/transfer_node.yaml): `model`, `source`, `online` and the tuning below,
@@ -111,12 +129,13 @@ from std_srvs.srv import Trigger
 from corr_transfer.data.approach import check_velocities, start_from
 from corr_transfer.data.conditioning import nearest_indices, parse_phases
 from corr_transfer.data.limits import POLICIES, check_trajectory
-from corr_transfer.data.states import StateError, state_from_message, unwrap_yaw
+from corr_transfer.data.states import StateError, stamp_seconds, state_from_message, unwrap_yaw
 from corr_transfer.data.tracking import DONE, PathTracker, TrackerLimits, TrackerSettings
 from corr_transfer.data.trajectory import build_command
 from corr_transfer.model.checkpoint import ModelFileError
 from corr_transfer.model.correspondence import ConditioningError, CorrespondenceModel
 from corr_transfer.model.ensemble import ModelEnsemble, load_models
+from corr_transfer.nodes import interfaces
 from corr_transfer.nodes.common import (
     DIAG_ERROR,
     DIAG_OK,
@@ -138,6 +157,7 @@ from corr_transfer.nodes.common import (
 from corr_transfer.robots import MOBILE, Robot, RobotSet, RobotSetError, load_robot_set
 
 NAME = "transfer_node"
+MAX_POINTS = 100000  # the `points` parameter's maximum, also for Condition requests
 # Parameters held under another attribute name (self.model is the loaded model).
 ATTRIBUTES = {"model": "model_path"}
 ONLINE_STARTS = ("first_publication", "first_observation")
@@ -236,6 +256,7 @@ class TransferNode(LifecycleNode):
         self._lags: deque[float] = deque(maxlen=5000)
         self._condition_ms: deque[float] = deque(maxlen=1000)
         self._last_condition_ms: float | None = None
+        self._last_condition_stamp = 0.0  # node clock (s) of the last conditioning; 0: none yet
         self._last_result = ""
         self._error = ("", -1e9)
         self._said_no_control_msgs = False
@@ -245,6 +266,17 @@ class TransferNode(LifecycleNode):
         self.create_service(Trigger, "~/condition", self._srv_condition, qos_profile=SERVICE_QOS)
         self.create_service(Trigger, "~/reset", self._srv_reset, qos_profile=SERVICE_QOS)
         self.create_service(Trigger, "~/reload", self._srv_reload, qos_profile=SERVICE_QOS)
+        # The typed interfaces, beside the Trigger services and the JSON status: only where
+        # corr_transfer_interfaces is built (typed() says once why not, and the node goes on without).
+        self._iface = interfaces.typed(self.get_logger())
+        services = "~/condition ~/reset ~/reload"
+        self._status_typed_pub = None
+        if self._iface is not None:
+            self.create_service(self._iface.srv.Condition, "~/condition_observations",
+                                self._srv_condition_observations, qos_profile=SERVICE_QOS)
+            self._status_typed_pub = self.create_publisher(self._iface.msg.TransferStatus, "~/status_typed",
+                                                           RELIABLE)
+            services += " ~/condition_observations"
         # A clock that goes back (simulation restarted) makes every later stamp look old: start over.
         self._jump_handle = self.get_clock().create_jump_callback(
             JumpThreshold(min_forward=None, min_backward=Duration(seconds=-0.5), on_clock_change=False),
@@ -259,7 +291,7 @@ class TransferNode(LifecycleNode):
             if self.trigger_configure() == TransitionCallbackReturn.SUCCESS:
                 self.trigger_activate()
             state = self.lifecycle + ("" if self.lifecycle == "active" else f": {self.model_error}")
-        self.get_logger().info(f"ready: {state}; online={self.online}, services ~/condition ~/reset ~/reload"
+        self.get_logger().info(f"ready: {state}; online={self.online}, services {services}"
                                + (f", following models announced on {self.model_topic}" if self.model_topic else ""))
 
     # ------------------------------------------------------------------ parameters
@@ -278,7 +310,7 @@ class TransferNode(LifecycleNode):
         p("robots", "", "robot-set file matching the model's robots, adding what real robots need (controllers, "
                         "cmd_vel_topic, limits); empty: the model's own robot set")
         p("online", False, "re-condition and republish as observations arrive")
-        p("points", 100, "points per published trajectory", minimum=2, maximum=100000)
+        p("points", 100, "points per published trajectory", minimum=2, maximum=MAX_POINTS)
         p("min_observations", 1, "online mode: observations needed before the first publication", minimum=1)
         p("online_min_phase", 0.0, "online mode: publish once the source has reached this phase",
           minimum=0.0, maximum=10.0)
@@ -782,11 +814,14 @@ class TransferNode(LifecycleNode):
             self._start_states[robot.name] = state
         return state, why
 
+    def _not_active(self) -> str:
+        why = f"{NAME} is {self.lifecycle}" + (f" ({self.model_error})" if self.model_error else "")
+        return why + ": activate it (lifecycle transitions configure, activate) to condition"
+
     def condition(self, online: bool = False) -> tuple[bool, str]:
         """Condition on the held observations and publish; (success, what was done or why not)."""
         if self.lifecycle != "active":
-            why = f"{NAME} is {self.lifecycle}" + (f" ({self.model_error})" if self.model_error else "")
-            return False, why + ": activate it (lifecycle transitions configure, activate) to condition"
+            return False, self._not_active()
         model = self.model
         if model is None or self.model_error:
             return False, self.model_error or "no model loaded"
@@ -817,24 +852,8 @@ class TransferNode(LifecycleNode):
             start_seconds = self._now() + self.start_delay
             if online:
                 self._online_origin = start_seconds
-        published, notes = [], []
-        for target in self._targets():
-            trajectory = trajectories.get(target.name)
-            if trajectory is None:
-                continue
-            trajectory, said = self._checked(target, trajectory, online)
-            notes += [f"{target.name} {note}" for note in said]
-            if trajectory is None:
-                self._outputs[target.name] = said[-1]
-                continue
-            where = self._publish_trajectory(target, trajectory, start_seconds)
-            self._outputs[target.name] = f"published on {where}"
-            published.append(f"{target.name} on {where} ({len(trajectory.times)} points over "
-                             f"{trajectory.duration:.2f} s, mean std {float(np.mean(trajectory.std)):.3g})")
-        self.conditionings += 1
-        took = 1e3 * (time.perf_counter() - start)
-        self._condition_ms.append(took)
-        self._last_condition_ms = took
+        _, published, notes = self._check_and_send(self._targets(), trajectories, start_seconds, online)
+        took = self._count_conditioning(start)
         self._dirty = False
         text = (f"conditioned on {len(idx)} of {len(self._buffer)} observation(s) of '{robot.name}' "
                 f"(phase {phases[0]:.2f}..{phases[-1]:.2f}) in {took:.1f} ms; "
@@ -842,6 +861,43 @@ class TransferNode(LifecycleNode):
                 + (f"; {'; '.join(notes)}" if notes else ""))
         self._last_result = text
         return bool(published), text
+
+    def _check_and_send(self, targets: list[Robot], trajectories: dict, start_seconds: float, online: bool = False,
+                        publish: bool = True) -> tuple[dict, list[str], list[str]]:
+        """Each target's generated trajectory checked (`_checked`: from its current state, limits,
+        velocities) and, with `publish`, sent everywhere it goes: the one path of ~/condition, online
+        mode and ~/condition_observations. Returns ({robot: (trajectory to send or None, notes)},
+        [what was published / would be sent], [notes prefixed by the robot])."""
+        outcomes, published, notes = {}, [], []
+        for target in targets:
+            trajectory = trajectories.get(target.name)
+            if trajectory is None:
+                continue
+            trajectory, said = self._checked(target, trajectory, online)
+            outcomes[target.name] = (trajectory, said)
+            notes += [f"{target.name} {note}" for note in said]
+            if trajectory is None:
+                if publish:
+                    self._outputs[target.name] = said[-1]
+                continue
+            shape = (f"{len(trajectory.times)} points over {trajectory.duration:.2f} s, mean std "
+                     f"{float(np.mean(trajectory.std)):.3g}")
+            if publish:
+                where = self._publish_trajectory(target, trajectory, start_seconds)
+                self._outputs[target.name] = f"published on {where}"
+                published.append(f"{target.name} on {where} ({shape})")
+            else:
+                published.append(f"{target.name} ({shape})")
+        return outcomes, published, notes
+
+    def _count_conditioning(self, start: float) -> float:
+        """Count a conditioning that began at perf_counter() `start`; returns its duration (ms)."""
+        self.conditionings += 1
+        took = 1e3 * (time.perf_counter() - start)
+        self._condition_ms.append(took)
+        self._last_condition_ms = took
+        self._last_condition_stamp = self._now()
+        return took
 
     def _checked(self, robot: Robot, trajectory, online: bool):
         """(the trajectory to send or None, [what was changed, or last, why it was refused])."""
@@ -1027,6 +1083,82 @@ class TransferNode(LifecycleNode):
                 response.success, response.message = False, f"kept the old model: {exc}"
         return log_response(self, "~/reload", response, failure="error")
 
+    def _srv_condition_observations(self, request, response):
+        try:
+            response.success, response.message, response.trajectories = self.condition_observations(request)
+        except Exception as exc:  # the contract: a reason, never a crash
+            response.success, response.message, response.trajectories = (
+                False, f"internal error while conditioning: {exc!r}", [])
+            self._set_error(response.message)
+        if not response.success:
+            self._last_result = response.message
+        return log_response(self, "~/condition_observations", response)
+
+    def condition_observations(self, request) -> tuple[bool, str, list]:
+        """Condition.srv: generate every target's trajectory from the request's observations (the
+        observations the node holds are neither read nor cleared); (success, message, [TargetTrajectory]).
+
+        Each trajectory goes through the same checks as on ~/condition (start from the target's current
+        state, joint limits, velocities: `_check_and_send`), so the response holds what would be sent;
+        `publish` also sends it, exactly as ~/condition does. A bad request changes nothing.
+        """
+        if self.lifecycle != "active":
+            return False, self._not_active(), []
+        model = self.model
+        if model is None or self.robot_set is None:
+            return False, self.model_error or "no model loaded", []
+        points = int(request.points) or int(self.points)
+        if not 2 <= points <= MAX_POINTS:
+            return False, f"bad request: points must be 0 (the node's `points`, {self.points}) or 2..{MAX_POINTS}, " \
+                          f"got {points}", []
+        try:
+            condition = interfaces.condition_input(model, request, max_phase=self.max_phase)
+        except ValueError as exc:  # StateError, ConditioningError: what is wrong with the request
+            return False, f"bad request: {exc}", []
+        if request.publish:
+            drivable = {r.name for r in self._targets()}
+            missing = [n for n in condition.targets if n not in drivable]
+            if missing:
+                why = (f"it is the node's source '{self.source}'" if missing == [self.source] else
+                       f"the node drives {', '.join(sorted(drivable)) or 'no robot'} (source '{self.source}')")
+                return False, (f"bad request: publish is true but the node has no outputs for "
+                               f"{', '.join(missing)} ({why}); leave publish false or name other targets"), []
+        used = {}
+        for name, (phases, states) in condition.observations.items():
+            if len(phases) > self.max_conditioning > 0:  # as ~/condition: spread evenly, bounded
+                keep = np.unique(np.linspace(0, len(phases) - 1, self.max_conditioning).round().astype(int))
+                condition.observations[name] = (phases[keep], states[keep])
+            used[name] = (len(condition.observations[name][0]), len(phases), float(phases.min()),
+                          float(phases.max()))
+        start = time.perf_counter()
+        try:
+            generated = interfaces.generate(model, condition, points)
+        except ConditioningError as exc:
+            return False, f"cannot condition: {exc}", []
+        start_seconds = (stamp_seconds(request.trajectory_start) if stamp_seconds(request.trajectory_start) > 0.0
+                         else self._now() + self.start_delay)
+        targets = [self.robot_set[n] for n in condition.targets]
+        outcomes, done, notes = self._check_and_send(targets, generated, start_seconds, online=False,
+                                                     publish=bool(request.publish))
+        trajectories = []
+        for robot in targets:
+            trajectory, said = outcomes[robot.name]
+            raw = generated[robot.name]
+            std = raw if trajectory is None and np.all(np.isfinite(raw.std)) else None
+            trajectories.append(interfaces.target_trajectory(self._iface, self._types, robot, trajectory,
+                                                             start_seconds, note="; ".join(said), std=std))
+        took = self._count_conditioning(start)
+        observed = ", ".join(f"{k} of {n} observation(s) of '{name}' (phase {lo:.2f}..{hi:.2f})"
+                             for name, (k, n, lo, hi) in used.items())
+        blend = (" (latents blended by weights " + ", ".join(f"{n} {w:g}" for n, w in condition.weights.items())
+                 + ")" if condition.weights else (" (latents in equal shares)" if len(used) > 1 else ""))
+        verb = "published" if request.publish else "generated (not published)"
+        text = (f"conditioned on {observed}{blend} in {took:.1f} ms; "
+                + (f"{verb} {'; '.join(done)}" if done else f"{verb.split()[0]} nothing")
+                + (f"; {'; '.join(notes)}" if notes else ""))
+        self._last_result = text
+        return bool(done), text, trajectories
+
     # ----------------------------------------------------------------------- reports
 
     def _publish_status(self) -> None:
@@ -1049,6 +1181,12 @@ class TransferNode(LifecycleNode):
                   "decimations": self._buffer.decimations, "conditionings": self.conditionings,
                   "lag_s": stats(lags), "condition_ms": stats(times), "error": self.model_error}
         self._status_pub.publish(String(data=json.dumps(record)))
+        if self._status_typed_pub is not None:  # the same record, typed, with what the JSON leaves out
+            typed = {**record, "buffer_capacity": self._buffer.capacity, "queue_depth": self.queue_depth,
+                     "last_skip": self._last_skip, "last_condition_ms": self._last_condition_ms,
+                     "last_condition_stamp": self._last_condition_stamp, "model_loaded": self.model is not None}
+            self._status_typed_pub.publish(interfaces.transfer_status(self._iface, typed, self._now(),
+                                                                      state=self.lifecycle))
 
     def _diagnostics(self) -> list:
         entries = []
