@@ -33,7 +33,7 @@ trainer_node:
     phase_features: 0
     linear_paths: 0
     normalization: state
-    search_budget: 240.0
+    search_budget: 300.0
     search_trials: 24
     folds: 3
     search_jobs: 2

@@ -36,7 +36,10 @@ def test_the_search_tries_the_presets_first_keeps_the_fixed_settings_and_records
     record = result.summary["search"]
     trials = record["trials"]
     assert len(trials) == search.search_trials
-    assert [t["preset"] for t in trials[:len(PRESET_TRIALS)]] == list(PRESET_TRIALS)
+    # The presets first, cheapest first: at the fixed 40 steps, A's small network, then the paper's network in
+    # batches of 32 (defaults, paper), 48 (B) and 64 (C).
+    assert [t["preset"] for t in trials[:len(PRESET_TRIALS)]] == ["experiment_a", "defaults", "paper", "experiment_b",
+                                                                  "experiment_c"]
     assert all(t["preset"] is None for t in trials[len(PRESET_TRIALS):])  # then TPE's own proposals
     complete = [t for t in trials if t["state"] == "COMPLETE"]
     assert complete and all(len(t["fold_scores"]) == 2 and np.isfinite(t["score"]) for t in complete)

@@ -97,8 +97,8 @@ class SearchConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
 
-    search_budget: float = Field(240.0, gt=0, le=7 * 24 * 3600, description="seconds the settings search may take "
-                                 "before the refit (checked between trials)")
+    search_budget: float = Field(300.0, gt=0, le=7 * 24 * 3600, description="seconds the settings search may take "
+                                 "before the refit (once a trial has completed, a trial past it is ended)")
     search_trials: int = Field(24, ge=1, le=100_000, description="most trials the search runs (this process's; with "
                                "a shared study, the study's total)")
     folds: int = Field(3, ge=2, le=50, description="cross-validation folds over whole demonstrations")

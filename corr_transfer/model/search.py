@@ -7,7 +7,8 @@ training demonstrations (a unit that does not depend on the trial's normalisatio
 with different normalisations compare). The trial's score is the lowest, over evaluation steps,
 of that error averaged over the folds; the step it falls at is the step the refit stops at.
 
-Optuna's TPE sampler proposes settings; the presets under config/train/ are its first trials, so
+Optuna's TPE sampler proposes settings; the presets under config/train/ are its first trials (the
+cheapest first), so
 the winner is never worse on this score than the best preset that fitted in the budget. A trial
 whose first fold is worse than the median of earlier trials at the same step is pruned. After the
 search, the winning settings train once on all demonstrations up to the chosen step.
@@ -72,6 +73,13 @@ SPACE = {
 # Settings that shape the search itself and are never searched.
 _NOT_SEARCHED = {"seed", "method", "eval_every", "validation_fraction", "refit", "min_demos_for_validation"}
 PRESET_TRIALS = ("defaults", "paper", "experiment_a", "experiment_b", "experiment_c")
+
+
+def training_cost(config: TrainConfig) -> float:
+    """A training's work, in multiply-adds of its layers over all steps (up to a constant): the presets
+    run cheapest first, so that a short budget tries as many of them as it can."""
+    layers = sum(a * b for sizes in (config.encoder_layers, config.decoder_layers) for a, b in zip(sizes, sizes[1:]))
+    return float(config.steps * config.batch_size * layers)
 
 
 class SearchError(ValueError):
@@ -193,7 +201,8 @@ def search_settings(demos: list[Demonstration], robots: RobotSet, search: Search
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     name = search.study_name or study_name(demos, robots, base.method, fixed, data_digest)
     study = _open_study(name, search.study_storage, base.seed)
-    presets = [p for p in PRESET_TRIALS if p in preset_names()]
+    presets = sorted((p for p in PRESET_TRIALS if p in preset_names()),
+                     key=lambda p: training_cost(settings.build(TrainConfig, load_preset(p), fixed)))
     for preset in presets:
         study.enqueue_trial(_preset_params(load_preset(preset), fixed), user_attrs={"preset": preset},
                             skip_if_exists=True)
