@@ -147,3 +147,17 @@ def test_recipe_auto_searches_reports_each_fold_and_keeps_what_was_set(tmp_path,
         assert model.hyperparameters["eval_every"] == 20
     finally:
         assert proc.stop(signal.SIGTERM) == 0, proc.log()
+
+
+def test_diagnostics_report_the_training_state(client, trainer):
+    """/diagnostics carries the trainer's state (idle after its trainings, with the last record's fields)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from corr_transfer.nodes.common import RELIABLE
+
+    client.subscribe("/diagnostics", DiagnosticArray, RELIABLE)
+    mine = client.wait_for("/diagnostics", 1, 30, predicate=lambda m: any(
+        s.name == f"{NODE}: training" for s in m.status))
+    status = next(s for s in mine[-1].status if s.name == f"{NODE}: training")
+    values = {kv.key: kv.value for kv in status.values}
+    assert values["running"] in ("true", "false") and "state" in values

@@ -71,9 +71,12 @@ from corr_transfer.model.presets import load_preset
 from corr_transfer.model.training import CheckpointMismatch, constant_dimensions_note, resume_point
 from corr_transfer.nodes import interfaces
 from corr_transfer.nodes.common import (
+    DIAG_ERROR,
+    DIAG_OK,
     LATCHED,
     RELIABLE,
     SERVICE_QOS,
+    Diagnostics,
     Throttle,
     declare,
     declare_settings,
@@ -154,6 +157,8 @@ class TrainerNode(Node):
         self._closing = False  # a cancel from close() (node shutdown) keeps the checkpoint; ~/cancel does not
         self._throttle = Throttle(5.0)
         self._started = 0.0
+        self._last_record: dict = {}
+        self.diagnostics = Diagnostics(self, self._diagnostics, 1.0)
         self._run: _Run | None = None
         self._goal: tuple[_Run | None, str] | None = None  # what the last accepted goal started, or why not
         self._iface = interfaces.typed(self.get_logger())
@@ -195,9 +200,20 @@ class TrainerNode(Node):
             return fixed, None, search
         return fixed, settings.build(TrainConfig, load_preset(recipe), fixed), search
 
+    def _diagnostics(self) -> list[tuple[str, int, str, dict]]:
+        """/diagnostics: the training's state and its last progress record (a failed one is an error)."""
+        record = dict(self._last_record)
+        state = str(record.get("state", "idle"))
+        running = self._thread is not None and self._thread.is_alive()
+        level = DIAG_ERROR if state == "failed" else DIAG_OK
+        message = record.get("message") or (f"{state}" if running else f"idle (last: {state})")
+        values = {k: v for k, v in record.items() if k != "message" and isinstance(v, (int, float, str, bool))}
+        return [("training", level, str(message), {"running": running, **values, "state": state})]
+
     def _publish(self, state: str, **fields) -> None:
         record = {"state": state, "elapsed": round(time.monotonic() - self._started, 3), **fields}
         self._progress.publish(String(data=json.dumps(record)))
+        self._last_record = record
         run = self._run  # runs never overlap: a new one starts only once this thread has ended
         if run is not None and run.for_goal:
             if state in _FINAL:
