@@ -1,15 +1,25 @@
-"""Latency from a ~/condition request to the trajectory arriving at a subscriber in another process.
+"""transfer_node's latency from a ~/condition request to its published trajectories, under a 100 Hz
+stream of source observations, for the old inference path and the batched one, in one run.
 
-    python benchmarks/bench_transfer_latency.py [--calls 200] [--observations 50]
+    python benchmarks/bench_transfer_latency.py [--calls 100] [--rate 100] [--points 100] [--model paper|small]
 
-transfer_node runs as its own process (real DDS, Fast DDS on this host); this process
-holds the service client and the subscriber. Goal: p99 under 20 ms.
+Two transfer_node processes (real DDS, Fast DDS on this host) run the same model side by side:
+`transfer_node` as installed, and `transfer_node_old` with CorrespondenceModel.decode replaced by
+decode_reference (each target robot decoded on its own through the training path: the code
+before the batched pass), its outputs remapped under /old. This process publishes the source
+robot's JointState at `--rate` Hz to both, and calls their ~/condition in turn; the latency of a
+call is from sending the request to the arrival, at a subscriber here, of the last of its
+trajectories (every target robot's). Both nodes hear the same stream and the same load.
+
+Goal: p99 under 20 ms. Prints p50, p99 and max per path beside the goal, the nodes' own
+conditioning time (from their responses), and one JSON line.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import threading
@@ -21,81 +31,167 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO / "test"))
 
-from ros_helpers import NodeProcess, RosClient, joint_state, pick_domain_id, train_synthetic_model  # noqa: E402
+from ros_helpers import (  # noqa: E402
+    PYTHON,
+    NodeProcess,
+    RosClient,
+    joint_state,
+    pick_domain_id,
+    ros_args,
+    train_synthetic_model,
+)
+
+GOAL_P99_MS = 20.0
+OLD_PATH = ("import sys; from corr_transfer.model import correspondence as c; "
+            "c.CorrespondenceModel.decode = c.CorrespondenceModel.decode_reference; "
+            "from corr_transfer.nodes.transfer_node import main; sys.exit(main())")
+TARGETS = {"/arm3/joint_trajectory": "trajectory_msgs/msg/JointTrajectory", "/base/plan": "nav_msgs/msg/Path"}
+
+
+def paper_size_model(path: Path) -> Path:
+    """The paper's network sizes on the synthetic robot set, trained a few steps (timing only)."""
+    import torch
+
+    from corr_transfer.data import synthetic
+    from corr_transfer.model.checkpoint import save_model
+    from corr_transfer.model.training import TrainConfig, train
+
+    torch.set_num_threads(1)
+    demos = [synthetic.demonstrate(t, start_time=10.0 * i) for i, t in enumerate(synthetic.tasks(6, seed=0))]
+    result = train(demos, synthetic.robot_set(), TrainConfig(steps=20, eval_every=10), progress=False)
+    return save_model(result.model, path)
+
+
+def stats(values_ms: list[float]) -> dict:
+    a = np.asarray(values_ms)
+    return {"p50_ms": round(float(np.percentile(a, 50)), 2), "p99_ms": round(float(np.percentile(a, 99)), 2),
+            "max_ms": round(float(a.max()), 2)}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("--calls", type=int, default=200)
-    parser.add_argument("--observations", type=int, default=50, help="source observations held")
+    parser.add_argument("--calls", type=int, default=100, help="~/condition calls per node")
+    parser.add_argument("--rate", type=float, default=100.0, help="source observations per second")
     parser.add_argument("--points", type=int, default=100, help="points per published trajectory")
+    parser.add_argument("--model", choices=("paper", "small"), default="paper",
+                        help="paper-size network, or the tests' small one")
     args = parser.parse_args()
+    from nav_msgs.msg import Path as PathMsg
     from sensor_msgs.msg import JointState
     from std_srvs.srv import Trigger
     from trajectory_msgs.msg import JointTrajectory
 
     from corr_transfer.data import synthetic
-    from corr_transfer.nodes.common import SENSOR
+    from corr_transfer.nodes.common import LATCHED, SENSOR, SERVICE_QOS
 
     pick_domain_id()
     folder = Path(tempfile.mkdtemp(prefix="bench_latency_"))
-    model = train_synthetic_model(folder / "model.safetensors")
-    node = NodeProcess.module("transfer_node", folder / "node.log",
-                              params={"model": str(model), "source": "arm2", "points": args.points,
-                                      "publish_std": False})
+    model = (paper_size_model if args.model == "paper" else train_synthetic_model)(folder / "model.safetensors")
+    params = {"model": str(model), "source": "arm2", "points": args.points, "publish_std": False,
+              "max_phase": 1e6, "max_stamp_age": 0.0}
+    new = NodeProcess.module("transfer_node", folder / "new.log", params=params)
+    remaps = [a for topic in TARGETS for a in ("-r", f"{topic}:=/old{topic}")]
+    old = NodeProcess([PYTHON, "-c", OLD_PATH, *ros_args(None, params), "-r", "__node:=transfer_node_old", *remaps],
+                      folder / "old.log")
+    nodes = {"batched": ("transfer_node", "", new), "old": ("transfer_node_old", "/old", old)}
     client = RosClient("latency_bench")
-    arrived = threading.Event()
-    stamps: list[float] = []
+    arrivals: dict[str, list[float]] = {f"{prefix}{topic}": [] for _, prefix, _ in nodes.values() for topic in TARGETS}
+    lock = threading.Condition()
+    stop = threading.Event()
 
-    def on_trajectory(msg) -> None:
-        stamps.append(time.perf_counter())
-        arrived.set()
+    def on_message(topic: str):
+        def callback(msg) -> None:
+            with lock:
+                arrivals[topic].append(time.perf_counter())
+                lock.notify_all()
+        return callback
 
     try:
-        assert node.wait_for_log("ready", 60), node.log()
-        from corr_transfer.nodes.common import LATCHED
-
-        client.node.create_subscription(JointTrajectory, "/arm3/joint_trajectory", on_trajectory, LATCHED)
+        for name, (_, _, proc) in nodes.items():
+            assert proc.wait_for_log("ready", 120), f"{name}: {proc.log()}"
+        for topic in arrivals:
+            kind = JointTrajectory if "joint_trajectory" in topic else PathMsg
+            client.node.create_subscription(kind, topic, on_message(topic), LATCHED)
         pub = client.publisher("/arm2/joint_states", JointState, SENSOR)
-        client.wait_for_subscribers(pub)
+        client.wait_for_subscribers(pub, count=2)
         time.sleep(1.0)
-        # Stamped as if just demonstrated: the node skips stamps far from its clock.
-        traj = synthetic.demonstrate(synthetic.tasks(1, seed=7)[0], start_time=time.time() - 10.0).trajectories["arm2"]
-        for i in np.linspace(0, len(traj.stamps) - 1, args.observations).astype(int):
-            pub.publish(joint_state(["shoulder", "elbow"], traj.states[i], traj.stamps[i]))
-            time.sleep(0.002)
-        cli = client.node.create_client(Trigger, "/transfer_node/condition")
-        assert cli.wait_for_service(timeout_sec=30)
-        # Warm up (first inference, DDS matching of the subscriber).
-        for _ in range(5):
-            arrived.clear()
-            cli.call_async(Trigger.Request())
-            assert arrived.wait(30)
-        latencies, node_ms = [], []
-        for _ in range(args.calls):
-            arrived.clear()
-            count = len(stamps)
+        traj = synthetic.demonstrate(synthetic.tasks(1, seed=7)[0]).trajectories["arm2"]
+
+        def stream() -> None:  # the source robot, at --rate Hz, stamped now, looping over its demonstration
+            k, begin = 0, time.monotonic()
+            while not stop.is_set():
+                state = traj.states[k % len(traj.states)]
+                pub.publish(joint_state(["shoulder", "elbow"], state, time.time()))
+                k += 1
+                time.sleep(max(0.0, begin + k / args.rate - time.monotonic()))
+
+        cli = {name: client.node.create_client(Trigger, f"/{node}/condition", qos_profile=SERVICE_QOS)
+               for name, (node, _, _) in nodes.items()}
+        for c in cli.values():
+            assert c.wait_for_service(timeout_sec=60)
+        streamer = threading.Thread(target=stream, daemon=True)
+        streamer.start()
+        time.sleep(2.0)  # a couple of seconds of observations held before the first call
+
+        def call(name: str) -> tuple[float, float | None]:
+            _, prefix, _ = nodes[name]
+            topics = [f"{prefix}{t}" for t in TARGETS]
+            with lock:
+                counts = {t: len(arrivals[t]) for t in topics}
             start = time.perf_counter()
-            future = cli.call_async(Trigger.Request())
-            assert arrived.wait(30), "no trajectory arrived"
-            latencies.append(stamps[count] - start)
-            while not future.done():
+            future = cli[name].call_async(Trigger.Request())
+            deadline = start + 30.0
+            with lock:
+                while not all(len(arrivals[t]) > counts[t] for t in topics):
+                    assert lock.wait(timeout=max(0.0, deadline - time.perf_counter())), f"{name}: no trajectory"
+                last = max(arrivals[t][counts[t]] for t in topics)
+            while not future.done() and time.perf_counter() < deadline:
                 time.sleep(0.0005)
             text = future.result().message
-            node_ms.append(float(text.split(" in ")[1].split(" ms")[0]))
-            time.sleep(0.005)
-        lat = np.array(latencies) * 1e3
-        result = {"calls": args.calls, "observations": args.observations, "points": args.points,
-                  "p50_ms": round(float(np.percentile(lat, 50)), 2), "p99_ms": round(float(np.percentile(lat, 99)), 2),
-                  "max_ms": round(float(lat.max()), 2), "node_condition_p50_ms": round(float(np.median(node_ms)), 2),
-                  "goal_p99_ms": 20.0}
+            assert future.result().success, text
+            took = None
+            if " in " in text and " ms" in text:
+                try:
+                    took = float(text.split(" in ")[1].split(" ms")[0])
+                except ValueError:
+                    pass
+            return (last - start) * 1e3, took
+
+        for _ in range(5):  # warm up: first inference, DDS matching, caches
+            for name in nodes:
+                call(name)
+        latency = {name: [] for name in nodes}
+        inside = {name: [] for name in nodes}
+        for _ in range(args.calls):
+            for name in nodes:  # in turn, so that both see the same load
+                ms, took = call(name)
+                latency[name].append(ms)
+                if took is not None:
+                    inside[name].append(took)
+                time.sleep(0.02)
+        stop.set()
+        streamer.join(2)
+        load = os.getloadavg()[0]
+        print(f"{args.calls} ~/condition calls per node under a {args.rate:g} Hz source stream, {args.points} "
+              f"points per trajectory, {args.model}-size model, 2 targets; load average {load:.1f} on "
+              f"{os.cpu_count()} CPUs")
+        print(f"{'path':8} {'p50':>9} {'p99':>9} {'max':>9}  {'in-node p50':>11}  goal p99 < {GOAL_P99_MS:g} ms")
+        result = {"calls": args.calls, "rate_hz": args.rate, "points": args.points, "model": args.model,
+                  "goal_p99_ms": GOAL_P99_MS, "load_average": round(load, 2)}
+        for name in ("old", "batched"):
+            s = stats(latency[name])
+            node_ms = round(float(np.median(inside[name])), 2) if inside[name] else None
+            s["node_condition_p50_ms"] = node_ms
+            result[name] = s
+            verdict = "met" if s["p99_ms"] < GOAL_P99_MS else "missed"
+            print(f"{name:8} {s['p50_ms']:6.2f} ms {s['p99_ms']:6.2f} ms {s['max_ms']:6.2f} ms  "
+                  f"{node_ms if node_ms is not None else '-':>8} ms  {verdict}")
         print(json.dumps(result))
-        print(f"request -> trajectory at a subscriber in another process: p50 {result['p50_ms']} ms, "
-              f"p99 {result['p99_ms']} ms (goal p99 < 20 ms); in-node conditioning p50 "
-              f"{result['node_condition_p50_ms']} ms")
     finally:
+        stop.set()
         client.close()
-        node.stop()
+        for _, _, proc in nodes.values():
+            proc.stop()
 
 
 if __name__ == "__main__":

@@ -85,8 +85,6 @@ class CorrespondenceModel:
         for cond in conditions:
             self.validate_observations(cond)
         names = self.robots.names
-        obs, masks = zip(*(self._observation_tensors(r, [c.get(n) for c in conditions])
-                           for r, n in enumerate(names)))
         p = np.zeros((len(conditions), len(names)), dtype=np.float32)
         for b, cond in enumerate(conditions):
             given = weights[b] if weights is not None else {n: 1.0 for n in cond}
@@ -98,13 +96,37 @@ class CorrespondenceModel:
             if not total > 0:
                 raise ConditioningError("blend weights must be non-negative and not all zero")
             p[b] /= total
-        # Only the encoders of observed robots matter; the others get weight 0.
-        return self.network.blend_observed(list(obs), list(masks), torch.from_numpy(p))
+        # Only the encoders of robots with a weight run (as in network.blend_observed, the same sums in
+        # the same order); the others' observation tensors are not even built.
+        shares = torch.from_numpy(p)
+        latent = torch.zeros(len(conditions), self.network.latent_size)
+        for r, name in enumerate(names):
+            if (p[:, r] > 0).any():
+                obs, mask = self._observation_tensors(r, [c.get(name) for c in conditions])
+                latent = latent + shares[:, r:r + 1] * self.network.encode(r, obs, mask)
+        return latent
 
     @torch.inference_mode()
     def decode(self, latents: torch.Tensor, phases: np.ndarray,
                robots: Sequence[str] | None = None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-        """Mean and std (B, T, D) of each named robot at phases (T,), in its units."""
+        """Mean and std (B, T, D) of each named robot at phases (T,), in its units.
+
+        Every named robot is decoded in one batched pass (CorrespondenceNetwork.decoder_stack); the
+        result equals decode_reference's, robot by robot through the training path, to float rounding.
+        """
+        robots = list(robots) if robots is not None else self.robots.names
+        phases = np.asarray(phases, dtype=np.float64)
+        indices = [self.robots.index(name) for name in robots]
+        decoded = self.network.decoder_stack()(indices, latents, torch.from_numpy(phases.astype(np.float32)))
+        return {name: self.normalizers[r].generated(mean.numpy(), std.numpy(), phases)
+                for name, r, (mean, std) in zip(robots, indices, decoded)}
+
+    @torch.inference_mode()
+    def decode_reference(self, latents: torch.Tensor, phases: np.ndarray,
+                         robots: Sequence[str] | None = None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """decode() as it was computed before the batched pass: each robot through the network's own
+        decode (the training path). Kept to check the fast path against (test_inference.py) and to
+        time it (benchmarks/bench_inference.py)."""
         robots = list(robots) if robots is not None else self.robots.names
         phases = np.asarray(phases, dtype=np.float64)
         t = torch.as_tensor(phases.astype(np.float32)).unsqueeze(0).expand(latents.shape[0], -1)

@@ -89,6 +89,7 @@ class TopicRecorder:
         self.offered = None  # rosbags Qos to record
         self.count = 0
         self.skipped: dict[str, int] = {}  # kind of fault -> messages not written, this bag
+        self.message_type = None  # the rclpy class, to check what arrives (skip_bad)
         self.last_received = 0.0  # monotonic
         self.seen_after_stop = False
 
@@ -255,8 +256,10 @@ class RecorderNode(Node):
         """Does the message give the robot's state? If not, count it by kind and warn (throttled per kind)."""
         from rclpy.serialization import deserialize_message
 
+        if topic.message_type is None:
+            topic.message_type = message_class(topic.robot.state_type)
         try:
-            state_from_message(topic.robot, deserialize_message(data, message_class(topic.robot.state_type)))
+            state_from_message(topic.robot, deserialize_message(data, topic.message_type))
             return True
         except StateError as exc:
             kind, text = exc.kind, str(exc)
