@@ -314,7 +314,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"corr-transfer {args.command}: interrupted", file=sys.stderr)
         return 130
-    if args.command != "demo":
+    if args.command not in ("demo", "inspect"):
         print(f"done in {time.perf_counter() - start:.1f} s", file=sys.stderr)
     return code
 
