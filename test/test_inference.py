@@ -117,6 +117,21 @@ def test_random_weights_with_units_switching_anywhere(kind):
     assert_same(model.decode(latents, grid), model.decode_reference(latents, grid))
 
 
+@pytest.mark.parametrize("kind", ["paper", "phase features"])
+def test_non_finite_latents_give_what_the_training_path_gives(kind):
+    """A NaN (a corrupted model) must stay NaN, never turn into a finite trajectory; infinities likewise."""
+    model = random_model(**{k: v for k, v in DECODERS[kind].items() if k == "phase_features"})
+    latents = torch.randn(3, model.network.latent_size)
+    latents[0, 5] = float("nan")
+    latents[1, :] = float("nan")
+    latents[2, 7] = float("inf")
+    grid = np.linspace(0.0, 1.0, 40)
+    fast, reference = model.decode(latents, grid), model.decode_reference(latents, grid)
+    assert_same(fast, reference)  # NaN where the reference has NaN (assert_allclose: NaN equals NaN)
+    for name in fast:
+        assert np.isnan(fast[name][0][:2]).all(), name
+
+
 def test_the_stack_follows_the_weights():
     """After a weight changes (a training step, load_state_dict), decode uses the new weights."""
     model = random_model()

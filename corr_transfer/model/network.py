@@ -406,7 +406,8 @@ class DecoderStack:
         ends = (a.unsqueeze(2) + g["ends"].view(1, 1, 2, 1) * slope.unsqueeze(2)) + bias.unsqueeze(2)
         positive = ends > 0
         always = positive.all(dim=2)
-        partial = positive.any(dim=2) & ~always
+        # A NaN stays NaN through the ReLU, as in decode(): such a unit goes with the switching ones.
+        partial = (positive.any(dim=2) | ends.isnan().any(dim=2)) & ~always
         c = a + bias
         # Units active over the whole grid: a constant and a slope in t, one product for both.
         whole = torch.bmm(torch.cat([torch.where(always, c, 0.0), torch.where(always, slope, 0.0)], dim=1), w2)
@@ -419,7 +420,7 @@ class DecoderStack:
             order = torch.argsort((~partial).to(torch.int8), dim=-1, stable=True)[..., :width]  # (R, B, S)
             parts = torch.stack([a, slope, bias, partial.to(a.dtype)]).gather(
                 -1, order.unsqueeze(0).expand(4, -1, -1, -1))
-            a_s, w_s, b_s = (parts[:3] * parts[3]).unsqueeze(3)  # (R, B, 1, S) each
+            a_s, w_s, b_s = torch.where(parts[3] > 0, parts[:3], 0.0).unsqueeze(3)  # (R, B, 1, S) each
             h = work["h"][:count * batch * steps * width].view(count, batch, steps, width)
             torch.add(torch.mul(g["t"].view(1, 1, -1, 1), w_s, out=h).add_(a_s), b_s, out=h).relu_()
             rows = w2.gather(1, order.reshape(count, batch * width, 1).expand(-1, -1, n2))  # (R, B*S, N2)
