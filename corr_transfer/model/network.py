@@ -352,8 +352,10 @@ class DecoderStack:
             x = self._switching_second_layer(weights, a, g, work)
             first = 1
         else:  # the first layer at every phase, then every hidden layer as a product
-            h = (a.unsqueeze(2) + g["timed"].unsqueeze(1)) + weights["b_first"].unsqueeze(1)
-            x = torch.relu(h).view(count, batch * steps, -1)
+            h = work["h"].view(count, batch, steps, -1)
+            torch.add(torch.add(a.unsqueeze(2), g["timed"].unsqueeze(1), out=h), weights["b_first"].unsqueeze(1),
+                      out=h)
+            x = h.relu_().view(count, batch * steps, -1)
             first = 0
         for j, (w, b) in enumerate(weights["hidden"][first:], start=first):
             x = torch.relu_(torch.baddbmm(b, x, w, out=work[j]))
@@ -382,8 +384,12 @@ class DecoderStack:
         if work is None:
             count, steps = g["timed"].shape[0], g["t"].numel()
             sizes = [w.shape[-1] for w, _ in g["weights"]["hidden"]]
+            n1 = g["timed"].shape[-1]
             work = {j: torch.empty(count, batch * steps, n) for j, n in enumerate(sizes)}
-            work["h"] = torch.empty(count * batch * steps * g["timed"].shape[-1])
+            work["h"] = torch.empty(count * batch * steps * n1)  # first layer (or its switching units)
+            if sizes:
+                work["z"] = torch.empty(count, batch, steps, sizes[0])
+                work["rows"] = torch.empty(count * batch * n1 * sizes[0])
             work = _remember(kept, batch, work)
         return work
 
@@ -412,7 +418,7 @@ class DecoderStack:
         # Units active over the whole grid: a constant and a slope in t, one product for both.
         whole = torch.bmm(torch.cat([torch.where(always, c, 0.0), torch.where(always, slope, 0.0)], dim=1), w2)
         z = torch.addcmul((whole[:, :batch] + b2).unsqueeze(2), g["t"].view(1, 1, -1, 1),
-                          whole[:, batch:].unsqueeze(2))  # (R, B, T, N2)
+                          whole[:, batch:].unsqueeze(2), out=work["z"])  # (R, B, T, N2)
         width = int(partial.sum(dim=-1).max())
         if width:
             # Each latent's switching units first (stable: in unit order); the rest of the width is padding,
@@ -423,10 +429,9 @@ class DecoderStack:
             a_s, w_s, b_s = torch.where(parts[3] > 0, parts[:3], 0.0).unsqueeze(3)  # (R, B, 1, S) each
             h = work["h"][:count * batch * steps * width].view(count, batch, steps, width)
             torch.add(torch.mul(g["t"].view(1, 1, -1, 1), w_s, out=h).add_(a_s), b_s, out=h).relu_()
-            rows = w2.gather(1, order.reshape(count, batch * width, 1).expand(-1, -1, n2))  # (R, B*S, N2)
+            rows = torch.gather(w2, 1, order.reshape(count, batch * width, 1).expand(-1, -1, n2),
+                                out=work["rows"][:count * batch * width * n2].view(count, batch * width, n2))
             out = work[0].view(count * batch, steps, n2)
             z = torch.baddbmm(z.reshape(count * batch, steps, n2), h.view(count * batch, steps, width),
                               rows.view(count * batch, width, n2), out=out)
-        else:
-            z = work[0].view(count, batch, steps, n2).copy_(z)
         return torch.relu_(z.reshape(count, batch * steps, n2))
