@@ -156,3 +156,48 @@ def test_generated_trajectories_carry_their_timing(tmp_path, synthetic_robots):
     times, states = command_to_arrays(synthetic_robots["arm2"], build_command(
         BAG_TYPES, synthetic_robots["arm2"], trajs["arm2"], 0.0))
     np.testing.assert_allclose(states, trajs["arm2"].mean)
+
+
+def _build_command_point_by_point(types, robot, trajectory, start_seconds):
+    """build_command as it was written before its stamps were split all at once (the reference)."""
+    import math
+
+    from corr_transfer.data.states import split_seconds
+
+    sec, nsec = split_seconds(start_seconds)
+    header = types.Header(stamp=types.Time(sec=sec, nanosec=nsec), frame_id=robot.frame_id
+                          if robot.kind == "mobile" else "")
+    if robot.kind == "mobile":
+        poses = []
+        for t, (x, y, yaw) in zip(trajectory.times, trajectory.mean):
+            psec, pnsec = split_seconds(start_seconds + float(t))
+            qz, qw = math.sin(float(yaw) / 2.0), math.cos(float(yaw) / 2.0)
+            poses.append(types.PoseStamped(
+                header=types.Header(stamp=types.Time(sec=psec, nanosec=pnsec), frame_id=robot.frame_id),
+                pose=types.Pose(position=types.Point(x=float(x), y=float(y), z=0.0),
+                                orientation=types.Quaternion(x=0.0, y=0.0, z=qz, w=qw))))
+        return types.Path(header=header, poses=poses)
+    empty = types.float_array([])
+    points = []
+    for t, row in zip(trajectory.times, trajectory.mean):
+        dsec, dnsec = split_seconds(float(t))
+        points.append(types.JointTrajectoryPoint(
+            positions=types.float_array([float(v) for v in row]), velocities=empty, accelerations=empty,
+            effort=empty, time_from_start=types.Duration(sec=dsec, nanosec=dnsec)))
+    return types.JointTrajectory(header=header, joint_names=list(robot.joints), points=points)
+
+
+def test_command_messages_are_the_same_bytes_as_built_point_by_point(synthetic_robots):
+    from corr_transfer.data.bags import TYPESTORE
+
+    rng = np.random.default_rng(3)
+    for start in (0.0, 1234.5, 1.7e9 + 0.123456789):
+        for name in ("base", "arm3"):
+            robot = synthetic_robots[name]
+            phases = np.linspace(0, 1, 101)
+            mean = rng.normal(size=(101, robot.state_size)) * 3.0
+            traj = GeneratedTrajectory(name, phases, phases * 7.3, mean, np.ones_like(mean))
+            got = build_command(BAG_TYPES, robot, traj, start)
+            want = _build_command_point_by_point(BAG_TYPES, robot, traj, start)
+            assert bytes(TYPESTORE.serialize_cdr(got, robot.command_type)) == \
+                bytes(TYPESTORE.serialize_cdr(want, robot.command_type)), (start, name)

@@ -42,25 +42,35 @@ def build_command(types, robot: Robot, trajectory: GeneratedTrajectory, start_se
     sec, nsec = split_seconds(start_seconds)
     header = types.Header(stamp=types.Time(sec=sec, nanosec=nsec), frame_id=robot.frame_id
                           if robot.kind == MOBILE else "")
+    times = np.asarray(trajectory.times, dtype=np.float64)
+    rows = np.asarray(values, dtype=np.float64).tolist()  # Python floats, as float(v) gives them
     if robot.kind == MOBILE:
         poses = []
-        for t, (x, y, yaw) in zip(trajectory.times, values):
-            psec, pnsec = split_seconds(start_seconds + float(t))
-            qx, qy, qz, qw = quaternion_from_yaw(float(yaw))
+        for (psec, pnsec), (x, y, yaw) in zip(_split_all(start_seconds + times), rows):
+            qx, qy, qz, qw = quaternion_from_yaw(yaw)
             poses.append(types.PoseStamped(
                 header=types.Header(stamp=types.Time(sec=psec, nanosec=pnsec), frame_id=robot.frame_id),
-                pose=types.Pose(position=types.Point(x=float(x), y=float(y), z=0.0),
+                pose=types.Pose(position=types.Point(x=x, y=y, z=0.0),
                                 orientation=types.Quaternion(x=qx, y=qy, z=qz, w=qw))))
         return types.Path(header=header, poses=poses)
     points = []
     empty = types.float_array([])
-    for t, row in zip(trajectory.times, values):
-        dsec, dnsec = split_seconds(float(t))
+    for (dsec, dnsec), row in zip(_split_all(times), rows):
         points.append(types.JointTrajectoryPoint(
-            positions=types.float_array([float(v) for v in row]), velocities=empty,
-            accelerations=empty, effort=empty,
+            positions=types.float_array(row), velocities=empty, accelerations=empty, effort=empty,
             time_from_start=types.Duration(sec=dsec, nanosec=dnsec)))
     return types.JointTrajectory(header=header, joint_names=list(robot.joints), points=points)
+
+
+def _split_all(seconds: np.ndarray) -> list[tuple[int, int]]:
+    """split_seconds of every element at once: the same integers (round half to even of seconds * 1e9,
+    exact for any float64 stamp a builtin_interfaces Time can hold), as Python ints; beyond int64
+    nanoseconds, or not finite, element by element as split_seconds does it."""
+    seconds = np.asarray(seconds, dtype=np.float64)
+    if not (np.all(np.isfinite(seconds)) and np.all(np.abs(seconds) < 9e9)):
+        return [split_seconds(float(x)) for x in seconds]
+    total = np.rint(seconds * 1e9).astype(np.int64)
+    return list(zip((total // 1_000_000_000).tolist(), (total % 1_000_000_000).tolist()))
 
 
 def command_to_arrays(robot: Robot, msg) -> tuple[np.ndarray, np.ndarray]:
