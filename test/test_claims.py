@@ -21,12 +21,16 @@ transfer error on a fifth of the training demonstrations, as it always does. The
 were measured once these were fixed, with training seeds 0, 1 and 2 (figures in each test's
 docstring; the tests run seed 0, deterministic on one torch thread).
 
-What did not reproduce, measured with those settings and left as expected failures (not re-tuned
-on the held-out tasks): blending does not beat binary p here (it ties), and blend's two-sigma
-coverage is 76-78 %, just under the 80 % the claim asks (binary p's is 85-88 %).
+What did not reproduce, measured with those settings and left as an expected failure (not re-tuned
+on the held-out tasks): blending does not beat binary p here (it ties). The likelihood's own std
+covered 76-78 % of held-out points within two std, under the 80 % the claim asks; training now
+calibrates it on the demonstrations it holds out (calibrate_std, chosen on that principle, not on
+these tasks), which gives 93-97 %.
 """
 
 from __future__ import annotations
+
+import copy
 
 import numpy as np
 import pytest
@@ -37,7 +41,7 @@ from corr_transfer.data import synthetic
 from corr_transfer.model.config import TrainConfig
 from corr_transfer.model.methods import gaussian_nll
 from corr_transfer.model.presets import load_preset, scaled_to
-from corr_transfer.model.training import split_demonstrations, train
+from corr_transfer.model.training import calibrated, split_demonstrations, train
 
 TRAIN_SEED, HELD_OUT_SEED = 2701, 2702
 TRAIN_TASKS, HELD_OUT_TASKS = 24, 20
@@ -222,28 +226,20 @@ def test_blending_beats_binary_p_from_arm_to_base(trained, train_demos, held_out
     assert ratio < 0.9
 
 
-def _coverage(trained, held_out) -> float:
-    share = coverage(trained("blend", 0)[0].model, held_out)
-    print(f"held-out points within 2 predicted std: {share:.3f}")
-    return share
-
-
-def test_predicted_std_is_roughly_calibrated_on_held_out_tasks(trained, held_out):
-    """What holds here (the claim's 80-99 % band is the next test): the share of held-out target points
-    within 2 predicted std of the truth lies in [0.65, 0.99]. Measured (training seeds 0 / 1 / 2):
-    0.757 / 0.782 / 0.784 (binary p: 0.869 / 0.877 / 0.850). A std that does not follow the errors (held
-    at its floor, or its output weights left untrained; in a scratch copy) measured 0.009 and 0.994."""
-    assert 0.65 <= _coverage(trained, held_out) <= 0.99
-
-
-@pytest.mark.xfail(
-    reason="not reproduced: blend's 2-std coverage of held-out points is 0.757 / 0.782 / 0.784 "
-    "(training seeds 0 / 1 / 2), slightly overconfident",
-    strict=False,
-)
 def test_predicted_std_is_calibrated_on_held_out_tasks(trained, held_out):
-    """The claim: the share of held-out target points within 2 predicted std lies in [0.80, 0.99]."""
-    assert 0.80 <= _coverage(trained, held_out) <= 0.99
+    """The claim: the share of held-out target points within 2 predicted std lies in [0.80, 0.99].
+    Training calibrates each robot's std on the demonstrations it held out to choose its step
+    (calibrate_std): measured (training seeds 0 / 1) 0.932 / 0.968, factors 1.8-2.3 (binary p: 0.976 /
+    0.990). The likelihood's own std, the factors set back to 1 (checked below on the same model),
+    measured 0.757 / 0.782 / 0.784 for seeds 0 / 1 / 2: overconfident, as a likelihood fitted on the
+    demonstrations it trains on is for tasks it has not seen."""
+    model = trained("blend", 0)[0].model
+    factors = {n: norm.std_scale for n, norm in zip(model.robots.names, model.normalizers)}
+    share = coverage(model, held_out)
+    raw = coverage(calibrated(copy.copy(model), {n: 1.0 for n in model.robots.names}), held_out)
+    print(f"held-out points within 2 predicted std: {share:.3f} (uncalibrated {raw:.3f}; factors {factors})")
+    assert 0.80 <= share <= 0.99
+    assert raw < share - 0.05  # the calibration is what brings it into the band
 
 
 def test_training_reaches_the_likelihood_phase_and_its_nll_falls(trained):

@@ -1,10 +1,13 @@
 """The blended CNMP: shapes, masking, the three methods, reproducibility, inference, model files."""
 
 import copy
+import dataclasses
 
 import numpy as np
 import pytest
 import torch
+from safetensors import safe_open
+from safetensors.torch import load_file, save_file
 
 from corr_transfer.data import synthetic
 from corr_transfer.model.batches import DemonstrationTensors
@@ -143,6 +146,32 @@ def test_model_file_round_trip_and_refusals(tmp_path, trained, synthetic_robots)
     for a, b in zip(loaded.network.parameters(), trained.model.network.parameters()):
         assert torch.equal(a, b)
     assert loaded.durations == trained.model.durations
+    # The std calibrated on the held-out demonstrations (calibrate_std) is kept, and scales the std alone.
+    factors = [norm.std_scale for norm in trained.model.normalizers]
+    assert [norm.std_scale for norm in loaded.normalizers] == factors and all(f != 1.0 for f in factors)
+    assert factors == [trained.summary["std_scale"][n] for n in synthetic_robots.names]
+    src = trained.model.robots.names[0]
+    cond = {src: (np.array([0.0, 0.5, 1.0]), np.zeros((3, synthetic_robots[src].state_size)))}
+    grid = np.linspace(0, 1, 9)
+    raw = copy.copy(loaded)
+    raw.normalizers = [dataclasses.replace(norm, std_scale=1.0) for norm in loaded.normalizers]
+    for name, (mean, std) in loaded.predict(cond, grid).items():
+        raw_mean, raw_std = raw.predict(cond, grid)[name]
+        r = synthetic_robots.index(name)
+        np.testing.assert_array_equal(mean, raw_mean)
+        held = loaded.normalizers[r].constant
+        np.testing.assert_allclose(std[:, ~held], raw_std[:, ~held] * factors[r], rtol=1e-12)
+    # A file written before the calibration has no factor: 1, as it was; a damaged one is refused.
+    with safe_open(str(path), "pt") as f:
+        header = f.metadata()
+    tensors = load_file(str(path))
+    old = {k: v for k, v in tensors.items() if not k.endswith(".std_scale")}
+    save_file(old, str(tmp_path / "old.safetensors"), metadata=header)
+    assert [n.std_scale for n in load_model(tmp_path / "old.safetensors").normalizers] == [1.0] * len(factors)
+    tensors[f"norm.{src}.std_scale"] = torch.tensor(-1.0, dtype=torch.float64)
+    save_file(tensors, str(tmp_path / "bad.safetensors"), metadata=header)
+    with pytest.raises(ModelFileError, match=f"norm.{src}.std_scale must be one positive finite number"):
+        load_model(tmp_path / "bad.safetensors")
     other = synthetic_robots.to_dict()
     other["robots"][2]["joints"] = ["j1", "j2"]
     with pytest.raises(ModelFileError, match=r"another robot set: arm3.joints"):

@@ -51,6 +51,10 @@ def test_the_search_tries_the_presets_first_keeps_the_fixed_settings_and_records
         assert hyper[key] == value, key
     assert result.summary["kept_step"] == record["winner"]["best_step"] == result.summary["steps_run"]
     assert result.model.info["search"] is record
+    # The std is calibrated by the winner's folds at its step (the refit holds nothing out to do it on).
+    factors = {n: norm.std_scale for n, norm in zip(synthetic_robots.names, result.model.normalizers)}
+    assert factors == result.summary["std_scale"] == pytest.approx(record["winner"]["std_scale"])
+    assert all(0.1 <= f <= 10 and f != 1.0 for f in factors.values())
     # The trials differ in what was searched: normalisation, network, mixup ...
     assert len({(t["settings"].get("normalization"), t["settings"].get("mixup")) for t in trials}) > 3
 
@@ -141,4 +145,5 @@ def test_folds_in_worker_processes_score_as_in_one(synthetic_demos, synthetic_ro
                                 SearchConfig(search_trials=3, folds=2, search_jobs=jobs), fixed, progress=False)
                 for jobs in (1, 2))
     assert [t["fold_scores"] for t in one.record["trials"]] == [t["fold_scores"] for t in two.record["trials"]]
+    assert one.std_scale == two.std_scale
     assert one.config == two.config

@@ -40,6 +40,7 @@ def save_model(model: CorrespondenceModel, path: str | Path) -> Path:
         tensors[f"norm.{name}.std"] = torch.tensor(norm.std, dtype=torch.float64)
         if norm.constant_std is not None:
             tensors[f"norm.{name}.constant_std"] = torch.tensor(norm.constant_std, dtype=torch.float64)
+        tensors[f"norm.{name}.std_scale"] = torch.tensor(norm.std_scale, dtype=torch.float64)
     meta = {
         "format": FORMAT,
         "robots": model.robots.to_dict(),
@@ -157,10 +158,12 @@ def load_model(path: str | Path, expected_robots: RobotSet | None = None) -> Cor
     except RuntimeError as exc:
         raise ModelFileError(f"{path}: weights do not fit the recorded network: {exc}") from None
     try:
-        # Files written before constant dimensions were held at their mean have no constant_std.
+        # Files written before constant dimensions were held at their mean have no constant_std, those
+        # written before the std was calibrated no std_scale (1: as it was then).
         normalizers = [Normalizer(tensors[f"norm.{n}.mean"].numpy().astype(np.float64),
                                   tensors[f"norm.{n}.std"].numpy().astype(np.float64),
-                                  _optional(tensors, f"norm.{n}.constant_std")) for n in robots.names]
+                                  _optional(tensors, f"norm.{n}.constant_std"),
+                                  _std_scale(tensors, f"norm.{n}.std_scale", path)) for n in robots.names]
     except KeyError as exc:
         raise ModelFileError(f"{path}: missing normalisation {exc}") from None
     return CorrespondenceModel(robots, network, normalizers, {k: float(v) for k, v in meta["durations"].items()},
@@ -243,3 +246,13 @@ def remove_training_state(path: str | Path) -> bool:
 def _optional(tensors: dict[str, torch.Tensor], key: str) -> np.ndarray | None:
     """A float64 array of the tensor under `key`, or None when the file has none."""
     return tensors[key].numpy().astype(np.float64) if key in tensors else None
+
+
+def _std_scale(tensors: dict[str, torch.Tensor], key: str, path: Path) -> float:
+    """The calibration factor under `key` (1.0 when the file has none); a damaged one is an error."""
+    if key not in tensors:
+        return 1.0
+    value = float(tensors[key].double().reshape(-1)[0]) if tensors[key].numel() == 1 else float("nan")
+    if not (np.isfinite(value) and value > 0):
+        raise ModelFileError(f"{path}: {key} must be one positive finite number, got {tensors[key].tolist()}")
+    return value

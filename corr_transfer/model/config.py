@@ -51,6 +51,9 @@ class TrainConfig(BaseModel):
                                        "the step kept (0: train on all and keep the last step)")
     min_demos_for_validation: int = Field(4, ge=2, le=1000, description="fewer demonstrations than this: none is "
                                           "held out")
+    calibrate_std: bool = Field(True, description="scale each robot's predicted std so that 95 % of the points "
+                                "of the demonstrations held out to choose the step (or the search's folds) lie "
+                                "within 2 std (false: the likelihood's own std, the paper's)")
     refit: bool = Field(True, description="after choosing the step count on held-out data, retrain on all "
                         "demonstrations")
     mixup: float = Field(1.0, ge=0, le=1, description="share of training samples that mix paired demonstrations "

@@ -6,6 +6,8 @@ count alike. This is what training selects its model by.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import torch
 
@@ -58,18 +60,47 @@ def state_scales(demos: list, names: list[str], grid: np.ndarray, floor: float =
     return scales
 
 
-def scaled_transfer_error(model, demos: list, scales: dict[str, np.ndarray], observations: int,
-                          grid: np.ndarray) -> float:
-    """Mean over source -> other-target pairs of the squared error on `grid`, each dimension in units of
-    `scales` (state_scales of the training demonstrations), with `observations` evenly spaced observations
-    of the source. `model` is a CorrespondenceModel or anything with its `latents` and `decode`."""
+# The share of a Gaussian's mass within two standard deviations: what a calibrated 2-std band holds.
+TWO_SIGMA_SHARE = 0.9545
+
+
+@dataclass(frozen=True)
+class HeldOutScores:
+    """A model's transfer on held-out demonstrations: the squared error and how its std fits the errors."""
+
+    error: float  # mean over source -> other-target pairs of the squared error in units of `scales`
+    # Per target robot: the factor its predicted std must be multiplied by for TWO_SIGMA_SHARE of the
+    # held-out points (phases, dimensions, sources) to lie within 2 std (1: calibrated; above: overconfident).
+    std_scale: dict[str, float]
+
+
+def held_out_scores(model, demos: list, scales: dict[str, np.ndarray], observations: int,
+                    grid: np.ndarray) -> HeldOutScores:
+    """Transfer from each robot in turn, with `observations` evenly spaced observations of it, to every other
+    robot on `grid`, for each of `demos`. Errors are in units of `scales` (state_scales of the training
+    demonstrations). `model` is a CorrespondenceModel or anything with its `latents` and `decode`."""
     names = model.robots.names
     seen = grid[evenly_spaced(len(grid), observations).numpy()]
     truth = {n: np.stack([d.trajectories[n].at_phases(grid) for d in demos]) for n in names}
-    errors = []
+    errors, z = [], {n: [] for n in names}
     for source in names:
         conditions = [{source: (seen, d.trajectories[source].at_phases(seen))} for d in demos]
         targets = [n for n in names if n != source]
         decoded = model.decode(model.latents(conditions), grid, targets)
-        errors += [float((((decoded[t][0] - truth[t]) / scales[t]) ** 2).mean()) for t in targets]
-    return float(np.mean(errors))
+        for t in targets:
+            mean, std = decoded[t]
+            errors.append(float((((mean - truth[t]) / scales[t]) ** 2).mean()))
+            kept = std > 0  # a dimension held constant can come with a zero std: it says nothing of the rest
+            z[t].append(np.abs(mean - truth[t])[kept] / std[kept])
+    std_scale = {}
+    for name, parts in z.items():
+        values = np.concatenate(parts) if parts else np.empty(0)
+        if values.size:
+            std_scale[name] = float(np.quantile(values, TWO_SIGMA_SHARE) / 2.0)
+    return HeldOutScores(float(np.mean(errors)), std_scale)
+
+
+def scaled_transfer_error(model, demos: list, scales: dict[str, np.ndarray], observations: int,
+                          grid: np.ndarray) -> float:
+    """held_out_scores' squared error alone."""
+    return held_out_scores(model, demos, scales, observations, grid).error

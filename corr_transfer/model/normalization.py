@@ -58,6 +58,9 @@ class Normalizer:
     # this std: the network's output there is its residual (measured: the xArm's joint 4, which
     # moves by 7e-5 rad, came out moving 3-8 mrad), not anything the demonstrations show.
     constant_std: np.ndarray | None = None
+    # The predicted std's factor, chosen on demonstrations held out from training (training.calibrate_std):
+    # the likelihood fits the demonstrations trained on, whose errors are smaller than a new task's.
+    std_scale: float = 1.0
 
     @classmethod
     def fit(cls, samples: np.ndarray) -> Normalizer:
@@ -127,7 +130,7 @@ class Normalizer:
         return np.asarray(states) * self.std + self.mean_at(phases)
 
     def denormalize_std(self, std: np.ndarray) -> np.ndarray:
-        return np.asarray(std) * self.std
+        return np.asarray(std) * (self.std * self.std_scale)
 
     def generated(self, mean: np.ndarray, std: np.ndarray,
                   phases: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -39,10 +39,10 @@ import torch
 from corr_transfer import settings
 from corr_transfer.data.demonstration import Demonstration
 from corr_transfer.model.config import SearchConfig, TrainConfig
-from corr_transfer.model.evaluation import scaled_transfer_error, state_scales
+from corr_transfer.model.evaluation import held_out_scores, state_scales
 from corr_transfer.model.network import DECODER_LAYERS, ENCODER_LAYERS
 from corr_transfer.model.presets import load_preset, preset_names
-from corr_transfer.model.training import TrainResult, train
+from corr_transfer.model.training import STD_SCALE_RANGE, TrainResult, calibrated, train
 from corr_transfer.progress import progress_bar
 from corr_transfer.robots import RobotSet
 
@@ -70,8 +70,6 @@ SPACE = {
     "linear_paths": "one of [0, 8]",
     "acnmp_lambda": "log-uniform in [0.01, 10] (acnmp only)",
 }
-# Settings that shape the search itself and are never searched.
-_NOT_SEARCHED = {"seed", "method", "eval_every", "validation_fraction", "refit", "min_demos_for_validation"}
 PRESET_TRIALS = ("defaults", "paper", "experiment_a", "experiment_b", "experiment_c")
 
 
@@ -90,6 +88,7 @@ class SearchError(ValueError):
 class SearchOutcome:
     config: TrainConfig  # the winner, as the refit trains it
     stop_at: int  # the evaluation step the refit stops at
+    std_scale: dict[str, float] = field(default_factory=dict)  # the folds' std calibration at that step
     record: dict = field(default_factory=dict)  # every trial, the winner, the budget used
 
 
@@ -172,7 +171,7 @@ def _trial_record(trial: optuna.trial.FrozenTrial) -> dict[str, Any]:
             "score": trial.value, "preset": trial.user_attrs.get("preset"),
             "fold_scores": trial.user_attrs.get("fold_scores"), "best_step": trial.user_attrs.get("best_step"),
             "settings": trial.user_attrs.get("settings"), "seconds": trial.user_attrs.get("seconds"),
-            "worker": trial.user_attrs.get("worker")}
+            "worker": trial.user_attrs.get("worker"), "std_scale": trial.user_attrs.get("std_scale")}
 
 
 def search_settings(demos: list[Demonstration], robots: RobotSet, search: SearchConfig | None = None,
@@ -209,13 +208,17 @@ def search_settings(demos: list[Demonstration], robots: RobotSet, search: Search
     bar = progress_bar(total=search.search_trials, desc=f"search {base.method}", disable=not progress, unit="trial",
                        dynamic_ncols=True)
 
-    def fold_status(trial: optuna.Trial, curves: list[dict[int, float]], began: float) -> float:
+    def fold_status(trial: optuna.Trial, curves: list[FoldCurve], began: float) -> float:
         """Record the folds scored so far on the trial; report them; return the trial's score so far."""
-        steps = sorted(set.intersection(*(set(c) for c in curves)))
-        mean = {s: float(np.mean([c[s] for c in curves])) for s in steps}
+        steps = sorted(set.intersection(*(set(c.error) for c in curves)))
+        mean = {s: float(np.mean([c.error[s] for c in curves])) for s in steps}
         best_step = min(mean, key=mean.__getitem__)
-        trial.set_user_attr("fold_scores", [min(c.values()) for c in curves])
+        trial.set_user_attr("fold_scores", [min(c.error.values()) for c in curves])
         trial.set_user_attr("best_step", best_step)
+        # The std calibration at that step: each robot's factor, the geometric mean over the folds.
+        trial.set_user_attr("std_scale", {
+            n: float(np.exp(np.mean([np.log(max(c.std_scale[best_step][n], 1e-12)) for c in curves])))
+            for n in names if all(n in c.std_scale.get(best_step, {}) for c in curves)})
         trial.set_user_attr("seconds", round(time.monotonic() - began, 1))
         best = _best_value(study)
         if on_trial is not None:
@@ -247,7 +250,7 @@ def search_settings(demos: list[Demonstration], robots: RobotSet, search: Search
         ended = pool.new_flag() if pool else None
         pending = [pool.submit(settings.record(config), held, scales, ended) for held, _, scales in fold_data[1:]] \
             if pool else []
-        curves: list[dict[int, float]] = []
+        curves: list[FoldCurve] = []
         try:
             for k, (held, held_demos, scales) in enumerate(fold_data if not pool else fold_data[:1]):
                 curves.append(fold_curve(demos, robots, config, held, held_demos, scales, grid, data_digest,
@@ -301,29 +304,40 @@ def search_settings(demos: list[Demonstration], robots: RobotSet, search: Search
         "training folds' demonstrations", "winner": _trial_record(winner), "cancelled": stop["asked"],
         "trials": [_trial_record(t) for t in study.trials if t.state.is_finished()],
     }
-    return SearchOutcome(config, int(winner.user_attrs["best_step"]), record)
+    std_scale = {n: float(np.clip(v, *STD_SCALE_RANGE)) for n, v in winner.user_attrs.get("std_scale", {}).items()} \
+        if config.calibrate_std else {}
+    return SearchOutcome(config, int(winner.user_attrs["best_step"]), record=record, std_scale=std_scale)
 
 
 class _FoldEnded(Exception):
     """A worker's fold was told to stop: its trial was pruned or cancelled."""
 
 
+@dataclass
+class FoldCurve:
+    """One fold's held-out scores at each evaluation step."""
+
+    error: dict[int, float] = field(default_factory=dict)  # the transfer error the search minimises
+    std_scale: dict[int, dict[str, float]] = field(default_factory=dict)  # evaluation.HeldOutScores.std_scale
+
+
 def fold_curve(demos: list[Demonstration], robots: RobotSet, config: TrainConfig, held: list[int],
                held_demos: list[Demonstration], scales: dict[str, np.ndarray], grid: np.ndarray, data_digest: str,
                check: Callable[[int, float | None], None] | None = None,
-               ended: Callable[[], bool] | None = None) -> dict[int, float]:
-    """Train on every demonstration but `held`; the held-out transfer error at each evaluation step.
+               ended: Callable[[], bool] | None = None) -> FoldCurve:
+    """Train on every demonstration but `held`; the held-out scores at each evaluation step.
     `check(step, score)` may raise to end the trial (the first fold); `ended()` ends a worker's fold."""
-    curve: dict[int, float] = {}
+    curve = FoldCurve()
 
     def score(step: int, model) -> None:
         if ended is not None and ended():
             raise _FoldEnded
         if check is not None:
             check(step, None)
-        curve[step] = scaled_transfer_error(model, held_demos, scales, config.eval_observations, grid)
+        scores = held_out_scores(model, held_demos, scales, config.eval_observations, grid)
+        curve.error[step], curve.std_scale[step] = scores.error, scores.std_scale
         if check is not None:
-            check(step, curve[step])
+            check(step, scores.error)
     try:
         train(demos, robots, config, progress=False, data_digest=data_digest, on_eval=score, held_out=held)
     except _FoldEnded:
@@ -339,7 +353,7 @@ def _worker_start(demos: list[Demonstration], robots: RobotSet, data_digest: str
     _WORKER.update(demos=demos, robots=robots, data_digest=data_digest)
 
 
-def _worker_fold(record: dict, held: list[int], scales: dict[str, np.ndarray], ended) -> dict[int, float]:
+def _worker_fold(record: dict, held: list[int], scales: dict[str, np.ndarray], ended) -> FoldCurve:
     demos, grid = _WORKER["demos"], np.linspace(0.0, 1.0, int(record["grid_size"]))
     return fold_curve(demos, _WORKER["robots"], TrainConfig.model_validate(record), held, [demos[i] for i in held],
                       scales, grid, _WORKER["data_digest"], ended=ended.is_set)
@@ -418,6 +432,8 @@ def search_and_train(demos: list[Demonstration], robots: RobotSet, search: Searc
     result.summary["kept_step"] = outcome.stop_at
     result.summary["held_out_error"] = winner["score"]
     result.summary["search"] = outcome.record
+    result.summary["std_scale"] = outcome.std_scale or None
+    calibrated(result.model, outcome.std_scale)
     result.model.info = result.summary
     return result
 

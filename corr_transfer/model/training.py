@@ -28,7 +28,7 @@ import math
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -45,12 +45,36 @@ from corr_transfer.model.checkpoint import (
 )
 from corr_transfer.model.config import TrainConfig
 from corr_transfer.model.correspondence import CorrespondenceModel
-from corr_transfer.model.evaluation import mean_transfer_error, transfer_error_matrix
+from corr_transfer.model.evaluation import (
+    held_out_scores,
+    mean_transfer_error,
+    state_scales,
+    transfer_error_matrix,
+)
 from corr_transfer.model.methods import training_loss
 from corr_transfer.model.network import CorrespondenceNetwork
 from corr_transfer.model.normalization import CONSTANT_STD, Normalizer, constant_dimensions
 from corr_transfer.progress import progress_bar
 from corr_transfer.robots import RobotSet
+
+# A calibration factor outside this range means the std is broken rather than mis-scaled: it is clipped.
+STD_SCALE_RANGE = (0.1, 10.0)
+
+
+def std_calibration(model: CorrespondenceModel, held_out: list[Demonstration],
+                    train_demos: list[Demonstration], observations: int, grid_size: int) -> dict[str, float]:
+    """Per robot, the factor that puts 95 % of `held_out`'s transferred points within 2 predicted std
+    (evaluation.held_out_scores), clipped into STD_SCALE_RANGE."""
+    grid = np.linspace(0.0, 1.0, grid_size)
+    scores = held_out_scores(model, held_out, state_scales(train_demos, model.robots.names, grid), observations, grid)
+    return {name: float(np.clip(value, *STD_SCALE_RANGE)) for name, value in scores.std_scale.items()}
+
+
+def calibrated(model: CorrespondenceModel, std_scale: dict[str, float]) -> CorrespondenceModel:
+    """`model` with each named robot's std multiplied by its factor (others as they were), in place."""
+    model.normalizers = [replace(norm, std_scale=float(std_scale.get(name, norm.std_scale)))
+                         for name, norm in zip(model.robots.names, model.normalizers)]
+    return model
 
 
 @dataclass
@@ -365,10 +389,12 @@ def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | No
         def live(step: int, net: CorrespondenceNetwork) -> None:
             on_eval(step, CorrespondenceModel(robots, net, normalizers, durations, config.method))
     resumed_from = {"stage": saved_meta["stage"], "step": int(saved_meta["step"])} if saved else None
+    std_scale: dict[str, float] = {}
     if saved and saved_meta["stage"] == "refit":
         # The selection finished before the kill: its outcome is in the checkpoint.
         select = saved_meta["select"]
         best_step, best_err, history = int(select["best_step"]), float(select["best_err"]), select["history"]
+        std_scale = dict(select.get("std_scale") or {})
         best_state = None
     else:
         if saved:
@@ -380,6 +406,11 @@ def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | No
         best_state, best_step, best_err, history = _fit(
             network, train_data, config, config.steps, val_data, progress, f"train {config.method}", select_step, live,
             resume=saved, on_checkpoint=checkpointer(normalizers, None))
+        if config.calibrate_std and val_idx:
+            network.load_state_dict(best_state)
+            chosen = CorrespondenceModel(robots, network, normalizers, durations, config.method)
+            std_scale = std_calibration(chosen, [demos[i] for i in val_idx], [demos[i] for i in train_idx],
+                                        config.eval_observations, config.grid_size)
     stopped = history["step"][-1] if history["step"] else 0
     if val_idx:
         reason = (f"kept step {best_step} of {stopped}: lowest held-out transfer error "
@@ -397,7 +428,7 @@ def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | No
         refit_resume = saved if saved and saved_meta["stage"] == "refit" else None
         if refit_resume:
             check_normalizers(normalizers)
-        select = {"best_step": best_step, "best_err": best_err, "history": history}
+        select = {"best_step": best_step, "best_err": best_err, "history": history, "std_scale": std_scale}
         best_state, _, _, refit_history = _fit(network, all_data, config, max(best_step, config.eval_every),
                                                None, progress, "refit on all", on_step, stage="refit",
                                                resume=refit_resume, on_checkpoint=checkpointer(normalizers, select))
@@ -414,6 +445,8 @@ def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | No
         "train_demos": [demos[i].task for i in train_idx], "validation_demos": [demos[i].task for i in val_idx],
         "seconds": elapsed, "data_digest": data_digest, "resumed_from": resumed_from,
         "constant_dimensions": _constant_names(robots, constant),  # as the kept normalisers took them
+        "std_scale": std_scale or None,
     }
-    model = CorrespondenceModel(robots, network, normalizers, durations, config.method, hyper, summary)
+    model = calibrated(CorrespondenceModel(robots, network, normalizers, durations, config.method, hyper, summary),
+                       std_scale)
     return TrainResult(model, history, summary)
