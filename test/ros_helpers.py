@@ -258,6 +258,15 @@ class RosClient:
         request.parameters = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
         return self.call(SetParameters, f"/{node_name}/set_parameters", request, timeout).results
 
+    def set_parameters_atomically(self, node_name: str, timeout: float = DISCOVERY_TIMEOUT, **values):
+        """Set parameters of a remote node in one call (all or none); returns the SetParametersResult."""
+        from rcl_interfaces.srv import SetParametersAtomically
+        from rclpy.parameter import Parameter
+
+        request = SetParametersAtomically.Request()
+        request.parameters = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
+        return self.call(SetParametersAtomically, f"/{node_name}/set_parameters_atomically", request, timeout).result
+
 
 def joint_state(names: Sequence[str], positions: Sequence[float], stamp: float):
     from sensor_msgs.msg import JointState

@@ -192,3 +192,44 @@ def test_nothing_received_before_stop_is_lost(tmp_path, client, publishers, robo
     assert bags == ["demo_arm2_000", "demo_arm2_001"]
     assert len(read_robot(out / bags[0], ROBOTS["arm2"]).trajectory.stamps) == count
     assert len(read_robot(out / bags[1], ROBOTS["arm2"]).trajectory.stamps) == 50
+
+
+def test_diagnostics_say_what_is_recorded_and_a_bad_parameter_call_changes_nothing(tmp_path, client, publishers,
+                                                                                  robots_yaml):
+    """/diagnostics: idle (OK), recording with a robot still silent (WARN, counts per robot), and the last bag
+    after ~/stop; a set-parameters call holding one bad value applies none of its values."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from corr_transfer.nodes.common import RELIABLE
+
+    name = "rec_diag"
+    out = tmp_path / "data"
+    proc = start_recorder(tmp_path, name, robots_yaml, out, ["/arm2/joint_states"], task="first",
+                          diagnostics_period=0.2)
+    client.subscribe("/diagnostics", DiagnosticArray, RELIABLE)
+
+    def status(predicate=lambda s: True):
+        client.clear("/diagnostics")
+        mine = client.wait_for("/diagnostics", 1, 20, predicate=lambda m: any(
+            s.name == f"{name}: recording" and predicate(s) for s in m.status))
+        found = next(s for s in mine[-1].status if s.name == f"{name}: recording")
+        return found, {kv.key: kv.value for kv in found.values}
+
+    try:
+        idle, values = status()
+        assert idle.level == b"\x00" and idle.message == "idle" and values["last bag"] == "none", values
+        result = client.set_parameters_atomically(name, task="second", flush_period=-1.0)
+        assert not result.successful and "flush_period must be a number of seconds >= 0" in result.reason
+        assert client.trigger(f"/{name}/start").success
+        demo = demos(1, 9)[0]
+        play(publishers, demo, ["arm2"])
+        busy, values = status(lambda s: {kv.key: kv.value for kv in s.values}.get("messages from arm2") == "201")
+        assert busy.level == b"\x01" and "nothing yet from base, arm3" in busy.message, busy.message
+        assert values["bag"].endswith("first_000") and values["messages from arm3"] == "0", values
+        r = client.trigger(f"/{name}/stop")
+        assert r.success, r.message
+        done, values = status(lambda s: s.message == "idle")
+        assert values["last bag"] == str(out / "first_000"), values
+    finally:
+        assert proc.stop(signal.SIGTERM) == 0, proc.log()
+    assert bag_task(out / "first_000") == "first"  # the refused call changed no task

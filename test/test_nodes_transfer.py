@@ -354,8 +354,7 @@ def test_set_parameters_is_validated_as_a_whole(client, node):
     import json
 
     from rcl_interfaces.msg import ParameterType
-    from rcl_interfaces.srv import DescribeParameters, GetParameters, SetParametersAtomically
-    from rclpy.parameter import Parameter
+    from rcl_interfaces.srv import DescribeParameters, GetParameters
     from std_msgs.msg import String
 
     from corr_transfer.nodes.common import RELIABLE
@@ -363,9 +362,7 @@ def test_set_parameters_is_validated_as_a_whole(client, node):
     client.subscribe(f"/{NODE}/status", String, RELIABLE)
 
     def atomically(**values):
-        request = SetParametersAtomically.Request()
-        request.parameters = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
-        return client.call(SetParametersAtomically, f"/{NODE}/set_parameters_atomically", request).result
+        return client.set_parameters_atomically(NODE, **values)
 
     def online_now():
         request = GetParameters.Request(names=["online"])

@@ -300,6 +300,10 @@ class BagWriter:
         self._mcap.flush()
         self._pending = 0
 
+    def unflushed(self) -> tuple[int, float]:
+        """(messages not yet handed to the OS, seconds the oldest of them has waited; 0 when none)."""
+        return self._pending, (time.monotonic() - self._oldest) if self._pending else 0.0
+
     def flush_if_due(self) -> bool:
         """Flush if the oldest unflushed message has waited `flush_period`; True if it flushed."""
         if (self._pending and self.flush_period is not None and not self._closed

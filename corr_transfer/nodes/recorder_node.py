@@ -36,6 +36,18 @@ Crashes
 Each topic is recorded with the QoS its publisher offered, so `ros2 bag play` offers it
 the same way again. The bag's record time is the receive time; the dataset reader uses
 the messages' header stamps.
+
+Publishes
+    /diagnostics  diagnostic_msgs/DiagnosticArray every `diagnostics_period` s: the bag writer's
+                  state (idle, or recording to which bag, messages per topic, messages not yet
+                  flushed to the file and for how long), messages left out by kind, topics with
+                  no publisher, the last bag written and the last error. WARN while a topic
+                  gives nothing or messages are being left out, ERROR when the node cannot
+                  record (no robot set, a bad flush_period); WARN also after a ~/stop that wrote
+                  no bag (until the next bag is written).
+
+Parameters set at run time are checked together first: a call that holds one bad value changes
+nothing.
 """
 
 from __future__ import annotations
@@ -61,7 +73,11 @@ from corr_transfer.data.bags import (
 from corr_transfer.data.repair import repair_folder
 from corr_transfer.data.states import StateError, state_from_message
 from corr_transfer.nodes.common import (
+    DIAG_ERROR,
+    DIAG_OK,
+    DIAG_WARN,
     SERVICE_QOS,
+    Diagnostics,
     Throttle,
     declare,
     log_response,
@@ -126,7 +142,12 @@ class RecorderNode(Node):
         self.skip_bad = bool(declare(self, "skip_bad", True,
                                      "leave out messages that give no state (what the dataset reader and "
                                      "transfer_node skip: missing joints, NaN, an orientation that is no rotation)"))
+        diagnostics_period = float(declare(self, "diagnostics_period", 1.0,
+                                           "seconds between /diagnostics messages (0: none)", read_only=True,
+                                           minimum=0.0))
         self._throttle = Throttle()
+        self._last_bag = ""  # the last ~/stop's outcome, for /diagnostics
+        self._last_error = ""
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.topics: list[TopicRecorder] = []
         self.subset = False
@@ -149,6 +170,8 @@ class RecorderNode(Node):
         self.bag_path: Path | None = None
         self._stop_ns: int | None = None
         self._start_ns = 0
+        self.diagnostics = Diagnostics(self, self._diagnostics, diagnostics_period) if diagnostics_period > 0 \
+            else None
         self.create_service(Trigger, "~/start", self._srv_start, qos_profile=SERVICE_QOS)
         self.create_service(Trigger, "~/stop", self._srv_stop, qos_profile=SERVICE_QOS)
         self._discover()
@@ -161,8 +184,14 @@ class RecorderNode(Node):
                                f"(flushed to disk every {self.flush_period:g} s)")
 
     def _on_set_parameters(self, params):
+        """Check every value of the call first; apply them only if all are good (nothing half-applied)."""
         from rcl_interfaces.msg import SetParametersResult
 
+        bad = [f"{p.name} must be a number of seconds >= 0 (got {p.value!r})" for p in params
+               if p.name in ("flush_period", "stop_grace", "stop_timeout", "match_timeout")
+               and not _valid_period(p.value)]
+        if bad:
+            return SetParametersResult(successful=False, reason="; ".join(bad) + " (nothing was changed)")
         for p in params:
             if p.name == "task":
                 self.task = str(p.value)
@@ -175,10 +204,6 @@ class RecorderNode(Node):
             elif p.name == "skip_bad":
                 self.skip_bad = bool(p.value)
             elif p.name == "flush_period":
-                if not _valid_period(p.value):
-                    return SetParametersResult(successful=False,
-                                               reason=f"flush_period must be a number of seconds >= 0 "
-                                                      f"(got {p.value!r})")
                 self.flush_period = float(p.value)
                 if self.writer is not None:
                     self.writer.flush_period = self.flush_period
@@ -186,6 +211,32 @@ class RecorderNode(Node):
                 continue
             self.get_logger().info(f"{p.name} = {p.value}")
         return SetParametersResult(successful=True)
+
+    def _diagnostics(self) -> list:
+        silent = [t.robot.state_topic for t in self.topics if t.subscription is None]
+        skipped = {f"left out on {t.robot.state_topic}": ", ".join(f"{n} {k}" for k, n in sorted(t.skipped.items()))
+                   for t in self.topics if t.skipped}
+        values = {"output": str(self.output), "flush period (s)": self.flush_period,
+                  "topics without a publisher": ", ".join(silent) or "none", "last bag": self._last_bag or "none",
+                  "last error": self.error or self._last_error or "none", **skipped}
+        if self.writer is not None:
+            pending, age = self.writer.unflushed()
+            values.update({"bag": str(self.bag_path), "messages not yet in the file": pending,
+                           "oldest unflushed message age (s)": age,
+                           **{f"messages from {t.robot.name}": t.count for t in self.topics}})
+        if self.error:
+            level, message = DIAG_ERROR, f"cannot record: {self.error}"
+        elif self.writer is None:
+            level, message = (DIAG_WARN, f"idle; the last ~/stop wrote no bag: {self._last_error}") \
+                if self._last_error else (DIAG_OK, "idle")
+        else:
+            quiet = [t.robot.name for t in self.topics if not t.count]
+            level, message = DIAG_OK, f"recording to {self.bag_path.name}"
+            if quiet or skipped:
+                level = DIAG_WARN
+                message += "".join([f"; nothing yet from {', '.join(quiet)}" if quiet else "",
+                                    "; leaving out unusable messages" if skipped else ""])
+        return [("recording", level, message, values)]
 
     # ------------------------------------------------------------- crash safety
 
@@ -366,7 +417,9 @@ class RecorderNode(Node):
             if not pending or now - begin > self.stop_timeout:
                 break
             time.sleep(0.005)
+        path = self.bag_path
         response.success, response.message = self._finish()
+        self._last_bag, self._last_error = (str(path), "") if response.success else (self._last_bag, response.message)
         log_response(self, "~/stop", response)
         return response
 
