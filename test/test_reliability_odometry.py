@@ -59,6 +59,10 @@ def test_a_flood_of_bad_quaternions_gives_no_observation(tmp_path, client):
         assert "quaternion" in r.message, r.message
         log = proc.log()
         assert "orientation quaternion" in log and "Traceback" not in log, log
+        # Each kind of fault is warned about under its own text, not hidden behind another's throttle.
+        for kind in ("zero orientation quaternion", "non-finite orientation quaternion", "norm"):
+            assert any("skipped a message on /base/odom" in line and kind in line for line in log.splitlines()), \
+                (kind, log)
         # Good odometry after the flood is taken as before.
         for i in range(30):
             pub.publish(odometry(0.01 * i, 0.0, 0.01 * i, t0 + 2.0 + 0.05 * i))

@@ -727,7 +727,7 @@ class TransferNode(LifecycleNode):
         try:
             stamp, state = state_from_message(robot, msg)
         except StateError as exc:
-            self._skip("bad", f"skipped a message on {robot.state_topic}: {exc}")
+            self._skip(f"bad: {exc.kind}", f"skipped a message on {robot.state_topic}: {exc}")
             return
         except Exception as exc:  # anything else a malformed message can cause
             self._skip("bad", f"skipped an unreadable message on {robot.state_topic}: {exc!r}")
