@@ -28,11 +28,11 @@ setup(
     python_requires=">=3.10",
     entry_points={
         "console_scripts": [
-            "corr-transfer = corr_transfer.cli.main:main",
-            "recorder_node = corr_transfer.nodes.recorder_node:main",
-            "trainer_node = corr_transfer.nodes.trainer_node:main",
-            "transfer_node = corr_transfer.nodes.transfer_node:main",
-            "bridge_node = corr_transfer.nodes.bridge_node:main",
+            "corr-transfer = corr_transfer.entry_points:corr_transfer",
+            "recorder_node = corr_transfer.entry_points:recorder_node",
+            "trainer_node = corr_transfer.entry_points:trainer_node",
+            "transfer_node = corr_transfer.entry_points:transfer_node",
+            "bridge_node = corr_transfer.entry_points:bridge_node",
         ],
     },
 )

@@ -1,6 +1,5 @@
-"""corr_transfer: cross-robot skill transfer by correspondence learning (Aktas et al., RA-L 2024)."""
+"""corr_transfer: cross-robot skill transfer by correspondence learning (Aktas et al., RA-L 2024).
 
-from corr_transfer.kernels import pin_cpu_kernels
-
-# Before numpy or torch load: the same kernels, hence the same figures, on every AVX2 machine.
-pin_cpu_kernels()
+Importing it changes nothing in the process: the console scripts pin the CPU kernels
+(corr_transfer.entry_points, corr_transfer.kernels) before numpy or torch load.
+"""

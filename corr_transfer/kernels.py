@@ -8,9 +8,11 @@ torch's kernels from AVX2 to its oldest set, on one machine, moved experiment C'
 corr_transfer asks every library for its AVX2 path, which every x86-64 CPU of the last decade
 has. A value the user set wins; nothing is pinned on a CPU without AVX2 or off x86-64.
 
-The libraries read these variables when they load, so this runs on importing corr_transfer,
-before numpy or torch (the console scripts import corr_transfer first). A program that imports
-torch or numpy before corr_transfer keeps whatever kernels it already has.
+The libraries read these variables when they load, so pin_cpu_kernels must run before numpy or
+torch are imported: the console scripts do it first (corr_transfer.entry_points), as does the test
+suite (test/conftest.py), whose subprocesses inherit the variables. Importing corr_transfer does
+not: a library that changed its host process on import would surprise. A program of your own that
+wants the same figures calls pin_cpu_kernels() before importing numpy or torch.
 """
 
 from __future__ import annotations

@@ -7,8 +7,14 @@ from pathlib import Path
 
 import pytest
 
-from corr_transfer.data import synthetic
-from corr_transfer.data.dataset import write_demonstration
+from corr_transfer.kernels import pin_cpu_kernels
+
+# Before numpy and torch load, as the console scripts do (corr_transfer.entry_points); the nodes and
+# commands the tests start as subprocesses inherit the variables.
+pin_cpu_kernels()
+
+from corr_transfer.data import synthetic  # noqa: E402  (after the pinning, on purpose)
+from corr_transfer.data.dataset import write_demonstration  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 # The team's shared folder sits beside the repository (and beside CI's clone).

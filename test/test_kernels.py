@@ -1,8 +1,10 @@
 """The numeric libraries' CPU kernels are pinned to their AVX2 paths, so figures do not depend on the CPU."""
 
 import os
+import re
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -35,14 +37,34 @@ def test_pins_nothing_where_the_avx2_path_does_not_exist(tmp_path, monkeypatch, 
     assert not cpu_has_avx2(str(tmp_path / "missing"))
 
 
-def test_importing_corr_transfer_first_gives_torch_the_pinned_kernels():
-    """In a fresh process, as the console scripts start: corr_transfer, then torch."""
-    code = ("import os, corr_transfer, torch; "
-            "print(torch.backends.cpu.get_cpu_capability(), os.environ.get('MKL_CBWR'))")
+def _fresh_python(code: str, tmp_path: Path) -> str:
     env = {k: v for k, v in os.environ.items() if k not in PINNED}
+    env["PYTHONPATH"] = os.pathsep.join([str(tmp_path), env.get("PYTHONPATH", "")])
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
     assert out.returncode == 0, out.stderr
+    return out.stdout
+
+
+def test_importing_corr_transfer_changes_nothing_in_the_process(tmp_path):
+    code = "import os, corr_transfer, corr_transfer.kernels, corr_transfer.model.training; " \
+           "print([k for k in corr_transfer.kernels.PINNED if k in os.environ])"
+    assert _fresh_python(code, tmp_path).strip() == "[]"
+
+
+def test_the_console_scripts_pin_the_kernels_before_their_command_loads_torch(tmp_path):
+    """A console script's entry point (setup.py -> corr_transfer.entry_points) pins first, then imports the
+    command's module: a stand-in module here, which imports torch at its top as every command does."""
+    (tmp_path / "stand_in_command.py").write_text(
+        "import os\nimport torch\n\n\ndef main():\n"
+        "    print(torch.backends.cpu.get_cpu_capability(), os.environ.get('MKL_CBWR'))\n")
+    out = _fresh_python("from corr_transfer import entry_points; entry_points._run('stand_in_command')", tmp_path)
     if cpu_has_avx2():
-        assert out.stdout.split() == ["AVX2", "AVX2,STRICT"]
+        assert out.split() == ["AVX2", "AVX2,STRICT"]
     else:
-        assert out.stdout.split()[1] == "None"
+        assert out.split()[1] == "None"
+    setup = (Path(__file__).resolve().parent.parent / "setup.py").read_text()
+    scripts = re.findall(r'"([\w-]+) = ([\w.]+):(\w+)"', setup)
+    assert scripts and all(module == "corr_transfer.entry_points" for _, module, _ in scripts), scripts
+    from corr_transfer import entry_points
+
+    assert all(callable(getattr(entry_points, function)) for _, _, function in scripts)
