@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 from mcap_ros2.reader import read_ros2_messages
 
-from corr_transfer.data.bags import BAG_TYPES, BagError, BagWriter, bag_task
+from corr_transfer.data.bag_reader import bag_task
+from corr_transfer.data.bag_writer import BagWriter
+from corr_transfer.data.bags import BAG_TYPES, BagError
 from corr_transfer.data.dataset import DatasetError, read_dataset, state_message, write_demonstration
 from corr_transfer.data.demonstration import Demonstration, RobotTrajectory
 from corr_transfer.data.trajectory import GeneratedTrajectory, build_command, command_to_arrays, write_commands_bag

@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from corr_transfer.data import synthetic
-from corr_transfer.data.bags import bag_task
+from corr_transfer.data.bag_reader import bag_task
 from corr_transfer.data.dataset import read_dataset, read_robot
 from corr_transfer.nodes.common import SENSOR
 

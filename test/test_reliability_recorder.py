@@ -30,18 +30,11 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.rosbag2 import Reader
 
-from corr_transfer.data import bags, synthetic
-from corr_transfer.data.bags import (
-    PARTIAL_SUFFIX,
-    RECOVERED_FROM_KEY,
-    BagError,
-    BagInUseError,
-    BagWriter,
-    bag_task,
-    qos_profile,
-    read_messages,
-    recover_bag,
-)
+from corr_transfer.data import bag_recovery, bags, synthetic
+from corr_transfer.data.bag_reader import bag_task, read_messages
+from corr_transfer.data.bag_recovery import RECOVERED_FROM_KEY, recover_bag
+from corr_transfer.data.bag_writer import BagWriter
+from corr_transfer.data.bags import PARTIAL_SUFFIX, BagError, BagInUseError, qos_profile
 from corr_transfer.data.dataset import read_dataset, read_robot, state_message, write_demonstration
 
 ROBOTS = synthetic.robot_set()
@@ -221,11 +214,11 @@ def test_recovery_that_crashes_loses_nothing(tmp_path, monkeypatch):
 
     # 3. Killed after the bag was complete but before the partial went: the re-run finishes the job
     # without making a second copy.
-    real_remove = bags._remove_partial
-    monkeypatch.setattr(bags, "_remove_partial", lambda *a: (_ for _ in ()).throw(OSError(5, "I/O error")))
+    real_remove = bag_recovery._remove_partial
+    monkeypatch.setattr(bag_recovery, "_remove_partial", lambda *a: (_ for _ in ()).throw(OSError(5, "I/O error")))
     with pytest.raises(OSError, match="I/O error"):
         recover_bag(partial)
-    monkeypatch.setattr(bags, "_remove_partial", real_remove)
+    monkeypatch.setattr(bag_recovery, "_remove_partial", real_remove)
     assert digest(partial) == before and (partial.parent / "rec" / "metadata.yaml").is_file()
     first = digest(partial.parent / "rec")
     again = recover_bag(partial)
@@ -264,7 +257,7 @@ def test_live_partial_is_left_alone_and_not_read(tmp_path, caplog):
         recover_bag(w.staging)  # another process would see the same lock
     with pytest.raises(BagInUseError):
         BagWriter(data / "live")
-    with caplog.at_level(logging.WARNING, logger="corr_transfer.data.bags"):
+    with caplog.at_level(logging.WARNING, logger="corr_transfer.data.bag_reader"):
         demos = read_dataset(data, ROBOTS)
     assert [d.sources for d in demos] == [[str(data / "done")]]
     assert "live.partial" in caplog.text and "unfinished" in caplog.text

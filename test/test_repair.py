@@ -25,7 +25,9 @@ from mcap_ros2.decoder import DecoderFactory
 from rosbags.rosbag2 import Reader, ReaderError
 
 from corr_transfer.data import synthetic
-from corr_transfer.data.bags import PARTIAL_SUFFIX, BagError, BagWriter, bag_task
+from corr_transfer.data.bag_reader import bag_task
+from corr_transfer.data.bag_writer import BagWriter
+from corr_transfer.data.bags import PARTIAL_SUFFIX, BagError
 from corr_transfer.data.dataset import read_robot, state_message, write_demonstration
 from corr_transfer.data.repair import COMPLETE, EMPTY, IN_USE, REPAIRED, bag_problem, repair, repair_bag
 

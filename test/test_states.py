@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from corr_transfer.data import synthetic
-from corr_transfer.data.bags import BagWriter
+from corr_transfer.data.bag_writer import BagWriter
 from corr_transfer.data.dataset import read_robot, state_message
 from corr_transfer.data.states import (
     QUATERNION_TOLERANCE,

@@ -13,16 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from corr_transfer.data.bags import (
-    SENSOR_QOS,
-    TYPESTORE,
-    BagError,
-    BagWriter,
-    bag_task,
-    bag_topics,
-    find_bags,
-    read_messages,
-)
+from corr_transfer.data.bag_reader import bag_task, bag_topics, find_bags, read_messages
+from corr_transfer.data.bag_writer import BagWriter
+from corr_transfer.data.bags import SENSOR_QOS, TYPESTORE, BagError
 from corr_transfer.data.demonstration import Demonstration, DemonstrationError, RobotTrajectory
 from corr_transfer.data.states import (
     StateError,

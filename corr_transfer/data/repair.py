@@ -6,7 +6,7 @@ no metadata.yaml and its .mcap ends without a summary, possibly inside a chunk; 
 tool was writing may have the same damage under its final name. Repairing copies every complete
 record (chunk CRCs checked) into a new, finished bag with metadata.yaml and the MCAP summary and
 index, keeps the task label and the topics' offered QoS, and drops the unfinished tail
-(corr_transfer.data.bags.recover_bag). The copy is made beside the damaged bag and renamed when
+(corr_transfer.data.bag_recovery.recover_bag). The copy is made beside the damaged bag and renamed when
 complete; only then is the damaged one removed, so a repair that crashes loses nothing.
 
 `corr-transfer repair PATH` runs `repair` on a bag, a `.partial` folder or a folder of bags;
@@ -23,14 +23,8 @@ from pathlib import Path
 
 import yaml
 
-from corr_transfer.data.bags import (
-    PARTIAL_SUFFIX,
-    RECOVERING_SUFFIX,
-    BagError,
-    BagInUseError,
-    recover_bag,
-    unfinished_bags,
-)
+from corr_transfer.data.bag_recovery import recover_bag, unfinished_bags
+from corr_transfer.data.bags import PARTIAL_SUFFIX, RECOVERING_SUFFIX, BagError, BagInUseError
 
 # A bag under its final name whose .mcap changed this recently may still be open in a recorder we
 # cannot see (only corr_transfer's own writers hold a lock that says so): leave it unless forced.

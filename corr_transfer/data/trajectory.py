@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from corr_transfer.data.bags import BAG_TYPES, LATCHED_QOS, BagWriter
+from corr_transfer.data.bag_writer import BagWriter
+from corr_transfer.data.bags import BAG_TYPES, LATCHED_QOS
 from corr_transfer.data.states import quaternion_from_yaw, split_seconds, yaw_from_quaternion
 from corr_transfer.robots import MOBILE, Robot, RobotSet
 

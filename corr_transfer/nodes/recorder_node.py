@@ -19,7 +19,7 @@ Services (std_srvs/Trigger)
     ~/stop    close it. Messages already received (queued but not yet handled) and those
               published before the request are drained into the bag first: nothing
               received before ~/stop is lost. A bag is written to `<name>.partial` and
-              renamed when complete (corr_transfer.data.bags.BagWriter), so a dataset
+              renamed when complete (corr_transfer.data.bag_writer.BagWriter), so a dataset
               reader never sees half a bag.
 
 Crashes
@@ -62,14 +62,8 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
-from corr_transfer.data.bags import (
-    DEFAULT_FLUSH_PERIOD,
-    PARTIAL_SUFFIX,
-    RECOVERING_SUFFIX,
-    BagError,
-    BagWriter,
-    qos_profile,
-)
+from corr_transfer.data.bag_writer import DEFAULT_FLUSH_PERIOD, BagWriter
+from corr_transfer.data.bags import PARTIAL_SUFFIX, RECOVERING_SUFFIX, BagError, qos_profile
 from corr_transfer.data.repair import repair_folder
 from corr_transfer.data.states import StateError, state_from_message
 from corr_transfer.nodes.common import (
