@@ -34,5 +34,7 @@ setup(
             "transfer_node = corr_transfer.entry_points:transfer_node",
             "bridge_node = corr_transfer.entry_points:bridge_node",
         ],
+        # `corr-transfer demo`: found by the CLI through this group (neither imports the other).
+        "corr_transfer.commands": ["demo = corr_transfer.demo.command:add_to"],
     },
 )

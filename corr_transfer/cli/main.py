@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib.metadata
 import json
 import sys
 import time
@@ -35,6 +36,7 @@ from corr_transfer.model.search import search_and_train
 from corr_transfer.model.training import CheckpointMismatch, constant_dimensions_note, resume_point, train
 from corr_transfer.robots import RobotSetError, load_robot_set
 
+COMMAND_GROUP = "corr_transfer.commands"
 # Errors a user can cause; they get one line and exit status 2, never a traceback.
 USER_ERRORS = (settings.SettingsError, RobotSetError, DatasetError, BagError, DemonstrationError, ModelFileError,
                ConditioningError, FileNotFoundError, FileExistsError, ValueError)
@@ -218,10 +220,13 @@ def cmd_repair(args: argparse.Namespace) -> int:
     return 0 if all(o.ok for o in outcomes) else 1
 
 
-def cmd_demo(args: argparse.Namespace) -> int:
-    from corr_transfer.demo import run_demo
-
-    return run_demo(args)
+def add_plugin_commands(sub: argparse._SubParsersAction) -> None:
+    """Subcommands other packages register under the entry-point group COMMAND_GROUP (setup.py: the demo's),
+    each a function that adds its parser; found through the installed metadata, so the CLI imports none of
+    them. A package installed twice (pip's editable install and colcon's) lists its commands twice: once each."""
+    found = {ep.name: ep for ep in importlib.metadata.entry_points(group=COMMAND_GROUP)}
+    for name in sorted(found):
+        found[name].load()(sub)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -230,20 +235,7 @@ def build_parser() -> argparse.ArgumentParser:
         "and transfer new tasks between them (Aktas et al., RA-L 2024)."))
     sub = parser.add_subparsers(dest="command", required=True)
 
-    demo = sub.add_parser("demo", help="the main job on the embedded default: build data, train, transfer, score")
-    demo.add_argument("--quick", action="store_true", help="a short run (CI): fewer steps and test cases")
-    demo.add_argument("--out", default="corr_transfer_report", help="report folder (default: %(default)s)")
-    demo.add_argument("--cache", default=None, help="dataset cache folder (default: ~/.cache/corr_transfer)")
-    demo.add_argument("--seed", type=int, default=None, help="training seed (default: 0)")
-    demo.add_argument("--seeds", default=None, metavar="0,1,2",
-                      help="run every section once per seed; the report gives each goal per seed")
-    demo.add_argument("--steps", type=int, default=None, help="training steps per model (default: by mode)")
-    demo.add_argument("--experiments", default=None, metavar="A,B,C,external",
-                      help="which sections to run (default: all; --quick: C)")
-    demo.add_argument("--no-progress", action="store_true", help="no progress bars")
-    demo.add_argument("--jobs", type=int, default=None,
-                      help="sections run in this many worker processes (default: one per CPU; 1: in this process)")
-    demo.set_defaults(func=cmd_demo)
+    add_plugin_commands(sub)
 
     tr = sub.add_parser("train", help="fit a model on a folder of MCAP demonstration bags")
     tr.add_argument("data_dir", metavar="DATA_DIR")
