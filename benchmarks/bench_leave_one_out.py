@@ -28,8 +28,8 @@ from corr_transfer import settings
 from corr_transfer.data import external
 from corr_transfer.data.demonstration import Demonstration
 from corr_transfer.demo import DEFAULT_STEPS, eval_every
-from corr_transfer.demo.experiments import DemoSettings, experiment_data
 from corr_transfer.demo.external_data import external_transfer_mse, simple_predictors
+from corr_transfer.demo.runner import DemoSettings, experiment_data
 from corr_transfer.demo.transfers import MeanDemonstration, transfer_mse
 from corr_transfer.model.config import TrainConfig
 from corr_transfer.model.presets import load_preset
@@ -43,8 +43,15 @@ MEAN = "mean demonstration"
 def regime(name: str, seed: int, validation_fraction: float) -> TrainConfig:
     """A preset of config/train/ by name, as `corr-transfer train --recipe NAME` trains it."""
     values = load_preset(name)
-    return settings.build(TrainConfig, values, {"seed": seed, "validation_fraction": validation_fraction,
-                                                "eval_every": eval_every(values.get("steps", TrainConfig().steps))})
+    return settings.build(
+        TrainConfig,
+        values,
+        {
+            "seed": seed,
+            "validation_fraction": validation_fraction,
+            "eval_every": eval_every(values.get("steps", TrainConfig().steps)),
+        },
+    )
 
 
 Score = Callable[[object, list[Demonstration], Demonstration], dict[str, float]]
@@ -62,15 +69,18 @@ def acnmp4_folds() -> tuple[RobotSet, list[Demonstration], Score, Extra, float]:
     def extra(train_demos, left_out) -> dict[str, dict[str, float]]:
         found = simple_predictors(external.AcnmpExperiment4(data.robots, train_demos, left_out))
         return {name: {"arm4": mse} for name, mse in found.items() if not name.startswith("mean")}
+
     return data.robots, data.train + [data.test], score, extra, TrainConfig().validation_fraction
 
 
 def a_folds(cache: Path) -> tuple[RobotSet, list[Demonstration], Score, Extra, float]:
-    _, robots, train_demos, test_demos, _, _ = experiment_data("A", DemoSettings(steps=DEFAULT_STEPS, cache=cache,
-                                                                                 progress=False))
+    _, robots, train_demos, test_demos, _, _ = experiment_data(
+        "A", DemoSettings(steps=DEFAULT_STEPS, cache=cache, progress=False)
+    )
 
     def score(predictor, _train, left_out) -> dict[str, float]:
         return transfer_mse(predictor, [left_out], robots)
+
     return robots, train_demos + test_demos, score, lambda _train, _left_out: {}, 0.0
 
 
@@ -78,11 +88,18 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--data", choices=("acnmp4", "A"), default="acnmp4")
     parser.add_argument("--seeds", default="0", help="comma-separated training seeds")
-    parser.add_argument("--regimes", default="paper,defaults,experiment_a",
-                        help="comma-separated presets of config/train/ (default: %(default)s)")
+    parser.add_argument(
+        "--regimes",
+        default="paper,defaults,experiment_a",
+        help="comma-separated presets of config/train/ (default: %(default)s)",
+    )
     parser.add_argument("--folds", default=None, help="comma-separated tasks to leave out, from 1 (default: all)")
-    parser.add_argument("--cache", type=Path, default=Path.home() / ".cache" / "corr_transfer",
-                        help="the demo's dataset cache (experiment A's bags are built there if missing)")
+    parser.add_argument(
+        "--cache",
+        type=Path,
+        default=Path.home() / ".cache" / "corr_transfer",
+        help="the demo's dataset cache (experiment A's bags are built there if missing)",
+    )
     args = parser.parse_args()
     robots, tasks, score, extra, validation = acnmp4_folds() if args.data == "acnmp4" else a_folds(args.cache)
     seeds, regimes = [int(s) for s in args.seeds.split(",")], args.regimes.split(",")
@@ -102,19 +119,29 @@ def main() -> None:
                 errors = score(model, rest, left_out)
                 rows.setdefault(f"blend, preset {name}, seed {seed}", []).append(errors)
                 figures = ", ".join(f"{k} {v:.5f}" for k, v in errors.items())
-                print(f"fold {i + 1}/{len(tasks)} ({left_out.task}) {name} seed {seed}: {figures} "
-                      f"({time.perf_counter() - t0:.0f} s)", flush=True)
+                print(
+                    f"fold {i + 1}/{len(tasks)} ({left_out.task}) {name} seed {seed}: {figures} "
+                    f"({time.perf_counter() - t0:.0f} s)",
+                    flush=True,
+                )
     targets = list(rows["ProMP"][0])
     print(f"\n{args.data}: {len(folds)} of {len(tasks)} folds, mean squared transfer error on the task left out")
-    print("| predictor | " + " | ".join(f"{t}: mean over folds | folds under the mean demonstration | "
-                                       f"folds under the ProMP" for t in targets) + " |")
+    print(
+        "| predictor | "
+        + " | ".join(
+            f"{t}: mean over folds | folds under the mean demonstration | folds under the ProMP" for t in targets
+        )
+        + " |"
+    )
     print("|---|" + "---|---|---|" * len(targets))
     for name, fold_scores in rows.items():
         cells = []
         for t in targets:
             errors = np.array([r[t] for r in fold_scores])
-            cells += [f"{errors.mean():.5f}"] + [f"{int((errors < np.array([r[t] for r in rows[other]])).sum())} "
-                                                  f"of {len(errors)}" for other in (MEAN, "ProMP")]
+            cells += [f"{errors.mean():.5f}"] + [
+                f"{int((errors < np.array([r[t] for r in rows[other]])).sum())} of {len(errors)}"
+                for other in (MEAN, "ProMP")
+            ]
         print(f"| {name} | " + " | ".join(cells) + " |")
 
 

@@ -311,7 +311,7 @@ def test_observation_slopes_measure_how_strongly_each_task_parameter_shows():
 
 
 def test_a_goal_missed_by_under_a_millimetre_says_so_in_millimetres():
-    from corr_transfer.demo.experiments import b_goal, c_goals
+    from corr_transfer.demo.goals import b_goal, c_goals
 
     assert b_goal("kuka", 0.0302, 0.0).gap.startswith("0.2 mm over")  # was "0.0 cm over"
     assert b_goal("hook_arm", 0.046, 0.016).gap.startswith("1.6 cm over")
@@ -325,7 +325,7 @@ def test_each_experiment_trains_its_preset_scaled_to_the_run():
     from pathlib import Path
 
     import corr_transfer.demo as demo
-    from corr_transfer.demo.experiments import PRESETS, preset_training
+    from corr_transfer.demo.runner import PRESETS, preset_training
     from corr_transfer.model.presets import load_preset
 
     assert PRESETS == {"A": "experiment_a", "B": "experiment_b", "C": "experiment_c"}

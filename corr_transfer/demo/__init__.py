@@ -10,10 +10,9 @@ from __future__ import annotations
 import argparse
 import os
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
-from corr_transfer.demo.sections import SectionResult, run_sections
+from corr_transfer.demo.sections import run_sections
 
 # The demo's unit of training length: a default run trains A, B and C's presets at their own steps, the
 # external section for this many; --quick and --steps scale all of them by their share of it.
@@ -81,41 +80,6 @@ def default_jobs(work: int) -> int:
     return max(1, min(os.cpu_count() or 1, work))
 
 
-@dataclass
-class SeedReport:
-    """One seed's report (README.md in its folder), rewritten as each of its sections finishes."""
-
-    path: Path
-    seed: int
-    head: list[str]
-    sections: list[str]
-    done: dict[str, SectionResult] = field(default_factory=dict)
-    extra_goals: list = field(default_factory=list)
-
-    @property
-    def goals(self) -> list:
-        return [g for s in self.sections if s in self.done for g in self.done[s].goals] + list(self.extra_goals)
-
-    def write(self, extra: list[str] = ()) -> list[str]:
-        from corr_transfer.demo.experiments import goal_table
-
-        body = [line for s in self.sections if s in self.done for line in self.done[s].lines]
-        lines = (
-            self.head
-            + [
-                "## Goals (the issue's) and what this run achieved",
-                "",
-                "Means over this run's test transfers (one seed); a missed goal says by how much.",
-                "",
-                *goal_table(self.goals),
-            ]
-            + body
-            + list(extra)
-        )
-        self.path.write_text("\n".join(lines))  # keep what is done if a later section fails
-        return lines
-
-
 def run_demo(args: argparse.Namespace) -> int:
     sections = parse_sections(args.experiments, args.quick)
     seeds = parse_seeds(args.seeds, args.seed)
@@ -127,13 +91,11 @@ def run_demo(args: argparse.Namespace) -> int:
         raise ValueError(f"--jobs must be at least 1, got {jobs}")
     jobs = min(jobs, work_count)
     how = "one after another in one process" if jobs == 1 else f"in {jobs} worker processes in parallel"
-    from corr_transfer.demo.experiments import (  # PyBullet, torch: after the checks
-        PRESETS,
-        DemoSettings,
-        Goal,
-        preset_steps,
-    )
+    # PyBullet, torch: after the checks.
+    from corr_transfer.demo.goals import Goal
     from corr_transfer.demo.machine import reference_step_ms
+    from corr_transfer.demo.report import SeedReport, section_seconds, seeds_summary
+    from corr_transfer.demo.runner import PRESETS, DemoSettings, preset_steps
     from corr_transfer.kernels import cpu_model, kernel_description
 
     out = Path(args.out)
@@ -224,7 +186,7 @@ def run_demo(args: argparse.Namespace) -> int:
             "| section | seconds |",
             "|---|---|",
         ]
-        timing += [f"| {s} | {_seconds(report, s, seeds[0])} |" for s in sections]
+        timing += [f"| {s} | {section_seconds(report, s, seeds[0])} |" for s in sections]
         timing += [f"| total (wall) | {total:.0f} |", ""] if not several else [""]
         lines = report.write(timing)
     if several:
@@ -237,7 +199,7 @@ def run_demo(args: argparse.Namespace) -> int:
             if section in ENSEMBLE_SECTIONS
             for g in ensemble_goals(section, [settings[s].out for s in seeds], settings[seeds[0]])
         ]
-        lines = _seeds_summary(
+        lines = seeds_summary(
             out / "README.md",
             command,
             seeds,
@@ -251,77 +213,6 @@ def run_demo(args: argparse.Namespace) -> int:
     print("\n".join(lines))
     print(f"[demo] report written to {out / 'README.md'} ({total:.0f} s)")
     return 0
-
-
-def _seeds_summary(
-    path: Path,
-    command: str,
-    seeds: list[int],
-    reports: dict[int, SeedReport],
-    averaged: list,
-    machine: str,
-    machine_time: str,
-    total: float,
-    averaging_seconds: float,
-) -> list[str]:
-    """The report of a run over several seeds: each goal per seed, by how many seeds it was met, and
-    what the average of the seeds' models achieved."""
-    per_seed = {seed: {g.name: g for g in reports[seed].goals} for seed in seeds}
-    per_seed["average"] = {g.name: g for g in averaged}
-    first = reports[seeds[0]].goals
-    lines = [
-        "# corr_transfer demo report, several seeds",
-        "",
-        f"{command} for seeds {', '.join(map(str, seeds))}: one training per seed, otherwise as a single-seed "
-        f"run. Every figure below was measured in this run, {machine}",
-        "",
-        "## Goals per seed",
-        "",
-        "One training gives one sample: the same code with another seed, or on other numeric kernels, "
-        "trains another model, so a goal met by one seed only is not met reliably. The last column is "
-        "the average of the seeds' models (corr_transfer/model/ensemble.py: their generated means "
-        "averaged), transferred and executed as each seed's model was.",
-        "",
-        "| goal | target | " + " | ".join(f"seed {s}" for s in seeds) + " | met by | average of the models |",
-        "|---|---|" + "---|" * len(seeds) + "---|---|",
-    ]
-
-    def shown(g) -> str:
-        return f"{g.achieved} ({'met' if g.met else 'missed'})" if g else "-"
-
-    for goal in first:
-        cells = [per_seed[s].get(goal.name) for s in seeds]
-        lines.append(
-            f"| {goal.name} | {goal.target} | " + " | ".join(shown(g) for g in cells) + f" | "
-            f"{sum(bool(g and g.met) for g in cells)} of {len(seeds)} | "
-            f"{shown(per_seed['average'].get(goal.name))} |"
-        )
-    lines += [
-        "",
-        "Each seed's full report: " + ", ".join(f"[seed {s}](seed_{s}/README.md)" for s in seeds),
-        "",
-        "## Run time",
-        "",
-        machine_time,
-        "",
-        "| section | " + " | ".join(f"seed {s} s" for s in seeds) + " |",
-        "|---|" + "---|" * len(seeds),
-    ]
-    for section in reports[seeds[0]].sections:
-        lines.append(f"| {section} | " + " | ".join(_seconds(reports[s], section, seeds[0]) for s in seeds) + " |")
-    lines += [
-        f"| total (wall, all seeds) | {total:.0f} |" + " |" * (len(seeds) - 1),
-        f"| the average of the models, after | {averaging_seconds:.0f} |" + " |" * (len(seeds) - 1),
-        "",
-    ]
-    path.write_text("\n".join(lines))
-    return lines
-
-
-def _seconds(report: SeedReport, section: str, first_seed: int) -> str:
-    """A section's time in a seed's report; a seedless section ran once, for the first seed."""
-    seconds = f"{report.done[section].seconds:.0f}"
-    return seconds if section not in SEEDLESS_SECTIONS or report.seed == first_seed else f"(seed {first_seed}'s run)"
 
 
 def _load() -> str:

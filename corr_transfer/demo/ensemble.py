@@ -12,15 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from corr_transfer.demo.ceiling import demonstrated_runs
-from corr_transfer.demo.experiments import (
-    DemoSettings,
-    Goal,
-    _transfer_all,
-    a_goals,
-    b_goal,
-    c_goals,
-    experiment_data,
-)
+from corr_transfer.demo.goals import Goal, a_goals, b_goal, c_goals
+from corr_transfer.demo.runner import DemoSettings, experiment_data, transfer_all
 from corr_transfer.demo.transfers import transfer_mse
 from corr_transfer.model.checkpoint import load_model
 from corr_transfer.model.ensemble import ModelEnsemble
@@ -39,12 +32,17 @@ def ensemble_goals(section: str, folders: list[Path], settings: DemoSettings) ->
         raise ValueError(f"section '{section}' has no trained model to average (choose from {ENSEMBLE_SECTIONS})")
     exp, robots, train_demos, test_demos, tasks, folder = experiment_data(section, settings)
     if section == "A":
-        mse = {method: transfer_mse(predictor, test_demos, robots) for method, predictor in (
-            ("blend", _ensemble(folders, "A_blend.safetensors")), ("acnmp", _ensemble(folders, "A_acnmp.safetensors")),
-            ("promp", JointProMP(robots).fit(train_demos)))}
+        mse = {
+            method: transfer_mse(predictor, test_demos, robots)
+            for method, predictor in (
+                ("blend", _ensemble(folders, "A_blend.safetensors")),
+                ("acnmp", _ensemble(folders, "A_acnmp.safetensors")),
+                ("promp", JointProMP(robots).fit(train_demos)),
+            )
+        }
         return a_goals(*((m["base"], m["arm"]) for m in (mse["blend"], mse["acnmp"], mse["promp"])))
     model = _ensemble(folders, f"{section}_blend.safetensors")
-    runs = _transfer_all(exp, {"ensemble": model}, test_demos, tasks, settings)
+    runs = transfer_all(exp, {"ensemble": model}, test_demos, tasks, settings)
     own = demonstrated_runs(exp, folder, test_demos, robots, settings.progress)  # cached by the seeds' runs
     goals = []
     for target in robots.names:
@@ -53,8 +51,13 @@ def ensemble_goals(section: str, folders: list[Path], settings: DemoSettings) ->
         if section == "B":
             goals.append(b_goal(target, _mean(outcomes, "goal_error_m"), _mean(ceiling, "goal_error_m")))
         else:
-            goals += c_goals(target, _mean(outcomes, "direction_error_deg"), _mean(outcomes, "goal_error_m"),
-                             _mean(ceiling, "direction_error_deg"), _mean(ceiling, "goal_error_m"))
+            goals += c_goals(
+                target,
+                _mean(outcomes, "direction_error_deg"),
+                _mean(outcomes, "goal_error_m"),
+                _mean(ceiling, "direction_error_deg"),
+                _mean(ceiling, "goal_error_m"),
+            )
     return goals
 
 

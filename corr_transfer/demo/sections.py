@@ -33,7 +33,9 @@ def run_section(section: str, settings) -> SectionResult:
     """One section in this process: report lines, its goals and seconds."""
     import torch
 
-    from corr_transfer.demo.experiments import EXPERIMENT_SECTIONS
+    from corr_transfer.demo.experiment_a import experiment_a
+    from corr_transfer.demo.experiment_b import experiment_b, experiment_b_promp
+    from corr_transfer.demo.experiment_c import experiment_c
     from corr_transfer.demo.external_data import run_external
 
     # One thread: these networks are small, and on a shared machine two threads wait on each other.
@@ -43,7 +45,8 @@ def run_section(section: str, settings) -> SectionResult:
     if section == "external":
         lines, goals = run_external(settings.out, settings.cache, settings.steps, settings.seed, settings.progress), []
     else:
-        lines, goals = EXPERIMENT_SECTIONS[section](settings)
+        experiments = {"A": experiment_a, "B": experiment_b, "B-promp": experiment_b_promp, "C": experiment_c}
+        lines, goals = experiments[section](settings)
     return SectionResult(lines, goals, time.perf_counter() - start)
 
 
