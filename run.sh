@@ -111,7 +111,8 @@ case "$cmd" in
         ;;
     test)
         setup
-        ruff check corr_transfer test benchmarks
+        ruff check .                # the linter and the formatter over the whole tree (pyproject.toml)
+        ruff format --check .
         exec python -m pytest "$@"
         ;;
     shell)

@@ -39,8 +39,10 @@ def main() -> None:
                 world.joint_state(name)
     wall = time.perf_counter() - start
     sim = steps * TIMESTEP
-    print(f"experiment B, robots {', '.join(ROBOTS)} moving: {sim:.1f} s simulated in {wall:.1f} s wall "
-          f"-> {sim / wall:.2f}x real time ({steps / wall:.0f} physics steps/s per robot)")
+    print(
+        f"experiment B, robots {', '.join(ROBOTS)} moving: {sim:.1f} s simulated in {wall:.1f} s wall "
+        f"-> {sim / wall:.2f}x real time ({steps / wall:.0f} physics steps/s per robot)"
+    )
     world.close()
 
 

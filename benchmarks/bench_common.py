@@ -12,12 +12,19 @@ def random_robot_set(count: int) -> RobotSet:
     robots = []
     for i in range(count):
         if i == 0:
-            robots.append({"name": "base", "kind": "mobile", "state_topic": "/base/odom",
-                           "command_topic": "/base/plan"})
+            robots.append(
+                {"name": "base", "kind": "mobile", "state_topic": "/base/odom", "command_topic": "/base/plan"}
+            )
         else:
-            robots.append({"name": f"arm{i}", "kind": "manipulator",
-                           "joints": [f"j{k}" for k in range(3 + i % 5)],
-                           "state_topic": f"/arm{i}/joint_states", "command_topic": f"/arm{i}/joint_trajectory"})
+            robots.append(
+                {
+                    "name": f"arm{i}",
+                    "kind": "manipulator",
+                    "joints": [f"j{k}" for k in range(3 + i % 5)],
+                    "state_topic": f"/arm{i}/joint_states",
+                    "command_topic": f"/arm{i}/joint_trajectory",
+                }
+            )
     return robot_set_from_dict({"robots": robots}, "benchmark")
 
 

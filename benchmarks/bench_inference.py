@@ -66,8 +66,10 @@ def main() -> None:
     new = model.predict(obs, phases)
     old = old_predict(model, obs, phases)
     worst = max(float(np.max(np.abs(new[n][k] - old[n][k]))) for n in new for k in (0, 1))
-    print(f"torch {torch.__version__}; {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}; "
-          f"largest difference between the paths {worst:.2e} (robots' units)")
+    print(
+        f"torch {torch.__version__}; {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}; "
+        f"largest difference between the paths {worst:.2e} (robots' units)"
+    )
     print("condition + decode 3 robots x 200 phases, paper-size network (goal: median < 1 ms)")
     print(f"{'threads':>7}  {'path':8} {'median':>9} {'p99':>9} {'CPU/call':>9}  goal")
     paths = {"old": lambda: old_predict(model, obs, phases), "batched": lambda: model.predict(obs, phases)}
@@ -89,10 +91,15 @@ def main() -> None:
             median, p99 = percentile_ms(wall[name], 50), percentile_ms(wall[name], 99)
             cpu_ms = percentile_ms(cpu[name], 50)
             verdict = "met" if median < GOAL_MS else "missed"
-            print(f"{threads:>7}  {name:8} {median:7.3f} ms {p99:7.3f} ms {cpu_ms:7.3f} ms  "
-                  f"{verdict if name == 'batched' else ''}")
-            result[f"{name}_threads{threads}"] = {"median_ms": round(median, 3), "p99_ms": round(p99, 3),
-                                                   "cpu_median_ms": round(cpu_ms, 3)}
+            print(
+                f"{threads:>7}  {name:8} {median:7.3f} ms {p99:7.3f} ms {cpu_ms:7.3f} ms  "
+                f"{verdict if name == 'batched' else ''}"
+            )
+            result[f"{name}_threads{threads}"] = {
+                "median_ms": round(median, 3),
+                "p99_ms": round(p99, 3),
+                "cpu_median_ms": round(cpu_ms, 3),
+            }
         speedup = percentile_ms(wall["old"], 50) / percentile_ms(wall["batched"], 50)
         print(f"{'':>7}  batched is {speedup:.1f}x faster (median)")
     print(json.dumps(result))

@@ -50,9 +50,17 @@ def main() -> None:
     folder = Path(tempfile.mkdtemp(prefix="bench_online_"))
     model = train_synthetic_model(folder / "model.safetensors")
     # max_phase is lifted: the source keeps going far past its demonstrated 4 s, which is the point here.
-    node = NodeProcess.module("transfer_node", folder / "node.log",
-                              params={"model": str(model), "source": "arm2", "online": True, "max_phase": 1e9,
-                                      "buffer_size": args.buffer_size})
+    node = NodeProcess.module(
+        "transfer_node",
+        folder / "node.log",
+        params={
+            "model": str(model),
+            "source": "arm2",
+            "online": True,
+            "max_phase": 1e9,
+            "buffer_size": args.buffer_size,
+        },
+    )
     client = RosClient("online_bench")
     try:
         assert node.wait_for_log("ready", 60), node.log()
@@ -76,8 +84,11 @@ def main() -> None:
         p99 = [lag["p99"] * 1e3 for lag in lags]
         head, tail = slice(0, max(1, len(p50) // 6)), slice(-max(1, len(p50) // 6), None)
         result = {
-            "rate_hz": args.rate, "seconds": round(wall, 1), "sent": sent,
-            "sent_rate_hz": round(sent / wall, 1), "received": received,
+            "rate_hz": args.rate,
+            "seconds": round(wall, 1),
+            "sent": sent,
+            "sent_rate_hz": round(sent / wall, 1),
+            "received": received,
             "received_fraction": round(received / max(1, sent), 4),
             "held_at_end": reports[-1]["held"] if reports else None,
             "decimations": reports[-1]["decimations"] if reports else None,
@@ -87,17 +98,20 @@ def main() -> None:
             # One value per ~10 s window: flat means no growing lag.
             "lag_p50_ms_by_window": [round(float(np.mean(w)), 2) for w in np.array_split(p50, max(1, len(p50) // 10))],
             "lag_max_ms": round(max(lag["max"] for lag in lags) * 1e3, 2) if lags else None,
-            "condition_ms_p50": round(float(np.median([r["condition_ms"]["p50"] for r in reports
-                                                        if r["condition_ms"]])), 2),
+            "condition_ms_p50": round(
+                float(np.median([r["condition_ms"]["p50"] for r in reports if r["condition_ms"]])), 2
+            ),
             "rss_mib_first_mid_last": [round(rss[0], 1), round(rss[len(rss) // 2], 1), round(rss_end, 1)],
             "cpu_percent_of_one_core": round(100.0 * (cpu_end - cpu0) / wall, 1),
         }
         print(json.dumps(result))
-        print(f"{result['received']} of {sent} messages taken ({result['received_fraction']:.1%}); lag p50 "
-              f"{result['lag_p50_ms_first_vs_last'][0]} -> {result['lag_p50_ms_first_vs_last'][1]} ms, p99 "
-              f"{result['lag_p99_ms_first_vs_last'][0]} -> {result['lag_p99_ms_first_vs_last'][1]} ms (first vs last "
-              f"sixth); RSS {result['rss_mib_first_mid_last']} MiB; "
-              f"CPU {result['cpu_percent_of_one_core']} % of a core; {republished} republications")
+        print(
+            f"{result['received']} of {sent} messages taken ({result['received_fraction']:.1%}); lag p50 "
+            f"{result['lag_p50_ms_first_vs_last'][0]} -> {result['lag_p50_ms_first_vs_last'][1]} ms, p99 "
+            f"{result['lag_p99_ms_first_vs_last'][0]} -> {result['lag_p99_ms_first_vs_last'][1]} ms (first vs last "
+            f"sixth); RSS {result['rss_mib_first_mid_last']} MiB; "
+            f"CPU {result['cpu_percent_of_one_core']} % of a core; {republished} republications"
+        )
     finally:
         client.close()
         node.stop()

@@ -255,8 +255,11 @@ def main() -> None:
         default=None,
         help="seconds of settings search for auto per data set (default: SearchConfig's)",
     )
-    parser.add_argument("--methods", default="blend,binary,acnmp",
-                        help="methods that each get the same settings search and budget (default: %(default)s)")
+    parser.add_argument(
+        "--methods",
+        default="blend,binary,acnmp",
+        help="methods that each get the same settings search and budget (default: %(default)s)",
+    )
     parser.add_argument("--train", type=int, default=10, help="training demonstrations per generated world")
     parser.add_argument("--test", type=int, default=10, help="test tasks per generated world")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")

@@ -56,8 +56,12 @@ def main() -> None:
     parser.add_argument("--minutes", type=float, default=30.0)
     parser.add_argument("--window", type=float, default=5.0, help="minutes per reported window")
     parser.add_argument("--retrain-every", type=float, default=10.0, help="minutes between retrainings")
-    parser.add_argument("--real-time-factor", type=float, default=1.0,
-                        help="bridge speed (simulated seconds per wall second; 0: as fast as possible)")
+    parser.add_argument(
+        "--real-time-factor",
+        type=float,
+        default=1.0,
+        help="bridge speed (simulated seconds per wall second; 0: as fast as possible)",
+    )
     args = parser.parse_args()
     from rosgraph_msgs.msg import Clock
     from std_msgs.msg import String
@@ -73,19 +77,38 @@ def main() -> None:
     write_training_bags(data, 4)
     sim = {"use_sim_time": True}
     params = {
-        "bridge_node": {"experiment": "C", "real_time_factor": args.real_time_factor, "publish_clock": True,
-                        "publish_rate": 30.0, "outcome_rate": 0.0, "pause_when_idle": True, "settle_time": 1.0,
-                        "demo_robots": SOURCE},
+        "bridge_node": {
+            "experiment": "C",
+            "real_time_factor": args.real_time_factor,
+            "publish_clock": True,
+            "publish_rate": 30.0,
+            "outcome_rate": 0.0,
+            "pause_when_idle": True,
+            "settle_time": 1.0,
+            "demo_robots": SOURCE,
+        },
         "recorder_node": {"robots": "robots_c.yaml", "output": str(folder / "recorded"), "record": SOURCE, **sim},
-        "trainer_node": {"robots": "robots_c.yaml", "dataset": str(data), "output": str(model), "recipe": "defaults",
-                         "steps": 300,
-                         "eval_every": 100, "batch_size": 4, "encoder_layers": [32, 64, 64],
-                         "decoder_layers": [64, 64], "validation_fraction": 0.0, **sim},
+        "trainer_node": {
+            "robots": "robots_c.yaml",
+            "dataset": str(data),
+            "output": str(model),
+            "recipe": "defaults",
+            "steps": 300,
+            "eval_every": 100,
+            "batch_size": 4,
+            "encoder_layers": [32, 64, 64],
+            "decoder_layers": [64, 64],
+            "validation_fraction": 0.0,
+            **sim,
+        },
         "transfer_node": {"source": SOURCE, "model_topic": "/trainer_node/model", **sim},
     }
-    procs = {name: NodeProcess.module(name, folder / f"{name}.log",
-                                      params_file=write_params(folder / f"{name}.yaml", name, p))
-             for name, p in params.items()}
+    procs = {
+        name: NodeProcess.module(
+            name, folder / f"{name}.log", params_file=write_params(folder / f"{name}.yaml", name, p)
+        )
+        for name, p in params.items()
+    }
     client = RosClient("soak_bench")
     windows: list[dict] = []
     try:
@@ -149,8 +172,12 @@ def main() -> None:
         codes = {n: p.stop() for n, p in procs.items()}
     first, last = windows[0], windows[-1]
     summary = {
-        "minutes": args.minutes, "windows": len(windows), "cycles": sum(w["cycles"] for w in windows),
-        "failures": sum(w["failures"] for w in windows), "alive_at_end": alive, "exit_codes": codes,
+        "minutes": args.minutes,
+        "windows": len(windows),
+        "cycles": sum(w["cycles"] for w in windows),
+        "failures": sum(w["failures"] for w in windows),
+        "alive_at_end": alive,
+        "exit_codes": codes,
         "rss_mib_first_vs_last": {n: [first["rss"][n], last["rss"][n]] for n in first["rss"]},
         "rss_ratio_last_over_first": {n: round(last["rss"][n] / first["rss"][n], 3) for n in first["rss"]},
         "condition_p50_ms_first_vs_last": [first["p50_ms"], last["p50_ms"]],

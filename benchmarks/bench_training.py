@@ -184,10 +184,14 @@ def main() -> None:
     batched, batched_steps = throughput(robots, demos, cfg.batch_size, cfg.targets_per_sample, args.seconds)
     single, single_steps = throughput(robots, demos, 1, 1, args.seconds)
     print("\n## training throughput (target samples per second)")
-    print(f"batched ({cfg.batch_size} samples x {cfg.targets_per_sample} targets, all robots/step): "
-          f"{batched:10.0f} samples/s ({batched_steps:.1f} steps/s)")
-    print(f"one sample, one target per step (published CNMP loop):     {single:10.0f} samples/s "
-          f"({single_steps:.1f} steps/s)")
+    print(
+        f"batched ({cfg.batch_size} samples x {cfg.targets_per_sample} targets, all robots/step): "
+        f"{batched:10.0f} samples/s ({batched_steps:.1f} steps/s)"
+    )
+    print(
+        f"one sample, one target per step (published CNMP loop):     {single:10.0f} samples/s "
+        f"({single_steps:.1f} steps/s)"
+    )
     print(f"ratio batched / one-sample: {batched / single:.1f}x")
 
     test = [synthetic.demonstrate(t) for t in synthetic.tasks(5, seed=7)]
@@ -206,10 +210,14 @@ def main() -> None:
         b = step_cost(count, "blend", 20)
         a = step_cost(count, "acnmp", 20)
         tb, ta = tying_cost(count, "blend"), tying_cost(count, "acnmp")
-        print(f"{count:6d} | {count * (count - 1) // 2:5d} | {b:8.1f} | {a:8.1f} | {a / b:11.2f} | "
-              f"{tb:15.3f} | {ta:15.3f} | {ta / tb:5.1f}")
-    print("(a whole step is dominated by the per-robot networks, which both methods share; the latent-tying part "
-          "is where acnmp's pairwise terms grow with R(R-1)/2)")
+        print(
+            f"{count:6d} | {count * (count - 1) // 2:5d} | {b:8.1f} | {a:8.1f} | {a / b:11.2f} | "
+            f"{tb:15.3f} | {ta:15.3f} | {ta / tb:5.1f}"
+        )
+    print(
+        "(a whole step is dominated by the per-robot networks, which both methods share; the latent-tying part "
+        "is where acnmp's pairwise terms grow with R(R-1)/2)"
+    )
     print("\n## Adam: per-tensor loop (torch's CPU default) against fused (what train() uses), ms")
     print("robots | loop: Adam | fused: Adam | ratio | loop: step | fused: step | ratio")
     for count in (2, 4):
@@ -221,8 +229,10 @@ def main() -> None:
     steps = 2000
     cost = denormal_cost(robots, demos, steps)
     (ca, cs, cn, weights), (fa, fs, fn, _) = cost["computed"], cost["flushed"]
-    print(f"(one torch thread, two trainings of {steps} steps side by side; most denormal Adam first moments "
-          f"at once: computed {cn}, flushed {fn}, of {weights})")
+    print(
+        f"(one torch thread, two trainings of {steps} steps side by side; most denormal Adam first moments "
+        f"at once: computed {cn}, flushed {fn}, of {weights})"
+    )
     print("computed: Adam | flushed: Adam | ratio | computed: backward + Adam | flushed: backward + Adam | ratio")
     print(f"{ca:14.2f} | {fa:13.2f} | {ca / fa:5.1f} | {cs:25.1f} | {fs:24.1f} | {cs / fs:5.2f}")
 

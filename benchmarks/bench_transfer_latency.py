@@ -42,9 +42,11 @@ from ros_helpers import (  # noqa: E402
 )
 
 GOAL_P99_MS = 20.0
-OLD_PATH = ("import sys; from corr_transfer.model import correspondence as c; "
-            "c.CorrespondenceModel.decode = c.CorrespondenceModel.decode_reference; "
-            "from corr_transfer.nodes.transfer_node import main; sys.exit(main())")
+OLD_PATH = (
+    "import sys; from corr_transfer.model import correspondence as c; "
+    "c.CorrespondenceModel.decode = c.CorrespondenceModel.decode_reference; "
+    "from corr_transfer.nodes.transfer_node import main; sys.exit(main())"
+)
 TARGETS = {"/arm3/joint_trajectory": "trajectory_msgs/msg/JointTrajectory", "/base/plan": "nav_msgs/msg/Path"}
 
 
@@ -64,8 +66,11 @@ def paper_size_model(path: Path) -> Path:
 
 def stats(values_ms: list[float]) -> dict:
     a = np.asarray(values_ms)
-    return {"p50_ms": round(float(np.percentile(a, 50)), 2), "p99_ms": round(float(np.percentile(a, 99)), 2),
-            "max_ms": round(float(a.max()), 2)}
+    return {
+        "p50_ms": round(float(np.percentile(a, 50)), 2),
+        "p99_ms": round(float(np.percentile(a, 99)), 2),
+        "max_ms": round(float(a.max()), 2),
+    }
 
 
 def main() -> None:
@@ -73,8 +78,9 @@ def main() -> None:
     parser.add_argument("--calls", type=int, default=100, help="~/condition calls per node")
     parser.add_argument("--rate", type=float, default=100.0, help="source observations per second")
     parser.add_argument("--points", type=int, default=100, help="points per published trajectory")
-    parser.add_argument("--model", choices=("paper", "small"), default="paper",
-                        help="paper-size network, or the tests' small one")
+    parser.add_argument(
+        "--model", choices=("paper", "small"), default="paper", help="paper-size network, or the tests' small one"
+    )
     args = parser.parse_args()
     from nav_msgs.msg import Path as PathMsg
     from sensor_msgs.msg import JointState
@@ -87,12 +93,20 @@ def main() -> None:
     pick_domain_id()
     folder = Path(tempfile.mkdtemp(prefix="bench_latency_"))
     model = (paper_size_model if args.model == "paper" else train_synthetic_model)(folder / "model.safetensors")
-    params = {"model": str(model), "source": "arm2", "points": args.points, "publish_std": False,
-              "max_phase": 1e6, "max_stamp_age": 0.0}
+    params = {
+        "model": str(model),
+        "source": "arm2",
+        "points": args.points,
+        "publish_std": False,
+        "max_phase": 1e6,
+        "max_stamp_age": 0.0,
+    }
     new = NodeProcess.module("transfer_node", folder / "new.log", params=params)
     remaps = [a for topic in TARGETS for a in ("-r", f"{topic}:=/old{topic}")]
-    old = NodeProcess([PYTHON, "-c", OLD_PATH, *ros_args(None, params), "-r", "__node:=transfer_node_old", *remaps],
-                      folder / "old.log")
+    old = NodeProcess(
+        [PYTHON, "-c", OLD_PATH, *ros_args(None, params), "-r", "__node:=transfer_node_old", *remaps],
+        folder / "old.log",
+    )
     nodes = {"batched": ("transfer_node", "", new), "old": ("transfer_node_old", "/old", old)}
     client = RosClient("latency_bench")
     arrivals: dict[str, list[float]] = {f"{prefix}{topic}": [] for _, prefix, _ in nodes.values() for topic in TARGETS}
@@ -104,6 +118,7 @@ def main() -> None:
             with lock:
                 arrivals[topic].append(time.perf_counter())
                 lock.notify_all()
+
         return callback
 
     try:
@@ -125,8 +140,10 @@ def main() -> None:
                 k += 1
                 time.sleep(max(0.0, begin + k / args.rate - time.monotonic()))
 
-        cli = {name: client.node.create_client(Trigger, f"/{node}/condition", qos_profile=SERVICE_QOS)
-               for name, (node, _, _) in nodes.items()}
+        cli = {
+            name: client.node.create_client(Trigger, f"/{node}/condition", qos_profile=SERVICE_QOS)
+            for name, (node, _, _) in nodes.items()
+        }
         for c in cli.values():
             assert c.wait_for_service(timeout_sec=60)
         streamer = threading.Thread(target=stream, daemon=True)
@@ -172,20 +189,30 @@ def main() -> None:
         stop.set()
         streamer.join(2)
         load = os.getloadavg()[0]
-        print(f"{args.calls} ~/condition calls per node under a {args.rate:g} Hz source stream, {args.points} "
-              f"points per trajectory, {args.model}-size model, 2 targets; load average {load:.1f} on "
-              f"{os.cpu_count()} CPUs")
+        print(
+            f"{args.calls} ~/condition calls per node under a {args.rate:g} Hz source stream, {args.points} "
+            f"points per trajectory, {args.model}-size model, 2 targets; load average {load:.1f} on "
+            f"{os.cpu_count()} CPUs"
+        )
         print(f"{'path':8} {'p50':>9} {'p99':>9} {'max':>9}  {'in-node p50':>11}  goal p99 < {GOAL_P99_MS:g} ms")
-        result = {"calls": args.calls, "rate_hz": args.rate, "points": args.points, "model": args.model,
-                  "goal_p99_ms": GOAL_P99_MS, "load_average": round(load, 2)}
+        result = {
+            "calls": args.calls,
+            "rate_hz": args.rate,
+            "points": args.points,
+            "model": args.model,
+            "goal_p99_ms": GOAL_P99_MS,
+            "load_average": round(load, 2),
+        }
         for name in ("old", "batched"):
             s = stats(latency[name])
             node_ms = round(float(np.median(inside[name])), 2) if inside[name] else None
             s["node_condition_p50_ms"] = node_ms
             result[name] = s
             verdict = "met" if s["p99_ms"] < GOAL_P99_MS else "missed"
-            print(f"{name:8} {s['p50_ms']:6.2f} ms {s['p99_ms']:6.2f} ms {s['max_ms']:6.2f} ms  "
-                  f"{node_ms if node_ms is not None else '-':>8} ms  {verdict}")
+            print(
+                f"{name:8} {s['p50_ms']:6.2f} ms {s['p99_ms']:6.2f} ms {s['max_ms']:6.2f} ms  "
+                f"{node_ms if node_ms is not None else '-':>8} ms  {verdict}"
+            )
         print(json.dumps(result))
     finally:
         stop.set()

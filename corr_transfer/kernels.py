@@ -45,8 +45,7 @@ def cpu_has_avx2(cpuinfo: str = "/proc/cpuinfo") -> bool:
     return False
 
 
-def pin_cpu_kernels(environ: MutableMapping[str, str] = os.environ,
-                    cpuinfo: str = "/proc/cpuinfo") -> dict[str, str]:
+def pin_cpu_kernels(environ: MutableMapping[str, str] = os.environ, cpuinfo: str = "/proc/cpuinfo") -> dict[str, str]:
     """Set each of PINNED that is not set yet; return what was set (nothing without AVX2)."""
     if not cpu_has_avx2(cpuinfo):
         return {}

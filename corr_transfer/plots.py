@@ -33,8 +33,17 @@ def plot_training(history: dict[str, list[float]], path: str | Path, title: str 
     return path
 
 
-def plot_transfer(phases, truth, mean, std, names: list[str], path: str | Path, title: str,
-                  observed: tuple | None = None, source_label: str = "source") -> Path:
+def plot_transfer(
+    phases,
+    truth,
+    mean,
+    std,
+    names: list[str],
+    path: str | Path,
+    title: str,
+    observed: tuple | None = None,
+    source_label: str = "source",
+) -> Path:
     """Generated mean +- 2 std against the demonstrated truth, one panel per state dimension.
 
     `observed` = (source phases, source states, source dimension names) adds the
@@ -46,8 +55,14 @@ def plot_transfer(phases, truth, mean, std, names: list[str], path: str | Path, 
     fig, axes = plt.subplots(rows, dims, figsize=(3.2 * dims, 2.8 * rows), squeeze=False)
     for d in range(dims):
         ax = axes[-1][d]
-        ax.fill_between(phases, mean[:, d] - 2 * std[:, d], mean[:, d] + 2 * std[:, d], color="tab:blue", alpha=0.2,
-                        label="generated +-2 std")
+        ax.fill_between(
+            phases,
+            mean[:, d] - 2 * std[:, d],
+            mean[:, d] + 2 * std[:, d],
+            color="tab:blue",
+            alpha=0.2,
+            label="generated +-2 std",
+        )
         ax.plot(phases, mean[:, d], color="tab:blue", label="generated")
         if truth is not None:
             ax.plot(phases, truth[:, d], "k--", label="demonstrated")

@@ -52,8 +52,16 @@ KINDS = (MOBILE, MANIPULATOR)
 MOBILE_DIMENSIONS = ("x", "y", "yaw")
 
 _REQUIRED = ("name", "kind", "state_topic", "command_topic")
-_OPTIONAL = ("joints", "joint_limits", "frame_id", "controllers", "velocity_limits", "acceleration_limits",
-             "max_start_jump", "cmd_vel_topic")
+_OPTIONAL = (
+    "joints",
+    "joint_limits",
+    "frame_id",
+    "controllers",
+    "velocity_limits",
+    "acceleration_limits",
+    "max_start_jump",
+    "cmd_vel_topic",
+)
 _MANIPULATOR_ONLY = ("controllers",)
 _MOBILE_ONLY = ("cmd_vel_topic", "acceleration_limits")
 BASE_LIMIT_KEYS = ("linear", "angular")
@@ -218,8 +226,7 @@ def robot_set_from_dict(data: Any, source: str = "<robot set>") -> RobotSet:
             raise RobotSetError(f"{where}: expected a mapping, got {type(entry).__name__}")
         unknown = set(entry) - set(_REQUIRED) - set(_OPTIONAL)
         if unknown:
-            raise RobotSetError(f"{where}: unknown field(s) {sorted(unknown)} "
-                                f"(allowed: {list(_REQUIRED + _OPTIONAL)})")
+            raise RobotSetError(f"{where}: unknown field(s) {sorted(unknown)} (allowed: {list(_REQUIRED + _OPTIONAL)})")
         for key in _REQUIRED:
             if key not in entry:
                 raise RobotSetError(f"{where}: missing field '{key}'")
@@ -244,39 +251,56 @@ def robot_set_from_dict(data: Any, source: str = "<robot set>") -> RobotSet:
                 raise RobotSetError(f"{where}: field '{key}' must be an absolute topic name")
         for key in _MANIPULATOR_ONLY if kind == MOBILE else _MOBILE_ONLY:
             if key in entry:
-                raise RobotSetError(f"{where}: field '{key}' is only for kind "
-                                    f"'{MANIPULATOR if kind == MOBILE else MOBILE}'")
+                raise RobotSetError(
+                    f"{where}: field '{key}' is only for kind '{MANIPULATOR if kind == MOBILE else MOBILE}'"
+                )
         limits = _parse_limits(entry.get("joint_limits", {}), joints if joints else MOBILE_DIMENSIONS, where)
         cmd_vel = entry.get("cmd_vel_topic", "")
         if cmd_vel and (not isinstance(cmd_vel, str) or not _NAME.match(cmd_vel) or not cmd_vel.startswith("/")):
             raise RobotSetError(f"{where}: field 'cmd_vel_topic' must be an absolute topic name, got {cmd_vel!r}")
         jump = entry.get("max_start_jump")
-        if jump is not None and (isinstance(jump, bool) or not isinstance(jump, (int, float))
-                                 or not math.isfinite(jump) or jump <= 0):
-            raise RobotSetError(f"{where}: field 'max_start_jump' must be a positive number "
-                                f"({'rad' if joints else 'm'}), got {jump!r}")
+        if jump is not None and (
+            isinstance(jump, bool) or not isinstance(jump, (int, float)) or not math.isfinite(jump) or jump <= 0
+        ):
+            raise RobotSetError(
+                f"{where}: field 'max_start_jump' must be a positive number ({'rad' if joints else 'm'}), got {jump!r}"
+            )
         speed_keys = joints if joints else BASE_LIMIT_KEYS
-        robots.append(Robot(name=entry["name"], kind=kind, state_topic=entry["state_topic"],
-                            command_topic=entry["command_topic"], joints=joints,
-                            joint_limits=limits, frame_id=str(entry.get("frame_id", "odom")),
-                            controllers=_parse_controllers(entry.get("controllers"), joints, where),
-                            velocity_limits=_parse_rates(entry.get("velocity_limits"), "velocity_limits",
-                                                         speed_keys, where),
-                            acceleration_limits=_parse_rates(entry.get("acceleration_limits"), "acceleration_limits",
-                                                             BASE_LIMIT_KEYS, where),
-                            max_start_jump=None if jump is None else float(jump), cmd_vel_topic=cmd_vel))
+        robots.append(
+            Robot(
+                name=entry["name"],
+                kind=kind,
+                state_topic=entry["state_topic"],
+                command_topic=entry["command_topic"],
+                joints=joints,
+                joint_limits=limits,
+                frame_id=str(entry.get("frame_id", "odom")),
+                controllers=_parse_controllers(entry.get("controllers"), joints, where),
+                velocity_limits=_parse_rates(entry.get("velocity_limits"), "velocity_limits", speed_keys, where),
+                acceleration_limits=_parse_rates(
+                    entry.get("acceleration_limits"), "acceleration_limits", BASE_LIMIT_KEYS, where
+                ),
+                max_start_jump=None if jump is None else float(jump),
+                cmd_vel_topic=cmd_vel,
+            )
+        )
     names = [r.name for r in robots]
     if len(set(names)) != len(names):
         raise RobotSetError(f"{source}: robot names must be unique, got {names}")
     topics = [r.state_topic for r in robots] + [r.command_topic for r in robots]
     if len(set(topics)) != len(topics):
         raise RobotSetError(f"{source}: every state_topic and command_topic must be distinct")
-    outputs = [(r.name, t) for r in robots for t in
-               [c.trajectory_topic for c in r.controllers] + ([r.cmd_vel_topic] if r.cmd_vel_topic else [])]
+    outputs = [
+        (r.name, t)
+        for r in robots
+        for t in [c.trajectory_topic for c in r.controllers] + ([r.cmd_vel_topic] if r.cmd_vel_topic else [])
+    ]
     for name, topic in outputs:
         if topic in topics or [t for _, t in outputs].count(topic) > 1:
-            raise RobotSetError(f"{source}: robot '{name}': output topic {topic} (a controller's or cmd_vel_topic) "
-                                f"is used twice, or is also a state_topic or command_topic")
+            raise RobotSetError(
+                f"{source}: robot '{name}': output topic {topic} (a controller's or cmd_vel_topic) "
+                f"is used twice, or is also a state_topic or command_topic"
+            )
     return RobotSet(tuple(robots))
 
 
@@ -284,8 +308,10 @@ def _parse_controllers(raw: Any, joints: tuple[str, ...], where: str) -> tuple[C
     if raw is None:
         return ()
     if not isinstance(raw, dict) or not raw:
-        raise RobotSetError(f"{where}: field 'controllers' must map controller names to lists of joints, "
-                            f"e.g. {{arm_controller: [joint1, joint2], gripper_controller: [gripper]}}")
+        raise RobotSetError(
+            f"{where}: field 'controllers' must map controller names to lists of joints, "
+            f"e.g. {{arm_controller: [joint1, joint2], gripper_controller: [gripper]}}"
+        )
     controllers: list[Controller] = []
     owner: dict[str, str] = {}
     for name, spec in raw.items():
@@ -295,13 +321,16 @@ def _parse_controllers(raw: Any, joints: tuple[str, ...], where: str) -> tuple[C
         if isinstance(spec, dict):
             unknown = set(spec) - {"joints", "topic", "action"}
             if unknown:
-                raise RobotSetError(f"{where}: controllers['{name}']: unknown field(s) {sorted(unknown)} "
-                                    f"(allowed: joints, topic, action)")
+                raise RobotSetError(
+                    f"{where}: controllers['{name}']: unknown field(s) {sorted(unknown)} "
+                    f"(allowed: joints, topic, action)"
+                )
             topic, action, spec = spec.get("topic", ""), spec.get("action", ""), spec.get("joints")
             for key, value in (("topic", topic), ("action", action)):
                 if value and (not isinstance(value, str) or not value.startswith("/") or not _NAME.match(value)):
-                    raise RobotSetError(f"{where}: controllers['{name}'].{key} must be an absolute ROS name, "
-                                        f"got {value!r}")
+                    raise RobotSetError(
+                        f"{where}: controllers['{name}'].{key} must be an absolute ROS name, got {value!r}"
+                    )
         if not isinstance(spec, list) or not spec or not all(isinstance(j, str) for j in spec):
             raise RobotSetError(f"{where}: controllers['{name}'] must list the joints it drives")
         for joint in spec:
@@ -314,8 +343,10 @@ def _parse_controllers(raw: Any, joints: tuple[str, ...], where: str) -> tuple[C
         controllers.append(Controller(name=full, joints=tuple(spec), topic=topic, action=action))
     missing = [j for j in joints if j not in owner]
     if missing:
-        raise RobotSetError(f"{where}: joint(s) {missing} are in no controller (give each joint group a controller, "
-                            f"e.g. the gripper its own)")
+        raise RobotSetError(
+            f"{where}: joint(s) {missing} are in no controller (give each joint group a controller, "
+            f"e.g. the gripper its own)"
+        )
     return tuple(controllers)
 
 
@@ -341,8 +372,7 @@ def _parse_limits(raw: Any, dims: tuple[str, ...], where: str) -> dict[str, tupl
     for name, bounds in raw.items():
         if name not in dims:
             raise RobotSetError(f"{where}: joint_limits names '{name}', not one of {list(dims)}")
-        ok = isinstance(bounds, (list, tuple)) and len(bounds) == 2 and all(
-            isinstance(b, (int, float)) for b in bounds)
+        ok = isinstance(bounds, (list, tuple)) and len(bounds) == 2 and all(isinstance(b, (int, float)) for b in bounds)
         if not ok or not bounds[0] < bounds[1]:
             raise RobotSetError(f"{where}: joint_limits['{name}'] must be [lower, upper], lower < upper")
         limits[name] = (float(bounds[0]), float(bounds[1]))

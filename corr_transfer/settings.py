@@ -109,8 +109,17 @@ def specs(cls: type[BaseModel]) -> list[SettingSpec]:
     out = []
     for name, info in cls.model_fields.items():
         kind, choices = _kind(info.annotation)
-        out.append(SettingSpec(name, kind, info.get_default(call_default_factory=True), info.description or "",
-                               choices, _bound(info, ("ge", "gt")), _bound(info, ("le", "lt"))))
+        out.append(
+            SettingSpec(
+                name,
+                kind,
+                info.get_default(call_default_factory=True),
+                info.description or "",
+                choices,
+                _bound(info, ("ge", "gt")),
+                _bound(info, ("le", "lt")),
+            )
+        )
     return out
 
 
@@ -132,8 +141,9 @@ def build(cls: type[Settings], *layers: dict[str, Any]) -> Settings:
         merged.update(layer)
     unknown = sorted(set(merged) - set(cls.model_fields))
     if unknown:
-        raise SettingsError(f"unknown setting{'s' * (len(unknown) > 1)} {', '.join(unknown)} "
-                            f"(known: {', '.join(cls.model_fields)})")
+        raise SettingsError(
+            f"unknown setting{'s' * (len(unknown) > 1)} {', '.join(unknown)} (known: {', '.join(cls.model_fields)})"
+        )
     try:
         return cls.model_validate(merged)
     except ValidationError as exc:
@@ -172,8 +182,10 @@ def read_yaml(path: str | Path, *classes: type[BaseModel]) -> dict[str, Any]:
 
 def split(values: dict[str, Any], cls: type[BaseModel]) -> tuple[dict[str, Any], dict[str, Any]]:
     """(the values that are settings of `cls`, the others)."""
-    return ({k: v for k, v in values.items() if k in cls.model_fields},
-            {k: v for k, v in values.items() if k not in cls.model_fields})
+    return (
+        {k: v for k, v in values.items() if k in cls.model_fields},
+        {k: v for k, v in values.items() if k not in cls.model_fields},
+    )
 
 
 def parse_assignments(items: list[str], *classes: type[BaseModel]) -> dict[str, Any]:
@@ -198,17 +210,31 @@ def add_flags(parser: argparse.ArgumentParser | argparse._ArgumentGroup, cls: ty
         extra = f", {spec.range_text}" if spec.range_text and not spec.choices else ""
         helptext = f"{spec.help} (default: {spec.text(spec.default)}{extra})".replace("%", "%%")
         if spec.kind is bool:
-            parser.add_argument(spec.flag, dest=spec.name, action=argparse.BooleanOptionalAction,
-                                default=argparse.SUPPRESS, help=helptext)
+            parser.add_argument(
+                spec.flag,
+                dest=spec.name,
+                action=argparse.BooleanOptionalAction,
+                default=argparse.SUPPRESS,
+                help=helptext,
+            )
         else:
+
             def parse(text: str, spec: SettingSpec = spec) -> Any:
                 try:
                     return spec.parse(text)
                 except SettingsError as exc:
                     raise argparse.ArgumentTypeError(str(exc)) from None
+
             metavar = "N,N,..." if spec.kind is tuple else spec.name.upper()
-            parser.add_argument(spec.flag, dest=spec.name, type=parse, choices=spec.choices, default=argparse.SUPPRESS,
-                                metavar=None if spec.choices else metavar, help=helptext)
+            parser.add_argument(
+                spec.flag,
+                dest=spec.name,
+                type=parse,
+                choices=spec.choices,
+                default=argparse.SUPPRESS,
+                metavar=None if spec.choices else metavar,
+                help=helptext,
+            )
 
 
 def given_flags(args: argparse.Namespace, cls: type[BaseModel]) -> dict[str, Any]:

@@ -23,8 +23,10 @@ def table(cls) -> list[str]:
         searched = SPACE.get(spec.name, "")
         if spec.name in ("encoder_layers", "decoder_layers"):
             searched = SPACE["network"]
-        lines.append(f"| `{spec.name}` | `{spec.flag}` | `{spec.text(spec.default)}` | {spec.range_text} | "
-                     f"{searched} | {spec.help} |")
+        lines.append(
+            f"| `{spec.name}` | `{spec.flag}` | `{spec.text(spec.default)}` | {spec.range_text} | "
+            f"{searched} | {spec.help} |"
+        )
     return lines
 
 
@@ -41,7 +43,8 @@ def reference() -> str:
         "(`corr_transfer/model/search.py`).",
         "",
         "Presets (`--recipe NAME`, files under `config/train/`, each saying how it was chosen): "
-        + ", ".join(f"`{name}`" for name in preset_names()) + ".",
+        + ", ".join(f"`{name}`" for name in preset_names())
+        + ".",
         "",
         "## Training (`TrainConfig`)",
         "",

@@ -19,7 +19,15 @@ mean, std = external_transfer(result.model, data)
 truth, src = data.test.trajectories["arm4"], data.test.trajectories["arm3"]
 obs = external.TEST_OBSERVATION_STEPS
 mse = float(((mean - truth.states) ** 2).mean())
-plot_transfer(truth.phases, truth.states, mean, std, list(data.robots["arm4"].joints), "docs/transfer_example.png",
-              f"3-DOF arm observed at 11 points -> 4-DOF arm generated (unseen task), MSE {mse:.4f} rad^2",
-              observed=(src.phases[obs], src.states[obs], list(data.robots["arm3"].joints)), source_label="3-DOF")
+plot_transfer(
+    truth.phases,
+    truth.states,
+    mean,
+    std,
+    list(data.robots["arm4"].joints),
+    "docs/transfer_example.png",
+    f"3-DOF arm observed at 11 points -> 4-DOF arm generated (unseen task), MSE {mse:.4f} rad^2",
+    observed=(src.phases[obs], src.states[obs], list(data.robots["arm3"].joints)),
+    source_label="3-DOF",
+)
 print(f"test MSE {mse:.4f} rad^2; {result.summary['selection']}")

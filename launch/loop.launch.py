@@ -40,15 +40,27 @@ def generate_launch_description():
     arg = {name: LaunchConfiguration(name) for name in ARGUMENTS}
 
     def node(executable, extra):
-        return Node(package=PACKAGE, executable=executable, name=executable, output="screen", emulate_tty=True,
-                    parameters=[PathJoinSubstitution([config, f"{executable}.yaml"]),
-                                {"use_sim_time": arg["use_sim_time"], **extra}])
+        return Node(
+            package=PACKAGE,
+            executable=executable,
+            name=executable,
+            output="screen",
+            emulate_tty=True,
+            parameters=[
+                PathJoinSubstitution([config, f"{executable}.yaml"]),
+                {"use_sim_time": arg["use_sim_time"], **extra},
+            ],
+        )
 
-    return LaunchDescription([
-        *(DeclareLaunchArgument(name, default_value=default, description=text)
-          for name, (default, text) in ARGUMENTS.items()),
-        node("bridge_node", {"experiment": arg["experiment"], "publish_clock": arg["use_sim_time"]}),
-        node("recorder_node", {"robots": arg["robots"], "output": arg["output"]}),
-        node("trainer_node", {"robots": arg["robots"], "dataset": arg["output"], "output": arg["model"]}),
-        node("transfer_node", {"source": arg["source"], "model_topic": "/trainer_node/model"}),
-    ])
+    return LaunchDescription(
+        [
+            *(
+                DeclareLaunchArgument(name, default_value=default, description=text)
+                for name, (default, text) in ARGUMENTS.items()
+            ),
+            node("bridge_node", {"experiment": arg["experiment"], "publish_clock": arg["use_sim_time"]}),
+            node("recorder_node", {"robots": arg["robots"], "output": arg["output"]}),
+            node("trainer_node", {"robots": arg["robots"], "dataset": arg["output"], "output": arg["model"]}),
+            node("transfer_node", {"source": arg["source"], "model_topic": "/trainer_node/model"}),
+        ]
+    )

@@ -35,14 +35,26 @@ def generate_launch_description():
     arg = {name: LaunchConfiguration(name) for name in ARGUMENTS}
 
     def node(executable, extra):
-        return Node(package=PACKAGE, executable=executable, name=executable, output="screen", emulate_tty=True,
-                    parameters=[PathJoinSubstitution([config, f"{executable}.yaml"]), extra])
+        return Node(
+            package=PACKAGE,
+            executable=executable,
+            name=executable,
+            output="screen",
+            emulate_tty=True,
+            parameters=[PathJoinSubstitution([config, f"{executable}.yaml"]), extra],
+        )
 
-    return LaunchDescription([
-        *(DeclareLaunchArgument(name, default_value=default, description=text)
-          for name, (default, text) in ARGUMENTS.items()),
-        node("recorder_node", {"robots": arg["robots"], "output": arg["output"]}),
-        node("trainer_node", {"robots": arg["robots"], "dataset": arg["output"], "output": arg["model"]}),
-        node("transfer_node", {"robots": arg["deployment"], "source": arg["source"],
-                               "model_topic": "/trainer_node/model"}),
-    ])
+    return LaunchDescription(
+        [
+            *(
+                DeclareLaunchArgument(name, default_value=default, description=text)
+                for name, (default, text) in ARGUMENTS.items()
+            ),
+            node("recorder_node", {"robots": arg["robots"], "output": arg["output"]}),
+            node("trainer_node", {"robots": arg["robots"], "dataset": arg["output"], "output": arg["model"]}),
+            node(
+                "transfer_node",
+                {"robots": arg["deployment"], "source": arg["source"], "model_topic": "/trainer_node/model"},
+            ),
+        ]
+    )

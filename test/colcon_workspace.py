@@ -23,8 +23,9 @@ def _without_run_sh_workspace(env: dict[str, str]) -> dict[str, str]:
     out = dict(env)
     for key in ("PYTHONPATH", "LD_LIBRARY_PATH", "AMENT_PREFIX_PATH", "CMAKE_PREFIX_PATH"):
         if key in out:
-            out[key] = os.pathsep.join(p for p in out[key].split(os.pathsep)
-                                       if p and not Path(p).is_relative_to(RUN_SH_WORKSPACE))
+            out[key] = os.pathsep.join(
+                p for p in out[key].split(os.pathsep) if p and not Path(p).is_relative_to(RUN_SH_WORKSPACE)
+            )
     return out
 
 
@@ -53,9 +54,25 @@ def colcon_build(workspace: Path) -> Path:
     env = _without_run_sh_workspace(dict(os.environ))
     env["AMENT_PREFIX_PATH"] = sys.prefix
     env.setdefault("MAKEFLAGS", f"-j{os.cpu_count() or 1}")
-    proc = subprocess.run([colcon, "build", "--base-paths", "src", "--build-base", "build",
-                           "--install-base", "install", "--event-handlers", "console_direct-"],
-                          cwd=workspace, capture_output=True, text=True, timeout=900, env=env)
+    proc = subprocess.run(
+        [
+            colcon,
+            "build",
+            "--base-paths",
+            "src",
+            "--build-base",
+            "build",
+            "--install-base",
+            "install",
+            "--event-handlers",
+            "console_direct-",
+        ],
+        cwd=workspace,
+        capture_output=True,
+        text=True,
+        timeout=900,
+        env=env,
+    )
     if proc.returncode != 0:
         raise RuntimeError(f"colcon build failed:\n{proc.stdout}\n{proc.stderr}")
     built = [line.split()[2] for line in proc.stdout.splitlines() if line.startswith("Finished <<<")]
@@ -67,8 +84,7 @@ def colcon_build(workspace: Path) -> Path:
 def sourced_environment(install: Path) -> dict[str, str]:
     """The environment after `. install/setup.sh`, as a ROS user's shell has it."""
     env = _without_run_sh_workspace({k: v for k, v in os.environ.items() if k not in ("AMENT_PREFIX_PATH",)})
-    proc = subprocess.run(["bash", "-c", f". '{install}/setup.sh' && env -0"], capture_output=True, timeout=60,
-                          env=env)
+    proc = subprocess.run(["bash", "-c", f". '{install}/setup.sh' && env -0"], capture_output=True, timeout=60, env=env)
     assert proc.returncode == 0, proc.stderr
     env = dict(item.split("=", 1) for item in proc.stdout.decode().split("\0") if "=" in item)
     # The repo must not shadow the installed package: ros2 run uses what colcon installed.
@@ -78,8 +94,7 @@ def sourced_environment(install: Path) -> dict[str, str]:
 
 def ros2_run_command(env: dict[str, str], executable: str) -> list[str]:
     """What `ros2 run corr_transfer <executable>` executes: lib/corr_transfer/<exe> under the package prefix."""
-    code = ("from ament_index_python.packages import get_package_prefix; "
-            "print(get_package_prefix('corr_transfer'))")
+    code = "from ament_index_python.packages import get_package_prefix; print(get_package_prefix('corr_transfer'))"
     prefix = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=60)
     assert prefix.returncode == 0, prefix.stderr
     path = Path(prefix.stdout.strip()) / "lib" / "corr_transfer" / executable

@@ -46,8 +46,13 @@ def synthetic_bags(tmp_path_factory, synthetic_demos, synthetic_robots) -> Path:
         else:
             for name in synthetic_robots.names:
                 order = list(reversed(synthetic_robots[name].joints)) or None
-                write_demonstration(folder / f"demo_{i:02d}_{name}", demo, synthetic_robots, names=[name],
-                                    joint_orders={name: order} if order else None)
+                write_demonstration(
+                    folder / f"demo_{i:02d}_{name}",
+                    demo,
+                    synthetic_robots,
+                    names=[name],
+                    joint_orders={name: order} if order else None,
+                )
     return folder
 
 
@@ -80,8 +85,14 @@ def limited_model(tmp_path_factory) -> Path:
             robot["joint_limits"] = {"j1": [-0.05, 0.05]}
     robots = robot_set_from_dict(spec, "limited")
     demos = [synthetic.demonstrate(t, start_time=10.0 * i) for i, t in enumerate(synthetic.tasks(6, seed=0))]
-    config = TrainConfig(steps=60, eval_every=20, batch_size=8, targets_per_sample=4, encoder_layers=(32, 64, 64),
-                         decoder_layers=(64, 64))
+    config = TrainConfig(
+        steps=60,
+        eval_every=20,
+        batch_size=8,
+        targets_per_sample=4,
+        encoder_layers=(32, 64, 64),
+        decoder_layers=(64, 64),
+    )
     model = train(demos, robots, config, progress=False).model
     return save_model(model, tmp_path_factory.mktemp("limited") / "limited.safetensors")
 

@@ -55,22 +55,36 @@ def write_params(path: Path, node_name: str, params: dict[str, Any]) -> Path:
 class NodeProcess:
     """A node started as its own OS process; output goes to a log file for failure messages."""
 
-    def __init__(self, command: Sequence[str], log_path: Path, env: dict[str, str] | None = None,
-                 cwd: Path | None = None) -> None:
+    def __init__(
+        self, command: Sequence[str], log_path: Path, env: dict[str, str] | None = None, cwd: Path | None = None
+    ) -> None:
         self.command = list(command)
         self.log_path = Path(log_path)
         self._log = open(self.log_path, "wb")
-        self.proc = subprocess.Popen(self.command, stdout=self._log, stderr=subprocess.STDOUT,
-                                     env=env or node_env(), cwd=str(cwd or REPO), start_new_session=True)
+        self.proc = subprocess.Popen(
+            self.command,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            env=env or node_env(),
+            cwd=str(cwd or REPO),
+            start_new_session=True,
+        )
 
     @classmethod
-    def module(cls, module: str, log_path: Path, params_file: Path | None = None,
-               params: dict[str, Any] | None = None, env: dict[str, str] | None = None,
-               name: str | None = None) -> NodeProcess:
+    def module(
+        cls,
+        module: str,
+        log_path: Path,
+        params_file: Path | None = None,
+        params: dict[str, Any] | None = None,
+        env: dict[str, str] | None = None,
+        name: str | None = None,
+    ) -> NodeProcess:
         """`python -m corr_transfer.nodes.<module> --ros-args ...` (renamed to `name` if given)."""
         rename = ["-r", f"__node:={name}"] if name else []
-        return cls([PYTHON, "-m", f"corr_transfer.nodes.{module}", *ros_args(params_file, params), *rename],
-                   log_path, env)
+        return cls(
+            [PYTHON, "-m", f"corr_transfer.nodes.{module}", *ros_args(params_file, params), *rename], log_path, env
+        )
 
     def alive(self) -> bool:
         return self.proc.poll() is None
@@ -175,8 +189,13 @@ class RosClient:
         self.node.create_subscription(msg_type, topic, callback, qos or LATCHED, raw=raw)
         return box
 
-    def wait_for(self, topic: str, count: int = 1, timeout: float = DISCOVERY_TIMEOUT,
-                 predicate: Callable[[Any], bool] | None = None) -> list:
+    def wait_for(
+        self,
+        topic: str,
+        count: int = 1,
+        timeout: float = DISCOVERY_TIMEOUT,
+        predicate: Callable[[Any], bool] | None = None,
+    ) -> list:
         """Messages received on `topic` once at least `count` (matching `predicate`) are in."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
@@ -235,8 +254,7 @@ class RosClient:
         while not any(f.done() for f in futures):
             now = time.monotonic()
             if now > deadline:
-                raise TimeoutError(f"service {name} did not answer within {timeout} s"
-                                   f" ({len(futures)} request(s) sent)")
+                raise TimeoutError(f"service {name} did not answer within {timeout} s ({len(futures)} request(s) sent)")
             if first and now > resend_at:
                 futures.append(client.call_async(request))
                 resend_at = now + FIRST_CALL_RESEND
@@ -306,8 +324,15 @@ def train_synthetic_model(path: Path, seed: int = 0, steps: int = 60) -> Path:
 
     torch.set_num_threads(1)
     # Small layers: the tests check plumbing, not accuracy, on two shared cores.
-    config = TrainConfig(steps=steps, eval_every=20, batch_size=8, targets_per_sample=4, seed=seed,
-                         encoder_layers=(32, 64, 64), decoder_layers=(64, 64))
+    config = TrainConfig(
+        steps=steps,
+        eval_every=20,
+        batch_size=8,
+        targets_per_sample=4,
+        seed=seed,
+        encoder_layers=(32, 64, 64),
+        decoder_layers=(64, 64),
+    )
     result = train(demos, synthetic.robot_set(), config, progress=False)
     return save_model(result.model, path)
 
@@ -323,8 +348,15 @@ def train_experiment_model(path: Path, experiment: str = "C", tasks: int = 3, st
     exp = EXPERIMENTS[experiment]
     demos = [exp.demonstrate(task) for task in exp.train_tasks()[:tasks]]
     torch.set_num_threads(1)
-    config = TrainConfig(steps=steps, eval_every=20, batch_size=4, targets_per_sample=4, validation_fraction=0.0,
-                         encoder_layers=(32, 64, 64), decoder_layers=(64, 64))
+    config = TrainConfig(
+        steps=steps,
+        eval_every=20,
+        batch_size=4,
+        targets_per_sample=4,
+        validation_fraction=0.0,
+        encoder_layers=(32, 64, 64),
+        decoder_layers=(64, 64),
+    )
     return save_model(train(demos, exp.robot_set(), config, progress=False).model, path)
 
 
@@ -337,8 +369,9 @@ def proc_sample(pid: int) -> tuple[float, float]:
     return rss, (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def feed_joint_states(publisher, names: Sequence[str], rate: float, seconds: float, pid: int | None = None,
-                      sample_every: float = 1.0) -> tuple[int, float, list[tuple[float, float, float]]]:
+def feed_joint_states(
+    publisher, names: Sequence[str], rate: float, seconds: float, pid: int | None = None, sample_every: float = 1.0
+) -> tuple[int, float, list[tuple[float, float, float]]]:
     """Publish JointState at `rate` Hz for `seconds`, stamped with the wall clock when sent.
 
     Catches up in bursts when this process is descheduled, so the count sent matches the

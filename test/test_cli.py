@@ -23,8 +23,24 @@ def run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
 @pytest.fixture(scope="module")
 def trained_model(tmp_path_factory, synthetic_bags, robots_yaml) -> Path:
     out = tmp_path_factory.mktemp("model") / "model.safetensors"
-    proc = run("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(out), "--recipe", "defaults",
-               "--steps", "80", "--seed", "1", "--aggregation", "weighted", "--phase-features", "2")
+    proc = run(
+        "train",
+        str(synthetic_bags),
+        "--robots",
+        str(robots_yaml),
+        "--out",
+        str(out),
+        "--recipe",
+        "defaults",
+        "--steps",
+        "80",
+        "--seed",
+        "1",
+        "--aggregation",
+        "weighted",
+        "--phase-features",
+        "2",
+    )
     assert proc.returncode == 0, proc.stderr
     assert "held-out" in proc.stdout and "kept" in proc.stdout
     return out
@@ -44,21 +60,74 @@ def test_every_training_option_reaches_the_model_file(synthetic_bags, robots_yam
     from corr_transfer.model.checkpoint import read_metadata
 
     out = tmp_path / "a_regime.safetensors"
-    proc = run("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(out), "--recipe", "defaults",
-               "--steps", "30", "--normalization", "centred", "--mixup", "0.5", "--mse-warmup", "30", "--isolate-std",
-               "--encoder-layers", "16,16,8", "--decoder-layers", "24,24", "--batch-size", "4",
-               "--learning-rate", "0.002", "--lr-decay", "0.25", "--validation-fraction", "0",
-               "--eval-every", "10", "--linear-paths", "4", "--threads", "1", "--quiet")
+    proc = run(
+        "train",
+        str(synthetic_bags),
+        "--robots",
+        str(robots_yaml),
+        "--out",
+        str(out),
+        "--recipe",
+        "defaults",
+        "--steps",
+        "30",
+        "--normalization",
+        "centred",
+        "--mixup",
+        "0.5",
+        "--mse-warmup",
+        "30",
+        "--isolate-std",
+        "--encoder-layers",
+        "16,16,8",
+        "--decoder-layers",
+        "24,24",
+        "--batch-size",
+        "4",
+        "--learning-rate",
+        "0.002",
+        "--lr-decay",
+        "0.25",
+        "--validation-fraction",
+        "0",
+        "--eval-every",
+        "10",
+        "--linear-paths",
+        "4",
+        "--threads",
+        "1",
+        "--quiet",
+    )
     assert proc.returncode == 0, proc.stderr
     assert "kept the final step 30: none held out (validation_fraction 0)" in proc.stdout
     meta = read_metadata(out)
     assert meta["encoder_layers"] == [16, 16, 8] and meta["decoder_layers"] == [24, 24]
     assert meta["linear_paths"] == 4
     hyper = meta["hyperparameters"]
-    assert {k: hyper[k] for k in ("normalization", "mixup", "mse_warmup", "isolate_std", "batch_size",
-                                  "learning_rate", "lr_decay", "validation_fraction", "eval_every")} == {
-        "normalization": "centred", "mixup": 0.5, "mse_warmup": 30, "isolate_std": True, "batch_size": 4,
-        "learning_rate": 0.002, "lr_decay": 0.25, "validation_fraction": 0.0, "eval_every": 10}
+    assert {
+        k: hyper[k]
+        for k in (
+            "normalization",
+            "mixup",
+            "mse_warmup",
+            "isolate_std",
+            "batch_size",
+            "learning_rate",
+            "lr_decay",
+            "validation_fraction",
+            "eval_every",
+        )
+    } == {
+        "normalization": "centred",
+        "mixup": 0.5,
+        "mse_warmup": 30,
+        "isolate_std": True,
+        "batch_size": 4,
+        "learning_rate": 0.002,
+        "lr_decay": 0.25,
+        "validation_fraction": 0.0,
+        "eval_every": 10,
+    }
 
 
 def test_a_training_written_as_a_command_line_parses_back_to_itself():
@@ -67,18 +136,41 @@ def test_a_training_written_as_a_command_line_parses_back_to_itself():
     from corr_transfer.cli.main import build_parser, resolve_settings
     from corr_transfer.model.config import TrainConfig, train_command
 
-    config = TrainConfig(method="acnmp", steps=123, seed=4, acnmp_lambda=0.5, normalization="task", mixup=0.25,
-                         mixup_neighbours=3, mse_warmup=7, isolate_std=True, aggregation="weighted",
-                         phase_features=2, linear_paths=3, encoder_layers=(8, 4), decoder_layers=(6,), batch_size=5,
-                         learning_rate=3e-4, lr_decay=0.1, validation_fraction=0.0, eval_every=9, refit=False,
-                         grid_size=64, targets_per_sample=3)
+    config = TrainConfig(
+        method="acnmp",
+        steps=123,
+        seed=4,
+        acnmp_lambda=0.5,
+        normalization="task",
+        mixup=0.25,
+        mixup_neighbours=3,
+        mse_warmup=7,
+        isolate_std=True,
+        aggregation="weighted",
+        phase_features=2,
+        linear_paths=3,
+        encoder_layers=(8, 4),
+        decoder_layers=(6,),
+        batch_size=5,
+        learning_rate=3e-4,
+        lr_decay=0.1,
+        validation_fraction=0.0,
+        eval_every=9,
+        refit=False,
+        grid_size=64,
+        targets_per_sample=3,
+    )
     words = train_command(config, "DATA", "r.yaml", "m").split()[2:]
-    assert all(spec.flag in words or "--no-" + spec.flag[2:] in words
-               for spec in settings.specs(TrainConfig) if getattr(config, spec.name) != spec.default)
+    assert all(
+        spec.flag in words or "--no-" + spec.flag[2:] in words
+        for spec in settings.specs(TrainConfig)
+        if getattr(config, spec.name) != spec.default
+    )
     _, parsed, _ = resolve_settings(build_parser().parse_args(["train", *words]))
     assert parsed == config
-    _, parsed, _ = resolve_settings(build_parser().parse_args(
-        ["train", "D", "--robots", "r", "--out", "m", "--recipe", "defaults"]))
+    _, parsed, _ = resolve_settings(
+        build_parser().parse_args(["train", "D", "--robots", "r", "--out", "m", "--recipe", "defaults"])
+    )
     assert parsed == TrainConfig()
 
 
@@ -93,8 +185,9 @@ def test_settings_resolve_defaults_then_recipe_then_file_then_flags(tmp_path):
     def resolve(*extra):
         return resolve_settings(build_parser().parse_args(["train", "D", "--robots", "r", "--out", "m", *extra]))
 
-    fixed, config, search = resolve("--recipe", "experiment_b", "--config", str(file), "--batch-size", "16",
-                                    "--set", "mixup=0.3")
+    fixed, config, search = resolve(
+        "--recipe", "experiment_b", "--config", str(file), "--batch-size", "16", "--set", "mixup=0.3"
+    )
     preset = load_preset("experiment_b")
     assert config.normalization == preset["normalization"] == "task"  # from the recipe
     assert config.steps == 700 and config.learning_rate == 0.002  # the file over the recipe
@@ -104,13 +197,16 @@ def test_settings_resolve_defaults_then_recipe_then_file_then_flags(tmp_path):
     assert config is None and fixed == {"steps": 50, "batch_size": 8, "learning_rate": 0.002}
 
 
-@pytest.mark.parametrize("words, says", [
-    (["--set", "stepz=3"], "unknown setting 'stepz'"),
-    (["--set", "mixup=2"], "mixup: Input should be less than or equal to 1"),
-    (["--recipe", "nonesuch"], "unknown recipe 'nonesuch'"),
-    (["--set", "steps"], "write KEY=VALUE"),
-    (["--set", "encoder_layers=8,x"], "encoder_layers: '8,x' is not a comma-separated list"),
-])
+@pytest.mark.parametrize(
+    "words, says",
+    [
+        (["--set", "stepz=3"], "unknown setting 'stepz'"),
+        (["--set", "mixup=2"], "mixup: Input should be less than or equal to 1"),
+        (["--recipe", "nonesuch"], "unknown recipe 'nonesuch'"),
+        (["--set", "steps"], "write KEY=VALUE"),
+        (["--set", "encoder_layers=8,x"], "encoder_layers: '8,x' is not a comma-separated list"),
+    ],
+)
 def test_a_bad_setting_is_named_before_anything_is_read(synthetic_bags, robots_yaml, tmp_path, words, says):
     out = tmp_path / "m.safetensors"
     proc = run("train", str(tmp_path / "no_such_folder"), "--robots", str(robots_yaml), "--out", str(out), *words)
@@ -136,8 +232,9 @@ def test_trainer_node_config_lists_every_setting_at_its_default():
     shipped = yaml.safe_load((Path(__file__).parents[1] / "config" / "trainer_node.yaml").read_text())
     params = shipped["trainer_node"]["ros__parameters"]
     specs = settings.specs(TrainConfig) + settings.specs(SearchConfig)
-    assert {s.name: params.get(s.name, "(missing)") for s in specs} == \
-        {s.name: list(s.default) if s.kind is tuple else s.default for s in specs}
+    assert {s.name: params.get(s.name, "(missing)") for s in specs} == {
+        s.name: list(s.default) if s.kind is tuple else s.default for s in specs
+    }
     assert params["recipe"] == "auto"
 
 
@@ -145,14 +242,29 @@ def test_trainer_node_config_lists_every_setting_at_its_default():
 def source_bag(tmp_path_factory, synthetic_robots) -> Path:
     task = synthetic.tasks(1, seed=99)[0]
     demo = synthetic.demonstrate(task, start_time=500.0)
-    return write_demonstration(tmp_path_factory.mktemp("src") / "arm2_only", demo, synthetic_robots,
-                               names=["arm2"], joint_orders={"arm2": ["elbow", "shoulder"]})
+    return write_demonstration(
+        tmp_path_factory.mktemp("src") / "arm2_only",
+        demo,
+        synthetic_robots,
+        names=["arm2"],
+        joint_orders={"arm2": ["elbow", "shoulder"]},
+    )
 
 
 def test_transfer_writes_one_timed_command_per_other_robot(trained_model, source_bag, tmp_path):
     out = tmp_path / "out_bag"
-    proc = run("transfer", str(trained_model), "--source", "arm2", "--bag", str(source_bag),
-               "--times", "0,0.3,0.6,1", "--out", str(out))
+    proc = run(
+        "transfer",
+        str(trained_model),
+        "--source",
+        "arm2",
+        "--bag",
+        str(source_bag),
+        "--times",
+        "0,0.3,0.6,1",
+        "--out",
+        str(out),
+    )
     assert proc.returncode == 0, proc.stderr
     assert "conditioned on 4 of 201" in proc.stdout
     msgs = [m for m in read_ros2_messages(str(next(out.glob("*.mcap"))))]
@@ -165,33 +277,75 @@ def test_transfer_writes_one_timed_command_per_other_robot(trained_model, source
     assert np.all(np.diff(stamps) > 0) and stamps[0] == pytest.approx(500.0)
     assert stamps[-1] - stamps[0] == pytest.approx(synthetic.TIMING["base"][1])
     # Default: condition on all messages.
-    proc = run("transfer", str(trained_model), "--source", "arm2", "--bag", str(source_bag),
-               "--out", str(tmp_path / "b2"))
+    proc = run(
+        "transfer", str(trained_model), "--source", "arm2", "--bag", str(source_bag), "--out", str(tmp_path / "b2")
+    )
     assert proc.returncode == 0 and "conditioned on 201 of 201" in proc.stdout
 
 
-def test_transfer_with_several_models_writes_their_average(trained_model, limited_model, source_bag,
-                                                          synthetic_bags, robots_yaml, tmp_path):
+def test_transfer_with_several_models_writes_their_average(
+    trained_model, limited_model, source_bag, synthetic_bags, robots_yaml, tmp_path
+):
     """Several MODEL files (one per training seed, say): the commands are the average of what each writes."""
     second = tmp_path / "seed2.safetensors"
-    assert run("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(second), "--recipe", "defaults",
-               "--steps", "40",
-               "--seed", "2", "--aggregation", "weighted", "--phase-features", "2").returncode == 0
+    assert (
+        run(
+            "train",
+            str(synthetic_bags),
+            "--robots",
+            str(robots_yaml),
+            "--out",
+            str(second),
+            "--recipe",
+            "defaults",
+            "--steps",
+            "40",
+            "--seed",
+            "2",
+            "--aggregation",
+            "weighted",
+            "--phase-features",
+            "2",
+        ).returncode
+        == 0
+    )
 
     def positions(*models: Path) -> np.ndarray:
         out = tmp_path / f"out_{len(list(tmp_path.iterdir()))}"
-        proc = run("transfer", *map(str, models), "--source", "arm2", "--bag", str(source_bag),
-                   "--times", "0,0.3,0.6,1", "--out", str(out))
+        proc = run(
+            "transfer",
+            *map(str, models),
+            "--source",
+            "arm2",
+            "--bag",
+            str(source_bag),
+            "--times",
+            "0,0.3,0.6,1",
+            "--out",
+            str(out),
+        )
         assert proc.returncode == 0, proc.stderr
-        msg = next(m.ros_msg for m in read_ros2_messages(str(next(out.glob("*.mcap"))))
-                   if m.channel.topic == "/arm3/joint_trajectory")
+        msg = next(
+            m.ros_msg
+            for m in read_ros2_messages(str(next(out.glob("*.mcap"))))
+            if m.channel.topic == "/arm3/joint_trajectory"
+        )
         return np.array([p.positions for p in msg.points])
 
     alone = [positions(trained_model), positions(second)]
     assert not np.allclose(alone[0], alone[1])
     np.testing.assert_allclose(positions(trained_model, second), (alone[0] + alone[1]) / 2, rtol=1e-9, atol=1e-12)
-    proc = run("transfer", str(trained_model), str(limited_model), "--source", "arm2", "--bag", str(source_bag),
-               "--out", str(tmp_path / "refused"))
+    proc = run(
+        "transfer",
+        str(trained_model),
+        str(limited_model),
+        "--source",
+        "arm2",
+        "--bag",
+        str(source_bag),
+        "--out",
+        str(tmp_path / "refused"),
+    )
     assert proc.returncode != 0 and "another robot set" in proc.stderr and str(limited_model) in proc.stderr
     assert not (tmp_path / "refused").exists()
 
@@ -226,34 +380,117 @@ def one_line_error(proc: subprocess.CompletedProcess, *words: str) -> None:
 
 
 def test_bad_inputs_give_one_clear_line(tmp_path, trained_model, source_bag, robots_yaml, synthetic_bags):
-    one_line_error(run("train", str(tmp_path / "nope"), "--robots", str(robots_yaml), "--out", str(tmp_path / "m")),
-                   "dataset folder not found")
-    one_line_error(run("train", str(synthetic_bags), "--robots", str(tmp_path / "r.yaml"), "--out", "m"),
-                   "robot-set file not found")
-    one_line_error(run("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(tmp_path / "o"),
-                       "--mixup-neighbours", "-1"), "mixup_neighbours", "greater than or equal to 0")
-    one_line_error(run("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(tmp_path / "o"),
-                       "--learning-rate", "0"), "learning_rate", "greater than 0")
-    one_line_error(run("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(tmp_path / "o"),
-                       "--threads", "0"), "--threads must be at least 1")
+    one_line_error(
+        run("train", str(tmp_path / "nope"), "--robots", str(robots_yaml), "--out", str(tmp_path / "m")),
+        "dataset folder not found",
+    )
+    one_line_error(
+        run("train", str(synthetic_bags), "--robots", str(tmp_path / "r.yaml"), "--out", "m"),
+        "robot-set file not found",
+    )
+    one_line_error(
+        run(
+            "train",
+            str(synthetic_bags),
+            "--robots",
+            str(robots_yaml),
+            "--out",
+            str(tmp_path / "o"),
+            "--mixup-neighbours",
+            "-1",
+        ),
+        "mixup_neighbours",
+        "greater than or equal to 0",
+    )
+    one_line_error(
+        run(
+            "train",
+            str(synthetic_bags),
+            "--robots",
+            str(robots_yaml),
+            "--out",
+            str(tmp_path / "o"),
+            "--learning-rate",
+            "0",
+        ),
+        "learning_rate",
+        "greater than 0",
+    )
+    one_line_error(
+        run("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(tmp_path / "o"), "--threads", "0"),
+        "--threads must be at least 1",
+    )
     # argparse's own refusals come with the usage line, and name the option and what is wrong with it.
-    proc = run("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(tmp_path / "o"),
-               "--encoder-layers", "64,x")
+    proc = run(
+        "train",
+        str(synthetic_bags),
+        "--robots",
+        str(robots_yaml),
+        "--out",
+        str(tmp_path / "o"),
+        "--encoder-layers",
+        "64,x",
+    )
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert "--encoder-layers: encoder_layers: '64,x' is not a comma-separated list" in proc.stderr
-    one_line_error(run("transfer", str(trained_model), "--source", "drone", "--bag", str(source_bag),
-                       "--out", str(tmp_path / "o")), "unknown source robot 'drone'")
-    one_line_error(run("transfer", str(trained_model), "--source", "base", "--bag", str(source_bag),
-                       "--out", str(tmp_path / "o")), "'base'", "/base/odom")
-    one_line_error(run("transfer", str(tmp_path / "missing.safetensors"), "--source", "arm2", "--bag",
-                       str(source_bag), "--out", str(tmp_path / "o")), "model file not found")
-    one_line_error(run("transfer", str(trained_model), "--source", "arm2", "--bag", str(source_bag),
-                       "--times", "0,2", "--out", str(tmp_path / "o")), "--times")
+    one_line_error(
+        run(
+            "transfer", str(trained_model), "--source", "drone", "--bag", str(source_bag), "--out", str(tmp_path / "o")
+        ),
+        "unknown source robot 'drone'",
+    )
+    one_line_error(
+        run("transfer", str(trained_model), "--source", "base", "--bag", str(source_bag), "--out", str(tmp_path / "o")),
+        "'base'",
+        "/base/odom",
+    )
+    one_line_error(
+        run(
+            "transfer",
+            str(tmp_path / "missing.safetensors"),
+            "--source",
+            "arm2",
+            "--bag",
+            str(source_bag),
+            "--out",
+            str(tmp_path / "o"),
+        ),
+        "model file not found",
+    )
+    one_line_error(
+        run(
+            "transfer",
+            str(trained_model),
+            "--source",
+            "arm2",
+            "--bag",
+            str(source_bag),
+            "--times",
+            "0,2",
+            "--out",
+            str(tmp_path / "o"),
+        ),
+        "--times",
+    )
     # A model for another robot set, used with this robot set's data.
     other = tmp_path / "other.yaml"
     other.write_text(robots_yaml.read_text().replace("j3", "j4"))
-    one_line_error(run("transfer", str(trained_model), "--robots", str(other), "--source", "arm2", "--bag",
-                       str(source_bag), "--out", str(tmp_path / "o")), "another robot set", "arm3.joints")
+    one_line_error(
+        run(
+            "transfer",
+            str(trained_model),
+            "--robots",
+            str(other),
+            "--source",
+            "arm2",
+            "--bag",
+            str(source_bag),
+            "--out",
+            str(tmp_path / "o"),
+        ),
+        "another robot set",
+        "arm3.joints",
+    )
     one_line_error(run("demo", "--jobs", "0", "--out", str(tmp_path / "o")), "--jobs must be at least 1")
     one_line_error(run("demo", "--experiments", "A,Z", "--out", str(tmp_path / "o")), "--experiments", "'Z'")
     one_line_error(run("demo", "--seed", "1", "--seeds", "0,1", "--out", str(tmp_path / "o")), "--seed or --seeds")

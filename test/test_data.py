@@ -42,9 +42,14 @@ def test_joint_state_matched_by_name_and_yaw_unwrapped(tmp_path, synthetic_robot
     base = np.column_stack([np.cos(yaw), np.sin(yaw), yaw])
     arm = np.random.default_rng(0).normal(size=(40, 2))
     arm3 = np.random.default_rng(1).normal(size=(30, 3))
-    demo = Demonstration("turns", {"base": RobotTrajectory.uniform(base, 6.0, 50.0),
-                                   "arm2": RobotTrajectory.uniform(arm, 3.0, 50.0),
-                                   "arm3": RobotTrajectory.uniform(arm3, 2.0, 51.0)})
+    demo = Demonstration(
+        "turns",
+        {
+            "base": RobotTrajectory.uniform(base, 6.0, 50.0),
+            "arm2": RobotTrajectory.uniform(arm, 3.0, 50.0),
+            "arm3": RobotTrajectory.uniform(arm3, 2.0, 51.0),
+        },
+    )
     write_demonstration(tmp_path / "b", demo, synthetic_robots, joint_orders={"arm2": ["elbow", "shoulder"]})
     got = read_dataset(tmp_path, synthetic_robots)[0]
     np.testing.assert_allclose(got.trajectories["base"].states[:, 2], yaw, atol=1e-9)
@@ -62,9 +67,18 @@ def test_a_base_facing_pi_reads_on_one_turn_in_every_bag(tmp_path, synthetic_rob
     for i, start in enumerate((np.pi, -np.pi)):  # the same motion, written from +pi and from -pi
         turned = yaw + (start - np.pi)
         base = np.column_stack([np.linspace(0, 1, 50), np.zeros(50), turned])
-        write_demonstration(tmp_path / f"b{i}", Demonstration(f"t{i}", {
-            "base": RobotTrajectory.uniform(base, 5.0, 10.0), "arm2": RobotTrajectory.uniform(arm, 2.0, 10.0),
-            "arm3": RobotTrajectory.uniform(arm3, 2.0, 10.0)}), synthetic_robots)
+        write_demonstration(
+            tmp_path / f"b{i}",
+            Demonstration(
+                f"t{i}",
+                {
+                    "base": RobotTrajectory.uniform(base, 5.0, 10.0),
+                    "arm2": RobotTrajectory.uniform(arm, 2.0, 10.0),
+                    "arm3": RobotTrajectory.uniform(arm3, 2.0, 10.0),
+                },
+            ),
+            synthetic_robots,
+        )
     demos = read_dataset(tmp_path, synthetic_robots)
     assert [d.task for d in demos] == ["t0", "t1"]
     for demo in demos:
@@ -155,8 +169,9 @@ def test_generated_trajectories_carry_their_timing(tmp_path, synthetic_robots):
     tfs = [p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in jt.points]
     assert np.all(np.diff(tfs) > 0) and tfs[-1] == pytest.approx(7.5)
     assert list(jt.joint_names) == ["shoulder", "elbow"]
-    times, states = command_to_arrays(synthetic_robots["arm2"], build_command(
-        BAG_TYPES, synthetic_robots["arm2"], trajs["arm2"], 0.0))
+    times, states = command_to_arrays(
+        synthetic_robots["arm2"], build_command(BAG_TYPES, synthetic_robots["arm2"], trajs["arm2"], 0.0)
+    )
     np.testing.assert_allclose(states, trajs["arm2"].mean)
 
 
@@ -167,25 +182,37 @@ def _build_command_point_by_point(types, robot, trajectory, start_seconds):
     from corr_transfer.data.states import split_seconds
 
     sec, nsec = split_seconds(start_seconds)
-    header = types.Header(stamp=types.Time(sec=sec, nanosec=nsec), frame_id=robot.frame_id
-                          if robot.kind == "mobile" else "")
+    header = types.Header(
+        stamp=types.Time(sec=sec, nanosec=nsec), frame_id=robot.frame_id if robot.kind == "mobile" else ""
+    )
     if robot.kind == "mobile":
         poses = []
         for t, (x, y, yaw) in zip(trajectory.times, trajectory.mean):
             psec, pnsec = split_seconds(start_seconds + float(t))
             qz, qw = math.sin(float(yaw) / 2.0), math.cos(float(yaw) / 2.0)
-            poses.append(types.PoseStamped(
-                header=types.Header(stamp=types.Time(sec=psec, nanosec=pnsec), frame_id=robot.frame_id),
-                pose=types.Pose(position=types.Point(x=float(x), y=float(y), z=0.0),
-                                orientation=types.Quaternion(x=0.0, y=0.0, z=qz, w=qw))))
+            poses.append(
+                types.PoseStamped(
+                    header=types.Header(stamp=types.Time(sec=psec, nanosec=pnsec), frame_id=robot.frame_id),
+                    pose=types.Pose(
+                        position=types.Point(x=float(x), y=float(y), z=0.0),
+                        orientation=types.Quaternion(x=0.0, y=0.0, z=qz, w=qw),
+                    ),
+                )
+            )
         return types.Path(header=header, poses=poses)
     empty = types.float_array([])
     points = []
     for t, row in zip(trajectory.times, trajectory.mean):
         dsec, dnsec = split_seconds(float(t))
-        points.append(types.JointTrajectoryPoint(
-            positions=types.float_array([float(v) for v in row]), velocities=empty, accelerations=empty,
-            effort=empty, time_from_start=types.Duration(sec=dsec, nanosec=dnsec)))
+        points.append(
+            types.JointTrajectoryPoint(
+                positions=types.float_array([float(v) for v in row]),
+                velocities=empty,
+                accelerations=empty,
+                effort=empty,
+                time_from_start=types.Duration(sec=dsec, nanosec=dnsec),
+            )
+        )
     return types.JointTrajectory(header=header, joint_names=list(robot.joints), points=points)
 
 
@@ -201,5 +228,6 @@ def test_command_messages_are_the_same_bytes_as_built_point_by_point(synthetic_r
             traj = GeneratedTrajectory(name, phases, phases * 7.3, mean, np.ones_like(mean))
             got = build_command(BAG_TYPES, robot, traj, start)
             want = _build_command_point_by_point(BAG_TYPES, robot, traj, start)
-            assert bytes(TYPESTORE.serialize_cdr(got, robot.command_type)) == \
-                bytes(TYPESTORE.serialize_cdr(want, robot.command_type)), (start, name)
+            assert bytes(TYPESTORE.serialize_cdr(got, robot.command_type)) == bytes(
+                TYPESTORE.serialize_cdr(want, robot.command_type)
+            ), (start, name)

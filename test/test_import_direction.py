@@ -59,8 +59,11 @@ def wrong_way_edges() -> list[str]:
 
 
 def test_every_part_of_the_package_is_placed():
-    parts = {p.stem if p.is_file() else p.name for p in PACKAGE.iterdir()
-             if (p.suffix == ".py" or (p / "__init__.py").exists())}
+    parts = {
+        p.stem if p.is_file() else p.name
+        for p in PACKAGE.iterdir()
+        if (p.suffix == ".py" or (p / "__init__.py").exists())
+    }
     assert parts <= set(ALLOWED), f"place these in ALLOWED: {sorted(parts - set(ALLOWED))}"
 
 

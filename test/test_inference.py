@@ -41,7 +41,7 @@ def random_model(**network_kwargs) -> CorrespondenceModel:
     network = CorrespondenceNetwork([r.state_size for r in ROBOTS], **network_kwargs)
     with torch.no_grad():
         for decoder in network.decoders:
-            decoder[0].weight[:, network.latent_size:] *= 30.0
+            decoder[0].weight[:, network.latent_size :] *= 30.0
         if network.linear_paths:
             for p in network.decoder_paths:
                 p.normal_(0.0, 0.1)
@@ -77,8 +77,11 @@ def test_batched_decode_equals_the_robot_by_robot_path(kind):
     settings = DECODERS[kind]
     config = TrainConfig(steps=8, eval_every=4, **settings)
     model = train(DEMOS, ROBOTS, config, progress=False).model
-    conditions = [{"arm2": observations(0, "arm2")}, {"base": observations(1, "base", 7)},
-                  {"arm3": observations(2, "arm3"), "arm2": observations(3, "arm2")}]
+    conditions = [
+        {"arm2": observations(0, "arm2")},
+        {"base": observations(1, "base", 7)},
+        {"arm3": observations(2, "arm3"), "arm2": observations(3, "arm2")},
+    ]
     latents = model.latents(conditions)
     for phases in PHASES.values():
         for robots in (None, ["arm3"], ["base", "arm2"]):
@@ -94,16 +97,22 @@ def test_batched_decode_equals_the_robot_by_robot_path(kind):
 @pytest.mark.parametrize("kind", ["paper", "small layers", "one hidden layer", "linear paths", "phase features"])
 def test_random_weights_with_units_switching_anywhere(kind):
     """Untrained random weights put the first layer's switching points anywhere, including on grid phases."""
-    model = random_model(**{k: v for k, v in DECODERS[kind].items() if k in (
-        "decoder_layers", "encoder_layers", "phase_features", "linear_paths")})
+    model = random_model(
+        **{
+            k: v
+            for k, v in DECODERS[kind].items()
+            if k in ("decoder_layers", "encoder_layers", "phase_features", "linear_paths")
+        }
+    )
     latents = torch.randn(4, model.network.latent_size)
     net = model.network
     first = net.decoders[0][0]
     with torch.no_grad():
-        switch = -(latents @ first.weight[:, :net.latent_size].T + first.bias) / first.weight[:, -1]
+        switch = -(latents @ first.weight[:, : net.latent_size].T + first.bias) / first.weight[:, -1]
     assert 0.1 < float(((switch > 0) & (switch < 1)).float().mean()) < 0.9  # many units switch inside the grid
-    assert net.decoder_stack().switching == (net.phase_features == 0 and len(DECODERS[kind].get(
-        "decoder_layers", (1, 2))) > 1)
+    assert net.decoder_stack().switching == (
+        net.phase_features == 0 and len(DECODERS[kind].get("decoder_layers", (1, 2))) > 1
+    )
     for phases in PHASES.values():
         assert_same(model.decode(latents, phases), model.decode_reference(latents, phases))
     # A first-layer unit whose pre-activation is exactly zero on grid phases, and one that does not move.

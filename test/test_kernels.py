@@ -27,8 +27,7 @@ def test_pins_every_library_on_an_avx2_cpu_but_keeps_what_the_user_set(tmp_path,
     assert cpu_model(_cpuinfo(tmp_path, "")) == "Some CPU 9000"
 
 
-@pytest.mark.parametrize("flags, machine", [("avx sse4_2", "x86_64"), ("avx2", "x86_64"),
-                                            ("avx avx2 fma", "aarch64")])
+@pytest.mark.parametrize("flags, machine", [("avx sse4_2", "x86_64"), ("avx2", "x86_64"), ("avx avx2 fma", "aarch64")])
 def test_pins_nothing_where_the_avx2_path_does_not_exist(tmp_path, monkeypatch, flags, machine):
     # Forcing an AVX2 kernel on a CPU without it would stop the program on an illegal instruction.
     monkeypatch.setattr("platform.machine", lambda: machine)
@@ -46,8 +45,10 @@ def _fresh_python(code: str, tmp_path: Path) -> str:
 
 
 def test_importing_corr_transfer_changes_nothing_in_the_process(tmp_path):
-    code = "import os, corr_transfer, corr_transfer.kernels, corr_transfer.model.training; " \
-           "print([k for k in corr_transfer.kernels.PINNED if k in os.environ])"
+    code = (
+        "import os, corr_transfer, corr_transfer.kernels, corr_transfer.model.training; "
+        "print([k for k in corr_transfer.kernels.PINNED if k in os.environ])"
+    )
     assert _fresh_python(code, tmp_path).strip() == "[]"
 
 
@@ -56,7 +57,8 @@ def test_the_console_scripts_pin_the_kernels_before_their_command_loads_torch(tm
     command's module: a stand-in module here, which imports torch at its top as every command does."""
     (tmp_path / "stand_in_command.py").write_text(
         "import os\nimport torch\n\n\ndef main():\n"
-        "    print(torch.backends.cpu.get_cpu_capability(), os.environ.get('MKL_CBWR'))\n")
+        "    print(torch.backends.cpu.get_cpu_capability(), os.environ.get('MKL_CBWR'))\n"
+    )
     out = _fresh_python("from corr_transfer import entry_points; entry_points._run('stand_in_command')", tmp_path)
     if cpu_has_avx2():
         assert out.split() == ["AVX2", "AVX2,STRICT"]

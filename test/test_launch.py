@@ -71,8 +71,9 @@ def flatten(value) -> list[str]:
             return [f"<share of {value.args[0]}>"]
         if cls == "LaunchConfiguration":
             return [f"<{value.args[0]}>"]
-        return [part for arg in value.args for item in (arg if isinstance(arg, list) else [arg])
-                for part in flatten(item)]
+        return [
+            part for arg in value.args for item in (arg if isinstance(arg, list) else [arg]) for part in flatten(item)
+        ]
     return [str(value)]
 
 

@@ -9,12 +9,28 @@ from corr_transfer.data.limits import check_trajectories, check_trajectory
 from corr_transfer.data.trajectory import GeneratedTrajectory
 from corr_transfer.robots import robot_set_from_dict
 
-ROBOTS = robot_set_from_dict({"robots": [
-    {"name": "arm", "kind": "manipulator", "joints": ["a", "b"], "state_topic": "/arm/js",
-     "command_topic": "/arm/jt", "joint_limits": {"a": [-1.0, 1.0]}},
-    {"name": "rover", "kind": "mobile", "state_topic": "/rover/odom", "command_topic": "/rover/plan",
-     "joint_limits": {"x": [0.0, 2.0]}},
-]}, "test")
+ROBOTS = robot_set_from_dict(
+    {
+        "robots": [
+            {
+                "name": "arm",
+                "kind": "manipulator",
+                "joints": ["a", "b"],
+                "state_topic": "/arm/js",
+                "command_topic": "/arm/jt",
+                "joint_limits": {"a": [-1.0, 1.0]},
+            },
+            {
+                "name": "rover",
+                "kind": "mobile",
+                "state_topic": "/rover/odom",
+                "command_topic": "/rover/plan",
+                "joint_limits": {"x": [0.0, 2.0]},
+            },
+        ]
+    },
+    "test",
+)
 
 
 def trajectory(name: str, mean) -> GeneratedTrajectory:
@@ -49,7 +65,9 @@ def test_refuse_and_non_finite():
 
 
 def test_a_base_may_be_bounded_too():
-    checks = check_trajectories(ROBOTS, {"rover": trajectory("rover", [[1.0, 0.0, 0.0], [2.5, 0.0, 3.0]]),
-                                         "arm": trajectory("arm", [[0.0, 0.0]])})
+    checks = check_trajectories(
+        ROBOTS,
+        {"rover": trajectory("rover", [[1.0, 0.0, 0.0], [2.5, 0.0, 3.0]]), "arm": trajectory("arm", [[0.0, 0.0]])},
+    )
     assert checks["rover"].note.startswith("clipped to limits: x by up to 0.5")
     assert checks["arm"].note == ""

@@ -114,25 +114,35 @@ def test_inference_is_batched_and_in_robot_units(trained, synthetic_demos):
     single = model.predict({"arm2": (src.phases[idx], src.states[idx])}, np.linspace(0, 1, 200))
     assert set(single) == {"base", "arm2", "arm3"}
     assert single["base"][0].shape == (200, 3) and np.all(single["base"][1] > 0)
-    conds = [{"arm2": (src.phases[idx], src.states[idx])},
-             {"base": (demo.trajectories["base"].phases[:3], demo.trajectories["base"].states[:3])}]
+    conds = [
+        {"arm2": (src.phases[idx], src.states[idx])},
+        {"base": (demo.trajectories["base"].phases[:3], demo.trajectories["base"].states[:3])},
+    ]
     batched = model.decode(model.latents(conds), np.linspace(0, 1, 200))
     np.testing.assert_allclose(batched["arm3"][0][0], single["arm3"][0], rtol=1e-5, atol=1e-5)
-    blended = model.predict({"arm2": (src.phases[idx], src.states[idx]),
-                             "base": (demo.trajectories["base"].phases[:3], demo.trajectories["base"].states[:3])},
-                            np.linspace(0, 1, 5), weights={"arm2": 0.7, "base": 0.3})
+    blended = model.predict(
+        {
+            "arm2": (src.phases[idx], src.states[idx]),
+            "base": (demo.trajectories["base"].phases[:3], demo.trajectories["base"].states[:3]),
+        },
+        np.linspace(0, 1, 5),
+        weights={"arm2": 0.7, "base": 0.3},
+    )
     assert blended["arm3"][0].shape == (5, 3)
     out = model.transfer("arm2", src.phases[idx], src.states[idx], points=50)
     assert set(out) == {"base", "arm3"}
     assert out["base"].times[-1] == pytest.approx(synthetic.TIMING["base"][1])
 
 
-@pytest.mark.parametrize("bad, message", [
-    ({}, "no observations"),
-    ({"drone": (np.zeros(2), np.zeros((2, 3)))}, "unknown robot 'drone'"),
-    ({"arm2": (np.zeros(2), np.zeros((2, 3)))}, r"states \(n, 2\)"),
-    ({"arm2": (np.array([0.0, np.nan]), np.zeros((2, 2)))}, "NaN"),
-])
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        ({}, "no observations"),
+        ({"drone": (np.zeros(2), np.zeros((2, 3)))}, "unknown robot 'drone'"),
+        ({"arm2": (np.zeros(2), np.zeros((2, 3)))}, r"states \(n, 2\)"),
+        ({"arm2": (np.array([0.0, np.nan]), np.zeros((2, 2)))}, "NaN"),
+    ],
+)
 def test_bad_conditions_are_refused(trained, bad, message):
     with pytest.raises(ConditioningError, match=message):
         trained.model.predict(bad, np.linspace(0, 1, 3))
@@ -223,8 +233,9 @@ def test_training_names_the_dimensions_it_takes_as_constant(tmp_path, synthetic_
     for demo in demos:
         states = demo.trajectories[robot.name].states
         states[:, 0] = 0.25 + 2e-5 * rng.standard_normal(len(states))
-    result = train(demos, synthetic_robots, TrainConfig(steps=20, eval_every=10, validation_fraction=0.0),
-                   progress=False)
+    result = train(
+        demos, synthetic_robots, TrainConfig(steps=20, eval_every=10, validation_fraction=0.0), progress=False
+    )
     assert result.summary["constant_dimensions"] == {robot.name: [robot.dimensions[0]]}
     note = constant_dimensions_note(result.summary)
     assert robot.name in note and robot.dimensions[0] in note and "0.001" in note
@@ -247,8 +258,15 @@ def test_training_names_the_dimensions_it_takes_as_constant(tmp_path, synthetic_
     old.normalizers[1].constant_std = None
     mean = load_model(save_model(old, tmp_path / "old.safetensors")).predict(cond, grid)[robot.name][0]
     assert np.abs(mean[:, 0] - held.mean()).max() > 1e-6
-    assert train(synthetic_demos, synthetic_robots, TrainConfig(steps=10, eval_every=10, validation_fraction=0.0),
-                 progress=False).summary["constant_dimensions"] == {}
+    assert (
+        train(
+            synthetic_demos,
+            synthetic_robots,
+            TrainConfig(steps=10, eval_every=10, validation_fraction=0.0),
+            progress=False,
+        ).summary["constant_dimensions"]
+        == {}
+    )
 
 
 def test_task_normalization_is_the_deviation_from_the_mean_demonstration():
@@ -292,8 +310,9 @@ def test_centred_normalization_keeps_each_dimensions_overall_scale():
 
 
 def test_task_normalized_model_round_trips(tmp_path, synthetic_robots, synthetic_demos):
-    config = TrainConfig(steps=40, eval_every=20, batch_size=8, targets_per_sample=4, seed=2,
-                         normalization="task", mixup_neighbours=2)
+    config = TrainConfig(
+        steps=40, eval_every=20, batch_size=8, targets_per_sample=4, seed=2, normalization="task", mixup_neighbours=2
+    )
     centred = train(synthetic_demos, synthetic_robots, config.replace(normalization="centred"), progress=False).model
     assert_same_predictions(centred, load_model(save_model(centred, tmp_path / "c.safetensors")), synthetic_demos[0])
     model = train(synthetic_demos, synthetic_robots, config, progress=False).model
@@ -316,6 +335,7 @@ def test_local_mixup_mixes_only_nearest_demonstrations(synthetic_robots):
     norms = [Normalizer.fit_task(np.stack([d.trajectories[n].at_phases(grid) for d in demos])) for n in names]
     data = DemonstrationTensors(demos, names, norms, 32, neighbours=2)
     assert [sorted(row) for row in data.neighbours.tolist()] == [[1, 2], [0, 2], [1, 3], [2, 4], [3, 5], [3, 4]]
+
     # Every mixed sample is a demonstration moved towards one of its two nearest; with any
     # demonstration allowed, some samples mix far-apart ones.
     def fits_a_near_pair(sampler: DemonstrationTensors) -> float:
@@ -377,10 +397,12 @@ def test_isolated_std_gets_the_same_values_but_trains_only_its_own_weights(synth
     from corr_transfer.model.normalization import Normalizer
 
     grid = np.linspace(0, 1, 32)
-    normalizers = [Normalizer.fit(np.stack([d.trajectories[n].at_phases(grid) for d in synthetic_demos]))
-                   for n in names]
+    normalizers = [
+        Normalizer.fit(np.stack([d.trajectories[n].at_phases(grid) for d in synthetic_demos])) for n in names
+    ]
     batch = DemonstrationTensors(synthetic_demos, names, normalizers, 32).sample(
-        4, 3, 5, torch.Generator().manual_seed(0))
+        4, 3, 5, torch.Generator().manual_seed(0)
+    )
     latent = net.blend(net.encode_all(batch.obs, batch.masks), torch.full((4, len(names)), 1.0 / len(names)))
     shared = net.decode(0, latent, batch.target_phases)
     isolated = net.decode(0, latent, batch.target_phases, detach_std=True)
@@ -399,12 +421,14 @@ def test_isolated_std_gets_the_same_values_but_trains_only_its_own_weights(synth
     assert net.encoders[0][0].weight.grad.abs().sum() > 0 and last.weight.grad[d:].abs().sum() > 0
 
 
-def test_phase_features_feed_the_decoder_sinusoids_of_the_phase_and_round_trip(tmp_path, synthetic_robots,
-                                                                                synthetic_demos):
+def test_phase_features_feed_the_decoder_sinusoids_of_the_phase_and_round_trip(
+    tmp_path, synthetic_robots, synthetic_demos
+):
     phases = torch.tensor([[0.0, 0.25, 1.0]])
     encoded = phase_encoding(phases, 2)  # t, sin(pi t), sin(2 pi t), cos(pi t), cos(2 pi t)
-    expected = torch.tensor([[[0.0, 0.0, 0.0, 1.0, 1.0], [0.25, 2 ** -0.5, 1.0, 2 ** -0.5, 0.0],
-                              [1.0, 0.0, 0.0, -1.0, 1.0]]])
+    expected = torch.tensor(
+        [[[0.0, 0.0, 0.0, 1.0, 1.0], [0.25, 2**-0.5, 1.0, 2**-0.5, 0.0], [1.0, 0.0, 0.0, -1.0, 1.0]]]
+    )
     torch.testing.assert_close(encoded, expected, atol=1e-6, rtol=0)
     torch.manual_seed(0)
     net = CorrespondenceNetwork([2, 3], phase_features=3)
@@ -424,8 +448,9 @@ def test_phase_features_feed_the_decoder_sinusoids_of_the_phase_and_round_trip(t
     assert_same_predictions(model, load_model(path), synthetic_demos[0])
 
 
-def test_linear_paths_add_a_phase_varying_linear_map_beside_each_mlp_and_round_trip(tmp_path, synthetic_robots,
-                                                                                      synthetic_demos):
+def test_linear_paths_add_a_phase_varying_linear_map_beside_each_mlp_and_round_trip(
+    tmp_path, synthetic_robots, synthetic_demos
+):
     bumps = phase_bumps(torch.tensor([0.0, 0.5, 1.0]), 3)
     torch.testing.assert_close(bumps.sum(-1), torch.ones(3))
     assert bumps.argmax(-1).tolist() == [0, 1, 2]  # each centre's own bump is the largest there
@@ -446,8 +471,9 @@ def test_linear_paths_add_a_phase_varying_linear_map_beside_each_mlp_and_round_t
     torch.testing.assert_close(net.encode(0, obs, mask), expected)
     mean, std = net.decode(1, latent, grid)
     base_mean, base_std = plain.decode(1, latent, grid)
-    torch.testing.assert_close(mean - base_mean, torch.einsum("btk,bh,khd->btd", phase_bumps(grid, 4), latent,
-                                                              net.decoder_paths[1]))
+    torch.testing.assert_close(
+        mean - base_mean, torch.einsum("btk,bh,khd->btd", phase_bumps(grid, 4), latent, net.decoder_paths[1])
+    )
     assert torch.equal(std, base_std)  # the paths are the mean's
     for bad in (lambda: CorrespondenceNetwork([2], linear_paths=1), lambda: TrainConfig(linear_paths=-2)):
         with pytest.raises(ValueError, match="linear_paths"):
@@ -470,7 +496,7 @@ def test_an_ensemble_averages_its_models_means_and_adds_their_spread(trained, sy
     mean, std = ModelEnsemble(members).predict(cond, grid, robots=["arm3"])["arm3"]
     np.testing.assert_allclose(mean, (alone[0][0] + alone[1][0]) / 2)
     between = ((alone[0][0] - alone[1][0]) / 2) ** 2  # the variance of two means
-    np.testing.assert_allclose(std ** 2, (alone[0][1] ** 2 + alone[1][1] ** 2) / 2 + between, rtol=1e-6)
+    np.testing.assert_allclose(std**2, (alone[0][1] ** 2 + alone[1][1] ** 2) / 2 + between, rtol=1e-6)
     assert not np.allclose(alone[0][0], alone[1][0])  # two seeds, two models: the average is not either
     # One model is itself; generated trajectories span its durations; another robot set is refused.
     one = ModelEnsemble([trained.model]).transfer("arm2", *cond["arm2"], points=50)
@@ -520,7 +546,12 @@ def test_training_flushes_denormal_floats_and_leaves_the_cpu_as_it_found_it(synt
     # (benchmarks/bench_training.py): training reads and writes those values as zero, and only training.
     denormal = torch.tensor([1e-39])
     seen = []
-    train(synthetic_demos, synthetic_robots, SMALL.replace(steps=40, eval_every=20), progress=False,
-          on_step=lambda steps, status: seen.append(float(denormal * 1.0)) or True)
+    train(
+        synthetic_demos,
+        synthetic_robots,
+        SMALL.replace(steps=40, eval_every=20),
+        progress=False,
+        on_step=lambda steps, status: seen.append(float(denormal * 1.0)) or True,
+    )
     assert seen and all(v == 0.0 for v in seen)
     assert float(denormal * 1.0) == pytest.approx(1e-39, rel=1e-6)

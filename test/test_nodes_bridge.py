@@ -33,8 +33,11 @@ def bridge(tmp_path_factory, client):
     from std_msgs.msg import String
 
     folder = tmp_path_factory.mktemp("bridge")
-    params = write_params(folder / "p.yaml", "bridge_node", {"experiment": "C", "real_time_factor": 0.0,
-                                                            "publish_clock": True, "outcome_rate": 5.0})
+    params = write_params(
+        folder / "p.yaml",
+        "bridge_node",
+        {"experiment": "C", "real_time_factor": 0.0, "publish_clock": True, "outcome_rate": 5.0},
+    )
     proc = NodeProcess.module("bridge_node", folder / "bridge.log", params_file=params)
     try:
         assert proc.wait_for_log("ready", 60), proc.log()
@@ -197,8 +200,10 @@ def test_config_robot_sets_match_the_simulation(name):
 
     from ros_helpers import REPO
 
-    assert load_robot_set(REPO / "config" / f"robots_{name.lower()}.yaml").to_dict() == \
-        EXPERIMENTS[name].robot_set().to_dict()
+    assert (
+        load_robot_set(REPO / "config" / f"robots_{name.lower()}.yaml").to_dict()
+        == EXPERIMENTS[name].robot_set().to_dict()
+    )
 
 
 def test_diagnostics_and_states_after_a_reset(client, bridge):
@@ -206,8 +211,9 @@ def test_diagnostics_and_states_after_a_reset(client, bridge):
     from diagnostic_msgs.msg import DiagnosticArray
 
     client.subscribe("/diagnostics", DiagnosticArray, RELIABLE)
-    msg = client.wait_for("/diagnostics", 1, 20, predicate=lambda m: any(
-        s.name == "bridge_node: simulation" for s in m.status))[-1]
+    msg = client.wait_for(
+        "/diagnostics", 1, 20, predicate=lambda m: any(s.name == "bridge_node: simulation" for s in m.status)
+    )[-1]
     status = next(s for s in msg.status if s.name == "bridge_node: simulation")
     values = {kv.key: kv.value for kv in status.values}
     assert values["experiment"] == "C" and values["base input"] == "path"

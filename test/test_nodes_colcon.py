@@ -52,9 +52,18 @@ def test_install_layout(workspace):
         assert (prefix / "share" / "corr_transfer" / "config" / f"{name}.yaml").is_file()
     assert str(prefix) in env["AMENT_PREFIX_PATH"].split(os.pathsep)
     # With that environment, the nodes import the installed package, not this source tree.
-    out = subprocess.run([str(REPO / ".venv" / "bin" / "python"), "-c",
-                          "import corr_transfer.nodes.transfer_node as m; print(m.__file__)"],
-                         env=env, capture_output=True, text=True, timeout=60, cwd="/")
+    out = subprocess.run(
+        [
+            str(REPO / ".venv" / "bin" / "python"),
+            "-c",
+            "import corr_transfer.nodes.transfer_node as m; print(m.__file__)",
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd="/",
+    )
     assert out.stdout.strip().startswith(str(ws / "install")), out.stdout + out.stderr
 
 
@@ -67,16 +76,29 @@ def test_interfaces_package(workspace):
     index = prefix / "share" / "ament_index" / "resource_index"
     assert (index / "packages" / "corr_transfer_interfaces").is_file()
     listed = set((index / "rosidl_interfaces" / "corr_transfer_interfaces").read_text().split())
-    assert {"msg/TransferStatus.msg", "msg/TrajectoryStd.msg", "msg/RobotObservations.msg", "srv/Condition.srv",
-            "action/Train.action"} <= listed, listed
+    assert {
+        "msg/TransferStatus.msg",
+        "msg/TrajectoryStd.msg",
+        "msg/RobotObservations.msg",
+        "srv/Condition.srv",
+        "action/Train.action",
+    } <= listed, listed
     assert str(prefix) in env["AMENT_PREFIX_PATH"].split(os.pathsep)
-    code = ("import corr_transfer_interfaces as p; "
-            "from corr_transfer_interfaces.action import Train; from corr_transfer_interfaces.srv import Condition; "
-            "from corr_transfer_interfaces.msg import TransferStatus; "
-            "from rclpy.type_support import check_for_type_support; "
-            "[check_for_type_support(t) for t in (Train, Condition, TransferStatus)]; print(p.__file__)")
-    out = subprocess.run([str(REPO / ".venv" / "bin" / "python"), "-c", code], env=env, capture_output=True,
-                         text=True, timeout=60, cwd="/")
+    code = (
+        "import corr_transfer_interfaces as p; "
+        "from corr_transfer_interfaces.action import Train; from corr_transfer_interfaces.srv import Condition; "
+        "from corr_transfer_interfaces.msg import TransferStatus; "
+        "from rclpy.type_support import check_for_type_support; "
+        "[check_for_type_support(t) for t in (Train, Condition, TransferStatus)]; print(p.__file__)"
+    )
+    out = subprocess.run(
+        [str(REPO / ".venv" / "bin" / "python"), "-c", code],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd="/",
+    )
     assert out.returncode == 0 and out.stdout.strip().startswith(str(prefix)), out.stdout + out.stderr
 
 
@@ -87,8 +109,12 @@ def start(workspace, exe, tmp_path, *args):
     run_env = node_env({k: env[k] for k in ("AMENT_PREFIX_PATH", "PYTHONPATH", "LD_LIBRARY_PATH") if k in env})
     run_env["PYTHONPATH"] = env.get("PYTHONPATH", "")  # the installed packages, not the source tree
     # The installed parameter file first, then the test's overrides.
-    proc = NodeProcess([str(path), "--ros-args", "--params-file", str(installed), *args], tmp_path / f"{exe}.log",
-                       env=run_env, cwd=tmp_path)
+    proc = NodeProcess(
+        [str(path), "--ros-args", "--params-file", str(installed), *args],
+        tmp_path / f"{exe}.log",
+        env=run_env,
+        cwd=tmp_path,
+    )
     assert proc.wait_for_log("ready"), proc.log()
     return proc
 
@@ -106,8 +132,15 @@ def test_transfer_node(workspace, client, tmp_path):
 
 
 def test_recorder_node(workspace, client, tmp_path):
-    proc = start(workspace, "recorder_node", tmp_path, "-p", "robots:=robots_synthetic.yaml",
-                 "-p", f"output:={tmp_path / 'bags'}")
+    proc = start(
+        workspace,
+        "recorder_node",
+        tmp_path,
+        "-p",
+        "robots:=robots_synthetic.yaml",
+        "-p",
+        f"output:={tmp_path / 'bags'}",
+    )
     try:
         assert client.trigger("/recorder_node/start").success
         r = client.trigger("/recorder_node/stop")
@@ -117,8 +150,15 @@ def test_recorder_node(workspace, client, tmp_path):
 
 
 def test_trainer_node(workspace, client, tmp_path):
-    proc = start(workspace, "trainer_node", tmp_path, "-p", "robots:=robots_synthetic.yaml",
-                 "-p", f"dataset:={tmp_path / 'none'}")
+    proc = start(
+        workspace,
+        "trainer_node",
+        tmp_path,
+        "-p",
+        "robots:=robots_synthetic.yaml",
+        "-p",
+        f"dataset:={tmp_path / 'none'}",
+    )
     try:
         r = client.trigger("/trainer_node/cancel")
         assert not r.success and "no training" in r.message

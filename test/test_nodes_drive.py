@@ -56,8 +56,11 @@ def client():
     c.subscribe("/grasp_arm/joint_states", JointState, RELIABLE)
     c.subscribe("/base/cmd_vel", TwistStamped, RELIABLE)
     c.subscribe("/base/plan", Path)
-    for topic in ("/grasp_arm/joint_trajectory", "/grasp_arm/arm_controller/joint_trajectory",
-                  "/grasp_arm/gripper_controller/joint_trajectory"):
+    for topic in (
+        "/grasp_arm/joint_trajectory",
+        "/grasp_arm/arm_controller/joint_trajectory",
+        "/grasp_arm/gripper_controller/joint_trajectory",
+    ):
         c.subscribe(topic, JointTrajectory, RELIABLE)
     yield c
     c.close()
@@ -72,18 +75,42 @@ def nodes(tmp_path_factory, client):
     loose["robots"][0]["max_start_jump"] = 1.0
     loose["robots"][1]["max_start_jump"] = 3.0
     (folder / "loose.yaml").write_text(yaml.safe_dump(loose, sort_keys=False))
-    bridge = NodeProcess.module("bridge_node", folder / "bridge.log", params_file=write_params(
-        folder / "bridge.yaml", "bridge_node", {
-            "experiment": "C", "publish_clock": True, "real_time_factor": 1.0, "outcome_rate": 0.0,
-            "base_input": "cmd_vel", "start_at_demo_pose": False, "teleport_to_start": False}))
+    bridge = NodeProcess.module(
+        "bridge_node",
+        folder / "bridge.log",
+        params_file=write_params(
+            folder / "bridge.yaml",
+            "bridge_node",
+            {
+                "experiment": "C",
+                "publish_clock": True,
+                "real_time_factor": 1.0,
+                "outcome_rate": 0.0,
+                "base_input": "cmd_vel",
+                "start_at_demo_pose": False,
+                "teleport_to_start": False,
+            },
+        ),
+    )
     transfer = None
     try:
         assert bridge.wait_for_log("ready", 60), bridge.log()
         assert "bases driven by velocity commands on /base/cmd_vel" in bridge.log()
-        transfer = NodeProcess.module("transfer_node", folder / "transfer.log", params_file=write_params(
-            folder / "transfer.yaml", "transfer_node", {
-                "model": str(model), "source": "grasp_arm", "robots": str(folder / "loose.yaml"),
-                "use_sim_time": True, "approach_time": 3.0}))
+        transfer = NodeProcess.module(
+            "transfer_node",
+            folder / "transfer.log",
+            params_file=write_params(
+                folder / "transfer.yaml",
+                "transfer_node",
+                {
+                    "model": str(model),
+                    "source": "grasp_arm",
+                    "robots": str(folder / "loose.yaml"),
+                    "use_sim_time": True,
+                    "approach_time": 3.0,
+                },
+            ),
+        )
         assert transfer.wait_for_log("ready: active", 60), transfer.log()
         yield bridge, transfer, folder
     finally:
@@ -134,8 +161,10 @@ def test_the_tracker_drives_the_simulated_base_to_the_end_of_the_generated_path(
     odom = client.wait_for("/base/odom")[-1]
     miss = math.hypot(odom.pose.pose.position.x - states[-1, 0], odom.pose.pose.position.y - states[-1, 1])
     moved = math.hypot(states[-1, 0] - states[0, 0], states[-1, 1] - states[0, 1])
-    print(f"base tracked {moved:.2f} m over {times[-1]:.1f} s; ended {miss:.3f} m from the path's end "
-          f"(done at {sim_now(client) - end:+.1f} s after the plan's end)")
+    print(
+        f"base tracked {moved:.2f} m over {times[-1]:.1f} s; ended {miss:.3f} m from the path's end "
+        f"(done at {sim_now(client) - end:+.1f} s after the plan's end)"
+    )
     assert moved > 0.3 and miss < END_TOLERANCE, (miss, transfer.log()[-3000:])
 
 
@@ -186,15 +215,22 @@ def test_an_arm_away_from_the_start_starts_where_it_is_or_is_refused(client, nod
         last = np.array(command.points[-1].positions)
         duration = stamp_seconds(command.points[-1].time_from_start)
         start = stamp_seconds(command.header.stamp)
-        client.wait_for("/grasp_arm/joint_states", 1, duration + 60,
-                        predicate=lambda m: stamp_seconds(m.header.stamp) > start + duration + 1.0)
+        client.wait_for(
+            "/grasp_arm/joint_states",
+            1,
+            duration + 60,
+            predicate=lambda m: stamp_seconds(m.header.stamp) > start + duration + 1.0,
+        )
         states = client.wait_for("/grasp_arm/joint_states")
         during = [np.array(m.position) for m in states if start <= stamp_seconds(m.header.stamp) <= start + 0.3]
         assert during and np.max(np.abs(during[0] - arm)) < 0.1  # no jump at the start
         reached = np.array(states[-1].position)
-        print(f"arm started {np.max(np.abs(arm - last)):.2f} rad from its trajectory's end; ended "
-              f"{np.max(np.abs(reached[:6] - last[:6])):.3f} rad from it")
+        print(
+            f"arm started {np.max(np.abs(arm - last)):.2f} rad from its trajectory's end; ended "
+            f"{np.max(np.abs(reached[:6] - last[:6])):.3f} rad from it"
+        )
         assert np.max(np.abs(reached[:6] - last[:6])) < 0.1
     finally:
-        assert client.set_parameters("transfer_node", source="grasp_arm", robots=str(folder / "loose.yaml"))[0] \
-            .successful
+        assert client.set_parameters("transfer_node", source="grasp_arm", robots=str(folder / "loose.yaml"))[
+            0
+        ].successful

@@ -53,24 +53,39 @@ def nodes(tmp_path_factory, client):
     params = {
         # As fast as the machine goes, on /clock; simulating only while something runs, so that a
         # recording holds exactly one demonstration (no idle lead-in or tail to skew its phase).
-        "bridge_node": {"experiment": EXPERIMENT, "real_time_factor": 0.0, "publish_clock": True,
-                        "publish_rate": 30.0, "outcome_rate": 4.0, "pause_when_idle": True, "settle_time": 2.0},
+        "bridge_node": {
+            "experiment": EXPERIMENT,
+            "real_time_factor": 0.0,
+            "publish_clock": True,
+            "publish_rate": 30.0,
+            "outcome_rate": 4.0,
+            "pause_when_idle": True,
+            "settle_time": 2.0,
+        },
         # One recorder per robot, each recording its robot's demonstration alone: a robot's phase
         # runs from its first to its last message, so the arm must not be recorded standing idle
         # while the slower base finishes. The task label pairs the two bags.
         "rec_base": {"robots": "robots_c.yaml", "output": str(data), "record": SOURCE, **SIM},
         "rec_arm": {"robots": "robots_c.yaml", "output": str(data), "record": TARGET, **SIM},
         # C's preset, as the demo trains it (config/train/experiment_c.yaml).
-        "trainer_node": {"robots": "robots_c.yaml", "dataset": str(data), "output": str(model),
-                         "recipe": "experiment_c", "eval_every": 100, "validation_fraction": 0.0, **SIM},
+        "trainer_node": {
+            "robots": "robots_c.yaml",
+            "dataset": str(data),
+            "output": str(model),
+            "recipe": "experiment_c",
+            "eval_every": 100,
+            "validation_fraction": 0.0,
+            **SIM,
+        },
         "transfer_node": {"source": SOURCE, "model_topic": "/trainer_node/model", **SIM},
     }
     procs = {}
     try:
         for name, p in params.items():
             module = "recorder_node" if name.startswith("rec_") else name
-            procs[name] = NodeProcess.module(module, folder / f"{name}.log", name=name,
-                                             params_file=write_params(folder / f"{name}.yaml", name, p))
+            procs[name] = NodeProcess.module(
+                module, folder / f"{name}.log", name=name, params_file=write_params(folder / f"{name}.yaml", name, p)
+            )
         for proc in procs.values():
             assert proc.wait_for_log("ready", 60), proc.log()
         yield procs, data, model
@@ -146,8 +161,7 @@ def trained(client, nodes):
             assert robot in stop.message
     assert len([p for p in data.iterdir() if not p.name.endswith(".partial")]) == 2 * len(sim_tasks())
     # Every demonstration whole: the scripted ones all take the same time (C: base 16 s, arm 9.1 s).
-    counts = {(d.task, name): len(t.stamps) for d in read_dataset(data, robots)
-              for name, t in d.trajectories.items()}
+    counts = {(d.task, name): len(t.stamps) for d in read_dataset(data, robots) for name, t in d.trajectories.items()}
     assert len({n for (_, name), n in counts.items() if name == SOURCE}) == 1, counts
     assert len({n for (_, name), n in counts.items() if name == TARGET}) == 1, counts
     ok(client.trigger("/trainer_node/train"))

@@ -36,9 +36,11 @@ def publishers(client):
     from sensor_msgs.msg import JointState
 
     deep = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
-    return {"arm2": client.publisher("/arm2/joint_states", JointState, deep),
-            "arm3": client.publisher("/arm3/joint_states", JointState, deep),
-            "base": client.publisher("/base/odom", Odometry, SENSOR)}
+    return {
+        "arm2": client.publisher("/arm2/joint_states", JointState, deep),
+        "arm3": client.publisher("/arm3/joint_states", JointState, deep),
+        "base": client.publisher("/base/odom", Odometry, SENSOR),
+    }
 
 
 def start_recorder(tmp_path, name, robots_yaml, out, topics, **params):
@@ -57,9 +59,14 @@ def start_recorder(tmp_path, name, robots_yaml, out, topics, **params):
 
 def play(pubs, demo, names):
     """Publish a demonstration's states in stamp order, as the robots would."""
-    events = sorted(((stamp, name, state) for name in names
-                     for stamp, state in zip(demo.trajectories[name].stamps, demo.trajectories[name].states)),
-                    key=lambda e: e[0])
+    events = sorted(
+        (
+            (stamp, name, state)
+            for name in names
+            for stamp, state in zip(demo.trajectories[name].stamps, demo.trajectories[name].states)
+        ),
+        key=lambda e: e[0],
+    )
     for stamp, name, state in events:
         if name == "base":
             pubs[name].publish(odometry(*state, stamp))
@@ -74,8 +81,9 @@ def demos(count, seed):
 
 def test_paired_recordings_make_a_dataset(tmp_path, client, publishers, robots_yaml):
     out = tmp_path / "data"
-    proc = start_recorder(tmp_path, "rec_all", robots_yaml, out,
-                          ["/arm2/joint_states", "/arm3/joint_states", "/base/odom"])
+    proc = start_recorder(
+        tmp_path, "rec_all", robots_yaml, out, ["/arm2/joint_states", "/arm3/joint_states", "/base/odom"]
+    )
     tasks = demos(2, 5)
     try:
         for demo in tasks:
@@ -97,8 +105,10 @@ def test_paired_recordings_make_a_dataset(tmp_path, client, publishers, robots_y
     assert {bag_task(b) for b in bags} == {d.task for d in tasks}
     # Each topic's offered QoS is recorded, so `ros2 bag play` offers it the same way.
     meta = yaml.safe_load((bags[0] / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-    qos = {t["topic_metadata"]["name"]: t["topic_metadata"]["offered_qos_profiles"]
-           for t in meta["topics_with_message_count"]}
+    qos = {
+        t["topic_metadata"]["name"]: t["topic_metadata"]["offered_qos_profiles"]
+        for t in meta["topics_with_message_count"]
+    }
     text = str(qos["/arm2/joint_states"]).lower()
     assert "reliability: 1" in text or "reliable" in text, qos
     text = str(qos["/base/odom"]).lower()
@@ -116,8 +126,14 @@ def test_start_right_after_launch_records_from_the_first_message(tmp_path, clien
     returns is recorded whole (before, the start of it was lost: the subscription came 0.5 s later)."""
     out = tmp_path / "data"
     name = "rec_early"
-    proc = NodeProcess.module(NODE, tmp_path / f"{name}.log", name=name, params_file=write_params(
-        tmp_path / f"{name}.yaml", name, {"robots": str(robots_yaml), "output": str(out), "record": "arm2,arm3"}))
+    proc = NodeProcess.module(
+        NODE,
+        tmp_path / f"{name}.log",
+        name=name,
+        params_file=write_params(
+            tmp_path / f"{name}.yaml", name, {"robots": str(robots_yaml), "output": str(out), "record": "arm2,arm3"}
+        ),
+    )
     demo = demos(1, 3)[0]
     try:
         r = client.trigger(f"/{name}/start")  # waits for the service, not for the recorder's subscriptions
@@ -129,14 +145,14 @@ def test_start_right_after_launch_records_from_the_first_message(tmp_path, clien
         assert proc.stop(signal.SIGTERM) == 0, proc.log()
 
 
-def test_with_sim_time_standing_still_it_still_finds_publishers_and_records(tmp_path, client, publishers,
-                                                                             robots_yaml):
+def test_with_sim_time_standing_still_it_still_finds_publishers_and_records(tmp_path, client, publishers, robots_yaml):
     """use_sim_time with a simulator that publishes /clock only while it runs (bridge_node's
     pause_when_idle): the recorder's own housekeeping runs on the machine's clock, so it still
     subscribes while /clock stands still (on /clock, it had waited for the simulation to move)."""
     out = tmp_path / "data"
-    proc = start_recorder(tmp_path, "rec_sim", robots_yaml, out, ["/arm2/joint_states"], record="arm2",
-                          use_sim_time=True)  # no /clock at all: the node's clock stays at 0
+    proc = start_recorder(
+        tmp_path, "rec_sim", robots_yaml, out, ["/arm2/joint_states"], record="arm2", use_sim_time=True
+    )  # no /clock at all: the node's clock stays at 0
     try:
         assert client.trigger("/rec_sim/start").success
         for i in range(40):
@@ -150,8 +166,15 @@ def test_with_sim_time_standing_still_it_still_finds_publishers_and_records(tmp_
 def test_robots_recorded_apart_pair_by_task(tmp_path, client, publishers, robots_yaml):
     out = tmp_path / "data"
     demo = demos(3, 9)[2]
-    arms = start_recorder(tmp_path, "rec_arms", robots_yaml, out, ["/arm2/joint_states", "/arm3/joint_states"],
-                          record="arm2,arm3", task=demo.task)
+    arms = start_recorder(
+        tmp_path,
+        "rec_arms",
+        robots_yaml,
+        out,
+        ["/arm2/joint_states", "/arm3/joint_states"],
+        record="arm2,arm3",
+        task=demo.task,
+    )
     base = start_recorder(tmp_path, "rec_base", robots_yaml, out, ["/base/odom"], record="base", task=demo.task)
     try:
         # Demonstrated apart: the base first, then the arms.
@@ -194,8 +217,9 @@ def test_nothing_received_before_stop_is_lost(tmp_path, client, publishers, robo
     assert len(read_robot(out / bags[1], ROBOTS["arm2"]).trajectory.stamps) == 50
 
 
-def test_diagnostics_say_what_is_recorded_and_a_bad_parameter_call_changes_nothing(tmp_path, client, publishers,
-                                                                                  robots_yaml):
+def test_diagnostics_say_what_is_recorded_and_a_bad_parameter_call_changes_nothing(
+    tmp_path, client, publishers, robots_yaml
+):
     """/diagnostics: idle (OK), recording with a robot still silent (WARN, counts per robot), and the last bag
     after ~/stop; a set-parameters call holding one bad value applies none of its values."""
     from diagnostic_msgs.msg import DiagnosticArray
@@ -204,14 +228,19 @@ def test_diagnostics_say_what_is_recorded_and_a_bad_parameter_call_changes_nothi
 
     name = "rec_diag"
     out = tmp_path / "data"
-    proc = start_recorder(tmp_path, name, robots_yaml, out, ["/arm2/joint_states"], task="first",
-                          diagnostics_period=0.2)
+    proc = start_recorder(
+        tmp_path, name, robots_yaml, out, ["/arm2/joint_states"], task="first", diagnostics_period=0.2
+    )
     client.subscribe("/diagnostics", DiagnosticArray, RELIABLE)
 
     def status(predicate=lambda s: True):
         client.clear("/diagnostics")
-        mine = client.wait_for("/diagnostics", 1, 20, predicate=lambda m: any(
-            s.name == f"{name}: recording" and predicate(s) for s in m.status))
+        mine = client.wait_for(
+            "/diagnostics",
+            1,
+            20,
+            predicate=lambda m: any(s.name == f"{name}: recording" and predicate(s) for s in m.status),
+        )
         found = next(s for s in mine[-1].status if s.name == f"{name}: recording")
         return found, {kv.key: kv.value for kv in found.values}
 

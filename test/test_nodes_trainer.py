@@ -32,11 +32,21 @@ def client():
 @pytest.fixture(scope="module")
 def trainer(tmp_path_factory, dataset, client):
     folder = tmp_path_factory.mktemp("trainer")
-    params = write_params(folder / "params.yaml", NODE, {"dataset": str(dataset[0]), "robots": str(dataset[1]),
-                                                        "recipe": "defaults",
-                                                        "output": str(folder / "out" / "model.safetensors"),
-                                                        "steps": 40, "phase_features": 2, "isolate_std": True,
-                                                        "normalization": "centred", **SMALL})
+    params = write_params(
+        folder / "params.yaml",
+        NODE,
+        {
+            "dataset": str(dataset[0]),
+            "robots": str(dataset[1]),
+            "recipe": "defaults",
+            "output": str(folder / "out" / "model.safetensors"),
+            "steps": 40,
+            "phase_features": 2,
+            "isolate_std": True,
+            "normalization": "centred",
+            **SMALL,
+        },
+    )
     proc = NodeProcess.module(NODE, folder / "node.log", params_file=params)
     assert proc.wait_for_log("ready"), proc.log()
     yield proc, folder / "out" / "model.safetensors"
@@ -44,8 +54,11 @@ def trainer(tmp_path_factory, dataset, client):
 
 
 def progress(client, state=None):
-    return [json.loads(m.data) for m in client.wait_for(f"/{NODE}/progress", 0)
-            if state is None or json.loads(m.data)["state"] == state]
+    return [
+        json.loads(m.data)
+        for m in client.wait_for(f"/{NODE}/progress", 0)
+        if state is None or json.loads(m.data)["state"] == state
+    ]
 
 
 def wait_state(client, state, timeout=90.0):
@@ -124,9 +137,20 @@ def test_recipe_auto_searches_reports_each_fold_and_keeps_what_was_set(tmp_path,
     from corr_transfer.nodes.common import RELIABLE
 
     name, out = "trainer_auto", tmp_path / "auto.safetensors"
-    params = write_params(tmp_path / "params.yaml", name, {
-        "dataset": str(dataset[0]), "robots": str(dataset[1]), "output": str(out), "steps": 40,
-        "eval_every": 20, "targets_per_sample": 4, "search_trials": 6, "folds": 2})
+    params = write_params(
+        tmp_path / "params.yaml",
+        name,
+        {
+            "dataset": str(dataset[0]),
+            "robots": str(dataset[1]),
+            "output": str(out),
+            "steps": 40,
+            "eval_every": 20,
+            "targets_per_sample": 4,
+            "search_trials": 6,
+            "folds": 2,
+        },
+    )
     topic = f"/{name}/progress"
     client.subscribe(topic, String, RELIABLE)
     proc = NodeProcess.module(NODE, tmp_path / "node.log", params_file=params, name=name)
@@ -156,8 +180,9 @@ def test_diagnostics_report_the_training_state(client, trainer):
     from corr_transfer.nodes.common import RELIABLE
 
     client.subscribe("/diagnostics", DiagnosticArray, RELIABLE)
-    mine = client.wait_for("/diagnostics", 1, 30, predicate=lambda m: any(
-        s.name == f"{NODE}: training" for s in m.status))
+    mine = client.wait_for(
+        "/diagnostics", 1, 30, predicate=lambda m: any(s.name == f"{NODE}: training" for s in m.status)
+    )
     status = next(s for s in mine[-1].status if s.name == f"{NODE}: training")
     values = {kv.key: kv.value for kv in status.values}
     assert values["running"] in ("true", "false") and "state" in values

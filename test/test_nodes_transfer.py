@@ -182,8 +182,10 @@ def test_follows_announced_models_and_stops_cleanly(models, tmp_path, client):
 
     params = write_params(tmp_path / "p.yaml", "follower", {"source": SOURCE, "model_topic": "/test/model"})
     # A second node under another name (the usual remapping), reading its own section of the file.
-    proc = NodeProcess([PYTHON, "-m", "corr_transfer.nodes.transfer_node", *ros_args(params),
-                        "-r", "__node:=follower"], tmp_path / "follower.log")
+    proc = NodeProcess(
+        [PYTHON, "-m", "corr_transfer.nodes.transfer_node", *ros_args(params), "-r", "__node:=follower"],
+        tmp_path / "follower.log",
+    )
     try:
         assert proc.wait_for_log("ready"), proc.log()
         r = client.trigger("/follower/condition")
@@ -280,13 +282,26 @@ def test_lifecycle_transitions_through_the_lifecycle_services(client, io, models
     from trajectory_msgs.msg import JointTrajectory
 
     name = "managed"
-    robots = synthetic_robots_file(tmp_path / "robots.yaml", arm3={"controllers": {
-        "/managed_arm/arm_controller": ["j1", "j2"], "/managed_arm/gripper_controller": ["j3"]}})
-    params = write_params(tmp_path / "p.yaml", name, {"model": "/nonexistent/model.safetensors", "source": SOURCE,
-                                                     "robots": str(robots), "autostart": False,
-                                                     "controller_interface": "action", "points": 50})
-    proc = NodeProcess([PYTHON, "-m", "corr_transfer.nodes.transfer_node", *ros_args(params),
-                        "-r", f"__node:={name}"], tmp_path / "managed.log")
+    robots = synthetic_robots_file(
+        tmp_path / "robots.yaml",
+        arm3={"controllers": {"/managed_arm/arm_controller": ["j1", "j2"], "/managed_arm/gripper_controller": ["j3"]}},
+    )
+    params = write_params(
+        tmp_path / "p.yaml",
+        name,
+        {
+            "model": "/nonexistent/model.safetensors",
+            "source": SOURCE,
+            "robots": str(robots),
+            "autostart": False,
+            "controller_interface": "action",
+            "points": 50,
+        },
+    )
+    proc = NodeProcess(
+        [PYTHON, "-m", "corr_transfer.nodes.transfer_node", *ros_args(params), "-r", f"__node:={name}"],
+        tmp_path / "managed.log",
+    )
     from corr_transfer.nodes.common import RELIABLE
 
     for topic in ("/managed_arm/arm_controller/joint_trajectory", "/managed_arm/gripper_controller/joint_trajectory"):
@@ -316,8 +331,10 @@ def test_lifecycle_transitions_through_the_lifecycle_services(client, io, models
         publish_demo(client, io, stamps, states)
         r = client.trigger(f"/{name}/condition")
         assert r.success, r.message + proc.log()
-        assert ("arm3 on /arm3/joint_trajectory, /managed_arm/arm_controller/joint_trajectory, "
-                "/managed_arm/gripper_controller/joint_trajectory") in r.message, r.message
+        assert (
+            "arm3 on /arm3/joint_trajectory, /managed_arm/arm_controller/joint_trajectory, "
+            "/managed_arm/gripper_controller/joint_trajectory"
+        ) in r.message, r.message
         full = client.wait_for("/arm3/joint_trajectory")[-1]
         arm = client.wait_for("/managed_arm/arm_controller/joint_trajectory")[-1]
         gripper = client.wait_for("/managed_arm/gripper_controller/joint_trajectory")[-1]
@@ -372,8 +389,12 @@ def test_set_parameters_is_validated_as_a_whole(client, node):
         return declared, status["online"]
 
     assert online_now() == (False, False)
-    for bad in ({"online": True, "points": 1}, {"online": True, "limit_policy": "wrap"},
-                {"online": True, "condition_phases": "0.5,2"}, {"online": True, "model": "/no/such/file"}):
+    for bad in (
+        {"online": True, "points": 1},
+        {"online": True, "limit_policy": "wrap"},
+        {"online": True, "condition_phases": "0.5,2"},
+        {"online": True, "model": "/no/such/file"},
+    ):
         result = atomically(**bad)
         assert not result.successful, bad
         assert online_now() == (False, False), (bad, result.reason)  # nothing applied, in the node either
@@ -385,8 +406,9 @@ def test_set_parameters_is_validated_as_a_whole(client, node):
         assert atomically(online=False, points=50).successful
     # Ranges and read-only flags are in the descriptors, for `ros2 param describe`.
     request = DescribeParameters.Request(names=["points", "approach_time", "queue_depth", "online_start", "autostart"])
-    points, approach, queue, start, autostart = client.call(DescribeParameters, f"/{NODE}/describe_parameters",
-                                                            request).descriptors
+    points, approach, queue, start, autostart = client.call(
+        DescribeParameters, f"/{NODE}/describe_parameters", request
+    ).descriptors
     assert points.type == ParameterType.PARAMETER_INTEGER and points.integer_range[0].from_value == 2
     assert approach.floating_point_range[0].from_value == 0.0 and not approach.read_only
     assert queue.read_only and autostart.read_only
@@ -424,8 +446,11 @@ def test_trajectories_start_from_the_target_state_or_are_refused(client, io, nod
     first = client.wait_for("/arm3/joint_trajectory")[-1].points[0]
     assert np.allclose(first.positions, here, atol=1e-9)
     # A robot set with a small max_start_jump for arm3 and a cmd_vel_topic for the base.
-    robots = synthetic_robots_file(tmp_path / "robots.yaml", arm3={"max_start_jump": 0.01},
-                                   base={"cmd_vel_topic": "/base/cmd_vel", "velocity_limits": {"linear": 0.3}})
+    robots = synthetic_robots_file(
+        tmp_path / "robots.yaml",
+        arm3={"max_start_jump": 0.01},
+        base={"cmd_vel_topic": "/base/cmd_vel", "velocity_limits": {"linear": 0.3}},
+    )
     assert client.set_parameters(NODE, robots=str(robots))[0].successful
     try:
         plan = client.wait_for("/base/plan")[-1].poses[0].pose.position
@@ -465,8 +490,15 @@ def test_diagnostics(client, io, node):
     def ours(msg):
         return any(s.name.startswith(f"{NODE}: ") for s in msg.status)
 
-    msg = client.wait_for("/diagnostics", 1, 10, predicate=lambda m: ours(m) and any(
-        kv.key == "last condition latency (ms)" and kv.value != "none" for s in m.status for kv in s.values))[-1]
+    msg = client.wait_for(
+        "/diagnostics",
+        1,
+        10,
+        predicate=lambda m: (
+            ours(m)
+            and any(kv.key == "last condition latency (ms)" and kv.value != "none" for s in m.status for kv in s.values)
+        ),
+    )[-1]
     status = {s.name: s for s in msg.status}
     assert set(status) >= {f"{NODE}: model", f"{NODE}: conditioning", f"{NODE}: target arm3", f"{NODE}: target base"}
     model = status[f"{NODE}: model"]

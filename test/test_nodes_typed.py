@@ -44,9 +44,12 @@ TINY = ["steps=40", "eval_every=10"]
 def iface():
     found = interfaces.typed()
     if found is None:
-        pytest.fail(f"corr_transfer_interfaces is not usable ({interfaces.unavailable_reason()}): run the tests "
-                    f"with `bash run.sh test`, which builds it into .colcon/ (log: .colcon/build.log) and sets "
-                    f"LD_LIBRARY_PATH and PYTHONPATH", pytrace=False)
+        pytest.fail(
+            f"corr_transfer_interfaces is not usable ({interfaces.unavailable_reason()}): run the tests "
+            f"with `bash run.sh test`, which builds it into .colcon/ (log: .colcon/build.log) and sets "
+            f"LD_LIBRARY_PATH and PYTHONPATH",
+            pytrace=False,
+        )
     return found
 
 
@@ -69,8 +72,7 @@ def client(iface):
 def trainer(iface, client, tmp_path_factory):
     folder = tmp_path_factory.mktemp("typed_trainer")
     params = write_params(folder / "params.yaml", NODE, {"threads": 1})
-    proc = NodeProcess([installed(NODE), "--ros-args", "--params-file", str(params)], folder / "node.log",
-                       cwd=folder)
+    proc = NodeProcess([installed(NODE), "--ros-args", "--params-file", str(params)], folder / "node.log", cwd=folder)
     assert proc.wait_for_log("ready"), proc.log()
     assert "action ~/train_model" in proc.log(), proc.log()
     yield proc
@@ -99,8 +101,14 @@ class TrainClient:
         return future.result()
 
     def goal(self, dataset, robots, output, recipe="defaults", config_yaml=TINY_YAML, settings=TINY):
-        return self.iface.action.Train.Goal(dataset=str(dataset), robots=str(robots), output=str(output),
-                                            recipe=recipe, config_yaml=config_yaml, settings=list(settings))
+        return self.iface.action.Train.Goal(
+            dataset=str(dataset),
+            robots=str(robots),
+            output=str(output),
+            recipe=recipe,
+            config_yaml=config_yaml,
+            settings=list(settings),
+        )
 
     def send(self, goal, feedback: list):
         lock = threading.Lock()
@@ -161,8 +169,9 @@ def test_cancel_mid_training_writes_no_model(train_client, client, trainer, data
 
     output = tmp_path / "cancelled.safetensors"
     feedback: list = []
-    handle = train_client.send(train_client.goal(*dataset, output, settings=["steps=200000", "eval_every=10"]),
-                               feedback)
+    handle = train_client.send(
+        train_client.goal(*dataset, output, settings=["steps=200000", "eval_every=10"]), feedback
+    )
     assert handle.accepted
     deadline = time.monotonic() + 120.0
     while not any(f.state == "training" and math.isfinite(f.loss) for f in list(feedback)):
@@ -200,17 +209,20 @@ def bare_env() -> dict[str, str]:
     built = REPO / ".colcon"
     env = node_env()
     for key in ("PYTHONPATH", "LD_LIBRARY_PATH", "AMENT_PREFIX_PATH"):
-        env[key] = os.pathsep.join(p for p in env.get(key, "").split(os.pathsep)
-                                   if p and not Path(p).resolve().is_relative_to(built.resolve())
-                                   and "corr_transfer_interfaces" not in p)
+        env[key] = os.pathsep.join(
+            p
+            for p in env.get(key, "").split(os.pathsep)
+            if p and not Path(p).resolve().is_relative_to(built.resolve()) and "corr_transfer_interfaces" not in p
+        )
     return env
 
 
 def test_node_starts_without_the_interfaces(tmp_path):
     """A bare pip install has no corr_transfer_interfaces: the node starts, says so once, and serves ~/train."""
     env = bare_env()
-    proc = NodeProcess([installed(NODE), "--ros-args", "-r", "__node:=trainer_bare"], tmp_path / "node.log",
-                       env=env, cwd=tmp_path)
+    proc = NodeProcess(
+        [installed(NODE), "--ros-args", "-r", "__node:=trainer_bare"], tmp_path / "node.log", env=env, cwd=tmp_path
+    )
     try:
         assert proc.wait_for_log("ready"), proc.log()
         log = proc.log()
@@ -310,9 +322,12 @@ def test_condition_request_errors_say_what_is_wrong(iface, model):
     with pytest.raises(ConditioningError, match="unknown target"):
         interfaces.condition_input(model, request(early, targets=["arm9"]))
     # Explicit phases and two weighted sources: a blend.
-    two = [interfaces.observations_message(iface, arm2, [1.0, 2.0], np.zeros((2, arm2.state_size)),
-                                           phases=[0.1, 0.5], weight=3.0),
-           interfaces.observations_message(iface, base, [1.0, 2.0], np.zeros((2, 3)), weight=1.0)]
+    two = [
+        interfaces.observations_message(
+            iface, arm2, [1.0, 2.0], np.zeros((2, arm2.state_size)), phases=[0.1, 0.5], weight=3.0
+        ),
+        interfaces.observations_message(iface, base, [1.0, 2.0], np.zeros((2, 3)), weight=1.0),
+    ]
     condition = interfaces.condition_input(model, request(*two))
     assert condition.targets == ["arm3"] and condition.weights == {"arm2": 3.0, "base": 1.0}
     np.testing.assert_allclose(condition.observations["arm2"][0], [0.1, 0.5])
@@ -321,10 +336,23 @@ def test_condition_request_errors_say_what_is_wrong(iface, model):
 
 
 def test_transfer_status_from_the_json_record(iface):
-    record = {"model": "/m.safetensors", "source": "arm2", "online": True, "held": 12, "received": 40,
-              "skipped": 3, "source_publishers": 1, "decimations": 0, "conditionings": 5,
-              "lag_s": {"p50": 0.001, "p99": 0.004, "max": 0.005, "n": 40}, "condition_ms": None, "error": "",
-              "queue_depth": 50, "buffer_capacity": 20000, "last_condition_ms": 2.5}
+    record = {
+        "model": "/m.safetensors",
+        "source": "arm2",
+        "online": True,
+        "held": 12,
+        "received": 40,
+        "skipped": 3,
+        "source_publishers": 1,
+        "decimations": 0,
+        "conditionings": 5,
+        "lag_s": {"p50": 0.001, "p99": 0.004, "max": 0.005, "n": 40},
+        "condition_ms": None,
+        "error": "",
+        "queue_depth": 50,
+        "buffer_capacity": 20000,
+        "last_condition_ms": 2.5,
+    }
     msg = interfaces.transfer_status(iface, record, 12.5, state="active")
     assert msg.model_loaded and msg.state == "active" and msg.held == 12 and msg.queue_depth == 50
     assert msg.lag_s.n == 40 and msg.lag_s.p99 == 0.004
@@ -346,11 +374,23 @@ SERVICE = f"/{TRANSFER}/condition_observations"
 def transfer(iface, client, model_file, tmp_path_factory):
     """transfer_node from its installed executable, on the module's model, source arm2."""
     folder = tmp_path_factory.mktemp("typed_transfer")
-    params = write_params(folder / "params.yaml", TRANSFER, {"model": str(model_file), "source": "arm2",
-                                                             "points": 50, "max_conditioning": 1000,
-                                                             "status_rate": 5.0, "threads": 1})
-    proc = NodeProcess([installed("transfer_node"), "--ros-args", "--params-file", str(params),
-                        "-r", f"__node:={TRANSFER}"], folder / "node.log", cwd=folder)
+    params = write_params(
+        folder / "params.yaml",
+        TRANSFER,
+        {
+            "model": str(model_file),
+            "source": "arm2",
+            "points": 50,
+            "max_conditioning": 1000,
+            "status_rate": 5.0,
+            "threads": 1,
+        },
+    )
+    proc = NodeProcess(
+        [installed("transfer_node"), "--ros-args", "--params-file", str(params), "-r", f"__node:={TRANSFER}"],
+        folder / "node.log",
+        cwd=folder,
+    )
     try:
         assert proc.wait_for_log("ready"), proc.log()
         assert "~/condition_observations" in proc.log(), proc.log()
@@ -368,8 +408,11 @@ def outputs(iface, client, transfer):
 
     from corr_transfer.nodes.common import RELIABLE
 
-    for topic, kind in (("/arm3/joint_trajectory", JointTrajectory), ("/base/plan", PathMsg),
-                        (f"/{TRANSFER}/arm3/std", Float64MultiArray)):
+    for topic, kind in (
+        ("/arm3/joint_trajectory", JointTrajectory),
+        ("/base/plan", PathMsg),
+        (f"/{TRANSFER}/arm3/std", Float64MultiArray),
+    ):
         client.subscribe(topic, kind)
     # The statuses are reliable and volatile: a transient-local subscription would not match them.
     client.subscribe(f"/{TRANSFER}/status", String, RELIABLE)
@@ -434,8 +477,9 @@ def test_condition_observations_give_what_the_model_gives(iface, outputs, transf
     """One source's observations in the call: every other robot's trajectory and std, as
     CorrespondenceModel.transfer gives them for the same observations; nothing published."""
     client = outputs
-    request, phases, states = source_request(iface, model, task_demo(), points=40,
-                                             trajectory_start=interfaces.time_msg(1000.5))
+    request, phases, states = source_request(
+        iface, model, task_demo(), points=40, trajectory_start=interfaces.time_msg(1000.5)
+    )
     response = condition(client, iface, request)
     assert response.success, response.message + transfer.log()
     expected = model.transfer("arm2", phases, states, points=40)
@@ -466,16 +510,24 @@ def test_several_observed_robots_blend_by_their_weights(iface, outputs, model):
     arm2, base = demo.trajectories["arm2"], demo.trajectories["base"]
     start = min(float(arm2.stamps[0]), float(base.stamps[0]))
     pick = {n: np.linspace(0, len(demo.trajectories[n].stamps) - 1, 10).round().astype(int) for n in ("arm2", "base")}
-    observed = {n: (model.phase_of(n, demo.trajectories[n].stamps[pick[n]] - start),
-                    demo.trajectories[n].states[pick[n]]) for n in ("arm2", "base")}
+    observed = {
+        n: (model.phase_of(n, demo.trajectories[n].stamps[pick[n]] - start), demo.trajectories[n].states[pick[n]])
+        for n in ("arm2", "base")
+    }
     grid = np.linspace(0.0, 1.0, 30)
     results = {}
     for weights in ({"arm2": 3.0, "base": 1.0}, {"arm2": 0.0, "base": 0.0}):
         request = iface.srv.Condition.Request(points=30, start=interfaces.time_msg(start))
         request.observations = [
-            interfaces.observations_message(iface, model.robots[n], demo.trajectories[n].stamps[pick[n]],
-                                            demo.trajectories[n].states[pick[n]], weight=weights[n])
-            for n in ("arm2", "base")]
+            interfaces.observations_message(
+                iface,
+                model.robots[n],
+                demo.trajectories[n].stamps[pick[n]],
+                demo.trajectories[n].states[pick[n]],
+                weight=weights[n],
+            )
+            for n in ("arm2", "base")
+        ]
         response = condition(client, iface, request)
         assert response.success, response.message
         assert [t.robot for t in response.trajectories] == ["arm3"]
@@ -485,8 +537,7 @@ def test_several_observed_robots_blend_by_their_weights(iface, outputs, model):
 
         _, values = command_to_arrays(model.robots["arm3"], response.trajectories[0].joint_trajectory)
         np.testing.assert_allclose(values, mean, atol=1e-5)
-        np.testing.assert_allclose(interfaces.std_arrays(response.trajectories[0].std)[2], std, rtol=1e-4,
-                                   atol=1e-7)
+        np.testing.assert_allclose(interfaces.std_arrays(response.trajectories[0].std)[2], std, rtol=1e-4, atol=1e-7)
         assert ("blended by weights" if blend else "equal shares") in response.message, response.message
         results[bool(blend)] = values
     assert not np.allclose(results[True], results[False], atol=1e-4)  # the weights matter
@@ -508,16 +559,19 @@ def test_bad_requests_say_why_and_change_nothing(iface, outputs, transfer, model
         return request
 
     def with_sample(edit):
-        entry = interfaces.observations_message(iface, model.robots["arm2"],
-                                                [s.header.stamp.sec + s.header.stamp.nanosec * 1e-9
-                                                 for s in arm2.joint_states],
-                                                np.array([list(s.position) for s in arm2.joint_states]))
+        entry = interfaces.observations_message(
+            iface,
+            model.robots["arm2"],
+            [s.header.stamp.sec + s.header.stamp.nanosec * 1e-9 for s in arm2.joint_states],
+            np.array([list(s.position) for s in arm2.joint_states]),
+        )
         edit(entry.joint_states[3])
         return [entry]
 
     def base_with(orientation):
-        entry = interfaces.observations_message(iface, model.robots["base"], demo.trajectories["base"].stamps[:5],
-                                                demo.trajectories["base"].states[:5])
+        entry = interfaces.observations_message(
+            iface, model.robots["base"], demo.trajectories["base"].stamps[:5], demo.trajectories["base"].states[:5]
+        )
         o = entry.odometry[2].pose.pose.orientation
         o.x, o.y, o.z, o.w = orientation
         return [entry]
@@ -530,16 +584,25 @@ def test_bad_requests_say_why_and_change_nothing(iface, outputs, transfer, model
 
     cases = [
         (bad(observations=[]), "no observations in the request"),
-        (bad(observations=[iface.msg.RobotObservations(robot="drone", joint_states=list(arm2.joint_states))]),
-         "unknown robot 'drone'"),
+        (
+            bad(observations=[iface.msg.RobotObservations(robot="drone", joint_states=list(arm2.joint_states))]),
+            "unknown robot 'drone'",
+        ),
         (bad(observations=with_sample(rename)), "joint_states[3]: JointState lacks joint(s) ['elbow']"),
         (bad(observations=with_sample(nan)), "joint_states[3]: non-finite state"),
         (bad(observations=base_with((0.0, 0.0, 0.0, 0.0))), "zero orientation quaternion"),
         (bad(observations=base_with((0.0, 0.0, float("inf"), 1.0))), "non-finite orientation quaternion"),
         (bad(observations=base_with((0.0, 0.0, 0.8, 1.2))), "has norm"),
-        (bad(observations=[iface.msg.RobotObservations(robot="base", odometry=[Odometry()],
-                                                       joint_states=list(arm2.joint_states))]),
-         "fill odometry, not joint_states"),
+        (
+            bad(
+                observations=[
+                    iface.msg.RobotObservations(
+                        robot="base", odometry=[Odometry()], joint_states=list(arm2.joint_states)
+                    )
+                ]
+            ),
+            "fill odometry, not joint_states",
+        ),
         (bad(points=1), "points must be 0"),
         (bad(targets=["arm9"]), "unknown target robot(s) arm9"),
         (bad(targets=["arm2", "arm3"]), "no outputs for arm2 (it is the node's source 'arm2')"),
@@ -636,10 +699,12 @@ def test_publish_true_sends_what_condition_sends_from_the_current_state(iface, o
         np.testing.assert_allclose(values[0], current, atol=1e-9)  # begins where the arm is
         joined = times >= 1.0  # approach_time 1 s: from then on, exactly the generated trajectory
         np.testing.assert_allclose(values[joined], expected.mean[joined], atol=1e-5)
-        published = client.wait_for("/arm3/joint_trajectory", predicate=lambda m: stamp_of(m) == pytest.approx(
-            5000.25))[-1]
-        assert [list(p.positions) for p in published.points] == [list(p.positions)
-                                                                 for p in arm3.joint_trajectory.points]
+        published = client.wait_for(
+            "/arm3/joint_trajectory", predicate=lambda m: stamp_of(m) == pytest.approx(5000.25)
+        )[-1]
+        assert [list(p.positions) for p in published.points] == [
+            list(p.positions) for p in arm3.joint_trajectory.points
+        ]
         plan = client.wait_for("/base/plan", predicate=lambda m: stamp_of(m) == pytest.approx(5000.25))[-1]
         assert len(plan.poses) == 60 and len(response.trajectories[0].path.poses) == 60
         std = client.wait_for(f"/{TRANSFER}/arm3/std", predicate=lambda m: m.layout.dim[0].size == 60)[-1]
@@ -654,16 +719,30 @@ def test_publish_true_sends_what_condition_sends_from_the_current_state(iface, o
         assert len(interfaces.std_arrays(base.std)[2]) == 60  # the refused prediction's std, still reported
     finally:
         # The arm's state no longer counts (later tests see no current state), and the default back.
-        assert all(r.successful for r in client.set_parameters(TRANSFER, require_current_state=False,
-                                                               max_state_age=0.001))
+        assert all(
+            r.successful for r in client.set_parameters(TRANSFER, require_current_state=False, max_state_age=0.001)
+        )
     assert transfer.alive()
 
 
 def test_transfer_node_starts_without_the_interfaces(client, model_file, tmp_path):
     """Without corr_transfer_interfaces, transfer_node says so once and has no typed service or status."""
     name = "transfer_bare"
-    proc = NodeProcess([installed("transfer_node"), "--ros-args", "-p", f"model:={model_file}", "-p", "source:=arm2",
-                        "-r", f"__node:={name}"], tmp_path / "node.log", env=bare_env(), cwd=tmp_path)
+    proc = NodeProcess(
+        [
+            installed("transfer_node"),
+            "--ros-args",
+            "-p",
+            f"model:={model_file}",
+            "-p",
+            "source:=arm2",
+            "-r",
+            f"__node:={name}",
+        ],
+        tmp_path / "node.log",
+        env=bare_env(),
+        cwd=tmp_path,
+    )
     try:
         assert proc.wait_for_log("ready"), proc.log()
         log = proc.log()

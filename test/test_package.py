@@ -33,11 +33,23 @@ def test_every_executable_resolves_through_the_ament_index(installed, exe):
 
 def test_installed_cli_runs_from_the_install_space(installed, tmp_path):
     _, env = installed
-    proc = subprocess.run(ros2_run_command(env, "corr-transfer") + ["--help"], env=env, cwd=tmp_path,
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        ros2_run_command(env, "corr-transfer") + ["--help"],
+        env=env,
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr
     assert "demo" in proc.stdout and "train" in proc.stdout and "transfer" in proc.stdout
-    where = subprocess.run(["python3", "-c", "import corr_transfer; print(corr_transfer.__file__)"], env=env,
-                           cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    where = subprocess.run(
+        ["python3", "-c", "import corr_transfer; print(corr_transfer.__file__)"],
+        env=env,
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert where.returncode == 0, where.stderr
     assert Path(where.stdout.strip()).is_relative_to(installed[0]), "the installed package must be the one imported"

@@ -49,14 +49,35 @@ PYTHON_KEYS = {
 WORKSPACE = {"corr_transfer_interfaces": "corr_transfer_interfaces/package.xml"}
 # Not in rosdep/python.yaml at the commit above (python3-pytorch-pip is there only as an alias to an
 # end-of-life migration entry): installed from requirements.txt, by its pip name.
-PIP_ONLY = {"torch": "torch", "safetensors": "safetensors", "rosbags": "rosbags", "mcap": "mcap",
-            "movement_primitives": "movement_primitives", "optuna": "optuna",
-            "mcap-ros2-support": "mcap-ros2-support"}
+PIP_ONLY = {
+    "torch": "torch",
+    "safetensors": "safetensors",
+    "rosbags": "rosbags",
+    "mcap": "mcap",
+    "movement_primitives": "movement_primitives",
+    "optuna": "optuna",
+    "mcap-ros2-support": "mcap-ros2-support",
+}
 # What the old package.xml named: keys rosdep does not resolve.
-UNRESOLVED = ("ament_python", "python3-pytorch-pip", "python3-safetensors-pip", "python3-rosbags-pip",
-              "python3-movement-primitives-pip", "python3-mcap-pip", "python3-mcap-ros2-support-pip")
-DEPENDS = ("depend", "build_depend", "build_export_depend", "buildtool_depend", "buildtool_export_depend",
-           "exec_depend", "test_depend", "doc_depend")
+UNRESOLVED = (
+    "ament_python",
+    "python3-pytorch-pip",
+    "python3-safetensors-pip",
+    "python3-rosbags-pip",
+    "python3-movement-primitives-pip",
+    "python3-mcap-pip",
+    "python3-mcap-ros2-support-pip",
+)
+DEPENDS = (
+    "depend",
+    "build_depend",
+    "build_export_depend",
+    "buildtool_depend",
+    "buildtool_export_depend",
+    "exec_depend",
+    "test_depend",
+    "doc_depend",
+)
 
 
 def keys(path: Path) -> dict[str, list[str]]:

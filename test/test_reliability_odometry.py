@@ -15,8 +15,11 @@ import pytest
 from ros_helpers import NodeProcess, RosClient, odometry, pick_domain_id, train_synthetic_model, write_params
 
 NODE = "odom_transfer_node"
-BAD = {"zero": (0.0, 0.0, 0.0, 0.0), "infinite": (0.0, 0.0, math.inf, math.inf),
-       "scaled by 2": (0.0, 0.0, 2 * math.sin(math.pi / 4), 2 * math.cos(math.pi / 4))}
+BAD = {
+    "zero": (0.0, 0.0, 0.0, 0.0),
+    "infinite": (0.0, 0.0, math.inf, math.inf),
+    "scaled by 2": (0.0, 0.0, 2 * math.sin(math.pi / 4), 2 * math.cos(math.pi / 4)),
+}
 
 
 @pytest.fixture(scope="module")
@@ -61,8 +64,10 @@ def test_a_flood_of_bad_quaternions_gives_no_observation(tmp_path, client):
         assert "orientation quaternion" in log and "Traceback" not in log, log
         # Each kind of fault is warned about under its own text, not hidden behind another's throttle.
         for kind in ("zero orientation quaternion", "non-finite orientation quaternion", "norm"):
-            assert any("skipped a message on /base/odom" in line and kind in line for line in log.splitlines()), \
-                (kind, log)
+            assert any("skipped a message on /base/odom" in line and kind in line for line in log.splitlines()), (
+                kind,
+                log,
+            )
         # Good odometry after the flood is taken as before.
         for i in range(30):
             pub.publish(odometry(0.01 * i, 0.0, 0.01 * i, t0 + 2.0 + 0.05 * i))

@@ -43,6 +43,7 @@ ARM, BASE, ARM3 = ROBOTS["arm2"], ROBOTS["base"], ROBOTS["arm3"]
 
 # --------------------------------------------------------------------- independent readers
 
+
 def mcap_tolerant(path: Path) -> dict[str, list]:
     """Decoded messages by topic of a possibly truncated MCAP file, read with mcap + mcap_ros2 only.
 
@@ -62,8 +63,7 @@ def mcap_tolerant(path: Path) -> dict[str, list]:
                 elif isinstance(record, Message):
                     channel = channels[record.channel_id]
                     if channel.id not in decoders:
-                        decoders[channel.id] = factory.decoder_for(channel.message_encoding,
-                                                                   schemas[channel.schema_id])
+                        decoders[channel.id] = factory.decoder_for(channel.message_encoding, schemas[channel.schema_id])
                     out[channel.topic].append(decoders[channel.id](record.data))
         except (McapError, ValueError, struct.error):
             pass  # the tail the kill cut
@@ -98,6 +98,7 @@ def digest(folder: Path) -> dict[str, str]:
 
 # -------------------------------------------------------------------------- unit tests
 
+
 def write_partial(folder: Path, name: str = "rec") -> tuple[bytes, Path, list[tuple[str, int, bytes]]]:
     """A bag written in small flushed chunks; returns (the .mcap as a killed writer leaves it, the finished
     bag, every message as (topic, time, cdr) in write order)."""
@@ -112,7 +113,7 @@ def write_partial(folder: Path, name: str = "rec") -> tuple[bytes, Path, list[tu
             w.add_topic(ARM3.state_topic, ARM3.state_type)
         if i > 25 and i % 7 == 0:
             robot = ARM3
-        state = np.array([0.01 * i, -0.02 * i, 0.1][:robot.state_size])
+        state = np.array([0.01 * i, -0.02 * i, 0.1][: robot.state_size])
         msg = state_message(robot, t, state)
         w.write(robot.state_topic, msg, int(t * 1e9))
         sent.append((robot.state_topic, int(t * 1e9), bytes(bags.TYPESTORE.serialize_cdr(msg, robot.state_type))))
@@ -131,7 +132,7 @@ def chunk_ends(finished: Path) -> list[tuple[int, int]]:
     ends = []
     for index in sorted(indexes, key=lambda i: i.chunk_start_offset):
         start, end = index.chunk_start_offset, index.chunk_start_offset + index.chunk_length
-        records = breakup_chunk(Chunk.read(ReadDataStream(BytesIO(data[start + 9:end]))), validate_crc=True)
+        records = breakup_chunk(Chunk.read(ReadDataStream(BytesIO(data[start + 9 : end]))), validate_crc=True)
         ends.append((end, sum(isinstance(r, Message) for r in records)))
     return ends
 
@@ -151,7 +152,7 @@ def test_recover_bag_at_many_cuts(tmp_path):
         partial.mkdir(parents=True)
         (partial / "rec.mcap").write_bytes(full[:cut])
         result = recover_bag(partial)
-        expected = sent[:sum(n for end, n in ends if end <= cut)]
+        expected = sent[: sum(n for end, n in ends if end <= cut)]
         assert not partial.exists(), cut  # recovered (or empty): the partial is gone only after the bag is made
         if not expected:
             assert result.path is None, (cut, result)
@@ -170,8 +171,10 @@ def test_recover_bag_at_many_cuts(tmp_path):
         assert counts == dict(want) and meta["message_count"] == len(expected), cut
         assert bag_task(result.path) == "cut task"
         assert meta["custom_data"][RECOVERED_FROM_KEY] == "rec.partial"
-        qos = {t["topic_metadata"]["name"]: t["topic_metadata"]["offered_qos_profiles"]
-               for t in meta["topics_with_message_count"]}
+        qos = {
+            t["topic_metadata"]["name"]: t["topic_metadata"]["offered_qos_profiles"]
+            for t in meta["topics_with_message_count"]
+        }
         assert qos[ARM.state_topic][0]["reliability"] == "reliable", cut  # the offered QoS survives
         if ARM.state_topic in want:
             assert len(list(read_messages(result.path, [ARM.state_topic]))) == want[ARM.state_topic]
@@ -353,8 +356,10 @@ def publishers(client):
     from sensor_msgs.msg import JointState
 
     deep = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
-    return {"arm2": client.publisher(ARM.state_topic, JointState, deep),
-            "base": client.publisher(BASE.state_topic, Odometry, deep)}
+    return {
+        "arm2": client.publisher(ARM.state_topic, JointState, deep),
+        "base": client.publisher(BASE.state_topic, Odometry, deep),
+    }
 
 
 def start_recorder(tmp_path, name, robots_yaml, out, wait_topics=(ARM.state_topic, BASE.state_topic), **params):
@@ -426,15 +431,18 @@ def test_sigkill_mid_demonstration_then_restart(tmp_path, client, publishers, ro
     for name, robot in (("arm2", ARM), ("base", BASE)):
         got = [stamp_of(m) for m in on_disk.get(robot.state_topic, [])]
         stamps = [s for _, s in sent[name]]
-        assert np.allclose(got, stamps[:len(got)]), name  # a prefix of what was sent: nothing reordered or lost
+        assert np.allclose(got, stamps[: len(got)]), name  # a prefix of what was sent: nothing reordered or lost
         due = [s for t, s in sent[name] if t < killed_at - (flush + 0.1 + 0.3)]
         assert len(got) >= len(due) > 100, (name, len(got), len(due))
         sent_before_kill = sum(1 for t, _ in sent[name] if t < killed_at)
         lost_window = killed_at - max((t for t, s in sent[name] if s <= got[-1]), default=killed_at)
         figures[name] = (sent_before_kill, len(got), round(lost_window, 3))
-    print(f"\nSIGKILL after 3 s at 100 Hz (arm2) / 50 Hz (base), flush_period {flush} s: "
-          + "; ".join(f"{n}: sent before kill {s}, readable after kill {g}, last {w} s lost"
-                      for n, (s, g, w) in figures.items()))
+    print(
+        f"\nSIGKILL after 3 s at 100 Hz (arm2) / 50 Hz (base), flush_period {flush} s: "
+        + "; ".join(
+            f"{n}: sent before kill {s}, readable after kill {g}, last {w} s lost" for n, (s, g, w) in figures.items()
+        )
+    )
 
     # (b) Restart on the same folder: the partial becomes a complete bag, read back by the project reader
     # and mcap's indexed reader; a new ~/start writes a new bag and the recovered one stays as it is.
@@ -452,8 +460,10 @@ def test_sigkill_mid_demonstration_then_restart(tmp_path, client, publishers, ro
             assert np.allclose(trajectory.stamps, [stamp_of(m) for m in on_disk[robot.state_topic]])
         assert {t: len(m) for t, m in mcap_complete(bag).items()} == {t: len(m) for t, m in on_disk.items()}
         meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-        qos = {t["topic_metadata"]["name"]: t["topic_metadata"]["offered_qos_profiles"][0]["reliability"]
-               for t in meta["topics_with_message_count"]}
+        qos = {
+            t["topic_metadata"]["name"]: t["topic_metadata"]["offered_qos_profiles"][0]["reliability"]
+            for t in meta["topics_with_message_count"]
+        }
         assert qos == {ARM.state_topic: "reliable", BASE.state_topic: "reliable"}
         recovered = digest(bag)
 
@@ -495,8 +505,10 @@ def test_signal_while_recording_closes_the_bag(tmp_path, client, publishers, rob
     assert "stopped while recording: wrote" in log, log
     bag = out / "signalled_arm2+base_000"
     assert sorted(p.name for p in out.iterdir()) == [bag.name]
-    assert {t: len(m) for t, m in mcap_complete(bag).items()} == \
-        {ARM.state_topic: len(sent["arm2"]), BASE.state_topic: len(sent["base"])}
+    assert {t: len(m) for t, m in mcap_complete(bag).items()} == {
+        ARM.state_topic: len(sent["arm2"]),
+        BASE.state_topic: len(sent["base"]),
+    }
     assert len(read_robot(bag, ARM).trajectory.stamps) == len(sent["arm2"])
 
 
@@ -530,8 +542,11 @@ def test_bad_odometry_flood_is_left_out_and_counted_by_kind(tmp_path, client, pu
 
     out = tmp_path / "data"
     proc = start_recorder(tmp_path, "rec_flood", robots_yaml, out, task="flood")
-    bad = {"zero quaternion": (0.0, 0.0, 0.0, 0.0), "non-finite quaternion": (0.0, 0.0, float("inf"), float("inf")),
-           "non-unit quaternion": (0.0, 0.0, 2 * np.sin(np.pi / 4), 2 * np.cos(np.pi / 4))}
+    bad = {
+        "zero quaternion": (0.0, 0.0, 0.0, 0.0),
+        "non-finite quaternion": (0.0, 0.0, float("inf"), float("inf")),
+        "non-unit quaternion": (0.0, 0.0, 2 * np.sin(np.pi / 4), 2 * np.cos(np.pi / 4)),
+    }
     sent_good, sent_bad = [], {k: 0 for k in bad}
     try:
         r = client.trigger("/rec_flood/start")

@@ -26,8 +26,17 @@ from ros_helpers import (
 
 SOURCE, TARGET = "base", "grasp_arm"
 TASK = "C-test-00"
-BRIDGE = {"experiment": "C", "real_time_factor": 0.0, "publish_clock": True, "publish_rate": 30.0,
-          "outcome_rate": 0.0, "pause_when_idle": True, "settle_time": 0.5, "demo_robots": SOURCE, "task": TASK}
+BRIDGE = {
+    "experiment": "C",
+    "real_time_factor": 0.0,
+    "publish_clock": True,
+    "publish_rate": 30.0,
+    "outcome_rate": 0.0,
+    "pause_when_idle": True,
+    "settle_time": 0.5,
+    "demo_robots": SOURCE,
+    "task": TASK,
+}
 
 
 @pytest.fixture(scope="module")
@@ -49,15 +58,19 @@ def client():
 
 
 def start(name: str, folder, params: dict, tag: str) -> NodeProcess:
-    proc = NodeProcess.module(name, folder / f"{name}_{tag}.log",
-                              params_file=write_params(folder / f"{name}_{tag}.yaml", name, params))
+    proc = NodeProcess.module(
+        name, folder / f"{name}_{tag}.log", params_file=write_params(folder / f"{name}_{tag}.yaml", name, params)
+    )
     assert proc.wait_for_log("ready", 60), proc.log()
     return proc
 
 
 def endpoints(client, topic: str, kind: str) -> set[bytes]:
-    infos = (client.node.get_publishers_info_by_topic(topic) if kind == "publisher"
-             else client.node.get_subscriptions_info_by_topic(topic))
+    infos = (
+        client.node.get_publishers_info_by_topic(topic)
+        if kind == "publisher"
+        else client.node.get_subscriptions_info_by_topic(topic)
+    )
     return {bytes(i.endpoint_gid) for i in infos}
 
 
@@ -168,17 +181,27 @@ def _trainer_params(tmp_path) -> dict:
     for i, task in enumerate(synthetic.tasks(4, seed=5)):
         write_demonstration(tmp_path / "data" / f"demo_{i}", synthetic.demonstrate(task, 10.0 * i), robots)
     (tmp_path / "robots.yaml").write_text(yaml.safe_dump(robots.to_dict(), sort_keys=False))
-    return {"dataset": str(tmp_path / "data"), "robots": str(tmp_path / "robots.yaml"), "recipe": "defaults",
-            "output": str(tmp_path / "model.safetensors"), "steps": 100000, "eval_every": 10, "batch_size": 4,
-            "encoder_layers": [16, 16], "decoder_layers": [16, 16]}
+    return {
+        "dataset": str(tmp_path / "data"),
+        "robots": str(tmp_path / "robots.yaml"),
+        "recipe": "defaults",
+        "output": str(tmp_path / "model.safetensors"),
+        "steps": 100000,
+        "eval_every": 10,
+        "batch_size": 4,
+        "encoder_layers": [16, 16],
+        "decoder_layers": [16, 16],
+    }
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 @pytest.mark.parametrize("name", ["transfer_node", "bridge_node", "trainer_node"])
 def test_signals_stop_cleanly(name, sig, client, model, tmp_path):
     """Each node, busy (the trainer mid-training, the bridge simulating), exits 0 without a traceback."""
-    params = {"transfer_node": {"model": str(model), "source": SOURCE},
-              "bridge_node": {**BRIDGE, "pause_when_idle": False, "real_time_factor": 1.0}}.get(name)
+    params = {
+        "transfer_node": {"model": str(model), "source": SOURCE},
+        "bridge_node": {**BRIDGE, "pause_when_idle": False, "real_time_factor": 1.0},
+    }.get(name)
     proc = start(name, tmp_path, params if params is not None else _trainer_params(tmp_path), "signal")
     try:
         if name == "trainer_node":

@@ -42,8 +42,16 @@ from ros_helpers import NodeProcess, RosClient, pick_domain_id, write_params
 NODE = "trainer_node"
 SMALL = {"encoder_layers": [32, 64, 64], "decoder_layers": [64, 64], "batch_size": 8, "eval_every": 10}
 # lr_decay: the learning rate at a resumed step must be the uninterrupted run's (a function of the step).
-TINY = TrainConfig(steps=30, eval_every=10, batch_size=8, targets_per_sample=4, seed=2,
-                   encoder_layers=(32, 64, 64), decoder_layers=(64, 64), lr_decay=0.5)
+TINY = TrainConfig(
+    steps=30,
+    eval_every=10,
+    batch_size=8,
+    targets_per_sample=4,
+    seed=2,
+    encoder_layers=(32, 64, 64),
+    decoder_layers=(64, 64),
+    lr_decay=0.5,
+)
 
 
 class Killed(Exception):
@@ -55,6 +63,7 @@ def kill_at(stage: str, step: int):
         if status["stage"] == stage and status["step"] == step:
             raise Killed
         return True
+
     return on_step
 
 
@@ -77,16 +86,26 @@ def uninterrupted(demos, synthetic_robots):
 
 
 @pytest.mark.parametrize("stage, step", [("select", 20), ("select", 30), ("refit", 10)])
-def test_resumed_training_ends_with_the_uninterrupted_weights(tmp_path, demos, synthetic_robots, uninterrupted,
-                                                              stage, step):
+def test_resumed_training_ends_with_the_uninterrupted_weights(
+    tmp_path, demos, synthetic_robots, uninterrupted, stage, step
+):
     digest = dataset_digest(demos, synthetic_robots)
     ckpt = training_checkpoint_path(tmp_path / "model.safetensors")
     with pytest.raises(Killed):
-        train(demos, synthetic_robots, TINY, progress=False, on_step=kill_at(stage, step), data_digest=digest,
-              checkpoint=ckpt)
-    assert resume_point(ckpt, TINY, synthetic_robots, digest) == {"stage": stage, "step": step,
-                                                                   "steps": 30 if stage == "select" else
-                                                                   uninterrupted.summary["kept_step"]}
+        train(
+            demos,
+            synthetic_robots,
+            TINY,
+            progress=False,
+            on_step=kill_at(stage, step),
+            data_digest=digest,
+            checkpoint=ckpt,
+        )
+    assert resume_point(ckpt, TINY, synthetic_robots, digest) == {
+        "stage": stage,
+        "step": step,
+        "steps": 30 if stage == "select" else uninterrupted.summary["kept_step"],
+    }
     # The file is safetensors tensors plus a JSON record: nothing to unpickle.
     with safe_open(str(ckpt), framework="pt") as f:
         keys = set(f.keys())
@@ -105,20 +124,34 @@ def test_resumed_training_ends_with_the_uninterrupted_weights(tmp_path, demos, s
     assert remove_training_state(ckpt) and not ckpt.exists()
 
 
-def test_another_config_or_dataset_is_refused_and_no_resume_starts_afresh(tmp_path, demos, synthetic_robots,
-                                                                         uninterrupted):
+def test_another_config_or_dataset_is_refused_and_no_resume_starts_afresh(
+    tmp_path, demos, synthetic_robots, uninterrupted
+):
     digest = dataset_digest(demos, synthetic_robots)
     ckpt = tmp_path / "m.safetensors.training"
     with pytest.raises(Killed):
-        train(demos, synthetic_robots, TINY, progress=False, on_step=kill_at("select", 10), data_digest=digest,
-              checkpoint=ckpt)
+        train(
+            demos,
+            synthetic_robots,
+            TINY,
+            progress=False,
+            on_step=kill_at("select", 10),
+            data_digest=digest,
+            checkpoint=ckpt,
+        )
     before = ckpt.read_bytes()
     longer = TrainConfig(**{**TINY.__dict__, "steps": 50})
     with pytest.raises(CheckpointMismatch, match=r"steps 30 in the checkpoint, now 50"):
         train(demos, synthetic_robots, longer, progress=False, data_digest=digest, checkpoint=ckpt)
     with pytest.raises(CheckpointMismatch, match="another dataset"):
-        train(demos[:-1], synthetic_robots, TINY, progress=False, checkpoint=ckpt,
-              data_digest=dataset_digest(demos[:-1], synthetic_robots))
+        train(
+            demos[:-1],
+            synthetic_robots,
+            TINY,
+            progress=False,
+            checkpoint=ckpt,
+            data_digest=dataset_digest(demos[:-1], synthetic_robots),
+        )
     assert ckpt.read_bytes() == before  # refusing touches nothing
     # resume=False: the old checkpoint goes at once, the training is a fresh one.
     fresh = train(demos, synthetic_robots, TINY, progress=False, data_digest=digest, checkpoint=ckpt, resume=False)
@@ -126,13 +159,21 @@ def test_another_config_or_dataset_is_refused_and_no_resume_starts_afresh(tmp_pa
     assert read_training_metadata(ckpt)["stage"] == "refit"  # its own, written as it went
 
 
-def test_damaged_checkpoint_is_refused_and_a_stray_temporary_is_harmless(tmp_path, demos, synthetic_robots,
-                                                                         uninterrupted):
+def test_damaged_checkpoint_is_refused_and_a_stray_temporary_is_harmless(
+    tmp_path, demos, synthetic_robots, uninterrupted
+):
     digest = dataset_digest(demos, synthetic_robots)
     ckpt = tmp_path / "m.safetensors.training"
     with pytest.raises(Killed):
-        train(demos, synthetic_robots, TINY, progress=False, on_step=kill_at("select", 20), data_digest=digest,
-              checkpoint=ckpt)
+        train(
+            demos,
+            synthetic_robots,
+            TINY,
+            progress=False,
+            on_step=kill_at("select", 20),
+            data_digest=digest,
+            checkpoint=ckpt,
+        )
     # A kill in the middle of writing the next checkpoint leaves half a temporary beside it.
     stray = tmp_path / ".m.safetensors.training.tmp"
     stray.write_bytes(ckpt.read_bytes()[:500])
@@ -164,17 +205,36 @@ def test_cli_train_resumes_refuses_and_cleans_up(tmp_path, capsys, synthetic_bag
     torch.set_num_threads(1)
     demos = read_dataset(synthetic_bags, synthetic_robots)
     digest = dataset_digest(demos, synthetic_robots)
-    config = TrainConfig(steps=30, seed=1, eval_every=10, batch_size=8, encoder_layers=(32, 64, 64),
-                         decoder_layers=(64, 64))
+    config = TrainConfig(
+        steps=30, seed=1, eval_every=10, batch_size=8, encoder_layers=(32, 64, 64), decoder_layers=(64, 64)
+    )
     reference = train(demos, synthetic_robots, config, progress=False, data_digest=digest)
     out = tmp_path / "model.safetensors"
     ckpt = training_checkpoint_path(out)
     with pytest.raises(Killed):  # what `corr-transfer train` leaves when killed at select step 20
-        train(demos, synthetic_robots, config, progress=False, on_step=kill_at("select", 20), data_digest=digest,
-              checkpoint=ckpt)
-    args = ["train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(out), "--recipe", "defaults",
-            "--steps", "30",
-            "--quiet", *SMALL_CLI]
+        train(
+            demos,
+            synthetic_robots,
+            config,
+            progress=False,
+            on_step=kill_at("select", 20),
+            data_digest=digest,
+            checkpoint=ckpt,
+        )
+    args = [
+        "train",
+        str(synthetic_bags),
+        "--robots",
+        str(robots_yaml),
+        "--out",
+        str(out),
+        "--recipe",
+        "defaults",
+        "--steps",
+        "30",
+        "--quiet",
+        *SMALL_CLI,
+    ]
     capsys.readouterr()
     assert cli.main([*args, "--seed", "2"]) == 2  # another seed: refused in one line, nothing written
     err = capsys.readouterr().err
@@ -210,10 +270,19 @@ def wait_progress(client, predicate, timeout=120.0) -> dict:
 
 
 def start(folder, dataset, steps: int, tag: str) -> NodeProcess:
-    params = write_params(folder / f"{tag}.yaml", NODE, {
-        "dataset": str(dataset[0]), "robots": str(dataset[1]), "output": str(folder / "out" / "model.safetensors"),
-        "recipe": "defaults",
-        "steps": steps, "threads": 1, **SMALL})
+    params = write_params(
+        folder / f"{tag}.yaml",
+        NODE,
+        {
+            "dataset": str(dataset[0]),
+            "robots": str(dataset[1]),
+            "output": str(folder / "out" / "model.safetensors"),
+            "recipe": "defaults",
+            "steps": steps,
+            "threads": 1,
+            **SMALL,
+        },
+    )
     proc = NodeProcess.module(NODE, folder / f"{tag}.log", params_file=params)
     assert proc.wait_for_log("ready"), proc.log()
     return proc
@@ -237,8 +306,9 @@ def test_sigkill_mid_training_keeps_the_old_model_and_resume_finishes(tmp_path, 
         client.clear(f"/{NODE}/progress")
         r = client.trigger(f"/{NODE}/train")
         assert r.success and "resuming" not in r.message, r.message
-        seen = wait_progress(client, lambda p: p["state"] == "training" and p.get("stage") == "select"
-                             and p.get("step", 0) >= 20)
+        seen = wait_progress(
+            client, lambda p: p["state"] == "training" and p.get("stage") == "select" and p.get("step", 0) >= 20
+        )
         proc.proc.kill()
         proc.proc.wait(10)
     finally:
@@ -276,8 +346,10 @@ def test_sigkill_mid_training_keeps_the_old_model_and_resume_finishes(tmp_path, 
         done = wait_progress(client, lambda p: p["state"] in ("done", "failed"))
         assert done["state"] == "done", done
         assert done["resumed"] == saved["step"] and "resumed from a checkpoint" in done["message"]
-        steps = [p["step"] for p in messages(client, lambda p: p["state"] == "training" and "loss" in p
-                                             and p["stage"] == "select")]
+        steps = [
+            p["step"]
+            for p in messages(client, lambda p: p["state"] == "training" and "loss" in p and p["stage"] == "select")
+        ]
         assert steps[0] == saved["step"] + 10 and steps[-1] == 200  # continued, not restarted
         final = load_model(model_path)
         assert final.info["resumed_from"] == {"stage": "select", "step": saved["step"]}
@@ -304,8 +376,7 @@ def test_sigkill_mid_training_keeps_the_old_model_and_resume_finishes(tmp_path, 
     robots = synthetic.robot_set()
     demos = read_dataset(dataset[0], robots)
     torch.set_num_threads(1)
-    config = TrainConfig(steps=200, batch_size=8, eval_every=10, encoder_layers=(32, 64, 64),
-                         decoder_layers=(64, 64))
+    config = TrainConfig(steps=200, batch_size=8, eval_every=10, encoder_layers=(32, 64, 64), decoder_layers=(64, 64))
     assert same_weights(final, train(demos, robots, config, progress=False).model)
 
 

@@ -147,8 +147,12 @@ def test_bad_model_files_are_refused_and_the_old_model_kept(client, io, node, mo
         d.trajectories["scara"] = d.trajectories.pop("arm2")
     config = TrainConfig(steps=20, eval_every=10, batch_size=4, encoder_layers=(16,), decoder_layers=(16,))
     other = save_model(train(demos, other_set, config, progress=False).model, tmp_path / "other.safetensors")
-    cases = {tmp_path / "missing.safetensors": "not found", truncated: "not a readable model file",
-             evil: "", other: "unknown source robot 'arm2'"}
+    cases = {
+        tmp_path / "missing.safetensors": "not found",
+        truncated: "not a readable model file",
+        evil: "",
+        other: "unknown source robot 'arm2'",
+    }
     for path, reason in cases.items():
         result = client.set_parameters(NODE, model=str(path))[0]
         assert not result.successful and reason in result.reason, (path.name, result.reason)
@@ -273,7 +277,8 @@ def test_fifty_concurrent_condition_calls_are_all_answered(client, io, node):
         answered = [f.result() for f in futures if f.done()]
         assert len(futures) == 50 and len(answered) == 50, (
             f"{len(answered)} of {len(futures)} calls answered; per client: "
-            f"{[sum(f.done() for f in mine) for mine in per_client.values()]}")
+            f"{[sum(f.done() for f in mine) for mine in per_client.values()]}"
+        )
         assert all(a.success for a in answered), [a.message for a in answered if not a.success][:3]
         assert node.alive()
     finally:
@@ -311,8 +316,10 @@ def test_1khz_for_60_seconds_bounded_memory_no_growing_lag(client, node):
     assert sent >= 55_000, f"only {sent} messages sent in {wall:.1f} s"
     last = reports[-1]
     received = last["received"]
-    print(f"1 kHz: {received} of {sent} taken; RSS {[round(s[1]) for s in samples]} -> {rss_end:.0f} MiB; "
-          f"lag p99 by report {[round(r['lag_s']['p99'] * 1e3, 1) for r in reports if r['lag_s']][::10]} ms")
+    print(
+        f"1 kHz: {received} of {sent} taken; RSS {[round(s[1]) for s in samples]} -> {rss_end:.0f} MiB; "
+        f"lag p99 by report {[round(r['lag_s']['p99'] * 1e3, 1) for r in reports if r['lag_s']][::10]} ms"
+    )
     # Best-effort sensor data: under load some is dropped by design (the figure goes to RELIABILITY.md).
     assert received >= 0.2 * sent, f"{received} of {sent} messages taken"
     assert last["held"] <= 20000 and last["decimations"] >= 1  # the buffer decimated instead of growing

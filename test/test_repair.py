@@ -126,7 +126,7 @@ def test_bags_under_their_final_name_cut_short_or_without_metadata_are_repaired_
     (cut / "rec.mcap").rename(cut / "cut.mcap")
     shutil.copy(whole / "metadata.yaml", cut / "metadata.yaml")  # ...with a metadata.yaml, task label and all
     file = cut / "cut.mcap"
-    file.write_bytes(file.read_bytes()[:int(file.stat().st_size * 0.8)])
+    file.write_bytes(file.read_bytes()[: int(file.stat().st_size * 0.8)])
     unreadable(cut)
     shutil.rmtree(tmp_path / "src")
     # 3. cut inside its only chunk: nothing can be read, and nothing is deleted either
@@ -178,8 +178,13 @@ def test_a_folder_repairs_each_damaged_bag_and_leaves_live_and_complete_ones(tmp
     live.write(ARM.state_topic, state_message(ARM, 1.0, np.array([0.0, 0.0])), 10**9)
     try:
         by_path = {o.path.name: o.status for o in repair(data)}
-        assert by_path == {"done": COMPLETE, "dead_a.partial": REPAIRED, "dead_b.partial": REPAIRED,
-                           "empty.partial": EMPTY, "live.partial": IN_USE}
+        assert by_path == {
+            "done": COMPLETE,
+            "dead_a.partial": REPAIRED,
+            "dead_b.partial": REPAIRED,
+            "empty.partial": EMPTY,
+            "live.partial": IN_USE,
+        }
         assert sorted(p.name for p in data.iterdir()) == ["dead_a", "dead_b", "done", "live.partial"]
         for name in ("dead_a", "dead_b", "done"):
             readable_both_ways(data / name)
@@ -189,8 +194,14 @@ def test_a_folder_repairs_each_damaged_bag_and_leaves_live_and_complete_ones(tmp
 
 def cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    return subprocess.run([sys.executable, "-m", "corr_transfer.cli.main", *args], capture_output=True, text=True,
-                          env=env, cwd=cwd, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "corr_transfer.cli.main", *args],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=cwd,
+        timeout=120,
+    )
 
 
 def test_cli_says_what_it_did_and_exits_by_the_outcome(tmp_path, capsys):
@@ -223,6 +234,7 @@ def test_cli_says_what_it_did_and_exits_by_the_outcome(tmp_path, capsys):
 
 # ---------------------------------------------------------------------------------- node test
 
+
 @pytest.fixture(scope="module")
 def client():
     from ros_helpers import RosClient, pick_domain_id
@@ -245,9 +257,11 @@ def test_sigkilled_recorder_then_cli_repair_reads_with_rosbags_and_mcap(tmp_path
     deep = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
     pub = client.publisher(ARM.state_topic, JointState, deep)
     out = tmp_path / "data"
-    params = write_params(tmp_path / "rec.yaml", "rec_repair", {
-        "robots": str(robots_yaml), "output": str(out), "record": "arm2", "task": "crash",
-        "flush_period": flush})
+    params = write_params(
+        tmp_path / "rec.yaml",
+        "rec_repair",
+        {"robots": str(robots_yaml), "output": str(out), "record": "arm2", "task": "crash", "flush_period": flush},
+    )
     proc = NodeProcess.module("recorder_node", tmp_path / "rec.log", params_file=params, name="rec_repair")
     sent: list[tuple[float, float]] = []
     try:
@@ -280,7 +294,7 @@ def test_sigkilled_recorder_then_cli_repair_reads_with_rosbags_and_mcap(tmp_path
     assert sorted(p.name for p in out.iterdir()) == [bag.name]
     counts = readable_both_ways(bag)
     stamps = [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in mcap_default(bag)[ARM.state_topic]]
-    assert np.allclose(stamps, [s for _, s in sent[:len(stamps)]])  # a prefix of what was sent, in order
+    assert np.allclose(stamps, [s for _, s in sent[: len(stamps)]])  # a prefix of what was sent, in order
     assert bag_task(bag) == "crash" and counts == {ARM.state_topic: len(stamps)}
     meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert meta["message_count"] == len(stamps)
@@ -288,6 +302,8 @@ def test_sigkilled_recorder_then_cli_repair_reads_with_rosbags_and_mcap(tmp_path
     assert len(stamps) >= len(due) > 100
     lost = killed_at - max(t for t, s in sent if s <= stamps[-1])
     before = sum(1 for t, _ in sent if t < killed_at)
-    print(f"\nSIGKILL after 2 s at 100 Hz, flush_period {flush} s: sent before the kill {before}, "
-          f"readable after repair {len(stamps)}, the last {lost:.3f} s lost")
+    print(
+        f"\nSIGKILL after 2 s at 100 Hz, flush_period {flush} s: sent before the kill {before}, "
+        f"readable after repair {len(stamps)}, the last {lost:.3f} s lost"
+    )
     assert lost < flush + 0.1 + 0.3

@@ -29,7 +29,8 @@ def test_folds_cover_every_demonstration_once():
 
 
 def test_the_search_tries_the_presets_first_keeps_the_fixed_settings_and_records_every_trial(
-        synthetic_demos, synthetic_robots):
+    synthetic_demos, synthetic_robots
+):
     torch.set_num_threads(1)
     search = SearchConfig(search_trials=len(PRESET_TRIALS) + 2, folds=2)
     result = search_and_train(synthetic_demos, synthetic_robots, search, FIXED, progress=False)
@@ -38,9 +39,14 @@ def test_the_search_tries_the_presets_first_keeps_the_fixed_settings_and_records
     assert len(trials) == search.search_trials
     # The presets first, cheapest first: at the fixed 40 steps, A's small network, then the paper's network in
     # batches of 32 (defaults, paper), 48 (B) and 64 (C).
-    assert [t["preset"] for t in trials[:len(PRESET_TRIALS)]] == ["experiment_a", "defaults", "paper", "experiment_b",
-                                                                  "experiment_c"]
-    assert all(t["preset"] is None for t in trials[len(PRESET_TRIALS):])  # then TPE's own proposals
+    assert [t["preset"] for t in trials[: len(PRESET_TRIALS)]] == [
+        "experiment_a",
+        "defaults",
+        "paper",
+        "experiment_b",
+        "experiment_c",
+    ]
+    assert all(t["preset"] is None for t in trials[len(PRESET_TRIALS) :])  # then TPE's own proposals
     complete = [t for t in trials if t["state"] == "COMPLETE"]
     assert complete and all(len(t["fold_scores"]) == 2 and np.isfinite(t["score"]) for t in complete)
     # The winner is the best completed trial, and the model is that trial's settings refit on everything.
@@ -62,8 +68,10 @@ def test_the_search_tries_the_presets_first_keeps_the_fixed_settings_and_records
 def test_the_search_is_deterministic_for_a_seed(synthetic_demos, synthetic_robots):
     torch.set_num_threads(1)
     search = SearchConfig(search_trials=len(PRESET_TRIALS) + 1, folds=2)
-    runs = [search_settings(synthetic_demos, synthetic_robots, search, {**FIXED, "seed": 3}, progress=False)
-            for _ in range(2)]
+    runs = [
+        search_settings(synthetic_demos, synthetic_robots, search, {**FIXED, "seed": 3}, progress=False)
+        for _ in range(2)
+    ]
     first, second = ([(t["params"], t["score"], t["state"]) for t in r.record["trials"]] for r in runs)
     assert first == second
     assert runs[0].config == runs[1].config and runs[0].stop_at == runs[1].stop_at
@@ -80,11 +88,13 @@ def test_a_cancelled_search_ends_at_once(synthetic_demos, synthetic_robots):
 
     search, fixed = SearchConfig(search_trials=50, folds=2, search_budget=600_000), {**FIXED, "steps": 200}
     with pytest.raises(SearchError, match="cancelled before any trial completed"):
-        search_settings(synthetic_demos, synthetic_robots, search, fixed, progress=False,
-                        should_stop=lambda: should_stop(3))
+        search_settings(
+            synthetic_demos, synthetic_robots, search, fixed, progress=False, should_stop=lambda: should_stop(3)
+        )
     asked.clear()  # the first trial is 2 folds of 10 evaluations: cancelled in the second trial's first fold
-    outcome = search_settings(synthetic_demos, synthetic_robots, search, fixed, progress=False,
-                              should_stop=lambda: should_stop(25))
+    outcome = search_settings(
+        synthetic_demos, synthetic_robots, search, fixed, progress=False, should_stop=lambda: should_stop(25)
+    )
     assert outcome.record["cancelled"] and [t["state"] for t in outcome.record["trials"]] == ["COMPLETE", "PRUNED"]
 
 
@@ -97,8 +107,19 @@ def test_train_searches_by_default_and_inspect_shows_the_record(synthetic_bags, 
     from corr_transfer.model.checkpoint import read_metadata
 
     out = tmp_path / "auto.safetensors"
-    proc = run("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(out), *SMALL_CLI,
-               "--search-trials", "6", "--folds", "2")
+    proc = run(
+        "train",
+        str(synthetic_bags),
+        "--robots",
+        str(robots_yaml),
+        "--out",
+        str(out),
+        *SMALL_CLI,
+        "--search-trials",
+        "6",
+        "--folds",
+        "2",
+    )
     assert proc.returncode == 0, proc.stderr
     assert "settings chosen by 2-fold cross-validation" in proc.stderr
     assert "6 trials" in proc.stdout and "winner: trial" in proc.stdout
@@ -117,10 +138,29 @@ def test_two_processes_share_one_study_and_write_one_model(synthetic_bags, robot
     from corr_transfer.model.checkpoint import load_model, read_metadata
 
     storage = f"sqlite:///{tmp_path / 'study.db'}"
-    common = [str(synthetic_bags), "--robots", str(robots_yaml), *SMALL_CLI, "--search-trials", "8", "--folds", "2",
-              "--study-storage", storage, "--study-name", "shared"]
-    procs = [subprocess.Popen([EXE, "train", *common, "--out", str(tmp_path / f"m{i}.safetensors")],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for i in range(2)]
+    common = [
+        str(synthetic_bags),
+        "--robots",
+        str(robots_yaml),
+        *SMALL_CLI,
+        "--search-trials",
+        "8",
+        "--folds",
+        "2",
+        "--study-storage",
+        storage,
+        "--study-name",
+        "shared",
+    ]
+    procs = [
+        subprocess.Popen(
+            [EXE, "train", *common, "--out", str(tmp_path / f"m{i}.safetensors")],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for i in range(2)
+    ]
     for proc in procs:
         _, err = proc.communicate(timeout=900)
         assert proc.returncode == 0, err
@@ -141,9 +181,16 @@ def test_two_processes_share_one_study_and_write_one_model(synthetic_bags, robot
 def test_folds_in_worker_processes_score_as_in_one(synthetic_demos, synthetic_robots):
     """search_jobs only changes where a fold trains: the trials' scores are the same to the bit."""
     fixed = {**FIXED, "seed": 2}
-    one, two = (search_settings(synthetic_demos, synthetic_robots,
-                                SearchConfig(search_trials=3, folds=2, search_jobs=jobs), fixed, progress=False)
-                for jobs in (1, 2))
+    one, two = (
+        search_settings(
+            synthetic_demos,
+            synthetic_robots,
+            SearchConfig(search_trials=3, folds=2, search_jobs=jobs),
+            fixed,
+            progress=False,
+        )
+        for jobs in (1, 2)
+    )
     assert [t["fold_scores"] for t in one.record["trials"]] == [t["fold_scores"] for t in two.record["trials"]]
     assert one.std_scale == two.std_scale
     assert one.config == two.config

@@ -99,20 +99,49 @@ def test_bad_paths_are_refused():
 
 
 def test_limits_from_the_robot_set():
-    robots = robot_set_from_dict({"robots": [
-        {"name": "b", "kind": "mobile", "state_topic": "/b/odom", "command_topic": "/b/plan",
-         "velocity_limits": {"linear": 0.3}, "acceleration_limits": {"angular": 4.0}},
-        {"name": "a", "kind": "manipulator", "joints": ["j"], "state_topic": "/a/js", "command_topic": "/a/jt"}]})
+    robots = robot_set_from_dict(
+        {
+            "robots": [
+                {
+                    "name": "b",
+                    "kind": "mobile",
+                    "state_topic": "/b/odom",
+                    "command_topic": "/b/plan",
+                    "velocity_limits": {"linear": 0.3},
+                    "acceleration_limits": {"angular": 4.0},
+                },
+                {"name": "a", "kind": "manipulator", "joints": ["j"], "state_topic": "/a/js", "command_topic": "/a/jt"},
+            ]
+        }
+    )
     limits = TrackerLimits.of(robots["b"])
     assert (limits.linear_speed, limits.angular_speed, limits.angular_accel) == (0.3, 1.0, 4.0)
 
 
 # --------------------------------------------------------------- starting from where the robot is
 
-ARM = robot_set_from_dict({"robots": [
-    {"name": "b", "kind": "mobile", "state_topic": "/b/odom", "command_topic": "/b/plan", "max_start_jump": 0.2},
-    {"name": "a", "kind": "manipulator", "joints": ["j1", "j2"], "state_topic": "/a/js", "command_topic": "/a/jt",
-     "velocity_limits": {"j1": 1.0}, "max_start_jump": 0.5}]})
+ARM = robot_set_from_dict(
+    {
+        "robots": [
+            {
+                "name": "b",
+                "kind": "mobile",
+                "state_topic": "/b/odom",
+                "command_topic": "/b/plan",
+                "max_start_jump": 0.2,
+            },
+            {
+                "name": "a",
+                "kind": "manipulator",
+                "joints": ["j1", "j2"],
+                "state_topic": "/a/js",
+                "command_topic": "/a/jt",
+                "velocity_limits": {"j1": 1.0},
+                "max_start_jump": 0.5,
+            },
+        ]
+    }
+)
 
 
 def arm_trajectory(seconds=4.0):

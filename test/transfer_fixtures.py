@@ -21,8 +21,9 @@ SOURCE = "arm2"
 @pytest.fixture(scope="module")
 def models(tmp_path_factory):
     folder = tmp_path_factory.mktemp("models")
-    return train_synthetic_model(folder / "a.safetensors", seed=0), train_synthetic_model(folder / "b.safetensors",
-                                                                                          seed=1)
+    return train_synthetic_model(folder / "a.safetensors", seed=0), train_synthetic_model(
+        folder / "b.safetensors", seed=1
+    )
 
 
 @pytest.fixture(scope="module")
@@ -36,9 +37,11 @@ def client():
 @pytest.fixture(scope="module")
 def node(models, tmp_path_factory, client):
     folder = tmp_path_factory.mktemp("transfer_node")
-    params = write_params(folder / "params.yaml", NODE, {"model": str(models[0]), "source": SOURCE,
-                                                        "online": False, "points": 50,
-                                                        "max_conditioning": 1000})
+    params = write_params(
+        folder / "params.yaml",
+        NODE,
+        {"model": str(models[0]), "source": SOURCE, "online": False, "points": 50, "max_conditioning": 1000},
+    )
     proc = NodeProcess.module(NODE, folder / "node.log", params_file=params)
     try:
         assert proc.wait_for_log("ready"), proc.log()
@@ -57,8 +60,12 @@ def io(client, node):
 
     from corr_transfer.nodes.common import SENSOR
 
-    for topic, kind in (("/base/plan", Path), (f"/{NODE}/base/std", Float64MultiArray),
-                        ("/arm3/joint_trajectory", JointTrajectory), (f"/{NODE}/arm3/std", Float64MultiArray)):
+    for topic, kind in (
+        ("/base/plan", Path),
+        (f"/{NODE}/base/std", Float64MultiArray),
+        ("/arm3/joint_trajectory", JointTrajectory),
+        (f"/{NODE}/arm3/std", Float64MultiArray),
+    ):
         client.subscribe(topic, kind)
     pub = client.publisher("/arm2/joint_states", JointState, SENSOR)
     client.wait_for_subscribers(pub)
@@ -88,5 +95,3 @@ def reset(client) -> None:
     assert r.success, r.message
     for topic in list(client.messages):
         client.clear(topic)
-
-

@@ -38,8 +38,18 @@ from corr_transfer.robots import RobotSetError, load_robot_set
 
 COMMAND_GROUP = "corr_transfer.commands"
 # Errors a user can cause; they get one line and exit status 2, never a traceback.
-USER_ERRORS = (settings.SettingsError, RobotSetError, DatasetError, BagError, DemonstrationError, ModelFileError,
-               ConditioningError, FileNotFoundError, FileExistsError, ValueError)
+USER_ERRORS = (
+    settings.SettingsError,
+    RobotSetError,
+    DatasetError,
+    BagError,
+    DemonstrationError,
+    ModelFileError,
+    ConditioningError,
+    FileNotFoundError,
+    FileExistsError,
+    ValueError,
+)
 
 
 class CliError(Exception):
@@ -79,11 +89,19 @@ def cmd_train(args: argparse.Namespace) -> int:
     if out.is_dir():
         raise CliError(f"--out {out} is a folder; give a model file path (e.g. model.safetensors)")
     method = (config or settings.build(TrainConfig, fixed)).method
-    how = f"recipe {args.recipe}" if config else (
-        f"settings chosen by {search.folds}-fold cross-validation (budget {search.search_budget:g} s, "
-        f"at most {search.search_trials} trials)")
-    print(f"training '{method}' on {len(demos)} paired demonstrations of {len(robots)} robots "
-          f"({', '.join(robots.names)}) from {args.data_dir}, {how}", file=sys.stderr)
+    how = (
+        f"recipe {args.recipe}"
+        if config
+        else (
+            f"settings chosen by {search.folds}-fold cross-validation (budget {search.search_budget:g} s, "
+            f"at most {search.search_trials} trials)"
+        )
+    )
+    print(
+        f"training '{method}' on {len(demos)} paired demonstrations of {len(robots)} robots "
+        f"({', '.join(robots.names)}) from {args.data_dir}, {how}",
+        file=sys.stderr,
+    )
     digest = dataset_digest(demos, robots)
     ckpt = training_checkpoint_path(out)
     for stale in remove_stale_temporaries(out):
@@ -99,11 +117,20 @@ def cmd_train(args: argparse.Namespace) -> int:
         print(f"starting afresh (--no-resume): replacing the checkpoint {ckpt}", file=sys.stderr)
     try:
         if config is None:
-            result = search_and_train(demos, robots, search, fixed, progress=not args.quiet, data_digest=digest,
-                                      checkpoint=ckpt, resume=args.resume)
+            result = search_and_train(
+                demos,
+                robots,
+                search,
+                fixed,
+                progress=not args.quiet,
+                data_digest=digest,
+                checkpoint=ckpt,
+                resume=args.resume,
+            )
         else:
-            result = train(demos, robots, config, progress=not args.quiet, data_digest=digest,
-                           checkpoint=ckpt, resume=args.resume)
+            result = train(
+                demos, robots, config, progress=not args.quiet, data_digest=digest, checkpoint=ckpt, resume=args.resume
+            )
     except CheckpointMismatch as exc:
         raise CliError(f"{exc}; --no-resume starts afresh (replacing it)") from None
     except KeyboardInterrupt:
@@ -115,12 +142,14 @@ def cmd_train(args: argparse.Namespace) -> int:
     curve = plot_training(result.history, loss_curve_path(out), title=f"{method}: {out.name}")
     s = result.summary
     held = f"{s['held_out_error']:.4g}" if s["held_out_error"] is not None else "n/a"
-    print(f"model      {out}\n"
-          f"loss curve {curve}\n"
-          f"method     {s['method']}, {s['steps_run']} steps in {s['seconds']:.1f} s, "
-          f"final loss {s['final_loss']:.4g}\n"
-          f"held-out   transfer error {held}\n"
-          f"kept       {s['selection']}")
+    print(
+        f"model      {out}\n"
+        f"loss curve {curve}\n"
+        f"method     {s['method']}, {s['steps_run']} steps in {s['seconds']:.1f} s, "
+        f"final loss {s['final_loss']:.4g}\n"
+        f"held-out   transfer error {held}\n"
+        f"kept       {s['selection']}"
+    )
     if "search" in s:
         print("search     " + search_summary(s["search"]).replace("\n", "\n           "))
     if note := constant_dimensions_note(s):
@@ -133,13 +162,15 @@ def search_summary(record: dict, every_trial: bool = False) -> str:
     states = [t["state"] for t in record["trials"]]
     counts = ", ".join(f"{states.count(s)} {s.lower()}" for s in sorted(set(states)))
     winner = record["winner"]
-    lines = [f"{len(states)} trials ({counts}) in {record['seconds']:.0f} s of a {record['budget_s']:g} s budget, "
-             f"{record['folds']}-fold; study {record['study']}" + (f" in {record['storage']}" if record["storage"]
-                                                                  else ""),
-             f"winner: trial {winner['number']}" + (f" (preset {winner['preset']})" if winner.get("preset") else "")
-             + f", score {winner['score']:.4g}, stopped at step {winner['best_step']}",
-             "its settings: " + (", ".join(f"{k}={v}" for k, v in sorted((winner["settings"] or {}).items()))
-                                 or "the defaults")]
+    lines = [
+        f"{len(states)} trials ({counts}) in {record['seconds']:.0f} s of a {record['budget_s']:g} s budget, "
+        f"{record['folds']}-fold; study {record['study']}" + (f" in {record['storage']}" if record["storage"] else ""),
+        f"winner: trial {winner['number']}"
+        + (f" (preset {winner['preset']})" if winner.get("preset") else "")
+        + f", score {winner['score']:.4g}, stopped at step {winner['best_step']}",
+        "its settings: "
+        + (", ".join(f"{k}={v}" for k, v in sorted((winner["settings"] or {}).items())) or "the defaults"),
+    ]
     if every_trial:
         lines.append(f"{'trial':>5}  {'state':<8} {'score':>9} {'seconds':>7}  preset / settings")
         for t in record["trials"]:
@@ -156,13 +187,17 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         return 0
     info = meta.get("info", {})
     robots = meta["robots"]["robots"]
-    print(f"model       {args.model}\n"
-          f"method      {meta['method']}\n"
-          f"robots      " + ", ".join(f"{r['name']} ({r['kind']})" for r in robots) + "\n"
-          "durations   " + ", ".join(f"{k} {v:.2f} s" for k, v in meta["durations"].items()))
+    print(
+        f"model       {args.model}\n"
+        f"method      {meta['method']}\n"
+        f"robots      " + ", ".join(f"{r['name']} ({r['kind']})" for r in robots) + "\n"
+        "durations   " + ", ".join(f"{k} {v:.2f} s" for k, v in meta["durations"].items())
+    )
     if info:
-        print(f"trained     {info.get('steps_run')} steps in {info.get('seconds', 0):.1f} s on "
-              f"{len(info.get('train_demos') or [])} demonstrations; {info.get('selection')}")
+        print(
+            f"trained     {info.get('steps_run')} steps in {info.get('seconds', 0):.1f} s on "
+            f"{len(info.get('train_demos') or [])} demonstrations; {info.get('selection')}"
+        )
     hyper = meta.get("hyperparameters", {})
     print("settings    (resolved; * differs from the defaults)")
     defaults = settings.record(TrainConfig())
@@ -195,15 +230,18 @@ def cmd_transfer(args: argparse.Namespace) -> int:
     checks = check_trajectories(model.robots, generated, args.limits)
     trajectories = {name: c.trajectory for name, c in checks.items() if c.trajectory is not None}
     if not trajectories:
-        raise CliError("every generated trajectory was refused: "
-                       + "; ".join(f"{name} {c.note}" for name, c in checks.items()))
+        raise CliError(
+            "every generated trajectory was refused: " + "; ".join(f"{name} {c.note}" for name, c in checks.items())
+        )
     out = Path(args.out)
     write_commands_bag(out, model.robots, trajectories, float(recording.stamps[0]), overwrite=args.force)
     for name, check in checks.items():
         target, traj = model.robots[name], check.trajectory
         if traj is not None:
-            print(f"{name:>12}: {len(traj.times)} points over {traj.duration:.2f} s on {target.command_topic} "
-                  f"({target.command_type}), mean std {float(np.mean(traj.std)):.3g}")
+            print(
+                f"{name:>12}: {len(traj.times)} points over {traj.duration:.2f} s on {target.command_topic} "
+                f"({target.command_type}), mean std {float(np.mean(traj.std)):.3g}"
+            )
         if check.note:
             print(f"{name:>12}: {check.note}", file=sys.stderr)
     print(f"conditioned on {len(idx)} of {len(phases)} '{args.source}' messages; wrote {out}")
@@ -230,9 +268,13 @@ def add_plugin_commands(sub: argparse._SubParsersAction) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="corr-transfer", description=(
-        "Learn correspondences between robots of different bodies from paired demonstrations "
-        "and transfer new tasks between them (Aktas et al., RA-L 2024)."))
+    parser = argparse.ArgumentParser(
+        prog="corr-transfer",
+        description=(
+            "Learn correspondences between robots of different bodies from paired demonstrations "
+            "and transfer new tasks between them (Aktas et al., RA-L 2024)."
+        ),
+    )
     sub = parser.add_subparsers(dest="command", required=True)
 
     add_plugin_commands(sub)
@@ -241,40 +283,76 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("data_dir", metavar="DATA_DIR")
     tr.add_argument("--robots", required=True, metavar="ROBOTS.yaml", help="robot-set file")
     tr.add_argument("--out", required=True, metavar="MODEL", help="model file to write (.safetensors)")
-    tr.add_argument("--recipe", default="auto", metavar="auto|NAME|FILE",
-                    help="auto: choose the settings by cross-validation over the demonstrations (those you set "
-                         "are kept); NAME: a preset of config/train/ (defaults, paper, ...); FILE: a YAML preset "
-                         "(default: %(default)s)")
-    tr.add_argument("--config", default=None, metavar="FILE",
-                    help="YAML file of settings (training and search); overrides the recipe, flags override it")
-    tr.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="one setting, as in a --config file (repeatable); overrides --config")
-    settings.add_flags(tr.add_argument_group("training settings (docs/cli.md; a given one is not searched)"),
-                       TrainConfig)
+    tr.add_argument(
+        "--recipe",
+        default="auto",
+        metavar="auto|NAME|FILE",
+        help="auto: choose the settings by cross-validation over the demonstrations (those you set "
+        "are kept); NAME: a preset of config/train/ (defaults, paper, ...); FILE: a YAML preset "
+        "(default: %(default)s)",
+    )
+    tr.add_argument(
+        "--config",
+        default=None,
+        metavar="FILE",
+        help="YAML file of settings (training and search); overrides the recipe, flags override it",
+    )
+    tr.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="one setting, as in a --config file (repeatable); overrides --config",
+    )
+    settings.add_flags(
+        tr.add_argument_group("training settings (docs/cli.md; a given one is not searched)"), TrainConfig
+    )
     settings.add_flags(tr.add_argument_group("settings search (--recipe auto)"), SearchConfig)
-    tr.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
-                    help="continue from the checkpoint MODEL.training that an interrupted run left (it must be "
-                         "for the same settings and data); --no-resume starts afresh (default: %(default)s)")
-    tr.add_argument("--threads", type=int, default=None, metavar="N",
-                    help="torch CPU threads (default: torch's own choice); the thread count changes the last "
-                         "bits of the sums, so the same model needs the same count")
+    tr.add_argument(
+        "--resume",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="continue from the checkpoint MODEL.training that an interrupted run left (it must be "
+        "for the same settings and data); --no-resume starts afresh (default: %(default)s)",
+    )
+    tr.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        metavar="N",
+        help="torch CPU threads (default: torch's own choice); the thread count changes the last "
+        "bits of the sums, so the same model needs the same count",
+    )
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.set_defaults(func=cmd_train)
 
     tf = sub.add_parser("transfer", help="generate every other robot's trajectory from a source robot's bag")
-    tf.add_argument("model", metavar="MODEL", nargs="+",
-                    help="model file; several (e.g. one per training seed): their average (model/ensemble.py)")
+    tf.add_argument(
+        "model",
+        metavar="MODEL",
+        nargs="+",
+        help="model file; several (e.g. one per training seed): their average (model/ensemble.py)",
+    )
     tf.add_argument("--source", required=True, metavar="NAME")
     tf.add_argument("--bag", required=True, metavar="BAG")
-    tf.add_argument("--times", default=None, metavar="T1,T2,...",
-                    help="phases in [0, 1] to condition at (nearest messages); default: all messages")
+    tf.add_argument(
+        "--times",
+        default=None,
+        metavar="T1,T2,...",
+        help="phases in [0, 1] to condition at (nearest messages); default: all messages",
+    )
     tf.add_argument("--out", required=True, metavar="OUT_BAG")
-    tf.add_argument("--robots", default=None, metavar="ROBOTS.yaml",
-                    help="check that the model was trained on this robot set")
+    tf.add_argument(
+        "--robots", default=None, metavar="ROBOTS.yaml", help="check that the model was trained on this robot set"
+    )
     tf.add_argument("--points", type=int, default=100, help="points per generated trajectory")
-    tf.add_argument("--limits", choices=POLICIES, default="clip",
-                    help="values past the robot set's joint_limits: clip them, or refuse (leave out) that "
-                         "robot's trajectory (default: %(default)s)")
+    tf.add_argument(
+        "--limits",
+        choices=POLICIES,
+        default="clip",
+        help="values past the robot set's joint_limits: clip them, or refuse (leave out) that "
+        "robot's trajectory (default: %(default)s)",
+    )
     tf.add_argument("--force", action="store_true", help="overwrite OUT_BAG if it exists")
     tf.set_defaults(func=cmd_transfer)
 
@@ -283,14 +361,24 @@ def build_parser() -> argparse.ArgumentParser:
     ins.add_argument("--json", action="store_true", help="the whole metadata record as JSON")
     ins.set_defaults(func=cmd_inspect)
 
-    rep = sub.add_parser("repair", help="make crashed recordings readable (like `ros2 bag reindex`): a killed "
-                                        "recorder's .partial bag, or a bag without metadata.yaml or cut short")
-    rep.add_argument("bag", metavar="BAG", nargs="+",
-                     help="a bag folder, a .partial folder, or a folder of bags (each unfinished or damaged one "
-                          "in it is repaired; complete ones are left as they are)")
-    rep.add_argument("--force", action="store_true",
-                     help="repair a bag under its final name even if its .mcap changed in the last seconds "
-                          "(by default taken as still being written); never use it on a bag being recorded")
+    rep = sub.add_parser(
+        "repair",
+        help="make crashed recordings readable (like `ros2 bag reindex`): a killed "
+        "recorder's .partial bag, or a bag without metadata.yaml or cut short",
+    )
+    rep.add_argument(
+        "bag",
+        metavar="BAG",
+        nargs="+",
+        help="a bag folder, a .partial folder, or a folder of bags (each unfinished or damaged one "
+        "in it is repaired; complete ones are left as they are)",
+    )
+    rep.add_argument(
+        "--force",
+        action="store_true",
+        help="repair a bag under its final name even if its .mcap changed in the last seconds "
+        "(by default taken as still being written); never use it on a bag being recorded",
+    )
     rep.set_defaults(func=cmd_repair)
     return parser
 

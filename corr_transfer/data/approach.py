@@ -40,7 +40,7 @@ class StartCheck:
 
 def _min_jerk(s: np.ndarray) -> np.ndarray:
     s = np.clip(s, 0.0, 1.0)
-    return s ** 3 * (10 - 15 * s + 6 * s ** 2)
+    return s**3 * (10 - 15 * s + 6 * s**2)
 
 
 def start_offset(robot: Robot, start: np.ndarray, current: np.ndarray) -> tuple[np.ndarray, float, str]:
@@ -56,8 +56,7 @@ def start_offset(robot: Robot, start: np.ndarray, current: np.ndarray) -> tuple[
     return offset, float(abs(offset[k])), robot.dimensions[k]
 
 
-def start_from(robot: Robot, trajectory: GeneratedTrajectory, current: np.ndarray,
-               approach_time: float) -> StartCheck:
+def start_from(robot: Robot, trajectory: GeneratedTrajectory, current: np.ndarray, approach_time: float) -> StartCheck:
     """The trajectory begun at `current` and joining the generated one after `approach_time` s.
 
     Refused (trajectory None) when the jump exceeds the robot's max_start_jump.
@@ -65,20 +64,29 @@ def start_from(robot: Robot, trajectory: GeneratedTrajectory, current: np.ndarra
     offset, jump, where = start_offset(robot, trajectory.mean[0], current)
     unit = "m" if robot.kind == MOBILE else "rad"
     if robot.max_start_jump is not None and jump > robot.max_start_jump:
-        return StartCheck(None, f"refused: starts {jump:.3g} {unit} from where it is ({where}; "
-                                f"max_start_jump {robot.max_start_jump:g} {unit})", jump)
+        return StartCheck(
+            None,
+            f"refused: starts {jump:.3g} {unit} from where it is ({where}; "
+            f"max_start_jump {robot.max_start_jump:g} {unit})",
+            jump,
+        )
     if not np.any(np.abs(offset) > 1e-9):
         return StartCheck(trajectory, "", jump)
     times = trajectory.times - trajectory.times[0]
     span = min(float(approach_time), float(times[-1])) if len(times) > 1 else 0.0
     if span <= 0.0:
-        return StartCheck(trajectory, f"starts at the generated start, {jump:.3g} {unit} from where it is "
-                                      f"({where}; approach_time 0)", jump)
+        return StartCheck(
+            trajectory,
+            f"starts at the generated start, {jump:.3g} {unit} from where it is ({where}; approach_time 0)",
+            jump,
+        )
     fade = 1.0 - _min_jerk(times / span)
     mean = trajectory.mean + fade[:, None] * offset[None, :]
-    return StartCheck(dataclasses.replace(trajectory, mean=mean),
-                      f"starts where it is ({jump:.3g} {unit} from the generated start, {where}), "
-                      f"joining it within {span:.2f} s", jump)
+    return StartCheck(
+        dataclasses.replace(trajectory, mean=mean),
+        f"starts where it is ({jump:.3g} {unit} from the generated start, {where}), joining it within {span:.2f} s",
+        jump,
+    )
 
 
 def check_velocities(robot: Robot, trajectory: GeneratedTrajectory) -> str:
@@ -92,6 +100,5 @@ def check_velocities(robot: Robot, trajectory: GeneratedTrajectory) -> str:
     over = np.flatnonzero(peak > limits)
     if not len(over):
         return ""
-    parts = [f"{robot.joints[d]} would move at up to {peak[d]:.3g} rad/s (velocity_limits {limits[d]:g})"
-             for d in over]
+    parts = [f"{robot.joints[d]} would move at up to {peak[d]:.3g} rad/s (velocity_limits {limits[d]:g})" for d in over]
     return "refused: " + "; ".join(parts)

@@ -53,8 +53,10 @@ def read_robot(path: Path, robot: Robot) -> RobotRecording:
     last_error = ""
     for item in read_messages(path, [robot.state_topic]):
         if item.msgtype != robot.state_type:
-            raise DatasetError(f"{path}: topic {robot.state_topic} carries {item.msgtype}, "
-                               f"robot '{robot.name}' needs {robot.state_type}")
+            raise DatasetError(
+                f"{path}: topic {robot.state_topic} carries {item.msgtype}, "
+                f"robot '{robot.name}' needs {robot.state_type}"
+            )
         try:
             stamp, state = state_from_message(robot, item.msg)
         except StateError as exc:
@@ -65,8 +67,10 @@ def read_robot(path: Path, robot: Robot) -> RobotRecording:
         states.append(state)
     if len(states) < 2:
         why = f"; last problem: {last_error}" if last_error else ""
-        raise DatasetError(f"{path}: robot '{robot.name}' has {len(states)} usable message(s) "
-                           f"on {robot.state_topic} (need at least 2){why}")
+        raise DatasetError(
+            f"{path}: robot '{robot.name}' has {len(states)} usable message(s) "
+            f"on {robot.state_topic} (need at least 2){why}"
+        )
     order = np.argsort(np.asarray(stamps), kind="stable")
     stamp_arr = np.asarray(stamps)[order]
     state_arr = np.asarray(states)[order]
@@ -102,8 +106,9 @@ def read_dataset(folder: str | Path, robots: RobotSet) -> list[Demonstration]:
         present = [r for r in robots if r.state_topic in topics]
         if not present:
             wanted = ", ".join(r.state_topic for r in robots)
-            raise DatasetError(f"{path}: no state topic of the robot set ({wanted}); "
-                               f"bag has {sorted(topics) or 'no topics'}")
+            raise DatasetError(
+                f"{path}: no state topic of the robot set ({wanted}); bag has {sorted(topics) or 'no topics'}"
+            )
         try:
             recordings = {r.name: read_robot(path, r).trajectory for r in present}
         except BagError as exc:
@@ -113,21 +118,24 @@ def read_dataset(folder: str | Path, robots: RobotSet) -> list[Demonstration]:
             continue
         if task is None:
             missing = [r.name for r in robots if r.name not in recordings]
-            raise DatasetError(f"{path}: holds only {sorted(recordings)} and no "
-                               f"'corr_transfer.task' label to pair it with bags of {missing}")
+            raise DatasetError(
+                f"{path}: holds only {sorted(recordings)} and no "
+                f"'corr_transfer.task' label to pair it with bags of {missing}"
+            )
         for name, trajectory in recordings.items():
             if name in by_task[task]:
-                raise DatasetError(f"task '{task}': robot '{name}' is recorded in both "
-                                   f"{by_task[task][name][0]} and {path}")
+                raise DatasetError(
+                    f"task '{task}': robot '{name}' is recorded in both {by_task[task][name][0]} and {path}"
+                )
             by_task[task][name] = (path, trajectory)
     for task, parts in sorted(by_task.items()):
         missing = [r.name for r in robots if r.name not in parts]
         if missing:
             found = ", ".join(f"{n} in {p.name}" for n, (p, _) in sorted(parts.items()))
-            raise DatasetError(f"task '{task}' is unpaired: no bag has robot(s) {missing} "
-                               f"(found {found})")
-        complete.append(Demonstration(task, {n: t for n, (_, t) in parts.items()},
-                                      sorted({str(p) for p, _ in parts.values()})))
+            raise DatasetError(f"task '{task}' is unpaired: no bag has robot(s) {missing} (found {found})")
+        complete.append(
+            Demonstration(task, {n: t for n, (_, t) in parts.items()}, sorted({str(p) for p, _ in parts.values()}))
+        )
     if not complete:
         raise DatasetError(f"{folder}: no paired demonstrations")
     return align_yaw_turns(complete, robots)
@@ -169,31 +177,46 @@ def state_message(robot: Robot, stamp: float, state: np.ndarray, joint_order: li
     t = TYPESTORE.types
     sec, nsec = split_seconds(stamp)
     if robot.kind == MOBILE:
-        header = t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec),
-                                          frame_id=robot.frame_id)
+        header = t["std_msgs/msg/Header"](
+            stamp=t["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec), frame_id=robot.frame_id
+        )
         qx, qy, qz, qw = quaternion_from_yaw(float(state[2]))
         pose = t["geometry_msgs/msg/Pose"](
             position=t["geometry_msgs/msg/Point"](x=float(state[0]), y=float(state[1]), z=0.0),
-            orientation=t["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw))
+            orientation=t["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw),
+        )
         cov = np.zeros(36)
-        twist = t["geometry_msgs/msg/Twist"](linear=t["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
-                                             angular=t["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0))
+        twist = t["geometry_msgs/msg/Twist"](
+            linear=t["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
+            angular=t["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
+        )
         return t["nav_msgs/msg/Odometry"](
-            header=header, child_frame_id="base_link",
+            header=header,
+            child_frame_id="base_link",
             pose=t["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=cov),
-            twist=t["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=cov.copy()))
-    header = t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec),
-                                      frame_id="")
+            twist=t["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=cov.copy()),
+        )
+    header = t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec), frame_id="")
     order = joint_order or list(robot.joints)
     values = dict(zip(robot.joints, state))
     return t["sensor_msgs/msg/JointState"](
-        header=header, name=list(order), position=np.array([values[j] for j in order], dtype=np.float64),
-        velocity=np.zeros(0), effort=np.zeros(0))
+        header=header,
+        name=list(order),
+        position=np.array([values[j] for j in order], dtype=np.float64),
+        velocity=np.zeros(0),
+        effort=np.zeros(0),
+    )
 
 
-def write_demonstration(path: str | Path, demo: Demonstration, robots: RobotSet,
-                        names: list[str] | None = None, label: bool = True,
-                        joint_orders: dict[str, list[str]] | None = None, overwrite: bool = False) -> Path:
+def write_demonstration(
+    path: str | Path,
+    demo: Demonstration,
+    robots: RobotSet,
+    names: list[str] | None = None,
+    label: bool = True,
+    joint_orders: dict[str, list[str]] | None = None,
+    overwrite: bool = False,
+) -> Path:
     """Write (some robots of) a demonstration as one MCAP bag, as the recorder does.
 
     `names` picks the robots (default: all, a paired bag); `label` stores the task
@@ -208,8 +231,7 @@ def write_demonstration(path: str | Path, demo: Demonstration, robots: RobotSet,
             writer.add_topic(robot.state_topic, robot.state_type, SENSOR_QOS)
             traj = demo.trajectories[name]
             for stamp, state in zip(traj.stamps, traj.states):
-                events.append((stamp, robot.state_topic, state_message(robot, stamp, state,
-                                                                       joint_orders.get(name))))
+                events.append((stamp, robot.state_topic, state_message(robot, stamp, state, joint_orders.get(name))))
         for stamp, topic, msg in sorted(events, key=lambda e: e[0]):
             writer.write(topic, msg, int(round(stamp * 1e9)))
     return Path(path)

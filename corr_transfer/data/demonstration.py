@@ -27,7 +27,8 @@ class RobotTrajectory:
         self.states = np.asarray(self.states, dtype=np.float64)
         if self.states.ndim != 2 or len(self.states) != len(self.stamps):
             raise DemonstrationError(
-                f"states must be (T, D) with T = {len(self.stamps)} stamps, got {self.states.shape}")
+                f"states must be (T, D) with T = {len(self.stamps)} stamps, got {self.states.shape}"
+            )
         if len(self.stamps) < 2:
             raise DemonstrationError("a trajectory needs at least two samples")
         if not (np.all(np.isfinite(self.stamps)) and np.all(np.isfinite(self.states))):
@@ -47,8 +48,7 @@ class RobotTrajectory:
         """States linearly interpolated at the given phases in [0, 1]; shape (len(phases), D)."""
         phases = np.clip(np.asarray(phases, dtype=np.float64), 0.0, 1.0)
         own = self.phases
-        return np.stack([np.interp(phases, own, self.states[:, d])
-                         for d in range(self.states.shape[1])], axis=1)
+        return np.stack([np.interp(phases, own, self.states[:, d]) for d in range(self.states.shape[1])], axis=1)
 
     @classmethod
     def uniform(cls, states: np.ndarray, duration: float = 1.0, start: float = 0.0) -> RobotTrajectory:

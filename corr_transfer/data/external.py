@@ -24,12 +24,27 @@ TEST_OBSERVATION_STEPS = np.array([0, 29, 59, 89, 119, 149, 179, 209, 239, 269, 
 
 
 def robot_set() -> RobotSet:
-    return robot_set_from_dict({"robots": [
-        {"name": "arm3", "kind": "manipulator", "joints": ["joint1", "joint2", "joint3"],
-         "state_topic": "/arm3/joint_states", "command_topic": "/arm3/joint_trajectory"},
-        {"name": "arm4", "kind": "manipulator", "joints": ["joint1", "joint2", "joint3", "joint4"],
-         "state_topic": "/arm4/joint_states", "command_topic": "/arm4/joint_trajectory"},
-    ]}, "acnmp_experiment4")
+    return robot_set_from_dict(
+        {
+            "robots": [
+                {
+                    "name": "arm3",
+                    "kind": "manipulator",
+                    "joints": ["joint1", "joint2", "joint3"],
+                    "state_topic": "/arm3/joint_states",
+                    "command_topic": "/arm3/joint_trajectory",
+                },
+                {
+                    "name": "arm4",
+                    "kind": "manipulator",
+                    "joints": ["joint1", "joint2", "joint3", "joint4"],
+                    "state_topic": "/arm4/joint_states",
+                    "command_topic": "/arm4/joint_trajectory",
+                },
+            ]
+        },
+        "acnmp_experiment4",
+    )
 
 
 @dataclass
@@ -41,8 +56,9 @@ class AcnmpExperiment4:
 
 def _demo(label: str, arm3: np.ndarray, arm4: np.ndarray) -> Demonstration:
     duration = STEP_SECONDS * (len(arm3) - 1)
-    return Demonstration(label, {"arm3": RobotTrajectory.uniform(arm3, duration),
-                                 "arm4": RobotTrajectory.uniform(arm4, duration)})
+    return Demonstration(
+        label, {"arm3": RobotTrajectory.uniform(arm3, duration), "arm4": RobotTrajectory.uniform(arm4, duration)}
+    )
 
 
 def load(folder: str | Path = EMBEDDED) -> AcnmpExperiment4:

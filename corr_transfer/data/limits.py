@@ -44,8 +44,11 @@ def check_trajectory(robot: Robot, trajectory: GeneratedTrajectory, policy: str 
     """The trajectory (clipped if needed and allowed) and a note saying what was wrong."""
     if policy not in POLICIES:
         raise ValueError(f"limit policy must be one of {', '.join(POLICIES)}, got '{policy}'")
-    bad = [name for name, values in (("mean", trajectory.mean), ("std", trajectory.std),
-                                     ("times", trajectory.times)) if not np.all(np.isfinite(values))]
+    bad = [
+        name
+        for name, values in (("mean", trajectory.mean), ("std", trajectory.std), ("times", trajectory.times))
+        if not np.all(np.isfinite(values))
+    ]
     if bad:
         return LimitCheck(robot.name, None, f"refused: non-finite values in the {' and '.join(bad)}")
     low, high = (np.asarray(v, dtype=np.float64) for v in robot.limits())
@@ -57,15 +60,18 @@ def check_trajectory(robot: Robot, trajectory: GeneratedTrajectory, policy: str 
     for d in np.flatnonzero(outside.any(axis=0)):
         column = mean[:, d]
         excess = max(float(low[d] - column.min()), float(column.max() - high[d]))
-        parts.append(f"{robot.dimensions[d]} by up to {excess:.3g} outside [{low[d]:.4g}, {high[d]:.4g}] "
-                     f"at {int(outside[:, d].sum())} of {len(column)} points")
+        parts.append(
+            f"{robot.dimensions[d]} by up to {excess:.3g} outside [{low[d]:.4g}, {high[d]:.4g}] "
+            f"at {int(outside[:, d].sum())} of {len(column)} points"
+        )
     if policy == "refuse":
         return LimitCheck(robot.name, None, "refused: " + "; ".join(parts))
     clipped = dataclasses.replace(trajectory, mean=np.clip(mean, low, high))
     return LimitCheck(robot.name, clipped, "clipped to limits: " + "; ".join(parts))
 
 
-def check_trajectories(robots: RobotSet, trajectories: Mapping[str, GeneratedTrajectory],
-                       policy: str = "clip") -> dict[str, LimitCheck]:
+def check_trajectories(
+    robots: RobotSet, trajectories: Mapping[str, GeneratedTrajectory], policy: str = "clip"
+) -> dict[str, LimitCheck]:
     """check_trajectory for every robot's trajectory, by robot name."""
     return {name: check_trajectory(robots[name], trajectory, policy) for name, trajectory in trajectories.items()}

@@ -112,14 +112,16 @@ def repair_bag(path: str | Path, force: bool = False) -> RepairOutcome:
     if path.name.endswith(PARTIAL_SUFFIX):
         return _from_recovery(path)
     if path.name.endswith(RECOVERING_SUFFIX):
-        base = path.name[:-len(RECOVERING_SUFFIX)]
+        base = path.name[: -len(RECOVERING_SUFFIX)]
         # The copy is named after the bag it was becoming: `<name>`, `<name>_recovered` or `<name>_recovered_N`.
         names = {base, base.removesuffix("_recovered"), re.sub(r"_recovered_\d+$", "", base)}
-        partial = next((p for p in unfinished_bags(path.parent) if p.name[:-len(PARTIAL_SUFFIX)] in names), None)
+        partial = next((p for p in unfinished_bags(path.parent) if p.name[: -len(PARTIAL_SUFFIX)] in names), None)
         if partial is not None:  # recover_bag replaces the stale copy as it goes
             return _from_recovery(partial)
-        raise BagError(f"{path}: a copy left by an interrupted repair whose .partial is gone; nothing to "
-                       f"repair it from (rename it to {base}{PARTIAL_SUFFIX} to recover what it holds)")
+        raise BagError(
+            f"{path}: a copy left by an interrupted repair whose .partial is gone; nothing to "
+            f"repair it from (rename it to {base}{PARTIAL_SUFFIX} to recover what it holds)"
+        )
     problem = bag_problem(path)
     if problem is None:
         return RepairOutcome(path, COMPLETE, f"{path}: complete, readable by rosbags and mcap; nothing to do", path)
@@ -130,8 +132,10 @@ def repair_bag(path: str | Path, force: bool = False) -> RepairOutcome:
         raise BagError(f"{path}: holds {len(files)} .mcap files (a split bag); repair handles one")
     age = time.time() - files[0].stat().st_mtime
     if age < RECENT_WRITE and not force:
-        raise BagInUseError(f"{path}: {files[0].name} changed {age:.1f} s ago: a recorder may still be writing "
-                            f"it; stop it first (or force the repair)")
+        raise BagInUseError(
+            f"{path}: {files[0].name} changed {age:.1f} s ago: a recorder may still be writing "
+            f"it; stop it first (or force the repair)"
+        )
     custom = _custom_data(path)
     partial = path.with_name(path.name + PARTIAL_SUFFIX)
     if partial.exists():
@@ -180,12 +184,18 @@ def repair(path: str | Path, force: bool = False) -> list[RepairOutcome]:
     path = Path(path)
     if not path.is_dir():
         raise BagError(f"{path}: no such bag folder")
-    if path.name.endswith((PARTIAL_SUFFIX, RECOVERING_SUFFIX)) or any(path.glob("*.mcap")) \
-            or (path / "metadata.yaml").is_file():
+    if (
+        path.name.endswith((PARTIAL_SUFFIX, RECOVERING_SUFFIX))
+        or any(path.glob("*.mcap"))
+        or (path / "metadata.yaml").is_file()
+    ):
         return [_attempt(path, force)]
     children = sorted(p for p in path.iterdir() if p.is_dir())
-    bags = [p for p in children if p.name.endswith(PARTIAL_SUFFIX)
-            or (not p.name.endswith(RECOVERING_SUFFIX) and any(p.glob("*.mcap")))]
+    bags = [
+        p
+        for p in children
+        if p.name.endswith(PARTIAL_SUFFIX) or (not p.name.endswith(RECOVERING_SUFFIX) and any(p.glob("*.mcap")))
+    ]
     if not bags:
         raise BagError(f"{path}: neither a bag nor a folder of bags (no .mcap file in it or its sub-folders)")
     outcomes = []

@@ -62,12 +62,14 @@ def check_quaternion(x: float, y: float, z: float, w: float, robot: str = "") ->
         raise StateError(f"non-finite orientation quaternion (x, y, z, w) = {shown}{who}", "non-finite quaternion")
     norm2 = math.fsum(v * v for v in values)
     if norm2 == 0.0:
-        raise StateError(f"zero orientation quaternion (x, y, z, w) = {shown}{who}: no rotation",
-                         "zero quaternion")
+        raise StateError(f"zero orientation quaternion (x, y, z, w) = {shown}{who}: no rotation", "zero quaternion")
     if abs(norm2 - 1.0) > QUATERNION_TOLERANCE:
-        raise StateError(f"orientation quaternion (x, y, z, w) = {shown}{who} has norm {math.sqrt(norm2):.4g}; "
-                         f"a rotation has norm 1 (squared norm within {QUATERNION_TOLERANCE:g} of 1, as tf2 "
-                         f"accepts)", "non-unit quaternion")
+        raise StateError(
+            f"orientation quaternion (x, y, z, w) = {shown}{who} has norm {math.sqrt(norm2):.4g}; "
+            f"a rotation has norm 1 (squared norm within {QUATERNION_TOLERANCE:g} of 1, as tf2 "
+            f"accepts)",
+            "non-unit quaternion",
+        )
 
 
 def quaternion_from_yaw(yaw: float) -> tuple[float, float, float, float]:
@@ -77,8 +79,9 @@ def quaternion_from_yaw(yaw: float) -> tuple[float, float, float, float]:
 def joint_positions(names: Sequence[str], positions: Sequence[float], joints: Sequence[str]) -> np.ndarray:
     """Positions of `joints`, looked up by name (the message's order does not matter)."""
     if len(names) != len(positions):
-        raise StateError(f"JointState has {len(names)} names but {len(positions)} positions",
-                         "names and positions differ in length")
+        raise StateError(
+            f"JointState has {len(names)} names but {len(positions)} positions", "names and positions differ in length"
+        )
     index = {name: i for i, name in enumerate(names)}
     missing = [j for j in joints if j not in index]
     if missing:

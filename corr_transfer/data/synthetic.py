@@ -26,14 +26,29 @@ TIMING = {"base": (20.0, 8.0), "arm2": (50.0, 4.0), "arm3": (30.0, 5.0)}
 
 
 def robot_set() -> RobotSet:
-    return robot_set_from_dict({"robots": [
-        {"name": "base", "kind": "mobile", "state_topic": "/base/odom", "command_topic": "/base/plan"},
-        {"name": "arm2", "kind": "manipulator", "joints": ["shoulder", "elbow"],
-         "state_topic": "/arm2/joint_states", "command_topic": "/arm2/joint_trajectory",
-         "joint_limits": {"shoulder": [-3.1, 3.1], "elbow": [-3.1, 3.1]}},
-        {"name": "arm3", "kind": "manipulator", "joints": ["j1", "j2", "j3"],
-         "state_topic": "/arm3/joint_states", "command_topic": "/arm3/joint_trajectory"},
-    ]}, "synthetic")
+    return robot_set_from_dict(
+        {
+            "robots": [
+                {"name": "base", "kind": "mobile", "state_topic": "/base/odom", "command_topic": "/base/plan"},
+                {
+                    "name": "arm2",
+                    "kind": "manipulator",
+                    "joints": ["shoulder", "elbow"],
+                    "state_topic": "/arm2/joint_states",
+                    "command_topic": "/arm2/joint_trajectory",
+                    "joint_limits": {"shoulder": [-3.1, 3.1], "elbow": [-3.1, 3.1]},
+                },
+                {
+                    "name": "arm3",
+                    "kind": "manipulator",
+                    "joints": ["j1", "j2", "j3"],
+                    "state_topic": "/arm3/joint_states",
+                    "command_topic": "/arm3/joint_trajectory",
+                },
+            ]
+        },
+        "synthetic",
+    )
 
 
 @dataclass(frozen=True)

@@ -47,8 +47,12 @@ class TrackerLimits:
         """The robot set's velocity_limits / acceleration_limits (linear, angular); defaults where absent."""
         d = cls()
         v, a = robot.velocity_limits, robot.acceleration_limits
-        return cls(v.get("linear", d.linear_speed), v.get("angular", d.angular_speed),
-                   a.get("linear", d.linear_accel), a.get("angular", d.angular_accel))
+        return cls(
+            v.get("linear", d.linear_speed),
+            v.get("angular", d.angular_speed),
+            a.get("linear", d.linear_accel),
+            a.get("angular", d.angular_accel),
+        )
 
 
 @dataclass(frozen=True)

@@ -31,8 +31,9 @@ class GeneratedTrajectory:
         return float(self.times[-1] - self.times[0]) if len(self.times) else 0.0
 
 
-def build_command(types, robot: Robot, trajectory: GeneratedTrajectory, start_seconds: float,
-                  values: np.ndarray | None = None):
+def build_command(
+    types, robot: Robot, trajectory: GeneratedTrajectory, start_seconds: float, values: np.ndarray | None = None
+):
     """The robot's command message: JointTrajectory for arms, Path for mobile bases.
 
     `values` replaces the mean (e.g. the standard deviation, for the uncertainty topic).
@@ -41,25 +42,36 @@ def build_command(types, robot: Robot, trajectory: GeneratedTrajectory, start_se
     """
     values = trajectory.mean if values is None else values
     sec, nsec = split_seconds(start_seconds)
-    header = types.Header(stamp=types.Time(sec=sec, nanosec=nsec), frame_id=robot.frame_id
-                          if robot.kind == MOBILE else "")
+    header = types.Header(
+        stamp=types.Time(sec=sec, nanosec=nsec), frame_id=robot.frame_id if robot.kind == MOBILE else ""
+    )
     times = np.asarray(trajectory.times, dtype=np.float64)
     rows = np.asarray(values, dtype=np.float64).tolist()  # Python floats, as float(v) gives them
     if robot.kind == MOBILE:
         poses = []
         for (psec, pnsec), (x, y, yaw) in zip(_split_all(start_seconds + times), rows):
             qx, qy, qz, qw = quaternion_from_yaw(yaw)
-            poses.append(types.PoseStamped(
-                header=types.Header(stamp=types.Time(sec=psec, nanosec=pnsec), frame_id=robot.frame_id),
-                pose=types.Pose(position=types.Point(x=x, y=y, z=0.0),
-                                orientation=types.Quaternion(x=qx, y=qy, z=qz, w=qw))))
+            poses.append(
+                types.PoseStamped(
+                    header=types.Header(stamp=types.Time(sec=psec, nanosec=pnsec), frame_id=robot.frame_id),
+                    pose=types.Pose(
+                        position=types.Point(x=x, y=y, z=0.0), orientation=types.Quaternion(x=qx, y=qy, z=qz, w=qw)
+                    ),
+                )
+            )
         return types.Path(header=header, poses=poses)
     points = []
     empty = types.float_array([])
     for (dsec, dnsec), row in zip(_split_all(times), rows):
-        points.append(types.JointTrajectoryPoint(
-            positions=types.float_array(row), velocities=empty, accelerations=empty, effort=empty,
-            time_from_start=types.Duration(sec=dsec, nanosec=dnsec)))
+        points.append(
+            types.JointTrajectoryPoint(
+                positions=types.float_array(row),
+                velocities=empty,
+                accelerations=empty,
+                effort=empty,
+                time_from_start=types.Duration(sec=dsec, nanosec=dnsec),
+            )
+        )
     return types.JointTrajectory(header=header, joint_names=list(robot.joints), points=points)
 
 
@@ -96,8 +108,9 @@ def command_to_arrays(robot: Robot, msg) -> tuple[np.ndarray, np.ndarray]:
     return times, states
 
 
-def write_commands_bag(path, robots: RobotSet, trajectories: dict[str, GeneratedTrajectory],
-                       start_seconds: float, overwrite: bool = False):
+def write_commands_bag(
+    path, robots: RobotSet, trajectories: dict[str, GeneratedTrajectory], start_seconds: float, overwrite: bool = False
+):
     """One command message per robot (its command_topic, latched QoS): what transfer_node publishes."""
     stamp_ns = int(round(start_seconds * 1e9))
     with BagWriter(path, overwrite=overwrite) as writer:

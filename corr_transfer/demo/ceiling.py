@@ -26,8 +26,9 @@ from corr_transfer.sim.scoring import Outcome
 _NOT_STORED = ("executed_path", "image")  # arrays the reports do not use from the ceiling
 
 
-def demonstrated_runs(experiment: Experiment, folder: Path, demos: list[Demonstration], robots,
-                      progress: bool = True) -> list[TransferRun]:
+def demonstrated_runs(
+    experiment: Experiment, folder: Path, demos: list[Demonstration], robots, progress: bool = True
+) -> list[TransferRun]:
     """Every robot of every demonstration executing its own demonstration (method "demonstrated"),
     read from `folder` if executed before, else executed and stored there."""
     planned = [p for demo in demos for p in planned_demonstrated(experiment, demo, robots)]
@@ -35,8 +36,10 @@ def demonstrated_runs(experiment: Experiment, folder: Path, demos: list[Demonstr
     with cache_lock(folder / "demonstrated.lock"):
         outcomes = _stored(path, planned)
         if outcomes is None:
-            outcomes = [experiment.execute(experiment.task(p.task), p.target, p.trajectory.times, p.trajectory.mean)
-                        for p in progress_bar(planned, desc="own demonstrations", disable=not progress)]
+            outcomes = [
+                experiment.execute(experiment.task(p.task), p.target, p.trajectory.times, p.trajectory.mean)
+                for p in progress_bar(planned, desc="own demonstrations", disable=not progress)
+            ]
             partial = path.with_suffix(".part")
             partial.write_text(json.dumps([_record(o) for o in outcomes], default=_plain))
             os.replace(partial, path)  # atomic: a killed run leaves no half-written file to read
@@ -50,8 +53,9 @@ def _stored(path: Path, planned: list[PlannedTransfer]) -> list[Outcome] | None:
         outcomes = [_outcome(record) for record in json.loads(path.read_text())]
     except (OSError, ValueError, TypeError, AttributeError):  # missing, not JSON, not records of outcomes
         return None
-    same = len(outcomes) == len(planned) and all((o.task, o.robot) == (p.task, p.target)
-                                                 for o, p in zip(outcomes, planned))
+    same = len(outcomes) == len(planned) and all(
+        (o.task, o.robot) == (p.task, p.target) for o, p in zip(outcomes, planned)
+    )
     return outcomes if same else None
 
 

@@ -62,10 +62,15 @@ def run_external(out: Path, cache: Path, steps: int, seed: int, progress: bool =
     if not bags.is_dir():
         external.write_bags(data, bags)
     demos = read_dataset(bags, data.robots)
-    lines = ["## ACNMP experiment 4 (real data from another group)", "",
-             f"{len(demos)} paired demonstrations read from {bags}; transfer 3-DOF -> 4-DOF on the test task,",
-             "conditioned on its 11 original observation points; mean squared joint error (rad^2).", "",
-             "| predictor | test MSE | train s | model kept |", "|---|---|---|---|"]
+    lines = [
+        "## ACNMP experiment 4 (real data from another group)",
+        "",
+        f"{len(demos)} paired demonstrations read from {bags}; transfer 3-DOF -> 4-DOF on the test task,",
+        "conditioned on its 11 original observation points; mean squared joint error (rad^2).",
+        "",
+        "| predictor | test MSE | train s | model kept |",
+        "|---|---|---|---|",
+    ]
     # blend only: the method comparison is experiment A's; three trainings here took half the demo's time.
     for method in ("blend",):
         config = TrainConfig(method=method, seed=seed, steps=steps, eval_every=eval_every(steps))
@@ -79,16 +84,27 @@ def run_external(out: Path, cache: Path, steps: int, seed: int, progress: bool =
             mean, std = external_transfer(result.model, data)
             src, truth = data.test.trajectories["arm3"], data.test.trajectories["arm4"]
             obs = external.TEST_OBSERVATION_STEPS
-            plot_transfer(truth.phases, truth.states, mean, std, list(data.robots["arm4"].joints),
-                          out / "acnmp4_transfer.png", f"3-DOF -> 4-DOF transfer (blend), test MSE {mse:.4f} rad^2",
-                          observed=(src.phases[obs], src.states[obs], list(data.robots["arm3"].joints)),
-                          source_label="3-DOF")
+            plot_transfer(
+                truth.phases,
+                truth.states,
+                mean,
+                std,
+                list(data.robots["arm4"].joints),
+                out / "acnmp4_transfer.png",
+                f"3-DOF -> 4-DOF transfer (blend), test MSE {mse:.4f} rad^2",
+                observed=(src.phases[obs], src.states[obs], list(data.robots["arm3"].joints)),
+                source_label="3-DOF",
+            )
         lines.append(f"| {method} | {mse:.4f} | {seconds:.0f} | step {result.summary['kept_step']} |")
         print(f"[demo] acnmp4 {method}: test MSE {mse:.4f} ({seconds:.0f} s)")
     promp = JointProMP(data.robots).fit(demos)
     lines.append(f"| joint ProMP (movement_primitives) | {external_transfer_mse(promp, data):.4f} | - | - |")
     for name, mse in simple_predictors(data).items():
         lines.append(f"| {name} | {mse:.4f} | - | - |")
-    return lines + ["", "One test task is few, and this one lies close to the mean of the others. "
-                    "`benchmarks/bench_leave_one_out.py` leaves each of the 13 tasks out in turn and trains on "
-                    "the other 12 (the project README's benchmarks table has its figures).", ""]
+    return lines + [
+        "",
+        "One test task is few, and this one lies close to the mean of the others. "
+        "`benchmarks/bench_leave_one_out.py` leaves each of the 13 tasks out in turn and trains on "
+        "the other 12 (the project README's benchmarks table has its figures).",
+        "",
+    ]

@@ -27,7 +27,7 @@ class LatentSnapshots:
         for name in model.robots.names:
             traj = self.demo.trajectories[name]
             states = traj.at_phases(self.phases)
-            conds = [{name: (self.phases[i:i + 1], states[i:i + 1])} for i in range(len(self.phases))]
+            conds = [{name: (self.phases[i : i + 1], states[i : i + 1])} for i in range(len(self.phases))]
             out[name] = model.latents(conds).numpy().copy()
         self.steps.append(step)
         self.latents.append(out)
@@ -41,7 +41,7 @@ class LatentSnapshots:
         proj = centred @ vt[:2].T
         out, start = {}, 0
         for name, lat in snap.items():
-            out[name] = proj[start:start + len(lat)]
+            out[name] = proj[start : start + len(lat)]
             start += len(lat)
         return out
 
@@ -50,5 +50,5 @@ class LatentSnapshots:
         snap = list(self.latents[index].values())
         stacked = np.concatenate(snap)
         scale = float(np.linalg.norm(stacked - stacked.mean(axis=0), axis=1).mean()) or 1.0
-        gaps = [np.linalg.norm(a - b, axis=1).mean() for i, a in enumerate(snap) for b in snap[i + 1:]]
+        gaps = [np.linalg.norm(a - b, axis=1).mean() for i, a in enumerate(snap) for b in snap[i + 1 :]]
         return float(np.mean(gaps)) / scale

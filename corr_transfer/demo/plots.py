@@ -35,8 +35,15 @@ def plot_latents(snapshots: dict, path: Path) -> Path:
 def plot_progress(progress: list[tuple[int, float, float]], history: dict, path: Path) -> Path:
     steps, means, stds = (np.array(v) for v in zip(*progress))
     fig, ax = plt.subplots(figsize=(6.5, 3.8))
-    ax.errorbar(steps, 100 * means, yerr=100 * stds, fmt="o-", color="tab:red", capsize=3,
-                label="final cup error after transfer")
+    ax.errorbar(
+        steps,
+        100 * means,
+        yerr=100 * stds,
+        fmt="o-",
+        color="tab:red",
+        capsize=3,
+        label="final cup error after transfer",
+    )
     ax.set_xlabel("training step")
     ax.set_ylabel("cup error from goal (cm)", color="tab:red")
     ax2 = ax.twinx()

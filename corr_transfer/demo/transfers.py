@@ -73,8 +73,9 @@ class MeanDemonstration:
         return generate_trajectories(self, source, phases, states, points)
 
 
-def transfer_mse(predictor, demos: list[Demonstration], robots,
-                 observation_phases: np.ndarray = PAPER_OBSERVATIONS) -> dict[str, float]:
+def transfer_mse(
+    predictor, demos: list[Demonstration], robots, observation_phases: np.ndarray = PAPER_OBSERVATIONS
+) -> dict[str, float]:
     """Mean squared error per target robot of every transfer between the demonstrations' robots,
     against the demonstrations themselves (raw units, on the phase grid; nothing is executed)."""
     errors: dict[str, list[float]] = {}
@@ -112,13 +113,20 @@ class PlannedTransfer:
     demo_mse: float
 
     def run(self, outcome: Outcome) -> TransferRun:
-        return TransferRun(self.experiment, self.method, self.task, self.source, self.target, outcome,
-                           self.trajectory, self.demo_mse)
+        return TransferRun(
+            self.experiment, self.method, self.task, self.source, self.target, outcome, self.trajectory, self.demo_mse
+        )
 
 
-def planned_transfers(experiment: Experiment, predictor, method: str, demo: Demonstration, source: str,
-                      targets: list[str] | None = None,
-                      observation_phases: np.ndarray = PAPER_OBSERVATIONS) -> list[PlannedTransfer]:
+def planned_transfers(
+    experiment: Experiment,
+    predictor,
+    method: str,
+    demo: Demonstration,
+    source: str,
+    targets: list[str] | None = None,
+    observation_phases: np.ndarray = PAPER_OBSERVATIONS,
+) -> list[PlannedTransfer]:
     """The transfers of `demo` from `source` to `targets` (None: every other robot), generated."""
     phases, states = observe(demo, source, observation_phases)
     planned = []
@@ -126,22 +134,35 @@ def planned_transfers(experiment: Experiment, predictor, method: str, demo: Demo
         if targets is not None and target not in targets:
             continue
         truth = demo.trajectories[target].at_phases(traj.phases)
-        planned.append(PlannedTransfer(experiment.name, method, demo.task, source, target, traj,
-                                       float(((traj.mean - truth) ** 2).mean())))
+        planned.append(
+            PlannedTransfer(
+                experiment.name, method, demo.task, source, target, traj, float(((traj.mean - truth) ** 2).mean())
+            )
+        )
     return planned
 
 
-def transfer_and_execute(experiment: Experiment, predictor, method: str, task, demo: Demonstration,
-                         source: str, targets: list[str] | None = None,
-                         observation_phases: np.ndarray = PAPER_OBSERVATIONS,
-                         snapshot: bool = False) -> list[TransferRun]:
-    return [p.run(experiment.execute(task, p.target, p.trajectory.times, p.trajectory.mean, snapshot=snapshot))
-            for p in planned_transfers(experiment, predictor, method, demo, source, targets, observation_phases)]
+def transfer_and_execute(
+    experiment: Experiment,
+    predictor,
+    method: str,
+    task,
+    demo: Demonstration,
+    source: str,
+    targets: list[str] | None = None,
+    observation_phases: np.ndarray = PAPER_OBSERVATIONS,
+    snapshot: bool = False,
+) -> list[TransferRun]:
+    return [
+        p.run(experiment.execute(task, p.target, p.trajectory.times, p.trajectory.mean, snapshot=snapshot))
+        for p in planned_transfers(experiment, predictor, method, demo, source, targets, observation_phases)
+    ]
 
 
 def planned_demonstrated(experiment: Experiment, demo: Demonstration, robots) -> list[PlannedTransfer]:
     """Every robot executing its own demonstration of the demo's task (method "demonstrated"), planned."""
     oracle = DemonstratedTrajectory(demo, robots)
     first, second = robots.names[0], robots.names[1]
-    return (planned_transfers(experiment, oracle, "demonstrated", demo, second, targets=[first])
-            + planned_transfers(experiment, oracle, "demonstrated", demo, first))
+    return planned_transfers(experiment, oracle, "demonstrated", demo, second, targets=[first]) + planned_transfers(
+        experiment, oracle, "demonstrated", demo, first
+    )

@@ -45,8 +45,14 @@ class Batch:
 class DemonstrationTensors:
     """Normalised demonstrations on a common phase grid, ready to batch."""
 
-    def __init__(self, demos: list[Demonstration], robots: list[str], normalizers: list[Normalizer],
-                 grid_size: int, neighbours: int = 0):
+    def __init__(
+        self,
+        demos: list[Demonstration],
+        robots: list[str],
+        normalizers: list[Normalizer],
+        grid_size: int,
+        neighbours: int = 0,
+    ):
         if not demos:
             raise ValueError("no demonstrations to train on")
         self.robots = robots
@@ -54,8 +60,10 @@ class DemonstrationTensors:
         grid = self.phases.double().numpy()
         per_robot = zip(*(demo.resampled(robots, grid) for demo in demos))
         # states[r]: (N, G, D_r) float32
-        self.states = [torch.tensor(norm.normalize(np.stack(arrays), grid), dtype=torch.float32)
-                       for arrays, norm in zip(per_robot, normalizers)]
+        self.states = [
+            torch.tensor(norm.normalize(np.stack(arrays), grid), dtype=torch.float32)
+            for arrays, norm in zip(per_robot, normalizers)
+        ]
         self.neighbours = self._nearest(neighbours) if neighbours > 0 and self.count > 1 else None
 
     def _nearest(self, k: int) -> torch.Tensor:
@@ -63,7 +71,7 @@ class DemonstrationTensors:
         flat = torch.cat([s.flatten(1) / s[0].numel() ** 0.5 for s in self.states], dim=1).double()
         dist = torch.cdist(flat, flat)
         dist.fill_diagonal_(float("inf"))
-        return dist.argsort(dim=1)[:, :min(k, self.count - 1)]
+        return dist.argsort(dim=1)[:, : min(k, self.count - 1)]
 
     @property
     def count(self) -> int:
@@ -73,8 +81,15 @@ class DemonstrationTensors:
     def grid_size(self) -> int:
         return int(self.phases.shape[0])
 
-    def sample(self, batch_size: int, max_observations: int, targets: int,
-               generator: torch.Generator, mixup: float = 0.0, mixup_parts: int = 2) -> Batch:
+    def sample(
+        self,
+        batch_size: int,
+        max_observations: int,
+        targets: int,
+        generator: torch.Generator,
+        mixup: float = 0.0,
+        mixup_parts: int = 2,
+    ) -> Batch:
         """A batch; a share `mixup` of its samples mixes `mixup_parts` demonstrations
         with Dirichlet(1) weights (uniform lambda for two)."""
         demo = torch.randint(self.count, (batch_size,), generator=generator)
@@ -95,15 +110,17 @@ class DemonstrationTensors:
             w = -torch.log(torch.rand(batch_size, mixup_parts, generator=generator).clamp_min(1e-12))
             w = w / w.sum(dim=1, keepdim=True)
             pure = torch.rand(batch_size, 1, generator=generator) >= mixup
-            w = torch.where(pure, torch.nn.functional.one_hot(torch.zeros(batch_size, dtype=torch.long),
-                                                              mixup_parts).float(), w)
+            w = torch.where(
+                pure, torch.nn.functional.one_hot(torch.zeros(batch_size, dtype=torch.long), mixup_parts).float(), w
+            )
             w = w.unsqueeze(-1).unsqueeze(-1)  # (B, P, 1, 1); part 0 is `demo` itself
             for k in range(mixup_parts - 1):
-                ok = others[:, k:k + 1]
-                obs_states = [o + w[:, k + 1] * (s[ok, obs_idx] - s[rows, obs_idx])
-                              for o, s in zip(obs_states, self.states)]
-                tgt_states = [o + w[:, k + 1] * (s[ok, tgt_idx] - s[rows, tgt_idx])
-                              for o, s in zip(tgt_states, self.states)]
+                ok = others[:, k : k + 1]
+                obs_states = [
+                    o + w[:, k + 1] * (s[ok, obs_idx] - s[rows, obs_idx]) for o, s in zip(obs_states, self.states)
+                ]
+                tgt_states = [
+                    o + w[:, k + 1] * (s[ok, tgt_idx] - s[rows, tgt_idx]) for o, s in zip(tgt_states, self.states)
+                ]
         obs = [torch.cat([obs_t, o], dim=-1) for o in obs_states]
-        return Batch(obs=obs, masks=[mask] * len(self.states), target_phases=self.phases[tgt_idx],
-                     targets=tgt_states)
+        return Batch(obs=obs, masks=[mask] * len(self.states), target_phases=self.phases[tgt_idx], targets=tgt_states)

@@ -147,9 +147,14 @@ def load_model(path: str | Path, expected_robots: RobotSet | None = None) -> Cor
     # Models saved before the aggregation, phase features or linear paths were recorded pooled by
     # the plain mean, gave their decoders the bare phase and had no linear paths.
     try:
-        network = CorrespondenceNetwork([r.state_size for r in robots], meta["encoder_layers"],
-                                        meta["decoder_layers"], meta.get("aggregation", "mean"),
-                                        meta.get("phase_features", 0), meta.get("linear_paths", 0))
+        network = CorrespondenceNetwork(
+            [r.state_size for r in robots],
+            meta["encoder_layers"],
+            meta["decoder_layers"],
+            meta.get("aggregation", "mean"),
+            meta.get("phase_features", 0),
+            meta.get("linear_paths", 0),
+        )
     except ValueError as exc:
         raise ModelFileError(f"{path}: {exc}") from None
     state = {k[4:]: v for k, v in tensors.items() if k.startswith("net.")}
@@ -160,14 +165,26 @@ def load_model(path: str | Path, expected_robots: RobotSet | None = None) -> Cor
     try:
         # Files written before constant dimensions were held at their mean have no constant_std, those
         # written before the std was calibrated no std_scale (1: as it was then).
-        normalizers = [Normalizer(tensors[f"norm.{n}.mean"].numpy().astype(np.float64),
-                                  tensors[f"norm.{n}.std"].numpy().astype(np.float64),
-                                  _optional(tensors, f"norm.{n}.constant_std"),
-                                  _std_scale(tensors, f"norm.{n}.std_scale", path)) for n in robots.names]
+        normalizers = [
+            Normalizer(
+                tensors[f"norm.{n}.mean"].numpy().astype(np.float64),
+                tensors[f"norm.{n}.std"].numpy().astype(np.float64),
+                _optional(tensors, f"norm.{n}.constant_std"),
+                _std_scale(tensors, f"norm.{n}.std_scale", path),
+            )
+            for n in robots.names
+        ]
     except KeyError as exc:
         raise ModelFileError(f"{path}: missing normalisation {exc}") from None
-    return CorrespondenceModel(robots, network, normalizers, {k: float(v) for k, v in meta["durations"].items()},
-                               meta["method"], meta.get("hyperparameters", {}), meta.get("info", {}))
+    return CorrespondenceModel(
+        robots,
+        network,
+        normalizers,
+        {k: float(v) for k, v in meta["durations"].items()},
+        meta["method"],
+        meta.get("hyperparameters", {}),
+        meta.get("info", {}),
+    )
 
 
 # ------------------------------------------------------------------ training checkpoints
@@ -218,8 +235,9 @@ def read_training_metadata(path: str | Path) -> dict:
     except (SafetensorError, OSError, ValueError) as exc:
         raise TrainingCheckpointError(f"{path}: not a readable training checkpoint: {exc}") from None
     if meta.get("format") != TRAINING_FORMAT:
-        raise TrainingCheckpointError(f"{path}: training checkpoint format {meta.get('format')!r}, "
-                                      f"this version reads {TRAINING_FORMAT!r}")
+        raise TrainingCheckpointError(
+            f"{path}: training checkpoint format {meta.get('format')!r}, this version reads {TRAINING_FORMAT!r}"
+        )
     return meta
 
 

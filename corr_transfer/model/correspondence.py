@@ -67,16 +67,18 @@ class CorrespondenceModel:
             size = self.robots[name].state_size
             phases, states = np.asarray(phases, dtype=np.float64), np.asarray(states, dtype=np.float64)
             if phases.ndim != 1 or states.shape != (len(phases), size):
-                raise ConditioningError(f"robot '{name}': need phases (n,) and states (n, {size}), "
-                                        f"got {phases.shape} and {states.shape}")
+                raise ConditioningError(
+                    f"robot '{name}': need phases (n,) and states (n, {size}), got {phases.shape} and {states.shape}"
+                )
             if len(phases) == 0:
                 raise ConditioningError(f"robot '{name}': no observations")
             if not (np.all(np.isfinite(phases)) and np.all(np.isfinite(states))):
                 raise ConditioningError(f"robot '{name}': observations hold NaN or infinite values")
 
     @torch.inference_mode()
-    def latents(self, conditions: Sequence[Mapping[str, Observations]],
-                weights: Sequence[Mapping[str, float]] | None = None) -> torch.Tensor:
+    def latents(
+        self, conditions: Sequence[Mapping[str, Observations]], weights: Sequence[Mapping[str, float]] | None = None
+    ) -> torch.Tensor:
         """(B, H) common latents, one per condition.
 
         Each condition maps robot names to observations. Weights default to equal
@@ -103,12 +105,13 @@ class CorrespondenceModel:
         for r, name in enumerate(names):
             if (p[:, r] > 0).any():
                 obs, mask = self._observation_tensors(r, [c.get(name) for c in conditions])
-                latent = latent + shares[:, r:r + 1] * self.network.encode(r, obs, mask)
+                latent = latent + shares[:, r : r + 1] * self.network.encode(r, obs, mask)
         return latent
 
     @torch.inference_mode()
-    def decode(self, latents: torch.Tensor, phases: np.ndarray,
-               robots: Sequence[str] | None = None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    def decode(
+        self, latents: torch.Tensor, phases: np.ndarray, robots: Sequence[str] | None = None
+    ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Mean and std (B, T, D) of each named robot at phases (T,), in its units.
 
         Every named robot is decoded in one batched pass (CorrespondenceNetwork.decoder_stack); the
@@ -118,12 +121,15 @@ class CorrespondenceModel:
         phases = np.asarray(phases, dtype=np.float64)
         indices = [self.robots.index(name) for name in robots]
         decoded = self.network.decoder_stack()(indices, latents, torch.from_numpy(phases.astype(np.float32)))
-        return {name: self.normalizers[r].generated(mean.numpy(), std.numpy(), phases)
-                for name, r, (mean, std) in zip(robots, indices, decoded)}
+        return {
+            name: self.normalizers[r].generated(mean.numpy(), std.numpy(), phases)
+            for name, r, (mean, std) in zip(robots, indices, decoded)
+        }
 
     @torch.inference_mode()
-    def decode_reference(self, latents: torch.Tensor, phases: np.ndarray,
-                         robots: Sequence[str] | None = None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    def decode_reference(
+        self, latents: torch.Tensor, phases: np.ndarray, robots: Sequence[str] | None = None
+    ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """decode() as it was computed before the batched pass: each robot through the network's own
         decode (the training path). Kept to check the fast path against (test_inference.py) and to
         time it (benchmarks/bench_inference.py)."""
@@ -138,15 +144,20 @@ class CorrespondenceModel:
             out[name] = norm.generated(mean.numpy(), std.numpy(), phases)
         return out
 
-    def predict(self, observations: Mapping[str, Observations], phases: np.ndarray,
-                weights: Mapping[str, float] | None = None,
-                robots: Sequence[str] | None = None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    def predict(
+        self,
+        observations: Mapping[str, Observations],
+        phases: np.ndarray,
+        weights: Mapping[str, float] | None = None,
+        robots: Sequence[str] | None = None,
+    ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Every (named) robot's mean and std (T, D) at phases, from one condition."""
         latent = self.latents([observations], None if weights is None else [weights])
         return {n: (m[0], s[0]) for n, (m, s) in self.decode(latent, phases, robots).items()}
 
-    def transfer(self, source: str, phases: np.ndarray, states: np.ndarray,
-                 points: int = 100) -> dict[str, GeneratedTrajectory]:
+    def transfer(
+        self, source: str, phases: np.ndarray, states: np.ndarray, points: int = 100
+    ) -> dict[str, GeneratedTrajectory]:
         """Trajectories of every robot but `source`, from observations of `source` alone."""
         return generate_trajectories(self, source, phases, states, points)
 
@@ -155,8 +166,9 @@ class CorrespondenceModel:
         return np.asarray(elapsed_seconds, dtype=np.float64) / self.durations[source]
 
 
-def generate_trajectories(predictor, source: str, phases: np.ndarray, states: np.ndarray,
-                          points: int = 100) -> dict[str, GeneratedTrajectory]:
+def generate_trajectories(
+    predictor, source: str, phases: np.ndarray, states: np.ndarray, points: int = 100
+) -> dict[str, GeneratedTrajectory]:
     """Every robot but `source`, spanning phase 0..1 in `points` steps, timed over its demonstrated duration.
 
     `predictor` is anything with `robots`, `durations` and `predict(observations, phases, robots=...)`:
@@ -167,5 +179,6 @@ def generate_trajectories(predictor, source: str, phases: np.ndarray, states: np
     grid = np.linspace(0.0, 1.0, points)
     targets = [n for n in predictor.robots.names if n != source]
     result = predictor.predict({source: (phases, states)}, grid, robots=targets)
-    return {n: GeneratedTrajectory(n, grid, grid * predictor.durations[n], mean, std)
-            for n, (mean, std) in result.items()}
+    return {
+        n: GeneratedTrajectory(n, grid, grid * predictor.durations[n], mean, std) for n, (mean, std) in result.items()
+    }

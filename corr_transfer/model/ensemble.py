@@ -40,8 +40,9 @@ class ModelEnsemble:
         """Phase of observations `elapsed_seconds` after the first, by the source's demonstrated duration."""
         return np.asarray(elapsed_seconds, dtype=np.float64) / self.durations[source]
 
-    def predict(self, observations: Mapping[str, Observations], phases: np.ndarray,
-                robots: Sequence[str] | None = None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    def predict(
+        self, observations: Mapping[str, Observations], phases: np.ndarray, robots: Sequence[str] | None = None
+    ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Every (named) robot's mean and std (T, D): the members' means averaged; the variance is the
         members' mean variance plus the variance of their means."""
         outputs = [m.predict(observations, phases, robots=robots) for m in self.members]
@@ -49,17 +50,19 @@ class ModelEnsemble:
         for name in outputs[0]:
             means = np.stack([o[name][0] for o in outputs])
             stds = np.stack([o[name][1] for o in outputs])
-            result[name] = (means.mean(axis=0), np.sqrt((stds ** 2).mean(axis=0) + means.var(axis=0)))
+            result[name] = (means.mean(axis=0), np.sqrt((stds**2).mean(axis=0) + means.var(axis=0)))
         return result
 
-    def transfer(self, source: str, phases: np.ndarray, states: np.ndarray,
-                 points: int = 100) -> dict[str, GeneratedTrajectory]:
+    def transfer(
+        self, source: str, phases: np.ndarray, states: np.ndarray, points: int = 100
+    ) -> dict[str, GeneratedTrajectory]:
         """Trajectories of every robot but `source`, from observations of `source` alone."""
         return generate_trajectories(self, source, phases, states, points)
 
 
-def load_models(paths: Sequence[str | Path], expected_robots: RobotSet | None = None
-                ) -> CorrespondenceModel | ModelEnsemble:
+def load_models(
+    paths: Sequence[str | Path], expected_robots: RobotSet | None = None
+) -> CorrespondenceModel | ModelEnsemble:
     """One model file, or the average of several trained on the same robot set (ModelFileError naming
     the file that does not fit)."""
     if not paths:
@@ -67,8 +70,10 @@ def load_models(paths: Sequence[str | Path], expected_robots: RobotSet | None = 
     models = [load_model(Path(path), expected_robots=expected_robots) for path in paths]
     stranger = first_stranger(models)
     if stranger is not None:
-        raise ModelFileError(f"{paths[stranger]} was trained on another robot set than {paths[0]}: models of "
-                             "different robots cannot be averaged")
+        raise ModelFileError(
+            f"{paths[stranger]} was trained on another robot set than {paths[0]}: models of "
+            "different robots cannot be averaged"
+        )
     return models[0] if len(models) == 1 else ModelEnsemble(models)
 
 

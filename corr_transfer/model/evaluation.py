@@ -21,8 +21,7 @@ def evenly_spaced(grid_size: int, count: int) -> torch.Tensor:
 
 
 @torch.inference_mode()
-def transfer_error_matrix(network: CorrespondenceNetwork, data: DemonstrationTensors,
-                          observations: int) -> np.ndarray:
+def transfer_error_matrix(network: CorrespondenceNetwork, data: DemonstrationTensors, observations: int) -> np.ndarray:
     """(R, R) mean squared error of target robot (column) given source robot (row).
 
     The diagonal is reconstruction of the source itself.
@@ -74,8 +73,9 @@ class HeldOutScores:
     std_scale: dict[str, float]
 
 
-def held_out_scores(model, demos: list, scales: dict[str, np.ndarray], observations: int,
-                    grid: np.ndarray) -> HeldOutScores:
+def held_out_scores(
+    model, demos: list, scales: dict[str, np.ndarray], observations: int, grid: np.ndarray
+) -> HeldOutScores:
     """Transfer from each robot in turn, with `observations` evenly spaced observations of it, to every other
     robot on `grid`, for each of `demos`. Errors are in units of `scales` (state_scales of the training
     demonstrations). `model` is a CorrespondenceModel or anything with its `latents` and `decode`."""
@@ -100,7 +100,8 @@ def held_out_scores(model, demos: list, scales: dict[str, np.ndarray], observati
     return HeldOutScores(float(np.mean(errors)), std_scale)
 
 
-def scaled_transfer_error(model, demos: list, scales: dict[str, np.ndarray], observations: int,
-                          grid: np.ndarray) -> float:
+def scaled_transfer_error(
+    model, demos: list, scales: dict[str, np.ndarray], observations: int, grid: np.ndarray
+) -> float:
     """held_out_scores' squared error alone."""
     return held_out_scores(model, demos, scales, observations, grid).error

@@ -51,9 +51,15 @@ def blend_weights(method: str, batch_size: int, robots: int, generator: torch.Ge
     raise ValueError(f"method '{method}' has no blend weights")
 
 
-def training_loss(network: CorrespondenceNetwork, batch: Batch, method: str, generator: torch.Generator,
-                  acnmp_lambda: float = 1.0, mse_mean: bool = False,
-                  isolate_std: bool = False) -> tuple[torch.Tensor, dict[str, float]]:
+def training_loss(
+    network: CorrespondenceNetwork,
+    batch: Batch,
+    method: str,
+    generator: torch.Generator,
+    acnmp_lambda: float = 1.0,
+    mse_mean: bool = False,
+    isolate_std: bool = False,
+) -> tuple[torch.Tensor, dict[str, float]]:
     """Loss of one batch and its parts (for logging).
 
     mse_mean (a warm-up): the means are fitted by squared error and the stds by the
@@ -77,8 +83,11 @@ def training_loss(network: CorrespondenceNetwork, batch: Batch, method: str, gen
     for r in range(robots):
         mean, std = network.decode(r, sources[r], batch.target_phases, detach_std=mse_mean and isolate_std)
         if mse_mean:
-            nll = nll + gaussian_nll(mean.detach(), std, batch.targets[r]) \
+            nll = (
+                nll
+                + gaussian_nll(mean.detach(), std, batch.targets[r])
                 + 0.5 * (batch.targets[r] - mean).square().sum(dim=-1).mean()
+            )
         else:
             nll = nll + gaussian_nll(mean, std, batch.targets[r])
     parts = {"nll": float(nll.detach())}

@@ -89,9 +89,15 @@ def mlp(sizes: Sequence[int]) -> nn.Sequential:
 
 
 class CorrespondenceNetwork(nn.Module):
-    def __init__(self, state_sizes: Sequence[int], encoder_layers: Sequence[int] = ENCODER_LAYERS,
-                 decoder_layers: Sequence[int] = DECODER_LAYERS, aggregation: str = "mean",
-                 phase_features: int = 0, linear_paths: int = 0):
+    def __init__(
+        self,
+        state_sizes: Sequence[int],
+        encoder_layers: Sequence[int] = ENCODER_LAYERS,
+        decoder_layers: Sequence[int] = DECODER_LAYERS,
+        aggregation: str = "mean",
+        phase_features: int = 0,
+        linear_paths: int = 0,
+    ):
         super().__init__()
         check_aggregation(aggregation)
         check_phase_features(phase_features)
@@ -104,8 +110,7 @@ class CorrespondenceNetwork(nn.Module):
         self.encoders = nn.ModuleList(mlp([1 + d, *encoder_layers]) for d in state_sizes)
         # The last layer gives (mean, raw std) per state dimension.
         phase_size = 1 + 2 * self.phase_features
-        self.decoders = nn.ModuleList(mlp([self.latent_size + phase_size, *decoder_layers, 2 * d])
-                                      for d in state_sizes)
+        self.decoders = nn.ModuleList(mlp([self.latent_size + phase_size, *decoder_layers, 2 * d]) for d in state_sizes)
         if aggregation == "weighted":  # built last, so "mean" networks draw the same initial weights as before
             self.scorers = nn.ModuleList(mlp([1 + d, *SCORE_LAYERS, 1]) for d in state_sizes)
         if self.linear_paths:  # zeros: they draw nothing from the generator, and start switched off
@@ -143,13 +148,14 @@ class CorrespondenceNetwork(nn.Module):
         """(B, R, latent) latents of every robot."""
         return torch.stack([self.encode(r, o, m) for r, (o, m) in enumerate(zip(obs, masks))], dim=1)
 
-    def blend_observed(self, obs: Sequence[torch.Tensor], masks: Sequence[torch.Tensor],
-                       weights: torch.Tensor) -> torch.Tensor:
+    def blend_observed(
+        self, obs: Sequence[torch.Tensor], masks: Sequence[torch.Tensor], weights: torch.Tensor
+    ) -> torch.Tensor:
         """The blended latent, running only the encoders of robots with a weight (inference)."""
         latent = torch.zeros(weights.shape[0], self.latent_size)
         for r in range(self.robot_count):
             if bool((weights[:, r] > 0).any()):
-                latent = latent + weights[:, r:r + 1] * self.encode(r, obs[r], masks[r])
+                latent = latent + weights[:, r : r + 1] * self.encode(r, obs[r], masks[r])
         return latent
 
     @staticmethod
@@ -157,8 +163,9 @@ class CorrespondenceNetwork(nn.Module):
         """L = sum_r p_r L_r: latents (B, R, H), weights (B, R) -> (B, H)."""
         return torch.einsum("brh,br->bh", latents, weights)
 
-    def decode(self, robot: int, latent: torch.Tensor, phases: torch.Tensor,
-               detach_std: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+    def decode(
+        self, robot: int, latent: torch.Tensor, phases: torch.Tensor, detach_std: bool = False
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Mean and std (B, T, D) of a robot's state at phases (B, T) given latents (B, H).
 
         detach_std: the std comes from detached features of the last hidden layer, so a loss on
@@ -220,12 +227,12 @@ class CorrespondenceNetwork(nn.Module):
             self.__dict__["_decoder_stack"] = cached
         return cached[2]
 
-    def forward(self, obs: Sequence[torch.Tensor], masks: Sequence[torch.Tensor], weights: torch.Tensor,
-                phases: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    def forward(
+        self, obs: Sequence[torch.Tensor], masks: Sequence[torch.Tensor], weights: torch.Tensor, phases: torch.Tensor
+    ) -> list[tuple[torch.Tensor, torch.Tensor]]:
         """Every robot's (mean, std) at `phases` from the blended latent."""
         latent = self.blend(self.encode_all(obs, masks), weights)
         return [self.decode(r, latent, phases) for r in range(self.robot_count)]
-
 
 
 # ------------------------------------------------------------------------------------------- inference
@@ -272,8 +279,10 @@ class DecoderStack:
         self.linear_paths = network.linear_paths
         self.width = max(self.sizes)
         with torch.no_grad():
-            self._linears = [[(m.weight.detach().clone(), m.bias.detach().clone()) for m in d
-                              if isinstance(m, nn.Linear)] for d in network.decoders]
+            self._linears = [
+                [(m.weight.detach().clone(), m.bias.detach().clone()) for m in d if isinstance(m, nn.Linear)]
+                for d in network.decoders
+            ]
             self._paths = [p.detach().clone() for p in network.decoder_paths] if self.linear_paths else []
         self._latent_size = n
         self._lock = threading.Lock()
@@ -295,16 +304,20 @@ class DecoderStack:
             "w_latent": torch.stack([w[:, :n].T for w, _ in first]).contiguous(),  # (R, H, N1)
             "w_phase": torch.stack([w[:, n:].T for w, _ in first]).contiguous(),  # (R, P, N1)
             "b_first": torch.stack([b for _, b in first]).unsqueeze(1).contiguous(),  # (R, 1, N1)
-            "hidden": [(torch.stack([ls[j][0].T for ls in layers]).contiguous(),
-                        torch.stack([ls[j][1] for ls in layers]).unsqueeze(1).contiguous())
-                       for j in range(1, len(layers[0]) - 1)],  # (R, in, out), (R, 1, out)
+            "hidden": [
+                (
+                    torch.stack([ls[j][0].T for ls in layers]).contiguous(),
+                    torch.stack([ls[j][1] for ls in layers]).unsqueeze(1).contiguous(),
+                )
+                for j in range(1, len(layers[0]) - 1)
+            ],  # (R, in, out), (R, 1, out)
         }
         w_last = torch.zeros(len(robots), layers[0][-1][0].shape[1], 2 * width)
         b_last = torch.zeros(len(robots), 1, 2 * width)
         for k, (ls, r) in enumerate(zip(layers, robots)):
             (w, b), d = ls[-1], self.sizes[r]  # rows: d means, then d raw stds -> [means | pad | raw | pad]
-            w_last[k, :, :d], w_last[k, :, width:width + d] = w[:d].T, w[d:].T
-            b_last[k, 0, :d], b_last[k, 0, width:width + d] = b[:d], b[d:]
+            w_last[k, :, :d], w_last[k, :, width : width + d] = w[:d].T, w[d:].T
+            b_last[k, 0, :d], b_last[k, 0, width : width + d] = b[:d], b[d:]
         out["w_last"], out["b_last"] = w_last, b_last
         if self.switching:
             out["slope"] = out["w_phase"][:, 0]  # (R, N1): each first-layer unit's slope in t
@@ -321,8 +334,13 @@ class DecoderStack:
         if t.numel() > 1 and bool((t[1:] < t[:-1]).any()):
             order = torch.argsort(t, stable=True)
             t = t[order]
-        entry = {"t": t, "ends": t[[0, -1]] if t.numel() else t, "order": order, "weights": weights,
-                 "inverse": None if order is None else torch.argsort(order)}
+        entry = {
+            "t": t,
+            "ends": t[[0, -1]] if t.numel() else t,
+            "order": order,
+            "weights": weights,
+            "inverse": None if order is None else torch.argsort(order),
+        }
         if self.phase_features:  # the first layer's phase columns at every grid phase: (R, T, N1)
             entry["timed"] = torch.matmul(phase_encoding(t, self.phase_features), weights["w_phase"])
         else:  # t w, formed as decode() forms it
@@ -333,15 +351,17 @@ class DecoderStack:
 
     # ------------------------------------------------------------------------------ forward
 
-    def __call__(self, robots: Sequence[int], latent: torch.Tensor,
-                 phases: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    def __call__(
+        self, robots: Sequence[int], latent: torch.Tensor, phases: torch.Tensor
+    ) -> list[tuple[torch.Tensor, torch.Tensor]]:
         """(mean, std) of shape (B, T, D_r) for each robot index in `robots`, given latents (B, H) and
         one phase grid (T,) shared by the batch: what `decode(r, latent, phases)` gives for each."""
         with self._lock:  # one call at a time: the work tensors are shared
             return self._decode(tuple(int(r) for r in robots), latent, phases)
 
-    def _decode(self, robots: tuple[int, ...], latent: torch.Tensor,
-                phases: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    def _decode(
+        self, robots: tuple[int, ...], latent: torch.Tensor, phases: torch.Tensor
+    ) -> list[tuple[torch.Tensor, torch.Tensor]]:
         weights = self._subset(robots)
         g = self._grid(robots, phases, weights)
         t = g["t"]
@@ -353,14 +373,13 @@ class DecoderStack:
             first = 1
         else:  # the first layer at every phase, then every hidden layer as a product
             h = work["h"].view(count, batch, steps, -1)
-            torch.add(torch.add(a.unsqueeze(2), g["timed"].unsqueeze(1), out=h), weights["b_first"].unsqueeze(1),
-                      out=h)
+            torch.add(torch.add(a.unsqueeze(2), g["timed"].unsqueeze(1), out=h), weights["b_first"].unsqueeze(1), out=h)
             x = h.relu_().view(count, batch * steps, -1)
             first = 0
         for j, (w, b) in enumerate(weights["hidden"][first:], start=first):
             x = torch.relu_(torch.baddbmm(b, x, w, out=work[j]))
         out = torch.baddbmm(weights["b_last"], x, weights["w_last"]).view(count, batch, steps, -1)
-        std = F.softplus(out[..., self.width:]) + MIN_STD
+        std = F.softplus(out[..., self.width :]) + MIN_STD
         result = []
         for k, r in enumerate(robots):
             d = self.sizes[r]
@@ -417,21 +436,31 @@ class DecoderStack:
         c = a + bias
         # Units active over the whole grid: a constant and a slope in t, one product for both.
         whole = torch.bmm(torch.cat([torch.where(always, c, 0.0), torch.where(always, slope, 0.0)], dim=1), w2)
-        z = torch.addcmul((whole[:, :batch] + b2).unsqueeze(2), g["t"].view(1, 1, -1, 1),
-                          whole[:, batch:].unsqueeze(2), out=work["z"])  # (R, B, T, N2)
+        z = torch.addcmul(
+            (whole[:, :batch] + b2).unsqueeze(2), g["t"].view(1, 1, -1, 1), whole[:, batch:].unsqueeze(2), out=work["z"]
+        )  # (R, B, T, N2)
         width = int(partial.sum(dim=-1).max())
         if width:
             # Each latent's switching units first (stable: in unit order); the rest of the width is padding,
             # given zero weight, bias and slope so that it adds exactly nothing.
             order = torch.argsort((~partial).to(torch.int8), dim=-1, stable=True)[..., :width]  # (R, B, S)
             parts = torch.stack([a, slope, bias, partial.to(a.dtype)]).gather(
-                -1, order.unsqueeze(0).expand(4, -1, -1, -1))
+                -1, order.unsqueeze(0).expand(4, -1, -1, -1)
+            )
             a_s, w_s, b_s = torch.where(parts[3] > 0, parts[:3], 0.0).unsqueeze(3)  # (R, B, 1, S) each
-            h = work["h"][:count * batch * steps * width].view(count, batch, steps, width)
+            h = work["h"][: count * batch * steps * width].view(count, batch, steps, width)
             torch.add(torch.mul(g["t"].view(1, 1, -1, 1), w_s, out=h).add_(a_s), b_s, out=h).relu_()
-            rows = torch.gather(w2, 1, order.reshape(count, batch * width, 1).expand(-1, -1, n2),
-                                out=work["rows"][:count * batch * width * n2].view(count, batch * width, n2))
+            rows = torch.gather(
+                w2,
+                1,
+                order.reshape(count, batch * width, 1).expand(-1, -1, n2),
+                out=work["rows"][: count * batch * width * n2].view(count, batch * width, n2),
+            )
             out = work[0].view(count * batch, steps, n2)
-            z = torch.baddbmm(z.reshape(count * batch, steps, n2), h.view(count * batch, steps, width),
-                              rows.view(count * batch, width, n2), out=out)
+            z = torch.baddbmm(
+                z.reshape(count * batch, steps, n2),
+                h.view(count * batch, steps, width),
+                rows.view(count * batch, width, n2),
+                out=out,
+            )
         return torch.relu_(z.reshape(count, batch * steps, n2))

@@ -132,8 +132,9 @@ class Normalizer:
     def denormalize_std(self, std: np.ndarray) -> np.ndarray:
         return np.asarray(std) * (self.std * self.std_scale)
 
-    def generated(self, mean: np.ndarray, std: np.ndarray,
-                  phases: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def generated(
+        self, mean: np.ndarray, std: np.ndarray, phases: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """A model's normalised mean and std (..., T, D) at `phases` in the robot's units, each
         constant dimension held at its mean with the demonstrations' std."""
         centre = self.mean_at(phases)  # interpolated once: decode runs on every transfer

@@ -46,8 +46,9 @@ def preset_path(name_or_file: str | Path) -> Path:
         candidate = folder / f"{name_or_file}.yaml"
         if candidate.is_file():
             return candidate
-    raise settings.SettingsError(f"unknown recipe '{name_or_file}' (presets: auto, {', '.join(preset_names())}; "
-                                 f"or a YAML file)")
+    raise settings.SettingsError(
+        f"unknown recipe '{name_or_file}' (presets: auto, {', '.join(preset_names())}; or a YAML file)"
+    )
 
 
 def load_preset(name_or_file: str | Path) -> dict[str, Any]:

@@ -26,16 +26,23 @@ _UNSEEN = 1e8  # observation variance of dimensions that were not observed
 
 
 class JointProMP:
-    def __init__(self, robots: RobotSet, n_weights: int = 12, observation_noise: float = 1e-3,
-                 weight_ridge: float = 1e-4, grid_size: int = 100):
+    def __init__(
+        self,
+        robots: RobotSet,
+        n_weights: int = 12,
+        observation_noise: float = 1e-3,
+        weight_ridge: float = 1e-4,
+        grid_size: int = 100,
+    ):
         self.robots = robots
         self.n_weights = n_weights
         self.observation_noise = observation_noise
         self.weight_ridge = weight_ridge
         self.grid = np.linspace(0.0, 1.0, grid_size)
         sizes = [r.state_size for r in robots]
-        self.slices = dict(zip(robots.names, (slice(a, b) for a, b in zip(np.cumsum([0] + sizes[:-1]),
-                                                                           np.cumsum(sizes)))))
+        self.slices = dict(
+            zip(robots.names, (slice(a, b) for a, b in zip(np.cumsum([0] + sizes[:-1]), np.cumsum(sizes))))
+        )
         self.n_dims = int(sum(sizes))
         self.normalizers: list[Normalizer] = []
         self.promp: ProMP | None = None
@@ -56,12 +63,17 @@ class JointProMP:
         self.promp.from_weight_distribution(mean, cov)
         return self
 
-    def transfer(self, source: str, phases: np.ndarray, states: np.ndarray,
-                 points: int = 100) -> dict[str, GeneratedTrajectory]:
+    def transfer(
+        self, source: str, phases: np.ndarray, states: np.ndarray, points: int = 100
+    ) -> dict[str, GeneratedTrajectory]:
         return generate_trajectories(self, source, phases, states, points)
 
-    def predict(self, observations: Mapping[str, tuple[np.ndarray, np.ndarray]], phases: np.ndarray,
-                robots: Sequence[str] | None = None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    def predict(
+        self,
+        observations: Mapping[str, tuple[np.ndarray, np.ndarray]],
+        phases: np.ndarray,
+        robots: Sequence[str] | None = None,
+    ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Mean and std (T, D) of each robot at phases, conditioned on the observations."""
         if self.promp is None:
             raise RuntimeError("fit the ProMP first")

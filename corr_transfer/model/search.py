@@ -131,14 +131,21 @@ def _preset_params(values: dict[str, Any], fixed: dict[str, Any]) -> dict[str, A
         "batch_size": min(BATCH_SIZES, key=lambda b: abs(b - config.batch_size)),
         "learning_rate": float(np.clip(config.learning_rate, 3e-4, 3e-3)),
         "lr_decay": float(np.clip(config.lr_decay, 0.0, 0.3)),
-        "normalization": config.normalization, "mixup": config.mixup,
+        "normalization": config.normalization,
+        "mixup": config.mixup,
         "mixup_neighbours": min((0, 2, 4), key=lambda k: abs(k - config.mixup_neighbours)),
-        "warmup_share": min(1.0, config.mse_warmup / config.steps), "isolate_std": config.isolate_std,
-        "aggregation": config.aggregation, "phase_features": 3 if config.phase_features else 0,
-        "linear_paths": 8 if config.linear_paths else 0, "acnmp_lambda": float(np.clip(config.acnmp_lambda, 0.01, 10)),
+        "warmup_share": min(1.0, config.mse_warmup / config.steps),
+        "isolate_std": config.isolate_std,
+        "aggregation": config.aggregation,
+        "phase_features": 3 if config.phase_features else 0,
+        "linear_paths": 8 if config.linear_paths else 0,
+        "acnmp_lambda": float(np.clip(config.acnmp_lambda, 0.01, 10)),
     }
-    network = [name for name, (enc, dec) in NETWORKS.items()
-               if tuple(config.encoder_layers) == enc and tuple(config.decoder_layers) == dec]
+    network = [
+        name
+        for name, (enc, dec) in NETWORKS.items()
+        if tuple(config.encoder_layers) == enc and tuple(config.decoder_layers) == dec
+    ]
     if network:
         params["network"] = network[0]
     for name in fixed:
@@ -151,33 +158,57 @@ def _preset_params(values: dict[str, Any], fixed: dict[str, Any]) -> dict[str, A
 def folds(count: int, k: int, seed: int) -> list[list[int]]:
     """K seeded folds of demonstration indices, as even in size as they can be."""
     if count < k:
-        raise SearchError(f"{k}-fold cross-validation needs at least {k} paired demonstrations, got {count} "
-                          f"(lower --folds, or train a fixed --recipe)")
+        raise SearchError(
+            f"{k}-fold cross-validation needs at least {k} paired demonstrations, got {count} "
+            f"(lower --folds, or train a fixed --recipe)"
+        )
     order = np.random.default_rng(seed).permutation(count)
     return [sorted(order[i::k].tolist()) for i in range(k)]
 
 
-def study_name(demos: list[Demonstration], robots: RobotSet, method: str, fixed: dict[str, Any],
-               data_digest: str) -> str:
+def study_name(
+    demos: list[Demonstration], robots: RobotSet, method: str, fixed: dict[str, Any], data_digest: str
+) -> str:
     """A name that only the same data, robot set, method and fixed settings share."""
-    key = json.dumps({"data": data_digest or [d.task for d in demos], "robots": robots.to_dict(), "method": method,
-                      "fixed": {k: list(v) if isinstance(v, tuple) else v for k, v in sorted(fixed.items())}},
-                     sort_keys=True, default=str)
+    key = json.dumps(
+        {
+            "data": data_digest or [d.task for d in demos],
+            "robots": robots.to_dict(),
+            "method": method,
+            "fixed": {k: list(v) if isinstance(v, tuple) else v for k, v in sorted(fixed.items())},
+        },
+        sort_keys=True,
+        default=str,
+    )
     return "corr_transfer-" + hashlib.sha256(key.encode()).hexdigest()[:16]
 
 
 def _trial_record(trial: optuna.trial.FrozenTrial) -> dict[str, Any]:
-    return {"number": trial.number, "state": trial.state.name, "params": trial.params,
-            "score": trial.value, "preset": trial.user_attrs.get("preset"),
-            "fold_scores": trial.user_attrs.get("fold_scores"), "best_step": trial.user_attrs.get("best_step"),
-            "settings": trial.user_attrs.get("settings"), "seconds": trial.user_attrs.get("seconds"),
-            "worker": trial.user_attrs.get("worker"), "std_scale": trial.user_attrs.get("std_scale")}
+    return {
+        "number": trial.number,
+        "state": trial.state.name,
+        "params": trial.params,
+        "score": trial.value,
+        "preset": trial.user_attrs.get("preset"),
+        "fold_scores": trial.user_attrs.get("fold_scores"),
+        "best_step": trial.user_attrs.get("best_step"),
+        "settings": trial.user_attrs.get("settings"),
+        "seconds": trial.user_attrs.get("seconds"),
+        "worker": trial.user_attrs.get("worker"),
+        "std_scale": trial.user_attrs.get("std_scale"),
+    }
 
 
-def search_settings(demos: list[Demonstration], robots: RobotSet, search: SearchConfig | None = None,
-                    fixed: dict[str, Any] | None = None, progress: bool = True, data_digest: str = "",
-                    on_trial: Callable[[dict], None] | None = None,
-                    should_stop: Callable[[], bool] | None = None) -> SearchOutcome:
+def search_settings(
+    demos: list[Demonstration],
+    robots: RobotSet,
+    search: SearchConfig | None = None,
+    fixed: dict[str, Any] | None = None,
+    progress: bool = True,
+    data_digest: str = "",
+    on_trial: Callable[[dict], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+) -> SearchOutcome:
     """Choose training settings by K-fold cross-validation over `demos` (module docstring).
 
     `fixed`: settings the user gave, kept as they are. `on_trial(status)` is called after every fold
@@ -200,13 +231,17 @@ def search_settings(demos: list[Demonstration], robots: RobotSet, search: Search
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     name = search.study_name or study_name(demos, robots, base.method, fixed, data_digest)
     study = _open_study(name, search.study_storage, base.seed)
-    presets = sorted((p for p in PRESET_TRIALS if p in preset_names()),
-                     key=lambda p: training_cost(settings.build(TrainConfig, load_preset(p), fixed)))
+    presets = sorted(
+        (p for p in PRESET_TRIALS if p in preset_names()),
+        key=lambda p: training_cost(settings.build(TrainConfig, load_preset(p), fixed)),
+    )
     for preset in presets:
-        study.enqueue_trial(_preset_params(load_preset(preset), fixed), user_attrs={"preset": preset},
-                            skip_if_exists=True)
-    bar = progress_bar(total=search.search_trials, desc=f"search {base.method}", disable=not progress, unit="trial",
-                       dynamic_ncols=True)
+        study.enqueue_trial(
+            _preset_params(load_preset(preset), fixed), user_attrs={"preset": preset}, skip_if_exists=True
+        )
+    bar = progress_bar(
+        total=search.search_trials, desc=f"search {base.method}", disable=not progress, unit="trial", dynamic_ncols=True
+    )
 
     def fold_status(trial: optuna.Trial, curves: list[FoldCurve], began: float) -> float:
         """Record the folds scored so far on the trial; report them; return the trial's score so far."""
@@ -216,15 +251,27 @@ def search_settings(demos: list[Demonstration], robots: RobotSet, search: Search
         trial.set_user_attr("fold_scores", [min(c.error.values()) for c in curves])
         trial.set_user_attr("best_step", best_step)
         # The std calibration at that step: each robot's factor, the geometric mean over the folds.
-        trial.set_user_attr("std_scale", {
-            n: float(np.exp(np.mean([np.log(max(c.std_scale[best_step][n], 1e-12)) for c in curves])))
-            for n in names if all(n in c.std_scale.get(best_step, {}) for c in curves)})
+        trial.set_user_attr(
+            "std_scale",
+            {
+                n: float(np.exp(np.mean([np.log(max(c.std_scale[best_step][n], 1e-12)) for c in curves])))
+                for n in names
+                if all(n in c.std_scale.get(best_step, {}) for c in curves)
+            },
+        )
         trial.set_user_attr("seconds", round(time.monotonic() - began, 1))
         best = _best_value(study)
         if on_trial is not None:
-            on_trial({"trial": trial.number, "trials": search.search_trials, "fold": len(curves),
-                      "folds": len(splits), "score": mean[best_step],
-                      "best": mean[best_step] if best is None else min(best, mean[best_step])})
+            on_trial(
+                {
+                    "trial": trial.number,
+                    "trials": search.search_trials,
+                    "fold": len(curves),
+                    "folds": len(splits),
+                    "score": mean[best_step],
+                    "best": mean[best_step] if best is None else min(best, mean[best_step]),
+                }
+            )
         return mean[best_step]
 
     def objective(trial: optuna.Trial) -> float:
@@ -248,13 +295,19 @@ def search_settings(demos: list[Demonstration], robots: RobotSet, search: Search
 
         # The other folds go to the worker processes at once; the first runs here, where it can prune.
         ended = pool.new_flag() if pool else None
-        pending = [pool.submit(settings.record(config), held, scales, ended) for held, _, scales in fold_data[1:]] \
-            if pool else []
+        pending = (
+            [pool.submit(settings.record(config), held, scales, ended) for held, _, scales in fold_data[1:]]
+            if pool
+            else []
+        )
         curves: list[FoldCurve] = []
         try:
             for k, (held, held_demos, scales) in enumerate(fold_data if not pool else fold_data[:1]):
-                curves.append(fold_curve(demos, robots, config, held, held_demos, scales, grid, data_digest,
-                                         check if k == 0 else None))
+                curves.append(
+                    fold_curve(
+                        demos, robots, config, held, held_demos, scales, grid, data_digest, check if k == 0 else None
+                    )
+                )
                 score = fold_status(trial, curves, began)
             for future in pending:
                 curves.append(future.result())
@@ -290,22 +343,36 @@ def search_settings(demos: list[Demonstration], robots: RobotSet, search: Search
         _wait_for_running(study, search.search_budget)
     complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     if not complete:
-        raise SearchError("the settings search was cancelled before any trial completed" if stop["asked"] else
-                          "no trial of the settings search completed (raise --search-budget)")
+        raise SearchError(
+            "the settings search was cancelled before any trial completed"
+            if stop["asked"]
+            else "no trial of the settings search completed (raise --search-budget)"
+        )
     winner = min(complete, key=lambda t: (t.value, t.number))
-    config = settings.build(TrainConfig, winner.user_attrs["settings"], fixed,
-                            {"refit": False, "validation_fraction": 0.0})
+    config = settings.build(
+        TrainConfig, winner.user_attrs["settings"], fixed, {"refit": False, "validation_fraction": 0.0}
+    )
     record = {
-        "study": name, "storage": search.study_storage or None, "folds": len(splits), "fold_members":
-        [[demos[i].task for i in held] for held in splits], "budget_s": search.search_budget,
-        "trial_limit": search.search_trials, "seconds": round(time.monotonic() - start, 1),
+        "study": name,
+        "storage": search.study_storage or None,
+        "folds": len(splits),
+        "fold_members": [[demos[i].task for i in held] for held in splits],
+        "budget_s": search.search_budget,
+        "trial_limit": search.search_trials,
+        "seconds": round(time.monotonic() - start, 1),
         "fixed": {k: list(v) if isinstance(v, tuple) else v for k, v in fixed.items()},
-        "space": SPACE, "score": "cross-validated transfer MSE, each dimension in units of its spread over the "
-        "training folds' demonstrations", "winner": _trial_record(winner), "cancelled": stop["asked"],
+        "space": SPACE,
+        "score": "cross-validated transfer MSE, each dimension in units of its spread over the "
+        "training folds' demonstrations",
+        "winner": _trial_record(winner),
+        "cancelled": stop["asked"],
         "trials": [_trial_record(t) for t in study.trials if t.state.is_finished()],
     }
-    std_scale = {n: float(np.clip(v, *STD_SCALE_RANGE)) for n, v in winner.user_attrs.get("std_scale", {}).items()} \
-        if config.calibrate_std else {}
+    std_scale = (
+        {n: float(np.clip(v, *STD_SCALE_RANGE)) for n, v in winner.user_attrs.get("std_scale", {}).items()}
+        if config.calibrate_std
+        else {}
+    )
     return SearchOutcome(config, int(winner.user_attrs["best_step"]), record=record, std_scale=std_scale)
 
 
@@ -321,10 +388,18 @@ class FoldCurve:
     std_scale: dict[int, dict[str, float]] = field(default_factory=dict)  # evaluation.HeldOutScores.std_scale
 
 
-def fold_curve(demos: list[Demonstration], robots: RobotSet, config: TrainConfig, held: list[int],
-               held_demos: list[Demonstration], scales: dict[str, np.ndarray], grid: np.ndarray, data_digest: str,
-               check: Callable[[int, float | None], None] | None = None,
-               ended: Callable[[], bool] | None = None) -> FoldCurve:
+def fold_curve(
+    demos: list[Demonstration],
+    robots: RobotSet,
+    config: TrainConfig,
+    held: list[int],
+    held_demos: list[Demonstration],
+    scales: dict[str, np.ndarray],
+    grid: np.ndarray,
+    data_digest: str,
+    check: Callable[[int, float | None], None] | None = None,
+    ended: Callable[[], bool] | None = None,
+) -> FoldCurve:
     """Train on every demonstration but `held`; the held-out scores at each evaluation step.
     `check(step, score)` may raise to end the trial (the first fold); `ended()` ends a worker's fold."""
     curve = FoldCurve()
@@ -338,6 +413,7 @@ def fold_curve(demos: list[Demonstration], robots: RobotSet, config: TrainConfig
         curve.error[step], curve.std_scale[step] = scores.error, scores.std_scale
         if check is not None:
             check(step, scores.error)
+
     try:
         train(demos, robots, config, progress=False, data_digest=data_digest, on_eval=score, held_out=held)
     except _FoldEnded:
@@ -355,8 +431,17 @@ def _worker_start(demos: list[Demonstration], robots: RobotSet, data_digest: str
 
 def _worker_fold(record: dict, held: list[int], scales: dict[str, np.ndarray], ended) -> FoldCurve:
     demos, grid = _WORKER["demos"], np.linspace(0.0, 1.0, int(record["grid_size"]))
-    return fold_curve(demos, _WORKER["robots"], TrainConfig.model_validate(record), held, [demos[i] for i in held],
-                      scales, grid, _WORKER["data_digest"], ended=ended.is_set)
+    return fold_curve(
+        demos,
+        _WORKER["robots"],
+        TrainConfig.model_validate(record),
+        held,
+        [demos[i] for i in held],
+        scales,
+        grid,
+        _WORKER["data_digest"],
+        ended=ended.is_set,
+    )
 
 
 class FoldPool:
@@ -366,8 +451,9 @@ class FoldPool:
         # spawn, not fork: torch keeps threads and state a fork would copy half-made.
         context = multiprocessing.get_context("spawn")
         self._manager = context.Manager()
-        self._executor = ProcessPoolExecutor(workers, mp_context=context, initializer=_worker_start,
-                                             initargs=(demos, robots, data_digest))
+        self._executor = ProcessPoolExecutor(
+            workers, mp_context=context, initializer=_worker_start, initargs=(demos, robots, data_digest)
+        )
 
     def new_flag(self):
         return self._manager.Event()
@@ -386,9 +472,13 @@ def _open_study(name: str, storage: str, seed: int) -> optuna.Study:
     for attempt in range(5):
         try:
             return optuna.create_study(
-                study_name=name, storage=storage or None, load_if_exists=True, direction="minimize",
+                study_name=name,
+                storage=storage or None,
+                load_if_exists=True,
+                direction="minimize",
                 sampler=optuna.samplers.TPESampler(seed=seed, n_startup_trials=len(PRESET_TRIALS) + 3),
-                pruner=optuna.pruners.MedianPruner(n_startup_trials=3, n_warmup_steps=0))
+                pruner=optuna.pruners.MedianPruner(n_startup_trials=3, n_warmup_steps=0),
+            )
         except Exception:
             if not storage or attempt == 4:
                 raise
@@ -411,24 +501,39 @@ def _wait_for_running(study: optuna.Study, budget: float) -> None:
         time.sleep(1.0)
 
 
-def search_and_train(demos: list[Demonstration], robots: RobotSet, search: SearchConfig | None = None,
-                     fixed: dict[str, Any] | None = None, progress: bool = True, data_digest: str = "",
-                     on_trial: Callable[[dict], None] | None = None, should_stop: Callable[[], bool] | None = None,
-                     **train_options: Any) -> TrainResult:
+def search_and_train(
+    demos: list[Demonstration],
+    robots: RobotSet,
+    search: SearchConfig | None = None,
+    fixed: dict[str, Any] | None = None,
+    progress: bool = True,
+    data_digest: str = "",
+    on_trial: Callable[[dict], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    **train_options: Any,
+) -> TrainResult:
     """search_settings, then the winner trained on every demonstration up to its chosen step.
 
     `train_options` go to train() for the refit (checkpoint, resume, on_step, on_eval). The search
     record is in the result's summary (and so in the model file's metadata) under "search".
     """
     outcome = search_settings(demos, robots, search, fixed, progress, data_digest, on_trial, should_stop)
-    result = train(demos, robots, outcome.config, progress=progress, data_digest=data_digest,
-                   stop_at=outcome.stop_at, **train_options)
+    result = train(
+        demos,
+        robots,
+        outcome.config,
+        progress=progress,
+        data_digest=data_digest,
+        stop_at=outcome.stop_at,
+        **train_options,
+    )
     winner = outcome.record["winner"]
     preset = f" (the preset '{winner['preset']}')" if winner.get("preset") else ""
     result.summary["selection"] = (
         f"settings of trial {winner['number']}{preset} of {len(outcome.record['trials'])}, chosen by "
         f"{outcome.record['folds']}-fold cross-validation (score {winner['score']:.4g}); refit on all "
-        f"{len(demos)} demonstrations to step {outcome.stop_at}")
+        f"{len(demos)} demonstrations to step {outcome.stop_at}"
+    )
     result.summary["kept_step"] = outcome.stop_at
     result.summary["held_out_error"] = winner["score"]
     result.summary["search"] = outcome.record
@@ -436,4 +541,3 @@ def search_and_train(demos: list[Demonstration], robots: RobotSet, search: Searc
     calibrated(result.model, outcome.std_scale)
     result.model.info = result.summary
     return result
-

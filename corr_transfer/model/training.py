@@ -61,8 +61,13 @@ from corr_transfer.robots import RobotSet
 STD_SCALE_RANGE = (0.1, 10.0)
 
 
-def std_calibration(model: CorrespondenceModel, held_out: list[Demonstration],
-                    train_demos: list[Demonstration], observations: int, grid_size: int) -> dict[str, float]:
+def std_calibration(
+    model: CorrespondenceModel,
+    held_out: list[Demonstration],
+    train_demos: list[Demonstration],
+    observations: int,
+    grid_size: int,
+) -> dict[str, float]:
     """Per robot, the factor that puts 95 % of `held_out`'s transferred points within 2 predicted std
     (evaluation.held_out_scores), clipped into STD_SCALE_RANGE."""
     grid = np.linspace(0.0, 1.0, grid_size)
@@ -72,8 +77,10 @@ def std_calibration(model: CorrespondenceModel, held_out: list[Demonstration],
 
 def calibrated(model: CorrespondenceModel, std_scale: dict[str, float]) -> CorrespondenceModel:
     """`model` with each named robot's std multiplied by its factor (others as they were), in place."""
-    model.normalizers = [replace(norm, std_scale=float(std_scale.get(name, norm.std_scale)))
-                         for name, norm in zip(model.robots.names, model.normalizers)]
+    model.normalizers = [
+        replace(norm, std_scale=float(std_scale.get(name, norm.std_scale)))
+        for name, norm in zip(model.robots.names, model.normalizers)
+    ]
     return model
 
 
@@ -117,12 +124,20 @@ def denormals_flushed() -> Iterator[None]:
 
 
 @denormals_flushed()
-def _fit(network: CorrespondenceNetwork, data: DemonstrationTensors, config: TrainConfig, steps: int,
-         validation: DemonstrationTensors | None, progress: bool, label: str,
-         on_step: Callable[[int, dict], bool] | None,
-         on_eval: Callable[[int, CorrespondenceNetwork], None] | None = None, stage: str = "select",
-         resume: tuple[dict[str, torch.Tensor], dict] | None = None, on_checkpoint: Checkpointer | None = None,
-         ) -> tuple[dict, int, float, dict[str, list[float]]]:
+def _fit(
+    network: CorrespondenceNetwork,
+    data: DemonstrationTensors,
+    config: TrainConfig,
+    steps: int,
+    validation: DemonstrationTensors | None,
+    progress: bool,
+    label: str,
+    on_step: Callable[[int, dict], bool] | None,
+    on_eval: Callable[[int, CorrespondenceNetwork], None] | None = None,
+    stage: str = "select",
+    resume: tuple[dict[str, torch.Tensor], dict] | None = None,
+    on_checkpoint: Checkpointer | None = None,
+) -> tuple[dict, int, float, dict[str, list[float]]]:
     """Train `steps` steps; return (best state, best step, best val error, history).
 
     `stage` ("select" while choosing the step on held-out data, "refit" after) goes into
@@ -147,16 +162,30 @@ def _fit(network: CorrespondenceNetwork, data: DemonstrationTensors, config: Tra
         history, running, first = record["history"], float(record["running"]), int(record["step"]) + 1
         best_step, best_err = int(record["best_step"]), float(record["best_err"])
         best_state = _prefixed(tensors, "best.") or best_state
-    bar = progress_bar(range(first, steps + 1), desc=label, disable=not progress, unit="step",
-                       dynamic_ncols=True, initial=first - 1, total=steps)
+    bar = progress_bar(
+        range(first, steps + 1),
+        desc=label,
+        disable=not progress,
+        unit="step",
+        dynamic_ncols=True,
+        initial=first - 1,
+        total=steps,
+    )
     for step in bar:
         network.train()
         for group in optimizer.param_groups:  # a function of the step alone: a resumed run sets the same
             group["lr"] = learning_rate_at(step, steps, config.learning_rate, config.lr_decay)
-        batch = data.sample(config.batch_size, config.max_observations, config.targets_per_sample, generator,
-                            config.mixup, config.mixup_parts)
-        loss, parts = training_loss(network, batch, config.method, generator, config.acnmp_lambda,
-                                    step <= config.mse_warmup, config.isolate_std)
+        batch = data.sample(
+            config.batch_size,
+            config.max_observations,
+            config.targets_per_sample,
+            generator,
+            config.mixup,
+            config.mixup_parts,
+        )
+        loss, parts = training_loss(
+            network, batch, config.method, generator, config.acnmp_lambda, step <= config.mse_warmup, config.isolate_std
+        )
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
@@ -180,8 +209,18 @@ def _fit(network: CorrespondenceNetwork, data: DemonstrationTensors, config: Tra
                 tensors["rng.generator"], tensors["rng.torch"] = generator.get_state(), torch.get_rng_state()
                 if validation is not None:  # without validation the best is the last: no need to store it
                     tensors.update({f"best.{k}": v for k, v in best_state.items()})
-                on_checkpoint(tensors, {"stage": stage, "step": step, "steps": steps, "running": running,
-                                        "history": history, "best_step": best_step, "best_err": best_err})
+                on_checkpoint(
+                    tensors,
+                    {
+                        "stage": stage,
+                        "step": step,
+                        "steps": steps,
+                        "running": running,
+                        "history": history,
+                        "best_step": best_step,
+                        "best_err": best_err,
+                    },
+                )
             bar.set_postfix({k: f"{v:.3g}" for k, v in status.items() if k not in ("step", "stage")})
             if on_eval is not None:
                 on_eval(step, network)
@@ -202,7 +241,7 @@ def learning_rate_at(step: int, steps: int, rate: float, decay: float) -> float:
 
 
 def _prefixed(tensors: dict[str, torch.Tensor], prefix: str) -> dict[str, torch.Tensor]:
-    return {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}
+    return {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
 
 
 def _adam_tensors(optimizer: torch.optim.Adam) -> dict[str, torch.Tensor]:
@@ -233,17 +272,22 @@ def _config_record(config: TrainConfig) -> dict:
     return settings.record(config)
 
 
-def checkpoint_differences(meta: dict, config: TrainConfig, robots: RobotSet | None = None,
-                           data_digest: str | None = None) -> list[str]:
+def checkpoint_differences(
+    meta: dict, config: TrainConfig, robots: RobotSet | None = None, data_digest: str | None = None
+) -> list[str]:
     """Why a checkpoint's record does not fit this training ([] if it does); None skips a check."""
+
     def as_stored(record: dict) -> dict:  # as the checkpoint's JSON metadata holds it
         return json.loads(json.dumps(record))
 
     now = as_stored(_config_record(config))
     # An option the checkpoint does not record was added since it was made: it trained with the default.
     saved = {**as_stored(_config_record(TrainConfig())), **meta.get("config", {})}
-    diffs = [f"{k} {saved.get(k)!r} in the checkpoint, now {now.get(k)!r}"
-             for k in sorted(set(saved) | set(now)) if saved.get(k) != now.get(k)]
+    diffs = [
+        f"{k} {saved.get(k)!r} in the checkpoint, now {now.get(k)!r}"
+        for k in sorted(set(saved) | set(now))
+        if saved.get(k) != now.get(k)
+    ]
     if robots is not None and meta.get("robots") != as_stored(robots.to_dict()):
         diffs.append("another robot set")
     if data_digest is not None and meta.get("data_digest") != data_digest:
@@ -251,8 +295,9 @@ def checkpoint_differences(meta: dict, config: TrainConfig, robots: RobotSet | N
     return diffs
 
 
-def resume_point(checkpoint: str | Path, config: TrainConfig, robots: RobotSet | None = None,
-                 data_digest: str | None = None) -> dict | None:
+def resume_point(
+    checkpoint: str | Path, config: TrainConfig, robots: RobotSet | None = None, data_digest: str | None = None
+) -> dict | None:
     """Where train(..., checkpoint, resume=True) would continue: {"stage", "step", "steps"}.
 
     None if there is no checkpoint. Raises CheckpointMismatch if it was made for another
@@ -265,13 +310,15 @@ def resume_point(checkpoint: str | Path, config: TrainConfig, robots: RobotSet |
     meta = read_training_metadata(path)
     diffs = checkpoint_differences(meta, config, robots, data_digest)
     if diffs:
-        raise CheckpointMismatch(f"{path} is a checkpoint of another training ({'; '.join(diffs)}): "
-                                 f"resuming would mix two trainings")
+        raise CheckpointMismatch(
+            f"{path} is a checkpoint of another training ({'; '.join(diffs)}): resuming would mix two trainings"
+        )
     return {"stage": meta["stage"], "step": int(meta["step"]), "steps": int(meta["steps"])}
 
 
-def _normalizers(demos: list[Demonstration], names: list[str],
-                 config: TrainConfig) -> tuple[list[Normalizer], dict[str, np.ndarray]]:
+def _normalizers(
+    demos: list[Demonstration], names: list[str], config: TrainConfig
+) -> tuple[list[Normalizer], dict[str, np.ndarray]]:
     """One normaliser per robot, of the configured kind, fitted on `demos` on the training grid; and, per
     robot, which of its dimensions that fit takes as constant (normalization.CONSTANT_STD)."""
     grid = np.linspace(0.0, 1.0, config.grid_size)
@@ -289,28 +336,47 @@ def constant_dimensions_note(summary: dict) -> str:
     if not held:
         return ""
     named = "; ".join(f"{robot}: {', '.join(dims)}" for robot, dims in held.items())
-    return (f"taken as constant, not scaled up, and generated as the demonstrations' mean (std under "
-            f"{CONSTANT_STD:g} over them): {named}")
+    return (
+        f"taken as constant, not scaled up, and generated as the demonstrations' mean (std under "
+        f"{CONSTANT_STD:g} over them): {named}"
+    )
 
 
 def _constant_names(robots: RobotSet, constant: dict[str, np.ndarray]) -> dict[str, list[str]]:
     """Per robot with any, the names of the dimensions taken as constant: worth telling the user, as
     the model will not follow them."""
-    return {r.name: [dim for dim, flag in zip(r.dimensions, constant[r.name]) if flag]
-            for r in robots if constant[r.name].any()}
+    return {
+        r.name: [dim for dim, flag in zip(r.dimensions, constant[r.name]) if flag]
+        for r in robots
+        if constant[r.name].any()
+    }
 
 
 def _network(robots: RobotSet, config: TrainConfig) -> CorrespondenceNetwork:
     """A freshly initialised network of the configured shape (draws from torch's global generator)."""
-    return CorrespondenceNetwork([r.state_size for r in robots], config.encoder_layers, config.decoder_layers,
-                                 config.aggregation, config.phase_features, config.linear_paths)
+    return CorrespondenceNetwork(
+        [r.state_size for r in robots],
+        config.encoder_layers,
+        config.decoder_layers,
+        config.aggregation,
+        config.phase_features,
+        config.linear_paths,
+    )
 
 
-def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | None = None,
-          progress: bool = True, on_step: Callable[[int, dict], bool] | None = None,
-          data_digest: str = "", on_eval: Callable[[int, CorrespondenceModel], None] | None = None,
-          checkpoint: str | Path | None = None, resume: bool = True, held_out: list[int] | None = None,
-          stop_at: int | None = None) -> TrainResult:
+def train(
+    demos: list[Demonstration],
+    robots: RobotSet,
+    config: TrainConfig | None = None,
+    progress: bool = True,
+    on_step: Callable[[int, dict], bool] | None = None,
+    data_digest: str = "",
+    on_eval: Callable[[int, CorrespondenceModel], None] | None = None,
+    checkpoint: str | Path | None = None,
+    resume: bool = True,
+    held_out: list[int] | None = None,
+    stop_at: int | None = None,
+) -> TrainResult:
     """Fit a correspondence model on paired demonstrations.
 
     `held_out`: indices of the demonstrations to choose the step on, instead of the seeded
@@ -353,10 +419,12 @@ def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | No
         train_idx, val_idx = split_demonstrations(demos, config)
     # Normalise by the training demonstrations only, so validation stays unseen.
     normalizers, constant = _normalizers([demos[i] for i in train_idx], names, config)
-    train_data = DemonstrationTensors([demos[i] for i in train_idx], names, normalizers, config.grid_size,
-                                      config.mixup_neighbours)
-    val_data = DemonstrationTensors([demos[i] for i in val_idx], names, normalizers, config.grid_size) \
-        if val_idx else None
+    train_data = DemonstrationTensors(
+        [demos[i] for i in train_idx], names, normalizers, config.grid_size, config.mixup_neighbours
+    )
+    val_data = (
+        DemonstrationTensors([demos[i] for i in val_idx], names, normalizers, config.grid_size) if val_idx else None
+    )
     network = _network(robots, config)
     durations = {n: float(np.mean([d.trajectories[n].duration for d in demos])) for n in names}
     earlier_seconds = float(saved_meta.get("seconds", 0.0))
@@ -369,25 +437,41 @@ def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | No
             for name, norm in zip(names, stage_normalizers):
                 tensors[f"norm.{name}.mean"] = torch.tensor(norm.mean, dtype=torch.float64)
                 tensors[f"norm.{name}.std"] = torch.tensor(norm.std, dtype=torch.float64)
-            save_training_state(ckpt, tensors, {
-                **record, "select": select, "config": hyper, "data_digest": data_digest,
-                "robots": robots.to_dict(), "seconds": earlier_seconds + time.perf_counter() - start,
-                "torch": torch.__version__})
+            save_training_state(
+                ckpt,
+                tensors,
+                {
+                    **record,
+                    "select": select,
+                    "config": hyper,
+                    "data_digest": data_digest,
+                    "robots": robots.to_dict(),
+                    "seconds": earlier_seconds + time.perf_counter() - start,
+                    "torch": torch.__version__,
+                },
+            )
+
         return write
 
     def check_normalizers(stage_normalizers: list[Normalizer]) -> None:
         # Same data gives the same normalisation; a difference means the code computing it changed.
         tensors = saved[0]
         for name, norm in zip(names, stage_normalizers):
-            if not (np.array_equal(tensors[f"norm.{name}.mean"].numpy(), norm.mean)
-                    and np.array_equal(tensors[f"norm.{name}.std"].numpy(), norm.std)):
-                raise CheckpointMismatch(f"{ckpt}: normalisation of '{name}' differs from the checkpoint's "
-                                         f"(another version of corr_transfer?): resuming would mix two trainings")
+            if not (
+                np.array_equal(tensors[f"norm.{name}.mean"].numpy(), norm.mean)
+                and np.array_equal(tensors[f"norm.{name}.std"].numpy(), norm.std)
+            ):
+                raise CheckpointMismatch(
+                    f"{ckpt}: normalisation of '{name}' differs from the checkpoint's "
+                    f"(another version of corr_transfer?): resuming would mix two trainings"
+                )
 
     live = None
     if on_eval is not None:
+
         def live(step: int, net: CorrespondenceNetwork) -> None:
             on_eval(step, CorrespondenceModel(robots, net, normalizers, durations, config.method))
+
     resumed_from = {"stage": saved_meta["stage"], "step": int(saved_meta["step"])} if saved else None
     std_scale: dict[str, float] = {}
     if saved and saved_meta["stage"] == "refit":
@@ -401,23 +485,45 @@ def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | No
             check_normalizers(normalizers)
         select_step = on_step
         if stop_at is not None:
+
             def select_step(total: int, status: dict) -> bool:
                 return status["step"] < stop_at and (on_step is None or on_step(total, status))
+
         best_state, best_step, best_err, history = _fit(
-            network, train_data, config, config.steps, val_data, progress, f"train {config.method}", select_step, live,
-            resume=saved, on_checkpoint=checkpointer(normalizers, None))
+            network,
+            train_data,
+            config,
+            config.steps,
+            val_data,
+            progress,
+            f"train {config.method}",
+            select_step,
+            live,
+            resume=saved,
+            on_checkpoint=checkpointer(normalizers, None),
+        )
         if config.calibrate_std and val_idx:
             network.load_state_dict(best_state)
             chosen = CorrespondenceModel(robots, network, normalizers, durations, config.method)
-            std_scale = std_calibration(chosen, [demos[i] for i in val_idx], [demos[i] for i in train_idx],
-                                        config.eval_observations, config.grid_size)
+            std_scale = std_calibration(
+                chosen,
+                [demos[i] for i in val_idx],
+                [demos[i] for i in train_idx],
+                config.eval_observations,
+                config.grid_size,
+            )
     stopped = history["step"][-1] if history["step"] else 0
     if val_idx:
-        reason = (f"kept step {best_step} of {stopped}: lowest held-out transfer error "
-                  f"({best_err:.4g}, normalised MSE) on {len(val_idx)} demonstration(s) not trained on")
+        reason = (
+            f"kept step {best_step} of {stopped}: lowest held-out transfer error "
+            f"({best_err:.4g}, normalised MSE) on {len(val_idx)} demonstration(s) not trained on"
+        )
     else:
-        why = ("none held out (validation_fraction 0)" if config.validation_fraction == 0
-               else f"only {len(demos)} demonstration(s), too few to hold any out")
+        why = (
+            "none held out (validation_fraction 0)"
+            if config.validation_fraction == 0
+            else f"only {len(demos)} demonstration(s), too few to hold any out"
+        )
         reason = f"kept the final step {best_step}: {why}"
     if config.refit and val_idx:
         # Same number of steps on all the data: the held-out ones were only for choosing.
@@ -429,9 +535,19 @@ def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | No
         if refit_resume:
             check_normalizers(normalizers)
         select = {"best_step": best_step, "best_err": best_err, "history": history, "std_scale": std_scale}
-        best_state, _, _, refit_history = _fit(network, all_data, config, max(best_step, config.eval_every),
-                                               None, progress, "refit on all", on_step, stage="refit",
-                                               resume=refit_resume, on_checkpoint=checkpointer(normalizers, select))
+        best_state, _, _, refit_history = _fit(
+            network,
+            all_data,
+            config,
+            max(best_step, config.eval_every),
+            None,
+            progress,
+            "refit on all",
+            on_step,
+            stage="refit",
+            resume=refit_resume,
+            on_checkpoint=checkpointer(normalizers, select),
+        )
         history["refit_loss"] = refit_history["loss"]
         reason += f"; then refit on all {len(demos)} demonstrations for {max(best_step, config.eval_every)} steps"
     network.load_state_dict(best_state)
@@ -439,14 +555,21 @@ def train(demos: list[Demonstration], robots: RobotSet, config: TrainConfig | No
         reason += f" (resumed from a checkpoint at {resumed_from['stage']} step {resumed_from['step']})"
     elapsed = earlier_seconds + time.perf_counter() - start
     summary = {
-        "method": config.method, "steps_run": stopped, "kept_step": best_step, "selection": reason,
+        "method": config.method,
+        "steps_run": stopped,
+        "kept_step": best_step,
+        "selection": reason,
         "final_loss": history["loss"][-1] if history["loss"] else float("nan"),
         "held_out_error": best_err if val_idx else None,
-        "train_demos": [demos[i].task for i in train_idx], "validation_demos": [demos[i].task for i in val_idx],
-        "seconds": elapsed, "data_digest": data_digest, "resumed_from": resumed_from,
+        "train_demos": [demos[i].task for i in train_idx],
+        "validation_demos": [demos[i].task for i in val_idx],
+        "seconds": elapsed,
+        "data_digest": data_digest,
+        "resumed_from": resumed_from,
         "constant_dimensions": _constant_names(robots, constant),  # as the kept normalisers took them
         "std_scale": std_scale or None,
     }
-    model = calibrated(CorrespondenceModel(robots, network, normalizers, durations, config.method, hyper, summary),
-                       std_scale)
+    model = calibrated(
+        CorrespondenceModel(robots, network, normalizers, durations, config.method, hyper, summary), std_scale
+    )
     return TrainResult(model, history, summary)

@@ -96,45 +96,96 @@ class BridgeNode(Node):
 
         self._sim = sim
         name = str(declare(self, "experiment", "C", "simulated experiment: A, B or C", read_only=True)).upper()
-        robots = str(declare(self, "robots", "", "comma-separated robots to simulate; empty: all of the "
-                                                 "experiment", read_only=True))
+        robots = str(
+            declare(
+                self, "robots", "", "comma-separated robots to simulate; empty: all of the experiment", read_only=True
+            )
+        )
         task = str(declare(self, "task", "", "task instance label (e.g. C-test-00); empty: the first test task"))
-        self.publish_rate = float(declare(self, "publish_rate", 30.0, "state messages per simulated second",
-                                          read_only=True))
-        self.real_time_factor = float(declare(self, "real_time_factor", 1.0,
-                                              "simulated seconds per wall second (more than 1 needs "
-                                              "publish_clock); 0: as fast as possible"))
-        self.publish_clock = bool(declare(self, "publish_clock", False, "publish /clock (simulated time)",
-                                          read_only=True))
+        self.publish_rate = float(
+            declare(self, "publish_rate", 30.0, "state messages per simulated second", read_only=True)
+        )
+        self.real_time_factor = float(
+            declare(
+                self,
+                "real_time_factor",
+                1.0,
+                "simulated seconds per wall second (more than 1 needs publish_clock); 0: as fast as possible",
+            )
+        )
+        self.publish_clock = bool(
+            declare(self, "publish_clock", False, "publish /clock (simulated time)", read_only=True)
+        )
         if self.real_time_factor != 1.0 and not self.publish_clock:
-            self.get_logger().warning("real_time_factor is not 1 but /clock is not published: stamps (wall time) "
-                                      "and simulated motion will disagree; set publish_clock:=true")
-        self.outcome_rate = float(declare(self, "outcome_rate", 2.0, "~/outcome messages per wall second",
-                                          read_only=True))
-        self.demo_robots = str(declare(self, "demo_robots", "", "~/play_demo: comma-separated robots; "
-                                                                "empty: every simulated robot"))
-        self.teleport_to_start = bool(declare(self, "teleport_to_start", True,
-                                              "put an arm that has not moved since the reset at the first "
-                                              "state of its first trajectory"))
-        self.start_at_demo_pose = bool(declare(self, "start_at_demo_pose", True,
-                                               "after a reset, put each arm where the task's demonstration "
-                                               "starts (as a demonstrator would)"))
-        self.pause_when_idle = bool(declare(self, "pause_when_idle", False,
-                                            "simulate only while a demonstration or trajectory runs (plus "
-                                            "settle_time): recordings then hold no idle lead-in or tail",
-                                            read_only=True))
-        self.settle_time = float(declare(self, "settle_time", 2.0,
-                                         "pause_when_idle: seconds simulated after a trajectory ends "
-                                         "(a pushed cup comes to rest)", minimum=0.0))
-        self.base_input = str(declare(self, "base_input", "path",
-                                      "what drives a simulated base: 'path' (it follows the timed nav_msgs/Path "
-                                      "on its command_topic) or 'cmd_vel' (geometry_msgs/TwistStamped velocity "
-                                      "commands, as a real base driver takes)", read_only=True, choices=BASE_INPUTS))
+            self.get_logger().warning(
+                "real_time_factor is not 1 but /clock is not published: stamps (wall time) "
+                "and simulated motion will disagree; set publish_clock:=true"
+            )
+        self.outcome_rate = float(
+            declare(self, "outcome_rate", 2.0, "~/outcome messages per wall second", read_only=True)
+        )
+        self.demo_robots = str(
+            declare(self, "demo_robots", "", "~/play_demo: comma-separated robots; empty: every simulated robot")
+        )
+        self.teleport_to_start = bool(
+            declare(
+                self,
+                "teleport_to_start",
+                True,
+                "put an arm that has not moved since the reset at the first state of its first trajectory",
+            )
+        )
+        self.start_at_demo_pose = bool(
+            declare(
+                self,
+                "start_at_demo_pose",
+                True,
+                "after a reset, put each arm where the task's demonstration starts (as a demonstrator would)",
+            )
+        )
+        self.pause_when_idle = bool(
+            declare(
+                self,
+                "pause_when_idle",
+                False,
+                "simulate only while a demonstration or trajectory runs (plus "
+                "settle_time): recordings then hold no idle lead-in or tail",
+                read_only=True,
+            )
+        )
+        self.settle_time = float(
+            declare(
+                self,
+                "settle_time",
+                2.0,
+                "pause_when_idle: seconds simulated after a trajectory ends (a pushed cup comes to rest)",
+                minimum=0.0,
+            )
+        )
+        self.base_input = str(
+            declare(
+                self,
+                "base_input",
+                "path",
+                "what drives a simulated base: 'path' (it follows the timed nav_msgs/Path "
+                "on its command_topic) or 'cmd_vel' (geometry_msgs/TwistStamped velocity "
+                "commands, as a real base driver takes)",
+                read_only=True,
+                choices=BASE_INPUTS,
+            )
+        )
         if self.base_input not in BASE_INPUTS:
             raise ValueError(f"base_input must be one of {', '.join(BASE_INPUTS)}, got '{self.base_input}'")
-        diagnostics_period = float(declare(self, "diagnostics_period", 1.0,
-                                           "seconds between /diagnostics messages (0: none)", read_only=True,
-                                           minimum=0.0))
+        diagnostics_period = float(
+            declare(
+                self,
+                "diagnostics_period",
+                1.0,
+                "seconds between /diagnostics messages (0: none)",
+                read_only=True,
+                minimum=0.0,
+            )
+        )
         if name not in sim.EXPERIMENTS:
             raise ValueError(f"unknown experiment '{name}' (choose from {', '.join(sim.EXPERIMENTS)})")
         self.experiment = sim.EXPERIMENTS[name]
@@ -158,17 +209,21 @@ class BridgeNode(Node):
         self._error = ("", -1e9)
         self.cmd_vel_topics: dict[str, str] = {}
         for robot in self.robots:
-            self._state_pubs[robot.name] = self.create_publisher(message_class(robot.state_type), robot.state_topic,
-                                                                 RELIABLE)
-            self.create_subscription(message_class(robot.command_type), robot.command_topic,
-                                     lambda msg, r=robot: self._on_command(r, msg), RELIABLE)
+            self._state_pubs[robot.name] = self.create_publisher(
+                message_class(robot.state_type), robot.state_topic, RELIABLE
+            )
+            self.create_subscription(
+                message_class(robot.command_type),
+                robot.command_topic,
+                lambda msg, r=robot: self._on_command(r, msg),
+                RELIABLE,
+            )
             if robot.kind == MOBILE and self.base_input == "cmd_vel":
                 from geometry_msgs.msg import TwistStamped
 
                 topic = robot.cmd_vel_topic or f"/{robot.name}/cmd_vel"
                 self.cmd_vel_topics[robot.name] = topic
-                self.create_subscription(TwistStamped, topic, lambda msg, r=robot: self._on_cmd_vel(r, msg),
-                                         RELIABLE)
+                self.create_subscription(TwistStamped, topic, lambda msg, r=robot: self._on_cmd_vel(r, msg), RELIABLE)
         self._clock_pub = None
         if self.publish_clock:
             from rosgraph_msgs.msg import Clock
@@ -182,8 +237,9 @@ class BridgeNode(Node):
         from geometry_msgs.msg import PoseStamped
 
         self._pose_msg = PoseStamped
-        self._cup_pubs = {r.name: self.create_publisher(PoseStamped, f"~/{r.name}/cup_pose", RELIABLE)
-                          for r in self.robots}
+        self._cup_pubs = {
+            r.name: self.create_publisher(PoseStamped, f"~/{r.name}/cup_pose", RELIABLE) for r in self.robots
+        }
         self.create_service(Trigger, "~/reset_world", self._srv_reset, qos_profile=SERVICE_QOS)
         self.create_service(Trigger, "~/play_demo", self._srv_play_demo, qos_profile=SERVICE_QOS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -193,14 +249,17 @@ class BridgeNode(Node):
         if self.outcome_rate > 0:
             self.create_timer(1.0 / self.outcome_rate, self._publish_outcome)
         self._diag_anchor = (time.monotonic(), self._clock_base + self._sim_clock, 0, 0)
-        self.diagnostics = Diagnostics(self, self._diagnostics, diagnostics_period) if diagnostics_period > 0 \
-            else None
+        self.diagnostics = Diagnostics(self, self._diagnostics, diagnostics_period) if diagnostics_period > 0 else None
         self.get_logger().info(
             f"ready: experiment {name}, task {self.task.label}, robots {', '.join(names)}; "
             f"states at {self.publish_rate:g} Hz, real-time factor {self.real_time_factor:g}"
             + (", publishing /clock" if self.publish_clock else "")
-            + (f"; bases driven by velocity commands on {', '.join(self.cmd_vel_topics.values())}"
-               if self.cmd_vel_topics else ""))
+            + (
+                f"; bases driven by velocity commands on {', '.join(self.cmd_vel_topics.values())}"
+                if self.cmd_vel_topics
+                else ""
+            )
+        )
 
     # ---------------------------------------------------------------------- time
 
@@ -215,7 +274,7 @@ class BridgeNode(Node):
         for cell in self.world.cells.values():
             if hasattr(cell.robot, "reset_joints"):
                 _, states = self.experiment.plan(cell, self.task)  # planning moves the arm; we set it after
-                cell.robot.reset_joints(states[0, :len(cell.robot.spec.joints)])
+                cell.robot.reset_joints(states[0, : len(cell.robot.spec.joints)])
 
     def now(self) -> float:
         """The bridge's clock in seconds: simulated time with /clock, else the node's (wall) clock."""
@@ -242,8 +301,10 @@ class BridgeNode(Node):
             self._stats["behind"] += 1
             steps = limit
             self._anchor = (time.monotonic(), self._sim_clock + steps * dt)
-            text = self._throttle("behind", f"the simulation runs behind real-time factor "
-                                            f"{self.real_time_factor:g} (the machine is too slow)")
+            text = self._throttle(
+                "behind",
+                f"the simulation runs behind real-time factor {self.real_time_factor:g} (the machine is too slow)",
+            )
             if text:
                 self.get_logger().warning(text)
         self._stats["ticks"] += 1
@@ -329,9 +390,12 @@ class BridgeNode(Node):
         ended = self.now() - (start + float(times[-1] - times[0]))
         if ended > 0:  # like a trajectory controller: a goal that is over is not executed (no jump to its end)
             self._counts["ignored"] += 1
-            text = self._throttle(f"stale-{robot.name}", f"ignored a trajectory for '{robot.name}' on "
-                                                         f"{robot.command_topic} that ended {ended:.3f} s ago "
-                                                         f"(start {start:.3f} s, clock {self.now():.3f} s)")
+            text = self._throttle(
+                f"stale-{robot.name}",
+                f"ignored a trajectory for '{robot.name}' on "
+                f"{robot.command_topic} that ended {ended:.3f} s ago "
+                f"(start {start:.3f} s, clock {self.now():.3f} s)",
+            )
             if text:
                 self.get_logger().warning(text)
             return
@@ -340,16 +404,21 @@ class BridgeNode(Node):
             # Driven by cmd_vel: the plan is not executed, but while it runs the base has work to do.
             end = self._sim_clock + max(0.0, start - self.now()) + float(times[-1] - times[0]) + self.settle_time
             self._busy[robot.name] = max(self._busy.get(robot.name, -math.inf), end)
-            text = self._throttle(f"cmd-{robot.name}", f"'{robot.name}': a plan of {len(times)} poses over "
-                                                       f"{times[-1] - times[0]:.2f} s (driven by "
-                                                       f"{self.cmd_vel_topics[robot.name]}, not by the plan)")
+            text = self._throttle(
+                f"cmd-{robot.name}",
+                f"'{robot.name}': a plan of {len(times)} poses over "
+                f"{times[-1] - times[0]:.2f} s (driven by "
+                f"{self.cmd_vel_topics[robot.name]}, not by the plan)",
+            )
             if text:
                 self.get_logger().info(text)
             return
         self._pending[robot.name] = (start, times - times[0], states)
         self._start_pending()
-        text = self._throttle(f"cmd-{robot.name}", f"'{robot.name}': {len(times)} points over "
-                                                   f"{times[-1] - times[0]:.2f} s from {start:.3f} s")
+        text = self._throttle(
+            f"cmd-{robot.name}",
+            f"'{robot.name}': {len(times)} points over {times[-1] - times[0]:.2f} s from {start:.3f} s",
+        )
         if text:
             self.get_logger().info(text)
 
@@ -394,7 +463,7 @@ class BridgeNode(Node):
                 else:
                     times, states = np.zeros(1), states[-1:]
             if self.teleport_to_start and name not in self._moved and hasattr(cell.robot, "reset_joints"):
-                cell.robot.reset_joints(states[0, :len(cell.robot.spec.joints)])  # where this trajectory begins
+                cell.robot.reset_joints(states[0, : len(cell.robot.spec.joints)])  # where this trajectory begins
             try:
                 self.world.set_command(name, times, states)
             except ValueError as exc:
@@ -451,7 +520,7 @@ class BridgeNode(Node):
                 cell = self.world.cells[name]
                 times, states = self.experiment.plan(cell, self.task)  # the scripted demonstrator's reference
                 if hasattr(cell.robot, "reset_joints"):  # planning moved the arm; start where the demo starts
-                    cell.robot.reset_joints(states[0, :len(cell.robot.spec.joints)])
+                    cell.robot.reset_joints(states[0, : len(cell.robot.spec.joints)])
                 self.world.set_command(name, times, states)
                 self._moved.add(name)
                 self._points[name] = []
@@ -463,8 +532,9 @@ class BridgeNode(Node):
             self._anchor = (time.monotonic(), self._sim_clock)  # planning took wall time: do not rush after
             self._event("demo_started", robots=names, durations=durations)
             response.success = True
-            response.message = (f"playing the demonstration of {self.task.label} on "
-                                + ", ".join(f"{n} ({d:.2f} s)" for n, d in durations.items()))
+            response.message = f"playing the demonstration of {self.task.label} on " + ", ".join(
+                f"{n} ({d:.2f} s)" for n, d in durations.items()
+            )
         except Exception as exc:
             response.success, response.message = False, f"cannot play the demonstration: {exc!r}"
             self._last_error = response.message
@@ -483,8 +553,10 @@ class BridgeNode(Node):
             elif p.name == "real_time_factor":
                 factor = float(p.value)
                 if not math.isfinite(factor) or factor < 0:
-                    return SetParametersResult(successful=False, reason=f"real_time_factor must be 0 (as fast as "
-                                                                        f"possible) or positive, got {p.value}")
+                    return SetParametersResult(
+                        successful=False,
+                        reason=f"real_time_factor must be 0 (as fast as possible) or positive, got {p.value}",
+                    )
         for p in params:
             if p.name == "task":
                 self.task = task
@@ -517,8 +589,11 @@ class BridgeNode(Node):
             outcome = Outcome(task=self.task.label, robot=name, duration=self._sim_clock, cpu_seconds=0.0)
             points = self._points[name] or [self.experiment.task_point(cell)]
             self.experiment.score(cell, self.task, outcome, points)
-            entry = {k: (float(v) if isinstance(v, (float, np.floating)) else v)
-                     for k, v in outcome.summary().items() if k not in ("task", "robot")}
+            entry = {
+                k: (float(v) if isinstance(v, (float, np.floating)) else v)
+                for k, v in outcome.summary().items()
+                if k not in ("task", "robot")
+            }
             entry["success"] = bool(outcome.success())
             if outcome.cup_final_xy is not None:
                 entry["cup_xy"] = [float(v) for v in outcome.cup_final_xy]
@@ -568,22 +643,35 @@ class BridgeNode(Node):
         running = self._running()
         level, message = DIAG_OK, f"simulating {', '.join(running) or 'nothing (paused)'}"
         if ticks and behind / ticks > 0.5 and self.real_time_factor > 0:
-            level, message = DIAG_WARN, f"behind real-time factor {self.real_time_factor:g} in {behind} of {ticks} " \
-                                        "ticks"
+            level, message = (
+                DIAG_WARN,
+                f"behind real-time factor {self.real_time_factor:g} in {behind} of {ticks} ticks",
+            )
         if self._last_error and time.monotonic() - self._last_error_time < 30.0:  # a recent error: say so
             level, message = DIAG_WARN, f"{message}; {self._last_error}"
-        values = {"experiment": self.experiment.name, "task": self.task.label, "simulated time (s)": sim,
-                  "real-time factor set": self.real_time_factor, "real-time factor reached": rate,
-                  "ticks behind": f"{behind} of {ticks}", "robots running": ", ".join(running),
-                  "trajectories pending": len(self._pending), "commands taken": self._counts["commands"],
-                  "velocity commands taken": self._counts["cmd_vel"], "commands ignored": self._counts["ignored"],
-                  "base input": self.base_input, "last error": self._last_error or "none"}
+        values = {
+            "experiment": self.experiment.name,
+            "task": self.task.label,
+            "simulated time (s)": sim,
+            "real-time factor set": self.real_time_factor,
+            "real-time factor reached": rate,
+            "ticks behind": f"{behind} of {ticks}",
+            "robots running": ", ".join(running),
+            "trajectories pending": len(self._pending),
+            "commands taken": self._counts["commands"],
+            "velocity commands taken": self._counts["cmd_vel"],
+            "commands ignored": self._counts["ignored"],
+            "base input": self.base_input,
+            "last error": self._last_error or "none",
+        }
         return [("simulation", level, message, values)]
 
     def close(self) -> None:
         ticks = max(1, self._stats["ticks"])
-        self.get_logger().info(f"simulated {self._clock_base + self._sim_clock:.1f} s; behind real time in "
-                               f"{100.0 * self._stats['behind'] / ticks:.1f} % of ticks")
+        self.get_logger().info(
+            f"simulated {self._clock_base + self._sim_clock:.1f} s; behind real time in "
+            f"{100.0 * self._stats['behind'] / ticks:.1f} % of ticks"
+        )
         self.world.close()
 
 
@@ -593,4 +681,3 @@ def main(args: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
-

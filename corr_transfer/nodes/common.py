@@ -24,8 +24,12 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 
 # Trajectories are latched: a target robot (or a user's plot) that starts late still gets the last one.
-LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+LATCHED = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
 SENSOR = qos_profile_sensor_data
 RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
 # Service requests wait here while a node is busy: with rclpy's default (depth 10), 50 calls
@@ -62,10 +66,19 @@ def ros_types() -> SimpleNamespace:
     from std_msgs.msg import Header
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-    return SimpleNamespace(Header=_fast(Header), Time=_fast(Time), Duration=_fast(Duration),
-                           JointTrajectory=_fast(JointTrajectory), JointTrajectoryPoint=_fast(JointTrajectoryPoint),
-                           Path=_fast(Path), PoseStamped=_fast(PoseStamped), Pose=_fast(Pose), Point=_fast(Point),
-                           Quaternion=_fast(Quaternion), float_array=lambda values: [float(v) for v in values])
+    return SimpleNamespace(
+        Header=_fast(Header),
+        Time=_fast(Time),
+        Duration=_fast(Duration),
+        JointTrajectory=_fast(JointTrajectory),
+        JointTrajectoryPoint=_fast(JointTrajectoryPoint),
+        Path=_fast(Path),
+        PoseStamped=_fast(PoseStamped),
+        Pose=_fast(Pose),
+        Point=_fast(Point),
+        Quaternion=_fast(Quaternion),
+        float_array=lambda values: [float(v) for v in values],
+    )
 
 
 def message_class(type_name: str):
@@ -115,12 +128,21 @@ def declare_settings(node: Node, specs: list) -> None:
         descriptor = ParameterDescriptor(description=spec.help + (f" ({spec.range_text})" if spec.range_text else ""))
         low, high = spec.minimum, spec.maximum
         if spec.kind is int and (low is not None or high is not None):
-            descriptor.integer_range = [IntegerRange(from_value=int(low if low is not None else -(2**63)),
-                                                     to_value=int(high if high is not None else 2**63 - 1), step=0)]
+            descriptor.integer_range = [
+                IntegerRange(
+                    from_value=int(low if low is not None else -(2**63)),
+                    to_value=int(high if high is not None else 2**63 - 1),
+                    step=0,
+                )
+            ]
         elif spec.kind is float and (low is not None or high is not None):
-            descriptor.floating_point_range = [FloatingPointRange(
-                from_value=float(low if low is not None else -1e308),
-                to_value=float(high if high is not None else 1e308), step=0.0)]
+            descriptor.floating_point_range = [
+                FloatingPointRange(
+                    from_value=float(low if low is not None else -1e308),
+                    to_value=float(high if high is not None else 1e308),
+                    step=0.0,
+                )
+            ]
         if spec.choices:
             descriptor.additional_constraints = "one of " + ", ".join(spec.choices)
         default = list(spec.default) if spec.kind is tuple else spec.default
@@ -138,9 +160,17 @@ def setting_values(node: Node, specs: list) -> dict[str, Any]:
     return values
 
 
-def declare(node: Node, name: str, default: Any, description: str, read_only: bool = False, *,
-            minimum: float | None = None, maximum: float | None = None,
-            choices: tuple[str, ...] | None = None) -> Any:
+def declare(
+    node: Node,
+    name: str,
+    default: Any,
+    description: str,
+    read_only: bool = False,
+    *,
+    minimum: float | None = None,
+    maximum: float | None = None,
+    choices: tuple[str, ...] | None = None,
+) -> Any:
     """Declare a parameter with its description and return its current value.
 
     `minimum` / `maximum` go into the descriptor's integer or floating-point range (rclpy then
@@ -153,13 +183,21 @@ def declare(node: Node, name: str, default: Any, description: str, read_only: bo
         if isinstance(default, bool) or not isinstance(default, (int, float)):
             raise TypeError(f"parameter '{name}': a range needs a numeric default")
         if isinstance(default, int):
-            descriptor.integer_range = [IntegerRange(
-                from_value=int(minimum if minimum is not None else -(2**63)),
-                to_value=int(maximum if maximum is not None else 2**63 - 1), step=0)]
+            descriptor.integer_range = [
+                IntegerRange(
+                    from_value=int(minimum if minimum is not None else -(2**63)),
+                    to_value=int(maximum if maximum is not None else 2**63 - 1),
+                    step=0,
+                )
+            ]
         else:
-            descriptor.floating_point_range = [FloatingPointRange(
-                from_value=float(minimum if minimum is not None else -1e308),
-                to_value=float(maximum if maximum is not None else 1e308), step=0.0)]
+            descriptor.floating_point_range = [
+                FloatingPointRange(
+                    from_value=float(minimum if minimum is not None else -1e308),
+                    to_value=float(maximum if maximum is not None else 1e308),
+                    step=0.0,
+                )
+            ]
     if choices:
         descriptor.additional_constraints = "one of " + ", ".join(choices)
     return node.declare_parameter(name, default, descriptor).value
@@ -177,8 +215,13 @@ class Diagnostics:
     as an ERROR status instead of stopping the node.
     """
 
-    def __init__(self, node: Node, collect: Callable[[], list[tuple[str, int, str, dict]]],
-                 period: float = 1.0, hardware_id: str = "") -> None:
+    def __init__(
+        self,
+        node: Node,
+        collect: Callable[[], list[tuple[str, int, str, dict]]],
+        period: float = 1.0,
+        hardware_id: str = "",
+    ) -> None:
         from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
         self._types = DiagnosticArray, DiagnosticStatus, KeyValue
@@ -197,8 +240,12 @@ class Diagnostics:
         msg = DiagnosticArray()
         msg.header.stamp = self.node.get_clock().now().to_msg()
         for what, level, message, values in entries:
-            status = DiagnosticStatus(level=bytes([int(level)]), name=f"{self.node.get_name()}: {what}",
-                                      message=str(message), hardware_id=self.hardware_id)
+            status = DiagnosticStatus(
+                level=bytes([int(level)]),
+                name=f"{self.node.get_name()}: {what}",
+                message=str(message),
+                hardware_id=self.hardware_id,
+            )
             status.values = [KeyValue(key=str(k), value=_diag_value(v)) for k, v in values.items()]
             msg.status.append(status)
         self.publisher.publish(msg)

@@ -59,10 +59,12 @@ def typed(logger=None) -> SimpleNamespace | None:
             _loaded["value"], _loaded["why"] = None, f"{type(exc).__name__}: {exc}"
     if _loaded["value"] is None and logger is not None and not _loaded.get("logged"):
         _loaded["logged"] = True
-        logger.warning(f"typed interfaces unavailable ({PACKAGE} cannot be used: {_loaded['why']}); the "
-                       f"std_srvs/std_msgs interfaces work as before. To have them, build {PACKAGE} with "
-                       f"colcon (bash run.sh builds it into .colcon/) and set LD_LIBRARY_PATH and PYTHONPATH "
-                       f"to its install (source install/setup.bash) before starting the node")
+        logger.warning(
+            f"typed interfaces unavailable ({PACKAGE} cannot be used: {_loaded['why']}); the "
+            f"std_srvs/std_msgs interfaces work as before. To have them, build {PACKAGE} with "
+            f"colcon (bash run.sh builds it into .colcon/) and set LD_LIBRARY_PATH and PYTHONPATH "
+            f"to its install (source install/setup.bash) before starting the node"
+        )
     return _loaded["value"]
 
 
@@ -92,13 +94,21 @@ def _duration(seconds: float):
 def percentiles(iface, values: Sequence[float] | np.ndarray | Mapping | None):
     """Percentiles msg of raw samples, or of the JSON status's {"p50", "p99", "max", "n"} (None: none)."""
     if isinstance(values, Mapping):
-        return iface.msg.Percentiles(n=int(values.get("n", 0)), p50=float(values.get("p50", NAN)),
-                                     p99=float(values.get("p99", NAN)), max=float(values.get("max", NAN)))
+        return iface.msg.Percentiles(
+            n=int(values.get("n", 0)),
+            p50=float(values.get("p50", NAN)),
+            p99=float(values.get("p99", NAN)),
+            max=float(values.get("max", NAN)),
+        )
     values = np.asarray(values if values is not None else [], dtype=np.float64)
     if not len(values):
         return iface.msg.Percentiles(n=0, p50=NAN, p99=NAN, max=NAN)
-    return iface.msg.Percentiles(n=len(values), p50=float(np.percentile(values, 50)),
-                                 p99=float(np.percentile(values, 99)), max=float(values.max()))
+    return iface.msg.Percentiles(
+        n=len(values),
+        p50=float(np.percentile(values, 50)),
+        p99=float(np.percentile(values, 99)),
+        max=float(values.max()),
+    )
 
 
 # --------------------------------------------------------------------------- observations in
@@ -114,15 +124,22 @@ class ConditionInput:
     count: int  # observations over all robots
 
 
-def observations_message(iface, robot: Robot, stamps: Sequence[float], states: np.ndarray,
-                         phases: Sequence[float] | None = None, weight: float = 0.0):
+def observations_message(
+    iface,
+    robot: Robot,
+    stamps: Sequence[float],
+    states: np.ndarray,
+    phases: Sequence[float] | None = None,
+    weight: float = 0.0,
+):
     """RobotObservations of one robot's (stamps (n,), states (n, D)) in the robot set's units, as a
     client fills it: JointState (names = the robot's joints) or Odometry (yaw as a quaternion)."""
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import JointState
 
-    out = iface.msg.RobotObservations(robot=robot.name, weight=float(weight),
-                                      phases=[float(p) for p in (phases if phases is not None else [])])
+    out = iface.msg.RobotObservations(
+        robot=robot.name, weight=float(weight), phases=[float(p) for p in (phases if phases is not None else [])]
+    )
     states = np.asarray(states, dtype=np.float64)
     for stamp, state in zip(stamps, states):
         if robot.kind == MOBILE:
@@ -159,10 +176,10 @@ def condition_input(model, request, max_phase: float | None = None) -> Condition
         if name in read:
             raise ConditioningError(f"robot '{name}' appears twice in the observations")
         robot = model.robots[name]
-        samples, other = ((entry.odometry, entry.joint_states) if robot.kind == MOBILE
-                          else (entry.joint_states, entry.odometry))
-        wanted, unwanted = (("odometry", "joint_states") if robot.kind == MOBILE
-                            else ("joint_states", "odometry"))
+        samples, other = (
+            (entry.odometry, entry.joint_states) if robot.kind == MOBILE else (entry.joint_states, entry.odometry)
+        )
+        wanted, unwanted = ("odometry", "joint_states") if robot.kind == MOBILE else ("joint_states", "odometry")
         if other:
             raise ConditioningError(f"robot '{name}' is a {robot.kind} robot: fill {wanted}, not {unwanted}")
         if not samples:
@@ -196,11 +213,15 @@ def condition_input(model, request, max_phase: float | None = None) -> Condition
         if not np.all(np.isfinite(phases)):
             raise ConditioningError(f"robot '{name}': non-finite phases")
         if phases.min() < 0.0:
-            raise ConditioningError(f"robot '{name}': an observation before phase 0 (phase {phases.min():.3f}: "
-                                    "stamped before the request's start)")
+            raise ConditioningError(
+                f"robot '{name}': an observation before phase 0 (phase {phases.min():.3f}: "
+                "stamped before the request's start)"
+            )
         if max_phase is not None and phases.max() > max_phase:
-            raise ConditioningError(f"robot '{name}': an observation past phase {max_phase:g} "
-                                    f"(phase {phases.max():.3f}; the robot ran longer than demonstrated)")
+            raise ConditioningError(
+                f"robot '{name}': an observation past phase {max_phase:g} "
+                f"(phase {phases.max():.3f}; the robot ran longer than demonstrated)"
+            )
         observations[name] = (np.asarray(phases, dtype=np.float64), states)
     if len(observations) > 1 and any(w > 0.0 for w in weights.values()):
         blend = weights
@@ -208,8 +229,9 @@ def condition_input(model, request, max_phase: float | None = None) -> Condition
         blend = None
     unknown = [t for t in request.targets if t not in model.robots]
     if unknown:
-        raise ConditioningError(f"unknown target robot(s) {', '.join(unknown)} "
-                                f"(model has {', '.join(model.robots.names)})")
+        raise ConditioningError(
+            f"unknown target robot(s) {', '.join(unknown)} (model has {', '.join(model.robots.names)})"
+        )
     if request.targets:
         targets = [n for n in model.robots.names if n in set(request.targets)]
     else:
@@ -227,8 +249,7 @@ def generate(model, condition: ConditionInput, points: int) -> dict[str, Generat
     grid = np.linspace(0.0, 1.0, max(2, int(points)))
     if condition.weights is not None:
         try:
-            result = model.predict(condition.observations, grid, weights=condition.weights,
-                                   robots=condition.targets)
+            result = model.predict(condition.observations, grid, weights=condition.weights, robots=condition.targets)
         except TypeError:  # a model average (ModelEnsemble) takes no weights
             raise ConditioningError("blend weights need a single model file, not an average of several") from None
     else:
@@ -242,9 +263,12 @@ def generate(model, condition: ConditionInput, points: int) -> dict[str, Generat
 def trajectory_std(iface, robot: Robot, trajectory: GeneratedTrajectory, start_seconds: float):
     """TrajectoryStd: the trajectory's standard deviation per point, row-major (points x dimensions)."""
     sec, nanosec = split_seconds(start_seconds)
-    out = iface.msg.TrajectoryStd(robot=robot.name, names=list(robot.dimensions),
-                                  time_from_start=[_duration(float(t)) for t in trajectory.times],
-                                  std=np.asarray(trajectory.std, dtype=np.float64).ravel().tolist())
+    out = iface.msg.TrajectoryStd(
+        robot=robot.name,
+        names=list(robot.dimensions),
+        time_from_start=[_duration(float(t)) for t in trajectory.times],
+        std=np.asarray(trajectory.std, dtype=np.float64).ravel().tolist(),
+    )
     out.header.stamp.sec, out.header.stamp.nanosec = sec, nanosec
     out.header.frame_id = robot.frame_id if robot.kind == MOBILE else ""
     return out
@@ -257,8 +281,15 @@ def std_arrays(msg) -> tuple[np.ndarray, list[str], np.ndarray]:
     return times, names, np.asarray(msg.std, dtype=np.float64).reshape(len(times), len(names))
 
 
-def target_trajectory(iface, types, robot: Robot, trajectory: GeneratedTrajectory | None, start_seconds: float,
-                      note: str = "", std: GeneratedTrajectory | None = None):
+def target_trajectory(
+    iface,
+    types,
+    robot: Robot,
+    trajectory: GeneratedTrajectory | None,
+    start_seconds: float,
+    note: str = "",
+    std: GeneratedTrajectory | None = None,
+):
     """TargetTrajectory of one robot. `trajectory` None: refused (the note says why); `types` is
     corr_transfer.nodes.common.ros_types(); `std` the trajectory whose std to report (default: it)."""
     out = iface.msg.TargetTrajectory(robot=robot.name, kind=robot.kind, note=note, refused=trajectory is None)
@@ -284,15 +315,24 @@ def transfer_status(iface, record: Mapping[str, Any], stamp: float, state: str =
     last_condition_ms, last_condition_stamp (seconds), model_loaded.
     """
     out = iface.msg.TransferStatus(
-        state=state, model=str(record.get("model") or ""), source=str(record.get("source") or ""),
-        online=bool(record.get("online", False)), error=str(record.get("error") or ""),
-        held=int(record.get("held", 0)), buffer_capacity=int(record.get("buffer_capacity", 0)),
-        decimations=int(record.get("decimations", 0)), received=int(record.get("received", 0)),
-        skipped=int(record.get("skipped", 0)), last_skip=str(record.get("last_skip") or ""),
-        source_publishers=int(record.get("source_publishers", 0)), queue_depth=int(record.get("queue_depth", 0)),
+        state=state,
+        model=str(record.get("model") or ""),
+        source=str(record.get("source") or ""),
+        online=bool(record.get("online", False)),
+        error=str(record.get("error") or ""),
+        held=int(record.get("held", 0)),
+        buffer_capacity=int(record.get("buffer_capacity", 0)),
+        decimations=int(record.get("decimations", 0)),
+        received=int(record.get("received", 0)),
+        skipped=int(record.get("skipped", 0)),
+        last_skip=str(record.get("last_skip") or ""),
+        source_publishers=int(record.get("source_publishers", 0)),
+        queue_depth=int(record.get("queue_depth", 0)),
         conditionings=int(record.get("conditionings", 0)),
         last_condition_ms=float(record["last_condition_ms"]) if record.get("last_condition_ms") is not None else NAN,
-        lag_s=percentiles(iface, record.get("lag_s")), condition_ms=percentiles(iface, record.get("condition_ms")))
+        lag_s=percentiles(iface, record.get("lag_s")),
+        condition_ms=percentiles(iface, record.get("condition_ms")),
+    )
     out.model_loaded = bool(record["model_loaded"]) if "model_loaded" in record else bool(out.model) and not out.error
     if record.get("last_condition_stamp"):
         out.last_condition_stamp = time_msg(float(record["last_condition_stamp"]))
@@ -315,12 +355,21 @@ def train_feedback(iface, record: Mapping[str, Any], carried: dict[str, Any]):
         return float(value) if value is not None else NAN
 
     return iface.action.Train.Feedback(
-        state=str(record.get("state", "")), stage=str(carried.get("stage", "")),
+        state=str(record.get("state", "")),
+        stage=str(carried.get("stage", "")),
         step=max(0, int(record.get("step", carried.get("step", 0)) or 0)),
-        steps=max(0, int(carried.get("steps", 0))), trial=int(carried.get("trial", 0)),
-        trials=int(carried.get("trials", 0)), fold=int(carried.get("fold", 0)), folds=int(carried.get("folds", 0)),
-        score=number("score"), best_score=number("best"), loss=number("loss"), val_error=number("val_error"),
-        elapsed=float(record.get("elapsed", 0.0)), message=str(record.get("message", "")))
+        steps=max(0, int(carried.get("steps", 0))),
+        trial=int(carried.get("trial", 0)),
+        trials=int(carried.get("trials", 0)),
+        fold=int(carried.get("fold", 0)),
+        folds=int(carried.get("folds", 0)),
+        score=number("score"),
+        best_score=number("best"),
+        loss=number("loss"),
+        val_error=number("val_error"),
+        elapsed=float(record.get("elapsed", 0.0)),
+        message=str(record.get("message", "")),
+    )
 
 
 def train_result(iface, record: Mapping[str, Any], summary: Mapping[str, Any] | None = None):
@@ -331,9 +380,11 @@ def train_result(iface, record: Mapping[str, Any], summary: Mapping[str, Any] | 
     resumed = record.get("resumed")
     return iface.action.Train.Result(
         success=record.get("state") == "done" and bool(record.get("model")),
-        message=str(record.get("message", "")), model_path=str(record.get("model") or ""),
+        message=str(record.get("message", "")),
+        model_path=str(record.get("model") or ""),
         held_out_error=float(held_out) if held_out is not None else NAN,
         final_loss=float(record["loss"]) if record.get("loss") is not None else NAN,
         steps_run=max(0, int(record.get("step", 0) or 0)),
         seconds=float(summary.get("seconds", record.get("elapsed", 0.0))),
-        resumed_from_step=int(resumed) if resumed is not None else -1)
+        resumed_from_step=int(resumed) if resumed is not None else -1,
+    )

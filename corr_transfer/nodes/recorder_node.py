@@ -107,13 +107,19 @@ class TopicRecorder:
 class RecorderNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__(NAME, **kwargs)
-        self.robots_file = str(declare(self, "robots", "", "robot-set YAML file: whose state topics to record",
-                                       read_only=True))
+        self.robots_file = str(
+            declare(self, "robots", "", "robot-set YAML file: whose state topics to record", read_only=True)
+        )
         self.output = Path(str(declare(self, "output", "demonstrations", "folder to write bags into"))).expanduser()
-        self.task = str(declare(self, "task", "", "task label stored as corr_transfer.task in each bag "
-                                                  "(pairs robots recorded apart); empty: no label"))
-        record = str(declare(self, "record", "", "comma-separated robot names to record; empty: all",
-                             read_only=True))
+        self.task = str(
+            declare(
+                self,
+                "task",
+                "",
+                "task label stored as corr_transfer.task in each bag (pairs robots recorded apart); empty: no label",
+            )
+        )
+        record = str(declare(self, "record", "", "comma-separated robot names to record; empty: all", read_only=True))
         self.prefix = str(declare(self, "prefix", "", "bag name prefix; empty: the task label, or 'demo'"))
         self.depth = int(declare(self, "depth", 1000, "subscription queue depth (messages)", read_only=True))
         # Above Fast DDS's default writer heartbeat period (3 s): a reliable sample the transport
@@ -121,24 +127,54 @@ class RecorderNode(Node):
         # can close the bag before it arrives (measured: 4500 states in a burst, stopped at once,
         # lost 600-1700 of them in 4 of 8 runs with 0.3 s or 1 s, none in 5 runs with 3.5 s).
         # A robot that keeps publishing ends the wait sooner, with its first state after the request.
-        self.stop_grace = float(declare(self, "stop_grace", 3.5,
-                                        "~/stop: a topic counts as complete after this many quiet seconds "
-                                        "(or once a message published after the request arrives)"))
-        self.stop_timeout = float(declare(self, "stop_timeout", 5.0,
-                                          "~/stop: most seconds to wait for messages published before the request"))
-        self.match_timeout = float(declare(self, "match_timeout", 2.0,
-                                           "~/start: most seconds to wait for publishers seen on the "
-                                           "graph to match the recorder's subscriptions"))
-        self.flush_period = float(declare(
-            self, "flush_period", DEFAULT_FLUSH_PERIOD,
-            "seconds a received message may wait in memory before it is written to the bag file: "
-            "what a crash can lose (0: write each message at once: ~5x the write cost and 2x the file size)"))
-        self.skip_bad = bool(declare(self, "skip_bad", True,
-                                     "leave out messages that give no state (what the dataset reader and "
-                                     "transfer_node skip: missing joints, NaN, an orientation that is no rotation)"))
-        diagnostics_period = float(declare(self, "diagnostics_period", 1.0,
-                                           "seconds between /diagnostics messages (0: none)", read_only=True,
-                                           minimum=0.0))
+        self.stop_grace = float(
+            declare(
+                self,
+                "stop_grace",
+                3.5,
+                "~/stop: a topic counts as complete after this many quiet seconds "
+                "(or once a message published after the request arrives)",
+            )
+        )
+        self.stop_timeout = float(
+            declare(self, "stop_timeout", 5.0, "~/stop: most seconds to wait for messages published before the request")
+        )
+        self.match_timeout = float(
+            declare(
+                self,
+                "match_timeout",
+                2.0,
+                "~/start: most seconds to wait for publishers seen on the graph to match the recorder's subscriptions",
+            )
+        )
+        self.flush_period = float(
+            declare(
+                self,
+                "flush_period",
+                DEFAULT_FLUSH_PERIOD,
+                "seconds a received message may wait in memory before it is written to the bag file: "
+                "what a crash can lose (0: write each message at once: ~5x the write cost and 2x the file size)",
+            )
+        )
+        self.skip_bad = bool(
+            declare(
+                self,
+                "skip_bad",
+                True,
+                "leave out messages that give no state (what the dataset reader and "
+                "transfer_node skip: missing joints, NaN, an orientation that is no rotation)",
+            )
+        )
+        diagnostics_period = float(
+            declare(
+                self,
+                "diagnostics_period",
+                1.0,
+                "seconds between /diagnostics messages (0: none)",
+                read_only=True,
+                minimum=0.0,
+            )
+        )
         self._throttle = Throttle()
         self._last_bag = ""  # the last ~/stop's outcome, for /diagnostics
         self._last_error = ""
@@ -164,8 +200,7 @@ class RecorderNode(Node):
         self.bag_path: Path | None = None
         self._stop_ns: int | None = None
         self._start_ns = 0
-        self.diagnostics = Diagnostics(self, self._diagnostics, diagnostics_period) if diagnostics_period > 0 \
-            else None
+        self.diagnostics = Diagnostics(self, self._diagnostics, diagnostics_period) if diagnostics_period > 0 else None
         self.create_service(Trigger, "~/start", self._srv_start, qos_profile=SERVICE_QOS)
         self.create_service(Trigger, "~/stop", self._srv_stop, qos_profile=SERVICE_QOS)
         self._discover()
@@ -174,16 +209,20 @@ class RecorderNode(Node):
         wall_timer(self, 0.1, self._flush_tick)
         self._recover()
         names = ", ".join(f"{t.robot.name} ({t.robot.state_topic})" for t in self.topics) or "nothing"
-        self.get_logger().info(f"ready: recording {names} into {self.output} on ~/start .. ~/stop "
-                               f"(flushed to disk every {self.flush_period:g} s)")
+        self.get_logger().info(
+            f"ready: recording {names} into {self.output} on ~/start .. ~/stop "
+            f"(flushed to disk every {self.flush_period:g} s)"
+        )
 
     def _on_set_parameters(self, params):
         """Check every value of the call first; apply them only if all are good (nothing half-applied)."""
         from rcl_interfaces.msg import SetParametersResult
 
-        bad = [f"{p.name} must be a number of seconds >= 0 (got {p.value!r})" for p in params
-               if p.name in ("flush_period", "stop_grace", "stop_timeout", "match_timeout")
-               and not _valid_period(p.value)]
+        bad = [
+            f"{p.name} must be a number of seconds >= 0 (got {p.value!r})"
+            for p in params
+            if p.name in ("flush_period", "stop_grace", "stop_timeout", "match_timeout") and not _valid_period(p.value)
+        ]
         if bad:
             return SetParametersResult(successful=False, reason="; ".join(bad) + " (nothing was changed)")
         for p in params:
@@ -208,28 +247,48 @@ class RecorderNode(Node):
 
     def _diagnostics(self) -> list:
         silent = [t.robot.state_topic for t in self.topics if t.subscription is None]
-        skipped = {f"left out on {t.robot.state_topic}": ", ".join(f"{n} {k}" for k, n in sorted(t.skipped.items()))
-                   for t in self.topics if t.skipped}
-        values = {"output": str(self.output), "flush period (s)": self.flush_period,
-                  "topics without a publisher": ", ".join(silent) or "none", "last bag": self._last_bag or "none",
-                  "last error": self.error or self._last_error or "none", **skipped}
+        skipped = {
+            f"left out on {t.robot.state_topic}": ", ".join(f"{n} {k}" for k, n in sorted(t.skipped.items()))
+            for t in self.topics
+            if t.skipped
+        }
+        values = {
+            "output": str(self.output),
+            "flush period (s)": self.flush_period,
+            "topics without a publisher": ", ".join(silent) or "none",
+            "last bag": self._last_bag or "none",
+            "last error": self.error or self._last_error or "none",
+            **skipped,
+        }
         if self.writer is not None:
             pending, age = self.writer.unflushed()
-            values.update({"bag": str(self.bag_path), "messages not yet in the file": pending,
-                           "oldest unflushed message age (s)": age,
-                           **{f"messages from {t.robot.name}": t.count for t in self.topics}})
+            values.update(
+                {
+                    "bag": str(self.bag_path),
+                    "messages not yet in the file": pending,
+                    "oldest unflushed message age (s)": age,
+                    **{f"messages from {t.robot.name}": t.count for t in self.topics},
+                }
+            )
         if self.error:
             level, message = DIAG_ERROR, f"cannot record: {self.error}"
         elif self.writer is None:
-            level, message = (DIAG_WARN, f"idle; the last ~/stop wrote no bag: {self._last_error}") \
-                if self._last_error else (DIAG_OK, "idle")
+            level, message = (
+                (DIAG_WARN, f"idle; the last ~/stop wrote no bag: {self._last_error}")
+                if self._last_error
+                else (DIAG_OK, "idle")
+            )
         else:
             quiet = [t.robot.name for t in self.topics if not t.count]
             level, message = DIAG_OK, f"recording to {self.bag_path.name}"
             if quiet or skipped:
                 level = DIAG_WARN
-                message += "".join([f"; nothing yet from {', '.join(quiet)}" if quiet else "",
-                                    "; leaving out unusable messages" if skipped else ""])
+                message += "".join(
+                    [
+                        f"; nothing yet from {', '.join(quiet)}" if quiet else "",
+                        "; leaving out unusable messages" if skipped else "",
+                    ]
+                )
         return [("recording", level, message, values)]
 
     # ------------------------------------------------------------- crash safety
@@ -264,20 +323,30 @@ class RecorderNode(Node):
             if topic.subscription is not None:
                 self.destroy_subscription(topic.subscription)
             first = infos[0].qos_profile
-            topic.offered = qos_profile(reliable=first.reliability == ReliabilityPolicy.RELIABLE,
-                                        transient_local=first.durability == DurabilityPolicy.TRANSIENT_LOCAL,
-                                        depth=max(1, int(first.depth) or 10))
+            topic.offered = qos_profile(
+                reliable=first.reliability == ReliabilityPolicy.RELIABLE,
+                transient_local=first.durability == DurabilityPolicy.TRANSIENT_LOCAL,
+                depth=max(1, int(first.depth) or 10),
+            )
             topic.reliable = reliable
             # Reliable topics get KEEP_ALL: a slow recorder then holds the writer back instead of losing data.
-            qos = QoSProfile(history=HistoryPolicy.KEEP_ALL if reliable else HistoryPolicy.KEEP_LAST,
-                             depth=self.depth,
-                             reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-                             durability=DurabilityPolicy.VOLATILE)
+            qos = QoSProfile(
+                history=HistoryPolicy.KEEP_ALL if reliable else HistoryPolicy.KEEP_LAST,
+                depth=self.depth,
+                reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+                durability=DurabilityPolicy.VOLATILE,
+            )
             topic.subscription = self.create_subscription(
-                message_class(topic.robot.state_type), topic.robot.state_topic,
-                lambda data, info, t=topic: self._on_message(t, data, info), qos, raw=True)
-            self.get_logger().info(f"subscribed to {topic.robot.state_topic} "
-                                   f"({'reliable' if reliable else 'best effort'}, {len(infos)} publisher(s))")
+                message_class(topic.robot.state_type),
+                topic.robot.state_topic,
+                lambda data, info, t=topic: self._on_message(t, data, info),
+                qos,
+                raw=True,
+            )
+            self.get_logger().info(
+                f"subscribed to {topic.robot.state_topic} "
+                f"({'reliable' if reliable else 'best effort'}, {len(infos)} publisher(s))"
+            )
 
     def _on_message(self, topic: TopicRecorder, data: bytes, info) -> None:
         if self.writer is None:
@@ -311,8 +380,9 @@ class RecorderNode(Node):
         except Exception as exc:  # not even decodable as its type
             kind, text = "undecodable message", f"cannot decode it as {topic.robot.state_type}: {exc!r}"
         topic.skipped[kind] = topic.skipped.get(kind, 0) + 1
-        report = self._throttle(f"{topic.robot.state_topic}: {kind}",
-                                f"not recording a message on {topic.robot.state_topic}: {text}")
+        report = self._throttle(
+            f"{topic.robot.state_topic}: {kind}", f"not recording a message on {topic.robot.state_topic}: {text}"
+        )
         if report:
             self.get_logger().warning(report)
         return False
@@ -343,9 +413,12 @@ class RecorderNode(Node):
         self._discover()
         deadline = time.monotonic() + self.match_timeout
         while True:
-            unmatched = [t.robot.state_topic for t in self.topics if t.subscription is not None
-                         and t.subscription.get_publisher_count()
-                         < len(self.get_publishers_info_by_topic(t.robot.state_topic))]
+            unmatched = [
+                t.robot.state_topic
+                for t in self.topics
+                if t.subscription is not None
+                and t.subscription.get_publisher_count() < len(self.get_publishers_info_by_topic(t.robot.state_topic))
+            ]
             if not unmatched or time.monotonic() >= deadline:
                 return unmatched
             time.sleep(0.01)
@@ -359,8 +432,14 @@ class RecorderNode(Node):
         n = 0
         while True:
             path = self.output / f"{base}_{n:03d}"
-            if not any(p.exists() for p in (path, path.with_name(path.name + PARTIAL_SUFFIX),
-                                            path.with_name(path.name + RECOVERING_SUFFIX))):
+            if not any(
+                p.exists()
+                for p in (
+                    path,
+                    path.with_name(path.name + PARTIAL_SUFFIX),
+                    path.with_name(path.name + RECOVERING_SUFFIX),
+                )
+            ):
                 return path
             n += 1
 
@@ -384,12 +463,17 @@ class RecorderNode(Node):
                     topic.skipped = {}
                 silent = [t.robot.state_topic for t in self.topics if t.subscription is None]
                 response.success = True
-                response.message = (f"recording {', '.join(t.robot.name for t in self.topics)} to {path}"
-                                    + (f" (task '{self.task}')" if self.task else " (no task label)")
-                                    + (f"; no publisher yet on {', '.join(silent)}" if silent else "")
-                                    + (f"; not matched with its publishers within {self.match_timeout:g} s: "
-                                       f"{', '.join(unmatched)} (messages before the match are lost)"
-                                       if unmatched else ""))
+                response.message = (
+                    f"recording {', '.join(t.robot.name for t in self.topics)} to {path}"
+                    + (f" (task '{self.task}')" if self.task else " (no task label)")
+                    + (f"; no publisher yet on {', '.join(silent)}" if silent else "")
+                    + (
+                        f"; not matched with its publishers within {self.match_timeout:g} s: "
+                        f"{', '.join(unmatched)} (messages before the match are lost)"
+                        if unmatched
+                        else ""
+                    )
+                )
         log_response(self, "~/start", response)
         return response
 
@@ -406,8 +490,13 @@ class RecorderNode(Node):
         while True:
             self._drain()
             now = time.monotonic()
-            pending = [t for t in self.topics if t.subscription is not None and not t.seen_after_stop
-                       and now - max(t.last_received, begin) < self.stop_grace]
+            pending = [
+                t
+                for t in self.topics
+                if t.subscription is not None
+                and not t.seen_after_stop
+                and now - max(t.last_received, begin) < self.stop_grace
+            ]
             if not pending or now - begin > self.stop_timeout:
                 break
             time.sleep(0.005)
@@ -421,8 +510,11 @@ class RecorderNode(Node):
         writer, path = self.writer, self.bag_path
         self.writer, self._stop_ns = None, None
         counts = {t.robot.name: t.count for t in self.topics}
-        skipped = "; ".join(f"{t.robot.state_topic}: " + ", ".join(f"{n} {k}" for k, n in sorted(t.skipped.items()))
-                            for t in self.topics if t.skipped)
+        skipped = "; ".join(
+            f"{t.robot.state_topic}: " + ", ".join(f"{n} {k}" for k, n in sorted(t.skipped.items()))
+            for t in self.topics
+            if t.skipped
+        )
         skipped = f"; left out as unusable: {skipped}" if skipped else ""
         if not any(counts.values()):
             writer.abort()
@@ -433,8 +525,12 @@ class RecorderNode(Node):
         except Exception as exc:  # the data stays in the .partial folder; the next start recovers it
             return False, f"could not finish {path}: {exc!r}; its data is kept in {writer.staging}"
         missing = [n for n, c in counts.items() if not c]
-        return True, (f"wrote {path}: " + ", ".join(f"{n} {c} messages" for n, c in counts.items() if c)
-                      + (f"; nothing from {', '.join(missing)}" if missing else "") + skipped)
+        return True, (
+            f"wrote {path}: "
+            + ", ".join(f"{n} {c} messages" for n, c in counts.items() if c)
+            + (f"; nothing from {', '.join(missing)}" if missing else "")
+            + skipped
+        )
 
     def close(self) -> None:
         """On shutdown, keep what was recorded rather than lose the demonstration."""

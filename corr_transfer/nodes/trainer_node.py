@@ -137,16 +137,25 @@ class TrainerNode(Node):
         declare(self, "robots", "", "robot-set YAML file the dataset is recorded for")
         declare(self, "dataset", "", "folder of rosbag2 MCAP demonstration bags (as recorder_node writes)")
         declare(self, "output", "model.safetensors", "model file to write (atomically)")
-        declare(self, "recipe", "auto", "auto: choose the settings by cross-validation over the bags (those set "
-                "here, away from their defaults, are kept); or a preset of config/train/ or a YAML file")
+        declare(
+            self,
+            "recipe",
+            "auto",
+            "auto: choose the settings by cross-validation over the bags (those set "
+            "here, away from their defaults, are kept); or a preset of config/train/ or a YAML file",
+        )
         # Every `corr-transfer train` setting, as a parameter of the same name, range and help.
         self._train_specs, self._search_specs = settings.specs(TrainConfig), settings.specs(SearchConfig)
         declare_settings(self, self._train_specs + self._search_specs)
         declare(self, "threads", 1, "torch CPU threads for training (leave cores for the other nodes)")
         declare(self, "save_on_cancel", False, "write the best model so far when cancelled")
-        declare(self, "resume", True,
-                "continue from the checkpoint <output>.training that a killed or stopped node left "
-                "(false: start afresh and replace it)")
+        declare(
+            self,
+            "resume",
+            True,
+            "continue from the checkpoint <output>.training that a killed or stopped node left "
+            "(false: start afresh and replace it)",
+        )
         self._progress = self.create_publisher(String, "~/progress", RELIABLE)
         self._announce = self.create_publisher(String, "~/model", LATCHED)
         self.create_service(Trigger, "~/train", self._srv_train, qos_profile=SERVICE_QOS)
@@ -168,10 +177,18 @@ class TrainerNode(Node):
 
             # Wakes the executor when the training thread has feedback or a result for a goal.
             self._wake = self.create_guard_condition(lambda: None)
-            self._action = ActionServer(self, self._iface.action.Train, "~/train_model", self._execute_goal,
-                                        goal_callback=self._on_goal, cancel_callback=self._on_cancel_request)
-        self.get_logger().info("ready: ~/train to start, ~/cancel to stop; progress on ~/progress"
-                               + ("; action ~/train_model" if self._action is not None else ""))
+            self._action = ActionServer(
+                self,
+                self._iface.action.Train,
+                "~/train_model",
+                self._execute_goal,
+                goal_callback=self._on_goal,
+                cancel_callback=self._on_cancel_request,
+            )
+        self.get_logger().info(
+            "ready: ~/train to start, ~/cancel to stop; progress on ~/progress"
+            + ("; action ~/train_model" if self._action is not None else "")
+        )
 
     def _p(self, name: str):
         return self.get_parameter(name).value
@@ -248,11 +265,14 @@ class TrainerNode(Node):
             dataset = (goal.dataset.strip() if goal is not None else "") or str(self._p("dataset"))
             output = Path((goal.output.strip() if goal is not None else "") or str(self._p("output"))).expanduser()
             if not robots:
-                raise ValueError("no robot set: set the 'robots' parameter" + (" or the goal's robots"
-                                                                                if goal is not None else ""))
+                raise ValueError(
+                    "no robot set: set the 'robots' parameter" + (" or the goal's robots" if goal is not None else "")
+                )
             if not dataset:
-                raise ValueError("no dataset: set the 'dataset' parameter to a folder of bags"
-                                 + (" or the goal's dataset" if goal is not None else ""))
+                raise ValueError(
+                    "no dataset: set the 'dataset' parameter to a folder of bags"
+                    + (" or the goal's dataset" if goal is not None else "")
+                )
             if output.is_dir():
                 raise ValueError(f"output {output} is a folder; give a model file path")
             resuming = self._resume_note(config, output) if config is not None else ""
@@ -262,14 +282,19 @@ class TrainerNode(Node):
         self._ended.clear()
         self._started = time.monotonic()
         self._run = _Run(for_goal=goal is not None)
-        self._thread = threading.Thread(target=self._work, name="training", daemon=True,
-                                        args=(fixed, config, search, robots, dataset, output))
+        self._thread = threading.Thread(
+            target=self._work, name="training", daemon=True, args=(fixed, config, search, robots, dataset, output)
+        )
         self._thread.start()
-        what = (f"'{config.method}' for {config.steps} steps" if config is not None else
-                f"with settings chosen by {search.folds}-fold cross-validation (at most "
-                f"{search.search_budget:g} s, {search.search_trials} trials)")
-        return STARTED, (f"training {what} on {dataset} into {output}{resuming}; progress on "
-                         f"{self._progress.topic_name}")
+        what = (
+            f"'{config.method}' for {config.steps} steps"
+            if config is not None
+            else f"with settings chosen by {search.folds}-fold cross-validation (at most "
+            f"{search.search_budget:g} s, {search.search_trials} trials)"
+        )
+        return STARTED, (
+            f"training {what} on {dataset} into {output}{resuming}; progress on {self._progress.topic_name}"
+        )
 
     # ---------------------------------------------------------------- Train action
 
@@ -306,8 +331,13 @@ class TrainerNode(Node):
         self._goal = None
         if run is None:
             goal_handle.abort()
-            return iface.action.Train.Result(success=False, message=message, held_out_error=float("nan"),
-                                             final_loss=float("nan"), resumed_from_step=-1)
+            return iface.action.Train.Result(
+                success=False,
+                message=message,
+                held_out_error=float("nan"),
+                final_loss=float("nan"),
+                resumed_from_step=-1,
+            )
         while True:
             final = run.final  # read before sending: every feedback record came before it
             while run.records:
@@ -352,8 +382,15 @@ class TrainerNode(Node):
 
     # ------------------------------------------------------------- background work
 
-    def _work(self, fixed: dict, config: TrainConfig | None, search: SearchConfig, robots_file: str, dataset: str,
-              output: Path) -> None:
+    def _work(
+        self,
+        fixed: dict,
+        config: TrainConfig | None,
+        search: SearchConfig,
+        robots_file: str,
+        dataset: str,
+        output: Path,
+    ) -> None:
         import torch
 
         from corr_transfer.data.dataset import dataset_digest, read_dataset
@@ -381,8 +418,14 @@ class TrainerNode(Node):
                     raise ValueError(f"{exc}; resume:=false starts afresh (replacing it)") from None
             if point is not None:
                 text += f"; resumed at step {point['step']} ({point['stage']}) from {ckpt}"
-                self._publish("training", step=point["step"], steps=point["steps"], stage=point["stage"],
-                              resumed=point["step"], message=text)
+                self._publish(
+                    "training",
+                    step=point["step"],
+                    steps=point["steps"],
+                    stage=point["stage"],
+                    resumed=point["step"],
+                    message=text,
+                )
             elif config is not None:
                 self._publish("training", step=0, steps=config.steps, message=text)
             else:
@@ -390,30 +433,57 @@ class TrainerNode(Node):
             log.info(f"training on {text}")
 
             def on_step(total: int, status: dict) -> bool:
-                fields = {k: v if isinstance(v, str) else int(v) if k == "step" else float(v)
-                          for k, v in status.items()}
+                fields = {
+                    k: v if isinstance(v, str) else int(v) if k == "step" else float(v) for k, v in status.items()
+                }
                 self._publish("training", steps=total, **fields)
-                line = self._throttle("step", f"step {status['step']}/{total}: " + ", ".join(
-                    f"{k} {v:.4g}" for k, v in status.items() if k not in ("step", "stage")) + f" ({status['stage']})")
+                line = self._throttle(
+                    "step",
+                    f"step {status['step']}/{total}: "
+                    + ", ".join(f"{k} {v:.4g}" for k, v in status.items() if k not in ("step", "stage"))
+                    + f" ({status['stage']})",
+                )
                 if line:
                     log.info(line)
                 return not self._cancel.is_set()
 
             def on_trial(status: dict) -> None:
-                self._publish("searching", **{k: float(v) if k in ("score", "best") else int(v)
-                                              for k, v in status.items()})
-                line = self._throttle("trial", f"search trial {status['trial']}, fold {status['fold']}/"
-                                      f"{status['folds']}: score {status['score']:.4g}, best {status['best']:.4g}")
+                self._publish(
+                    "searching", **{k: float(v) if k in ("score", "best") else int(v) for k, v in status.items()}
+                )
+                line = self._throttle(
+                    "trial",
+                    f"search trial {status['trial']}, fold {status['fold']}/"
+                    f"{status['folds']}: score {status['score']:.4g}, best {status['best']:.4g}",
+                )
                 if line:
                     log.info(line)
 
             if config is None:
-                result = search_and_train(demos, robots, search, fixed, progress=False, data_digest=digest,
-                                          on_trial=on_trial, should_stop=self._cancel.is_set, on_step=on_step,
-                                          checkpoint=ckpt, resume=resume)
+                result = search_and_train(
+                    demos,
+                    robots,
+                    search,
+                    fixed,
+                    progress=False,
+                    data_digest=digest,
+                    on_trial=on_trial,
+                    should_stop=self._cancel.is_set,
+                    on_step=on_step,
+                    checkpoint=ckpt,
+                    resume=resume,
+                )
             else:
-                result = train(demos, robots, config, progress=False, on_step=on_step, data_digest=digest,
-                               checkpoint=ckpt, resume=resume)
+                result = train(
+                    demos,
+                    robots,
+                    config,
+                    progress=False,
+                    on_step=on_step,
+                    data_digest=digest,
+                    checkpoint=ckpt,
+                    resume=resume,
+                )
             cancelled, closing = self._cancel.is_set(), self._closing
             if cancelled:
                 if closing:
@@ -435,13 +505,21 @@ class TrainerNode(Node):
             s = result.summary
             if self._run is not None:
                 self._run.summary = s
-            message = (f"{s['steps_run']} steps in {s['seconds']:.1f} s, final loss {s['final_loss']:.4g}; "
-                       f"{s['selection']}")
+            message = (
+                f"{s['steps_run']} steps in {s['seconds']:.1f} s, final loss {s['final_loss']:.4g}; {s['selection']}"
+            )
             if note := constant_dimensions_note(s):
                 message += f"; {note}"
-            self._publish("done", model=str(output), step=s["steps_run"], steps=result.model.hyperparameters["steps"],
-                          loss=s["final_loss"], val_error=s["held_out_error"], message=message,
-                          **({"resumed": s["resumed_from"]["step"]} if s["resumed_from"] else {}))
+            self._publish(
+                "done",
+                model=str(output),
+                step=s["steps_run"],
+                steps=result.model.hyperparameters["steps"],
+                loss=s["final_loss"],
+                val_error=s["held_out_error"],
+                message=message,
+                **({"resumed": s["resumed_from"]["step"]} if s["resumed_from"] else {}),
+            )
             self._announce.publish(String(data=str(output)))
             log.info(f"wrote {output}: {message}")
         except Exception as exc:  # a bad dataset or setting: report it, keep the node up

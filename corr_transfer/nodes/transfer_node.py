@@ -200,8 +200,9 @@ class ObservationBuffer:
             else:  # grow geometrically up to the capacity
                 size = min(self.capacity, 2 * len(self._elapsed))
                 self._elapsed = np.concatenate([self._elapsed, np.zeros(size - len(self._elapsed))])
-                self._states = np.concatenate([self._states, np.zeros((size - len(self._states),
-                                                                       self._states.shape[1]))])
+                self._states = np.concatenate(
+                    [self._states, np.zeros((size - len(self._states), self._states.shape[1]))]
+                )
         self._elapsed[self._n] = elapsed
         self._states[self._n] = state
         self._n += 1
@@ -272,103 +273,232 @@ class TransferNode(LifecycleNode):
         services = "~/condition ~/reset ~/reload"
         self._status_typed_pub = None
         if self._iface is not None:
-            self.create_service(self._iface.srv.Condition, "~/condition_observations",
-                                self._srv_condition_observations, qos_profile=SERVICE_QOS)
-            self._status_typed_pub = self.create_publisher(self._iface.msg.TransferStatus, "~/status_typed",
-                                                           RELIABLE)
+            self.create_service(
+                self._iface.srv.Condition,
+                "~/condition_observations",
+                self._srv_condition_observations,
+                qos_profile=SERVICE_QOS,
+            )
+            self._status_typed_pub = self.create_publisher(self._iface.msg.TransferStatus, "~/status_typed", RELIABLE)
             services += " ~/condition_observations"
         # A clock that goes back (simulation restarted) makes every later stamp look old: start over.
         self._jump_handle = self.get_clock().create_jump_callback(
             JumpThreshold(min_forward=None, min_backward=Duration(seconds=-0.5), on_clock_change=False),
-            post_callback=self._on_clock_jump)
+            post_callback=self._on_clock_jump,
+        )
         self._status_pub = self.create_publisher(String, "~/status", RELIABLE)
         if d["status_rate"] > 0:
             wall_timer(self, 1.0 / d["status_rate"], self._publish_status)  # also while a simulator is paused
-        self.diagnostics = (Diagnostics(self, self._diagnostics, d["diagnostics_period"])
-                            if d["diagnostics_period"] > 0 else None)
+        self.diagnostics = (
+            Diagnostics(self, self._diagnostics, d["diagnostics_period"]) if d["diagnostics_period"] > 0 else None
+        )
         state = "unconfigured (autostart false: configure and activate it through ~/change_state)"
         if self.autostart:
             if self.trigger_configure() == TransitionCallbackReturn.SUCCESS:
                 self.trigger_activate()
             state = self.lifecycle + ("" if self.lifecycle == "active" else f": {self.model_error}")
-        self.get_logger().info(f"ready: {state}; online={self.online}, services {services}"
-                               + (f", following models announced on {self.model_topic}" if self.model_topic else ""))
+        self.get_logger().info(
+            f"ready: {state}; online={self.online}, services {services}"
+            + (f", following models announced on {self.model_topic}" if self.model_topic else "")
+        )
 
     # ------------------------------------------------------------------ parameters
 
     def _declare_parameters(self) -> dict:
         """Every parameter, with its range or choices; the read-only ones are returned, the rest set on self."""
+
         def p(name, default, text, read_only=False, **limits):
             value = declare(self, name, default, text, read_only, **limits)
             if not read_only:
                 setattr(self, ATTRIBUTES.get(name, name), value)
             return value
 
-        p("model", "", "path of the model file (.safetensors) to transfer with; several, comma-separated: "
-                       "their average")
+        p(
+            "model",
+            "",
+            "path of the model file (.safetensors) to transfer with; several, comma-separated: their average",
+        )
         p("source", "", "name of the source robot, as in the model's robot set")
-        p("robots", "", "robot-set file matching the model's robots, adding what real robots need (controllers, "
-                        "cmd_vel_topic, limits); empty: the model's own robot set")
+        p(
+            "robots",
+            "",
+            "robot-set file matching the model's robots, adding what real robots need (controllers, "
+            "cmd_vel_topic, limits); empty: the model's own robot set",
+        )
         p("online", False, "re-condition and republish as observations arrive")
         p("points", 100, "points per published trajectory", minimum=2, maximum=MAX_POINTS)
         p("min_observations", 1, "online mode: observations needed before the first publication", minimum=1)
-        p("online_min_phase", 0.0, "online mode: publish once the source has reached this phase",
-          minimum=0.0, maximum=10.0)
+        p(
+            "online_min_phase",
+            0.0,
+            "online mode: publish once the source has reached this phase",
+            minimum=0.0,
+            maximum=10.0,
+        )
         p("online_start", "first_publication", "online mode: start of the trajectories", choices=ONLINE_STARTS)
-        p("max_conditioning", 100, "most observations given to the model (spread evenly over those held; "
-                                   "0: all)", minimum=0)
-        p("condition_phases", "", "comma-separated phases to condition at (nearest observations); empty: all "
-                                  "observations")
-        p("max_phase", 1.5, "observations past this phase are skipped (the source ran longer than demonstrated)",
-          minimum=0.0)
-        p("start_delay", 0.0, "~/condition: seconds from now to the trajectories' start", minimum=0.0,
-          maximum=3600.0)
+        p(
+            "max_conditioning",
+            100,
+            "most observations given to the model (spread evenly over those held; 0: all)",
+            minimum=0,
+        )
+        p(
+            "condition_phases",
+            "",
+            "comma-separated phases to condition at (nearest observations); empty: all observations",
+        )
+        p(
+            "max_phase",
+            1.5,
+            "observations past this phase are skipped (the source ran longer than demonstrated)",
+            minimum=0.0,
+        )
+        p("start_delay", 0.0, "~/condition: seconds from now to the trajectories' start", minimum=0.0, maximum=3600.0)
         p("publish_std", True, "also publish the standard deviations on ~/<robot>/std (Float64MultiArray)")
-        p("limit_policy", "clip", "generated values outside the robot set's joint_limits: 'clip' them, or "
-                                  "'refuse' that robot's trajectory", choices=POLICIES)
-        p("max_stamp_age", 60.0, "skip observations stamped more than this many seconds before the node's clock "
-                                 "(0: no check; replay old bags with use_sim_time)", minimum=0.0)
-        p("max_stamp_lead", 1.0, "skip observations stamped more than this many seconds after the node's clock "
-                                 "(0: no check)", minimum=0.0)
-        p("approach_time", 1.0, "seconds in which a trajectory goes from the target's current state to the "
-                                "generated one (0: start at the generated start)", minimum=0.0, maximum=600.0)
-        p("require_current_state", False, "refuse a target's trajectory while its current state is unknown "
-                                          "(false: publish it as generated, and say so)")
-        p("max_state_age", 0.0, "a target state stamped more than this many seconds before the node's clock "
-                                "counts as unknown (0: the latest one counts, however old)", minimum=0.0)
-        p("odom_timeout", 1.0, "path tracker: seconds without odometry (steady clock) before it stops the base",
-          minimum=0.0)
-        p("lookahead_time", TrackerSettings.lookahead_time, "path tracker: seconds ahead on the path it steers "
-                                                            "to", minimum=0.0, maximum=10.0)
-        p("goal_tolerance", TrackerSettings.goal_tolerance, "path tracker: metres from the path's end at "
-                                                            "which it stops", minimum=0.001, maximum=10.0)
+        p(
+            "limit_policy",
+            "clip",
+            "generated values outside the robot set's joint_limits: 'clip' them, or 'refuse' that robot's trajectory",
+            choices=POLICIES,
+        )
+        p(
+            "max_stamp_age",
+            60.0,
+            "skip observations stamped more than this many seconds before the node's clock "
+            "(0: no check; replay old bags with use_sim_time)",
+            minimum=0.0,
+        )
+        p(
+            "max_stamp_lead",
+            1.0,
+            "skip observations stamped more than this many seconds after the node's clock (0: no check)",
+            minimum=0.0,
+        )
+        p(
+            "approach_time",
+            1.0,
+            "seconds in which a trajectory goes from the target's current state to the "
+            "generated one (0: start at the generated start)",
+            minimum=0.0,
+            maximum=600.0,
+        )
+        p(
+            "require_current_state",
+            False,
+            "refuse a target's trajectory while its current state is unknown "
+            "(false: publish it as generated, and say so)",
+        )
+        p(
+            "max_state_age",
+            0.0,
+            "a target state stamped more than this many seconds before the node's clock "
+            "counts as unknown (0: the latest one counts, however old)",
+            minimum=0.0,
+        )
+        p(
+            "odom_timeout",
+            1.0,
+            "path tracker: seconds without odometry (steady clock) before it stops the base",
+            minimum=0.0,
+        )
+        p(
+            "lookahead_time",
+            TrackerSettings.lookahead_time,
+            "path tracker: seconds ahead on the path it steers to",
+            minimum=0.0,
+            maximum=10.0,
+        )
+        p(
+            "goal_tolerance",
+            TrackerSettings.goal_tolerance,
+            "path tracker: metres from the path's end at which it stops",
+            minimum=0.001,
+            maximum=10.0,
+        )
         d = {
-            "online_rate": p("online_rate", 20.0, "online mode: most re-conditionings per second (Hz)", True,
-                             minimum=0.01, maximum=1000.0),
-            "queue_depth": p("queue_depth", 50, "source subscription queue (sensor-data QoS, best effort): "
-                                                "messages that may wait while the node conditions", True,
-                             minimum=1, maximum=100000),
-            "buffer_size": p("buffer_size", 20000, "most observations held; beyond, every second one is dropped",
-                             True, minimum=16, maximum=10_000_000),
-            "model_topic": p("model_topic", "", "std_msgs/String topic announcing new model paths to switch to "
-                                                "(e.g. /trainer_node/model); empty: none", True),
-            "threads": p("threads", 1, "torch CPU threads for inference (small networks: 1 is fastest)", True,
-                         minimum=1, maximum=256),
-            "status_rate": p("status_rate", 1.0, "~/status messages per second (0: none)", True, minimum=0.0,
-                             maximum=100.0),
-            "diagnostics_period": p("diagnostics_period", 1.0, "seconds between /diagnostics messages (0: none)",
-                                    True, minimum=0.0, maximum=3600.0),
-            "control_rate": p("control_rate", 20.0, "path tracker: velocity commands per second (Hz)", True,
-                              minimum=1.0, maximum=1000.0),
-            "controller_interface": p("controller_interface", "topic", "with controllers in the robot set: "
-                                      "'topic' (<controller>/joint_trajectory) or 'action' (FollowJointTrajectory "
-                                      "goals; needs control_msgs, else the topic)", True,
-                                      choices=CONTROLLER_INTERFACES),
-            "autostart": p("autostart", True, "configure and activate at start-up (false: wait for the lifecycle "
-                                              "transitions)", True),
+            "online_rate": p(
+                "online_rate",
+                20.0,
+                "online mode: most re-conditionings per second (Hz)",
+                True,
+                minimum=0.01,
+                maximum=1000.0,
+            ),
+            "queue_depth": p(
+                "queue_depth",
+                50,
+                "source subscription queue (sensor-data QoS, best effort): "
+                "messages that may wait while the node conditions",
+                True,
+                minimum=1,
+                maximum=100000,
+            ),
+            "buffer_size": p(
+                "buffer_size",
+                20000,
+                "most observations held; beyond, every second one is dropped",
+                True,
+                minimum=16,
+                maximum=10_000_000,
+            ),
+            "model_topic": p(
+                "model_topic",
+                "",
+                "std_msgs/String topic announcing new model paths to switch to (e.g. /trainer_node/model); empty: none",
+                True,
+            ),
+            "threads": p(
+                "threads",
+                1,
+                "torch CPU threads for inference (small networks: 1 is fastest)",
+                True,
+                minimum=1,
+                maximum=256,
+            ),
+            "status_rate": p(
+                "status_rate", 1.0, "~/status messages per second (0: none)", True, minimum=0.0, maximum=100.0
+            ),
+            "diagnostics_period": p(
+                "diagnostics_period",
+                1.0,
+                "seconds between /diagnostics messages (0: none)",
+                True,
+                minimum=0.0,
+                maximum=3600.0,
+            ),
+            "control_rate": p(
+                "control_rate",
+                20.0,
+                "path tracker: velocity commands per second (Hz)",
+                True,
+                minimum=1.0,
+                maximum=1000.0,
+            ),
+            "controller_interface": p(
+                "controller_interface",
+                "topic",
+                "with controllers in the robot set: "
+                "'topic' (<controller>/joint_trajectory) or 'action' (FollowJointTrajectory "
+                "goals; needs control_msgs, else the topic)",
+                True,
+                choices=CONTROLLER_INTERFACES,
+            ),
+            "autostart": p(
+                "autostart",
+                True,
+                "configure and activate at start-up (false: wait for the lifecycle transitions)",
+                True,
+            ),
         }
-        for name in ("online_rate", "queue_depth", "buffer_size", "model_topic", "control_rate",
-                     "controller_interface", "autostart"):
+        for name in (
+            "online_rate",
+            "queue_depth",
+            "buffer_size",
+            "model_topic",
+            "control_rate",
+            "controller_interface",
+            "autostart",
+        ):
             setattr(self, name, d[name])
         return d
 
@@ -427,8 +557,9 @@ class TransferNode(LifecycleNode):
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         try:
-            model, path, source, robots_file, robots = self._prepare(self.model_path, self.source, self.robots,
-                                                                     force=True)
+            model, path, source, robots_file, robots = self._prepare(
+                self.model_path, self.source, self.robots, force=True
+            )
         except ValueError as exc:
             self.model_error = f"configure failed: {exc}"
             self._set_error(self.model_error)
@@ -443,8 +574,10 @@ class TransferNode(LifecycleNode):
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.lifecycle = "active"
         self._setup_inputs(resubscribe=True)
-        self._lifecycle_timers = [self.create_timer(1.0 / max(self.online_rate, 1e-3), self._online_tick),
-                        self.create_timer(1.0 / max(self.control_rate, 1e-3), self._control_tick)]
+        self._lifecycle_timers = [
+            self.create_timer(1.0 / max(self.online_rate, 1e-3), self._online_tick),
+            self.create_timer(1.0 / max(self.control_rate, 1e-3), self._control_tick),
+        ]
         self.get_logger().info("active: subscribing and publishing")
         return TransitionCallbackReturn.SUCCESS
 
@@ -536,8 +669,7 @@ class TransferNode(LifecycleNode):
 
     def _apply(self, model, path: str, source: str, robots_file: str, robots: RobotSet | None) -> None:
         before = (self.source, self._source_key())
-        self.model, self.model_path, self.source, self.robots, self.robot_set = model, path, source, robots_file, \
-            robots
+        self.model, self.model_path, self.source, self.robots, self.robot_set = model, path, source, robots_file, robots
         if model is None:
             self.model_error = "no model: set the 'model' parameter to a model file"
         elif not source:
@@ -559,7 +691,8 @@ class TransferNode(LifecycleNode):
             f"model {path}: method {model.method}, robots {', '.join(model.robots.names)} "
             f"(demonstrated durations {', '.join(f'{n} {d:.2f} s' for n, d in model.durations.items())})"
             + (f", trained on {len(s.get('train_demos', []))} demonstrations" if s else "")
-            + (f"; robot set {robots_file}" if robots_file else ""))
+            + (f"; robot set {robots_file}" if robots_file else "")
+        )
 
     def _source_key(self) -> tuple[str, str] | None:
         if self.model is None or self.source not in self.model.robots:
@@ -591,8 +724,11 @@ class TransferNode(LifecycleNode):
             if robot.kind == MOBILE and robot.cmd_vel_topic:
                 wanted[(robot.cmd_vel_topic, "cmd_vel")] = (TwistStamped, RELIABLE)
                 old = self._trackers.get(robot.name)
-                trackers[robot.name] = old if old is not None and old.limits == TrackerLimits.of(robot) else \
-                    PathTracker(TrackerLimits.of(robot), self._tracker_settings())
+                trackers[robot.name] = (
+                    old
+                    if old is not None and old.limits == TrackerLimits.of(robot)
+                    else PathTracker(TrackerLimits.of(robot), self._tracker_settings())
+                )
         for key in list(self._pubs):
             if key not in wanted:
                 self.destroy_publisher(self._pubs.pop(key))
@@ -604,8 +740,9 @@ class TransferNode(LifecycleNode):
             self._setup_action_clients()
 
     def _tracker_settings(self) -> TrackerSettings:
-        return dataclasses.replace(TrackerSettings(), lookahead_time=float(self.lookahead_time),
-                                   goal_tolerance=float(self.goal_tolerance))
+        return dataclasses.replace(
+            TrackerSettings(), lookahead_time=float(self.lookahead_time), goal_tolerance=float(self.goal_tolerance)
+        )
 
     def _actions_available(self) -> bool:
         if self.controller_interface != "action":
@@ -616,8 +753,10 @@ class TransferNode(LifecycleNode):
             except ImportError:
                 if not self._said_no_control_msgs:
                     self._said_no_control_msgs = True
-                    self.get_logger().warning("controller_interface is 'action' but control_msgs is not installed: "
-                                              "sending trajectories on the controllers' joint_trajectory topics")
+                    self.get_logger().warning(
+                        "controller_interface is 'action' but control_msgs is not installed: "
+                        "sending trajectories on the controllers' joint_trajectory topics"
+                    )
                 return False
             self._follow_joint_trajectory = FollowJointTrajectory
         return True
@@ -643,27 +782,45 @@ class TransferNode(LifecycleNode):
             if self._source_key() is not None:
                 robot = self.model.robots[self.source]
                 # Sensor-data QoS (best effort, volatile), with room to absorb a conditioning's pause.
-                qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=max(1, self.queue_depth),
-                                 reliability=SENSOR.reliability, durability=SENSOR.durability)
+                qos = QoSProfile(
+                    history=HistoryPolicy.KEEP_LAST,
+                    depth=max(1, self.queue_depth),
+                    reliability=SENSOR.reliability,
+                    durability=SENSOR.durability,
+                )
                 topic = robot.state_topic
                 self._subscription = self.create_subscription(
-                    message_class(robot.state_type), topic, self._on_state, qos,
-                    event_callbacks=SubscriptionEventCallbacks(matched=lambda status: self.get_logger().info(
-                        f"{topic}: {status.current_count} publisher(s) matched")))
+                    message_class(robot.state_type),
+                    topic,
+                    self._on_state,
+                    qos,
+                    event_callbacks=SubscriptionEventCallbacks(
+                        matched=lambda status: self.get_logger().info(
+                            f"{topic}: {status.current_count} publisher(s) matched"
+                        )
+                    ),
+                )
                 targets = [f"{r.name} on {r.command_topic}" for r in self._targets()]
-                self.get_logger().info(f"source '{robot.name}': listening on {robot.state_topic} "
-                                       f"({robot.state_type}); targets: {'; '.join(targets)}")
+                self.get_logger().info(
+                    f"source '{robot.name}': listening on {robot.state_topic} "
+                    f"({robot.state_type}); targets: {'; '.join(targets)}"
+                )
         wanted = {r.name: r for r in self._targets()}
         for name in list(self._target_subs):
             if name not in wanted or self._target_subs[name][0] != wanted[name].state_topic:
                 self.destroy_subscription(self._target_subs.pop(name)[1])
                 self._current.pop(name, None)
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=SENSOR.reliability,
-                         durability=SENSOR.durability)
+        qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=5, reliability=SENSOR.reliability, durability=SENSOR.durability
+        )
         for name, robot in wanted.items():
             if name not in self._target_subs:
-                sub = self.create_subscription(message_class(robot.state_type), robot.state_topic,
-                                               lambda msg, r=robot: self._on_target_state(r, msg), qos)
+                sub = self.create_subscription(
+                    message_class(robot.state_type),
+                    robot.state_topic,
+                    lambda msg, r=robot: self._on_target_state(r, msg),
+                    qos,
+                )
                 self._target_subs[name] = (robot.state_topic, sub)
 
     def _teardown_inputs(self) -> None:
@@ -680,8 +837,9 @@ class TransferNode(LifecycleNode):
         if not path:
             return
         if self.lifecycle == "unconfigured":
-            self.get_logger().info(f"model announced on {self.model_topic} while unconfigured: {path} (kept for "
-                                   "configure)")
+            self.get_logger().info(
+                f"model announced on {self.model_topic} while unconfigured: {path} (kept for configure)"
+            )
         if path == self.model_path and self.model is not None:
             # The trainer retrained into the same file: every announcement is a new model.
             self.get_logger().info(f"model announced again on {self.model_topic}: reloading {path}")
@@ -714,8 +872,10 @@ class TransferNode(LifecycleNode):
         count = self._reset()
         self._current.clear()  # the old world's states and times mean nothing now
         self._stop_bases("the clock jumped back")
-        self.get_logger().warning(f"the clock jumped back by {-jump.delta.nanoseconds * 1e-9:.3f} s (simulation "
-                                  f"restarted?): forgot {count} observation(s); the next one is phase 0")
+        self.get_logger().warning(
+            f"the clock jumped back by {-jump.delta.nanoseconds * 1e-9:.3f} s (simulation "
+            f"restarted?): forgot {count} observation(s); the next one is phase 0"
+        )
 
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
@@ -737,17 +897,26 @@ class TransferNode(LifecycleNode):
             stamp = now
         if now > 0.0:  # zero: simulated time not received yet, nothing to compare with
             if 0 < self.max_stamp_age < now - stamp:
-                self._skip("old", f"skipped a message on {robot.state_topic} stamped {now - stamp:.3f} s before "
-                                  f"the node's clock (max_stamp_age {self.max_stamp_age:g} s; replaying a bag? "
-                                  f"use its /clock and use_sim_time)")
+                self._skip(
+                    "old",
+                    f"skipped a message on {robot.state_topic} stamped {now - stamp:.3f} s before "
+                    f"the node's clock (max_stamp_age {self.max_stamp_age:g} s; replaying a bag? "
+                    f"use its /clock and use_sim_time)",
+                )
                 return
             if 0 < self.max_stamp_lead < stamp - now:
-                self._skip("future", f"skipped a message on {robot.state_topic} stamped {stamp - now:.3f} s "
-                                     f"after the node's clock (max_stamp_lead {self.max_stamp_lead:g} s)")
+                self._skip(
+                    "future",
+                    f"skipped a message on {robot.state_topic} stamped {stamp - now:.3f} s "
+                    f"after the node's clock (max_stamp_lead {self.max_stamp_lead:g} s)",
+                )
                 return
         if stamp <= self._last_stamp:
-            self._skip("order", f"skipped a message on {robot.state_topic} stamped {stamp:.6f} s, "
-                                f"not after the last one ({self._last_stamp:.6f} s)")
+            self._skip(
+                "order",
+                f"skipped a message on {robot.state_topic} stamped {stamp:.6f} s, "
+                f"not after the last one ({self._last_stamp:.6f} s)",
+            )
             return
         if self._t0 is None:
             self._t0 = stamp
@@ -757,7 +926,8 @@ class TransferNode(LifecycleNode):
             if not self._past_end_warned:
                 self.get_logger().warning(
                     f"'{robot.name}' has run {elapsed:.2f} s, past phase {self.max_phase} of its demonstrated "
-                    f"{model.durations[robot.name]:.2f} s: skipping later observations until ~/reset")
+                    f"{model.durations[robot.name]:.2f} s: skipping later observations until ~/reset"
+                )
                 self._past_end_warned = True
             self._skipped += 1
             return
@@ -774,8 +944,10 @@ class TransferNode(LifecycleNode):
         try:
             stamp, state = state_from_message(robot, msg)
         except Exception as exc:  # StateError, or anything a malformed message causes: skip it
-            text = self._throttle(f"target-{robot.name}", f"skipped a message on {robot.state_topic} (current "
-                                                          f"state of '{robot.name}'): {exc}")
+            text = self._throttle(
+                f"target-{robot.name}",
+                f"skipped a message on {robot.state_topic} (current state of '{robot.name}'): {exc}",
+            )
             if text:
                 self.get_logger().warning(text)
             return
@@ -800,8 +972,10 @@ class TransferNode(LifecycleNode):
             return None, f"no current state of '{robot.name}' on {robot.state_topic} yet"
         age = self._now() - entry.stamp
         if 0 < self.max_state_age < age:
-            return None, (f"the current state of '{robot.name}' on {robot.state_topic} is {age:.2f} s old "
-                          f"(max_state_age {self.max_state_age:g} s)")
+            return None, (
+                f"the current state of '{robot.name}' on {robot.state_topic} is {age:.2f} s old "
+                f"(max_state_age {self.max_state_age:g} s)"
+            )
         return entry.state, ""
 
     def _start_state(self, robot: Robot, online: bool) -> tuple[np.ndarray | None, str]:
@@ -827,10 +1001,10 @@ class TransferNode(LifecycleNode):
             return False, self.model_error or "no model loaded"
         robot = model.robots[self.source]
         if len(self._buffer) == 0:
-            extra = (f" ({self._skipped} message(s) skipped as unusable; last: {self._last_skip})"
-                     if self._skipped else "")
-            return False, (f"no observations of '{robot.name}' on {robot.state_topic} since the last reset"
-                           + extra)
+            extra = (
+                f" ({self._skipped} message(s) skipped as unusable; last: {self._last_skip})" if self._skipped else ""
+            )
+            return False, (f"no observations of '{robot.name}' on {robot.state_topic} since the last reset" + extra)
         start = time.perf_counter()
         elapsed, states = self._buffer.arrays()
         phases = model.phase_of(robot.name, elapsed)
@@ -855,15 +1029,18 @@ class TransferNode(LifecycleNode):
         _, published, notes = self._check_and_send(self._targets(), trajectories, start_seconds, online)
         took = self._count_conditioning(start)
         self._dirty = False
-        text = (f"conditioned on {len(idx)} of {len(self._buffer)} observation(s) of '{robot.name}' "
-                f"(phase {phases[0]:.2f}..{phases[-1]:.2f}) in {took:.1f} ms; "
-                + (f"published {'; '.join(published)}" if published else "published nothing")
-                + (f"; {'; '.join(notes)}" if notes else ""))
+        text = (
+            f"conditioned on {len(idx)} of {len(self._buffer)} observation(s) of '{robot.name}' "
+            f"(phase {phases[0]:.2f}..{phases[-1]:.2f}) in {took:.1f} ms; "
+            + (f"published {'; '.join(published)}" if published else "published nothing")
+            + (f"; {'; '.join(notes)}" if notes else "")
+        )
         self._last_result = text
         return bool(published), text
 
-    def _check_and_send(self, targets: list[Robot], trajectories: dict, start_seconds: float, online: bool = False,
-                        publish: bool = True) -> tuple[dict, list[str], list[str]]:
+    def _check_and_send(
+        self, targets: list[Robot], trajectories: dict, start_seconds: float, online: bool = False, publish: bool = True
+    ) -> tuple[dict, list[str], list[str]]:
         """Each target's generated trajectory checked (`_checked`: from its current state, limits,
         velocities) and, with `publish`, sent everywhere it goes: the one path of ~/condition, online
         mode and ~/condition_observations. Returns ({robot: (trajectory to send or None, notes)},
@@ -880,8 +1057,10 @@ class TransferNode(LifecycleNode):
                 if publish:
                     self._outputs[target.name] = said[-1]
                 continue
-            shape = (f"{len(trajectory.times)} points over {trajectory.duration:.2f} s, mean std "
-                     f"{float(np.mean(trajectory.std)):.3g}")
+            shape = (
+                f"{len(trajectory.times)} points over {trajectory.duration:.2f} s, mean std "
+                f"{float(np.mean(trajectory.std)):.3g}"
+            )
             if publish:
                 where = self._publish_trajectory(target, trajectory, start_seconds)
                 self._outputs[target.name] = f"published on {where}"
@@ -921,8 +1100,9 @@ class TransferNode(LifecycleNode):
             notes.append(check.note)
         too_fast = check_velocities(robot, check.trajectory)
         if too_fast:
-            return None, notes + [too_fast + (f" (approach_time {self.approach_time:g} s)"
-                                              if current is not None else "")]
+            return None, notes + [
+                too_fast + (f" (approach_time {self.approach_time:g} s)" if current is not None else "")
+            ]
         return check.trajectory, notes
 
     def _publish_trajectory(self, robot: Robot, trajectory, start_seconds: float) -> str:
@@ -953,8 +1133,10 @@ class TransferNode(LifecycleNode):
 
         msg = Float64MultiArray()
         rows, cols = std.shape
-        msg.layout.dim = [MultiArrayDimension(label="points", size=rows, stride=rows * cols),
-                          MultiArrayDimension(label=",".join(robot.dimensions), size=cols, stride=cols)]
+        msg.layout.dim = [
+            MultiArrayDimension(label="points", size=rows, stride=rows * cols),
+            MultiArrayDimension(label=",".join(robot.dimensions), size=cols, stride=cols),
+        ]
         msg.data = np.ascontiguousarray(std, dtype=np.float64).ravel().tolist()
         return msg
 
@@ -962,9 +1144,16 @@ class TransferNode(LifecycleNode):
         """The controller's joints of a full JointTrajectory (same header and timing)."""
         columns = [robot.joints.index(j) for j in controller.joints]
         empty = self._types.float_array([])
-        points = [self._types.JointTrajectoryPoint(
-            positions=[p.positions[i] for i in columns], velocities=empty, accelerations=empty, effort=empty,
-            time_from_start=p.time_from_start) for p in msg.points]
+        points = [
+            self._types.JointTrajectoryPoint(
+                positions=[p.positions[i] for i in columns],
+                velocities=empty,
+                accelerations=empty,
+                effort=empty,
+                time_from_start=p.time_from_start,
+            )
+            for p in msg.points
+        ]
         return self._types.JointTrajectory(header=msg.header, joint_names=list(controller.joints), points=points)
 
     def _send_goal(self, action: str, client, trajectory) -> str:
@@ -1088,7 +1277,10 @@ class TransferNode(LifecycleNode):
             response.success, response.message, response.trajectories = self.condition_observations(request)
         except Exception as exc:  # the contract: a reason, never a crash
             response.success, response.message, response.trajectories = (
-                False, f"internal error while conditioning: {exc!r}", [])
+                False,
+                f"internal error while conditioning: {exc!r}",
+                [],
+            )
             self._set_error(response.message)
         if not response.success:
             self._last_result = response.message
@@ -1109,8 +1301,11 @@ class TransferNode(LifecycleNode):
             return False, self.model_error or "no model loaded", []
         points = int(request.points) or int(self.points)
         if not 2 <= points <= MAX_POINTS:
-            return False, f"bad request: points must be 0 (the node's `points`, {self.points}) or 2..{MAX_POINTS}, " \
-                          f"got {points}", []
+            return (
+                False,
+                f"bad request: points must be 0 (the node's `points`, {self.points}) or 2..{MAX_POINTS}, got {points}",
+                [],
+            )
         try:
             condition = interfaces.condition_input(model, request, max_phase=self.max_phase)
         except ValueError as exc:  # StateError, ConditioningError: what is wrong with the request
@@ -1119,43 +1314,64 @@ class TransferNode(LifecycleNode):
             drivable = {r.name for r in self._targets()}
             missing = [n for n in condition.targets if n not in drivable]
             if missing:
-                why = (f"it is the node's source '{self.source}'" if missing == [self.source] else
-                       f"the node drives {', '.join(sorted(drivable)) or 'no robot'} (source '{self.source}')")
-                return False, (f"bad request: publish is true but the node has no outputs for "
-                               f"{', '.join(missing)} ({why}); leave publish false or name other targets"), []
+                why = (
+                    f"it is the node's source '{self.source}'"
+                    if missing == [self.source]
+                    else f"the node drives {', '.join(sorted(drivable)) or 'no robot'} (source '{self.source}')"
+                )
+                return (
+                    False,
+                    (
+                        f"bad request: publish is true but the node has no outputs for "
+                        f"{', '.join(missing)} ({why}); leave publish false or name other targets"
+                    ),
+                    [],
+                )
         used = {}
         for name, (phases, states) in condition.observations.items():
             if len(phases) > self.max_conditioning > 0:  # as ~/condition: spread evenly, bounded
                 keep = np.unique(np.linspace(0, len(phases) - 1, self.max_conditioning).round().astype(int))
                 condition.observations[name] = (phases[keep], states[keep])
-            used[name] = (len(condition.observations[name][0]), len(phases), float(phases.min()),
-                          float(phases.max()))
+            used[name] = (len(condition.observations[name][0]), len(phases), float(phases.min()), float(phases.max()))
         start = time.perf_counter()
         try:
             generated = interfaces.generate(model, condition, points)
         except ConditioningError as exc:
             return False, f"cannot condition: {exc}", []
-        start_seconds = (stamp_seconds(request.trajectory_start) if stamp_seconds(request.trajectory_start) > 0.0
-                         else self._now() + self.start_delay)
+        start_seconds = (
+            stamp_seconds(request.trajectory_start)
+            if stamp_seconds(request.trajectory_start) > 0.0
+            else self._now() + self.start_delay
+        )
         targets = [self.robot_set[n] for n in condition.targets]
-        outcomes, done, notes = self._check_and_send(targets, generated, start_seconds, online=False,
-                                                     publish=bool(request.publish))
+        outcomes, done, notes = self._check_and_send(
+            targets, generated, start_seconds, online=False, publish=bool(request.publish)
+        )
         trajectories = []
         for robot in targets:
             trajectory, said = outcomes[robot.name]
             raw = generated[robot.name]
             std = raw if trajectory is None and np.all(np.isfinite(raw.std)) else None
-            trajectories.append(interfaces.target_trajectory(self._iface, self._types, robot, trajectory,
-                                                             start_seconds, note="; ".join(said), std=std))
+            trajectories.append(
+                interfaces.target_trajectory(
+                    self._iface, self._types, robot, trajectory, start_seconds, note="; ".join(said), std=std
+                )
+            )
         took = self._count_conditioning(start)
-        observed = ", ".join(f"{k} of {n} observation(s) of '{name}' (phase {lo:.2f}..{hi:.2f})"
-                             for name, (k, n, lo, hi) in used.items())
-        blend = (" (latents blended by weights " + ", ".join(f"{n} {w:g}" for n, w in condition.weights.items())
-                 + ")" if condition.weights else (" (latents in equal shares)" if len(used) > 1 else ""))
+        observed = ", ".join(
+            f"{k} of {n} observation(s) of '{name}' (phase {lo:.2f}..{hi:.2f})" for name, (k, n, lo, hi) in used.items()
+        )
+        blend = (
+            " (latents blended by weights " + ", ".join(f"{n} {w:g}" for n, w in condition.weights.items()) + ")"
+            if condition.weights
+            else (" (latents in equal shares)" if len(used) > 1 else "")
+        )
         verb = "published" if request.publish else "generated (not published)"
-        text = (f"conditioned on {observed}{blend} in {took:.1f} ms; "
-                + (f"{verb} {'; '.join(done)}" if done else f"{verb.split()[0]} nothing")
-                + (f"; {'; '.join(notes)}" if notes else ""))
+        text = (
+            f"conditioned on {observed}{blend} in {took:.1f} ms; "
+            + (f"{verb} {'; '.join(done)}" if done else f"{verb.split()[0]} nothing")
+            + (f"; {'; '.join(notes)}" if notes else "")
+        )
         self._last_result = text
         return bool(done), text, trajectories
 
@@ -1170,23 +1386,43 @@ class TransferNode(LifecycleNode):
         def stats(values):
             if not len(values):
                 return None
-            return {"p50": float(np.percentile(values, 50)), "p99": float(np.percentile(values, 99)),
-                    "max": float(values.max()), "n": int(len(values))}
+            return {
+                "p50": float(np.percentile(values, 50)),
+                "p99": float(np.percentile(values, 99)),
+                "max": float(values.max()),
+                "n": int(len(values)),
+            }
 
-        record = {"model": self.model_path, "source": self.source, "online": self.online,
-                  "lifecycle": self.lifecycle,
-                  "held": len(self._buffer), "received": self._received, "skipped": self._skipped,
-                  # Publishers of the source topic matched now: 0 means nothing this node would hear.
-                  "source_publishers": self._subscription.get_publisher_count() if self._subscription else 0,
-                  "decimations": self._buffer.decimations, "conditionings": self.conditionings,
-                  "lag_s": stats(lags), "condition_ms": stats(times), "error": self.model_error}
+        record = {
+            "model": self.model_path,
+            "source": self.source,
+            "online": self.online,
+            "lifecycle": self.lifecycle,
+            "held": len(self._buffer),
+            "received": self._received,
+            "skipped": self._skipped,
+            # Publishers of the source topic matched now: 0 means nothing this node would hear.
+            "source_publishers": self._subscription.get_publisher_count() if self._subscription else 0,
+            "decimations": self._buffer.decimations,
+            "conditionings": self.conditionings,
+            "lag_s": stats(lags),
+            "condition_ms": stats(times),
+            "error": self.model_error,
+        }
         self._status_pub.publish(String(data=json.dumps(record)))
         if self._status_typed_pub is not None:  # the same record, typed, with what the JSON leaves out
-            typed = {**record, "buffer_capacity": self._buffer.capacity, "queue_depth": self.queue_depth,
-                     "last_skip": self._last_skip, "last_condition_ms": self._last_condition_ms,
-                     "last_condition_stamp": self._last_condition_stamp, "model_loaded": self.model is not None}
-            self._status_typed_pub.publish(interfaces.transfer_status(self._iface, typed, self._now(),
-                                                                      state=self.lifecycle))
+            typed = {
+                **record,
+                "buffer_capacity": self._buffer.capacity,
+                "queue_depth": self.queue_depth,
+                "last_skip": self._last_skip,
+                "last_condition_ms": self._last_condition_ms,
+                "last_condition_stamp": self._last_condition_stamp,
+                "model_loaded": self.model is not None,
+            }
+            self._status_typed_pub.publish(
+                interfaces.transfer_status(self._iface, typed, self._now(), state=self.lifecycle)
+            )
 
     def _diagnostics(self) -> list:
         entries = []
@@ -1195,29 +1431,55 @@ class TransferNode(LifecycleNode):
             level = DIAG_ERROR if self.model_error.startswith("configure failed") else DIAG_WARN
         else:
             level = DIAG_OK if loaded and not self.model_error else DIAG_WARN
-        message = (f"{self.lifecycle}: " + (self.model_error or f"model loaded, source '{self.source}'"))
-        entries.append(("model", level, message, {
-            "lifecycle state": self.lifecycle, "model loaded": loaded, "model": self.model_path or "none",
-            "method": getattr(self.model, "method", "") if loaded else "", "source": self.source,
-            "robot set": self.robots or ("the model's" if loaded else "none"),
-            "robots": ", ".join(self.robot_set.names) if self.robot_set else ""}))
+        message = f"{self.lifecycle}: " + (self.model_error or f"model loaded, source '{self.source}'")
+        entries.append(
+            (
+                "model",
+                level,
+                message,
+                {
+                    "lifecycle state": self.lifecycle,
+                    "model loaded": loaded,
+                    "model": self.model_path or "none",
+                    "method": getattr(self.model, "method", "") if loaded else "",
+                    "source": self.source,
+                    "robot set": self.robots or ("the model's" if loaded else "none"),
+                    "robots": ", ".join(self.robot_set.names) if self.robot_set else "",
+                },
+            )
+        )
         recent_error = self._error[0] if time.monotonic() - self._error[1] < 30.0 else ""
         last = self._last_condition_ms
-        entries.append(("conditioning", DIAG_WARN if recent_error else DIAG_OK,
-                        recent_error or (f"last condition {last:.1f} ms" if last is not None else "no condition yet"), {
-            "last condition latency (ms)": last if last is not None else "none",
-            "conditionings": self.conditionings, "online": self.online,
-            "observations held": len(self._buffer), "buffer size": self.buffer_size,
-            "source queue depth": self.queue_depth, "observations received": self._received,
-            "messages skipped": self._skipped, "last skip": self._last_skip or "none",
-            "buffer decimations": self._buffer.decimations,
-            "source publishers": self._subscription.get_publisher_count() if self._subscription else 0,
-            "last result": self._last_result[:500] or "none", "last error": self._error[0] or "none"}))
+        entries.append(
+            (
+                "conditioning",
+                DIAG_WARN if recent_error else DIAG_OK,
+                recent_error or (f"last condition {last:.1f} ms" if last is not None else "no condition yet"),
+                {
+                    "last condition latency (ms)": last if last is not None else "none",
+                    "conditionings": self.conditionings,
+                    "online": self.online,
+                    "observations held": len(self._buffer),
+                    "buffer size": self.buffer_size,
+                    "source queue depth": self.queue_depth,
+                    "observations received": self._received,
+                    "messages skipped": self._skipped,
+                    "last skip": self._last_skip or "none",
+                    "buffer decimations": self._buffer.decimations,
+                    "source publishers": self._subscription.get_publisher_count() if self._subscription else 0,
+                    "last result": self._last_result[:500] or "none",
+                    "last error": self._error[0] or "none",
+                },
+            )
+        )
         for robot in self._targets():
             state, why = self._current_state(robot)
             output = self._outputs.get(robot.name, "nothing yet")
-            values = {"current state": "unknown" if state is None else " ".join(f"{v:.4g}" for v in state),
-                      "state topic": robot.state_topic, "last output": output[:500]}
+            values = {
+                "current state": "unknown" if state is None else " ".join(f"{v:.4g}" for v in state),
+                "state topic": robot.state_topic,
+                "last output": output[:500],
+            }
             tracker = self._trackers.get(robot.name)
             if tracker is not None:
                 values["tracker"] = tracker.status
@@ -1226,8 +1488,11 @@ class TransferNode(LifecycleNode):
             for c in robot.controllers:
                 if c.action_name in self._action_results:
                     values[c.action_name] = self._action_results[c.action_name]
-            level = DIAG_WARN if output.startswith("refused") or "stopped: no odometry" in \
-                self._tracker_notes.get(robot.name, "") else DIAG_OK
+            level = (
+                DIAG_WARN
+                if output.startswith("refused") or "stopped: no odometry" in self._tracker_notes.get(robot.name, "")
+                else DIAG_OK
+            )
             entries.append((f"target {robot.name}", level, why or output[:200], values))
         return entries
 

@@ -48,23 +48,53 @@ HOOK_SHANK = 0.12  # hook: a 1 cm rod down from the flange, then a 7 cm rod alon
 HOOK_ROD = 0.07
 
 SPECS: dict[str, ArmSpec] = {
-    "xarm_hook": ArmSpec("xarm/xarm6_robot.urdf", (1, 2, 3, 4, 5, 6), 6, XARM_SEED, "hook",
-                         (HOOK_ROD / 2, 0.0, HOOK_SHANK), (200, 200, 150, 100, 100, 60)),
-    "xarm_gripper": ArmSpec("xarm/xarm6_with_gripper.urdf", (1, 2, 3, 4, 5, 6), 6, XARM_SEED, "xarm_gripper",
-                            (0.0, 0.0, 0.16), (200, 200, 150, 100, 100, 60),
-                            gripper_joints=(8, 9, 10, 11, 12, 13), gripper_closed=0.85),
+    "xarm_hook": ArmSpec(
+        "xarm/xarm6_robot.urdf",
+        (1, 2, 3, 4, 5, 6),
+        6,
+        XARM_SEED,
+        "hook",
+        (HOOK_ROD / 2, 0.0, HOOK_SHANK),
+        (200, 200, 150, 100, 100, 60),
+    ),
+    "xarm_gripper": ArmSpec(
+        "xarm/xarm6_with_gripper.urdf",
+        (1, 2, 3, 4, 5, 6),
+        6,
+        XARM_SEED,
+        "xarm_gripper",
+        (0.0, 0.0, 0.16),
+        (200, 200, 150, 100, 100, 60),
+        gripper_joints=(8, 9, 10, 11, 12, 13),
+        gripper_closed=0.85,
+    ),
     # Experiment A: a plain vertical rod as the "end effector" drawing the path.
-    "xarm_pen": ArmSpec("xarm/xarm6_robot.urdf", (1, 2, 3, 4, 5, 6), 6, XARM_SEED, "pen",
-                        (0.0, 0.0, HOOK_SHANK), (200, 200, 150, 100, 100, 60)),
-    "kuka": ArmSpec("kuka_iiwa/model.urdf", (0, 1, 2, 3, 4, 5, 6), 6, (0.0, 0.6, 0.0, -1.6, 0.0, 0.9, 0.0),
-                    "fork", (0.0, 0.0, 0.045 + 0.13), (300,) * 7, flange_z=0.045,
-                    # The iiwa cannot reach low points close to its own base: mount it back.
-                    base=(-0.25, 0.0, 0.0),
-                    # B's grasps face the robot (tool yaw about pi), which puts the iiwa's last joint at
-                    # -2.2 to beyond its -3.05 limit; clipped there, IK moved to another elbow branch
-                    # between neighbouring cup places (joint paths 0.38 rad apart, against 0.1-0.15 for
-                    # other neighbours), so no two demonstrations interpolated. A half turn keeps it mid-range.
-                    tool_yaw_offset=math.pi),
+    "xarm_pen": ArmSpec(
+        "xarm/xarm6_robot.urdf",
+        (1, 2, 3, 4, 5, 6),
+        6,
+        XARM_SEED,
+        "pen",
+        (0.0, 0.0, HOOK_SHANK),
+        (200, 200, 150, 100, 100, 60),
+    ),
+    "kuka": ArmSpec(
+        "kuka_iiwa/model.urdf",
+        (0, 1, 2, 3, 4, 5, 6),
+        6,
+        (0.0, 0.6, 0.0, -1.6, 0.0, 0.9, 0.0),
+        "fork",
+        (0.0, 0.0, 0.045 + 0.13),
+        (300,) * 7,
+        flange_z=0.045,
+        # The iiwa cannot reach low points close to its own base: mount it back.
+        base=(-0.25, 0.0, 0.0),
+        # B's grasps face the robot (tool yaw about pi), which puts the iiwa's last joint at
+        # -2.2 to beyond its -3.05 limit; clipped there, IK moved to another elbow branch
+        # between neighbouring cup places (joint paths 0.38 rad apart, against 0.1-0.15 for
+        # other neighbours), so no two demonstrations interpolated. A half turn keeps it mid-range.
+        tool_yaw_offset=math.pi,
+    ),
 }
 
 
@@ -111,17 +141,21 @@ class Arm:
         down = (0.0, 0.0, 0.0, 1.0)
         along_x = tuple(pb.getQuaternionFromEuler([0.0, math.pi / 2, 0.0]))
         # (half extents as [radius, length] for cylinders, position, orientation)
-        return [([0.005, HOOK_SHANK + 0.005], [0.0, 0.0, z0 + HOOK_SHANK / 2], down),
-                ([0.005, HOOK_ROD], [HOOK_ROD / 2, 0.0, z0 + HOOK_SHANK], along_x)]
+        return [
+            ([0.005, HOOK_SHANK + 0.005], [0.0, 0.0, z0 + HOOK_SHANK / 2], down),
+            ([0.005, HOOK_ROD], [HOOK_ROD / 2, 0.0, z0 + HOOK_SHANK], along_x),
+        ]
 
     def _fork_shapes(self) -> list[tuple[list[float], list[float], tuple[float, ...]]]:
         z0 = self.spec.flange_z
         ident = (0.0, 0.0, 0.0, 1.0)
         # A palm and two fixed fingers 3 cm apart along the flange y: the "hand" that
         # closes by constraint (the 1 cm handle bar fits between the fingers).
-        return [([0.03, 0.03, 0.01], [0.0, 0.0, z0 + 0.01], ident),
-                ([0.01, 0.005, 0.07], [0.0, 0.02, z0 + 0.02 + 0.07], ident),
-                ([0.01, 0.005, 0.07], [0.0, -0.02, z0 + 0.02 + 0.07], ident)]
+        return [
+            ([0.03, 0.03, 0.01], [0.0, 0.0, z0 + 0.01], ident),
+            ([0.01, 0.005, 0.07], [0.0, 0.02, z0 + 0.02 + 0.07], ident),
+            ([0.01, 0.005, 0.07], [0.0, -0.02, z0 + 0.02 + 0.07], ident),
+        ]
 
     def _weld_tool(self, shapes) -> int:
         cid = self.cid
@@ -133,15 +167,25 @@ class Arm:
         radii = [h[0] if len(h) == 2 else 0.0 for h, _, _ in cols]
         lengths = [h[1] if len(h) == 2 else 0.0 for h, _, _ in cols]
         halves = [h if len(h) == 3 else [0, 0, 0] for h, _, _ in cols]
-        col = pb.createCollisionShapeArray(kinds, radii=radii, halfExtents=halves, lengths=lengths,
-                                           collisionFramePositions=[c[1] for c in cols],
-                                           collisionFrameOrientations=[c[2] for c in cols],
-                                           physicsClientId=cid)
-        vis = pb.createVisualShapeArray(kinds, radii=radii, halfExtents=halves, lengths=lengths,
-                                        visualFramePositions=[c[1] for c in cols],
-                                        visualFrameOrientations=[c[2] for c in cols], physicsClientId=cid)
-        state = pb.getLinkState(self.body, self.spec.ee_link, computeForwardKinematics=True,
-                                physicsClientId=cid)
+        col = pb.createCollisionShapeArray(
+            kinds,
+            radii=radii,
+            halfExtents=halves,
+            lengths=lengths,
+            collisionFramePositions=[c[1] for c in cols],
+            collisionFrameOrientations=[c[2] for c in cols],
+            physicsClientId=cid,
+        )
+        vis = pb.createVisualShapeArray(
+            kinds,
+            radii=radii,
+            halfExtents=halves,
+            lengths=lengths,
+            visualFramePositions=[c[1] for c in cols],
+            visualFrameOrientations=[c[2] for c in cols],
+            physicsClientId=cid,
+        )
+        state = pb.getLinkState(self.body, self.spec.ee_link, computeForwardKinematics=True, physicsClientId=cid)
         body = pb.createMultiBody(0.05, col, vis, state[4], state[5], physicsClientId=cid)
         self._weld(body)
         for link in range(-1, pb.getNumJoints(self.body, physicsClientId=cid)):
@@ -155,11 +199,11 @@ class Arm:
         for j, v in zip(self.spec.joints, q):
             pb.resetJointState(self.body, j, float(v), 0.0, physicsClientId=self.cid)
         for j in self.spec.gripper_joints:
-            pb.resetJointState(self.body, j, gripper * self.spec.gripper_closed, 0.0,
-                               physicsClientId=self.cid)
+            pb.resetJointState(self.body, j, gripper * self.spec.gripper_closed, 0.0, physicsClientId=self.cid)
         if self.tool_body is not None:
-            state = pb.getLinkState(self.body, self.spec.ee_link, computeForwardKinematics=True,
-                                    physicsClientId=self.cid)
+            state = pb.getLinkState(
+                self.body, self.spec.ee_link, computeForwardKinematics=True, physicsClientId=self.cid
+            )
             pb.resetBasePositionAndOrientation(self.tool_body, state[4], state[5], physicsClientId=self.cid)
         self.hold_position(q)
 
@@ -169,8 +213,7 @@ class Arm:
 
     def tcp_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """Tool centre point position and the flange rotation matrix, in the world."""
-        state = pb.getLinkState(self.body, self.spec.ee_link, computeForwardKinematics=True,
-                                physicsClientId=self.cid)
+        state = pb.getLinkState(self.body, self.spec.ee_link, computeForwardKinematics=True, physicsClientId=self.cid)
         rot = np.array(pb.getMatrixFromQuaternion(state[5])).reshape(3, 3)
         return np.array(state[4]) + rot @ np.array(self.spec.tcp), rot
 
@@ -186,10 +229,16 @@ class Arm:
         q = np.asarray(seed, dtype=float)
         for _ in range(4):  # PyBullet's IK converges further when re-seeded from its own answer
             self.reset_joints(q)
-            sol = pb.calculateInverseKinematics(self.body, self.spec.ee_link, flange.tolist(), orn,
-                                                maxNumIterations=200, residualThreshold=1e-6,
-                                                physicsClientId=self.cid)
-            q = np.clip(np.array(sol[:len(self.spec.joints)]), self.lower, self.upper)
+            sol = pb.calculateInverseKinematics(
+                self.body,
+                self.spec.ee_link,
+                flange.tolist(),
+                orn,
+                maxNumIterations=200,
+                residualThreshold=1e-6,
+                physicsClientId=self.cid,
+            )
+            q = np.clip(np.array(sol[: len(self.spec.joints)]), self.lower, self.upper)
         self.reset_joints(q)
         return q
 
@@ -218,15 +267,22 @@ class Arm:
 
     def hold_position(self, q: np.ndarray) -> None:
         n = len(self.spec.joints)
-        pb.setJointMotorControlArray(self.body, list(self.spec.joints), pb.POSITION_CONTROL,
-                                     targetPositions=[float(v) for v in q[:n]], targetVelocities=[0.0] * n,
-                                     forces=list(self.spec.forces), physicsClientId=self.cid)
+        pb.setJointMotorControlArray(
+            self.body,
+            list(self.spec.joints),
+            pb.POSITION_CONTROL,
+            targetPositions=[float(v) for v in q[:n]],
+            targetVelocities=[0.0] * n,
+            forces=list(self.spec.forces),
+            physicsClientId=self.cid,
+        )
 
     def set_command(self, times: np.ndarray, states: np.ndarray, now: float) -> None:
         states = np.asarray(states, dtype=float)
         if states.shape[1] != len(self.dimensions):
-            raise ValueError(f"arm expects {len(self.dimensions)} state dimensions {self.dimensions}, "
-                             f"got {states.shape[1]}")
+            raise ValueError(
+                f"arm expects {len(self.dimensions)} state dimensions {self.dimensions}, got {states.shape[1]}"
+            )
         self.reference = TimedReference(times, states)
         self.start_time = now
 
@@ -239,10 +295,17 @@ class Arm:
         rate = self.reference.velocity(t)
         n = len(self.spec.joints)
         q = np.clip(target[:n], self.lower, self.upper)
-        pb.setJointMotorControlArray(self.body, list(self.spec.joints), pb.POSITION_CONTROL,
-                                     targetPositions=q.tolist(), targetVelocities=rate[:n].tolist(),
-                                     forces=list(self.spec.forces), positionGains=[0.2] * n,
-                                     velocityGains=[1.0] * n, physicsClientId=self.cid)
+        pb.setJointMotorControlArray(
+            self.body,
+            list(self.spec.joints),
+            pb.POSITION_CONTROL,
+            targetPositions=q.tolist(),
+            targetVelocities=rate[:n].tolist(),
+            forces=list(self.spec.forces),
+            positionGains=[0.2] * n,
+            velocityGains=[1.0] * n,
+            physicsClientId=self.cid,
+        )
         if self.spec.has_gripper:
             self._gripper(float(target[n]))
 
@@ -251,10 +314,14 @@ class Arm:
         self.gripper_command = 1.0 if closed else 0.0
         if self.spec.gripper_joints:
             goal = self.spec.gripper_closed if closed else 0.0
-            pb.setJointMotorControlArray(self.body, list(self.spec.gripper_joints), pb.POSITION_CONTROL,
-                                         targetPositions=[goal] * len(self.spec.gripper_joints),
-                                         forces=[20.0] * len(self.spec.gripper_joints),
-                                         physicsClientId=self.cid)
+            pb.setJointMotorControlArray(
+                self.body,
+                list(self.spec.gripper_joints),
+                pb.POSITION_CONTROL,
+                targetPositions=[goal] * len(self.spec.gripper_joints),
+                forces=[20.0] * len(self.spec.gripper_joints),
+                physicsClientId=self.cid,
+            )
         if closed and self.grasp is None and self.cup is not None and self.touching_cup():
             self._attach()
         elif not closed and self.grasp is not None:
@@ -278,8 +345,10 @@ class Arm:
         """Whether the hand is within `margin` of the cup (fingers for the xArm gripper)."""
         if self.tool_body is not None:
             return bool(pb.getClosestPoints(self.tool_body, self.cup, margin, physicsClientId=self.cid))
-        return any(pb.getClosestPoints(self.body, self.cup, margin, linkIndexA=link, physicsClientId=self.cid)
-                   for link in self.spec.gripper_joints)
+        return any(
+            pb.getClosestPoints(self.body, self.cup, margin, linkIndexA=link, physicsClientId=self.cid)
+            for link in self.spec.gripper_joints
+        )
 
     def _attach(self) -> None:
         # Hold the cup where it is now, relative to the flange.
@@ -291,13 +360,22 @@ class Arm:
 
         Constraint frames are relative to the centres of mass, not the URDF link frames.
         """
-        ee = pb.getLinkState(self.body, self.spec.ee_link, computeForwardKinematics=True,
-                             physicsClientId=self.cid)
+        ee = pb.getLinkState(self.body, self.spec.ee_link, computeForwardKinematics=True, physicsClientId=self.cid)
         pos, orn = pb.getBasePositionAndOrientation(child, physicsClientId=self.cid)
         inv_pos, inv_orn = pb.invertTransform(ee[0], ee[1])
         rel_pos, rel_orn = pb.multiplyTransforms(inv_pos, inv_orn, pos, orn)
-        cons = pb.createConstraint(self.body, self.spec.ee_link, child, -1, pb.JOINT_FIXED, [0, 0, 0],
-                                   rel_pos, [0, 0, 0], rel_orn, physicsClientId=self.cid)
+        cons = pb.createConstraint(
+            self.body,
+            self.spec.ee_link,
+            child,
+            -1,
+            pb.JOINT_FIXED,
+            [0, 0, 0],
+            rel_pos,
+            [0, 0, 0],
+            rel_orn,
+            physicsClientId=self.cid,
+        )
         pb.changeConstraint(cons, maxForce=2000, erp=0.9, physicsClientId=self.cid)
         return cons
 

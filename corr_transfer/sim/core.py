@@ -73,8 +73,9 @@ def yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
 def load_cup(cid: int, xy: np.ndarray, handle_direction: float) -> int:
     """The mug on the floor at `xy`, its handle pointing along the world angle given."""
     # Mug +y is the handle, so rotate by -90 deg to point it along `handle_direction`.
-    body = load_urdf(CUP_URDF, [float(xy[0]), float(xy[1]), 0.0],
-                       yaw_quaternion(handle_direction - math.pi / 2), physicsClientId=cid)
+    body = load_urdf(
+        CUP_URDF, [float(xy[0]), float(xy[1]), 0.0], yaw_quaternion(handle_direction - math.pi / 2), physicsClientId=cid
+    )
     return body
 
 
@@ -91,7 +92,7 @@ def wrap_angle(a: float) -> float:
 def min_jerk(s: np.ndarray) -> np.ndarray:
     """Minimum-jerk progress 0->1 with zero velocity and acceleration at both ends."""
     s = np.clip(s, 0.0, 1.0)
-    return s ** 3 * (10 - 15 * s + 6 * s ** 2)
+    return s**3 * (10 - 15 * s + 6 * s**2)
 
 
 @dataclass

@@ -62,18 +62,22 @@ def hook_waypoints(cup: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, np.nd
         return np.array([xy[0], xy[1], z, yaw, 0.0])
 
     start = np.array([*HOME_TCP, 1.5 * math.pi, 0.0])
-    segments = [Segment(p(outside, APPROACH_Z), 2.0), Segment(p(outside, HANDLE_Z), 1.0),
-                Segment(p(hole, HANDLE_Z), 1.0), Segment(p(pulled, HANDLE_Z), 3.0),
-                Segment(p(backed, HANDLE_Z), 0.5), Segment(p(backed - HOOK_ROD_OUT * rod, HANDLE_Z), 1.0),
-                Segment(p(backed - HOOK_ROD_OUT * rod, APPROACH_Z), 1.0)]
+    segments = [
+        Segment(p(outside, APPROACH_Z), 2.0),
+        Segment(p(outside, HANDLE_Z), 1.0),
+        Segment(p(hole, HANDLE_Z), 1.0),
+        Segment(p(pulled, HANDLE_Z), 3.0),
+        Segment(p(backed, HANDLE_Z), 0.5),
+        Segment(p(backed - HOOK_ROD_OUT * rod, HANDLE_Z), 1.0),
+        Segment(p(backed - HOOK_ROD_OUT * rod, APPROACH_Z), 1.0),
+    ]
     return waypoint_path(start, segments, ARM_RATE)
 
 
 HOOK_ROD_OUT = 0.075  # how far beside the hole the rod's middle waits before threading
 
 
-def grasp_waypoints(cup: np.ndarray, goal: np.ndarray, handle: float | None = None) -> tuple[np.ndarray,
-                                                                                               np.ndarray]:
+def grasp_waypoints(cup: np.ndarray, goal: np.ndarray, handle: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Grasping arm: fingers around the handle's outer bar, close, slide the cup to the goal, open.
 
     `handle` is the world direction the handle points to (default: towards the goal).
@@ -92,27 +96,31 @@ def grasp_waypoints(cup: np.ndarray, goal: np.ndarray, handle: float | None = No
         return np.array([xy[0], xy[1], z, yaw, grip])
 
     start = np.array([*HOME_TCP, math.pi, 0.0])
-    segments = [Segment(p(bar, APPROACH_Z, 0), 2.0), Segment(p(bar, HANDLE_Z, 0), 1.0),
-                Segment(p(bar, HANDLE_Z, 1), 0.6), Segment(p(bar, HANDLE_Z + lift, 1), 0.5),
-                Segment(p(placed, HANDLE_Z + lift, 1), 3.0), Segment(p(placed, HANDLE_Z, 1), 0.5),
-                Segment(p(placed, HANDLE_Z, 0), 0.5), Segment(p(placed, APPROACH_Z, 0), 1.0)]
+    segments = [
+        Segment(p(bar, APPROACH_Z, 0), 2.0),
+        Segment(p(bar, HANDLE_Z, 0), 1.0),
+        Segment(p(bar, HANDLE_Z, 1), 0.6),
+        Segment(p(bar, HANDLE_Z + lift, 1), 0.5),
+        Segment(p(placed, HANDLE_Z + lift, 1), 3.0),
+        Segment(p(placed, HANDLE_Z, 1), 0.5),
+        Segment(p(placed, HANDLE_Z, 0), 0.5),
+        Segment(p(placed, APPROACH_Z, 0), 1.0),
+    ]
     return waypoint_path(start, segments, ARM_RATE)
 
 
-def hermite(p0: np.ndarray, yaw0: float, p1: np.ndarray, yaw1: float, n: int = 400,
-            stretch: float = 1.0) -> np.ndarray:
+def hermite(p0: np.ndarray, yaw0: float, p1: np.ndarray, yaw1: float, n: int = 400, stretch: float = 1.0) -> np.ndarray:
     """Points (n, 2) of a cubic Hermite curve leaving p0 along yaw0 and arriving at p1 along yaw1."""
     k = stretch * float(np.linalg.norm(np.asarray(p1) - np.asarray(p0)))
     m0 = k * np.array([math.cos(yaw0), math.sin(yaw0)])
     m1 = k * np.array([math.cos(yaw1), math.sin(yaw1)])
     u = np.linspace(0.0, 1.0, n)[:, None]
-    h00, h10 = 2 * u ** 3 - 3 * u ** 2 + 1, u ** 3 - 2 * u ** 2 + u
-    h01, h11 = -2 * u ** 3 + 3 * u ** 2, u ** 3 - u ** 2
+    h00, h10 = 2 * u**3 - 3 * u**2 + 1, u**3 - 2 * u**2 + u
+    h01, h11 = -2 * u**3 + 3 * u**2, u**3 - u**2
     return h00 * p0 + h10 * m0 + h01 * p1 + h11 * m1
 
 
-def _timed_curve(points: np.ndarray, duration: float, rate: float, yaw_end: float) -> tuple[np.ndarray,
-                                                                                          np.ndarray]:
+def _timed_curve(points: np.ndarray, duration: float, rate: float, yaw_end: float) -> tuple[np.ndarray, np.ndarray]:
     """Poses (x, y, yaw) along a curve, rest to rest by arc length, heading along the tangent."""
     seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
     arc = np.concatenate([[0.0], np.cumsum(seg)])
@@ -129,9 +137,16 @@ def _timed_curve(points: np.ndarray, duration: float, rate: float, yaw_end: floa
 BASE_APPROACH_S, BASE_PUSH_S = 12.0, 4.0  # the base's approach to the cup, then its push
 
 
-def push_poses(start: tuple[float, float, float], cup: np.ndarray, goal: np.ndarray,
-               approach_time: float = BASE_APPROACH_S, push_time: float = BASE_PUSH_S, gap: float = 0.1,
-               stretch: float = 1.3, lead_in: float = 0.3) -> tuple[np.ndarray, np.ndarray]:
+def push_poses(
+    start: tuple[float, float, float],
+    cup: np.ndarray,
+    goal: np.ndarray,
+    approach_time: float = BASE_APPROACH_S,
+    push_time: float = BASE_PUSH_S,
+    gap: float = 0.1,
+    stretch: float = 1.3,
+    lead_in: float = 0.3,
+) -> tuple[np.ndarray, np.ndarray]:
     """Base: a Hermite approach to a pose behind the cup facing the goal, a pause, a straight push.
 
     The push ends when the cup (held against the cradle) is on the goal. The approach is

@@ -43,14 +43,14 @@ class MobileBase:
     def __init__(self, cid: int, pose: tuple[float, float, float]) -> None:
         self.cid = cid
         x, y, yaw = pose
-        self.body = load_urdf(HUSKY_URDF, [x, y, FOOTPRINT_Z + 0.005], yaw_quaternion(yaw),
-                                physicsClientId=cid)
+        self.body = load_urdf(HUSKY_URDF, [x, y, FOOTPRINT_Z + 0.005], yaw_quaternion(yaw), physicsClientId=cid)
         self.cradle = self._weld_cradle()
         for j in WHEELS:
             # Wheel grip (see WHEEL_FRICTION).
             pb.changeDynamics(self.body, j, lateralFriction=WHEEL_FRICTION, physicsClientId=cid)
-            pb.setJointMotorControl2(self.body, j, pb.VELOCITY_CONTROL, targetVelocity=0.0,
-                                     force=WHEEL_FORCE, physicsClientId=cid)
+            pb.setJointMotorControl2(
+                self.body, j, pb.VELOCITY_CONTROL, targetVelocity=0.0, force=WHEEL_FORCE, physicsClientId=cid
+            )
         self.reference: TimedReference | None = None
         self.start_time = 0.0
         # Velocity mode (a base driver's cmd_vel): (v m/s, w rad/s, time received); stops
@@ -71,17 +71,24 @@ class MobileBase:
             cy = side * (0.04 + 0.5 * wing * math.cos(ang))
             shapes.append(([0.01, wing / 2, half_h], [cx, cy, z], -side * ang))
         col = pb.createCollisionShapeArray(
-            [pb.GEOM_BOX] * 3, halfExtents=[s[0] for s in shapes],
+            [pb.GEOM_BOX] * 3,
+            halfExtents=[s[0] for s in shapes],
             collisionFramePositions=[s[1] for s in shapes],
-            collisionFrameOrientations=[yaw_quaternion(s[2]) for s in shapes], physicsClientId=cid)
+            collisionFrameOrientations=[yaw_quaternion(s[2]) for s in shapes],
+            physicsClientId=cid,
+        )
         vis = pb.createVisualShapeArray(
-            [pb.GEOM_BOX] * 3, halfExtents=[s[0] for s in shapes],
+            [pb.GEOM_BOX] * 3,
+            halfExtents=[s[0] for s in shapes],
             visualFramePositions=[s[1] for s in shapes],
-            visualFrameOrientations=[yaw_quaternion(s[2]) for s in shapes], physicsClientId=cid)
+            visualFrameOrientations=[yaw_quaternion(s[2]) for s in shapes],
+            physicsClientId=cid,
+        )
         pos, orn = pb.getBasePositionAndOrientation(self.body, physicsClientId=cid)
         body = pb.createMultiBody(0.5, col, vis, pos, orn, physicsClientId=cid)
-        pb.createConstraint(self.body, -1, body, -1, pb.JOINT_FIXED, [0, 0, 0], [0, 0, 0], [0, 0, 0],
-                            physicsClientId=cid)
+        pb.createConstraint(
+            self.body, -1, body, -1, pb.JOINT_FIXED, [0, 0, 0], [0, 0, 0], [0, 0, 0], physicsClientId=cid
+        )
         # The cradle is part of the robot: let it not fight the chassis it is welded to.
         for link in range(-1, pb.getNumJoints(self.body, physicsClientId=cid)):
             pb.setCollisionFilterPair(self.body, body, link, -1, 0, physicsClientId=cid)
@@ -154,8 +161,10 @@ class MobileBase:
         left = (v - w * EFFECTIVE_TRACK / 2) / WHEEL_RADIUS
         right = (v + w * EFFECTIVE_TRACK / 2) / WHEEL_RADIUS
         for j in LEFT:
-            pb.setJointMotorControl2(self.body, j, pb.VELOCITY_CONTROL, targetVelocity=left,
-                                     force=WHEEL_FORCE, physicsClientId=self.cid)
+            pb.setJointMotorControl2(
+                self.body, j, pb.VELOCITY_CONTROL, targetVelocity=left, force=WHEEL_FORCE, physicsClientId=self.cid
+            )
         for j in RIGHT:
-            pb.setJointMotorControl2(self.body, j, pb.VELOCITY_CONTROL, targetVelocity=right,
-                                     force=WHEEL_FORCE, physicsClientId=self.cid)
+            pb.setJointMotorControl2(
+                self.body, j, pb.VELOCITY_CONTROL, targetVelocity=right, force=WHEEL_FORCE, physicsClientId=self.cid
+            )

@@ -46,8 +46,18 @@ class Outcome:
         return bool(self.path_error_m is not None and not self.collided)
 
     def summary(self) -> dict:
-        keys = ("task", "robot", "goal_error_m", "desired_angle_deg", "outcome_angle_deg",
-                "direction_error_deg", "path_error_m", "path_error_task", "end_error_m", "collided")
+        keys = (
+            "task",
+            "robot",
+            "goal_error_m",
+            "desired_angle_deg",
+            "outcome_angle_deg",
+            "direction_error_deg",
+            "path_error_m",
+            "path_error_task",
+            "end_error_m",
+            "collided",
+        )
         return {k: getattr(self, k) for k in keys if getattr(self, k) is not None}
 
     def snapshot_png(self, path: str | Path) -> Path:
@@ -76,7 +86,7 @@ def path_errors(executed: np.ndarray, reference: np.ndarray) -> tuple[float, flo
     """(mean, max) distance from each executed point to the reference polyline."""
     a, b = reference[:-1], reference[1:]
     ab = b - a
-    denom = np.maximum((ab ** 2).sum(axis=1), 1e-12)
+    denom = np.maximum((ab**2).sum(axis=1), 1e-12)
     dists = []
     for p in executed:
         t = np.clip(((p - a) * ab).sum(axis=1) / denom, 0.0, 1.0)
