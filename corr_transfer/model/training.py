@@ -316,7 +316,7 @@ def resume_point(
     return {"stage": meta["stage"], "step": int(meta["step"]), "steps": int(meta["steps"])}
 
 
-def _normalizers(
+def fit_normalizers(
     demos: list[Demonstration], names: list[str], config: TrainConfig
 ) -> tuple[list[Normalizer], dict[str, np.ndarray]]:
     """One normaliser per robot, of the configured kind, fitted on `demos` on the training grid; and, per
@@ -418,7 +418,7 @@ def train(
     else:
         train_idx, val_idx = split_demonstrations(demos, config)
     # Normalise by the training demonstrations only, so validation stays unseen.
-    normalizers, constant = _normalizers([demos[i] for i in train_idx], names, config)
+    normalizers, constant = fit_normalizers([demos[i] for i in train_idx], names, config)
     train_data = DemonstrationTensors(
         [demos[i] for i in train_idx], names, normalizers, config.grid_size, config.mixup_neighbours
     )
@@ -527,7 +527,7 @@ def train(
         reason = f"kept the final step {best_step}: {why}"
     if config.refit and val_idx:
         # Same number of steps on all the data: the held-out ones were only for choosing.
-        normalizers, constant = _normalizers(demos, names, config)
+        normalizers, constant = fit_normalizers(demos, names, config)
         all_data = DemonstrationTensors(demos, names, normalizers, config.grid_size, config.mixup_neighbours)
         network = _network(robots, config)
         torch.manual_seed(config.seed)
