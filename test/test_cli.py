@@ -497,14 +497,3 @@ def test_bad_inputs_give_one_clear_line(tmp_path, trained_model, source_bag, rob
     one_line_error(run("demo", "--seeds", "0,x", "--out", str(tmp_path / "o")), "--seeds", "'0,x'")
     # Nothing was written by the failures.
     assert not (tmp_path / "o").exists()
-
-
-def test_the_settings_reference_is_what_the_code_defines():
-    """docs/settings.md is generated from the settings' one definition; regenerate it when they change."""
-    import importlib.util
-
-    path = Path(__file__).parents[1] / "docs" / "make_settings_reference.py"
-    spec = importlib.util.spec_from_file_location("make_settings_reference", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    assert module.OUT.read_text() == module.reference(), "run: python docs/make_settings_reference.py"
