@@ -248,6 +248,32 @@ def cmd_transfer(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_extend(args: argparse.Namespace) -> int:
+    from corr_transfer.model.checkpoint import load_model
+    from corr_transfer.model.extend import extend_model
+
+    out = Path(args.out)
+    if out.exists() and not args.force:
+        raise CliError(f"--out {out} exists (give --force to overwrite it)")
+    model = load_model(args.model)
+    paired = load_robot_set(args.robots)
+    config = None
+    if args.steps is not None or args.seed is not None:
+        known = {k: v for k, v in model.hyperparameters.items() if k in TrainConfig.model_fields}
+        changes = {k: v for k, v in (("steps", args.steps), ("seed", args.seed)) if v is not None}
+        config = settings.build(TrainConfig, known, changes)
+    demos = read_dataset(args.bags, paired)
+    print(
+        f"adding '{args.robot}' to {args.model} ({', '.join(model.robots.names)}) from {len(demos)} demonstrations "
+        f"pairing it with {', '.join(n for n in paired.names if n != args.robot)}; the model's weights stay frozen",
+        file=sys.stderr,
+    )
+    result = extend_model(model, demos, paired, args.robot, config, progress=not args.quiet)
+    save_model(result.model, out)
+    print(f"wrote {out}: robots {', '.join(result.model.robots.names)}; {result.summary['selection']}", file=sys.stderr)
+    return 0
+
+
 def cmd_repair(args: argparse.Namespace) -> int:
     """Make crashed recordings readable (corr_transfer/data/repair.py): 0 when every bag is readable."""
     from corr_transfer.data.repair import repair
@@ -360,6 +386,33 @@ def build_parser() -> argparse.ArgumentParser:
     ins.add_argument("model", metavar="MODEL")
     ins.add_argument("--json", action="store_true", help="the whole metadata record as JSON")
     ins.set_defaults(func=cmd_inspect)
+
+    ext = sub.add_parser(
+        "extend",
+        help="add a robot to a trained model: train only its encoder and decoder against the frozen common "
+        "latent (every existing weight kept bit for bit)",
+    )
+    ext.add_argument("model", metavar="MODEL")
+    ext.add_argument("--robot", required=True, metavar="NEW", help="the robot to add (a robot of --robots)")
+    ext.add_argument(
+        "--bags",
+        required=True,
+        metavar="BAGS",
+        help="folder of bags pairing the new robot with at least one of the model's robots",
+    )
+    ext.add_argument(
+        "--robots",
+        required=True,
+        metavar="ROBOTS.yaml",
+        help="robot set of those bags: the new robot and the model's robots it is paired with (defined as in "
+        "the model)",
+    )
+    ext.add_argument("--out", required=True, metavar="MODEL2", help="the extended model file")
+    ext.add_argument("--steps", type=int, default=None, help="training steps (default: the model's own)")
+    ext.add_argument("--seed", type=int, default=None, help="random seed (default: the model's own)")
+    ext.add_argument("--force", action="store_true", help="overwrite MODEL2 if it exists")
+    ext.add_argument("--quiet", action="store_true", help="no progress bar")
+    ext.set_defaults(func=cmd_extend)
 
     rep = sub.add_parser(
         "repair",
