@@ -3,6 +3,8 @@ transfer_node:
   ros__parameters:
     model: ""                 # model file (.safetensors), or several comma-separated (their average); its robot set is the node's
     source: base              # the robot being watched (experiment C: base or grasp_arm)
+    sources: ""               # several robots watched at once (of 3 or more), e.g. "arm,rover"; source "" or among them
+    source_weights: ""        # their blend weights, e.g. "arm=0.7,rover=0.3"; "": by observation counts
     robots: ""                # robot-set file matching the model's, adding controllers, cmd_vel_topic, limits
                               # (e.g. robots_c_ros2_control.yaml); empty: the model's own robot set
     autostart: true           # configure and activate at start-up; false: wait for lifecycle transitions
@@ -15,7 +17,7 @@ transfer_node:
     max_conditioning: 100     # most observations given to the model (spread evenly)
     condition_phases: ""      # e.g. "0,0.25,0.5": condition at the nearest observations only
     queue_depth: 50           # source queue (sensor-data QoS) absorbing conditioning pauses
-    buffer_size: 20000        # most observations held (then every second one is dropped)
+    buffer_size: 20000        # most observations held per source (then every second one is dropped)
     max_phase: 1.5            # observations past this phase are skipped until ~/reset
     start_delay: 0.0          # ~/condition: seconds from now to the trajectories' start
     publish_std: true         # also publish ~/<robot>/std (std_msgs/Float64MultiArray: points x dimensions)

@@ -262,3 +262,42 @@ def test_training_reaches_the_likelihood_phase_and_its_nll_falls(trained):
     history = result.history
     first_pure = next(i for i, step in enumerate(history["step"]) if step - config().eval_every >= warmup)
     assert history["loss"][-1] < history["loss"][first_pure] - 2.0
+
+
+def blended_error(model, train_demos, test_demos, sources: list[str], target: str) -> float:
+    """transfer_errors' error for one target, with every robot of `sources` observed at OBSERVED at once
+    (their latents blended by the model's default, shares by observation counts)."""
+    scale = yardstick(train_demos)[target]
+    errors = []
+    for d in test_demos:
+        observed = {s: (OBSERVED, d.trajectories[s].at_phases(OBSERVED)) for s in sources}
+        mean, _ = model.predict(observed, GRID, robots=[target])[target]
+        errors.append((((mean - d.trajectories[target].at_phases(GRID)) / scale) ** 2).mean())
+    return float(np.mean(errors))
+
+
+def test_two_sources_together_transfer_no_worse_than_the_best_single_source(trained, train_demos, held_out):
+    """Several sources at once (issue 30; this project's claim, not the paper's): each robot in turn is the
+    target, the other two are observed at OBSERVED together (L = sum_r p_r L_r, p by observation counts:
+    equal shares here) and each alone. Over the three targets, the combined error's mean against the mean
+    of the best single source's, held-out tasks: measured 0.949 / 0.964 / 0.976 for training seeds 0 / 1 /
+    2 (seed 0: base 0.0509 against 0.0516 from arm3 alone, arm2 0.0382 against 0.0331 from arm3, arm3 0.0899
+    against 0.1039 from base). Target by target it is not always the best: 0.87-1.15 times the best single
+    source (arm2, seed 0, at 1.15; the mean of the three ratios 1.00 / 0.97 / 0.99), and 0.42-0.85 times
+    the other one. Asserted: the mean within 5 % of the best single sources', and every target within 1.25x
+    its best single source and below its other one."""
+    model = trained("blend", 0)[0].model
+    names = model.robots.names
+    rows = []
+    for target in names:
+        sources = [n for n in names if n != target]
+        alone = {s: blended_error(model, train_demos, held_out, [s], target) for s in sources}
+        rows.append((target, alone, blended_error(model, train_demos, held_out, sources, target)))
+    for target, alone, both in rows:
+        print(f"-> {target}: " + ", ".join(f"{s} alone {e:.4f}" for s, e in alone.items()) + f", together {both:.4f}")
+    best = float(np.mean([min(alone.values()) for _, alone, _ in rows]))
+    together = float(np.mean([both for _, _, both in rows]))
+    print(f"mean over targets: together {together:.4f}, best single source {best:.4f}, ratio {together / best:.3f}")
+    assert together <= 1.05 * best
+    for target, alone, both in rows:
+        assert both <= 1.25 * min(alone.values()) and both < max(alone.values()), target

@@ -370,6 +370,58 @@ def test_transfer_checks_joint_limits(limited_model, source_bag, tmp_path):
     assert topics == {"/base/plan"}
 
 
+@pytest.fixture(scope="module")
+def two_source_bag(tmp_path_factory, synthetic_robots) -> Path:
+    """The task of source_bag, recorded by arm2 and the base together (one bag)."""
+    demo = synthetic.demonstrate(synthetic.tasks(1, seed=99)[0], start_time=500.0)
+    return write_demonstration(
+        tmp_path_factory.mktemp("src2") / "arm2_and_base", demo, synthetic_robots, names=["arm2", "base"]
+    )
+
+
+def test_transfer_from_two_sources_writes_the_remaining_robot(trained_model, two_source_bag, tmp_path):
+    """--source arm2,base: their latents blend, by observation counts or by --weights, and only arm3's
+    command is written, as the model predicts it from both; a bad weight is one line, exit status 2."""
+    from corr_transfer.data.conditioning import nearest_indices
+    from corr_transfer.data.dataset import read_robot
+    from corr_transfer.data.trajectory import command_to_arrays
+    from corr_transfer.model.checkpoint import load_model
+
+    model = load_model(trained_model)
+    times = [0.0, 0.3, 0.6, 1.0]
+    observed = {}
+    for name in ("arm2", "base"):
+        recording = read_robot(two_source_bag, model.robots[name]).trajectory
+        idx = nearest_indices(recording.phases, np.array(times))
+        observed[name] = (recording.phases[idx], recording.states[idx])
+    common = ("transfer", str(trained_model), "--source", "arm2,base", "--bag", str(two_source_bag))
+    common += ("--times", ",".join(map(str, times)))
+    for flags, blend, says in (
+        ((), None, "observation counts: arm2 0.5, base 0.5"),
+        (("--weights", "arm2=3,base=1"), {"arm2": 3.0, "base": 1.0}, "--weights: arm2 0.75, base 0.25"),
+    ):
+        out = tmp_path / f"out_{len(flags)}"
+        proc = run(*common, *flags, "--out", str(out))
+        assert proc.returncode == 0, proc.stderr
+        assert "conditioned on 4 of 201 'arm2' and 4 of 161 'base' messages (latents blended by " + says in proc.stdout
+        by_topic = {m.channel.topic: m.ros_msg for m in read_ros2_messages(str(next(out.glob("*.mcap"))))}
+        assert sorted(by_topic) == ["/arm3/joint_trajectory"]  # the sources get nothing
+        expected = model.predict(observed, np.linspace(0, 1, 100), weights=blend, robots=["arm3"])["arm3"][0]
+        _, values = command_to_arrays(model.robots["arm3"], by_topic["/arm3/joint_trajectory"])
+        np.testing.assert_allclose(values, expected, atol=1e-5)
+    for weights, words in (
+        ("arm2=0,base=1", ("--weights", "'arm2'", "positive number")),
+        ("arm2=1", ("--weights", "no weight for 'base'")),
+        ("arm2=1,base=1,arm3=1", ("--weights", "'arm3', which is not a source")),
+    ):
+        proc = run(*common, "--weights", weights, "--out", str(tmp_path / "bad"))
+        one_line_error(proc, *words)
+        assert proc.returncode == 2
+    every = ("transfer", str(trained_model), "--source", "arm2,base,arm3", "--bag", str(two_source_bag))
+    one_line_error(run(*every, "--out", str(tmp_path / "bad")), "--source names every robot", "none is left")
+    assert not (tmp_path / "bad").exists()
+
+
 def one_line_error(proc: subprocess.CompletedProcess, *words: str) -> None:
     assert proc.returncode != 0
     assert "Traceback" not in proc.stderr

@@ -505,18 +505,23 @@ def stamp_of(message) -> float:
 
 
 def test_several_observed_robots_blend_by_their_weights(iface, outputs, model):
+    """Two robots observed in one request: only the third robot is generated, from their latents blended
+    by the request's weights or, all 0, by their observation counts (12 and 4 here: 0.75 and 0.25);
+    a weight of 0 beside positive ones, or a negative one, is a bad request."""
     client = outputs
     demo = task_demo(6)
     arm2, base = demo.trajectories["arm2"], demo.trajectories["base"]
     start = min(float(arm2.stamps[0]), float(base.stamps[0]))
-    pick = {n: np.linspace(0, len(demo.trajectories[n].stamps) - 1, 10).round().astype(int) for n in ("arm2", "base")}
+    counts = {"arm2": 12, "base": 4}
+    pick = {n: np.linspace(0, len(demo.trajectories[n].stamps) - 1, k).round().astype(int) for n, k in counts.items()}
     observed = {
         n: (model.phase_of(n, demo.trajectories[n].stamps[pick[n]] - start), demo.trajectories[n].states[pick[n]])
         for n in ("arm2", "base")
     }
     grid = np.linspace(0.0, 1.0, 30)
     results = {}
-    for weights in ({"arm2": 3.0, "base": 1.0}, {"arm2": 0.0, "base": 0.0}):
+
+    def request_with(weights):
         request = iface.srv.Condition.Request(points=30, start=interfaces.time_msg(start))
         request.observations = [
             interfaces.observations_message(
@@ -528,19 +533,31 @@ def test_several_observed_robots_blend_by_their_weights(iface, outputs, model):
             )
             for n in ("arm2", "base")
         ]
-        response = condition(client, iface, request)
+        return request
+
+    for weights in ({"arm2": 1.0, "base": 3.0}, {"arm2": 0.0, "base": 0.0}):
+        response = condition(client, iface, request_with(weights))
         assert response.success, response.message
         assert [t.robot for t in response.trajectories] == ["arm3"]
-        blend = weights if any(weights.values()) else None  # all zero: equal shares
+        given = any(weights.values())
+        blend = weights if given else {n: float(k) for n, k in counts.items()}  # all zero: by observation counts
         mean, std = model.predict(observed, grid, weights=blend, robots=["arm3"])["arm3"]
         from corr_transfer.data.trajectory import command_to_arrays
 
         _, values = command_to_arrays(model.robots["arm3"], response.trajectories[0].joint_trajectory)
         np.testing.assert_allclose(values, mean, atol=1e-5)
         np.testing.assert_allclose(interfaces.std_arrays(response.trajectories[0].std)[2], std, rtol=1e-4, atol=1e-7)
-        assert ("blended by weights" if blend else "equal shares") in response.message, response.message
-        results[bool(blend)] = values
+        says = "by weights: arm2 0.25, base 0.75" if given else "by observation counts: arm2 0.75, base 0.25"
+        assert f"(latents blended {says})" in response.message, response.message
+        results[given] = values
     assert not np.allclose(results[True], results[False], atol=1e-4)  # the weights matter
+    for weights, reason in (
+        ({"arm2": 1.0, "base": 0.0}, "robot 'base': weight 0 beside positive ones"),
+        ({"arm2": 1.0, "base": -1.0}, "robot 'base': weight -1.0 is not a non-negative number"),
+    ):
+        response = condition(client, iface, request_with(weights))
+        assert not response.success and not response.trajectories, response.message
+        assert response.message.startswith("bad request: ") and reason in response.message, response.message
 
 
 def test_bad_requests_say_why_and_change_nothing(iface, outputs, transfer, model):
@@ -723,6 +740,84 @@ def test_publish_true_sends_what_condition_sends_from_the_current_state(iface, o
             r.successful for r in client.set_parameters(TRANSFER, require_current_state=False, max_state_age=0.001)
         )
     assert transfer.alive()
+
+
+def test_sources_blend_what_several_robots_publish(iface, outputs, transfer, model):
+    """`sources: arm2,base`: one subscription each, every source on its own time line (its first
+    observation is its phase 0); ~/condition blends both (by observation counts, or by `source_weights`)
+    and publishes the remaining robot only. Bad sources or weights are refused, changing nothing."""
+    import json
+
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import JointState
+
+    from corr_transfer.data import synthetic
+    from corr_transfer.data.trajectory import command_to_arrays
+    from corr_transfer.nodes.common import SENSOR
+
+    from ros_helpers import odometry
+
+    client = outputs
+    for values, reason in (
+        ({"sources": "arm2,drone"}, "unknown source robot 'drone'"),
+        ({"sources": "arm2,arm2"}, "sources: robot 'arm2' given twice"),
+        ({"sources": "arm2,base,arm3"}, "none is left to drive"),
+        ({"sources": "base,arm3"}, "source 'arm2' is not among sources"),
+        ({"sources": "arm2,base", "source_weights": "arm2=0,base=1"}, "the weight of 'arm2' must be a positive"),
+        ({"sources": "arm2,base", "source_weights": "arm2=1"}, "source_weights: no weight for 'base'"),
+    ):
+        result = client.set_parameters_atomically(TRANSFER, **values)
+        assert not result.successful and reason in result.reason, (values, result.reason)
+    assert latest_status(client, time.perf_counter()).source == "arm2"  # nothing changed
+    demo = synthetic.demonstrate(synthetic.tasks(10, seed=42)[3], start_time=time.time() - 10.0)
+    counts = {"arm2": 10, "base": 5}
+    pick = {n: np.linspace(0, len(demo.trajectories[n].stamps) - 1, k).round().astype(int) for n, k in counts.items()}
+    stamps = {n: demo.trajectories[n].stamps[pick[n]] for n in counts}
+    states = {n: demo.trajectories[n].states[pick[n]] for n in counts}
+    stamps["base"] = stamps["base"] + 0.5  # another time line than the arm's: phase 0 at its own first
+    arm2_pub = client.publisher("/arm2/joint_states", JointState, SENSOR)
+    base_pub = client.publisher("/base/odom", Odometry, SENSOR)
+    try:
+        assert client.set_parameters_atomically(TRANSFER, sources="arm2,base").successful
+        client.wait_for_subscribers(arm2_pub)
+        client.wait_for_subscribers(base_pub)
+        time.sleep(0.5)  # best effort: give the node's readers a moment to match
+        for _ in range(3):  # best effort may drop one: send all again until every one is held
+            assert client.trigger(f"/{TRANSFER}/reset").success
+            for i in range(max(counts.values())):
+                if i < counts["arm2"]:
+                    arm2_pub.publish(joint_state(["shoulder", "elbow"], states["arm2"][i], stamps["arm2"][i]))
+                if i < counts["base"]:
+                    base_pub.publish(odometry(*states["base"][i], stamps["base"][i]))
+                time.sleep(0.02)
+            time.sleep(0.5)
+            status = latest_status(client, time.perf_counter())
+            if status.held == sum(counts.values()):
+                break
+        assert status.held == sum(counts.values()) and status.source == "arm2,base", status
+        assert json.loads(client.wait_for(f"/{TRANSFER}/status")[-1].data)["source"] == "arm2,base"
+        observed = {n: (model.phase_of(n, stamps[n] - stamps[n][0]), states[n]) for n in counts}
+        grid = np.linspace(0.0, 1.0, 50)
+        for weights, says in ((None, "observation counts: arm2 0.667"), ("arm2=1,base=3", "source_weights: arm2 0.25")):
+            if weights:
+                assert client.set_parameters_atomically(TRANSFER, source_weights=weights).successful
+            for topic in ("/arm3/joint_trajectory", "/base/plan"):
+                client.clear(topic)
+            r = client.trigger(f"/{TRANSFER}/condition")
+            assert r.success, r.message
+            assert "10 of 10 observation(s) of 'arm2'" in r.message and "5 of 5 observation(s) of 'base'" in r.message
+            assert f"latents blended by {says}" in r.message and "/base/plan" not in r.message, r.message
+            blend = {"arm2": 1.0, "base": 3.0} if weights else None
+            expected = model.predict(observed, grid, weights=blend, robots=["arm3"])["arm3"][0]
+            times, values = command_to_arrays(model.robots["arm3"], client.wait_for("/arm3/joint_trajectory")[-1])
+            joined = times >= 1.0  # past approach_time: exactly the generated trajectory
+            np.testing.assert_allclose(values[joined], expected[joined], atol=1e-5)
+        time.sleep(0.3)
+        assert not client.wait_for("/base/plan", 0)  # a source is not driven
+    finally:
+        assert client.set_parameters_atomically(TRANSFER, sources="", source_weights="").successful
+        assert client.trigger(f"/{TRANSFER}/reset").success
+    assert latest_status(client, time.perf_counter()).source == "arm2"
 
 
 def test_transfer_node_starts_without_the_interfaces(client, model_file, tmp_path):

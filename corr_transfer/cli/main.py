@@ -14,7 +14,7 @@ import torch
 
 from corr_transfer import settings
 from corr_transfer.data.bags import BagError
-from corr_transfer.data.conditioning import nearest_indices, parse_phases
+from corr_transfer.data.conditioning import nearest_indices, parse_names, parse_phases, parse_weights
 from corr_transfer.data.dataset import DatasetError, dataset_digest, read_dataset, read_robot
 from corr_transfer.data.demonstration import DemonstrationError
 from corr_transfer.data.limits import POLICIES, check_trajectories
@@ -29,7 +29,7 @@ from corr_transfer.model.checkpoint import (
     training_checkpoint_path,
 )
 from corr_transfer.model.config import SearchConfig, TrainConfig
-from corr_transfer.model.correspondence import ConditioningError
+from corr_transfer.model.correspondence import ConditioningError, blend_text, check_weights, generate_from
 from corr_transfer.model.ensemble import load_models
 from corr_transfer.model.presets import load_preset
 from corr_transfer.model.search import search_and_train
@@ -212,20 +212,29 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 def cmd_transfer(args: argparse.Namespace) -> int:
     expected = load_robot_set(args.robots) if args.robots else None
     model = load_models(args.model, expected)
-    if args.source not in model.robots:
-        raise CliError(f"unknown source robot '{args.source}' (model has {', '.join(model.robots.names)})")
-    robot = model.robots[args.source]
+    sources = parse_names(args.source)
+    for name in sources:
+        if name not in model.robots:
+            raise CliError(f"unknown source robot '{name}' (model has {', '.join(model.robots.names)})")
+    if len(sources) == len(model.robots.names):
+        raise CliError(f"--source names every robot of the model ({', '.join(sources)}): none is left to generate")
+    weights = parse_weights(args.weights)
+    if weights is not None:
+        check_weights(weights, sources, "--weights")
     bag = Path(args.bag)
     if not (bag / "metadata.yaml").is_file():
         raise CliError(f"--bag {bag}: not a rosbag2 bag folder (no metadata.yaml)")
     wanted = parse_phases(args.times)
-    try:
-        recording = read_robot(bag, robot).trajectory
-    except DatasetError as exc:
-        raise CliError(f"{exc}") from None
-    phases = recording.phases
-    idx = nearest_indices(phases, wanted)
-    generated = model.transfer(args.source, phases[idx], recording.states[idx], points=args.points)
+    recordings, observations = {}, {}
+    for name in sources:  # each source's phase runs from its own first to its last message
+        try:
+            recordings[name] = recording = read_robot(bag, model.robots[name]).trajectory
+        except DatasetError as exc:
+            raise CliError(f"{exc}") from None
+        idx = nearest_indices(recording.phases, wanted)
+        observations[name] = (recording.phases[idx], recording.states[idx])
+    blend = weights if len(sources) > 1 else None  # one source: p = 1
+    generated = generate_from(model, observations, points=args.points, weights=blend)
     # The same check transfer_node makes before publishing: what goes into the bag may be executed.
     checks = check_trajectories(model.robots, generated, args.limits)
     trajectories = {name: c.trajectory for name, c in checks.items() if c.trajectory is not None}
@@ -234,7 +243,8 @@ def cmd_transfer(args: argparse.Namespace) -> int:
             "every generated trajectory was refused: " + "; ".join(f"{name} {c.note}" for name, c in checks.items())
         )
     out = Path(args.out)
-    write_commands_bag(out, model.robots, trajectories, float(recording.stamps[0]), overwrite=args.force)
+    start = min(float(r.stamps[0]) for r in recordings.values())
+    write_commands_bag(out, model.robots, trajectories, start, overwrite=args.force)
     for name, check in checks.items():
         target, traj = model.robots[name], check.trajectory
         if traj is not None:
@@ -244,7 +254,9 @@ def cmd_transfer(args: argparse.Namespace) -> int:
             )
         if check.note:
             print(f"{name:>12}: {check.note}", file=sys.stderr)
-    print(f"conditioned on {len(idx)} of {len(phases)} '{args.source}' messages; wrote {out}")
+    used = " and ".join(f"{len(observations[n][0])} of {len(recordings[n].phases)} '{n}'" for n in sources)
+    shares = f" ({blend_text(observations, blend, '--weights')})" if len(sources) > 1 else ""
+    print(f"conditioned on {used} messages{shares}; wrote {out}")
     return 0
 
 
@@ -352,14 +364,29 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.set_defaults(func=cmd_train)
 
-    tf = sub.add_parser("transfer", help="generate every other robot's trajectory from a source robot's bag")
+    tf = sub.add_parser(
+        "transfer", help="generate every other robot's trajectory from a bag of a source robot (or of several)"
+    )
     tf.add_argument(
         "model",
         metavar="MODEL",
         nargs="+",
         help="model file; several (e.g. one per training seed): their average (model/ensemble.py)",
     )
-    tf.add_argument("--source", required=True, metavar="NAME")
+    tf.add_argument(
+        "--source",
+        required=True,
+        metavar="NAME[,NAME...]",
+        help="the robot observed in BAG; several, comma-separated: their latents blend (--weights) and every "
+        "other robot is generated",
+    )
+    tf.add_argument(
+        "--weights",
+        default=None,
+        metavar="NAME=W,...",
+        help="blend weights of several sources, one positive number each (normalised to sum 1); default: each "
+        "source's share of the messages conditioned on",
+    )
     tf.add_argument("--bag", required=True, metavar="BAG")
     tf.add_argument(
         "--times",

@@ -81,18 +81,21 @@ class CorrespondenceModel:
     ) -> torch.Tensor:
         """(B, H) common latents, one per condition.
 
-        Each condition maps robot names to observations. Weights default to equal
-        shares among the observed robots (p = 1 for a single source, as in transfer).
+        Each condition maps robot names to observations. Weights (finite, non-negative, not all
+        zero; normalised to sum 1) default to count_weights: each observed robot's share of the
+        condition's observations (p = 1 for a single source, as in transfer).
         """
         for cond in conditions:
             self.validate_observations(cond)
         names = self.robots.names
         p = np.zeros((len(conditions), len(names)), dtype=np.float32)
         for b, cond in enumerate(conditions):
-            given = weights[b] if weights is not None else {n: 1.0 for n in cond}
+            given = weights[b] if weights is not None else count_weights(cond)
             for n, w in given.items():
                 if n not in cond:
                     raise ConditioningError(f"weight for robot '{n}', which has no observations")
+                if not (np.isfinite(w) and w >= 0):
+                    raise ConditioningError(f"blend weight {w} for robot '{n}' is not a non-negative number")
                 p[b, names.index(n)] = w
             total = p[b].sum()
             if not total > 0:
@@ -166,6 +169,54 @@ class CorrespondenceModel:
         return np.asarray(elapsed_seconds, dtype=np.float64) / self.durations[source]
 
 
+def count_weights(observations: Mapping[str, Observations]) -> dict[str, float]:
+    """The default blend weights: each observed robot's number of observations.
+
+    Normalised, p_r = n_r / sum n, they make L = sum_r p_r L_r the mean of every observation's
+    encoding whichever robot made it, as each L_r is the mean over that robot's own (the paper's
+    averaging, extended across robots): a robot watched at twice the points counts twice as much,
+    and a single source gets p = 1, the paper's transfer.
+    """
+    return {name: float(len(obs[0])) for name, obs in observations.items()}
+
+
+def check_weights(weights: Mapping[str, float], sources: Sequence[str], what: str = "weights") -> None:
+    """User-given blend weights: one finite, positive number per source robot and none for another
+    robot; ConditioningError, prefixed by `what` (a flag or parameter name), saying what is wrong."""
+    for name, w in weights.items():
+        if name not in sources:
+            raise ConditioningError(f"{what}: a weight for '{name}', which is not a source ({', '.join(sources)})")
+        if not (np.isfinite(w) and w > 0):
+            raise ConditioningError(f"{what}: the weight of '{name}' must be a positive number, got {w:g}")
+    missing = [n for n in sources if n not in weights]
+    if missing:
+        raise ConditioningError(
+            f"{what}: no weight for {', '.join(repr(n) for n in missing)}: give every source one, "
+            "or none (shares by observation counts)"
+        )
+
+
+def blend_shares(
+    observations: Mapping[str, Observations], weights: Mapping[str, float] | None = None
+) -> dict[str, float]:
+    """The p_r the observed robots' latents blend by, summing to 1: `weights` (check_weights) normalised,
+    or count_weights'. What CorrespondenceModel.latents computes, for messages and reports."""
+    if weights is not None:
+        check_weights(weights, list(observations))
+    given = dict(weights) if weights is not None else count_weights(observations)
+    total = sum(given.values())
+    return {name: given[name] / total for name in observations}
+
+
+def blend_text(
+    observations: Mapping[str, Observations], weights: Mapping[str, float] | None = None, given: str = "weights"
+) -> str:
+    """'latents blended by observation counts: a 0.75, b 0.25' ('by <given>: ...' with weights), for messages."""
+    how = given if weights is not None else "observation counts"
+    shares = blend_shares(observations, weights)
+    return f"latents blended by {how}: " + ", ".join(f"{n} {p:.3g}" for n, p in shares.items())
+
+
 def generate_trajectories(
     predictor, source: str, phases: np.ndarray, states: np.ndarray, points: int = 100
 ) -> dict[str, GeneratedTrajectory]:
@@ -176,9 +227,29 @@ def generate_trajectories(
     """
     if source not in predictor.robots:
         raise ConditioningError(f"unknown source robot '{source}' (model has {', '.join(predictor.robots.names)})")
+    return generate_from(predictor, {source: (phases, states)}, points)
+
+
+def generate_from(
+    predictor,
+    observations: Mapping[str, Observations],
+    points: int = 100,
+    weights: Mapping[str, float] | None = None,
+    targets: Sequence[str] | None = None,
+) -> dict[str, GeneratedTrajectory]:
+    """generate_trajectories from the observations of one robot or several, their latents blended by
+    `weights` (default: count_weights); `targets` default to every robot not observed. A predictor
+    without blend weights (a baseline) takes no `weights`."""
+    names = predictor.robots.names
+    unknown = [n for n in observations if n not in predictor.robots]
+    if unknown:
+        raise ConditioningError(f"unknown source robot '{unknown[0]}' (model has {', '.join(names)})")
+    targets = [n for n in names if n not in observations] if targets is None else list(targets)
+    if not targets:
+        raise ConditioningError(f"no target robot: every robot of the model ({', '.join(names)}) is observed")
     grid = np.linspace(0.0, 1.0, points)
-    targets = [n for n in predictor.robots.names if n != source]
-    result = predictor.predict({source: (phases, states)}, grid, robots=targets)
+    blend = {} if weights is None else {"weights": weights}
+    result = predictor.predict(observations, grid, robots=targets, **blend)
     return {
         n: GeneratedTrajectory(n, grid, grid * predictor.durations[n], mean, std) for n, (mean, std) in result.items()
     }

@@ -41,11 +41,16 @@ class ModelEnsemble:
         return np.asarray(elapsed_seconds, dtype=np.float64) / self.durations[source]
 
     def predict(
-        self, observations: Mapping[str, Observations], phases: np.ndarray, robots: Sequence[str] | None = None
+        self,
+        observations: Mapping[str, Observations],
+        phases: np.ndarray,
+        weights: Mapping[str, float] | None = None,
+        robots: Sequence[str] | None = None,
     ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Every (named) robot's mean and std (T, D): the members' means averaged; the variance is the
-        members' mean variance plus the variance of their means."""
-        outputs = [m.predict(observations, phases, robots=robots) for m in self.members]
+        members' mean variance plus the variance of their means. Several observed robots blend in each
+        member by `weights`, as CorrespondenceModel.predict."""
+        outputs = [m.predict(observations, phases, weights=weights, robots=robots) for m in self.members]
         result = {}
         for name in outputs[0]:
             means = np.stack([o[name][0] for o in outputs])

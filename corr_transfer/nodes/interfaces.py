@@ -119,7 +119,7 @@ class ConditionInput:
     """A Condition request read into the model's terms."""
 
     observations: dict[str, tuple[np.ndarray, np.ndarray]]  # robot -> (phases (n,), states (n, D))
-    weights: dict[str, float] | None  # blend weights, None: p = 1 (one robot) or equal shares
+    weights: dict[str, float] | None  # blend weights, None: p = 1 (one robot) or shares by observation counts
     targets: list[str]  # robots to generate, in the model's order
     count: int  # observations over all robots
 
@@ -223,10 +223,15 @@ def condition_input(model, request, max_phase: float | None = None) -> Condition
                 f"(phase {phases.max():.3f}; the robot ran longer than demonstrated)"
             )
         observations[name] = (np.asarray(phases, dtype=np.float64), states)
+    blend = None  # one robot: p = 1 whatever its weight; several, all 0: shares by observation counts
     if len(observations) > 1 and any(w > 0.0 for w in weights.values()):
+        unset = [n for n, w in weights.items() if w == 0.0]
+        if unset:
+            raise ConditioningError(
+                f"robot {', '.join(repr(n) for n in unset)}: weight 0 beside positive ones; give every observed "
+                "robot a positive weight, or none (all 0: shares by observation counts)"
+            )
         blend = weights
-    else:
-        blend = None
     unknown = [t for t in request.targets if t not in model.robots]
     if unknown:
         raise ConditioningError(
@@ -243,18 +248,10 @@ def condition_input(model, request, max_phase: float | None = None) -> Condition
 
 def generate(model, condition: ConditionInput, points: int) -> dict[str, GeneratedTrajectory]:
     """Every target's trajectory over phase 0..1 in `points` steps, timed by its demonstrated duration
-    (as CorrespondenceModel.transfer does for one source)."""
-    from corr_transfer.model.correspondence import ConditioningError
+    (correspondence.generate_from: as CorrespondenceModel.transfer does for one source)."""
+    from corr_transfer.model.correspondence import generate_from
 
-    grid = np.linspace(0.0, 1.0, max(2, int(points)))
-    if condition.weights is not None:
-        try:
-            result = model.predict(condition.observations, grid, weights=condition.weights, robots=condition.targets)
-        except TypeError:  # a model average (ModelEnsemble) takes no weights
-            raise ConditioningError("blend weights need a single model file, not an average of several") from None
-    else:
-        result = model.predict(condition.observations, grid, robots=condition.targets)
-    return {n: GeneratedTrajectory(n, grid, grid * model.durations[n], mean, std) for n, (mean, std) in result.items()}
+    return generate_from(model, condition.observations, max(2, int(points)), condition.weights, condition.targets)
 
 
 # --------------------------------------------------------------------------- trajectories out

@@ -12,7 +12,8 @@ robots, kinds, joints and state/command topics and may add what a real robot nee
 (robots.py: controllers, cmd_vel_topic, velocity and acceleration limits, max_start_jump).
 
 Subscribes (while active)
-    <source state_topic>    sensor_msgs/JointState or nav_msgs/Odometry (sensor-data QoS).
+    <source state_topic>    sensor_msgs/JointState or nav_msgs/Odometry (sensor-data QoS); with
+                            `sources`, one subscription per source robot, each on its own time line.
                             The first observation after a reset is phase 0; a stamp maps to
                             phase by the source's demonstrated duration in the model
                             (model.phase_of). Bad messages (NaN, missing joints, empty,
@@ -78,13 +79,16 @@ Publishes (while active), for every robot of the model but the source
 Services (std_srvs/Trigger unless said; in every lifecycle state, answering why not when not active)
     ~/condition   condition on the observations since the last reset and publish; the
                   response says what was published, or why nothing was (no model, no
-                  observations, inactive, ...): success=false, never a crash.
+                  observations, inactive, ...): success=false, never a crash. With several
+                  `sources`, their latents blend by `source_weights` (default: each source's
+                  share of the observations conditioned on); a source with no observations
+                  yet is left out, and the response says so.
     ~/reset       forget the observations; the next one is phase 0 again.
     ~/reload      read the `model` file again (e.g. after retraining); keeps the observations.
     ~/condition_observations   corr_transfer_interfaces/srv/Condition, only where that package is
                   built (otherwise the node says so once and has no such service): the
                   observations come in the request (one robot, or several blended by their
-                  `weight`s, equal shares when all are 0), and the response holds every target's
+                  `weight`s, by observation counts when all are 0), and the response holds every target's
                   JointTrajectory or Path with its TrajectoryStd, in the model's robot order. The
                   observations the node holds are neither used nor cleared; stamps are not
                   checked against the node's clock (a recording may be passed), only for phase.
@@ -97,12 +101,14 @@ Services (std_srvs/Trigger unless said; in every lifecycle state, answering why 
                   and change nothing. Counted in the status's conditionings and timings.
     ~/change_state, ~/get_state, ...   the lifecycle services (lifecycle_msgs).
 
-Parameters (config/transfer_node.yaml): `model`, `source`, `online` and the tuning below,
+Parameters (config/transfer_node.yaml): `model`, `source` (or `sources` and `source_weights`), `online`
+and the tuning below,
 with ranges and choices in their descriptors; those unsafe to change at run time are
 read-only. A set-parameters call is validated as a whole before anything is applied (with
 SetParametersAtomically, all or nothing; the plain SetParameters service sets each
-parameter alone, as ROS defines it). Setting `model`, `source` or `robots` at run time
-swaps them without restarting; one that cannot be loaded is refused and the old one kept.
+parameter alone, as ROS defines it). Setting `model`, `source`, `sources`, `source_weights` or
+`robots` at run time swaps them without restarting; one that cannot be loaded is refused and the
+old one kept.
 """
 
 from __future__ import annotations
@@ -127,13 +133,19 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from corr_transfer.data.approach import check_velocities, start_from
-from corr_transfer.data.conditioning import nearest_indices, parse_phases
+from corr_transfer.data.conditioning import nearest_indices, parse_names, parse_phases, parse_weights
 from corr_transfer.data.limits import POLICIES, check_trajectory
 from corr_transfer.data.states import StateError, stamp_seconds, state_from_message, unwrap_yaw
 from corr_transfer.data.tracking import DONE, PathTracker, TrackerLimits, TrackerSettings
 from corr_transfer.data.trajectory import build_command
 from corr_transfer.model.checkpoint import ModelFileError
-from corr_transfer.model.correspondence import ConditioningError, CorrespondenceModel
+from corr_transfer.model.correspondence import (
+    ConditioningError,
+    CorrespondenceModel,
+    blend_text,
+    check_weights,
+    generate_from,
+)
 from corr_transfer.model.ensemble import ModelEnsemble, load_models
 from corr_transfer.nodes import interfaces
 from corr_transfer.nodes.common import (
@@ -161,6 +173,8 @@ MAX_POINTS = 100000  # the `points` parameter's maximum, also for Condition requ
 # Parameters held under another attribute name (self.model is the loaded model).
 ATTRIBUTES = {"model": "model_path"}
 ONLINE_STARTS = ("first_publication", "first_observation")
+# Parameters a change of which loads and checks the model and its sources again (_prepare, _apply).
+SOURCE_PARAMETERS = ("model", "source", "robots", "sources", "source_weights")
 CONTROLLER_INTERFACES = ("topic", "action")
 
 
@@ -215,6 +229,25 @@ class ObservationBuffer:
 
 
 @dataclasses.dataclass
+class SourceStream:
+    """One source robot's observations since the last reset, on its own time line (its first
+    observation is its phase 0), and its subscription."""
+
+    robot: Robot
+    buffer: ObservationBuffer
+    subscription: object = None
+    t0: float | None = None
+    last_stamp: float = -math.inf
+    past_end_warned: bool = False
+
+    def clear(self) -> int:
+        count = len(self.buffer)
+        self.buffer.clear()
+        self.t0, self.last_stamp, self.past_end_warned = None, -math.inf, False
+        return count
+
+
+@dataclasses.dataclass
 class TargetState:
     """A target robot's latest state: stamp (s, node clock), state, when it was taken (steady s)."""
 
@@ -236,12 +269,11 @@ class TransferNode(LifecycleNode):
         self.robot_set: RobotSet | None = None  # the deployed robot set (model's, or the `robots` file)
         self.model_error = "not configured"
         self.lifecycle = "unconfigured"
-        self._buffer = ObservationBuffer(self.buffer_size)
-        self._t0: float | None = None
+        self._streams: dict[str, SourceStream] = {}  # source robot -> its observations, in the sources' order
+        self._capacity = ObservationBuffer(self.buffer_size).capacity  # each source's
         self._online_origin: float | None = None
         self._start_states: dict[str, np.ndarray | None] = {}
         self._reset()  # the rest of the per-task state, as a reset leaves it
-        self._subscription = None
         self._target_subs: dict[str, object] = {}
         self._current: dict[str, TargetState] = {}
         self._pubs: dict[tuple[str, str], object] = {}  # (topic, type) -> publisher
@@ -319,6 +351,18 @@ class TransferNode(LifecycleNode):
             "path of the model file (.safetensors) to transfer with; several, comma-separated: their average",
         )
         p("source", "", "name of the source robot, as in the model's robot set")
+        p(
+            "sources",
+            "",
+            "several source robots, comma-separated (e.g. arm2,base): one subscription each, their latents "
+            "blended; empty: `source` alone",
+        )
+        p(
+            "source_weights",
+            "",
+            "blend weights of `sources`, NAME=W,... (one positive number each, normalised to sum 1); "
+            "empty: each source's share of the observations conditioned on",
+        )
         p(
             "robots",
             "",
@@ -436,7 +480,7 @@ class TransferNode(LifecycleNode):
             "buffer_size": p(
                 "buffer_size",
                 20000,
-                "most observations held; beyond, every second one is dropped",
+                "most observations held per source; beyond, every second one is dropped",
                 True,
                 minimum=16,
                 maximum=10_000_000,
@@ -510,6 +554,16 @@ class TransferNode(LifecycleNode):
                     parse_phases(str(value))
                 except ValueError as exc:
                     return str(exc)
+            elif name == "sources" and str(value).strip():
+                try:
+                    parse_names(str(value), name)
+                except ValueError as exc:
+                    return str(exc)
+            elif name == "source_weights":
+                try:
+                    parse_weights(str(value), name)
+                except ValueError as exc:
+                    return str(exc)
             elif name == "online_start" and value not in ONLINE_STARTS:
                 return f"online_start must be one of {', '.join(ONLINE_STARTS)}, got '{value}'"
             elif name == "limit_policy" and value not in POLICIES:
@@ -525,12 +579,16 @@ class TransferNode(LifecycleNode):
         values = {p.name: p.value for p in params}
         why = self._check_values(values)
         prepared = None
-        if why is None and self.lifecycle in ("inactive", "active") and {"model", "source", "robots"} & set(values):
+        if why is None and self.lifecycle in ("inactive", "active") and set(SOURCE_PARAMETERS) & set(values):
             path = str(values.get("model", self.model_path))
             source = str(values.get("source", self.source))
             robots = str(values.get("robots", self.robots))
+            sources = str(values.get("sources", self.sources))
+            weights = str(values.get("source_weights", self.source_weights))
             try:
-                prepared = self._prepare(path, source, robots, force="model" in values)
+                prepared = self._prepare(
+                    path, source, robots, force="model" in values, sources=sources, weights=weights
+                )
             except ValueError as exc:
                 why = str(exc)
         if why is not None:
@@ -539,7 +597,7 @@ class TransferNode(LifecycleNode):
             return SetParametersResult(successful=False, reason=why)
         for name, value in values.items():
             attr = ATTRIBUTES.get(name, name)
-            if prepared is not None and name in ("model", "source", "robots"):
+            if prepared is not None and name in SOURCE_PARAMETERS:
                 continue  # _apply below sets them, seeing what changed
             if hasattr(self, attr):
                 setattr(self, attr, type(getattr(self, attr))(value))
@@ -557,7 +615,7 @@ class TransferNode(LifecycleNode):
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         try:
-            model, path, source, robots_file, robots = self._prepare(
+            model, path, source, robots_file, robots, sources, weights = self._prepare(
                 self.model_path, self.source, self.robots, force=True
             )
         except ValueError as exc:
@@ -566,7 +624,7 @@ class TransferNode(LifecycleNode):
             self.get_logger().error(self.model_error)
             return TransitionCallbackReturn.FAILURE
         self.lifecycle = "inactive"
-        self._apply(model, path, source, robots_file, robots)
+        self._apply(model, path, source, robots_file, robots, sources, weights)
         if self.model_topic and self._model_sub is None:
             self._model_sub = self.create_subscription(String, self.model_topic, self._on_model_announced, LATCHED)
         return TransitionCallbackReturn.SUCCESS
@@ -638,9 +696,20 @@ class TransferNode(LifecycleNode):
 
     # ----------------------------------------------------------------- model and source
 
-    def _prepare(self, path: str, source: str, robots_file: str, force: bool = False):
-        """(model, path, source, robots file, deployed robot set) for these values, loaded and checked;
-        ValueError saying why not. Nothing is changed here."""
+    def _prepare(
+        self,
+        path: str,
+        source: str,
+        robots_file: str,
+        force: bool = False,
+        sources: str | None = None,
+        weights: str | None = None,
+    ):
+        """(model, path, source, robots file, deployed robot set, sources, source_weights) for these values
+        (`sources`, `weights` None: the node's), loaded and checked; ValueError saying why not. Nothing is
+        changed here."""
+        sources = self.sources if sources is None else sources
+        weights = self.source_weights if weights is None else weights
         model = self.model
         if force or path != self.model_path or model is None:
             model = None
@@ -663,23 +732,50 @@ class TransferNode(LifecycleNode):
                 if diffs:
                     raise ValueError(f"robot set {robots_file} does not match the model's: {'; '.join(diffs)}")
             robots = deployed
-        if model is not None and source and source not in model.robots:
-            raise ValueError(f"unknown source robot '{source}' (model has {', '.join(model.robots.names)})")
-        return model, path, source, robots_file, robots
+        names = self._source_names(source, sources)
+        if source and sources.strip() and source not in names:
+            raise ValueError(f"source '{source}' is not among sources ({sources}): empty `source` or list it there")
+        for name in names if model is not None else []:
+            if name not in model.robots:
+                raise ValueError(f"unknown source robot '{name}' (model has {', '.join(model.robots.names)})")
+        if model is not None and len(names) > 1 and len(names) == len(model.robots.names):
+            raise ValueError(f"sources name every robot of the model ({sources}): none is left to drive")
+        given = parse_weights(weights, "source_weights")
+        if given is not None:
+            check_weights(given, names, "source_weights")
+        return model, path, source, robots_file, robots, sources, weights
 
-    def _apply(self, model, path: str, source: str, robots_file: str, robots: RobotSet | None) -> None:
-        before = (self.source, self._source_key())
+    @staticmethod
+    def _source_names(source: str, sources: str) -> list[str]:
+        """The source robots: `sources` (comma-separated) when set, else `source` alone (ValueError: bad list)."""
+        if sources.strip():
+            return parse_names(sources, "sources")
+        return [source] if source else []
+
+    def _apply(
+        self,
+        model,
+        path: str,
+        source: str,
+        robots_file: str,
+        robots: RobotSet | None,
+        sources: str = "",
+        weights: str = "",
+    ) -> None:
+        before = self._source_keys()
         self.model, self.model_path, self.source, self.robots, self.robot_set = model, path, source, robots_file, robots
+        self.sources, self.source_weights = sources, weights
         if model is None:
             self.model_error = "no model: set the 'model' parameter to a model file"
-        elif not source:
+        elif not self._source_names(source, sources):
             self.model_error = f"no source: set the 'source' parameter to one of {', '.join(model.robots.names)}"
         else:
             self.model_error = ""
         self._setup_outputs()
         if self.lifecycle == "active":
-            self._setup_inputs(resubscribe=before != (self.source, self._source_key()))
-        elif before != (self.source, self._source_key()):
+            self._setup_inputs(resubscribe=before != self._source_keys())
+        elif before != self._source_keys():
+            self._streams = {}  # none subscribed while not active: made again on activate
             self._reset()
         if model is None:
             self.get_logger().warning(self.model_error)
@@ -694,16 +790,26 @@ class TransferNode(LifecycleNode):
             + (f"; robot set {robots_file}" if robots_file else "")
         )
 
-    def _source_key(self) -> tuple[str, str] | None:
-        if self.model is None or self.source not in self.model.robots:
+    def _source_keys(self) -> tuple[tuple[str, str, str], ...] | None:
+        """(name, state topic, state type) of every source robot, or None while there is none or one is
+        not the model's."""
+        try:
+            names = self._source_names(self.source, self.sources)
+        except ValueError:
             return None
-        robot = self.model.robots[self.source]
-        return robot.state_topic, robot.state_type
+        if self.model is None or not names or any(n not in self.model.robots for n in names):
+            return None
+        return tuple((n, self.model.robots[n].state_topic, self.model.robots[n].state_type) for n in names)
+
+    def _source_label(self) -> str:
+        """The sources as the parameters name them: `sources`, or `source`."""
+        return self.sources if self.sources.strip() else self.source
 
     def _targets(self) -> list[Robot]:
-        if self.robot_set is None or self._source_key() is None:
+        keys = self._source_keys()
+        if self.robot_set is None or keys is None:
             return []
-        return [r for r in self.robot_set if r.name != self.source]
+        return [r for r in self.robot_set if r.name not in {k[0] for k in keys}]
 
     def _setup_outputs(self) -> None:
         """Publishers for every target's outputs (created at configure; output is let out only while active)."""
@@ -773,37 +879,37 @@ class TransferNode(LifecycleNode):
                 self._action_clients[name] = ActionClient(self, self._follow_joint_trajectory, name)
 
     def _setup_inputs(self, resubscribe: bool) -> None:
-        """The source's subscription (resubscribed when it changed) and every target's state subscription."""
+        """Each source's subscription (resubscribed when they changed) and every target's state subscription."""
         if resubscribe:
-            if self._subscription is not None:
-                self.destroy_subscription(self._subscription)
-                self._subscription = None
+            for stream in self._streams.values():
+                if stream.subscription is not None:
+                    self.destroy_subscription(stream.subscription)
+            self._streams = {}
             self._reset()
-            if self._source_key() is not None:
-                robot = self.model.robots[self.source]
-                # Sensor-data QoS (best effort, volatile), with room to absorb a conditioning's pause.
-                qos = QoSProfile(
-                    history=HistoryPolicy.KEEP_LAST,
-                    depth=max(1, self.queue_depth),
-                    reliability=SENSOR.reliability,
-                    durability=SENSOR.durability,
-                )
-                topic = robot.state_topic
-                self._subscription = self.create_subscription(
-                    message_class(robot.state_type),
+            # Sensor-data QoS (best effort, volatile), with room to absorb a conditioning's pause.
+            qos = QoSProfile(
+                history=HistoryPolicy.KEEP_LAST,
+                depth=max(1, self.queue_depth),
+                reliability=SENSOR.reliability,
+                durability=SENSOR.durability,
+            )
+            targets = [f"{r.name} on {r.command_topic}" for r in self._targets()]
+            for name, topic, state_type in self._source_keys() or ():
+                stream = SourceStream(self.model.robots[name], ObservationBuffer(self.buffer_size))
+                stream.subscription = self.create_subscription(
+                    message_class(state_type),
                     topic,
-                    self._on_state,
+                    lambda msg, stream=stream: self._on_state(stream, msg),
                     qos,
                     event_callbacks=SubscriptionEventCallbacks(
-                        matched=lambda status: self.get_logger().info(
+                        matched=lambda status, topic=topic: self.get_logger().info(
                             f"{topic}: {status.current_count} publisher(s) matched"
                         )
                     ),
                 )
-                targets = [f"{r.name} on {r.command_topic}" for r in self._targets()]
+                self._streams[name] = stream
                 self.get_logger().info(
-                    f"source '{robot.name}': listening on {robot.state_topic} "
-                    f"({robot.state_type}); targets: {'; '.join(targets)}"
+                    f"source '{name}': listening on {topic} ({state_type}); targets: {'; '.join(targets)}"
                 )
         wanted = {r.name: r for r in self._targets()}
         for name in list(self._target_subs):
@@ -824,9 +930,10 @@ class TransferNode(LifecycleNode):
                 self._target_subs[name] = (robot.state_topic, sub)
 
     def _teardown_inputs(self) -> None:
-        if self._subscription is not None:
-            self.destroy_subscription(self._subscription)
-            self._subscription = None
+        for stream in self._streams.values():
+            if stream.subscription is not None:
+                self.destroy_subscription(stream.subscription)
+                stream.subscription = None
         for _, sub in self._target_subs.values():
             self.destroy_subscription(sub)
         self._target_subs.clear()
@@ -856,15 +963,11 @@ class TransferNode(LifecycleNode):
     # ------------------------------------------------------------------- observations
 
     def _reset(self) -> int:
-        count = len(self._buffer)
-        self._buffer.clear()
-        self._t0 = None
+        count = sum(stream.clear() for stream in self._streams.values())
         self._online_origin = None
         self._start_states = {}
-        self._last_stamp = -math.inf
         self._skipped = 0
         self._last_skip = ""
-        self._past_end_warned = False
         self._dirty = False
         return count
 
@@ -880,9 +983,9 @@ class TransferNode(LifecycleNode):
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def _on_state(self, msg) -> None:
-        model, robot = self.model, self.model.robots[self.source] if self.model and self.source else None
-        if robot is None or self.lifecycle != "active":
+    def _on_state(self, stream: SourceStream, msg) -> None:
+        model, robot = self.model, stream.robot
+        if model is None or self.lifecycle != "active" or self._streams.get(robot.name) is not stream:
             return
         try:
             stamp, state = state_from_message(robot, msg)
@@ -911,30 +1014,30 @@ class TransferNode(LifecycleNode):
                     f"after the node's clock (max_stamp_lead {self.max_stamp_lead:g} s)",
                 )
                 return
-        if stamp <= self._last_stamp:
+        if stamp <= stream.last_stamp:
             self._skip(
                 "order",
                 f"skipped a message on {robot.state_topic} stamped {stamp:.6f} s, "
-                f"not after the last one ({self._last_stamp:.6f} s)",
+                f"not after the last one ({stream.last_stamp:.6f} s)",
             )
             return
-        if self._t0 is None:
-            self._t0 = stamp
+        if stream.t0 is None:
+            stream.t0 = stamp
             self.get_logger().info(f"first observation of '{robot.name}' at {stamp:.3f} s: phase 0")
-        elapsed = stamp - self._t0
+        elapsed = stamp - stream.t0
         if float(model.phase_of(robot.name, elapsed)) > self.max_phase:
-            if not self._past_end_warned:
+            if not stream.past_end_warned:
                 self.get_logger().warning(
                     f"'{robot.name}' has run {elapsed:.2f} s, past phase {self.max_phase} of its demonstrated "
                     f"{model.durations[robot.name]:.2f} s: skipping later observations until ~/reset"
                 )
-                self._past_end_warned = True
+                stream.past_end_warned = True
             self._skipped += 1
             return
-        if robot.kind == MOBILE and len(self._buffer):  # keep yaw continuous across +-pi
-            state = unwrap_yaw(robot, np.stack([self._buffer.last_state(), state]))[1]
-        self._last_stamp = stamp
-        self._buffer.append(elapsed, state)
+        if robot.kind == MOBILE and len(stream.buffer):  # keep yaw continuous across +-pi
+            state = unwrap_yaw(robot, np.stack([stream.buffer.last_state(), state]))[1]
+        stream.last_stamp = stamp
+        stream.buffer.append(elapsed, state)
         self._dirty = True
         self._received += 1
         # Receive lag (the clock when the message was taken minus its stamp): meaningful when both use one clock.
@@ -999,27 +1102,43 @@ class TransferNode(LifecycleNode):
         model = self.model
         if model is None or self.model_error:
             return False, self.model_error or "no model loaded"
-        robot = model.robots[self.source]
-        if len(self._buffer) == 0:
+        held = [s for s in self._streams.values() if len(s.buffer)]
+        if not held:
             extra = (
                 f" ({self._skipped} message(s) skipped as unusable; last: {self._last_skip})" if self._skipped else ""
             )
-            return False, (f"no observations of '{robot.name}' on {robot.state_topic} since the last reset" + extra)
+            watched = " or ".join(f"'{s.robot.name}' on {s.robot.state_topic}" for s in self._streams.values())
+            return False, (f"no observations of {watched or 'any source'} since the last reset" + extra)
         start = time.perf_counter()
-        elapsed, states = self._buffer.arrays()
-        phases = model.phase_of(robot.name, elapsed)
         try:
-            idx = nearest_indices(phases, parse_phases(self.condition_phases))
+            wanted = parse_phases(self.condition_phases)
+            weights = parse_weights(self.source_weights, "source_weights")
         except ValueError as exc:
             return False, str(exc)
-        if len(idx) > self.max_conditioning > 0:
-            idx = idx[np.unique(np.linspace(0, len(idx) - 1, self.max_conditioning).round().astype(int))]
+        observations, used = {}, []
+        for stream in held:  # each source on its own time line, bounded alone
+            name, (elapsed, states) = stream.robot.name, stream.buffer.arrays()
+            phases = model.phase_of(name, elapsed)
+            idx = nearest_indices(phases, wanted)
+            if len(idx) > self.max_conditioning > 0:
+                idx = idx[np.unique(np.linspace(0, len(idx) - 1, self.max_conditioning).round().astype(int))]
+            observations[name] = (phases[idx], states[idx])
+            span = f"phase {phases[0]:.2f}..{phases[-1]:.2f}"
+            used.append(f"{len(idx)} of {len(stream.buffer)} observation(s) of '{name}' ({span})")
+        blend = {n: w for n, w in weights.items() if n in observations} if weights and len(held) > 1 else None
         try:
-            trajectories = model.transfer(robot.name, phases[idx], states[idx], points=max(2, self.points))
+            trajectories = generate_from(
+                model, observations, max(2, self.points), blend, targets=[r.name for r in self._targets()]
+            )
         except ConditioningError as exc:
             return False, f"cannot condition: {exc}"
+        if len(held) > 1:
+            used[-1] += f" ({blend_text(observations, blend, 'source_weights')})"
+        silent = [f"'{n}'" for n, s in self._streams.items() if not len(s.buffer)]
+        if silent:
+            used[-1] += f" (none of {', '.join(silent)} since the last reset: left out)"
         if online and self.online_start == "first_observation":
-            start_seconds = float(self._t0)
+            start_seconds = min(float(s.t0) for s in held)
         elif online and self._online_origin is not None:
             start_seconds = self._online_origin
         else:
@@ -1030,8 +1149,7 @@ class TransferNode(LifecycleNode):
         took = self._count_conditioning(start)
         self._dirty = False
         text = (
-            f"conditioned on {len(idx)} of {len(self._buffer)} observation(s) of '{robot.name}' "
-            f"(phase {phases[0]:.2f}..{phases[-1]:.2f}) in {took:.1f} ms; "
+            f"conditioned on {', '.join(used)} in {took:.1f} ms; "
             + (f"published {'; '.join(published)}" if published else "published nothing")
             + (f"; {'; '.join(notes)}" if notes else "")
         )
@@ -1314,10 +1432,11 @@ class TransferNode(LifecycleNode):
             drivable = {r.name for r in self._targets()}
             missing = [n for n in condition.targets if n not in drivable]
             if missing:
+                sources, label = {k[0] for k in self._source_keys() or ()}, self._source_label()
                 why = (
-                    f"it is the node's source '{self.source}'"
-                    if missing == [self.source]
-                    else f"the node drives {', '.join(sorted(drivable)) or 'no robot'} (source '{self.source}')"
+                    f"it is the node's source '{missing[0]}'"
+                    if len(missing) == 1 and missing[0] in sources
+                    else f"the node drives {', '.join(sorted(drivable)) or 'no robot'} (source '{label}')"
                 )
                 return (
                     False,
@@ -1361,11 +1480,7 @@ class TransferNode(LifecycleNode):
         observed = ", ".join(
             f"{k} of {n} observation(s) of '{name}' (phase {lo:.2f}..{hi:.2f})" for name, (k, n, lo, hi) in used.items()
         )
-        blend = (
-            " (latents blended by weights " + ", ".join(f"{n} {w:g}" for n, w in condition.weights.items()) + ")"
-            if condition.weights
-            else (" (latents in equal shares)" if len(used) > 1 else "")
-        )
+        blend = f" ({blend_text(condition.observations, condition.weights)})" if len(used) > 1 else ""
         verb = "published" if request.publish else "generated (not published)"
         text = (
             f"conditioned on {observed}{blend} in {took:.1f} ms; "
@@ -1395,15 +1510,15 @@ class TransferNode(LifecycleNode):
 
         record = {
             "model": self.model_path,
-            "source": self.source,
+            "source": self._source_label(),
             "online": self.online,
             "lifecycle": self.lifecycle,
-            "held": len(self._buffer),
+            "held": self._held(),
             "received": self._received,
             "skipped": self._skipped,
             # Publishers of the source topic matched now: 0 means nothing this node would hear.
-            "source_publishers": self._subscription.get_publisher_count() if self._subscription else 0,
-            "decimations": self._buffer.decimations,
+            "source_publishers": self._source_publishers(),
+            "decimations": sum(s.buffer.decimations for s in self._streams.values()),
             "conditionings": self.conditionings,
             "lag_s": stats(lags),
             "condition_ms": stats(times),
@@ -1413,7 +1528,7 @@ class TransferNode(LifecycleNode):
         if self._status_typed_pub is not None:  # the same record, typed, with what the JSON leaves out
             typed = {
                 **record,
-                "buffer_capacity": self._buffer.capacity,
+                "buffer_capacity": self._capacity,
                 "queue_depth": self.queue_depth,
                 "last_skip": self._last_skip,
                 "last_condition_ms": self._last_condition_ms,
@@ -1424,6 +1539,15 @@ class TransferNode(LifecycleNode):
                 interfaces.transfer_status(self._iface, typed, self._now(), state=self.lifecycle)
             )
 
+    def _held(self) -> int:
+        """Observations held, over every source."""
+        return sum(len(s.buffer) for s in self._streams.values())
+
+    def _source_publishers(self) -> int:
+        """Publishers matched now on the least-heard source's state topic (0: one this node would not hear)."""
+        counts = [s.subscription.get_publisher_count() if s.subscription else 0 for s in self._streams.values()]
+        return min(counts, default=0)
+
     def _diagnostics(self) -> list:
         entries = []
         loaded = self.model is not None
@@ -1431,7 +1555,7 @@ class TransferNode(LifecycleNode):
             level = DIAG_ERROR if self.model_error.startswith("configure failed") else DIAG_WARN
         else:
             level = DIAG_OK if loaded and not self.model_error else DIAG_WARN
-        message = f"{self.lifecycle}: " + (self.model_error or f"model loaded, source '{self.source}'")
+        message = f"{self.lifecycle}: " + (self.model_error or f"model loaded, source '{self._source_label()}'")
         entries.append(
             (
                 "model",
@@ -1442,7 +1566,7 @@ class TransferNode(LifecycleNode):
                     "model loaded": loaded,
                     "model": self.model_path or "none",
                     "method": getattr(self.model, "method", "") if loaded else "",
-                    "source": self.source,
+                    "source": self._source_label(),
                     "robot set": self.robots or ("the model's" if loaded else "none"),
                     "robots": ", ".join(self.robot_set.names) if self.robot_set else "",
                 },
@@ -1459,14 +1583,14 @@ class TransferNode(LifecycleNode):
                     "last condition latency (ms)": last if last is not None else "none",
                     "conditionings": self.conditionings,
                     "online": self.online,
-                    "observations held": len(self._buffer),
+                    "observations held": self._held(),
                     "buffer size": self.buffer_size,
                     "source queue depth": self.queue_depth,
                     "observations received": self._received,
                     "messages skipped": self._skipped,
                     "last skip": self._last_skip or "none",
-                    "buffer decimations": self._buffer.decimations,
-                    "source publishers": self._subscription.get_publisher_count() if self._subscription else 0,
+                    "buffer decimations": sum(s.buffer.decimations for s in self._streams.values()),
+                    "source publishers": self._source_publishers(),
                     "last result": self._last_result[:500] or "none",
                     "last error": self._error[0] or "none",
                 },
@@ -1497,10 +1621,13 @@ class TransferNode(LifecycleNode):
         return entries
 
     def _online_tick(self) -> None:
-        if not (self.online and self._dirty) or len(self._buffer) < max(1, self.min_observations):
+        if not (self.online and self._dirty) or self._held() < max(1, self.min_observations):
             return
-        if self.online_min_phase > 0 and self.model is not None and self.source in self.model.robots:
-            if float(self.model.phase_of(self.source, self._last_stamp - self._t0)) < self.online_min_phase:
+        if self.online_min_phase > 0 and self.model is not None:  # the furthest source's phase
+            reached = [
+                float(self.model.phase_of(n, s.last_stamp - s.t0)) for n, s in self._streams.items() if s.t0 is not None
+            ]
+            if max(reached, default=0.0) < self.online_min_phase:
                 return
         try:
             ok, text = self.condition(online=True)

@@ -16,6 +16,8 @@ nav_msgs/Odometry[] odometry
 # sample's phase is (stamp - Condition.start) over the robot's demonstrated duration in the model.
 float64[] phases
 
-# Blend weight of this robot's latent when several robots are observed (normalised to sum 1).
-# 0 for every robot: equal shares. With one robot it is ignored (p = 1, the paper's transfer).
+# Blend weight of this robot's latent when several robots are observed (normalised to sum 1):
+# positive for every observed robot, or 0 for every one: shares by observation counts (each robot's
+# number of observations conditioned on over all of them). With one robot it is ignored (p = 1, the
+# paper's transfer).
 float64 weight
