@@ -57,7 +57,6 @@ BAG_TYPES = SimpleNamespace(
     float_array=lambda values: np.asarray(values, dtype=np.float64),
 )
 
-_ZERO = QosTime(sec=0, nsec=0)
 _INFINITE = QosTime(sec=2147483647, nsec=4294967295)
 
 

@@ -105,13 +105,3 @@ def demonstrate(task: Task, start_time: float = 0.0) -> Demonstration:
             states = np.column_stack([q12, heading - q12.sum(axis=1)])
         trajectories[name] = RobotTrajectory(start_time + phases * duration, states)
     return Demonstration(task.label, trajectories)
-
-
-def forward_tip(name: str, states: np.ndarray) -> np.ndarray:
-    """Where a robot's state puts its tip in task space (base: its position / scale)."""
-    states = np.asarray(states)
-    if name == "base":
-        return states[:, :2] / BASE_SCALE
-    links = ARM2_LINKS if name == "arm2" else ARM3_LINKS
-    angles = np.cumsum(states, axis=1)
-    return np.stack([(np.cos(angles) * links).sum(axis=1), (np.sin(angles) * links).sum(axis=1)], axis=1)

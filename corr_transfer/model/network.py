@@ -227,13 +227,6 @@ class CorrespondenceNetwork(nn.Module):
             self.__dict__["_decoder_stack"] = cached
         return cached[2]
 
-    def forward(
-        self, obs: Sequence[torch.Tensor], masks: Sequence[torch.Tensor], weights: torch.Tensor, phases: torch.Tensor
-    ) -> list[tuple[torch.Tensor, torch.Tensor]]:
-        """Every robot's (mean, std) at `phases` from the blended latent."""
-        latent = self.blend(self.encode_all(obs, masks), weights)
-        return [self.decode(r, latent, phases) for r in range(self.robot_count)]
-
 
 # ------------------------------------------------------------------------------------------- inference
 

@@ -60,12 +60,6 @@ class Outcome:
         )
         return {k: getattr(self, k) for k in keys if getattr(self, k) is not None}
 
-    def snapshot_png(self, path: str | Path) -> Path:
-        """Write the final camera image (execute(..., snapshot=True)) as a PNG file."""
-        if self.image is None:
-            raise ValueError("no snapshot: call execute(..., snapshot=True)")
-        return write_png(path, self.image)
-
 
 def write_png(path: str | Path, rgb: np.ndarray) -> Path:
     """Save an RGB image as PNG (matplotlib's writer; no display needed)."""
