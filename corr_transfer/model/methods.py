@@ -32,15 +32,8 @@ def blend_weights(method: str, batch_size: int, robots: int, generator: torch.Ge
     """(B, R) weights p for one step: convex for blend, one-hot for binary.
 
     Drawn this way p is seldom near a corner of the simplex (4 robots: the largest share averages
-    0.42 and exceeds 0.8 in 0.3 % of samples; 2 robots: 0.69 and 25 %), though a transfer decodes
-    one robot's latent alone. Tried (Intel Xeon, 2026-12-18): a quarter of the samples with p
-    one-hot instead, seeds 0-2. B (4 robots), seeds 0 / 1: cup error cm base / hook / grasp / KUKA
-    4.8 / 5.0 / 2.6 / 10.6 and 2.8 / 5.4 / 2.5 / 2.8, against 2.3 / 5.4 / 1.9 / 3.7 and 2.8 / 5.2 /
-    2.6 / 3.8; from the base into the hook arm still 10.6 / 12.2 cm. C, base direction deg 3.27 /
-    1.26 / 4.40 against 2.85 / 2.88 / 2.28. A, test MSE arm 0.99 / 1.41 / 1.13e-4 against 1.41 /
-    1.86 / 1.27e-4, base 0.0075 / 0.0064 / 0.0077 against 0.0079 / 0.0060 / 0.0062; but left out
-    in turn (benchmarks/bench_leave_one_out.py --data A, seed 0) arm 0.00021 against 0.00020, base
-    0.0063 against 0.0053. Not kept: no better beyond the seeds' spread.
+    0.42), though a transfer decodes one robot's latent alone; mixing in one-hot samples was tried
+    and did no better beyond the seeds' spread (CHANGELOG.md, 2026-12-18).
     """
     if method == "blend":
         u = torch.rand(batch_size, robots, generator=generator)
