@@ -78,6 +78,7 @@ from corr_transfer.nodes.common import (
     Diagnostics,
     Throttle,
     declare,
+    declare_diagnostics_period,
     log_response,
     message_class,
     run,
@@ -176,16 +177,7 @@ class BridgeNode(Node):
         )
         if self.base_input not in BASE_INPUTS:
             raise ValueError(f"base_input must be one of {', '.join(BASE_INPUTS)}, got '{self.base_input}'")
-        diagnostics_period = float(
-            declare(
-                self,
-                "diagnostics_period",
-                1.0,
-                "seconds between /diagnostics messages (0: none)",
-                read_only=True,
-                minimum=0.0,
-            )
-        )
+        diagnostics_period = declare_diagnostics_period(self)
         if name not in sim.EXPERIMENTS:
             raise ValueError(f"unknown experiment '{name}' (choose from {', '.join(sim.EXPERIMENTS)})")
         self.experiment = sim.EXPERIMENTS[name]

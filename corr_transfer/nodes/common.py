@@ -203,6 +203,20 @@ def declare(
     return node.declare_parameter(name, default, descriptor).value
 
 
+def declare_diagnostics_period(node: Node) -> float:
+    """The read-only `diagnostics_period` parameter of a node that publishes /diagnostics (seconds; 0: none)."""
+    return float(
+        declare(
+            node,
+            "diagnostics_period",
+            1.0,
+            "seconds between /diagnostics messages (0: none)",
+            read_only=True,
+            minimum=0.0,
+        )
+    )
+
+
 # diagnostic_msgs/DiagnosticStatus levels
 DIAG_OK, DIAG_WARN, DIAG_ERROR, DIAG_STALE = 0, 1, 2, 3
 

@@ -74,6 +74,7 @@ from corr_transfer.nodes.common import (
     Diagnostics,
     Throttle,
     declare,
+    declare_diagnostics_period,
     log_response,
     message_class,
     resolve_config,
@@ -165,16 +166,7 @@ class RecorderNode(Node):
                 "transfer_node skip: missing joints, NaN, an orientation that is no rotation)",
             )
         )
-        diagnostics_period = float(
-            declare(
-                self,
-                "diagnostics_period",
-                1.0,
-                "seconds between /diagnostics messages (0: none)",
-                read_only=True,
-                minimum=0.0,
-            )
-        )
+        diagnostics_period = declare_diagnostics_period(self)
         self._throttle = Throttle()
         self._last_bag = ""  # the last ~/stop's outcome, for /diagnostics
         self._last_error = ""
