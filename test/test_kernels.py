@@ -65,7 +65,8 @@ def test_the_console_scripts_pin_the_kernels_before_their_command_loads_torch(tm
     else:
         assert out.split()[1] == "None"
     setup = (Path(__file__).resolve().parent.parent / "setup.py").read_text()
-    scripts = re.findall(r'"([\w-]+) = ([\w.]+):(\w+)"', setup)
+    console = setup.split('"console_scripts": [', 1)[1].split("]", 1)[0]  # not the other entry-point groups
+    scripts = re.findall(r'"([\w-]+) = ([\w.]+):(\w+)"', console)
     assert scripts and all(module == "corr_transfer.entry_points" for _, module, _ in scripts), scripts
     from corr_transfer import entry_points
 
