@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 LAUNCH = REPO / "launch"
 EXPECTED = {  # file -> the nodes it starts, in order
     "loop.launch.py": ["bridge_node", "recorder_node", "trainer_node", "transfer_node"],

@@ -33,7 +33,7 @@ from corr_transfer.data.repair import COMPLETE, EMPTY, IN_USE, REPAIRED, bag_pro
 
 ROBOTS = synthetic.robot_set()
 ARM, BASE = ROBOTS["arm2"], ROBOTS["base"]
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 
 def rosbags_count(bag: Path) -> dict[str, int]:

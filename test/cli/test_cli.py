@@ -229,7 +229,7 @@ def test_trainer_node_config_lists_every_setting_at_its_default():
     from corr_transfer import settings
     from corr_transfer.model.config import SearchConfig, TrainConfig
 
-    shipped = yaml.safe_load((Path(__file__).parents[1] / "config" / "trainer_node.yaml").read_text())
+    shipped = yaml.safe_load((Path(__file__).resolve().parents[2] / "config" / "trainer_node.yaml").read_text())
     params = shipped["trainer_node"]["ros__parameters"]
     specs = settings.specs(TrainConfig) + settings.specs(SearchConfig)
     assert {s.name: params.get(s.name, "(missing)") for s in specs} == {
