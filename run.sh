@@ -113,6 +113,7 @@ case "$cmd" in
         setup
         ruff check .                # the linter and the formatter over the whole tree (pyproject.toml)
         ruff format --check .
+        mypy                        # the core's types (files and settings: pyproject.toml)
         exec python -m pytest "$@"
         ;;
     shell)

@@ -190,7 +190,7 @@ class BagWriter:
     # ---------------------------------------------------------------- messages
 
     def write(self, topic: str, msg, stamp_ns: int) -> None:
-        self.write_raw(topic, TYPESTORE.serialize_cdr(msg, self._topic(topic).msgtype), stamp_ns)
+        self.write_raw(topic, bytes(TYPESTORE.serialize_cdr(msg, self._topic(topic).msgtype)), stamp_ns)
 
     def write_raw(
         self, topic: str, data: bytes, stamp_ns: int, publish_ns: int | None = None, sequence: int | None = None

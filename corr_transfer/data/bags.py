@@ -21,7 +21,7 @@ from rosbags.typesys import Stores, get_typestore
 try:
     import fcntl
 except ImportError:  # not POSIX: no cross-process lock, so recovery cannot tell a live writer (see try_lock)
-    fcntl = None
+    fcntl = None  # type: ignore[assignment]
 
 TASK_KEY = "corr_transfer.task"
 PARTIAL_SUFFIX = ".partial"  # a bag being written, or left behind by a writer that died

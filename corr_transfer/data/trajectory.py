@@ -95,13 +95,13 @@ def command_to_arrays(robot: Robot, msg) -> tuple[np.ndarray, np.ndarray]:
         if not msg.poses:
             return np.zeros(0), np.zeros((0, 3))
         stamps = np.array([p.header.stamp.sec + p.header.stamp.nanosec * 1e-9 for p in msg.poses])
-        states = []
+        poses = []
         for p in msg.poses:
             q = p.pose.orientation
-            states.append([p.pose.position.x, p.pose.position.y, yaw_from_quaternion(q.x, q.y, q.z, q.w)])
-        states = np.array(states)
-        states[:, 2] = np.unwrap(states[:, 2])
-        return stamps - stamps[0], states
+            poses.append([p.pose.position.x, p.pose.position.y, yaw_from_quaternion(q.x, q.y, q.z, q.w)])
+        path = np.array(poses)
+        path[:, 2] = np.unwrap(path[:, 2])
+        return stamps - stamps[0], path
     order = [list(msg.joint_names).index(j) for j in robot.joints]
     times = np.array([p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in msg.points])
     states = np.array([[p.positions[i] for i in order] for p in msg.points]).reshape(len(times), -1)

@@ -151,6 +151,7 @@ def fit_ridge(x: np.ndarray, y: np.ndarray, penalties: np.ndarray = RIDGE_PENALT
         score = float(((loo / y_scale) ** 2).mean())
         if best is None or score < best[0]:
             best = (score, lam, shrink, loo)
+    assert best is not None  # penalties is never empty
     _, lam, shrink, loo = best
     weights = vt.T @ ((shrink / s)[:, None] * uty)
     return RidgeFit(x_mean, x_scale, y_mean, weights, lam, np.sqrt((loo**2).mean(axis=0)))

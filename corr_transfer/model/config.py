@@ -13,14 +13,14 @@ from __future__ import annotations
 
 import shlex
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from corr_transfer import settings
-from corr_transfer.model.methods import METHODS
-from corr_transfer.model.network import AGGREGATIONS, DECODER_LAYERS, ENCODER_LAYERS
-from corr_transfer.model.normalization import NORMALIZATIONS
+from corr_transfer.model.methods import Method
+from corr_transfer.model.network import DECODER_LAYERS, ENCODER_LAYERS, Aggregation
+from corr_transfer.model.normalization import Normalization
 
 Layers = tuple[int, ...]
 
@@ -30,7 +30,7 @@ class TrainConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
 
-    method: Literal[METHODS] = Field(
+    method: Method = Field(
         "blend",
         description="blend: the paper's convex combination; binary: p one-hot; acnmp: separate latents "
         "with an alignment loss",
@@ -102,7 +102,7 @@ class TrainConfig(BaseModel):
     decoder_layers: Layers = Field(
         DECODER_LAYERS, description="each decoder's hidden layer sizes (default: the paper's)"
     )
-    aggregation: Literal[AGGREGATIONS] = Field(
+    aggregation: Aggregation = Field(
         "mean",
         description="how each encoder pools its observations: mean (the paper's) or weighted (by a learned "
         "score per observation)",
@@ -122,7 +122,7 @@ class TrainConfig(BaseModel):
         "weights varying with the phase over K bumps, so the network can represent a linear "
         "regression (0: none, the paper's)",
     )
-    normalization: Literal[NORMALIZATIONS] = Field(
+    normalization: Normalization = Field(
         "state",
         description="state: each dimension's mean and std; task: deviations from the mean demonstration, "
         "scaled by the spread between demonstrations; centred: deviations from the mean demonstration at each "

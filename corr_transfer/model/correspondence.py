@@ -49,7 +49,7 @@ class CorrespondenceModel:
         mask = np.zeros((len(observations), width), dtype=np.float32)
         norm, spec = self.normalizers[robot], self.robots.robots[robot]
         for b, (o, n) in enumerate(zip(observations, counts)):
-            if n:
+            if o is not None and n:
                 phases = np.asarray(o[0], dtype=np.float64)
                 # A base's heading on the turn the model was trained on, whichever turn it was read on.
                 states = align_yaw(spec, o[1], norm.mean_at(phases))

@@ -82,7 +82,8 @@ def held_out_scores(
     names = model.robots.names
     seen = grid[evenly_spaced(len(grid), observations).numpy()]
     truth = {n: np.stack([d.trajectories[n].at_phases(grid) for d in demos]) for n in names}
-    errors, z = [], {n: [] for n in names}
+    errors: list[float] = []
+    z: dict[str, list] = {n: [] for n in names}
     for source in names:
         conditions = [{source: (seen, d.trajectories[source].at_phases(seen))} for d in demos]
         targets = [n for n in names if n != source]

@@ -74,8 +74,8 @@ def extended_robot_set(old: RobotSet, new: Robot, paired: RobotSet) -> RobotSet:
 def _grown_network(old: CorrespondenceNetwork, new_state_size: int) -> CorrespondenceNetwork:
     """The old network with one more robot appended: its weights copied, the new robot's drawn afresh."""
     sizes = [*old.state_sizes, new_state_size]
-    encoder = [m.out_features for m in old.encoders[0] if isinstance(m, torch.nn.Linear)]
-    decoder = [m.out_features for m in old.decoders[0] if isinstance(m, torch.nn.Linear)][:-1]
+    encoder = [m.out_features for m in old.encoder(0) if isinstance(m, torch.nn.Linear)]
+    decoder = [m.out_features for m in old.decoder(0) if isinstance(m, torch.nn.Linear)][:-1]
     grown = CorrespondenceNetwork(sizes, encoder, decoder, old.aggregation, old.phase_features, old.linear_paths)
     new_index = len(sizes) - 1
     missing, unexpected = grown.load_state_dict(old.state_dict(), strict=False)
@@ -209,7 +209,7 @@ def extend_model(
             if on_step is not None and not on_step(config.steps, status):
                 break
     if best_state is None:
-        best_step = history["step"][-1]
+        best_step = int(history["step"][-1])
     else:
         network.load_state_dict(best_state)
     for p in network.parameters():

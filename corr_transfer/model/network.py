@@ -22,6 +22,7 @@ import math
 import threading
 from collections.abc import Sequence
 from itertools import islice
+from typing import Any, Literal, cast, get_args
 
 import torch
 from torch import nn
@@ -34,7 +35,8 @@ MIN_STD = 1e-3  # keeps the likelihood finite where a dimension never varies
 # mean divides what one telling observation says by the number of observations, which varies
 # from 1 to max_observations in training: the decoder then sees the same task's latent at
 # different strengths and falls back towards the demonstrations' mean.
-AGGREGATIONS = ("mean", "weighted")
+Aggregation = Literal["mean", "weighted"]
+AGGREGATIONS: tuple[str, ...] = get_args(Aggregation)
 SCORE_LAYERS = (32,)  # the scoring MLP's hidden layers (its output is one score)
 
 
@@ -122,6 +124,12 @@ class CorrespondenceNetwork(nn.Module):
     def robot_count(self) -> int:
         return len(self.state_sizes)
 
+    def encoder(self, robot: int) -> nn.Sequential:
+        return cast(nn.Sequential, self.encoders[robot])
+
+    def decoder(self, robot: int) -> nn.Sequential:
+        return cast(nn.Sequential, self.decoders[robot])
+
     def encode(self, robot: int, obs: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """The (weighted) mean latent over a robot's observations.
 
@@ -173,8 +181,8 @@ class CorrespondenceNetwork(nn.Module):
         """
         # The latent is shared by all T phases: apply the first layer's latent part
         # once per sample and add the phase columns, which is exact and T times cheaper.
-        decoder = self.decoders[robot]
-        first: nn.Linear = decoder[0]
+        decoder = self.decoder(robot)
+        first = cast(nn.Linear, decoder[0])
         n = self.latent_size
         if self.phase_features == 0:  # the paper's decoder, bit for bit as before phase features existed
             timed = phases.unsqueeze(-1) * first.weight[:, -1]
@@ -182,7 +190,7 @@ class CorrespondenceNetwork(nn.Module):
             timed = phase_encoding(phases, self.phase_features) @ first.weight[:, n:].T
         h = (latent @ first.weight[:, :n].T).unsqueeze(1) + timed + first.bias
         out = h
-        last: nn.Linear = decoder[-1]
+        last = cast(nn.Linear, decoder[-1])
         for layer in islice(decoder, 1, len(decoder) - 1):  # not decoder[1:]: slicing builds a new module
             out = layer(out)
         if detach_std:
@@ -274,7 +282,7 @@ class DecoderStack:
         with torch.no_grad():
             self._linears = [
                 [(m.weight.detach().clone(), m.bias.detach().clone()) for m in d if isinstance(m, nn.Linear)]
-                for d in network.decoders
+                for d in map(network.decoder, range(network.robot_count))
             ]
             self._paths = [p.detach().clone() for p in network.decoder_paths] if self.linear_paths else []
         self._latent_size = n
@@ -293,7 +301,7 @@ class DecoderStack:
         n, width = self._latent_size, self.width
         layers = [self._linears[r] for r in robots]
         first = [ls[0] for ls in layers]
-        out = {
+        out: dict[str, Any] = {
             "w_latent": torch.stack([w[:, :n].T for w, _ in first]).contiguous(),  # (R, H, N1)
             "w_phase": torch.stack([w[:, n:].T for w, _ in first]).contiguous(),  # (R, P, N1)
             "b_first": torch.stack([b for _, b in first]).unsqueeze(1).contiguous(),  # (R, 1, N1)

@@ -28,6 +28,7 @@ Three kinds (TrainConfig.normalization):
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal, cast, get_args
 
 import numpy as np
 
@@ -39,7 +40,8 @@ CONSTANT_STD = 1e-3
 # "task": a dimension whose demonstrations hardly differ is scaled by at least this share of
 # its overall std, so that simulator noise in it is not blown up to the scale of real differences.
 TASK_SPREAD_FLOOR = 0.05
-NORMALIZATIONS = ("state", "task", "centred")
+Normalization = Literal["state", "task", "centred"]
+NORMALIZATIONS: tuple[str, ...] = get_args(Normalization)
 
 
 def constant_dimensions(samples: np.ndarray) -> np.ndarray:
@@ -142,7 +144,7 @@ class Normalizer:
         held = self.constant
         if not held.any():
             return out_mean, out_std
-        return np.where(held, centre, out_mean), np.where(held, self.constant_std, out_std)
+        return np.where(held, centre, out_mean), np.where(held, cast(np.ndarray, self.constant_std), out_std)
 
 
 def _constant_std(overall: np.ndarray, constant: np.ndarray) -> np.ndarray | None:

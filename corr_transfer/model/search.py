@@ -487,7 +487,8 @@ def _open_study(name: str, storage: str, seed: int) -> optuna.Study:
 
 
 def _best_value(study: optuna.Study) -> float | None:
-    values = [t.value for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    done = optuna.trial.TrialState.COMPLETE
+    values = [float(t.value) for t in study.trials if t.state == done and t.value is not None]
     return min(values) if values else None
 
 

@@ -227,7 +227,7 @@ def _fit(
             if on_step is not None and not on_step(steps, status):
                 break
     if validation is None:
-        best_state, best_step = copy.deepcopy(network.state_dict()), history["step"][-1]
+        best_state, best_step = copy.deepcopy(network.state_dict()), int(history["step"][-1])
     return best_state, best_step, best_err, history
 
 
@@ -455,6 +455,7 @@ def train(
 
     def check_normalizers(stage_normalizers: list[Normalizer]) -> None:
         # Same data gives the same normalisation; a difference means the code computing it changed.
+        assert saved is not None  # only called on a resumed training
         tensors = saved[0]
         for name, norm in zip(names, stage_normalizers):
             if not (
@@ -550,6 +551,7 @@ def train(
         )
         history["refit_loss"] = refit_history["loss"]
         reason += f"; then refit on all {len(demos)} demonstrations for {max(best_step, config.eval_every)} steps"
+    assert best_state is not None  # set by the selection stage, or by the refit
     network.load_state_dict(best_state)
     if resumed_from:
         reason += f" (resumed from a checkpoint at {resumed_from['stage']} step {resumed_from['step']})"

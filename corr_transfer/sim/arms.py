@@ -351,6 +351,7 @@ class Arm:
         )
 
     def _attach(self) -> None:
+        assert self.cup is not None  # called only while touching the cup
         # Hold the cup where it is now, relative to the flange.
         self.grasp = self._weld(self.cup)
         self._filter_hand(False)

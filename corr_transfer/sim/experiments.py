@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pybullet as pb
@@ -90,6 +91,7 @@ class Cell:
         self.name = robot_name
         self.kind = experiment.kinds[robot_name]
         self.cid = connect()
+        self.closed = False
         self.floor = load_floor(self.cid)
         self.time = 0.0
         self.cup: int | None = None
@@ -118,6 +120,13 @@ class Cell:
                     pb.getContactPoints(b, self.obstacle, physicsClientId=self.cid) for b in self.robot.bodies
                 )
 
+    @property
+    def arm(self) -> Arm:
+        """The cell's robot, which must be an arm."""
+        if not isinstance(self.robot, Arm):
+            raise TypeError(f"'{self.name}' is a mobile base, not an arm")
+        return self.robot
+
     def cup_pose(self) -> tuple[float, float, float] | None:
         return None if self.cup is None else body_xy_yaw(self.cid, self.cup)
 
@@ -129,9 +138,9 @@ class Cell:
         return np.reshape(np.asarray(img[2], dtype=np.uint8), (height, width, 4))[:, :, :3]
 
     def close(self) -> None:
-        if self.cid is not None:
+        if not self.closed:
             pb.disconnect(self.cid)
-            self.cid = None
+            self.closed = True
 
     def __del__(self) -> None:
         try:
@@ -216,7 +225,7 @@ class Experiment:
     def robot_set(self) -> RobotSet:
         """Names, kinds, topics, URDF joint names and limits (read from the URDFs)."""
         if self._robot_set is None:
-            entries = []
+            entries: list[dict[str, Any]] = []
             cid = connect()
             try:
                 for name, kind in self.kinds.items():
@@ -319,8 +328,8 @@ class Experiment:
             return None
         cell = Cell(self, task, robot_name, start=states[0])
         try:
-            cell.robot.reset_joints(states[int(np.argmax(states[:, -1] > 0.5)), :-1])
-            return np.asarray(cell.robot.tcp_pose()[0], dtype=float)
+            cell.arm.reset_joints(states[int(np.argmax(states[:, -1] > 0.5)), :-1])
+            return np.asarray(cell.arm.tcp_pose()[0], dtype=float)
         finally:
             cell.close()
 
@@ -348,16 +357,18 @@ class CupExperiment(Experiment):
             times, points = demo.hook_waypoints(cup, goal)
         else:
             times, points = demo.grasp_waypoints(cup, goal, task.handle)
-        return times, cell.robot.plan(points)
+        return times, cell.arm.plan(points)
 
     def push_options(self, task: CupTask) -> dict:
         return {}
 
     def score(self, cell: Cell, task: CupTask, outcome: Outcome, points: list[np.ndarray]) -> None:
-        x, y, _ = cell.cup_pose()
-        outcome.cup_start_xy = tuple(task.cup)
+        pose = cell.cup_pose()
+        assert pose is not None  # populate() loaded the cup
+        x, y, _ = pose
+        outcome.cup_start_xy = (task.cup[0], task.cup[1])
         outcome.cup_final_xy = (x, y)
-        outcome.goal_xy = tuple(task.goal)
+        outcome.goal_xy = (task.goal[0], task.goal[1])
         outcome.goal_error_m = float(math.hypot(x - task.goal[0], y - task.goal[1]))
         outcome.executed_path = np.array(points)
         if task.desired_angle_deg is not None:
@@ -532,7 +543,7 @@ class ExperimentA(Experiment):
         rows = np.column_stack(
             [poses[:, :2], np.full(len(times), A_PEN_Z), np.full(len(times), math.pi), np.zeros(len(times))]
         )
-        return times, cell.robot.plan(rows)
+        return times, cell.arm.plan(rows)
 
     def score(self, cell: Cell, task: PathTask, outcome: Outcome, points: list[np.ndarray]) -> None:
         executed = np.array(points)
@@ -568,6 +579,7 @@ class SimWorld:
         if unknown:
             raise KeyError(f"experiment {self.experiment.name} has no robot(s) {unknown}")
         self.cells: dict[str, Cell] = {}
+        self.task = task
         self.reset(task)
 
     def reset(self, task=None) -> None:

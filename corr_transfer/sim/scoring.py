@@ -81,10 +81,10 @@ def path_errors(executed: np.ndarray, reference: np.ndarray) -> tuple[float, flo
     a, b = reference[:-1], reference[1:]
     ab = b - a
     denom = np.maximum((ab**2).sum(axis=1), 1e-12)
-    dists = []
+    nearest = []
     for p in executed:
         t = np.clip(((p - a) * ab).sum(axis=1) / denom, 0.0, 1.0)
         closest = a + t[:, None] * ab
-        dists.append(np.sqrt(((closest - p) ** 2).sum(axis=1)).min())
-    dists = np.array(dists)
+        nearest.append(np.sqrt(((closest - p) ** 2).sum(axis=1)).min())
+    dists = np.array(nearest)
     return float(dists.mean()), float(dists.max())
