@@ -14,6 +14,9 @@ represent a linear regression from the observed states to the generated ones, ph
 which is what a ProMP conditioned on observations is; the MLPs add what is not linear. With
 six demonstrations a network alone extrapolates past the tasks it was shown less well than such
 a regression (experiment A). Both paths start at zero, so training starts from the MLPs alone.
+
+Over 400 lines because the network and its fast inference path (DecoderStack) must change together: the
+inference test checks one against the other.
 """
 
 from __future__ import annotations

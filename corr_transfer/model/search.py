@@ -17,6 +17,9 @@ Settings the user gave (flags, --set, --config) are fixed, not searched. A trial
 first train in `search_jobs - 1` worker processes beside it, each on one thread, so the scores do
 not depend on how many there are. Deterministic for a seed when the trial limit, not the time
 budget, ends the search (and, with a shared study, when one process runs it).
+
+Over 400 lines because the search, its fold workers and its shared study are one algorithm: the workers
+must train a fold exactly as the search's own process does.
 """
 
 from __future__ import annotations

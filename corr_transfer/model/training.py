@@ -18,6 +18,9 @@ at every evaluation (atomically), and with `resume` continues a killed training 
 it. Everything random comes from the saved generators and the optimiser's moments are
 saved too, so a resumed training ends with exactly the weights of an uninterrupted
 one (same config, data, torch version and thread count).
+
+Over 400 lines because the staged training (selection, refit, checkpoints, resume) is one loop whose
+stages share their state; the losses and batches are in methods.py and batches.py.
 """
 
 from __future__ import annotations

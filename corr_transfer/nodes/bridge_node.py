@@ -53,6 +53,9 @@ idle lead-in or tail. Use it with /clock.
 
 With `teleport_to_start`, an arm that has not moved since the last reset is put at the first
 state of the trajectory it receives (as corr_transfer.sim's execute and demonstrators do).
+
+Over 400 lines: one ROS node (its interface, declared above, its callbacks and its reports) per file,
+as in ros2_controllers.
 """
 
 from __future__ import annotations

@@ -48,6 +48,9 @@ Publishes
 
 Parameters set at run time are checked together first: a call that holds one bad value changes
 nothing.
+
+Over 400 lines: one ROS node (its interface, declared above, its callbacks and its reports) per file,
+as in ros2_controllers.
 """
 
 from __future__ import annotations

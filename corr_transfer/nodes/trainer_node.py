@@ -48,6 +48,9 @@ ended that training, and a later ~/train with new settings must not trip over it
 checkpoint made with other settings, robots or bags is never mixed in: ~/train refuses
 (success=false, or a "failed" progress message for a changed dataset) and says how to start
 afresh (resume:=false, which replaces it). The checkpoint is deleted once the model is written.
+
+Over 400 lines: one ROS node (its interface, declared above, its callbacks and its reports) per file,
+as in ros2_controllers.
 """
 
 from __future__ import annotations

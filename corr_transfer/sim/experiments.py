@@ -7,6 +7,9 @@
 Each robot works in its own physics client (a Cell) holding its own copy of the
 scene, in one shared task frame: the floor is the table top, arms are mounted on it
 near the origin, facing +x. Nothing here imports ROS.
+
+Over 400 lines because the three experiments share one Cell/SimWorld and differ only in tasks,
+demonstrators and scores, each a short class here.
 """
 
 from __future__ import annotations
