@@ -7,6 +7,7 @@ import os
 import shutil
 import subprocess
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
@@ -17,6 +18,10 @@ RUN_SH_WORKSPACE = REPO / ".colcon"
 # The first build of this test session, reused by later callers: the rosidl build takes minutes on
 # two shared cores, and every caller builds the same sources.
 _session_build: list[Path] = []
+# Test-only packages (test/fixtures/<name>, e.g. control_msgs, which the package index lacks), each built
+# once per test session: name -> its install prefix.
+FIXTURES = REPO / "test" / "fixtures"
+_session_fixtures: dict[str, Path] = {}
 
 
 def _without_run_sh_workspace(env: dict[str, str]) -> dict[str, str]:
@@ -49,6 +54,13 @@ def colcon_build(workspace: Path) -> Path:
         link = src / name
         if not link.exists():
             link.symlink_to(target)
+    _colcon_build(workspace, PACKAGES)
+    _session_build.append(workspace / "install")
+    return workspace / "install"
+
+
+def _colcon_build(workspace: Path, packages: Sequence[str]) -> Path:
+    """`colcon build` of what is under `workspace`/src, which must be exactly `packages`; the install folder."""
     colcon = shutil.which("colcon", path=os.path.dirname(sys.executable))
     assert colcon, "colcon is not installed in this environment"
     env = _without_run_sh_workspace(dict(os.environ))
@@ -76,8 +88,7 @@ def colcon_build(workspace: Path) -> Path:
     if proc.returncode != 0:
         raise RuntimeError(f"colcon build failed:\n{proc.stdout}\n{proc.stderr}")
     built = [line.split()[2] for line in proc.stdout.splitlines() if line.startswith("Finished <<<")]
-    assert sorted(built) == sorted(PACKAGES), f"colcon built {built}:\n{proc.stdout}"
-    _session_build.append(workspace / "install")
+    assert sorted(built) == sorted(packages), f"colcon built {built}:\n{proc.stdout}"
     return workspace / "install"
 
 
@@ -100,3 +111,58 @@ def ros2_run_command(env: dict[str, str], executable: str) -> list[str]:
     path = Path(prefix.stdout.strip()) / "lib" / "corr_transfer" / executable
     assert path.is_file() and os.access(path, os.X_OK), f"{path} is not an executable"
     return [str(path)]
+
+
+def colcon_build_fixture(name: str, workspace: Path) -> Path:
+    """Build the test-only package test/fixtures/<name> into `workspace`; return its install prefix.
+
+    Once per test session, like colcon_build: a later call returns the first call's prefix.
+    """
+    if name not in _session_fixtures:
+        src = workspace / "src"
+        src.mkdir(parents=True, exist_ok=True)
+        if not (src / name).exists():
+            (src / name).symlink_to(FIXTURES / name)
+        _session_fixtures[name] = _colcon_build(workspace, [name]) / name
+    return _session_fixtures[name]
+
+
+def with_prefix(env: dict[str, str], prefix: Path) -> dict[str, str]:
+    """`env` with an installed package's prefix in front on PYTHONPATH, LD_LIBRARY_PATH and
+    AMENT_PREFIX_PATH, as its local_setup.sh puts it (for a process started with `env`)."""
+    out = dict(env)
+    sites = [str(p) for p in sorted((prefix / "lib").glob("python3*/site-packages"))]
+    for key, paths in (
+        ("PYTHONPATH", sites),
+        ("LD_LIBRARY_PATH", [str(prefix / "lib")]),
+        ("AMENT_PREFIX_PATH", [str(prefix)]),
+    ):
+        out[key] = os.pathsep.join(paths + [p for p in out.get(key, "").split(os.pathsep) if p])
+    return out
+
+
+def load_prefix(prefix: Path) -> None:
+    """Make an installed interface package importable in this running process.
+
+    The loader reads LD_LIBRARY_PATH once, at process start, and the generated libraries carry no
+    RPATH: each of the prefix's libraries is loaded by its path first (ctypes, RTLD_GLOBAL, retried
+    until their order among themselves works out), so the Python extensions' references to them
+    resolve; then its site-packages go on sys.path. This process's environment is left alone (the
+    nodes other tests start from it must not see the package).
+    """
+    import ctypes
+
+    pending = sorted((prefix / "lib").glob("*.so"))
+    while pending:
+        failed = []
+        for library in pending:
+            try:
+                ctypes.CDLL(str(library), mode=ctypes.RTLD_GLOBAL)
+            except OSError:
+                failed.append(library)
+        if len(failed) == len(pending):
+            raise ImportError(f"cannot load {', '.join(map(str, failed))}")
+        pending = failed
+    for site in sorted((prefix / "lib").glob("python3*/site-packages")):
+        if str(site) not in sys.path:
+            sys.path.insert(0, str(site))

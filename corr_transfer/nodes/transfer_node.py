@@ -280,6 +280,7 @@ class TransferNode(LifecycleNode):
         self._trackers: dict[str, PathTracker] = {}
         self._action_clients: dict[str, object] = {}
         self._action_results: dict[str, str] = {}
+        self._latest_goals: dict[str, object] = {}  # action -> its latest goal's send future: what its result is about
         self._outputs: dict[str, str] = {}  # robot -> what happened to its last trajectory
         self._tracker_notes: dict[str, str] = {}
         self._lifecycle_timers: list = []
@@ -680,6 +681,8 @@ class TransferNode(LifecycleNode):
         for key in list(self._pubs):
             self.destroy_publisher(self._pubs.pop(key))
         self._trackers.clear()
+        for client in self._action_clients.values():
+            client.destroy()
         self._action_clients.clear()
         if self._model_sub is not None:
             self.destroy_subscription(self._model_sub)
@@ -1284,25 +1287,47 @@ class TransferNode(LifecycleNode):
         goal = self._follow_joint_trajectory.Goal()
         goal.trajectory = trajectory
         future = client.send_goal_async(goal)
+        # A controller preempts its running goal for a new one: the answers about older goals are only logged.
+        self._latest_goals[action] = future
+        self._action_results[action] = "goal sent"
 
         def accepted(fut, action=action):
             handle = fut.result()
+            latest = self._latest_goals.get(action) is fut
             if handle is None or not handle.accepted:
-                self._action_results[action] = "goal rejected"
+                if latest:
+                    self._action_results[action] = "goal rejected"
                 self.get_logger().warning(f"{action}: goal rejected")
                 return
-            self._action_results[action] = "executing"
-            handle.get_result_async().add_done_callback(lambda res, action=action: self._goal_done(action, res))
+            if latest:
+                self._action_results[action] = "executing"
+            handle.get_result_async().add_done_callback(lambda res, action=action: self._goal_done(action, res, fut))
 
         future.add_done_callback(accepted)
         return f"{action} (goal)"
 
-    def _goal_done(self, action: str, future) -> None:
-        result = future.result().result
-        code = int(getattr(result, "error_code", 0))
-        text = "succeeded" if code == 0 else f"error {code}: {getattr(result, 'error_string', '')}"
-        self._action_results[action] = text
-        self.get_logger().info(f"{action}: {text}")
+    def _goal_done(self, action: str, future, sent) -> None:
+        """A goal's end: its status (a cancelled goal's result may say SUCCESSFUL) and the error code."""
+        from action_msgs.msg import GoalStatus
+
+        response = future.result()
+        code = int(getattr(response.result, "error_code", 0))
+        words = {
+            GoalStatus.STATUS_SUCCEEDED: "succeeded",
+            GoalStatus.STATUS_ABORTED: "aborted",
+            GoalStatus.STATUS_CANCELED: "canceled",
+        }
+        text = words.get(response.status, f"status {response.status}")
+        if code:
+            text += f", error {code}: {getattr(response.result, 'error_string', '')}"
+        if self._latest_goals.get(action) is not sent:
+            self.get_logger().info(f"{action}: an earlier goal {text} (a newer goal was sent)")
+        elif text == "succeeded":
+            self._action_results[action] = text
+            self.get_logger().info(f"{action}: {text}")
+        else:
+            self._action_results[action] = text
+            self.get_logger().warning(f"{action}: {text}")
 
     # -------------------------------------------------------------------- base tracker
 
