@@ -21,6 +21,7 @@ trainer_node:
     eval_observations: 5
     validation_fraction: 0.2
     min_demos_for_validation: 4
+    device: auto
     calibrate_std: true
     refit: true
     mixup: 1.0

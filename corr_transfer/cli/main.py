@@ -34,6 +34,7 @@ from corr_transfer.model.checkpoint import (
 )
 from corr_transfer.model.config import SearchConfig, TrainConfig
 from corr_transfer.model.correspondence import ConditioningError, blend_text, check_weights, generate_from
+from corr_transfer.model.device import DEVICES, DeviceError, resolve_device
 from corr_transfer.model.ensemble import load_models
 from corr_transfer.model.presets import load_preset
 from corr_transfer.model.search import search_and_train
@@ -44,6 +45,7 @@ COMMAND_GROUP = "corr_transfer.commands"
 # Errors a user can cause; they get one line and exit status 2, never a traceback.
 USER_ERRORS = (
     settings.SettingsError,
+    DeviceError,
     RobotSetError,
     DatasetError,
     BagError,
@@ -87,6 +89,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             raise CliError(f"--threads must be at least 1, got {args.threads}")
         torch.set_num_threads(args.threads)
     fixed, config, search = resolve_settings(args)
+    resolve_device((config or settings.build(TrainConfig, fixed)).device)  # before any data is read
     robots = load_robot_set(args.robots)
     demos = read_dataset(args.data_dir, robots)
     out = Path(args.out)
@@ -215,7 +218,7 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 
 def cmd_transfer(args: argparse.Namespace) -> int:
     expected = load_robot_set(args.robots) if args.robots else None
-    model = load_models(args.model, expected)
+    model = load_models(args.model, expected, device=args.device)
     sources = parse_names(args.source)
     for name in sources:
         if name not in model.robots:
@@ -273,11 +276,10 @@ def cmd_extend(args: argparse.Namespace) -> int:
         raise CliError(f"--out {out} exists (give --force to overwrite it)")
     model = load_model(args.model)
     paired = load_robot_set(args.robots)
-    config = None
-    if args.steps is not None or args.seed is not None:
-        known = {k: v for k, v in model.hyperparameters.items() if k in TrainConfig.model_fields}
-        changes = {k: v for k, v in (("steps", args.steps), ("seed", args.seed)) if v is not None}
-        config = settings.build(TrainConfig, known, changes)
+    # The model's own settings, but not its device: where it was trained says nothing of where it is extended.
+    known = {k: v for k, v in model.hyperparameters.items() if k in TrainConfig.model_fields and k != "device"}
+    changes = {k: v for k, v in (("steps", args.steps), ("seed", args.seed)) if v is not None}
+    config = settings.build(TrainConfig, known, changes, {"device": args.device})
     demos = read_dataset(args.bags, paired)
     print(
         f"adding '{args.robot}' to {args.model} ({', '.join(model.robots.names)}) from {len(demos)} demonstrations "
@@ -410,6 +412,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="values past the robot set's joint_limits: clip them, or refuse (leave out) that "
         "robot's trajectory (default: %(default)s)",
     )
+    add_device_flag(tf, "inference")
     tf.add_argument("--force", action="store_true", help="overwrite OUT_BAG if it exists")
     tf.set_defaults(func=cmd_transfer)
 
@@ -441,6 +444,7 @@ def build_parser() -> argparse.ArgumentParser:
     ext.add_argument("--out", required=True, metavar="MODEL2", help="the extended model file")
     ext.add_argument("--steps", type=int, default=None, help="training steps (default: the model's own)")
     ext.add_argument("--seed", type=int, default=None, help="random seed (default: the model's own)")
+    add_device_flag(ext, "training")
     ext.add_argument("--force", action="store_true", help="overwrite MODEL2 if it exists")
     ext.add_argument("--quiet", action="store_true", help="no progress bar")
     ext.set_defaults(func=cmd_extend)
@@ -465,6 +469,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rep.set_defaults(func=cmd_repair)
     return parser
+
+
+def add_device_flag(parser: argparse.ArgumentParser, what: str) -> None:
+    parser.add_argument(
+        "--device",
+        choices=DEVICES,
+        default="auto",
+        help=f"where {what} runs: auto (CUDA when torch sees a GPU, else the CPU), cpu or cuda (default: %(default)s)",
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

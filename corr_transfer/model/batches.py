@@ -41,6 +41,17 @@ class Batch:
     def size(self) -> int:
         return int(self.target_phases.shape[0])
 
+    def to(self, device: torch.device) -> Batch:
+        """The batch on `device` (itself when it is there already)."""
+        if self.target_phases.device == device:
+            return self
+        return Batch(
+            [o.to(device) for o in self.obs],
+            [m.to(device) for m in self.masks],
+            self.target_phases.to(device),
+            [t.to(device) for t in self.targets],
+        )
+
 
 class DemonstrationTensors:
     """Normalised demonstrations on a common phase grid, ready to batch."""

@@ -18,6 +18,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from corr_transfer import settings
+from corr_transfer.model.device import Device
 from corr_transfer.model.methods import Method
 from corr_transfer.model.network import DECODER_LAYERS, ENCODER_LAYERS, Aggregation
 from corr_transfer.model.normalization import Normalization
@@ -66,6 +67,11 @@ class TrainConfig(BaseModel):
     )
     min_demos_for_validation: int = Field(
         4, ge=2, le=1000, description="fewer demonstrations than this: none is held out"
+    )
+    device: Device = Field(
+        "auto",
+        description="where training runs: auto (CUDA when torch sees a GPU, else the CPU), cpu or cuda; "
+        "the batches are the same on every device, the results equal to float rounding",
     )
     calibrate_std: bool = Field(
         True,

@@ -15,6 +15,7 @@ import torch
 
 from corr_transfer.data.states import align_yaw
 from corr_transfer.data.trajectory import GeneratedTrajectory
+from corr_transfer.model.device import device_of, resolve_device
 from corr_transfer.model.network import CorrespondenceNetwork
 from corr_transfer.model.normalization import Normalizer
 from corr_transfer.robots import RobotSet
@@ -40,6 +41,16 @@ class CorrespondenceModel:
     def __post_init__(self) -> None:
         self.network.eval()
 
+    @property
+    def device(self) -> torch.device:
+        return device_of(self.network)
+
+    def to(self, device: torch.device | str) -> CorrespondenceModel:
+        """Run inference on `device` (a torch device, or one of model.device.DEVICES); returns self.
+        Observations and results stay numpy arrays on the CPU."""
+        self.network.to(resolve_device(device) if isinstance(device, str) else device)
+        return self
+
     def _observation_tensors(self, robot: int, observations: Sequence[Observations | None]):
         """Padded (B, O, 1 + D) rows and (B, O) mask for one robot over a batch."""
         size = self.robots.robots[robot].state_size
@@ -56,7 +67,7 @@ class CorrespondenceModel:
                 rows[b, :n, 0] = phases
                 rows[b, :n, 1:] = norm.normalize(states, phases)
                 mask[b, :n] = 1.0
-        return torch.from_numpy(rows), torch.from_numpy(mask)
+        return torch.from_numpy(rows).to(self.device), torch.from_numpy(mask).to(self.device)
 
     def validate_observations(self, observations: Mapping[str, Observations]) -> None:
         if not observations:
@@ -103,8 +114,8 @@ class CorrespondenceModel:
             p[b] /= total
         # Only the encoders of robots with a weight run (as in network.blend_observed, the same sums in
         # the same order); the others' observation tensors are not even built.
-        shares = torch.from_numpy(p)
-        latent = torch.zeros(len(conditions), self.network.latent_size)
+        shares = torch.from_numpy(p).to(self.device)
+        latent = torch.zeros(len(conditions), self.network.latent_size, device=self.device)
         for r, name in enumerate(names):
             if (p[:, r] > 0).any():
                 obs, mask = self._observation_tensors(r, [c.get(name) for c in conditions])
@@ -125,7 +136,7 @@ class CorrespondenceModel:
         indices = [self.robots.index(name) for name in robots]
         decoded = self.network.decoder_stack()(indices, latents, torch.from_numpy(phases.astype(np.float32)))
         return {
-            name: self.normalizers[r].generated(mean.numpy(), std.numpy(), phases)
+            name: self.normalizers[r].generated(mean.cpu().numpy(), std.cpu().numpy(), phases)
             for name, r, (mean, std) in zip(robots, indices, decoded)
         }
 
@@ -138,13 +149,13 @@ class CorrespondenceModel:
         time it (benchmarks/bench_inference.py)."""
         robots = list(robots) if robots is not None else self.robots.names
         phases = np.asarray(phases, dtype=np.float64)
-        t = torch.as_tensor(phases.astype(np.float32)).unsqueeze(0).expand(latents.shape[0], -1)
+        t = torch.as_tensor(phases.astype(np.float32)).unsqueeze(0).expand(latents.shape[0], -1).to(self.device)
         out = {}
         for name in robots:
             r = self.robots.index(name)
             mean, std = self.network.decode(r, latents, t)
             norm = self.normalizers[r]
-            out[name] = norm.generated(mean.numpy(), std.numpy(), phases)
+            out[name] = norm.generated(mean.cpu().numpy(), std.cpu().numpy(), phases)
         return out
 
     def predict(

@@ -17,6 +17,7 @@ import numpy as np
 from corr_transfer.data.trajectory import GeneratedTrajectory
 from corr_transfer.model.checkpoint import ModelFileError, load_model
 from corr_transfer.model.correspondence import CorrespondenceModel, Observations, generate_trajectories
+from corr_transfer.model.device import resolve_device
 from corr_transfer.robots import RobotSet
 
 
@@ -66,13 +67,14 @@ class ModelEnsemble:
 
 
 def load_models(
-    paths: Sequence[str | Path], expected_robots: RobotSet | None = None
+    paths: Sequence[str | Path], expected_robots: RobotSet | None = None, device: str = "cpu"
 ) -> CorrespondenceModel | ModelEnsemble:
     """One model file, or the average of several trained on the same robot set (ModelFileError naming
-    the file that does not fit)."""
+    the file that does not fit), for inference on `device` (one of model.device.DEVICES)."""
     if not paths:
         raise ModelFileError("no model file given")
-    models = [load_model(Path(path), expected_robots=expected_robots) for path in paths]
+    where = resolve_device(device)  # before any file is read: a bad device is the first error
+    models = [load_model(Path(path), expected_robots=expected_robots).to(where) for path in paths]
     stranger = first_stranger(models)
     if stranger is not None:
         raise ModelFileError(

@@ -12,6 +12,7 @@ import numpy as np
 import torch
 
 from corr_transfer.model.batches import DemonstrationTensors
+from corr_transfer.model.device import device_of
 from corr_transfer.model.network import CorrespondenceNetwork
 
 
@@ -28,17 +29,18 @@ def transfer_error_matrix(network: CorrespondenceNetwork, data: DemonstrationTen
     """
     was_training = network.training
     network.eval()
+    device = device_of(network)
     idx = evenly_spaced(data.grid_size, observations)
-    phases = data.phases.unsqueeze(0).expand(data.count, -1)
-    mask = torch.ones(data.count, len(idx))
+    phases = data.phases.unsqueeze(0).expand(data.count, -1).to(device)
+    mask = torch.ones(data.count, len(idx), device=device)
     robots = network.robot_count
     errors = np.zeros((robots, robots))
     for s in range(robots):
         obs = torch.cat([data.phases[idx].expand(data.count, -1).unsqueeze(-1), data.states[s][:, idx]], dim=-1)
-        latent = network.encode(s, obs, mask)
+        latent = network.encode(s, obs.to(device), mask)
         for t in range(robots):
             mean, _ = network.decode(t, latent, phases)
-            errors[s, t] = float((mean - data.states[t]).square().mean())
+            errors[s, t] = float((mean.cpu() - data.states[t]).square().mean())
     network.train(was_training)
     return errors
 

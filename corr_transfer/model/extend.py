@@ -26,6 +26,7 @@ from corr_transfer.data.demonstration import Demonstration
 from corr_transfer.model.batches import DemonstrationTensors
 from corr_transfer.model.config import TrainConfig
 from corr_transfer.model.correspondence import CorrespondenceModel
+from corr_transfer.model.device import device_of, resolve_device
 from corr_transfer.model.evaluation import evenly_spaced
 from corr_transfer.model.methods import blend_weights, gaussian_nll
 from corr_transfer.model.network import CorrespondenceNetwork
@@ -99,18 +100,19 @@ def _pair_error(
 ) -> float:
     """Normalised transfer MSE on `data`, from the new robot to each paired old one and back."""
     network.eval()
+    device = device_of(network)
     idx = evenly_spaced(data.grid_size, observations)
-    phases = data.phases.unsqueeze(0).expand(data.count, -1)
-    mask = torch.ones(data.count, len(idx))
+    phases = data.phases.unsqueeze(0).expand(data.count, -1).to(device)
+    mask = torch.ones(data.count, len(idx), device=device)
     errors = []
     with torch.inference_mode():
         for s_pos, s in enumerate(indices):
             obs = torch.cat([data.phases[idx].expand(data.count, -1).unsqueeze(-1), data.states[s_pos][:, idx]], -1)
-            latent = network.encode(s, obs, mask)
+            latent = network.encode(s, obs.to(device), mask)
             for t_pos, t in enumerate(indices):
                 if t != s and new in (s, t):
                     mean, _ = network.decode(t, latent, phases)
-                    errors.append(float((mean - data.states[t_pos]).square().mean()))
+                    errors.append(float((mean.cpu() - data.states[t_pos]).square().mean()))
     return float(np.mean(errors))
 
 
@@ -134,13 +136,15 @@ def extend_model(
     if len(demos) < 2:
         raise ExtendError(f"need at least 2 paired demonstrations, got {len(demos)}")
     if config is None:
-        known = {k: v for k, v in model.hyperparameters.items() if k in TrainConfig.model_fields}
+        # Not the device: where the model was trained says nothing of where it is extended.
+        known = {k: v for k, v in model.hyperparameters.items() if k in TrainConfig.model_fields and k != "device"}
         config = TrainConfig.model_validate(known)
     names = [*old_names, new_robot]
     indices = [robots.index(n) for n in names]
     new = robots.index(new_robot)
+    device = resolve_device(config.device)
     torch.manual_seed(config.seed)
-    network = _grown_network(model.network, paired[new_robot].state_size)
+    network = _grown_network(model.network, paired[new_robot].state_size).to(device)
     for p in network.parameters():
         p.requires_grad_(False)
     trained = _new_robot_parameters(network, new)
@@ -172,11 +176,11 @@ def extend_model(
             generator,
             config.mixup,
             config.mixup_parts,
-        )
+        ).to(device)
         with torch.no_grad():
             old = torch.stack([network.encode(indices[k], batch.obs[k], batch.masks[k]) for k in range(old_count)], 1)
-            old_latent = network.blend(old, blend_weights("blend", batch.size, old_count, generator))
-        share = torch.rand(batch.size, 1, generator=generator)
+            old_latent = network.blend(old, blend_weights("blend", batch.size, old_count, generator).to(device))
+        share = torch.rand(batch.size, 1, generator=generator).to(device)
         new_latent = network.encode(new, batch.obs[-1], batch.masks[-1])
         latent = share * new_latent + (1 - share) * old_latent
         # The paired demonstration's place in the common latent is known (the frozen encoders give it): the
@@ -214,6 +218,7 @@ def extend_model(
         network.load_state_dict(best_state)
     for p in network.parameters():
         p.requires_grad_(False)
+    network.cpu()  # a model, and its file, hold CPU tensors whichever device trained it
     durations = {**model.durations, new_robot: float(np.mean([d.trajectories[new_robot].duration for d in demos]))}
     summary = {
         "added_robot": new_robot,

@@ -68,13 +68,14 @@ def training_loss(
     latents = network.encode_all(batch.obs, batch.masks)  # (B, R, H)
     robots = network.robot_count
     if method in ("blend", "binary"):
-        latent = network.blend(latents, blend_weights(method, batch.size, robots, generator))
+        # Drawn on the CPU from the training's generator, so every device draws the same weights.
+        latent = network.blend(latents, blend_weights(method, batch.size, robots, generator).to(latents.device))
         sources = [latent] * robots
     elif method == "acnmp":
         sources = [latents[:, r] for r in range(robots)]
     else:
         raise ValueError(f"unknown method '{method}' (choose from {', '.join(METHODS)})")
-    nll = torch.zeros(())
+    nll = torch.zeros((), device=latents.device)
     for r in range(robots):
         mean, std = network.decode(r, sources[r], batch.target_phases, detach_std=mse_mean and isolate_std)
         if mse_mean:
@@ -88,7 +89,7 @@ def training_loss(
     parts = {"nll": float(nll.detach())}
     if method != "acnmp":
         return nll, parts
-    align = torch.zeros(())
+    align = torch.zeros((), device=latents.device)
     for a in range(robots):
         for b in range(a + 1, robots):
             align = align + torch.nn.functional.mse_loss(latents[:, a], latents[:, b])

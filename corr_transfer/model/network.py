@@ -60,7 +60,7 @@ def phase_encoding(phases: torch.Tensor, frequencies: int) -> torch.Tensor:
     t = phases.unsqueeze(-1)
     if frequencies == 0:
         return t
-    angles = t * (math.pi * 2.0 ** torch.arange(frequencies, dtype=phases.dtype))
+    angles = t * (math.pi * 2.0 ** torch.arange(frequencies, dtype=phases.dtype, device=phases.device))
     return torch.cat([t, torch.sin(angles), torch.cos(angles)], dim=-1)
 
 
@@ -72,7 +72,7 @@ def check_linear_paths(bumps: int) -> None:
 
 def phase_bumps(phases: torch.Tensor, bumps: int) -> torch.Tensor:
     """(..., K): K Gaussian bumps centred evenly over [0, 1], one spacing wide, summing to 1."""
-    centres = torch.linspace(0.0, 1.0, bumps, dtype=phases.dtype)
+    centres = torch.linspace(0.0, 1.0, bumps, dtype=phases.dtype, device=phases.device)
     b = torch.exp(-0.5 * ((phases.unsqueeze(-1) - centres) * (bumps - 1)).square())
     return b / b.sum(dim=-1, keepdim=True)
 
@@ -163,7 +163,7 @@ class CorrespondenceNetwork(nn.Module):
         self, obs: Sequence[torch.Tensor], masks: Sequence[torch.Tensor], weights: torch.Tensor
     ) -> torch.Tensor:
         """The blended latent, running only the encoders of robots with a weight (inference)."""
-        latent = torch.zeros(weights.shape[0], self.latent_size)
+        latent = torch.zeros(weights.shape[0], self.latent_size, device=weights.device)
         for r in range(self.robot_count):
             if bool((weights[:, r] > 0).any()):
                 latent = latent + weights[:, r : r + 1] * self.encode(r, obs[r], masks[r])
@@ -232,7 +232,7 @@ class CorrespondenceNetwork(nn.Module):
                 params += list(self.decoder_paths.parameters())
         else:
             params = cached[0]
-        versions = tuple(p._version for p in params)
+        versions = (params[0].device, *(p._version for p in params))
         if cached is None or cached[1] != versions:
             cached = (params, versions, DecoderStack(self))
             self.__dict__["_decoder_stack"] = cached
@@ -288,6 +288,7 @@ class DecoderStack:
                 for d in map(network.decoder, range(network.robot_count))
             ]
             self._paths = [p.detach().clone() for p in network.decoder_paths] if self.linear_paths else []
+        self.device = self._linears[0][0][0].device
         self._latent_size = n
         self._lock = threading.Lock()
         self._subsets: dict[tuple[int, ...], dict] = {}
@@ -316,8 +317,8 @@ class DecoderStack:
                 for j in range(1, len(layers[0]) - 1)
             ],  # (R, in, out), (R, 1, out)
         }
-        w_last = torch.zeros(len(robots), layers[0][-1][0].shape[1], 2 * width)
-        b_last = torch.zeros(len(robots), 1, 2 * width)
+        w_last = torch.zeros(len(robots), layers[0][-1][0].shape[1], 2 * width, device=self.device)
+        b_last = torch.zeros(len(robots), 1, 2 * width, device=self.device)
         for k, (ls, r) in enumerate(zip(layers, robots)):
             (w, b), d = ls[-1], self.sizes[r]  # rows: d means, then d raw stds -> [means | pad | raw | pad]
             w_last[k, :, :d], w_last[k, :, width : width + d] = w[:d].T, w[d:].T
@@ -329,21 +330,22 @@ class DecoderStack:
 
     def _grid(self, robots: tuple[int, ...], phases: torch.Tensor, weights: dict) -> dict:
         """Everything that depends on the phase grid alone (and these robots), computed once per grid."""
-        key = (robots, phases.numpy().tobytes())
+        key = (robots, phases.cpu().numpy().tobytes())
         kept = self._grids.get(key)
         if kept is not None:
             return kept
-        t = phases.contiguous()
-        order = None
+        t = phases.cpu().contiguous()  # sorted on the CPU, where the grid is read once: no device round trip
+        order = inverse = None
         if t.numel() > 1 and bool((t[1:] < t[:-1]).any()):
             order = torch.argsort(t, stable=True)
-            t = t[order]
+            t, inverse = t[order], torch.argsort(order)
+        t = t.to(self.device)
         entry = {
             "t": t,
             "ends": t[[0, -1]] if t.numel() else t,
-            "order": order,
+            "order": None if order is None else order.to(self.device),
             "weights": weights,
-            "inverse": None if order is None else torch.argsort(order),
+            "inverse": None if inverse is None else inverse.to(self.device),
         }
         if self.phase_features:  # the first layer's phase columns at every grid phase: (R, T, N1)
             entry["timed"] = torch.matmul(phase_encoding(t, self.phase_features), weights["w_phase"])
@@ -408,11 +410,12 @@ class DecoderStack:
             count, steps = g["timed"].shape[0], g["t"].numel()
             sizes = [w.shape[-1] for w, _ in g["weights"]["hidden"]]
             n1 = g["timed"].shape[-1]
-            work = {j: torch.empty(count, batch * steps, n) for j, n in enumerate(sizes)}
-            work["h"] = torch.empty(count * batch * steps * n1)  # first layer (or its switching units)
+            work = {j: torch.empty(count, batch * steps, n, device=self.device) for j, n in enumerate(sizes)}
+            # the first layer's outputs (or its switching units')
+            work["h"] = torch.empty(count * batch * steps * n1, device=self.device)
             if sizes:
-                work["z"] = torch.empty(count, batch, steps, sizes[0])
-                work["rows"] = torch.empty(count * batch * n1 * sizes[0])
+                work["z"] = torch.empty(count, batch, steps, sizes[0], device=self.device)
+                work["rows"] = torch.empty(count * batch * n1 * sizes[0], device=self.device)
             work = _remember(kept, batch, work)
         return work
 

@@ -42,10 +42,11 @@ import torch
 from corr_transfer import settings
 from corr_transfer.data.demonstration import Demonstration
 from corr_transfer.model.config import SearchConfig, TrainConfig
+from corr_transfer.model.device import resolve_device
 from corr_transfer.model.evaluation import held_out_scores, state_scales
 from corr_transfer.model.network import DECODER_LAYERS, ENCODER_LAYERS
 from corr_transfer.model.presets import load_preset, preset_names
-from corr_transfer.model.training import STD_SCALE_RANGE, TrainResult, calibrated, train
+from corr_transfer.model.training import RUN_ONLY, STD_SCALE_RANGE, TrainResult, calibrated, train
 from corr_transfer.progress import progress_bar
 from corr_transfer.robots import RobotSet
 
@@ -178,7 +179,7 @@ def study_name(
             "data": data_digest or [d.task for d in demos],
             "robots": robots.to_dict(),
             "method": method,
-            "fixed": {k: list(v) if isinstance(v, tuple) else v for k, v in sorted(fixed.items())},
+            "fixed": {k: list(v) if isinstance(v, tuple) else v for k, v in sorted(fixed.items()) if k not in RUN_ONLY},
         },
         sort_keys=True,
         default=str,
@@ -221,6 +222,7 @@ def search_settings(
     search = search or SearchConfig()
     fixed = dict(fixed or {})
     base = settings.build(TrainConfig, fixed)  # checks the fixed settings before any work
+    resolve_device(base.device)  # a device this machine lacks fails here, not in every trial
     splits = folds(len(demos), search.folds, base.seed)
     grid = np.linspace(0.0, 1.0, base.grid_size)
     names = robots.names

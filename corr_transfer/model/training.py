@@ -48,6 +48,7 @@ from corr_transfer.model.checkpoint import (
 )
 from corr_transfer.model.config import TrainConfig
 from corr_transfer.model.correspondence import CorrespondenceModel
+from corr_transfer.model.device import device_of, resolve_device
 from corr_transfer.model.evaluation import (
     held_out_scores,
     mean_transfer_error,
@@ -149,9 +150,9 @@ def _fit(
     progress message for step N means the checkpoint of step N is on disk); `resume`
     is such a state to continue from.
     """
-    generator = torch.Generator().manual_seed(config.seed)
-    # fused: one kernel over all parameters instead of a Python loop over 44 tensors
-    # (CPU, one thread, 2 robots: 1.2 ms per Adam step against 3.9 ms; bench_training.py).
+    device = device_of(network)
+    generator = torch.Generator().manual_seed(config.seed)  # on the CPU: the same draws on every device
+    # fused: one kernel over all parameters instead of a Python loop over every tensor (bench_training.py).
     optimizer = torch.optim.Adam(network.parameters(), lr=config.learning_rate, fused=True)
     history: dict[str, list[float]] = {"step": [], "loss": [], "val_step": [], "val_error": []}
     best_state, best_step, best_err = copy.deepcopy(network.state_dict()), 0, float("inf")
@@ -185,7 +186,7 @@ def _fit(
             generator,
             config.mixup,
             config.mixup_parts,
-        )
+        ).to(device)
         loss, parts = training_loss(
             network, batch, config.method, generator, config.acnmp_lambda, step <= config.mse_warmup, config.isolate_std
         )
@@ -207,11 +208,11 @@ def _fit(
                 if err < best_err:
                     best_state, best_step, best_err = copy.deepcopy(network.state_dict()), step, err
             if on_checkpoint is not None:
-                tensors = {f"net.{k}": v for k, v in network.state_dict().items()}
+                tensors = {f"net.{k}": v.cpu() for k, v in network.state_dict().items()}
                 tensors.update(_adam_tensors(optimizer))
                 tensors["rng.generator"], tensors["rng.torch"] = generator.get_state(), torch.get_rng_state()
                 if validation is not None:  # without validation the best is the last: no need to store it
-                    tensors.update({f"best.{k}": v for k, v in best_state.items()})
+                    tensors.update({f"best.{k}": v.cpu() for k, v in best_state.items()})
                 on_checkpoint(
                     tensors,
                     {
@@ -252,7 +253,7 @@ def _adam_tensors(optimizer: torch.optim.Adam) -> dict[str, torch.Tensor]:
     out = {}
     for index, state in optimizer.state_dict()["state"].items():
         for key, value in state.items():
-            out[f"adam.{index}.{key}"] = value if torch.is_tensor(value) else torch.tensor(value)
+            out[f"adam.{index}.{key}"] = value.cpu() if torch.is_tensor(value) else torch.tensor(value)
     return out
 
 
@@ -265,6 +266,10 @@ def _load_adam(optimizer: torch.optim.Adam, tensors: dict[str, torch.Tensor]) ->
     packed = optimizer.state_dict()
     packed["state"] = state
     optimizer.load_state_dict(packed)
+
+
+# Settings of where a training runs, not of what it computes: a checkpoint resumes under other values.
+RUN_ONLY = ("device",)
 
 
 class CheckpointMismatch(ValueError):
@@ -289,7 +294,7 @@ def checkpoint_differences(
     diffs = [
         f"{k} {saved.get(k)!r} in the checkpoint, now {now.get(k)!r}"
         for k in sorted(set(saved) | set(now))
-        if saved.get(k) != now.get(k)
+        if saved.get(k) != now.get(k) and k not in RUN_ONLY
     ]
     if robots is not None and meta.get("robots") != as_stored(robots.to_dict()):
         diffs.append("another robot set")
@@ -399,6 +404,7 @@ def train(
     kill between the two still leaves something to resume from.
     """
     config = config or TrainConfig()
+    device = resolve_device(config.device)
     if len(demos) < 2:
         raise ValueError(f"need at least 2 paired demonstrations, got {len(demos)}")
     start = time.perf_counter()
@@ -428,7 +434,7 @@ def train(
     val_data = (
         DemonstrationTensors([demos[i] for i in val_idx], names, normalizers, config.grid_size) if val_idx else None
     )
-    network = _network(robots, config)
+    network = _network(robots, config).to(device)
     durations = {n: float(np.mean([d.trajectories[n].duration for d in demos])) for n in names}
     earlier_seconds = float(saved_meta.get("seconds", 0.0))
 
@@ -533,7 +539,7 @@ def train(
         # Same number of steps on all the data: the held-out ones were only for choosing.
         normalizers, constant = fit_normalizers(demos, names, config)
         all_data = DemonstrationTensors(demos, names, normalizers, config.grid_size, config.mixup_neighbours)
-        network = _network(robots, config)
+        network = _network(robots, config).to(device)
         torch.manual_seed(config.seed)
         refit_resume = saved if saved and saved_meta["stage"] == "refit" else None
         if refit_resume:
@@ -556,6 +562,7 @@ def train(
         reason += f"; then refit on all {len(demos)} demonstrations for {max(best_step, config.eval_every)} steps"
     assert best_state is not None  # set by the selection stage, or by the refit
     network.load_state_dict(best_state)
+    network.cpu()  # a model, and its file, hold CPU tensors whichever device trained it
     if resumed_from:
         reason += f" (resumed from a checkpoint at {resumed_from['stage']} step {resumed_from['step']})"
     elapsed = earlier_seconds + time.perf_counter() - start
@@ -573,6 +580,7 @@ def train(
         "resumed_from": resumed_from,
         "constant_dimensions": _constant_names(robots, constant),  # as the kept normalisers took them
         "std_scale": std_scale or None,
+        "device": str(device),
     }
     model = calibrated(
         CorrespondenceModel(robots, network, normalizers, durations, config.method, hyper, summary), std_scale

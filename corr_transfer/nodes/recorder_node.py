@@ -128,8 +128,7 @@ class RecorderNode(Node):
         self.depth = int(declare(self, "depth", 1000, "subscription queue depth (messages)", read_only=True))
         # Above Fast DDS's default writer heartbeat period (3 s): a reliable sample the transport
         # dropped in a burst is sent again only after the next heartbeat, so a shorter quiet time
-        # can close the bag before it arrives (measured: 4500 states in a burst, stopped at once,
-        # lost 600-1700 of them in 4 of 8 runs with 0.3 s or 1 s, none in 5 runs with 3.5 s).
+        # can close the bag before it arrives (a burst stopped at once lost states with 1 s, none with 3.5 s).
         # A robot that keeps publishing ends the wait sooner, with its first state after the request.
         self.stop_grace = float(
             declare(
