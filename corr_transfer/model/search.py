@@ -29,6 +29,7 @@ import json
 import multiprocessing
 import os
 import socket
+import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor
@@ -299,9 +300,8 @@ def search_settings(
                     raise optuna.TrialPruned()
 
         # The other folds go to the worker processes at once; the first runs here, where it can prune.
-        ended = pool.new_flag() if pool else None
         pending = (
-            [pool.submit(settings.record(config), held, scales, ended) for held, _, scales in fold_data[1:]]
+            [pool.submit(settings.record(config), held, scales, trial.number) for held, _, scales in fold_data[1:]]
             if pool
             else []
         )
@@ -318,8 +318,8 @@ def search_settings(
                 curves.append(future.result())
                 score = fold_status(trial, curves, began)
         finally:
-            if ended is not None:
-                ended.set()  # a pruned or failed trial's folds stop at their next evaluation
+            if pool:
+                pool.end_trial()  # a pruned or failed trial's folds stop at their next evaluation
                 for future in pending:
                     future.exception()
         return score
@@ -429,13 +429,22 @@ def fold_curve(
 _WORKER: dict[str, Any] = {}
 
 
-def _worker_start(demos: list[Demonstration], robots: RobotSet, data_digest: str) -> None:
+def _worker_start(demos: list[Demonstration], robots: RobotSet, data_digest: str, running, parent: int) -> None:
     torch.set_num_threads(1)  # as the search's own fold: same results whichever process trains a fold
-    _WORKER.update(demos=demos, robots=robots, data_digest=data_digest)
+    _WORKER.update(demos=demos, robots=robots, data_digest=data_digest, running=running)
+    threading.Thread(target=_exit_with_parent, args=(parent,), name="parent-watch", daemon=True).start()
 
 
-def _worker_fold(record: dict, held: list[int], scales: dict[str, np.ndarray], ended) -> FoldCurve:
+def _exit_with_parent(parent: int) -> None:
+    """End this worker when the search's process is gone (killed, say): an orphan would train on alone."""
+    while os.getppid() == parent:
+        time.sleep(1.0)
+    os._exit(1)
+
+
+def _worker_fold(record: dict, held: list[int], scales: dict[str, np.ndarray], trial: int) -> FoldCurve:
     demos, grid = _WORKER["demos"], np.linspace(0.0, 1.0, int(record["grid_size"]))
+    running = _WORKER["running"]
     return fold_curve(
         demos,
         _WORKER["robots"],
@@ -445,30 +454,37 @@ def _worker_fold(record: dict, held: list[int], scales: dict[str, np.ndarray], e
         scales,
         grid,
         _WORKER["data_digest"],
-        ended=ended.is_set,
+        ended=lambda: running.value != trial,
     )
 
 
 class FoldPool:
-    """Worker processes that train the folds after the first, so a trial's folds use every core."""
+    """Worker processes that train the folds after the first, so a trial's folds use every core.
+
+    The number of the trial whose folds may run is shared with the workers (given them when they
+    start, the only way multiprocessing shares a value with a pool); a fold of any other trial ends
+    at its next evaluation."""
 
     def __init__(self, workers: int, demos: list[Demonstration], robots: RobotSet, data_digest: str) -> None:
         # spawn, not fork: torch keeps threads and state a fork would copy half-made.
         context = multiprocessing.get_context("spawn")
-        self._manager = context.Manager()
+        self._running = context.Value("q", -1)
         self._executor = ProcessPoolExecutor(
-            workers, mp_context=context, initializer=_worker_start, initargs=(demos, robots, data_digest)
+            workers,
+            mp_context=context,
+            initializer=_worker_start,
+            initargs=(demos, robots, data_digest, self._running, os.getpid()),
         )
 
-    def new_flag(self):
-        return self._manager.Event()
+    def submit(self, record: dict, held: list[int], scales: dict[str, np.ndarray], trial: int) -> Future:
+        self._running.value = trial
+        return self._executor.submit(_worker_fold, record, held, scales, trial)
 
-    def submit(self, record: dict, held: list[int], scales: dict[str, np.ndarray], ended) -> Future:
-        return self._executor.submit(_worker_fold, record, held, scales, ended)
+    def end_trial(self) -> None:
+        self._running.value = -1
 
     def close(self) -> None:
         self._executor.shutdown(wait=True, cancel_futures=True)
-        self._manager.shutdown()
 
 
 def _open_study(name: str, storage: str, seed: int) -> optuna.Study:

@@ -4,6 +4,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -194,3 +195,54 @@ def test_folds_in_worker_processes_score_as_in_one(synthetic_demos, synthetic_ro
     assert [t["fold_scores"] for t in one.record["trials"]] == [t["fold_scores"] for t in two.record["trials"]]
     assert one.std_scale == two.std_scale
     assert one.config == two.config
+
+
+def _children(pid: int) -> list[int]:
+    """The pids of `pid`'s child processes, from /proc."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                out.append(int(entry.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def test_fold_workers_end_when_the_search_process_is_killed(synthetic_bags, robots_yaml, tmp_path):
+    """A `train` killed mid-search (SIGKILL: no clean-up runs) leaves no fold worker training on."""
+    proc = subprocess.Popen(
+        [EXE, "train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(tmp_path / "m.safetensors")]
+        + ["--steps", "100000", "--search-jobs", "2", "--folds", "2", "--search-budget", "600"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        deadline = time.monotonic() + 300
+        workers: list[int] = []
+        while not workers:
+            assert proc.poll() is None and time.monotonic() < deadline, "no fold worker started"
+            workers = [
+                c
+                for c in _children(proc.pid)
+                if b"multiprocessing" in (Path("/proc") / str(c) / "cmdline").read_bytes()
+                and b"resource_tracker" not in (Path("/proc") / str(c) / "cmdline").read_bytes()
+            ]
+            time.sleep(0.5)
+        time.sleep(2.0)  # the worker is past its start-up
+    finally:
+        proc.kill()
+        proc.wait(30)
+    deadline = time.monotonic() + 60
+    while any(_alive(w) for w in workers):
+        assert time.monotonic() < deadline, f"fold workers {workers} outlived the killed search"
+        time.sleep(0.5)
