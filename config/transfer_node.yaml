@@ -35,5 +35,6 @@ transfer_node:
     goal_tolerance: 0.03      # path tracker: stop within this distance of the path's end (m)
     diagnostics_period: 1.0   # /diagnostics every this many seconds (0: none)
     threads: 1                # torch CPU threads for inference
+    device: auto              # where inference runs: auto (CUDA if torch sees one, else CPU), cpu or cuda
     status_rate: 1.0          # ~/status messages per second (0: none)
     model_topic: ""           # follow models announced by trainer_node, e.g. /trainer_node/model

@@ -269,17 +269,15 @@ def cmd_transfer(args: argparse.Namespace) -> int:
 
 def cmd_extend(args: argparse.Namespace) -> int:
     from corr_transfer.model.checkpoint import load_model
-    from corr_transfer.model.extend import extend_model
+    from corr_transfer.model.extend import extend_config, extend_model
 
     out = Path(args.out)
     if out.exists() and not args.force:
         raise CliError(f"--out {out} exists (give --force to overwrite it)")
     model = load_model(args.model)
     paired = load_robot_set(args.robots)
-    # The model's own settings, but not its device: where it was trained says nothing of where it is extended.
-    known = {k: v for k, v in model.hyperparameters.items() if k in TrainConfig.model_fields and k != "device"}
     changes = {k: v for k, v in (("steps", args.steps), ("seed", args.seed)) if v is not None}
-    config = settings.build(TrainConfig, known, changes, {"device": args.device})
+    config = extend_config(model, changes, {"device": args.device})
     demos = read_dataset(args.bags, paired)
     print(
         f"adding '{args.robot}' to {args.model} ({', '.join(model.robots.names)}) from {len(demos)} demonstrations "

@@ -18,10 +18,12 @@ import copy
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 import torch
 
+from corr_transfer import settings
 from corr_transfer.data.demonstration import Demonstration
 from corr_transfer.model.batches import DemonstrationTensors
 from corr_transfer.model.config import TrainConfig
@@ -116,6 +118,13 @@ def _pair_error(
     return float(np.mean(errors))
 
 
+def extend_config(model: CorrespondenceModel, *changes: dict[str, Any]) -> TrainConfig:
+    """The settings an extension of `model` trains with: the model's own, but not its device (where a
+    model was trained says nothing of where it is extended), with each of `changes` over them in turn."""
+    known = {k: v for k, v in model.hyperparameters.items() if k in TrainConfig.model_fields and k != "device"}
+    return settings.build(TrainConfig, known, *changes)
+
+
 def extend_model(
     model: CorrespondenceModel,
     demos: list[Demonstration],
@@ -136,9 +145,7 @@ def extend_model(
     if len(demos) < 2:
         raise ExtendError(f"need at least 2 paired demonstrations, got {len(demos)}")
     if config is None:
-        # Not the device: where the model was trained says nothing of where it is extended.
-        known = {k: v for k, v in model.hyperparameters.items() if k in TrainConfig.model_fields and k != "device"}
-        config = TrainConfig.model_validate(known)
+        config = extend_config(model)
     names = [*old_names, new_robot]
     indices = [robots.index(n) for n in names]
     new = robots.index(new_robot)

@@ -19,6 +19,11 @@ Action (corr_transfer_interfaces/action/Train, where that package is built: see 
                ~/cancel on a goal's training ends the goal ABORTED with the same message. Without the
                package the node logs once that the typed interfaces are unavailable and runs without.
 
+Adding a robot: with `extend` (a model file) and `new_robot` set, as parameters or in the goal, ~/train and
+~/train_model add that robot to the model instead of training one (corr_transfer.model.extend, as
+`corr-transfer extend`): the bags in `dataset` pair it with the model's robots, `robots` is their robot set,
+and the written model keeps every existing weight bit for bit.
+
 Settings: `recipe` (auto: settings chosen by cross-validation over the bags, model/search.py; or a
 preset name or YAML file), then one parameter per training and search setting, of the same name,
 range and help as `corr-transfer train`'s flags (corr_transfer/model/config.py). With auto, the
@@ -150,6 +155,15 @@ class TrainerNode(Node):
         # Every `corr-transfer train` setting, as a parameter of the same name, range and help.
         self._train_specs, self._search_specs = settings.specs(TrainConfig), settings.specs(SearchConfig)
         declare_settings(self, self._train_specs + self._search_specs)
+        declare(
+            self,
+            "extend",
+            "",
+            "a trained model file to add `new_robot` to instead of training a model (corr-transfer extend): "
+            "only its encoder and decoder train, on the model's own settings with those set here over them; "
+            "`robots` is then the bags' robot set (the new robot and the model's robots it is paired with)",
+        )
+        declare(self, "new_robot", "", "with `extend`: the robot of `robots` to add to the model")
         declare(self, "threads", 1, "torch CPU threads for training (leave cores for the other nodes)")
         declare(self, "save_on_cancel", False, "write the best model so far when cancelled")
         declare(
@@ -267,6 +281,7 @@ class TrainerNode(Node):
             robots = (goal.robots.strip() if goal is not None else "") or str(self._p("robots"))
             dataset = (goal.dataset.strip() if goal is not None else "") or str(self._p("dataset"))
             output = Path((goal.output.strip() if goal is not None else "") or str(self._p("output"))).expanduser()
+            extend = self._extend_target(goal)
             if not robots:
                 raise ValueError(
                     "no robot set: set the 'robots' parameter" + (" or the goal's robots" if goal is not None else "")
@@ -278,7 +293,7 @@ class TrainerNode(Node):
                 )
             if output.is_dir():
                 raise ValueError(f"output {output} is a folder; give a model file path")
-            resuming = self._resume_note(config, output) if config is not None else ""
+            resuming = self._resume_note(config, output) if config is not None and extend is None else ""
         except ValueError as exc:
             return INVALID, str(exc)
         self._cancel.clear()
@@ -286,18 +301,39 @@ class TrainerNode(Node):
         self._started = time.monotonic()
         self._run = _Run(for_goal=goal is not None)
         self._thread = threading.Thread(
-            target=self._work, name="training", daemon=True, args=(fixed, config, search, robots, dataset, output)
+            target=self._work,
+            name="training",
+            daemon=True,
+            args=(fixed, config, search, robots, dataset, output, extend),
         )
         self._thread.start()
-        what = (
-            f"'{config.method}' for {config.steps} steps"
-            if config is not None
-            else f"with settings chosen by {search.folds}-fold cross-validation (at most "
-            f"{search.search_budget:g} s, {search.search_trials} trials)"
-        )
+        if extend is not None:
+            what = f"'{extend[1]}' into the model {extend[0]}"
+        elif config is not None:
+            what = f"'{config.method}' for {config.steps} steps"
+        else:
+            what = (
+                f"with settings chosen by {search.folds}-fold cross-validation (at most "
+                f"{search.search_budget:g} s, {search.search_trials} trials)"
+            )
         return STARTED, (
             f"training {what} on {dataset} into {output}{resuming}; progress on {self._progress.topic_name}"
         )
+
+    def _extend_target(self, goal=None) -> tuple[Path, str] | None:
+        """(the model to extend, the robot to add) when the goal or the parameters ask for an extension."""
+        model = (goal.extend.strip() if goal is not None else "") or str(self._p("extend")).strip()
+        robot = (goal.new_robot.strip() if goal is not None else "") or str(self._p("new_robot")).strip()
+        if not model:
+            if robot:
+                raise ValueError(f"new_robot '{robot}' is given without a model to extend (set 'extend')")
+            return None
+        path = Path(model).expanduser()
+        if not path.is_file():
+            raise ValueError(f"the model to extend, {path}, is not a file")
+        if not robot:
+            raise ValueError("extend names a model but not the robot to add: set 'new_robot'")
+        return path, robot
 
     # ---------------------------------------------------------------- Train action
 
@@ -393,11 +429,18 @@ class TrainerNode(Node):
         robots_file: str,
         dataset: str,
         output: Path,
+        extend: tuple[Path, str] | None = None,
     ) -> None:
         import torch
 
         from corr_transfer.data.dataset import dataset_digest, read_dataset
-        from corr_transfer.model.checkpoint import remove_stale_temporaries, remove_training_state, save_model
+        from corr_transfer.model.checkpoint import (
+            load_model,
+            remove_stale_temporaries,
+            remove_training_state,
+            save_model,
+        )
+        from corr_transfer.model.extend import extend_config, extend_model
         from corr_transfer.model.search import search_and_train
         from corr_transfer.model.training import train
         from corr_transfer.robots import load_robot_set
@@ -414,7 +457,9 @@ class TrainerNode(Node):
             for stale in remove_stale_temporaries(output):
                 log.info(f"removed {stale}, left by a node killed while writing")
             point = None
-            if resume and config is not None:
+            if extend is not None:
+                resume = False  # an extension keeps no checkpoint: the one beside `output` is not its own
+            if resume and config is not None and extend is None:
                 try:
                     point = resume_point(ckpt, config, robots, digest)
                 except (CheckpointMismatch, TrainingCheckpointError) as exc:
@@ -429,6 +474,11 @@ class TrainerNode(Node):
                     resumed=point["step"],
                     message=text,
                 )
+            elif extend is not None:
+                base = load_model(extend[0])
+                extend_settings = extend_config(base, fixed)
+                text += f"; adding '{extend[1]}' to {extend[0]} ({', '.join(base.robots.names)})"
+                self._publish("training", step=0, steps=extend_settings.steps, message=text)
             elif config is not None:
                 self._publish("training", step=0, steps=config.steps, message=text)
             else:
@@ -462,7 +512,15 @@ class TrainerNode(Node):
                 if line:
                     log.info(line)
 
-            if config is None:
+            if extend is not None:
+                result = extend_model(base, demos, robots, extend[1], extend_settings, progress=False, on_step=on_step)
+                history = result.history
+                result.summary.update(
+                    steps_run=int(history["step"][-1]) if history["step"] else 0,
+                    final_loss=history["loss"][-1] if history["loss"] else float("nan"),
+                    resumed_from=None,
+                )
+            elif config is None:
                 result = search_and_train(
                     demos,
                     robots,
@@ -489,7 +547,9 @@ class TrainerNode(Node):
                 )
             cancelled, closing = self._cancel.is_set(), self._closing
             if cancelled:
-                if closing:
+                if extend is not None:
+                    note = "an extension keeps no checkpoint"
+                elif closing:
                     note = f"node stopping: checkpoint kept in {ckpt}, ~/train resumes from it after a restart"
                 else:
                     remove_training_state(ckpt)
@@ -502,7 +562,7 @@ class TrainerNode(Node):
                 log.info(f"training cancelled at step {result.summary['steps_run']}: saving the best so far; {note}")
             self._publish("saving", model=str(output))
             save_model(result.model, output)
-            if not closing:
+            if not closing and extend is None:
                 # Only now: a kill between the end of training and the rename must still find it.
                 remove_training_state(ckpt)
             s = result.summary

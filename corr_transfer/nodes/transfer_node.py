@@ -2,10 +2,11 @@
 
 The ROS side of CorrespondenceModel.transfer (DESIGN.md, "ROS interface"). A lifecycle
 node (rclpy.lifecycle): `configure` loads the model and checks it against the robot set,
-`activate` subscribes and lets output out, `deactivate` stops output (and any base it
-drives), `cleanup` unloads. With `autostart` (the default) it configures and activates
-itself, so `ros2 run corr_transfer transfer_node` works in one step; otherwise drive it
-with `ros2 lifecycle set /transfer_node configure|activate|deactivate|cleanup`.
+`activate` subscribes and lets output out, `deactivate` stops output (stops any base it
+drives and cancels the FollowJointTrajectory goals still executing), `cleanup` unloads.
+With `autostart` (the default) it configures and activates itself, so `ros2 run
+corr_transfer transfer_node` works in one step; otherwise drive it with
+`ros2 lifecycle set /transfer_node configure|activate|deactivate|cleanup`.
 
 Robot set: the model's own (model.robots), or the `robots` file, which must match it in
 robots, kinds, joints and state/command topics and may add what a real robot needs
@@ -42,7 +43,10 @@ Publishes (while active), for every robot of the model but the source
                             and the gripper's to its own controller. With
                             `controller_interface: action` and control_msgs installed, a
                             FollowJointTrajectory goal to <controller>/follow_joint_trajectory
-                            instead (its result is logged and in /diagnostics); without
+                            instead (its result is logged and in /diagnostics: a goal
+                            aborted, rejected or canceled by another client makes that
+                            target's entry WARN; deactivate, cleanup and shutdown cancel
+                            the goals still executing); without
                             control_msgs the node says so once and uses the topics.
     <cmd_vel_topic>         geometry_msgs/TwistStamped at `control_rate` Hz for a base with a
                             cmd_vel_topic: a path tracker (corr_transfer.data.tracking: pure
@@ -108,17 +112,20 @@ read-only. A set-parameters call is validated as a whole before anything is appl
 SetParametersAtomically, all or nothing; the plain SetParameters service sets each
 parameter alone, as ROS defines it). Setting `model`, `source`, `sources`, `source_weights` or
 `robots` at run time swaps them without restarting; one that cannot be loaded is refused and the
-old one kept.
+old one kept. `device` (auto, cpu or cuda) is where inference runs: the model is loaded onto it, and
+moved when it changes; a device this machine lacks is refused as a bad value, changing nothing.
+
+The node is in its own modules beside this one: its parameters (transfer_parameters), observations
+(observation_streams), outputs to the controllers (controller_outputs), base drivers (base_tracking)
+and reports (transfer_reports). Over 400 lines: the node class is its lifecycle, wiring and conditioning
+flow, one idea that the services and the online tick share.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
-import math
 import sys
 import time
-from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -134,10 +141,8 @@ from std_srvs.srv import Trigger
 
 from corr_transfer.data.approach import check_velocities, start_from
 from corr_transfer.data.conditioning import nearest_indices, parse_names, parse_phases, parse_weights
-from corr_transfer.data.limits import POLICIES, check_trajectory
+from corr_transfer.data.limits import check_trajectory
 from corr_transfer.data.states import StateError, stamp_seconds, state_from_message, unwrap_yaw
-from corr_transfer.data.tracking import DONE, PathTracker, TrackerLimits, TrackerSettings
-from corr_transfer.data.trajectory import build_command
 from corr_transfer.model.checkpoint import ModelFileError
 from corr_transfer.model.correspondence import (
     ConditioningError,
@@ -146,19 +151,17 @@ from corr_transfer.model.correspondence import (
     check_weights,
     generate_from,
 )
+from corr_transfer.model.device import DeviceError, resolve_device
 from corr_transfer.model.ensemble import ModelEnsemble, load_models
-from corr_transfer.nodes import interfaces
+from corr_transfer.nodes import interfaces, transfer_parameters, transfer_reports
+from corr_transfer.nodes.base_tracking import BaseTrackers, tracker_settings
 from corr_transfer.nodes.common import (
-    DIAG_ERROR,
-    DIAG_OK,
-    DIAG_WARN,
     LATCHED,
     RELIABLE,
     SENSOR,
     SERVICE_QOS,
     Diagnostics,
     Throttle,
-    declare,
     log_response,
     message_class,
     resolve_config,
@@ -166,94 +169,21 @@ from corr_transfer.nodes.common import (
     run,
     wall_timer,
 )
+from corr_transfer.nodes.controller_outputs import ControllerOutputs
+from corr_transfer.nodes.observation_streams import ObservationBuffer, SourceStream, TargetState, spread, stamp_problem
+from corr_transfer.nodes.transfer_parameters import MAX_POINTS, SOURCE_PARAMETERS
 from corr_transfer.robots import MOBILE, Robot, RobotSet, RobotSetError, load_robot_set
 
 NAME = "transfer_node"
-MAX_POINTS = 100000  # the `points` parameter's maximum, also for Condition requests
-# Parameters held under another attribute name (self.model is the loaded model).
-ATTRIBUTES = {"model": "model_path"}
-ONLINE_STARTS = ("first_publication", "first_observation")
-# Parameters a change of which loads and checks the model and its sources again (_prepare, _apply).
-SOURCE_PARAMETERS = ("model", "source", "robots", "sources", "source_weights")
-CONTROLLER_INTERFACES = ("topic", "action")
+CANCEL_WAIT = 1.0  # s a shutting-down node waits for its controllers to confirm a cancel
 
 
-class ObservationBuffer:
-    """Source observations since the last reset: seconds since the first, and states.
-
-    Memory is bounded: when full, every second sample is dropped, which keeps the
-    observations spread over the whole motion (what conditioning needs) at half density.
-    """
-
-    def __init__(self, capacity: int) -> None:
-        self.capacity = max(16, int(capacity))
-        self._elapsed = np.zeros(0)
-        self._states = np.zeros((0, 0))
-        self._n = 0
-        self.decimations = 0
-
-    def __len__(self) -> int:
-        return self._n
-
-    def clear(self) -> None:
-        self._n = 0
-        self.decimations = 0
-
-    def append(self, elapsed: float, state: np.ndarray) -> None:
-        if self._states.shape[1:] != state.shape or len(self._elapsed) == 0:
-            self._elapsed = np.zeros(min(self.capacity, 1024))
-            self._states = np.zeros((len(self._elapsed), len(state)))
-            self._n = 0
-        if self._n == len(self._elapsed):
-            if self._n >= self.capacity:
-                keep = np.arange(0, self._n, 2)
-                self._elapsed[: len(keep)] = self._elapsed[keep]
-                self._states[: len(keep)] = self._states[keep]
-                self._n = len(keep)
-                self.decimations += 1
-            else:  # grow geometrically up to the capacity
-                size = min(self.capacity, 2 * len(self._elapsed))
-                self._elapsed = np.concatenate([self._elapsed, np.zeros(size - len(self._elapsed))])
-                self._states = np.concatenate(
-                    [self._states, np.zeros((size - len(self._states), self._states.shape[1]))]
-                )
-        self._elapsed[self._n] = elapsed
-        self._states[self._n] = state
-        self._n += 1
-
-    def last_state(self) -> np.ndarray | None:
-        return self._states[self._n - 1].copy() if self._n else None
-
-    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
-        return self._elapsed[: self._n].copy(), self._states[: self._n].copy()
-
-
-@dataclasses.dataclass
-class SourceStream:
-    """One source robot's observations since the last reset, on its own time line (its first
-    observation is its phase 0), and its subscription."""
-
-    robot: Robot
-    buffer: ObservationBuffer
-    subscription: object = None
-    t0: float | None = None
-    last_stamp: float = -math.inf
-    past_end_warned: bool = False
-
-    def clear(self) -> int:
-        count = len(self.buffer)
-        self.buffer.clear()
-        self.t0, self.last_stamp, self.past_end_warned = None, -math.inf, False
-        return count
-
-
-@dataclasses.dataclass
-class TargetState:
-    """A target robot's latest state: stamp (s, node clock), state, when it was taken (steady s)."""
-
-    stamp: float
-    state: np.ndarray
-    received: float
+def on_device(model, device: str):
+    """The model (or each model of an ensemble) moved to `device` for inference; returns it."""
+    where = resolve_device(device)
+    for member in getattr(model, "members", [model]):
+        member.to(where)
+    return model
 
 
 class TransferNode(LifecycleNode):
@@ -261,7 +191,7 @@ class TransferNode(LifecycleNode):
         super().__init__(NAME, **kwargs)
         self._types = ros_types()
         self._throttle = Throttle()
-        d = self._declare_parameters()
+        d = transfer_parameters.declare_parameters(self)
         import torch
 
         torch.set_num_threads(max(1, d["threads"]))  # more threads only contend on a shared machine
@@ -269,6 +199,7 @@ class TransferNode(LifecycleNode):
         self.robot_set: RobotSet | None = None  # the deployed robot set (model's, or the `robots` file)
         self.model_error = "not configured"
         self.lifecycle = "unconfigured"
+        self._counts = transfer_reports.Counters()
         self._streams: dict[str, SourceStream] = {}  # source robot -> its observations, in the sources' order
         self._capacity = ObservationBuffer(self.buffer_size).capacity  # each source's
         self._online_origin: float | None = None
@@ -276,25 +207,11 @@ class TransferNode(LifecycleNode):
         self._reset()  # the rest of the per-task state, as a reset leaves it
         self._target_subs: dict[str, object] = {}
         self._current: dict[str, TargetState] = {}
-        self._pubs: dict[tuple[str, str], object] = {}  # (topic, type) -> publisher
-        self._trackers: dict[str, PathTracker] = {}
-        self._action_clients: dict[str, object] = {}
-        self._action_results: dict[str, str] = {}
-        self._latest_goals: dict[str, object] = {}  # action -> its latest goal's send future: what its result is about
-        self._outputs: dict[str, str] = {}  # robot -> what happened to its last trajectory
-        self._tracker_notes: dict[str, str] = {}
+        self._outputs = ControllerOutputs(self, self._types, self._throttle)
+        self._bases = BaseTrackers(self, self._outputs.cmd_vel, self._counts.set_error)
+        self._last_outputs: dict[str, str] = {}  # robot -> what happened to its last trajectory
         self._lifecycle_timers: list = []
         self._model_sub = None
-        self.conditionings = 0
-        self._received = 0
-        self._lags: deque[float] = deque(maxlen=5000)
-        self._condition_ms: deque[float] = deque(maxlen=1000)
-        self._last_condition_ms: float | None = None
-        self._last_condition_stamp = 0.0  # node clock (s) of the last conditioning; 0: none yet
-        self._last_result = ""
-        self._error = ("", -1e9)
-        self._said_no_control_msgs = False
-        self._follow_joint_trajectory = None
 
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.create_service(Trigger, "~/condition", self._srv_condition, qos_profile=SERVICE_QOS)
@@ -337,279 +254,30 @@ class TransferNode(LifecycleNode):
 
     # ------------------------------------------------------------------ parameters
 
-    def _declare_parameters(self) -> dict:
-        """Every parameter, with its range or choices; the read-only ones are returned, the rest set on self."""
-
-        def p(name, default, text, read_only=False, **limits):
-            value = declare(self, name, default, text, read_only, **limits)
-            if not read_only:
-                setattr(self, ATTRIBUTES.get(name, name), value)
-            return value
-
-        p(
-            "model",
-            "",
-            "path of the model file (.safetensors) to transfer with; several, comma-separated: their average",
-        )
-        p("source", "", "name of the source robot, as in the model's robot set")
-        p(
-            "sources",
-            "",
-            "several source robots, comma-separated (e.g. arm2,base): one subscription each, their latents "
-            "blended; empty: `source` alone",
-        )
-        p(
-            "source_weights",
-            "",
-            "blend weights of `sources`, NAME=W,... (one positive number each, normalised to sum 1); "
-            "empty: each source's share of the observations conditioned on",
-        )
-        p(
-            "robots",
-            "",
-            "robot-set file matching the model's robots, adding what real robots need (controllers, "
-            "cmd_vel_topic, limits); empty: the model's own robot set",
-        )
-        p("online", False, "re-condition and republish as observations arrive")
-        p("points", 100, "points per published trajectory", minimum=2, maximum=MAX_POINTS)
-        p("min_observations", 1, "online mode: observations needed before the first publication", minimum=1)
-        p(
-            "online_min_phase",
-            0.0,
-            "online mode: publish once the source has reached this phase",
-            minimum=0.0,
-            maximum=10.0,
-        )
-        p("online_start", "first_publication", "online mode: start of the trajectories", choices=ONLINE_STARTS)
-        p(
-            "max_conditioning",
-            100,
-            "most observations given to the model (spread evenly over those held; 0: all)",
-            minimum=0,
-        )
-        p(
-            "condition_phases",
-            "",
-            "comma-separated phases to condition at (nearest observations); empty: all observations",
-        )
-        p(
-            "max_phase",
-            1.5,
-            "observations past this phase are skipped (the source ran longer than demonstrated)",
-            minimum=0.0,
-        )
-        p("start_delay", 0.0, "~/condition: seconds from now to the trajectories' start", minimum=0.0, maximum=3600.0)
-        p("publish_std", True, "also publish the standard deviations on ~/<robot>/std (Float64MultiArray)")
-        p(
-            "limit_policy",
-            "clip",
-            "generated values outside the robot set's joint_limits: 'clip' them, or 'refuse' that robot's trajectory",
-            choices=POLICIES,
-        )
-        p(
-            "max_stamp_age",
-            60.0,
-            "skip observations stamped more than this many seconds before the node's clock "
-            "(0: no check; replay old bags with use_sim_time)",
-            minimum=0.0,
-        )
-        p(
-            "max_stamp_lead",
-            1.0,
-            "skip observations stamped more than this many seconds after the node's clock (0: no check)",
-            minimum=0.0,
-        )
-        p(
-            "approach_time",
-            1.0,
-            "seconds in which a trajectory goes from the target's current state to the "
-            "generated one (0: start at the generated start)",
-            minimum=0.0,
-            maximum=600.0,
-        )
-        p(
-            "require_current_state",
-            False,
-            "refuse a target's trajectory while its current state is unknown "
-            "(false: publish it as generated, and say so)",
-        )
-        p(
-            "max_state_age",
-            0.0,
-            "a target state stamped more than this many seconds before the node's clock "
-            "counts as unknown (0: the latest one counts, however old)",
-            minimum=0.0,
-        )
-        p(
-            "odom_timeout",
-            1.0,
-            "path tracker: seconds without odometry (steady clock) before it stops the base",
-            minimum=0.0,
-        )
-        p(
-            "lookahead_time",
-            TrackerSettings.lookahead_time,
-            "path tracker: seconds ahead on the path it steers to",
-            minimum=0.0,
-            maximum=10.0,
-        )
-        p(
-            "goal_tolerance",
-            TrackerSettings.goal_tolerance,
-            "path tracker: metres from the path's end at which it stops",
-            minimum=0.001,
-            maximum=10.0,
-        )
-        d = {
-            "online_rate": p(
-                "online_rate",
-                20.0,
-                "online mode: most re-conditionings per second (Hz)",
-                True,
-                minimum=0.01,
-                maximum=1000.0,
-            ),
-            "queue_depth": p(
-                "queue_depth",
-                50,
-                "source subscription queue (sensor-data QoS, best effort): "
-                "messages that may wait while the node conditions",
-                True,
-                minimum=1,
-                maximum=100000,
-            ),
-            "buffer_size": p(
-                "buffer_size",
-                20000,
-                "most observations held per source; beyond, every second one is dropped",
-                True,
-                minimum=16,
-                maximum=10_000_000,
-            ),
-            "model_topic": p(
-                "model_topic",
-                "",
-                "std_msgs/String topic announcing new model paths to switch to (e.g. /trainer_node/model); empty: none",
-                True,
-            ),
-            "threads": p(
-                "threads",
-                1,
-                "torch CPU threads for inference (small networks: 1 is fastest)",
-                True,
-                minimum=1,
-                maximum=256,
-            ),
-            "status_rate": p(
-                "status_rate", 1.0, "~/status messages per second (0: none)", True, minimum=0.0, maximum=100.0
-            ),
-            "diagnostics_period": p(
-                "diagnostics_period",
-                1.0,
-                "seconds between /diagnostics messages (0: none)",
-                True,
-                minimum=0.0,
-                maximum=3600.0,
-            ),
-            "control_rate": p(
-                "control_rate",
-                20.0,
-                "path tracker: velocity commands per second (Hz)",
-                True,
-                minimum=1.0,
-                maximum=1000.0,
-            ),
-            "controller_interface": p(
-                "controller_interface",
-                "topic",
-                "with controllers in the robot set: "
-                "'topic' (<controller>/joint_trajectory) or 'action' (FollowJointTrajectory "
-                "goals; needs control_msgs, else the topic)",
-                True,
-                choices=CONTROLLER_INTERFACES,
-            ),
-            "autostart": p(
-                "autostart",
-                True,
-                "configure and activate at start-up (false: wait for the lifecycle transitions)",
-                True,
-            ),
-        }
-        for name in (
-            "online_rate",
-            "queue_depth",
-            "buffer_size",
-            "model_topic",
-            "control_rate",
-            "controller_interface",
-            "autostart",
-        ):
-            setattr(self, name, d[name])
-        return d
-
-    def _check_values(self, values: dict) -> str | None:
-        """Why these new values are not acceptable, or None (nothing is applied here)."""
-        for name, value in values.items():
-            if name == "condition_phases":
-                try:
-                    parse_phases(str(value))
-                except ValueError as exc:
-                    return str(exc)
-            elif name == "sources" and str(value).strip():
-                try:
-                    parse_names(str(value), name)
-                except ValueError as exc:
-                    return str(exc)
-            elif name == "source_weights":
-                try:
-                    parse_weights(str(value), name)
-                except ValueError as exc:
-                    return str(exc)
-            elif name == "online_start" and value not in ONLINE_STARTS:
-                return f"online_start must be one of {', '.join(ONLINE_STARTS)}, got '{value}'"
-            elif name == "limit_policy" and value not in POLICIES:
-                return f"limit_policy must be one of {', '.join(POLICIES)}, got '{value}'"
-            elif name == "points" and int(value) < 2:
-                return "points must be at least 2"
-            elif isinstance(value, float) and not math.isfinite(value):
-                return f"{name} must be finite, got {value}"
-        return None
-
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         """All of a call's values checked first, the model loaded if it changes, and only then applied."""
         values = {p.name: p.value for p in params}
-        why = self._check_values(values)
-        prepared = None
-        if why is None and self.lifecycle in ("inactive", "active") and set(SOURCE_PARAMETERS) & set(values):
-            path = str(values.get("model", self.model_path))
-            source = str(values.get("source", self.source))
-            robots = str(values.get("robots", self.robots))
-            sources = str(values.get("sources", self.sources))
-            weights = str(values.get("source_weights", self.source_weights))
-            try:
-                prepared = self._prepare(
-                    path, source, robots, force="model" in values, sources=sources, weights=weights
-                )
-            except ValueError as exc:
-                why = str(exc)
+        current = {name: getattr(self, transfer_parameters.ATTRIBUTES.get(name, name)) for name in SOURCE_PARAMETERS}
+        why, prepared = transfer_parameters.validate(
+            values, {**current, "device": self.device}, self.lifecycle, self._prepare
+        )
         if why is not None:
             self._set_error(f"refused {', '.join(sorted(values))} change: {why}")
-            self.get_logger().error(self._error[0])
+            self.get_logger().error(self._counts.error[0])
             return SetParametersResult(successful=False, reason=why)
+        transfer_parameters.assign(self, values, skip=SOURCE_PARAMETERS if prepared is not None else ())
         for name, value in values.items():
-            attr = ATTRIBUTES.get(name, name)
-            if prepared is not None and name in SOURCE_PARAMETERS:
-                continue  # _apply below sets them, seeing what changed
-            if hasattr(self, attr):
-                setattr(self, attr, type(getattr(self, attr))(value))
-            self.get_logger().info(f"{name} = {value}")
+            if prepared is None or name not in SOURCE_PARAMETERS:  # _apply below logs the model and sources
+                self.get_logger().info(f"{name} = {value}")
         if prepared is not None:
             self._apply(*prepared)
-        elif "publish_std" in values and self.lifecycle in ("inactive", "active"):
+        elif "publish_std" in values and self.lifecycle in transfer_parameters.LOADED:
             self._setup_outputs()
+        if "device" in values and self.model is not None:
+            on_device(self.model, self.device)
+            self.get_logger().info(f"inference on {resolve_device(self.device)}")
         if {"lookahead_time", "goal_tolerance"} & set(values):
-            for tracker in self._trackers.values():
-                tracker.settings = self._tracker_settings()
+            self._bases.set_settings(tracker_settings(self.lookahead_time, self.goal_tolerance))
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ lifecycle
@@ -647,14 +315,14 @@ class TransferNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._unload()
+        self._unload("cleaned up")
         self.get_logger().info("unconfigured: model unloaded")
         return TransitionCallbackReturn.SUCCESS
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
         if self.lifecycle == "active":
             self._stop_output("shutting down")
-        self._unload()
+        self._unload("shutting down")
         self.lifecycle = "finalized"
         return TransitionCallbackReturn.SUCCESS
 
@@ -662,28 +330,28 @@ class TransferNode(LifecycleNode):
         self.get_logger().error(f"lifecycle error in state {state.label}: unloading")
         try:
             self._stop_output("error")
-            self._unload()
+            self._unload("error")
         except Exception as exc:
             self.get_logger().error(f"while recovering: {exc!r}")
         return TransitionCallbackReturn.SUCCESS
 
-    def _stop_output(self, why: str) -> None:
-        """No subscriptions, timers or trajectories any more; every base this node drives stopped."""
+    def _stop_output(self, why: str) -> list:
+        """No subscriptions, timers or trajectories any more; every base this node drives stopped, every
+        controller goal still executing cancelled (returns the cancel futures)."""
         self.lifecycle = "inactive"
         for timer in self._lifecycle_timers:
             self.destroy_timer(timer)
         self._lifecycle_timers = []
-        self._stop_bases(why, force=True)
+        self._bases.stop(why, self.robot_set, force=True)
+        cancels = self._outputs.cancel_goals(why)
         self._teardown_inputs()
+        return cancels
 
-    def _unload(self) -> None:
+    def _unload(self, why: str) -> None:
         self._teardown_inputs()
-        for key in list(self._pubs):
-            self.destroy_publisher(self._pubs.pop(key))
-        self._trackers.clear()
-        for client in self._action_clients.values():
-            client.destroy()
-        self._action_clients.clear()
+        self._outputs.cancel_goals(why)
+        self._outputs.destroy()
+        self._bases.trackers.clear()
         if self._model_sub is not None:
             self.destroy_subscription(self._model_sub)
             self._model_sub = None
@@ -693,9 +361,21 @@ class TransferNode(LifecycleNode):
         self._reset()
 
     def close(self) -> None:
-        """On shutdown (common.run): stop any base this node drives."""
-        if self.lifecycle == "active":
-            self._stop_bases("shutting down", force=True)
+        """On shutdown (common.run): stop any base this node drives and cancel the goals still executing,
+        waiting a moment for the controllers to confirm."""
+        if self.lifecycle != "active":
+            return
+        self._bases.stop("shutting down", self.robot_set, force=True)
+        cancels = self._outputs.cancel_goals("shutting down")
+        if cancels:
+            from rclpy.executors import SingleThreadedExecutor
+
+            executor = SingleThreadedExecutor(context=self.context)
+            executor.add_node(self)
+            deadline = time.monotonic() + CANCEL_WAIT
+            while not all(f.done() for f in cancels) and time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.05)
+            executor.remove_node(self)
 
     # ----------------------------------------------------------------- model and source
 
@@ -707,19 +387,26 @@ class TransferNode(LifecycleNode):
         force: bool = False,
         sources: str | None = None,
         weights: str | None = None,
+        device: str | None = None,
     ):
         """(model, path, source, robots file, deployed robot set, sources, source_weights) for these values
-        (`sources`, `weights` None: the node's), loaded and checked; ValueError saying why not. Nothing is
-        changed here."""
+        (`sources`, `weights`, `device` None: the node's), loaded and checked; ValueError saying why not.
+        Nothing is changed here."""
         sources = self.sources if sources is None else sources
         weights = self.source_weights if weights is None else weights
+        device = self.device if device is None else device
+        try:
+            resolve_device(device)
+        except DeviceError as exc:
+            raise ValueError(str(exc)) from None
         model = self.model
         if force or path != self.model_path or model is None:
             model = None
             if path:
                 try:
                     # Several files, comma-separated: their average (model/ensemble.py).
-                    model = load_models([Path(p.strip()).expanduser() for p in path.split(",") if p.strip()])
+                    files = [Path(p.strip()).expanduser() for p in path.split(",") if p.strip()]
+                    model = load_models(files, device=device)
                 except Exception as exc:  # ModelFileError, or anything a foreign file provokes: refuse it
                     if not isinstance(exc, ModelFileError):
                         exc = ModelFileError(f"{path}: cannot load: {exc!r}")
@@ -815,71 +502,11 @@ class TransferNode(LifecycleNode):
         return [r for r in self.robot_set if r.name not in {k[0] for k in keys}]
 
     def _setup_outputs(self) -> None:
-        """Publishers for every target's outputs (created at configure; output is let out only while active)."""
-        from geometry_msgs.msg import TwistStamped
-        from std_msgs.msg import Float64MultiArray
-        from trajectory_msgs.msg import JointTrajectory
-
-        wanted: dict[tuple[str, str], tuple[type, QoSProfile]] = {}
-        trackers: dict[str, PathTracker] = {}
-        use_actions = self._actions_available()
-        for robot in self._targets():
-            wanted[(robot.command_topic, robot.command_type)] = (message_class(robot.command_type), LATCHED)
-            if self.publish_std:
-                wanted[(f"~/{robot.name}/std", "std")] = (Float64MultiArray, LATCHED)
-            for controller in robot.controllers:
-                if not use_actions:
-                    wanted[(controller.trajectory_topic, "controller")] = (JointTrajectory, RELIABLE)
-            if robot.kind == MOBILE and robot.cmd_vel_topic:
-                wanted[(robot.cmd_vel_topic, "cmd_vel")] = (TwistStamped, RELIABLE)
-                old = self._trackers.get(robot.name)
-                trackers[robot.name] = (
-                    old
-                    if old is not None and old.limits == TrackerLimits.of(robot)
-                    else PathTracker(TrackerLimits.of(robot), self._tracker_settings())
-                )
-        for key in list(self._pubs):
-            if key not in wanted:
-                self.destroy_publisher(self._pubs.pop(key))
-        for key, (msg_type, qos) in wanted.items():
-            if key not in self._pubs:
-                self._pubs[key] = self.create_publisher(msg_type, key[0], qos)
-        self._trackers = trackers
-        if use_actions:
-            self._setup_action_clients()
-
-    def _tracker_settings(self) -> TrackerSettings:
-        return dataclasses.replace(
-            TrackerSettings(), lookahead_time=float(self.lookahead_time), goal_tolerance=float(self.goal_tolerance)
-        )
-
-    def _actions_available(self) -> bool:
-        if self.controller_interface != "action":
-            return False
-        if self._follow_joint_trajectory is None:
-            try:
-                from control_msgs.action import FollowJointTrajectory
-            except ImportError:
-                if not self._said_no_control_msgs:
-                    self._said_no_control_msgs = True
-                    self.get_logger().warning(
-                        "controller_interface is 'action' but control_msgs is not installed: "
-                        "sending trajectories on the controllers' joint_trajectory topics"
-                    )
-                return False
-            self._follow_joint_trajectory = FollowJointTrajectory
-        return True
-
-    def _setup_action_clients(self) -> None:
-        from rclpy.action import ActionClient
-
-        wanted = {c.action_name for r in self._targets() for c in r.controllers}
-        for name in list(self._action_clients):
-            if name not in wanted:
-                self._action_clients.pop(name).destroy()
-        for name in wanted:
-            if name not in self._action_clients:
-                self._action_clients[name] = ActionClient(self, self._follow_joint_trajectory, name)
+        """Publishers for every target's outputs and the bases' trackers (created at configure; output is
+        let out only while active)."""
+        targets = self._targets()
+        self._outputs.setup(targets, self.publish_std, self.controller_interface)
+        self._bases.setup(targets, tracker_settings(self.lookahead_time, self.goal_tolerance))
 
     def _setup_inputs(self, resubscribe: bool) -> None:
         """Each source's subscription (resubscribed when they changed) and every target's state subscription."""
@@ -969,15 +596,14 @@ class TransferNode(LifecycleNode):
         count = sum(stream.clear() for stream in self._streams.values())
         self._online_origin = None
         self._start_states = {}
-        self._skipped = 0
-        self._last_skip = ""
+        self._counts.reset_skips()
         self._dirty = False
         return count
 
     def _on_clock_jump(self, jump: TimeJump) -> None:
         count = self._reset()
         self._current.clear()  # the old world's states and times mean nothing now
-        self._stop_bases("the clock jumped back")
+        self._bases.stop("the clock jumped back", self.robot_set)
         self.get_logger().warning(
             f"the clock jumped back by {-jump.delta.nanoseconds * 1e-9:.3f} s (simulation "
             f"restarted?): forgot {count} observation(s); the next one is phase 0"
@@ -1001,28 +627,9 @@ class TransferNode(LifecycleNode):
         now = self._now()
         if stamp <= 0.0:  # unset header: the receive time is the best we have
             stamp = now
-        if now > 0.0:  # zero: simulated time not received yet, nothing to compare with
-            if 0 < self.max_stamp_age < now - stamp:
-                self._skip(
-                    "old",
-                    f"skipped a message on {robot.state_topic} stamped {now - stamp:.3f} s before "
-                    f"the node's clock (max_stamp_age {self.max_stamp_age:g} s; replaying a bag? "
-                    f"use its /clock and use_sim_time)",
-                )
-                return
-            if 0 < self.max_stamp_lead < stamp - now:
-                self._skip(
-                    "future",
-                    f"skipped a message on {robot.state_topic} stamped {stamp - now:.3f} s "
-                    f"after the node's clock (max_stamp_lead {self.max_stamp_lead:g} s)",
-                )
-                return
-        if stamp <= stream.last_stamp:
-            self._skip(
-                "order",
-                f"skipped a message on {robot.state_topic} stamped {stamp:.6f} s, "
-                f"not after the last one ({stream.last_stamp:.6f} s)",
-            )
+        problem = stamp_problem(stream, stamp, now, self.max_stamp_age, self.max_stamp_lead)
+        if problem is not None:
+            self._skip(*problem)
             return
         if stream.t0 is None:
             stream.t0 = stamp
@@ -1035,16 +642,16 @@ class TransferNode(LifecycleNode):
                     f"{model.durations[robot.name]:.2f} s: skipping later observations until ~/reset"
                 )
                 stream.past_end_warned = True
-            self._skipped += 1
+            self._counts.skipped += 1
             return
         if robot.kind == MOBILE and len(stream.buffer):  # keep yaw continuous across +-pi
             state = unwrap_yaw(robot, np.stack([stream.buffer.last_state(), state]))[1]
         stream.last_stamp = stamp
         stream.buffer.append(elapsed, state)
         self._dirty = True
-        self._received += 1
+        self._counts.received += 1
         # Receive lag (the clock when the message was taken minus its stamp): meaningful when both use one clock.
-        self._lags.append(now - stamp)
+        self._counts.lags.append(now - stamp)
 
     def _on_target_state(self, robot: Robot, msg) -> None:
         try:
@@ -1060,14 +667,13 @@ class TransferNode(LifecycleNode):
         self._current[robot.name] = TargetState(stamp if stamp > 0 else self._now(), state, time.monotonic())
 
     def _skip(self, key: str, text: str) -> None:
-        self._skipped += 1
-        self._last_skip = text
+        self._counts.skip(text)
         text = self._throttle(key, text)
         if text:
             self.get_logger().warning(text)
 
     def _set_error(self, text: str) -> None:
-        self._error = (text, time.monotonic())
+        self._counts.set_error(text)
 
     # ---------------------------------------------------------------------- transfer
 
@@ -1107,9 +713,8 @@ class TransferNode(LifecycleNode):
             return False, self.model_error or "no model loaded"
         held = [s for s in self._streams.values() if len(s.buffer)]
         if not held:
-            extra = (
-                f" ({self._skipped} message(s) skipped as unusable; last: {self._last_skip})" if self._skipped else ""
-            )
+            skipped = self._counts.skipped
+            extra = f" ({skipped} message(s) skipped as unusable; last: {self._counts.last_skip})" if skipped else ""
             watched = " or ".join(f"'{s.robot.name}' on {s.robot.state_topic}" for s in self._streams.values())
             return False, (f"no observations of {watched or 'any source'} since the last reset" + extra)
         start = time.perf_counter()
@@ -1123,8 +728,9 @@ class TransferNode(LifecycleNode):
             name, (elapsed, states) = stream.robot.name, stream.buffer.arrays()
             phases = model.phase_of(name, elapsed)
             idx = nearest_indices(phases, wanted)
-            if len(idx) > self.max_conditioning > 0:
-                idx = idx[np.unique(np.linspace(0, len(idx) - 1, self.max_conditioning).round().astype(int))]
+            keep = spread(len(idx), self.max_conditioning)
+            if keep is not None:
+                idx = idx[keep]
             observations[name] = (phases[idx], states[idx])
             span = f"phase {phases[0]:.2f}..{phases[-1]:.2f}"
             used.append(f"{len(idx)} of {len(stream.buffer)} observation(s) of '{name}' ({span})")
@@ -1156,7 +762,7 @@ class TransferNode(LifecycleNode):
             + (f"published {'; '.join(published)}" if published else "published nothing")
             + (f"; {'; '.join(notes)}" if notes else "")
         )
-        self._last_result = text
+        self._counts.last_result = text
         return bool(published), text
 
     def _check_and_send(
@@ -1176,7 +782,7 @@ class TransferNode(LifecycleNode):
             notes += [f"{target.name} {note}" for note in said]
             if trajectory is None:
                 if publish:
-                    self._outputs[target.name] = said[-1]
+                    self._last_outputs[target.name] = said[-1]
                 continue
             shape = (
                 f"{len(trajectory.times)} points over {trajectory.duration:.2f} s, mean std "
@@ -1184,7 +790,7 @@ class TransferNode(LifecycleNode):
             )
             if publish:
                 where = self._publish_trajectory(target, trajectory, start_seconds)
-                self._outputs[target.name] = f"published on {where}"
+                self._last_outputs[target.name] = f"published on {where}"
                 published.append(f"{target.name} on {where} ({shape})")
             else:
                 published.append(f"{target.name} ({shape})")
@@ -1192,12 +798,7 @@ class TransferNode(LifecycleNode):
 
     def _count_conditioning(self, start: float) -> float:
         """Count a conditioning that began at perf_counter() `start`; returns its duration (ms)."""
-        self.conditionings += 1
-        took = 1e3 * (time.perf_counter() - start)
-        self._condition_ms.append(took)
-        self._last_condition_ms = took
-        self._last_condition_stamp = self._now()
-        return took
+        return self._counts.count_conditioning(start, self._now())
 
     def _checked(self, robot: Robot, trajectory, online: bool):
         """(the trajectory to send or None, [what was changed, or last, why it was refused])."""
@@ -1228,161 +829,16 @@ class TransferNode(LifecycleNode):
 
     def _publish_trajectory(self, robot: Robot, trajectory, start_seconds: float) -> str:
         """Send one target's trajectory everywhere it goes; returns where, for the response."""
-        msg = build_command(self._types, robot, trajectory, start_seconds)
-        self._pubs[(robot.command_topic, robot.command_type)].publish(msg)
-        where = [robot.command_topic]
-        std_pub = self._pubs.get((f"~/{robot.name}/std", "std"))
-        if std_pub is not None:
-            std_pub.publish(self._std_message(robot, trajectory.std))
-        for controller in robot.controllers:
-            part = self._controller_part(robot, controller, msg)
-            client = self._action_clients.get(controller.action_name)
-            if client is not None:
-                where.append(self._send_goal(controller.action_name, client, part))
-            else:
-                self._pubs[(controller.trajectory_topic, "controller")].publish(part)
-                where.append(controller.trajectory_topic)
-        tracker = self._trackers.get(robot.name)
-        if tracker is not None:
-            tracker.set_path(trajectory.times, trajectory.mean, start_seconds)
-            self._tracker_notes.pop(robot.name, None)
-            where.append(f"{robot.cmd_vel_topic} (tracking)")
+        where = self._outputs.publish(robot, trajectory, start_seconds)
+        tracking = self._bases.follow(robot, trajectory, start_seconds)
+        if tracking is not None:
+            where.append(tracking)
         return ", ".join(where)
 
-    def _std_message(self, robot: Robot, std: np.ndarray):
-        from std_msgs.msg import Float64MultiArray, MultiArrayDimension
-
-        msg = Float64MultiArray()
-        rows, cols = std.shape
-        msg.layout.dim = [
-            MultiArrayDimension(label="points", size=rows, stride=rows * cols),
-            MultiArrayDimension(label=",".join(robot.dimensions), size=cols, stride=cols),
-        ]
-        msg.data = np.ascontiguousarray(std, dtype=np.float64).ravel().tolist()
-        return msg
-
-    def _controller_part(self, robot: Robot, controller, msg):
-        """The controller's joints of a full JointTrajectory (same header and timing)."""
-        columns = [robot.joints.index(j) for j in controller.joints]
-        empty = self._types.float_array([])
-        points = [
-            self._types.JointTrajectoryPoint(
-                positions=[p.positions[i] for i in columns],
-                velocities=empty,
-                accelerations=empty,
-                effort=empty,
-                time_from_start=p.time_from_start,
-            )
-            for p in msg.points
-        ]
-        return self._types.JointTrajectory(header=msg.header, joint_names=list(controller.joints), points=points)
-
-    def _send_goal(self, action: str, client, trajectory) -> str:
-        if not client.server_is_ready():
-            self._action_results[action] = "no action server"
-            text = self._throttle(f"action-{action}", f"no action server on {action}: goal not sent")
-            if text:
-                self.get_logger().warning(text)
-            return f"{action} (no server: not sent)"
-        goal = self._follow_joint_trajectory.Goal()
-        goal.trajectory = trajectory
-        future = client.send_goal_async(goal)
-        # A controller preempts its running goal for a new one: the answers about older goals are only logged.
-        self._latest_goals[action] = future
-        self._action_results[action] = "goal sent"
-
-        def accepted(fut, action=action):
-            handle = fut.result()
-            latest = self._latest_goals.get(action) is fut
-            if handle is None or not handle.accepted:
-                if latest:
-                    self._action_results[action] = "goal rejected"
-                self.get_logger().warning(f"{action}: goal rejected")
-                return
-            if latest:
-                self._action_results[action] = "executing"
-            handle.get_result_async().add_done_callback(lambda res, action=action: self._goal_done(action, res, fut))
-
-        future.add_done_callback(accepted)
-        return f"{action} (goal)"
-
-    def _goal_done(self, action: str, future, sent) -> None:
-        """A goal's end: its status (a cancelled goal's result may say SUCCESSFUL) and the error code."""
-        from action_msgs.msg import GoalStatus
-
-        response = future.result()
-        code = int(getattr(response.result, "error_code", 0))
-        words = {
-            GoalStatus.STATUS_SUCCEEDED: "succeeded",
-            GoalStatus.STATUS_ABORTED: "aborted",
-            GoalStatus.STATUS_CANCELED: "canceled",
-        }
-        text = words.get(response.status, f"status {response.status}")
-        if code:
-            text += f", error {code}: {getattr(response.result, 'error_string', '')}"
-        if self._latest_goals.get(action) is not sent:
-            self.get_logger().info(f"{action}: an earlier goal {text} (a newer goal was sent)")
-        elif text == "succeeded":
-            self._action_results[action] = text
-            self.get_logger().info(f"{action}: {text}")
-        else:
-            self._action_results[action] = text
-            self.get_logger().warning(f"{action}: {text}")
-
-    # -------------------------------------------------------------------- base tracker
-
     def _control_tick(self) -> None:
-        """One velocity command per tracked base, from its latest odometry."""
-        if self.lifecycle != "active":
-            return
-        from geometry_msgs.msg import TwistStamped
-
-        now = self._now()
-        for name, tracker in self._trackers.items():
-            if not (tracker.active or tracker.moving):
-                continue
-            robot = self.robot_set[name]
-            entry = self._current.get(name)
-            if entry is None or (self.odom_timeout > 0 and time.monotonic() - entry.received > self.odom_timeout):
-                tracker.stop()
-                note = f"stopped: no odometry on {robot.state_topic} for {self.odom_timeout:g} s"
-                self._tracker_notes[name] = note
-                self._set_error(f"'{name}' {note}")
-                self.get_logger().error(f"'{name}' {note}")
-                v = w = 0.0
-            else:
-                was = tracker.status
-                v, w = tracker.update(now, entry.state)
-                if tracker.status != was and not tracker.active:
-                    end = tracker.end_pose
-                    miss = math.hypot(entry.state[0] - end[0], entry.state[1] - end[1])
-                    note = f"{tracker.status}: {miss:.3f} m from the path's end"
-                    self._tracker_notes[name] = note
-                    # One call line per severity: rclpy refuses a call site that changes severity.
-                    if tracker.status == DONE:
-                        self.get_logger().info(f"'{name}' {note}")
-                    else:
-                        self.get_logger().warning(f"'{name}' {note}")
-            msg = TwistStamped()
-            msg.header.stamp = self.get_clock().now().to_msg()
-            msg.header.frame_id = "base_link"
-            msg.twist.linear.x, msg.twist.angular.z = float(v), float(w)
-            self._pubs[(robot.cmd_vel_topic, "cmd_vel")].publish(msg)
-
-    def _stop_bases(self, why: str, force: bool = False) -> None:
-        from geometry_msgs.msg import TwistStamped
-
-        for name, tracker in self._trackers.items():
-            if not (tracker.active or tracker.moving or force):
-                continue
-            tracker.stop()
-            pub = self._pubs.get((self.robot_set[name].cmd_vel_topic, "cmd_vel")) if self.robot_set else None
-            if pub is not None:
-                msg = TwistStamped()
-                msg.header.stamp = self.get_clock().now().to_msg()
-                msg.header.frame_id = "base_link"
-                pub.publish(msg)  # zero: stop
-            self._tracker_notes[name] = f"stopped ({why})"
+        """One velocity command per tracked base, from its latest odometry (while active)."""
+        if self.lifecycle == "active":
+            self._bases.tick(self._now(), self.robot_set, self._current, self.odom_timeout)
 
     # ---------------------------------------------------------------------- services
 
@@ -1393,7 +849,7 @@ class TransferNode(LifecycleNode):
             response.success, response.message = False, f"internal error while conditioning: {exc!r}"
             self._set_error(response.message)
         if not response.success:
-            self._last_result = response.message
+            self._counts.last_result = response.message
         return log_response(self, "~/condition", response)
 
     def _srv_reset(self, request, response):
@@ -1426,7 +882,7 @@ class TransferNode(LifecycleNode):
             )
             self._set_error(response.message)
         if not response.success:
-            self._last_result = response.message
+            self._counts.last_result = response.message
         return log_response(self, "~/condition_observations", response)
 
     def condition_observations(self, request) -> tuple[bool, str, list]:
@@ -1473,8 +929,8 @@ class TransferNode(LifecycleNode):
                 )
         used = {}
         for name, (phases, states) in condition.observations.items():
-            if len(phases) > self.max_conditioning > 0:  # as ~/condition: spread evenly, bounded
-                keep = np.unique(np.linspace(0, len(phases) - 1, self.max_conditioning).round().astype(int))
+            keep = spread(len(phases), self.max_conditioning)  # as ~/condition: spread evenly, bounded
+            if keep is not None:
                 condition.observations[name] = (phases[keep], states[keep])
             used[name] = (len(condition.observations[name][0]), len(phases), float(phases.min()), float(phases.max()))
         start = time.perf_counter()
@@ -1512,54 +968,34 @@ class TransferNode(LifecycleNode):
             + (f"{verb} {'; '.join(done)}" if done else f"{verb.split()[0]} nothing")
             + (f"; {'; '.join(notes)}" if notes else "")
         )
-        self._last_result = text
+        self._counts.last_result = text
         return bool(done), text, trajectories
 
     # ----------------------------------------------------------------------- reports
 
+    def _snapshot(self) -> transfer_reports.Snapshot:
+        return transfer_reports.Snapshot(
+            lifecycle=self.lifecycle,
+            model=self.model,
+            model_path=self.model_path,
+            model_error=self.model_error,
+            source=self._source_label(),
+            robots_file=self.robots,
+            robot_set=self.robot_set,
+            online=self.online,
+            held=self._held(),
+            decimations=sum(s.buffer.decimations for s in self._streams.values()),
+            source_publishers=self._source_publishers(),
+            buffer_size=self.buffer_size,
+            buffer_capacity=self._capacity,
+            queue_depth=self.queue_depth,
+        )
+
     def _publish_status(self) -> None:
         """What the node holds and how far behind it runs, since the last status (for operators, benchmarks)."""
-        lags, times = np.array(self._lags), np.array(self._condition_ms)
-        self._lags.clear()
-        self._condition_ms.clear()
-
-        def stats(values):
-            if not len(values):
-                return None
-            return {
-                "p50": float(np.percentile(values, 50)),
-                "p99": float(np.percentile(values, 99)),
-                "max": float(values.max()),
-                "n": int(len(values)),
-            }
-
-        record = {
-            "model": self.model_path,
-            "source": self._source_label(),
-            "online": self.online,
-            "lifecycle": self.lifecycle,
-            "held": self._held(),
-            "received": self._received,
-            "skipped": self._skipped,
-            # Publishers of the source topic matched now: 0 means nothing this node would hear.
-            "source_publishers": self._source_publishers(),
-            "decimations": sum(s.buffer.decimations for s in self._streams.values()),
-            "conditionings": self.conditionings,
-            "lag_s": stats(lags),
-            "condition_ms": stats(times),
-            "error": self.model_error,
-        }
+        record, typed = transfer_reports.status_record(self._snapshot(), self._counts)
         self._status_pub.publish(String(data=json.dumps(record)))
         if self._status_typed_pub is not None:  # the same record, typed, with what the JSON leaves out
-            typed = {
-                **record,
-                "buffer_capacity": self._capacity,
-                "queue_depth": self.queue_depth,
-                "last_skip": self._last_skip,
-                "last_condition_ms": self._last_condition_ms,
-                "last_condition_stamp": self._last_condition_stamp,
-                "model_loaded": self.model is not None,
-            }
             self._status_typed_pub.publish(
                 interfaces.transfer_status(self._iface, typed, self._now(), state=self.lifecycle)
             )
@@ -1574,76 +1010,23 @@ class TransferNode(LifecycleNode):
         return min(counts, default=0)
 
     def _diagnostics(self) -> list:
-        entries = []
-        loaded = self.model is not None
-        if self.lifecycle == "unconfigured":
-            level = DIAG_ERROR if self.model_error.startswith("configure failed") else DIAG_WARN
-        else:
-            level = DIAG_OK if loaded and not self.model_error else DIAG_WARN
-        message = f"{self.lifecycle}: " + (self.model_error or f"model loaded, source '{self._source_label()}'")
-        entries.append(
-            (
-                "model",
-                level,
-                message,
-                {
-                    "lifecycle state": self.lifecycle,
-                    "model loaded": loaded,
-                    "model": self.model_path or "none",
-                    "method": getattr(self.model, "method", "") if loaded else "",
-                    "source": self._source_label(),
-                    "robot set": self.robots or ("the model's" if loaded else "none"),
-                    "robots": ", ".join(self.robot_set.names) if self.robot_set else "",
-                },
-            )
-        )
-        recent_error = self._error[0] if time.monotonic() - self._error[1] < 30.0 else ""
-        last = self._last_condition_ms
-        entries.append(
-            (
-                "conditioning",
-                DIAG_WARN if recent_error else DIAG_OK,
-                recent_error or (f"last condition {last:.1f} ms" if last is not None else "no condition yet"),
-                {
-                    "last condition latency (ms)": last if last is not None else "none",
-                    "conditionings": self.conditionings,
-                    "online": self.online,
-                    "observations held": self._held(),
-                    "buffer size": self.buffer_size,
-                    "source queue depth": self.queue_depth,
-                    "observations received": self._received,
-                    "messages skipped": self._skipped,
-                    "last skip": self._last_skip or "none",
-                    "buffer decimations": sum(s.buffer.decimations for s in self._streams.values()),
-                    "source publishers": self._source_publishers(),
-                    "last result": self._last_result[:500] or "none",
-                    "last error": self._error[0] or "none",
-                },
-            )
-        )
+        targets = []
         for robot in self._targets():
             state, why = self._current_state(robot)
-            output = self._outputs.get(robot.name, "nothing yet")
-            values = {
-                "current state": "unknown" if state is None else " ".join(f"{v:.4g}" for v in state),
-                "state topic": robot.state_topic,
-                "last output": output[:500],
-            }
-            tracker = self._trackers.get(robot.name)
-            if tracker is not None:
-                values["tracker"] = tracker.status
-                values["tracker note"] = self._tracker_notes.get(robot.name, "")
-                values["cmd_vel (v, w)"] = f"{tracker.v:.3f} {tracker.w:.3f}"
-            for c in robot.controllers:
-                if c.action_name in self._action_results:
-                    values[c.action_name] = self._action_results[c.action_name]
-            level = (
-                DIAG_WARN
-                if output.startswith("refused") or "stopped: no odometry" in self._tracker_notes.get(robot.name, "")
-                else DIAG_OK
+            results = self._outputs.results
+            targets.append(
+                transfer_reports.TargetReport(
+                    robot,
+                    state,
+                    why,
+                    self._last_outputs.get(robot.name, "nothing yet"),
+                    self._bases.trackers.get(robot.name),
+                    self._bases.notes.get(robot.name, ""),
+                    {c.action_name: results[c.action_name] for c in robot.controllers if c.action_name in results},
+                    self._outputs.failure(robot),
+                )
             )
-            entries.append((f"target {robot.name}", level, why or output[:200], values))
-        return entries
+        return transfer_reports.diagnostics(self._snapshot(), self._counts, targets)
 
     def _online_tick(self) -> None:
         if not (self.online and self._dirty) or self._held() < max(1, self.min_observations):

@@ -47,6 +47,7 @@ PUBLISHED_HASHES = {
     )
 }
 PREEMPTED = "Current goal cancelled due to new incoming action."  # what a JTC says of a goal a new one replaced
+OK, WARN = 0, 1  # diagnostic_msgs/DiagnosticStatus levels
 
 
 @pytest.fixture(scope="module")
@@ -283,12 +284,27 @@ def io(client, transfer):
     return source
 
 
-def target_values(client, timeout: float = DISCOVERY_TIMEOUT) -> dict[str, str]:
-    """The key-values of the node's latest 'target arm3' diagnostics."""
+def target_status(client, timeout: float = DISCOVERY_TIMEOUT):
+    """The node's latest 'target arm3' DiagnosticStatus."""
     name = f"{NAME}: target arm3"
     got = client.wait_for("/diagnostics", timeout=timeout, predicate=lambda m: any(s.name == name for s in m.status))
-    status = next(s for s in got[-1].status if s.name == name)
-    return {kv.key: kv.value for kv in status.values}
+    return next(s for s in got[-1].status if s.name == name)
+
+
+def target_values(client, timeout: float = DISCOVERY_TIMEOUT) -> dict[str, str]:
+    """The key-values of the node's latest 'target arm3' diagnostics."""
+    return {kv.key: kv.value for kv in target_status(client, timeout).values}
+
+
+def wait_target_level(client, level: int, timeout: float = 30.0):
+    """arm3's diagnostics once their level is `level` (diagnostic_msgs' OK 0, WARN 1, ...)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        status = target_status(client)
+        if status.level == bytes([level]):
+            return status
+        assert time.monotonic() < deadline, (status.level, status.message, {kv.key: kv.value for kv in status.values})
+        time.sleep(0.1)
 
 
 def wait_controller_status(client, wanted, timeout: float = 60.0) -> dict[str, str]:
@@ -359,6 +375,7 @@ def test_each_controller_gets_its_joints_from_where_the_arm_is_and_succeeds(clie
     # Started from where the robot is.
     np.testing.assert_allclose(list(arm_goal.points[0].positions) + list(gripper_goal.points[0].positions), CURRENT)
     assert f"{ARM}/follow_joint_trajectory: succeeded" in transfer.log()
+    assert wait_target_level(client, OK).level == bytes([OK])  # every controller's latest goal succeeded
 
 
 def test_invalid_joints_and_a_rejected_goal_are_reported(client, io, transfer, controllers):
@@ -379,6 +396,29 @@ def test_invalid_joints_and_a_rejected_goal_are_reported(client, io, transfer, c
         arm.reset()
         gripper.reset()
     assert transfer.alive()
+
+
+def test_an_invalid_joints_answer_raises_the_target_to_warn(client, io, transfer, controllers):
+    """The gripper controller alone answers INVALID_JOINTS (the arm's goal is fine): arm3's /diagnostics
+    entry is WARN and says which controller failed; the next goals that succeed bring it back to OK."""
+    gripper = controllers[GRIPPER]
+    try:
+        gripper.joints = ["finger"]
+        condition(client, io, task=1)
+        # This goal's answers (the last test left the arm's at "goal rejected"), then the level they give.
+        wait_controller_status(
+            client, {ARM: lambda v: v in ("executing", "succeeded"), GRIPPER: lambda v: "error -2" in v}
+        )
+        status = wait_target_level(client, WARN)
+        assert f"{GRIPPER}/follow_joint_trajectory: aborted, error -2" in status.message, status.message
+        values = {kv.key: kv.value for kv in status.values}
+        assert values[f"{ARM}/follow_joint_trajectory"] in ("executing", "succeeded"), values
+    finally:
+        gripper.reset()
+        controllers[ARM].reset()
+    condition(client, io, task=0)
+    wait_controller_status(client, {ARM: is_("succeeded"), GRIPPER: is_("succeeded")})
+    wait_target_level(client, OK)
 
 
 def test_a_preempted_goal_does_not_hide_the_running_one_and_a_cancel_is_no_success(client, io, transfer, controllers):
@@ -411,27 +451,50 @@ def test_a_preempted_goal_does_not_hide_the_running_one_and_a_cancel_is_no_succe
         values = wait_controller_status(client, {ARM: lambda v: v != "executing"})
         assert values[f"{ARM}/follow_joint_trajectory"] == "canceled"
         assert arm.outcomes[-1] == ("canceled", 0)
+        wait_target_level(client, WARN)  # cancelled by someone else: the arm did not do what was sent
     finally:
         for server in controllers.values():
             server.reset()
     assert transfer.alive()
 
 
-def test_cleanup_and_configure_keep_one_client_per_controller(client, io, transfer, controllers):
-    """A lifecycle cleanup destroys the action clients; configure makes them again, one per controller."""
+def test_deactivate_cancels_the_goal_still_executing_and_configure_makes_one_client_per_controller(
+    client, io, transfer, controllers
+):
+    """Deactivate cancels the goal a controller still executes (the arm stops when the node stops driving
+    it), reported as the node's own cancel, not a failure. A lifecycle cleanup then destroys the action
+    clients; configure makes them again, one per controller."""
     from lifecycle_msgs.msg import Transition
     from lifecycle_msgs.srv import ChangeState
 
+    def change_state(transition: int) -> None:
+        request = ChangeState.Request()
+        request.transition.id = transition
+        assert client.call(ChangeState, f"/{NAME}/change_state", request, timeout=60.0).success, transfer.log()
+
+    arm = controllers[ARM]
+    try:
+        arm.hold.clear()  # the arm's goal runs until cancelled
+        condition(client, io, task=5)
+        wait_controller_status(client, {ARM: is_("executing")})
+        change_state(Transition.TRANSITION_DEACTIVATE)
+        deadline = time.monotonic() + 30.0
+        while not arm.outcomes or arm.outcomes[-1] != ("canceled", 0):
+            assert time.monotonic() < deadline, (arm.outcomes, transfer.log())
+            time.sleep(0.1)
+        values = wait_controller_status(client, {ARM: is_("canceled (deactivated)")})
+        assert f"{ARM}/follow_joint_trajectory: cancelling the goal still executing (deactivated)" in transfer.log()
+        assert wait_target_level(client, OK).level == bytes([OK]), values  # the node's own cancel: no failure
+    finally:
+        for server in controllers.values():
+            server.reset()
     matched = transfer.log().count("/arm2/joint_states: 1 publisher(s) matched")
     for transition in (
-        Transition.TRANSITION_DEACTIVATE,
         Transition.TRANSITION_CLEANUP,
         Transition.TRANSITION_CONFIGURE,
         Transition.TRANSITION_ACTIVATE,
     ):
-        request = ChangeState.Request()
-        request.transition.id = transition
-        assert client.call(ChangeState, f"/{NAME}/change_state", request, timeout=60.0).success, transfer.log()
+        change_state(transition)
     deadline = time.monotonic() + DISCOVERY_TIMEOUT
     while True:
         counts = [client.node.count_subscribers(f"{c}/follow_joint_trajectory/_action/feedback") for c in CONTROLLERS]
@@ -453,3 +516,24 @@ def test_cleanup_and_configure_keep_one_client_per_controller(client, io, transf
         time.sleep(0.1)
     wait_controller_status(client, {ARM: is_("succeeded"), GRIPPER: is_("succeeded")})
     assert [len(s.outcomes) - done[c] for c, s in controllers.items()] == [1, 1]
+
+
+def test_shutdown_cancels_the_goal_still_executing(client, io, transfer, controllers):
+    """Stopped (SIGINT) while a controller executes its goal, the node cancels it before it exits. Last
+    in this file: the node is gone afterwards."""
+    arm = controllers[ARM]
+    try:
+        arm.hold.clear()
+        condition(client, io, task=6)
+        wait_controller_status(client, {ARM: is_("executing")})
+        done = len(arm.outcomes)
+        assert transfer.stop(signal.SIGINT) == 0, transfer.log()
+        deadline = time.monotonic() + 30.0
+        while len(arm.outcomes) == done:
+            assert time.monotonic() < deadline, "the arm's goal did not end"
+            time.sleep(0.1)
+        assert arm.outcomes[-1] == ("canceled", 0), arm.outcomes
+        assert f"{ARM}/follow_joint_trajectory: cancelling the goal still executing (shutting down)" in transfer.log()
+    finally:
+        for server in controllers.values():
+            server.reset()

@@ -367,9 +367,11 @@ def test_lifecycle_transitions_through_the_lifecycle_services(client, io, models
 
 def test_set_parameters_is_validated_as_a_whole(client, node):
     """online:=true with points:=1 in one call changes nothing (before, online was applied, then points
-    refused); likewise with a bad limit_policy, which only the node's own check catches."""
+    refused); likewise with a bad limit_policy, which only the node's own check catches, and with a
+    `device` this machine cannot run inference on (unknown, or cuda where torch sees no GPU)."""
     import json
 
+    import torch
     from rcl_interfaces.msg import ParameterType
     from rcl_interfaces.srv import DescribeParameters, GetParameters
     from std_msgs.msg import String
@@ -394,21 +396,29 @@ def test_set_parameters_is_validated_as_a_whole(client, node):
         {"online": True, "limit_policy": "wrap"},
         {"online": True, "condition_phases": "0.5,2"},
         {"online": True, "model": "/no/such/file"},
+        {"online": True, "device": "gpu"},
+        *([] if torch.cuda.is_available() else [{"online": True, "device": "cuda"}]),
     ):
         result = atomically(**bad)
         assert not result.successful, bad
+        if "device" in bad:
+            assert f"device '{bad['device']}'" in result.reason, result.reason  # which, and why
         assert online_now() == (False, False), (bad, result.reason)  # nothing applied, in the node either
     # A good call applies every value.
-    assert atomically(online=True, points=60).successful
+    assert atomically(online=True, points=60, device="cpu").successful
     try:
         assert online_now() == (True, True)
+        assert node.wait_for_log("device = cpu") and node.wait_for_log("inference on cpu"), node.log()
     finally:
-        assert atomically(online=False, points=50).successful
+        assert atomically(online=False, points=50, device="auto").successful
     # Ranges and read-only flags are in the descriptors, for `ros2 param describe`.
-    request = DescribeParameters.Request(names=["points", "approach_time", "queue_depth", "online_start", "autostart"])
-    points, approach, queue, start, autostart = client.call(
+    request = DescribeParameters.Request(
+        names=["points", "approach_time", "queue_depth", "online_start", "autostart", "device"]
+    )
+    points, approach, queue, start, autostart, device = client.call(
         DescribeParameters, f"/{NODE}/describe_parameters", request
     ).descriptors
+    assert device.additional_constraints == "one of auto, cpu, cuda" and not device.read_only
     assert points.type == ParameterType.PARAMETER_INTEGER and points.integer_range[0].from_value == 2
     assert approach.floating_point_range[0].from_value == 0.0 and not approach.read_only
     assert queue.read_only and autostart.read_only

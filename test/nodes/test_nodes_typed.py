@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from corr_transfer.nodes import interfaces
 
@@ -202,6 +203,63 @@ def test_goal_with_bad_settings_is_aborted_with_the_reason(train_client, trainer
     answer = train_client.wait(missing.get_result_async())
     assert answer.status == GoalStatus.STATUS_ABORTED and "not found" in answer.result.message
     assert not (tmp_path / "m.safetensors").exists()
+
+
+@pytest.fixture(scope="module")
+def extension(tmp_path_factory):
+    """(a base + arm2 model file, bags pairing arm2 with arm3, their robot-set file)."""
+    import yaml
+
+    from corr_transfer.data import synthetic
+    from corr_transfer.data.dataset import write_demonstration
+    from corr_transfer.model.checkpoint import save_model
+    from corr_transfer.model.config import TrainConfig
+    from corr_transfer.model.training import train
+    from corr_transfer.robots import robot_set_from_dict
+
+    def subset(names):
+        data = synthetic.robot_set().to_dict()
+        data["robots"] = [r for r in data["robots"] if r["name"] in names]
+        return robot_set_from_dict(data)
+
+    folder = tmp_path_factory.mktemp("extend")
+    demos = [synthetic.demonstrate(t, 10.0 * i) for i, t in enumerate(synthetic.tasks(5, seed=11))]
+    old = subset(["base", "arm2"])
+    config = TrainConfig(steps=30, eval_every=10, encoder_layers=(32, 16), decoder_layers=(32, 32), batch_size=8)
+    save_model(train(demos, old, config, progress=False).model, folder / "old.safetensors")
+    paired = subset(["arm2", "arm3"])
+    for i, demo in enumerate(demos):
+        write_demonstration(folder / "bags" / f"demo_{i}", demo, paired)
+    (folder / "paired.yaml").write_text(yaml.safe_dump(paired.to_dict(), sort_keys=False))
+    return folder / "old.safetensors", folder / "bags", folder / "paired.yaml"
+
+
+def test_goal_extends_a_model_with_a_robot_keeping_its_weights(train_client, trainer, extension, tmp_path):
+    from action_msgs.msg import GoalStatus
+
+    from corr_transfer.model.checkpoint import load_model
+
+    old_file, bags, paired = extension
+    output = tmp_path / "extended.safetensors"
+    goal = train_client.goal(bags, paired, output, config_yaml="", settings=["steps=30", "eval_every=10"])
+    goal.extend, goal.new_robot = str(old_file), "arm3"
+    feedback: list = []
+    answer = train_client.wait(train_client.send(goal, feedback).get_result_async())
+    assert answer.status == GoalStatus.STATUS_SUCCEEDED, answer.result.message
+    assert answer.result.steps_run == 30 and "arm3" in answer.result.message
+    assert any(f.state == "training" and f.steps == 30 for f in feedback)
+    old, extended = load_model(old_file), load_model(output)
+    assert extended.robots.names == ["base", "arm2", "arm3"]
+    new_state = extended.network.state_dict()
+    for name, value in old.network.state_dict().items():
+        assert torch.equal(new_state[name], value), name  # every existing weight kept bit for bit
+    assert extended.info["lineage"][-1]["added"] == "arm3"
+    # A goal naming a model to extend but no robot to add is aborted with the reason, and writes nothing.
+    bad = train_client.goal(bags, paired, tmp_path / "bad.safetensors")
+    bad.extend = str(old_file)
+    answer = train_client.wait(train_client.send(bad, []).get_result_async())
+    assert answer.status == GoalStatus.STATUS_ABORTED and "new_robot" in answer.result.message
+    assert not (tmp_path / "bad.safetensors").exists()
 
 
 def bare_env() -> dict[str, str]:

@@ -1,0 +1,241 @@
+"""transfer_node's outputs to the robots' controllers: the publishers of every target's command, its
+standard deviation and each ros2_control controller's part of it (joint_trajectory topics, or
+FollowJointTrajectory goals through action clients), the cmd_vel publishers of the bases, and what
+each controller last answered.
+
+A controller's result is kept per action for /diagnostics; `failure` says when the latest goal of a
+target's controllers failed (aborted, rejected, canceled by someone else). `cancel_goals` cancels the
+goals still executing, as a node that stops driving an arm must.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from rclpy.qos import QoSProfile
+
+from corr_transfer.data.trajectory import build_command
+from corr_transfer.nodes.common import LATCHED, RELIABLE, message_class
+from corr_transfer.robots import MOBILE, Robot
+
+# Latest results of a controller's goal that mean the arm did not do what was sent.
+FAILED = ("aborted", "canceled", "goal rejected")
+
+
+def std_message(robot: Robot, std: np.ndarray):
+    """std_msgs/Float64MultiArray of a (points x dimensions) std: dim[0] "points", dim[1] the names."""
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+    msg = Float64MultiArray()
+    rows, cols = std.shape
+    msg.layout.dim = [
+        MultiArrayDimension(label="points", size=rows, stride=rows * cols),
+        MultiArrayDimension(label=",".join(robot.dimensions), size=cols, stride=cols),
+    ]
+    msg.data = np.ascontiguousarray(std, dtype=np.float64).ravel().tolist()
+    return msg
+
+
+def controller_part(types, robot: Robot, controller, msg):
+    """The controller's joints of a full JointTrajectory (same header and timing)."""
+    columns = [robot.joints.index(j) for j in controller.joints]
+    empty = types.float_array([])
+    points = [
+        types.JointTrajectoryPoint(
+            positions=[p.positions[i] for i in columns],
+            velocities=empty,
+            accelerations=empty,
+            effort=empty,
+            time_from_start=p.time_from_start,
+        )
+        for p in msg.points
+    ]
+    return types.JointTrajectory(header=msg.header, joint_names=list(controller.joints), points=points)
+
+
+class ControllerOutputs:
+    """The node's publishers and FollowJointTrajectory clients for its targets, made by `setup` (again
+    whenever the targets or the options change) and destroyed by `destroy`."""
+
+    def __init__(self, node, types, throttle) -> None:
+        self._node = node
+        self._types = types  # common.ros_types()
+        self._throttle = throttle
+        self._pubs: dict[tuple[str, str], object] = {}  # (topic, type) -> publisher
+        self._clients: dict[str, object] = {}
+        self.results: dict[str, str] = {}  # action -> what its latest goal came to
+        self._latest: dict[str, object] = {}  # action -> its latest goal's send future: what its result is about
+        self._running: dict[str, object] = {}  # action -> the accepted handle of its latest goal, until it ends
+        self._cancel_when_accepted: dict[int, str] = {}  # id(send future) -> why, for goals not yet accepted
+        self._cancelled: dict[int, str] = {}  # id(send future) -> why this node cancelled its goal
+        self._said_no_control_msgs = False
+        self._follow_joint_trajectory = None
+
+    def setup(self, targets: list[Robot], publish_std: bool, controller_interface: str) -> None:
+        """Publishers (and action clients) for every target's outputs; those no longer wanted destroyed."""
+        from geometry_msgs.msg import TwistStamped
+        from std_msgs.msg import Float64MultiArray
+        from trajectory_msgs.msg import JointTrajectory
+
+        wanted: dict[tuple[str, str], tuple[type, QoSProfile]] = {}
+        use_actions = self._actions_available(controller_interface)
+        for robot in targets:
+            wanted[(robot.command_topic, robot.command_type)] = (message_class(robot.command_type), LATCHED)
+            if publish_std:
+                wanted[(f"~/{robot.name}/std", "std")] = (Float64MultiArray, LATCHED)
+            for controller in robot.controllers:
+                if not use_actions:
+                    wanted[(controller.trajectory_topic, "controller")] = (JointTrajectory, RELIABLE)
+            if robot.kind == MOBILE and robot.cmd_vel_topic:
+                wanted[(robot.cmd_vel_topic, "cmd_vel")] = (TwistStamped, RELIABLE)
+        for key in list(self._pubs):
+            if key not in wanted:
+                self._node.destroy_publisher(self._pubs.pop(key))
+        for key, (msg_type, qos) in wanted.items():
+            if key not in self._pubs:
+                self._pubs[key] = self._node.create_publisher(msg_type, key[0], qos)
+        if use_actions:
+            self._setup_action_clients({c.action_name for r in targets for c in r.controllers})
+
+    def cmd_vel(self, robot: Robot):
+        """The publisher of a base's cmd_vel_topic, or None."""
+        return self._pubs.get((robot.cmd_vel_topic, "cmd_vel")) if robot.cmd_vel_topic else None
+
+    def publish(self, robot: Robot, trajectory, start_seconds: float) -> list[str]:
+        """Send one target's trajectory to its command_topic, its std and its controllers; returns where."""
+        msg = build_command(self._types, robot, trajectory, start_seconds)
+        self._pubs[(robot.command_topic, robot.command_type)].publish(msg)
+        where = [robot.command_topic]
+        std_pub = self._pubs.get((f"~/{robot.name}/std", "std"))
+        if std_pub is not None:
+            std_pub.publish(std_message(robot, trajectory.std))
+        for controller in robot.controllers:
+            part = controller_part(self._types, robot, controller, msg)
+            client = self._clients.get(controller.action_name)
+            if client is not None:
+                where.append(self._send_goal(controller.action_name, client, part))
+            else:
+                self._pubs[(controller.trajectory_topic, "controller")].publish(part)
+                where.append(controller.trajectory_topic)
+        return where
+
+    def failure(self, robot: Robot) -> str:
+        """'<action>: <result>' of each of the robot's controllers whose latest goal failed ('' if none)."""
+        failed = []
+        for c in robot.controllers:
+            result = self.results.get(c.action_name, "")
+            if result.startswith(FAILED) and not result.startswith("canceled ("):  # "canceled (why)": ours
+                failed.append(f"{c.action_name}: {result}")
+        return "; ".join(failed)
+
+    def cancel_goals(self, why: str) -> list:
+        """Cancel every latest goal still executing or awaiting acceptance; returns the cancel futures."""
+        futures = []
+        for action, sent in self._latest.items():
+            if id(sent) in self._cancelled:
+                continue
+            handle = self._running.get(action)
+            if handle is not None:
+                self._cancelled[id(sent)] = why
+                futures.append(handle.cancel_goal_async())
+                self._node.get_logger().info(f"{action}: cancelling the goal still executing ({why})")
+            elif not sent.done():
+                self._cancel_when_accepted[id(sent)] = why
+        return futures
+
+    def destroy(self) -> None:
+        for key in list(self._pubs):
+            self._node.destroy_publisher(self._pubs.pop(key))
+        for client in self._clients.values():
+            client.destroy()
+        self._clients.clear()
+        self._running.clear()
+
+    def _actions_available(self, controller_interface: str) -> bool:
+        if controller_interface != "action":
+            return False
+        if self._follow_joint_trajectory is None:
+            try:
+                from control_msgs.action import FollowJointTrajectory
+            except ImportError:
+                if not self._said_no_control_msgs:
+                    self._said_no_control_msgs = True
+                    self._node.get_logger().warning(
+                        "controller_interface is 'action' but control_msgs is not installed: "
+                        "sending trajectories on the controllers' joint_trajectory topics"
+                    )
+                return False
+            self._follow_joint_trajectory = FollowJointTrajectory
+        return True
+
+    def _setup_action_clients(self, wanted: set[str]) -> None:
+        from rclpy.action import ActionClient
+
+        for name in list(self._clients):
+            if name not in wanted:
+                self._clients.pop(name).destroy()
+        for name in wanted:
+            if name not in self._clients:
+                self._clients[name] = ActionClient(self._node, self._follow_joint_trajectory, name)
+
+    def _send_goal(self, action: str, client, trajectory) -> str:
+        if not client.server_is_ready():
+            self.results[action] = "no action server"
+            text = self._throttle(f"action-{action}", f"no action server on {action}: goal not sent")
+            if text:
+                self._node.get_logger().warning(text)
+            return f"{action} (no server: not sent)"
+        goal = self._follow_joint_trajectory.Goal()
+        goal.trajectory = trajectory
+        future = client.send_goal_async(goal)
+        # A controller preempts its running goal for a new one: the answers about older goals are only logged.
+        self._latest[action] = future
+        self._running.pop(action, None)
+        self.results[action] = "goal sent"
+
+        def accepted(fut, action=action):
+            handle = fut.result()
+            latest = self._latest.get(action) is fut
+            if handle is None or not handle.accepted:
+                if latest:
+                    self.results[action] = "goal rejected"
+                self._node.get_logger().warning(f"{action}: goal rejected")
+                return
+            if latest:
+                self.results[action] = "executing"
+                self._running[action] = handle
+            why = self._cancel_when_accepted.pop(id(fut), None)
+            if why is not None:  # stopped while the goal was on its way: cancel it now
+                self._cancelled[id(fut)] = why
+                handle.cancel_goal_async()
+                self._node.get_logger().info(f"{action}: cancelling the goal just accepted ({why})")
+            handle.get_result_async().add_done_callback(lambda res, action=action: self._goal_done(action, res, fut))
+
+        future.add_done_callback(accepted)
+        return f"{action} (goal)"
+
+    def _goal_done(self, action: str, future, sent) -> None:
+        """A goal's end: its status (a cancelled goal's result may say SUCCESSFUL) and the error code."""
+        from action_msgs.msg import GoalStatus
+
+        response = future.result()
+        code = int(getattr(response.result, "error_code", 0))
+        words = {
+            GoalStatus.STATUS_SUCCEEDED: "succeeded",
+            GoalStatus.STATUS_ABORTED: "aborted",
+            GoalStatus.STATUS_CANCELED: "canceled",
+        }
+        text = words.get(response.status, f"status {response.status}")
+        ours = self._cancelled.pop(id(sent), None)
+        if text == "canceled" and ours is not None:
+            text = f"canceled ({ours})"
+        if code:
+            text += f", error {code}: {getattr(response.result, 'error_string', '')}"
+        if self._latest.get(action) is not sent:
+            self._node.get_logger().info(f"{action}: an earlier goal {text} (a newer goal was sent)")
+            return
+        self._running.pop(action, None)
+        self.results[action] = text
+        if text == "succeeded" or ours is not None:
+            self._node.get_logger().info(f"{action}: {text}")
+        else:
+            self._node.get_logger().warning(f"{action}: {text}")
