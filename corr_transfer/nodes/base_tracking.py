@@ -66,6 +66,7 @@ class BaseTrackers:
                 continue
             robot = robot_set[name]
             entry = current.get(name)
+            ended = None
             if entry is None or (odom_timeout > 0 and time.monotonic() - entry.received > odom_timeout):
                 tracker.stop()
                 note = f"stopped: no odometry on {robot.state_topic} for {odom_timeout:g} s"
@@ -79,14 +80,15 @@ class BaseTrackers:
                 if tracker.status != was and not tracker.active:
                     end = tracker.end_pose
                     miss = math.hypot(entry.state[0] - end[0], entry.state[1] - end[1])
-                    note = f"{tracker.status}: {miss:.3f} m from the path's end"
-                    self.notes[name] = note
-                    # One call line per severity: rclpy refuses a call site that changes severity.
-                    if tracker.status == DONE:
-                        self._node.get_logger().info(f"'{name}' {note}")
-                    else:
-                        self._node.get_logger().warning(f"'{name}' {note}")
+                    ended = f"{tracker.status}: {miss:.3f} m from the path's end"
+                    self.notes[name] = ended
             self._publisher(robot).publish(self._twist(v, w))
+            if ended is not None:  # logged once its command is out: a reader of the log sees that command
+                # One call line per severity: rclpy refuses a call site that changes severity.
+                if tracker.status == DONE:
+                    self._node.get_logger().info(f"'{name}' {ended}")
+                else:
+                    self._node.get_logger().warning(f"'{name}' {ended}")
 
     def stop(self, why: str, robot_set: RobotSet | None, force: bool = False) -> None:
         """Stop every base that moves or follows a path (`force`: every base) with a zero command."""

@@ -152,7 +152,14 @@ def test_the_tracker_drives_the_simulated_base_to_the_end_of_the_generated_path(
     end = stamp_seconds(plan.poses[-1].header.stamp)
     # The timed Path still goes to command_topic; the base moves only by cmd_vel (the bridge ignores the plan).
     assert transfer.wait_for_log("'base' done", times[-1] + 40), transfer.log()[-3000:]
-    commands = client.wait_for("/base/cmd_vel")
+    # Done, the commands still ramp down within the acceleration limits: wait for the last to be zero.
+    deadline = time.monotonic() + 15.0
+    while True:
+        commands = client.wait_for("/base/cmd_vel")
+        if commands[-1].twist.linear.x == 0.0 and commands[-1].twist.angular.z == 0.0:
+            break
+        assert time.monotonic() < deadline, "the base's commands did not ramp down to zero"
+        time.sleep(0.1)
     speeds = np.array([[m.twist.linear.x, m.twist.angular.z] for m in commands])
     assert len(commands) > 10 * times[-1]  # at control_rate (20 Hz), as a base driver wants them
     assert np.all(np.abs(speeds[:, 0]) <= 0.5 + 1e-9) and np.all(np.abs(speeds[:, 1]) <= 1.2 + 1e-9)
