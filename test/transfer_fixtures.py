@@ -90,6 +90,22 @@ def publish_demo(client, pub, stamps, states, names=("shoulder", "elbow")) -> No
         time.sleep(0.002)  # best-effort sensor QoS: do not outrun the reader's queue
 
 
+def wait_until_held(client, count: int, timeout: float = 30.0) -> None:
+    """Wait until the node's ~/status says it holds `count` observations: on a loaded machine its
+    subscription can still be working through a burst when the test goes on to ~/condition."""
+    import json
+
+    from std_msgs.msg import String
+
+    from corr_transfer.nodes.common import RELIABLE
+
+    topic = f"/{NODE}/status"
+    if topic not in client.messages:
+        client.subscribe(topic, String, RELIABLE)
+    client.clear(topic)
+    client.wait_for(topic, 1, timeout, predicate=lambda m: json.loads(m.data)["held"] >= count)
+
+
 def reset(client) -> None:
     r = client.trigger(f"/{NODE}/reset")
     assert r.success, r.message

@@ -22,7 +22,7 @@ from corr_transfer.model.training import TrainConfig, train
 from corr_transfer.robots import robot_set_from_dict
 
 from ros_helpers import RosClient, feed_joint_states, joint_state, proc_sample
-from transfer_fixtures import NODE, SOURCE, demo_states, publish_demo, reset
+from transfer_fixtures import NODE, SOURCE, demo_states, publish_demo, reset, wait_until_held
 
 TARGET = "/arm3/joint_trajectory"
 JOINTS = ("shoulder", "elbow")
@@ -108,6 +108,7 @@ def test_one_observation_at_the_very_end_of_the_phase(client, io, node, models):
     try:
         stamps, states = demo_states(1)
         publish_demo(client, io, stamps, states)
+        wait_until_held(client, len(stamps))  # the last one, at phase 1, is the one this test needs
         r = condition(client)
         assert r.success, r.message
         assert "conditioned on 1 of" in r.message and "phase 0.00..1.0" in r.message, r.message
