@@ -9,6 +9,9 @@ scripted demonstration, and prints simulated seconds per wall second.
 
 from __future__ import annotations
 
+import pinned  # noqa: F401  (first: the CPU kernels are pinned before numpy and torch load)
+
+# isort: split
 import argparse
 import time
 

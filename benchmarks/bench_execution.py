@@ -10,6 +10,9 @@ ways must give the same outcome to the bit, which this checks too.
 
 from __future__ import annotations
 
+import pinned  # noqa: F401  (first: the CPU kernels are pinned before numpy and torch load)
+
+# isort: split
 import argparse
 import time
 

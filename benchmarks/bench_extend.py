@@ -18,6 +18,9 @@ at 5 evenly spaced phases; seconds are the training's alone.
 
 from __future__ import annotations
 
+import pinned  # noqa: F401  (first: the CPU kernels are pinned before numpy and torch load)
+
+# isort: split
 import argparse
 import dataclasses
 import time

@@ -17,6 +17,9 @@ and the base's mixed units (x, y in m, yaw in rad), as the demo's tables.
 
 from __future__ import annotations
 
+import pinned  # noqa: F401  (first: the CPU kernels are pinned before numpy and torch load)
+
+# isort: split
 import argparse
 import time
 from collections.abc import Callable

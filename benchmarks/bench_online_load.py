@@ -12,6 +12,9 @@ last seconds' lag is like the first seconds'; "bounded memory" means RSS levels 
 
 from __future__ import annotations
 
+import pinned  # noqa: F401  (first: the CPU kernels are pinned before numpy and torch load)
+
+# isort: split
 import argparse
 import json
 import sys

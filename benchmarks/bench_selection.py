@@ -27,6 +27,9 @@ transferring every test task.
 
 from __future__ import annotations
 
+import pinned  # noqa: F401  (first: the CPU kernels are pinned before numpy and torch load)
+
+# isort: split
 import argparse
 import inspect
 import time

@@ -16,6 +16,9 @@ and each node's resident memory; at the end, last window against first as ratios
 
 from __future__ import annotations
 
+import pinned  # noqa: F401  (first: the CPU kernels are pinned before numpy and torch load)
+
+# isort: split
 import argparse
 import json
 import sys

@@ -9,6 +9,9 @@ Prints figures and ratios measured side by side in this one run.
 
 from __future__ import annotations
 
+import pinned  # noqa: F401  (first: the CPU kernels are pinned before numpy and torch load)
+
+# isort: split
 import argparse
 import contextlib
 import copy

@@ -17,6 +17,9 @@ conditioning time (from their responses), and one JSON line.
 
 from __future__ import annotations
 
+import pinned  # noqa: F401  (first: the CPU kernels are pinned before numpy and torch load)
+
+# isort: split
 import argparse
 import json
 import os
