@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+
+if TYPE_CHECKING:
+    import numpy as np
 
 
 def plot_training(history: dict[str, list[float]], path: str | Path, title: str = "training") -> Path:
@@ -34,10 +38,10 @@ def plot_training(history: dict[str, list[float]], path: str | Path, title: str 
 
 
 def plot_transfer(
-    phases,
-    truth,
-    mean,
-    std,
+    phases: np.ndarray,
+    truth: np.ndarray | None,
+    mean: np.ndarray,
+    std: np.ndarray,
     names: list[str],
     path: str | Path,
     title: str,

@@ -16,6 +16,7 @@ import uuid
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import yaml
 from mcap.writer import CompressionType
@@ -35,6 +36,9 @@ from corr_transfer.data.bags import (
     fsync_dir,
     try_lock,
 )
+
+if TYPE_CHECKING:
+    from types import TracebackType
 
 DEFAULT_FLUSH_PERIOD = 0.5  # recorder default, seconds; see BagWriter
 _LIBRARY = "corr_transfer (mcap python writer)"
@@ -189,7 +193,7 @@ class BagWriter:
 
     # ---------------------------------------------------------------- messages
 
-    def write(self, topic: str, msg, stamp_ns: int) -> None:
+    def write(self, topic: str, msg: Any, stamp_ns: int) -> None:
         self.write_raw(topic, bytes(TYPESTORE.serialize_cdr(msg, self._topic(topic).msgtype)), stamp_ns)
 
     def write_raw(
@@ -334,7 +338,9 @@ class BagWriter:
     def __enter__(self) -> BagWriter:
         return self
 
-    def __exit__(self, exc_type, exc, tb) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         if exc_type is None:
             self.close()
         else:

@@ -10,6 +10,7 @@ import hashlib
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -168,7 +169,7 @@ def dataset_digest(demos: list[Demonstration], robots: RobotSet) -> str:
     return h.hexdigest()
 
 
-def state_message(robot: Robot, stamp: float, state: np.ndarray, joint_order: list[str] | None = None):
+def state_message(robot: Robot, stamp: float, state: np.ndarray, joint_order: list[str] | None = None) -> Any:
     """A rosbags JointState or Odometry message holding `state` at `stamp` seconds.
 
     `joint_order` writes the joints in another order than the robot set's (the

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -31,7 +32,7 @@ class StateError(ValueError):
         self.kind = kind
 
 
-def stamp_seconds(stamp) -> float:
+def stamp_seconds(stamp: Any) -> float:
     """builtin_interfaces/Time as float seconds."""
     return float(stamp.sec) + float(stamp.nanosec) * 1e-9
 
@@ -89,7 +90,7 @@ def joint_positions(names: Sequence[str], positions: Sequence[float], joints: Se
     return np.array([positions[index[j]] for j in joints], dtype=np.float64)
 
 
-def state_from_message(robot: Robot, msg) -> tuple[float, np.ndarray]:
+def state_from_message(robot: Robot, msg: Any) -> tuple[float, np.ndarray]:
     """(header stamp in seconds, state vector) of one JointState or Odometry message.
 
     Raises StateError (its `kind` says which fault) for a message that gives no state: the wrong

@@ -23,10 +23,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from corr_transfer.robots import Robot
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
 
 IDLE, WAITING, TRACKING, SETTLING, DONE, TIMED_OUT = "idle", "waiting", "tracking", "settling", "done", "timed out"
 
@@ -121,7 +125,7 @@ class PathTracker:
 
     # ------------------------------------------------------------------ control
 
-    def update(self, now: float, pose) -> tuple[float, float]:
+    def update(self, now: float, pose: Sequence[float] | np.ndarray) -> tuple[float, float]:
         """The command (v m/s, w rad/s) for the base at `pose` (x, y, yaw) at clock time `now`."""
         x, y, th = (float(p) for p in pose)
         dt = 0.05 if self._last is None else min(max(now - self._last, 0.0), 0.5)

@@ -9,6 +9,7 @@ messages (nodes) and rosbags messages (bags): both share the ROS field names.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -16,6 +17,10 @@ from corr_transfer.data.bag_writer import BagWriter
 from corr_transfer.data.bags import BAG_TYPES, LATCHED_QOS
 from corr_transfer.data.states import quaternion_from_yaw, split_seconds, yaw_from_quaternion
 from corr_transfer.robots import MOBILE, Robot, RobotSet
+
+if TYPE_CHECKING:
+    from pathlib import Path
+    from types import SimpleNamespace
 
 
 @dataclass
@@ -32,8 +37,12 @@ class GeneratedTrajectory:
 
 
 def build_command(
-    types, robot: Robot, trajectory: GeneratedTrajectory, start_seconds: float, values: np.ndarray | None = None
-):
+    types: SimpleNamespace,
+    robot: Robot,
+    trajectory: GeneratedTrajectory,
+    start_seconds: float,
+    values: np.ndarray | None = None,
+) -> Any:
     """The robot's command message: JointTrajectory for arms, Path for mobile bases.
 
     `values` replaces the mean (e.g. the standard deviation, for the uncertainty topic).
@@ -86,7 +95,7 @@ def _split_all(seconds: np.ndarray) -> list[tuple[int, int]]:
     return list(zip((total // 1_000_000_000).tolist(), (total % 1_000_000_000).tolist()))
 
 
-def command_to_arrays(robot: Robot, msg) -> tuple[np.ndarray, np.ndarray]:
+def command_to_arrays(robot: Robot, msg: Any) -> tuple[np.ndarray, np.ndarray]:
     """(times from start in seconds, states (T, D)) of a JointTrajectory or Path message.
 
     Joint columns follow the robot set's joint order, whatever the message's order.
@@ -109,8 +118,12 @@ def command_to_arrays(robot: Robot, msg) -> tuple[np.ndarray, np.ndarray]:
 
 
 def write_commands_bag(
-    path, robots: RobotSet, trajectories: dict[str, GeneratedTrajectory], start_seconds: float, overwrite: bool = False
-):
+    path: str | Path,
+    robots: RobotSet,
+    trajectories: dict[str, GeneratedTrajectory],
+    start_seconds: float,
+    overwrite: bool = False,
+) -> str | Path:
     """One command message per robot (its command_topic, latched QoS): what transfer_node publishes."""
     stamp_ns = int(round(start_seconds * 1e9))
     with BagWriter(path, overwrite=overwrite) as writer:

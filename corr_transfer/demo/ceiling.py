@@ -15,6 +15,7 @@ import hashlib
 import json
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from corr_transfer.data.demonstration import Demonstration
 from corr_transfer.demo.datasets import cache_lock
@@ -23,11 +24,16 @@ from corr_transfer.progress import progress_bar
 from corr_transfer.sim.experiments import Experiment
 from corr_transfer.sim.scoring import Outcome
 
+if TYPE_CHECKING:
+    import numpy as np
+
+    from corr_transfer.robots import RobotSet
+
 _NOT_STORED = ("executed_path", "image")  # arrays the reports do not use from the ceiling
 
 
 def demonstrated_runs(
-    experiment: Experiment, folder: Path, demos: list[Demonstration], robots, progress: bool = True
+    experiment: Experiment, folder: Path, demos: list[Demonstration], robots: RobotSet, progress: bool = True
 ) -> list[TransferRun]:
     """Every robot of every demonstration executing its own demonstration (method "demonstrated"),
     read from `folder` if executed before, else executed and stored there."""
@@ -72,7 +78,7 @@ def _record(outcome: Outcome) -> dict:
     return {f.name: getattr(outcome, f.name) for f in dataclasses.fields(outcome) if f.name not in _NOT_STORED}
 
 
-def _plain(value):
+def _plain(value: np.generic) -> Any:
     """numpy scalars (np.bool_ is not a float subclass) as Python ones."""
     return value.item()
 

@@ -6,6 +6,8 @@ transferred both ways and executed; the paper's test MSEs are quoted beside ours
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from corr_transfer.demo.goals import Goal, a_goals, cm
@@ -28,18 +30,23 @@ from corr_transfer.model.promp_baseline import JointProMP
 from corr_transfer.plots import plot_training
 from corr_transfer.settings import build
 
+if TYPE_CHECKING:
+    from collections.abc import Callable, Hashable, Sequence
+
+    from corr_transfer.demo.transfers import TransferPredictor
+
 MEAN_DEMO = "mean of training demos"  # the baseline that ignores the observations
 PAPER_A = {"blend": (3.426, 2.971), "acnmp": (6.430, 6.841)}  # test MSE (mobile, joint), paper units
 
 
-def _runs_table(runs: list[TransferRun], key) -> dict:
+def _runs_table(runs: list[TransferRun], key: Callable[[TransferRun], Hashable]) -> dict:
     groups: dict = {}
     for run in runs:
         groups.setdefault(key(run), []).append(run)
     return groups
 
 
-def _layers(sizes) -> str:
+def _layers(sizes: Sequence[int]) -> str:
     return "-".join(str(n) for n in sizes)
 
 
@@ -66,7 +73,7 @@ def experiment_a(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
         f"over the last {cfg.lr_decay:.0%} of the steps.",
         "",
     ]
-    predictors: dict[str, object] = {}
+    predictors: dict[str, TransferPredictor] = {}
     infos: dict[str, dict] = {}
     snapshots = {m: LatentSnapshots(test_demos[0]) for m in ("blend", "binary")}
     for method in ("blend", "binary", "acnmp"):

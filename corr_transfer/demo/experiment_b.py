@@ -7,6 +7,7 @@ ceiling, demo/ceiling.py); section B-promp, its ProMP baseline, runs beside it i
 from __future__ import annotations
 
 import copy
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -31,6 +32,9 @@ from corr_transfer.plots import plot_training
 from corr_transfer.progress import progress_bar
 from corr_transfer.settings import build
 
+if TYPE_CHECKING:
+    from corr_transfer.model.correspondence import CorrespondenceModel
+
 
 def _cm_pair(mean_max: tuple[float, float]) -> str:
     return f"{cm(mean_max[0])} / {cm(mean_max[1])}"
@@ -46,7 +50,7 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     # first evaluation at or past each mark, and the last one.
     marks = [steps * (i + 1) // settings.checkpoints for i in range(settings.checkpoints)]
 
-    def keep(step: int, model) -> None:
+    def keep(step: int, model: CorrespondenceModel) -> None:
         if marks and (step >= marks[0] or step == steps):
             while marks and step >= marks[0]:
                 marks.pop(0)

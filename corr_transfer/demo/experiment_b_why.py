@@ -8,7 +8,7 @@ bearing, and whether each target's own demonstrator, planned at the place the pr
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -17,6 +17,12 @@ from corr_transfer.demo.probes import linear_probe, linear_probe_errors, observa
 from corr_transfer.demo.runner import fitting_or_generalising
 from corr_transfer.demo.transfers import PAPER_OBSERVATIONS, TransferRun, cup_missed, transfer_and_execute
 from corr_transfer.progress import progress_bar
+
+if TYPE_CHECKING:
+    from corr_transfer.data.demonstration import Demonstration
+    from corr_transfer.model.correspondence import CorrespondenceModel
+    from corr_transfer.robots import RobotSet
+    from corr_transfer.sim.experiments import CupTask, Experiment
 
 
 class WorstSource(NamedTuple):
@@ -29,12 +35,12 @@ class WorstSource(NamedTuple):
 
 
 def worst_source(
-    exp,
-    model,
+    exp: Experiment[CupTask],
+    model: CorrespondenceModel,
     runs: list[TransferRun],
-    train_demos,
-    test_demos,
-    robots,
+    train_demos: list[Demonstration],
+    test_demos: list[Demonstration],
+    robots: RobotSet,
     diagnosed_tasks: int | None = None,
     progress: bool = False,
 ) -> WorstSource:
@@ -85,9 +91,9 @@ def worst_source(
 
 
 def _cup_probe(
-    exp,
-    train_demos,
-    test_demos,
+    exp: Experiment[CupTask],
+    train_demos: list[Demonstration],
+    test_demos: list[Demonstration],
     observed: dict[str, tuple[np.ndarray, np.ndarray]],
     worst: str,
     source_cm: dict[str, float],
@@ -115,7 +121,12 @@ def _cup_probe(
     )
 
 
-def _distance_against_bearing(exp, train_demos, observed: dict[str, tuple[np.ndarray, np.ndarray]], worst: str) -> str:
+def _distance_against_bearing(
+    exp: Experiment[CupTask],
+    train_demos: list[Demonstration],
+    observed: dict[str, tuple[np.ndarray, np.ndarray]],
+    worst: str,
+) -> str:
     """How strongly each source's observations change with the cup's distance from the goal, against
     its bearing (demo/probes.py observation_slopes), over the steps the training places take in each:
     a source that shows the distance only as small differences of its observations is read less well."""
@@ -149,7 +160,12 @@ def _distance_against_bearing(exp, train_demos, observed: dict[str, tuple[np.nda
 
 
 def _planned_at_probe(
-    exp, train_demos, test_demos, observed: tuple[np.ndarray, np.ndarray], worst: str, progress: bool = False
+    exp: Experiment[CupTask],
+    train_demos: list[Demonstration],
+    test_demos: list[Demonstration],
+    observed: tuple[np.ndarray, np.ndarray],
+    worst: str,
+    progress: bool = False,
 ) -> tuple[str, dict[str, float]]:
     """Whether reading the cup's place from the worst source's observations as well as the linear probe
     does would be enough: each other target's own demonstrator plans for the place the probe reads from

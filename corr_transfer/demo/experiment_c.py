@@ -6,6 +6,8 @@ target executing its own demonstration (demo/ceiling.py) shows what the simulato
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from corr_transfer.demo.ceiling import demonstrated_runs
@@ -29,6 +31,12 @@ from corr_transfer.plots import plot_training
 from corr_transfer.settings import build
 from corr_transfer.sim.core import wrap_angle
 from corr_transfer.sim.demonstrators import BASE_APPROACH_S, BASE_PUSH_S
+
+if TYPE_CHECKING:
+    from corr_transfer.data.demonstration import Demonstration
+    from corr_transfer.model.correspondence import CorrespondenceModel
+    from corr_transfer.robots import RobotSet
+    from corr_transfer.sim.experiments import CupTask, Experiment
 
 # Where the base's scripted push starts: after its approach (sim/demonstrators.push_poses).
 PUSH_START_PHASE = BASE_APPROACH_S / (BASE_APPROACH_S + BASE_PUSH_S)
@@ -156,7 +164,13 @@ def experiment_c(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     return lines, goals
 
 
-def _c_training_fit(exp, model, runs: list[TransferRun], train_demos, robots) -> str:
+def _c_training_fit(
+    exp: Experiment[CupTask],
+    model: CorrespondenceModel,
+    runs: list[TransferRun],
+    train_demos: list[Demonstration],
+    robots: RobotSet,
+) -> str:
     """Why C's targets miss: blend's transfers re-executed on its own training directions."""
     train_tasks = {t.label: t for t in exp.train_tasks()}
     on_train = [

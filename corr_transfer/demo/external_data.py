@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -18,6 +19,9 @@ from corr_transfer.model.checkpoint import save_model
 from corr_transfer.model.promp_baseline import JointProMP
 from corr_transfer.model.training import TrainConfig, train
 from corr_transfer.plots import plot_training, plot_transfer
+
+if TYPE_CHECKING:
+    from corr_transfer.model.correspondence import CorrespondenceModel
 
 
 def simple_predictors(data: external.AcnmpExperiment4) -> dict[str, float]:
@@ -42,7 +46,9 @@ def simple_predictors(data: external.AcnmpExperiment4) -> dict[str, float]:
     }
 
 
-def external_transfer(model, data: external.AcnmpExperiment4) -> tuple[np.ndarray, np.ndarray]:
+def external_transfer(
+    model: CorrespondenceModel | JointProMP, data: external.AcnmpExperiment4
+) -> tuple[np.ndarray, np.ndarray]:
     """3-DOF -> 4-DOF test transfer on the original 11 observation points: (mean, std) on the test phases."""
     src = data.test.trajectories["arm3"]
     obs = external.TEST_OBSERVATION_STEPS
@@ -50,7 +56,7 @@ def external_transfer(model, data: external.AcnmpExperiment4) -> tuple[np.ndarra
     return model.predict({"arm3": (src.phases[obs], src.states[obs])}, phases, robots=["arm4"])["arm4"]
 
 
-def external_transfer_mse(model, data: external.AcnmpExperiment4) -> float:
+def external_transfer_mse(model: CorrespondenceModel | JointProMP, data: external.AcnmpExperiment4) -> float:
     mean, _ = external_transfer(model, data)
     return float(((mean - data.test.trajectories["arm4"].states) ** 2).mean())
 

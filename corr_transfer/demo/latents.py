@@ -9,10 +9,14 @@ together; with binary p they need not.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from corr_transfer.data.demonstration import Demonstration
+
+if TYPE_CHECKING:
+    from corr_transfer.model.correspondence import CorrespondenceModel
 
 
 @dataclass
@@ -22,7 +26,7 @@ class LatentSnapshots:
     steps: list[int] = field(default_factory=list)
     latents: list[dict[str, np.ndarray]] = field(default_factory=list)  # per step: robot -> (P, H)
 
-    def record(self, step: int, model) -> None:
+    def record(self, step: int, model: CorrespondenceModel) -> None:
         out = {}
         for name in model.robots.names:
             traj = self.demo.trajectories[name]

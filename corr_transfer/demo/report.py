@@ -8,10 +8,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from corr_transfer.demo import SEEDLESS_SECTIONS
 from corr_transfer.demo.goals import goal_table
 from corr_transfer.demo.sections import SectionResult
+
+if TYPE_CHECKING:
+    from corr_transfer.demo.goals import Goal
 
 
 @dataclass
@@ -80,7 +84,7 @@ def seeds_summary(
         "|---|---|" + "---|" * len(seeds) + "---|---|",
     ]
 
-    def shown(g) -> str:
+    def shown(g: Goal | None) -> str:
         return f"{g.achieved} ({'met' if g.met else 'missed'})" if g else "-"
 
     for goal in first:

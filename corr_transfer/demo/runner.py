@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import torch
 import yaml
@@ -28,6 +28,11 @@ from corr_transfer.progress import progress_bar
 from corr_transfer.robots import RobotSet
 from corr_transfer.settings import build
 from corr_transfer.sim.experiments import EXPERIMENTS, TEST_TASK_SEED, CupTask, Experiment, PathTask
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from corr_transfer.demo.transfers import TransferPredictor
 
 # Each experiment trains with its preset under config/train/ (each file says how it was chosen); a
 # default run trains it as it is, --quick and --steps scale its steps by their share of DEFAULT_STEPS.
@@ -59,7 +64,10 @@ class DemoSettings:
 
 
 def train_with_preset(
-    method: str, data: ExperimentData, settings: DemoSettings, on_eval=None
+    method: str,
+    data: ExperimentData,
+    settings: DemoSettings,
+    on_eval: Callable[[int, CorrespondenceModel], None] | None = None,
 ) -> tuple[CorrespondenceModel, dict]:
     """Train on the experiment's training demonstrations with its preset; info has the history, the
     summary, the TrainConfig (`config`) and the `corr-transfer train` command that trains the same model
@@ -118,7 +126,9 @@ def command_line(info: dict, more: str = "") -> list[str]:
     ]
 
 
-def transfer_all(exp, predictors: dict, test_demos, tasks: dict, settings: DemoSettings) -> list[TransferRun]:
+def transfer_all(
+    exp: Experiment, predictors: dict, test_demos: list[Demonstration], tasks: dict, settings: DemoSettings
+) -> list[TransferRun]:
     """Every predictor, test task and source robot, transferred to the other robots and executed."""
     robots = exp.robot_set()
     jobs = [(m, d, s) for m in predictors for d in test_demos for s in robots.names]
@@ -149,7 +159,9 @@ def experiment_data(name: str, settings: DemoSettings) -> ExperimentData:
     return ExperimentData(exp, exp.robot_set(), train_demos, test_demos, {t.label: t for t in exp.test_tasks()}, folder)
 
 
-def trajectory_plots(out: Path, name: str, model, demo, robots, lines: list[str]) -> None:
+def trajectory_plots(
+    out: Path, name: str, model: TransferPredictor, demo: Demonstration, robots: RobotSet, lines: list[str]
+) -> None:
     """Plot `model`'s transfer of `demo` from each source to one target; append the plots to `lines`."""
     for source in robots.names:
         phases, states = observe(demo, source, PAPER_OBSERVATIONS)

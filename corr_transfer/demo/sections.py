@@ -15,8 +15,15 @@ import time
 from collections.abc import Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from corr_transfer import progress
+
+if TYPE_CHECKING:
+    from multiprocessing.sharedctypes import Synchronized
+    from multiprocessing.synchronize import RLock
+
+    from corr_transfer.demo.runner import DemoSettings
 
 # The longest sections first (CHANGELOG.md has a default run's section times).
 SCHEDULE = ("B", "A", "B-promp", "C", "external")
@@ -29,7 +36,7 @@ class SectionResult:
     seconds: float = 0.0
 
 
-def run_section(section: str, settings) -> SectionResult:
+def run_section(section: str, settings: DemoSettings) -> SectionResult:
     """One section in this process: report lines, its goals and seconds."""
     import torch
 
@@ -50,7 +57,7 @@ def run_section(section: str, settings) -> SectionResult:
     return SectionResult(lines, goals, time.perf_counter() - start)
 
 
-def _init_worker(lines, lock) -> None:
+def _init_worker(lines: Synchronized[int], lock: RLock) -> None:
     from tqdm import tqdm
 
     tqdm.set_lock(lock)  # one lock for all workers' bars, which share the terminal
@@ -60,7 +67,7 @@ def _init_worker(lines, lock) -> None:
     progress.set_worker_line(line)
 
 
-def run_sections(work: list[tuple[str, object]], jobs: int) -> Iterator[tuple[int, SectionResult]]:
+def run_sections(work: list[tuple[str, DemoSettings]], jobs: int) -> Iterator[tuple[int, SectionResult]]:
     """(index into `work`, result) as each (section, settings) pair finishes; with jobs == 1 in this
     process, in the given order. Several seeds are several pairs of the same section."""
     several = len({settings.seed for _, settings in work}) > 1

@@ -7,6 +7,7 @@ world for that task; the score is what physically happened (cup error, path erro
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
@@ -17,8 +18,24 @@ from corr_transfer.model.correspondence import generate_trajectories
 from corr_transfer.sim.experiments import Experiment
 from corr_transfer.sim.scoring import Outcome
 
+if TYPE_CHECKING:
+    from collections.abc import Mapping
+
+    from corr_transfer.model.correspondence import Observations
+    from corr_transfer.robots import RobotSet
+    from corr_transfer.sim.experiments import CupTask, PathTask
+
 # The paper conditions on the first, 30th, 60th and last points of a 128-step sample.
 PAPER_OBSERVATIONS = np.array([0, 29, 59, 127]) / 127.0
+
+
+class TransferPredictor(Protocol):
+    """What the transfers here use of a predictor: `transfer(source, phases, states, points=100)`, as a
+    CorrespondenceModel, a ModelEnsemble, the baselines, JointProMP and the predictors below have it."""
+
+    def transfer(
+        self, source: str, phases: np.ndarray, states: np.ndarray, points: int = 100
+    ) -> Mapping[str, GeneratedTrajectory]: ...
 
 
 @dataclass
@@ -38,11 +55,13 @@ class DemonstratedTrajectory:
     to the points a generated trajectory has and executed the same way. What this misses is lost
     to the controllers and the simulator; what a model misses beyond it is the model's."""
 
-    def __init__(self, demo: Demonstration, robots) -> None:
+    def __init__(self, demo: Demonstration, robots: RobotSet) -> None:
         self.demo, self.robots = demo, robots
         self.durations = {n: float(t.stamps[-1] - t.stamps[0]) for n, t in demo.trajectories.items()}
 
-    def predict(self, observations, phases: np.ndarray, robots: list[str] | None = None) -> dict:
+    def predict(
+        self, observations: Mapping[str, Observations], phases: np.ndarray, robots: list[str] | None = None
+    ) -> dict:
         names = robots or self.robots.names
         out = {}
         for n in names:
@@ -58,11 +77,13 @@ class MeanDemonstration:
     """The baseline that ignores what it observes: every robot's mean training demonstration.
     A model no better than it has not learnt what tells the tasks apart."""
 
-    def __init__(self, demos: list[Demonstration], robots) -> None:
+    def __init__(self, demos: list[Demonstration], robots: RobotSet) -> None:
         self.demos, self.robots = demos, robots
         self.durations = {n: float(np.mean([d.trajectories[n].duration for d in demos])) for n in robots.names}
 
-    def predict(self, observations, phases: np.ndarray, robots: list[str] | None = None) -> dict:
+    def predict(
+        self, observations: Mapping[str, Observations], phases: np.ndarray, robots: list[str] | None = None
+    ) -> dict:
         out = {}
         for n in robots or self.robots.names:
             states = np.stack([d.trajectories[n].at_phases(phases) for d in self.demos])
@@ -74,7 +95,10 @@ class MeanDemonstration:
 
 
 def transfer_mse(
-    predictor, demos: list[Demonstration], robots, observation_phases: np.ndarray = PAPER_OBSERVATIONS
+    predictor: TransferPredictor,
+    demos: list[Demonstration],
+    robots: RobotSet,
+    observation_phases: np.ndarray = PAPER_OBSERVATIONS,
 ) -> dict[str, float]:
     """Mean squared error per target robot of every transfer between the demonstrations' robots,
     against the demonstrations themselves (raw units, on the phase grid; nothing is executed)."""
@@ -120,7 +144,7 @@ class PlannedTransfer:
 
 def planned_transfers(
     experiment: Experiment,
-    predictor,
+    predictor: TransferPredictor,
     method: str,
     demo: Demonstration,
     source: str,
@@ -144,9 +168,9 @@ def planned_transfers(
 
 def transfer_and_execute(
     experiment: Experiment,
-    predictor,
+    predictor: TransferPredictor,
     method: str,
-    task,
+    task: CupTask | PathTask,
     demo: Demonstration,
     source: str,
     targets: list[str] | None = None,
@@ -159,7 +183,7 @@ def transfer_and_execute(
     ]
 
 
-def planned_demonstrated(experiment: Experiment, demo: Demonstration, robots) -> list[PlannedTransfer]:
+def planned_demonstrated(experiment: Experiment, demo: Demonstration, robots: RobotSet) -> list[PlannedTransfer]:
     """Every robot executing its own demonstration of the demo's task (method "demonstrated"), planned."""
     oracle = DemonstratedTrajectory(demo, robots)
     first, second = robots.names[0], robots.names[1]

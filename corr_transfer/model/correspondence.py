@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 import torch
@@ -26,6 +27,22 @@ Observations = tuple[np.ndarray, np.ndarray]
 
 class ConditioningError(ValueError):
     """Observations cannot condition the model (unknown robot, wrong shape, non-finite)."""
+
+
+class Predictor(Protocol):
+    """What generate_trajectories and generate_from use of a predictor: its `robots`, `durations` and
+    `predict(observations, phases, robots=...)`, as a CorrespondenceModel, a ModelEnsemble and the baselines
+    have them (only the models take `weights` as well)."""
+
+    @property
+    def robots(self) -> RobotSet: ...
+
+    @property
+    def durations(self) -> Mapping[str, float]: ...
+
+    def predict(
+        self, observations: Mapping[str, Observations], phases: np.ndarray, *, robots: list[str]
+    ) -> Mapping[str, tuple[np.ndarray, np.ndarray]]: ...
 
 
 @dataclass
@@ -229,7 +246,7 @@ def blend_text(
 
 
 def generate_trajectories(
-    predictor, source: str, phases: np.ndarray, states: np.ndarray, points: int = 100
+    predictor: Predictor, source: str, phases: np.ndarray, states: np.ndarray, points: int = 100
 ) -> dict[str, GeneratedTrajectory]:
     """Every robot but `source`, spanning phase 0..1 in `points` steps, timed over its demonstrated duration.
 
@@ -242,7 +259,7 @@ def generate_trajectories(
 
 
 def generate_from(
-    predictor,
+    predictor: Predictor,
     observations: Mapping[str, Observations],
     points: int = 100,
     weights: Mapping[str, float] | None = None,

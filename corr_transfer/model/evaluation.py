@@ -7,6 +7,7 @@ count alike. This is what training selects its model by.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -14,6 +15,9 @@ import torch
 from corr_transfer.model.batches import DemonstrationTensors
 from corr_transfer.model.device import device_of
 from corr_transfer.model.network import CorrespondenceNetwork
+
+if TYPE_CHECKING:
+    from corr_transfer.model.correspondence import CorrespondenceModel
 
 
 def evenly_spaced(grid_size: int, count: int) -> torch.Tensor:
@@ -76,7 +80,7 @@ class HeldOutScores:
 
 
 def held_out_scores(
-    model, demos: list, scales: dict[str, np.ndarray], observations: int, grid: np.ndarray
+    model: CorrespondenceModel, demos: list, scales: dict[str, np.ndarray], observations: int, grid: np.ndarray
 ) -> HeldOutScores:
     """Transfer from each robot in turn, with `observations` evenly spaced observations of it, to every other
     robot on `grid`, for each of `demos`. Errors are in units of `scales` (state_scales of the training
@@ -104,7 +108,7 @@ def held_out_scores(
 
 
 def scaled_transfer_error(
-    model, demos: list, scales: dict[str, np.ndarray], observations: int, grid: np.ndarray
+    model: CorrespondenceModel, demos: list, scales: dict[str, np.ndarray], observations: int, grid: np.ndarray
 ) -> float:
     """held_out_scores' squared error alone."""
     return held_out_scores(model, demos, scales, observations, grid).error

@@ -25,7 +25,7 @@ import math
 import threading
 from collections.abc import Sequence
 from itertools import islice
-from typing import Any, Literal, cast, get_args
+from typing import Any, Literal, TypeVar, cast, get_args
 
 import torch
 from torch import nn
@@ -242,9 +242,11 @@ class CorrespondenceNetwork(nn.Module):
 # ------------------------------------------------------------------------------------------- inference
 
 _KEEP = 8  # grids and robot subsets kept per stack
+_Key = TypeVar("_Key")
+_Value = TypeVar("_Value")
 
 
-def _remember(cache: dict, key, value):
+def _remember(cache: dict[_Key, _Value], key: _Key, value: _Value) -> _Value:
     """Keep `value` under `key`, dropping the oldest entry past _KEEP (safe if another thread does too)."""
     if len(cache) >= _KEEP:
         try:

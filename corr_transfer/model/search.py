@@ -34,7 +34,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import optuna
@@ -50,6 +50,11 @@ from corr_transfer.model.presets import load_preset, preset_names
 from corr_transfer.model.training import RUN_ONLY, STD_SCALE_RANGE, TrainResult, calibrated, train
 from corr_transfer.progress import progress_bar
 from corr_transfer.robots import RobotSet
+
+if TYPE_CHECKING:
+    from multiprocessing.sharedctypes import Synchronized
+
+    from corr_transfer.model.correspondence import CorrespondenceModel
 
 # Network shapes the search chooses between: the paper's, and a smaller one (a third of the cost).
 NETWORKS = {
@@ -409,7 +414,7 @@ def fold_curve(
     `check(step, score)` may raise to end the trial (the first fold); `ended()` ends a worker's fold."""
     curve = FoldCurve()
 
-    def score(step: int, model) -> None:
+    def score(step: int, model: CorrespondenceModel) -> None:
         if ended is not None and ended():
             raise _FoldEnded
         if check is not None:
@@ -429,7 +434,9 @@ def fold_curve(
 _WORKER: dict[str, Any] = {}
 
 
-def _worker_start(demos: list[Demonstration], robots: RobotSet, data_digest: str, running, parent: int) -> None:
+def _worker_start(
+    demos: list[Demonstration], robots: RobotSet, data_digest: str, running: Synchronized[int], parent: int
+) -> None:
     torch.set_num_threads(1)  # as the search's own fold: same results whichever process trains a fold
     _WORKER.update(demos=demos, robots=robots, data_digest=data_digest, running=running)
     threading.Thread(target=_exit_with_parent, args=(parent,), name="parent-watch", daemon=True).start()

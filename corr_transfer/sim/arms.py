@@ -157,7 +157,7 @@ class Arm:
             ([0.01, 0.005, 0.07], [0.0, -0.02, z0 + 0.02 + 0.07], ident),
         ]
 
-    def _weld_tool(self, shapes) -> int:
+    def _weld_tool(self, shapes: list[tuple[list[float], list[float], tuple[float, ...]]]) -> int:
         cid = self.cid
         kinds, cols, vis = [], [], []
         for half, pos, orn in shapes:

@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
 import numpy as np
 import pybullet as pb
@@ -30,6 +30,9 @@ from corr_transfer.sim.core import TIMESTEP, body_xy_yaw, connect, load_cup, loa
 from corr_transfer.sim.mobile_base import MobileBase
 from corr_transfer.sim.scoring import Outcome, direction_deg, path_errors
 
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
 SETTLE = 0.75  # seconds simulated after a trajectory ends, so a pushed cup comes to rest
 TOWARD_ROBOT = math.pi  # C's angles are measured from the direction pointing at the arm (-x)
 
@@ -41,7 +44,13 @@ TEST_STREAMS = ("A", "B", "C")  # one sub-stream of the seed per experiment, in 
 
 
 def draw_test_tasks(
-    experiment: str, count: int, low: list[float], high: list[float], decimals: list[int], distance, margin: float
+    experiment: str,
+    count: int,
+    low: list[float],
+    high: list[float],
+    decimals: list[int],
+    distance: Callable[[tuple[float, ...], list[tuple[float, ...]]], float],
+    margin: float,
 ) -> list[tuple[float, ...]]:
     """`count` task parameter vectors drawn uniformly in [low, high] (rounded to `decimals`) from the
     experiment's sub-stream of TEST_TASK_SEED, each at least `margin` (by `distance`) from every training
@@ -86,10 +95,16 @@ class PathTask:
     offset: float
 
 
+# An experiment's kind of task: CupTask for B and C, PathTask for A.
+TaskT = TypeVar("TaskT", bound=CupTask | PathTask)
+
+
 class Cell:
     """One robot and its copy of the task scene in a private DIRECT physics client."""
 
-    def __init__(self, experiment: Experiment, task, robot_name: str, start: np.ndarray | None = None) -> None:
+    def __init__(
+        self, experiment: Experiment, task: CupTask | PathTask, robot_name: str, start: np.ndarray | None = None
+    ) -> None:
         self.experiment = experiment
         self.name = robot_name
         self.kind = experiment.kinds[robot_name]
@@ -178,7 +193,7 @@ def _run(
     return np.array(stamps), out, points
 
 
-class Experiment:
+class Experiment(Generic[TaskT]):
     """Common machinery; subclasses define robots, tasks, scenes, demonstrators and scores."""
 
     name = ""
@@ -196,18 +211,18 @@ class Experiment:
     def test_tasks(self) -> list:
         raise NotImplementedError
 
-    def populate(self, cell: Cell, task) -> None:
+    def populate(self, cell: Cell, task: TaskT) -> None:
         """Load the task's objects (cup, obstacle) into a fresh cell."""
         raise NotImplementedError
 
-    def base_start(self, task) -> tuple[float, float, float]:
+    def base_start(self, task: TaskT) -> tuple[float, float, float]:
         raise NotImplementedError
 
-    def plan(self, cell: Cell, task) -> tuple[np.ndarray, np.ndarray]:
+    def plan(self, cell: Cell, task: TaskT) -> tuple[np.ndarray, np.ndarray]:
         """The scripted demonstrator's reference (times, states) for the cell's robot."""
         raise NotImplementedError
 
-    def score(self, cell: Cell, task, outcome: Outcome, points: list[np.ndarray]) -> None:
+    def score(self, cell: Cell, task: TaskT, outcome: Outcome, points: list[np.ndarray]) -> None:
         raise NotImplementedError
 
     def task_point(self, cell: Cell) -> np.ndarray:
@@ -264,7 +279,7 @@ class Experiment:
     def tasks(self) -> list:
         return self.train_tasks() + self.test_tasks()
 
-    def task(self, label: str):
+    def task(self, label: str) -> TaskT:
         for t in self.tasks():
             if t.label == label:
                 return t
@@ -273,7 +288,7 @@ class Experiment:
     def rate(self, robot_name: str) -> float:
         return self.rates.get(self.kinds[robot_name], demo.ARM_RATE)
 
-    def reference(self, task, robot_name: str) -> tuple[np.ndarray, np.ndarray]:
+    def reference(self, task: TaskT, robot_name: str) -> tuple[np.ndarray, np.ndarray]:
         """The demonstrator's planned reference for one robot (before physics)."""
         cell = Cell(self, task, robot_name)
         try:
@@ -281,7 +296,7 @@ class Experiment:
         finally:
             cell.close()
 
-    def demonstrate_robot(self, task, robot_name: str) -> tuple[RobotTrajectory, Outcome]:
+    def demonstrate_robot(self, task: TaskT, robot_name: str) -> tuple[RobotTrajectory, Outcome]:
         """Run the scripted demonstrator in simulation; the recorded trajectory and its score."""
         cpu = time.process_time()
         cell = Cell(self, task, robot_name)
@@ -296,12 +311,14 @@ class Experiment:
             cell.close()
         return RobotTrajectory(stamps, recorded), outcome
 
-    def demonstrate(self, task, robot_name: str | None = None) -> Demonstration:
+    def demonstrate(self, task: TaskT, robot_name: str | None = None) -> Demonstration:
         """A Demonstration of `task` by every robot (or by one), recorded in simulation."""
         names = [robot_name] if robot_name else self.robot_names
         return Demonstration(task.label, {n: self.demonstrate_robot(task, n)[0] for n in names})
 
-    def execute(self, task, robot_name: str, times: np.ndarray, states: np.ndarray, snapshot: bool = False) -> Outcome:
+    def execute(
+        self, task: TaskT, robot_name: str, times: np.ndarray, states: np.ndarray, snapshot: bool = False
+    ) -> Outcome:
         """Run a trajectory (times in s from its start, states (T, D) in the robot's dimension
         order) on one robot in a fresh world for `task`, starting at its first state; score it."""
         cpu = time.process_time()
@@ -322,7 +339,7 @@ class Experiment:
             cell.close()
         return outcome
 
-    def closing_point(self, task, robot_name: str, states: np.ndarray) -> np.ndarray | None:
+    def closing_point(self, task: TaskT, robot_name: str, states: np.ndarray) -> np.ndarray | None:
         """Where (x, y, z of the tool) a grasping arm's trajectory first closes its gripper, by the
         arm's forward kinematics; None for robots without a gripper or a trajectory that never closes."""
         robot = self.robot_set()[robot_name]
@@ -336,14 +353,14 @@ class Experiment:
         finally:
             cell.close()
 
-    def _outcome(self, cell: Cell, task, stamps: np.ndarray, points: list[np.ndarray], cpu: float) -> Outcome:
+    def _outcome(self, cell: Cell, task: TaskT, stamps: np.ndarray, points: list[np.ndarray], cpu: float) -> Outcome:
         outcome = Outcome(task=task.label, robot=cell.name, duration=float(stamps[-1]), cpu_seconds=0.0)
         self.score(cell, task, outcome, points)
         outcome.cpu_seconds = time.process_time() - cpu
         return outcome
 
 
-class CupExperiment(Experiment):
+class CupExperiment(Experiment[CupTask]):
     """B and C: bring the cup to the goal. Score: the cup's final distance from the goal."""
 
     def populate(self, cell: Cell, task: CupTask) -> None:
@@ -500,7 +517,7 @@ def to_arm_frame(points: np.ndarray) -> np.ndarray:
     return A_ORIGIN + A_SCALE * np.stack([points[:, 1], -points[:, 0]], axis=1)
 
 
-class ExperimentA(Experiment):
+class ExperimentA(Experiment[PathTask]):
     """Same Cartesian path: the base and the arm's tool go around an obstacle on the same
     (scaled) path. Score: task-space path error and obstacle collisions."""
 
@@ -575,7 +592,9 @@ class SimWorld:
     separate simulations; `cup_pose(robot)` asks for that robot's cup.
     """
 
-    def __init__(self, experiment: Experiment | str, task, robot_names: list[str] | None = None) -> None:
+    def __init__(
+        self, experiment: Experiment | str, task: CupTask | PathTask, robot_names: list[str] | None = None
+    ) -> None:
         self.experiment = EXPERIMENTS[experiment] if isinstance(experiment, str) else experiment
         self.robot_names = list(robot_names or self.experiment.robot_names)
         unknown = [n for n in self.robot_names if n not in self.experiment.kinds]
@@ -585,7 +604,7 @@ class SimWorld:
         self.task = task
         self.reset(task)
 
-    def reset(self, task=None) -> None:
+    def reset(self, task: CupTask | PathTask | None = None) -> None:
         """Fresh cells for `task` (default: the current one), robots at their demonstrators' start."""
         self.task = task if task is not None else self.task
         self.close()
