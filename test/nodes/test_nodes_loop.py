@@ -67,12 +67,15 @@ def nodes(tmp_path_factory, client):
         # while the slower base finishes. The task label pairs the two bags.
         "rec_base": {"robots": "robots_c.yaml", "output": str(data), "record": SOURCE, **SIM},
         "rec_arm": {"robots": "robots_c.yaml", "output": str(data), "record": TARGET, **SIM},
-        # C's preset, as the demo trains it (config/train/experiment_c.yaml).
+        # C's preset as `demo --quick` trains it (config/train/experiment_c.yaml at 300/2000 of its
+        # steps and squared-error warm-up): the loop is under test here, not the preset's accuracy.
         "trainer_node": {
             "robots": "robots_c.yaml",
             "dataset": str(data),
             "output": str(model),
             "recipe": "experiment_c",
+            "steps": 600,
+            "mse_warmup": 450,
             "eval_every": 100,
             "validation_fraction": 0.0,
             **SIM,
