@@ -230,6 +230,10 @@ def extend_model(
     summary = {
         "added_robot": new_robot,
         "paired_with": old_names,
+        # As train()'s summary has them, so that what reports a training reports an extension alike.
+        "steps_run": int(history["step"][-1]) if history["step"] else 0,
+        "final_loss": history["loss"][-1] if history["loss"] else float("nan"),
+        "resumed_from": None,
         "kept_step": best_step,
         "held_out_error": best_err if val_idx else None,
         "selection": (

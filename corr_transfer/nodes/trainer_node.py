@@ -514,12 +514,6 @@ class TrainerNode(Node):
 
             if extend is not None:
                 result = extend_model(base, demos, robots, extend[1], extend_settings, progress=False, on_step=on_step)
-                history = result.history
-                result.summary.update(
-                    steps_run=int(history["step"][-1]) if history["step"] else 0,
-                    final_loss=history["loss"][-1] if history["loss"] else float("nan"),
-                    resumed_from=None,
-                )
             elif config is None:
                 result = search_and_train(
                     demos,
