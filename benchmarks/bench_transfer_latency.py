@@ -1,15 +1,21 @@
 """transfer_node's latency from a ~/condition request to its published trajectories, under a 100 Hz
-stream of source observations, for the old inference path and the batched one, in one run.
+stream of source observations, for several inference paths in one run.
 
-    python benchmarks/bench_transfer_latency.py [--calls 100] [--rate 100] [--points 100] [--model paper|small]
+    python benchmarks/bench_transfer_latency.py [--calls 100] [--rate 100] [--points 100]
+        [--model paper|small] [--paths knots,exact,old]
 
-Two transfer_node processes (real DDS, Fast DDS on this host) run the same model side by side:
-`transfer_node` as installed, and `transfer_node_old` with CorrespondenceModel.decode replaced by
-decode_reference (each target robot decoded on its own through the training path: the code
-before the batched pass), its outputs remapped under /old. This process publishes the source
-robot's JointState at `--rate` Hz to both, and calls their ~/condition in turn; the latency of a
-call is from sending the request to the arrival, at a subscriber here, of the last of its
-trajectories (every target robot's). Both nodes hear the same stream and the same load.
+One transfer_node process (real DDS, Fast DDS on this host) per path runs the same model side by
+side, its outputs remapped under /<path>:
+
+    knots    transfer_node with decode_knots:=32: the decoders at 32 phases, a spline to the rest
+    exact    transfer_node as installed (decode_knots 0): the batched pass at every point
+    old      exact, with CorrespondenceModel.decode replaced by decode_reference (each target robot
+             decoded on its own through the training path: the code before the batched pass)
+
+This process publishes the source robot's JointState at `--rate` Hz to all, and calls their
+~/condition in turn; the latency of a call is from sending the request to the arrival, at a
+subscriber here, of the last of its trajectories (every target robot's). All nodes hear the same
+stream and the same load, so each added path loads the others: compare within a run.
 
 Goal: p99 under 20 ms. Prints p50, p99 and max per path beside the goal, the nodes' own
 conditioning time (from their responses), and one JSON line.
@@ -34,6 +40,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO / "test"))
 
+from corr_transfer.model.knots import RECOMMENDED_KNOTS  # noqa: E402
+
 from ros_helpers import (  # noqa: E402
     PYTHON,
     NodeProcess,
@@ -50,6 +58,7 @@ OLD_PATH = (
     "c.CorrespondenceModel.decode = c.CorrespondenceModel.decode_reference; "
     "from corr_transfer.nodes.transfer_node import main; sys.exit(main())"
 )
+PATHS = ("knots", "exact", "old")
 TARGETS = {"/arm3/joint_trajectory": "trajectory_msgs/msg/JointTrajectory", "/base/plan": "nav_msgs/msg/Path"}
 
 
@@ -84,7 +93,11 @@ def main() -> None:
     parser.add_argument(
         "--model", choices=("paper", "small"), default="paper", help="paper-size network, or the tests' small one"
     )
+    parser.add_argument("--paths", default="knots,exact", help=f"inference paths to run side by side, of {PATHS}")
     args = parser.parse_args()
+    paths = [p.strip() for p in args.paths.split(",") if p.strip()]
+    if not paths or any(p not in PATHS for p in paths):
+        parser.error(f"--paths: choose from {', '.join(PATHS)}, got {args.paths!r}")
     from nav_msgs.msg import Path as PathMsg
     from sensor_msgs.msg import JointState
     from std_srvs.srv import Trigger
@@ -104,13 +117,14 @@ def main() -> None:
         "max_phase": 1e6,
         "max_stamp_age": 0.0,
     }
-    new = NodeProcess.module("transfer_node", folder / "new.log", params=params)
-    remaps = [a for topic in TARGETS for a in ("-r", f"{topic}:=/old{topic}")]
-    old = NodeProcess(
-        [PYTHON, "-c", OLD_PATH, *ros_args(None, params), "-r", "__node:=transfer_node_old", *remaps],
-        folder / "old.log",
-    )
-    nodes = {"batched": ("transfer_node", "", new), "old": ("transfer_node_old", "/old", old)}
+    nodes = {}
+    for path in paths:
+        node = f"transfer_node_{path}"
+        remaps = ["-r", f"__node:={node}", *(a for topic in TARGETS for a in ("-r", f"{topic}:=/{path}{topic}"))]
+        knots = {"decode_knots": RECOMMENDED_KNOTS} if path == "knots" else {}
+        argv = ros_args(None, {**params, **knots})
+        command = [PYTHON, "-c", OLD_PATH] if path == "old" else [PYTHON, "-m", "corr_transfer.nodes.transfer_node"]
+        nodes[path] = (node, f"/{path}", NodeProcess([*command, *argv, *remaps], folder / f"{path}.log"))
     client = RosClient("latency_bench")
     arrivals: dict[str, list[float]] = {f"{prefix}{topic}": [] for _, prefix, _ in nodes.values() for topic in TARGETS}
     lock = threading.Condition()
@@ -131,7 +145,7 @@ def main() -> None:
             kind = JointTrajectory if "joint_trajectory" in topic else PathMsg
             client.node.create_subscription(kind, topic, on_message(topic), LATCHED)
         pub = client.publisher("/arm2/joint_states", JointState, SENSOR)
-        client.wait_for_subscribers(pub, count=2)
+        client.wait_for_subscribers(pub, count=len(nodes))
         time.sleep(1.0)
         traj = synthetic.demonstrate(synthetic.tasks(1, seed=7)[0]).trajectories["arm2"]
 
@@ -183,7 +197,7 @@ def main() -> None:
         latency = {name: [] for name in nodes}
         inside = {name: [] for name in nodes}
         for _ in range(args.calls):
-            for name in nodes:  # in turn, so that both see the same load
+            for name in nodes:  # in turn, so that all see the same load
                 ms, took = call(name)
                 latency[name].append(ms)
                 if took is not None:
@@ -205,8 +219,9 @@ def main() -> None:
             "model": args.model,
             "goal_p99_ms": GOAL_P99_MS,
             "load_average": round(load, 2),
+            "paths": paths,
         }
-        for name in ("old", "batched"):
+        for name in nodes:
             s = stats(latency[name])
             node_ms = round(float(np.median(inside[name])), 2) if inside[name] else None
             s["node_condition_p50_ms"] = node_ms

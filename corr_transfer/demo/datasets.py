@@ -9,8 +9,11 @@ from __future__ import annotations
 
 import fcntl
 import hashlib
+import multiprocessing
+import os
 import shutil
 from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -58,11 +61,30 @@ def cache_lock(path: Path) -> Iterator[None]:
 def _build(experiment: Experiment, folder: Path, progress: bool) -> None:
     if folder.exists():
         shutil.rmtree(folder)  # an interrupted build: start again
-    robots = experiment.robot_set()
     jobs = [("train", t) for t in experiment.train_tasks()] + [("test", t) for t in experiment.test_tasks()]
-    for split, task in progress_bar(jobs, desc="demonstrate", disable=not progress, unit="task"):
-        write_demonstration(folder / split / task.label, experiment.demonstrate(task), robots)
+    paths = [folder / split / task.label for split, task in jobs]
+    # One simulation per core, in the main process only: in a worker of the demo's parallel sections
+    # the other sections already use the cores. Each demonstration is scripted, so the bags are the
+    # same whichever process writes them.
+    workers = min(os.cpu_count() or 1, len(jobs)) if multiprocessing.parent_process() is None else 1
+    bar = progress_bar(total=len(jobs), desc="demonstrate", disable=not progress, unit="task")
+    if workers <= 1:
+        for path, (_, task) in zip(paths, jobs):
+            _demonstrate(experiment, task, path)
+            bar.update()
+    else:
+        # spawn, not fork: PyBullet keeps global state a fork would copy half-made
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(workers, mp_context=context) as pool:
+            for done in as_completed([pool.submit(_demonstrate, experiment, t, p) for p, (_, t) in zip(paths, jobs)]):
+                done.result()
+                bar.update()
+    bar.close()
     (folder / _COMPLETE).write_text("ok\n")
+
+
+def _demonstrate(experiment: Experiment, task: object, path: Path) -> None:
+    write_demonstration(path, experiment.demonstrate(task), experiment.robot_set())
 
 
 def load_split(experiment: Experiment, folder: Path) -> tuple[list[Demonstration], list[Demonstration]]:

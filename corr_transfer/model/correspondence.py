@@ -17,6 +17,7 @@ import torch
 from corr_transfer.data.states import align_yaw
 from corr_transfer.data.trajectory import GeneratedTrajectory
 from corr_transfer.model.device import device_of, resolve_device
+from corr_transfer.model.knots import MIN_KNOTS, knot_phases, spline_matrix
 from corr_transfer.model.network import CorrespondenceNetwork
 from corr_transfer.model.normalization import Normalizer
 from corr_transfer.robots import RobotSet
@@ -54,6 +55,8 @@ class CorrespondenceModel:
     method: str = "blend"
     hyperparameters: dict = field(default_factory=dict)
     info: dict = field(default_factory=dict)  # training summary, data digest, ...
+    # (phase grid, knots) -> its spline matrix (model.knots), made once per grid
+    _splines: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         self.network.eval()
@@ -141,21 +144,41 @@ class CorrespondenceModel:
 
     @torch.inference_mode()
     def decode(
-        self, latents: torch.Tensor, phases: np.ndarray, robots: Sequence[str] | None = None
+        self, latents: torch.Tensor, phases: np.ndarray, robots: Sequence[str] | None = None, knots: int = 0
     ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Mean and std (B, T, D) of each named robot at phases (T,), in its units.
 
         Every named robot is decoded in one batched pass (CorrespondenceNetwork.decoder_stack); the
         result equals decode_reference's, robot by robot through the training path, to float rounding.
+        With `knots` (at least MIN_KNOTS) fewer than the phases, the network runs at that many evenly
+        spaced phases only and a natural cubic spline gives the rest (model.knots): the mean through
+        the knots' means, the std through their log (so that it stays positive).
         """
         robots = list(robots) if robots is not None else self.robots.names
         phases = np.asarray(phases, dtype=np.float64)
         indices = [self.robots.index(name) for name in robots]
-        decoded = self.network.decoder_stack()(indices, latents, torch.from_numpy(phases.astype(np.float32)))
+        spline = self._spline(phases, knots) if knots and len(phases) > knots else None
+        grid = phases if spline is None else knot_phases(phases, knots)
+        decoded = self.network.decoder_stack()(indices, latents, torch.from_numpy(grid.astype(np.float32)))
+        if spline is not None:
+            decoded = _interpolated(spline, decoded)
         return {
             name: self.normalizers[r].generated(mean.cpu().numpy(), std.cpu().numpy(), phases)
             for name, r, (mean, std) in zip(robots, indices, decoded)
         }
+
+    def _spline(self, phases: np.ndarray, knots: int) -> torch.Tensor:
+        """The (T, K) spline matrix from `knots` knots to `phases`, kept per grid."""
+        if knots < MIN_KNOTS:
+            raise ConditioningError(f"knots must be 0 (every phase) or at least {MIN_KNOTS}, got {knots}")
+        key = (phases.tobytes(), knots)
+        kept = self._splines.get(key)
+        if kept is None:
+            if len(self._splines) >= 8:  # a node asks for one or two grids; bound it anyway
+                self._splines.pop(next(iter(self._splines)))
+            matrix = spline_matrix(knot_phases(phases, knots), phases)
+            kept = self._splines[key] = torch.from_numpy(matrix.astype(np.float32)).to(self.device)
+        return kept
 
     @torch.inference_mode()
     def decode_reference(
@@ -181,20 +204,37 @@ class CorrespondenceModel:
         phases: np.ndarray,
         weights: Mapping[str, float] | None = None,
         robots: Sequence[str] | None = None,
+        knots: int = 0,
     ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-        """Every (named) robot's mean and std (T, D) at phases, from one condition."""
+        """Every (named) robot's mean and std (T, D) at phases, from one condition (`knots`: as decode's)."""
         latent = self.latents([observations], None if weights is None else [weights])
-        return {n: (m[0], s[0]) for n, (m, s) in self.decode(latent, phases, robots).items()}
+        return {n: (m[0], s[0]) for n, (m, s) in self.decode(latent, phases, robots, knots).items()}
 
     def transfer(
-        self, source: str, phases: np.ndarray, states: np.ndarray, points: int = 100
+        self, source: str, phases: np.ndarray, states: np.ndarray, points: int = 100, knots: int = 0
     ) -> dict[str, GeneratedTrajectory]:
-        """Trajectories of every robot but `source`, from observations of `source` alone."""
-        return generate_trajectories(self, source, phases, states, points)
+        """Trajectories of every robot but `source`, from observations of `source` alone (`knots`: as decode's)."""
+        return generate_trajectories(self, source, phases, states, points, knots)
 
     def phase_of(self, source: str, elapsed_seconds: np.ndarray) -> np.ndarray:
         """Phase of observations `elapsed_seconds` after the first, by the source's demonstrated duration."""
         return np.asarray(elapsed_seconds, dtype=np.float64) / self.durations[source]
+
+
+def _interpolated(
+    spline: torch.Tensor, decoded: list[tuple[torch.Tensor, torch.Tensor]]
+) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """Every robot's (mean, std) at the knots (B, K, D) carried to the grid (B, T, D) by `spline` (T, K):
+    the means and the stds' logs of all robots side by side, through one product."""
+    columns = torch.cat([part for mean, std in decoded for part in (mean, torch.log(std))], dim=-1)  # (B, K, S)
+    batch, knots, width = columns.shape
+    grid = (spline @ columns.transpose(0, 1).reshape(knots, batch * width)).view(-1, batch, width).transpose(0, 1)
+    out, start = [], 0
+    for mean, _ in decoded:
+        d = mean.shape[-1]
+        out.append((grid[..., start : start + d], torch.exp(grid[..., start + d : start + 2 * d])))
+        start += 2 * d
+    return out
 
 
 def count_weights(observations: Mapping[str, Observations]) -> dict[str, float]:
@@ -246,7 +286,7 @@ def blend_text(
 
 
 def generate_trajectories(
-    predictor: Predictor, source: str, phases: np.ndarray, states: np.ndarray, points: int = 100
+    predictor: Predictor, source: str, phases: np.ndarray, states: np.ndarray, points: int = 100, knots: int = 0
 ) -> dict[str, GeneratedTrajectory]:
     """Every robot but `source`, spanning phase 0..1 in `points` steps, timed over its demonstrated duration.
 
@@ -255,7 +295,7 @@ def generate_trajectories(
     """
     if source not in predictor.robots:
         raise ConditioningError(f"unknown source robot '{source}' (model has {', '.join(predictor.robots.names)})")
-    return generate_from(predictor, {source: (phases, states)}, points)
+    return generate_from(predictor, {source: (phases, states)}, points, knots=knots)
 
 
 def generate_from(
@@ -264,10 +304,11 @@ def generate_from(
     points: int = 100,
     weights: Mapping[str, float] | None = None,
     targets: Sequence[str] | None = None,
+    knots: int = 0,
 ) -> dict[str, GeneratedTrajectory]:
     """generate_trajectories from the observations of one robot or several, their latents blended by
-    `weights` (default: count_weights); `targets` default to every robot not observed. A predictor
-    without blend weights (a baseline) takes no `weights`."""
+    `weights` (default: count_weights); `targets` default to every robot not observed; `knots` as
+    CorrespondenceModel.decode's. A predictor without blend weights or knots (a baseline) takes neither."""
     names = predictor.robots.names
     unknown = [n for n in observations if n not in predictor.robots]
     if unknown:
@@ -276,7 +317,9 @@ def generate_from(
     if not targets:
         raise ConditioningError(f"no target robot: every robot of the model ({', '.join(names)}) is observed")
     grid = np.linspace(0.0, 1.0, points)
-    blend = {} if weights is None else {"weights": weights}
+    blend: dict = {} if weights is None else {"weights": weights}
+    if knots:
+        blend["knots"] = knots
     result = predictor.predict(observations, grid, robots=targets, **blend)
     return {
         n: GeneratedTrajectory(n, grid, grid * predictor.durations[n], mean, std) for n, (mean, std) in result.items()

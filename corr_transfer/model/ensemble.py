@@ -47,11 +47,12 @@ class ModelEnsemble:
         phases: np.ndarray,
         weights: Mapping[str, float] | None = None,
         robots: Sequence[str] | None = None,
+        knots: int = 0,
     ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Every (named) robot's mean and std (T, D): the members' means averaged; the variance is the
         members' mean variance plus the variance of their means. Several observed robots blend in each
-        member by `weights`, as CorrespondenceModel.predict."""
-        outputs = [m.predict(observations, phases, weights=weights, robots=robots) for m in self.members]
+        member by `weights`, and `knots` decode, as CorrespondenceModel.predict."""
+        outputs = [m.predict(observations, phases, weights=weights, robots=robots, knots=knots) for m in self.members]
         result = {}
         for name in outputs[0]:
             means = np.stack([o[name][0] for o in outputs])

@@ -257,6 +257,9 @@ def _remember(cache: dict[_Key, _Value], key: _Key, value: _Value) -> _Value:
     return value
 
 
+SWITCHING_MIN_PHASES = 128
+
+
 class DecoderStack:
     """Every robot's decoder stacked for inference: one batched pass decodes any set of robots.
 
@@ -296,6 +299,9 @@ class DecoderStack:
         self._subsets: dict[tuple[int, ...], dict] = {}
         self._grids: dict[tuple, dict] = {}
         self.switching = self.phase_features == 0 and len(self._linears[0]) > 2  # second layer by switching units
+        # Below this many phases the switching units' bookkeeping (a dozen small ops) costs more than
+        # the products it saves (bench_inference.py prints both paths); tests lower it to check that path.
+        self.switching_from = SWITCHING_MIN_PHASES
 
     # ------------------------------------------------------------------------- kept state
 
@@ -376,7 +382,7 @@ class DecoderStack:
         count, batch, steps = len(robots), latent.shape[0], t.numel()
         a = torch.matmul(latent.unsqueeze(0), weights["w_latent"])  # (R, B, N1): the latent's part, once
         work = self._work(g, batch)
-        if self.switching and steps > 0:
+        if self.switching and steps >= max(1, self.switching_from):
             x = self._switching_second_layer(weights, a, g, work)
             first = 1
         else:  # the first layer at every phase, then every hidden layer as a product

@@ -246,12 +246,14 @@ def condition_input(model, request, max_phase: float | None = None) -> Condition
     return ConditionInput(observations, blend, targets, sum(len(p) for p, _ in observations.values()))
 
 
-def generate(model, condition: ConditionInput, points: int) -> dict[str, GeneratedTrajectory]:
+def generate(model, condition: ConditionInput, points: int, knots: int = 0) -> dict[str, GeneratedTrajectory]:
     """Every target's trajectory over phase 0..1 in `points` steps, timed by its demonstrated duration
-    (correspondence.generate_from: as CorrespondenceModel.transfer does for one source)."""
+    (correspondence.generate_from: as CorrespondenceModel.transfer does for one source; `knots` as there)."""
     from corr_transfer.model.correspondence import generate_from
 
-    return generate_from(model, condition.observations, max(2, int(points)), condition.weights, condition.targets)
+    return generate_from(
+        model, condition.observations, max(2, int(points)), condition.weights, condition.targets, knots=knots
+    )
 
 
 # --------------------------------------------------------------------------- trajectories out

@@ -737,7 +737,12 @@ class TransferNode(LifecycleNode):
         blend = {n: w for n, w in weights.items() if n in observations} if weights and len(held) > 1 else None
         try:
             trajectories = generate_from(
-                model, observations, max(2, self.points), blend, targets=[r.name for r in self._targets()]
+                model,
+                observations,
+                max(2, self.points),
+                blend,
+                targets=[r.name for r in self._targets()],
+                knots=self.decode_knots,
             )
         except ConditioningError as exc:
             return False, f"cannot condition: {exc}"
@@ -935,7 +940,7 @@ class TransferNode(LifecycleNode):
             used[name] = (len(condition.observations[name][0]), len(phases), float(phases.min()), float(phases.max()))
         start = time.perf_counter()
         try:
-            generated = interfaces.generate(model, condition, points)
+            generated = interfaces.generate(model, condition, points, self.decode_knots)
         except ConditioningError as exc:
             return False, f"cannot condition: {exc}", []
         start_seconds = (

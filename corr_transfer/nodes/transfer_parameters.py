@@ -15,6 +15,7 @@ from corr_transfer.data.conditioning import parse_names, parse_phases, parse_wei
 from corr_transfer.data.limits import POLICIES
 from corr_transfer.data.tracking import TrackerSettings
 from corr_transfer.model.device import DEVICES, DeviceError, resolve_device
+from corr_transfer.model.knots import MIN_KNOTS, RECOMMENDED_KNOTS
 from corr_transfer.nodes.common import declare
 
 MAX_POINTS = 100000  # the `points` parameter's maximum, also for Condition requests
@@ -63,6 +64,15 @@ def declare_parameters(node) -> dict:
     )
     p("online", False, "re-condition and republish as observations arrive")
     p("points", 100, "points per published trajectory", minimum=2, maximum=MAX_POINTS)
+    p(
+        "decode_knots",
+        0,
+        f"0: decode every point (as `corr-transfer transfer`); else run the decoders at this many evenly "
+        f"spaced phases (at least {MIN_KNOTS}) and pass a cubic spline through them to the `points`, for "
+        f"speed at many points ({RECOMMENDED_KNOTS}: within a few percent of the predicted std)",
+        minimum=0,
+        maximum=MAX_POINTS,
+    )
     p("min_observations", 1, "online mode: observations needed before the first publication", minimum=1)
     p(
         "online_min_phase",
@@ -274,6 +284,8 @@ def check_values(values: Mapping[str, Any]) -> str | None:
                 return str(exc)  # names the device and why
         elif name == "points" and int(value) < 2:
             return "points must be at least 2"
+        elif name == "decode_knots" and 0 < int(value) < MIN_KNOTS:
+            return f"decode_knots must be 0 (decode every point) or at least {MIN_KNOTS}, got {int(value)}"
         elif isinstance(value, float) and not math.isfinite(value):
             return f"{name} must be finite, got {value}"
     return None

@@ -134,6 +134,25 @@ def test_ceiling_is_executed_once_then_read_back_as_it_was(cache, monkeypatch):
     assert scores(repaired) == scores(first) and json.loads(stored.read_text())[0]["task"] == test_demos[0].task
 
 
+def test_the_bags_built_on_every_core_are_those_this_process_writes(cache, tmp_path):
+    """The dataset's demonstrations are simulated in a process pool; one of them, simulated again here,
+    reads back the same to the bit (a scripted demonstration does not depend on the process)."""
+    from corr_transfer.data.dataset import read_dataset
+    from corr_transfer.demo.datasets import _demonstrate, experiment_dataset
+    from corr_transfer.sim.experiments import EXPERIMENTS
+
+    exp = EXPERIMENTS["C"]
+    folder = experiment_dataset(exp, cache, progress=False)
+    task = exp.test_tasks()[-1]
+    _demonstrate(exp, task, tmp_path / "again" / task.label)
+    (pooled,) = [d for d in read_dataset(folder / "test", exp.robot_set()) if d.task == task.label]
+    (again,) = read_dataset(tmp_path / "again", exp.robot_set())
+    assert set(pooled.trajectories) == set(again.trajectories) == set(exp.robot_set().names)
+    for name, trajectory in pooled.trajectories.items():
+        np.testing.assert_array_equal(trajectory.states, again.trajectories[name].states, err_msg=name)
+        np.testing.assert_array_equal(trajectory.stamps, again.trajectories[name].stamps, err_msg=name)
+
+
 def test_sections_run_in_parallel_worker_processes(tmp_path, cache):
     out = tmp_path / "report"
     proc = run_demo(

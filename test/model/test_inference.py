@@ -14,7 +14,7 @@ import torch
 
 from corr_transfer.data import synthetic
 from corr_transfer.model.correspondence import CorrespondenceModel
-from corr_transfer.model.network import CorrespondenceNetwork
+from corr_transfer.model.network import SWITCHING_MIN_PHASES, CorrespondenceNetwork
 from corr_transfer.model.normalization import Normalizer
 from corr_transfer.model.training import TrainConfig, train
 
@@ -113,8 +113,10 @@ def test_random_weights_with_units_switching_anywhere(kind):
     assert net.decoder_stack().switching == (
         net.phase_features == 0 and len(DECODERS[kind].get("decoder_layers", (1, 2))) > 1
     )
-    for phases in PHASES.values():
-        assert_same(model.decode(latents, phases), model.decode_reference(latents, phases))
+    for switching_from in (1, SWITCHING_MIN_PHASES):  # the switching units' path on every grid, then as used
+        net.decoder_stack().switching_from = switching_from
+        for phases in PHASES.values():
+            assert_same(model.decode(latents, phases), model.decode_reference(latents, phases))
     # A first-layer unit whose pre-activation is exactly zero on grid phases, and one that does not move.
     with torch.no_grad():
         first = model.network.decoders[0][0]
@@ -123,6 +125,7 @@ def test_random_weights_with_units_switching_anywhere(kind):
         first.bias[0] = -0.5  # zero at t = 0.5, a phase of the grid below
         first.weight[1, -1] = 0.0  # constant in t
     grid = np.linspace(0.0, 1.0, 11)
+    net.decoder_stack().switching_from = 1  # the new weights' stack: its switching path on this small grid
     assert_same(model.decode(latents, grid), model.decode_reference(latents, grid))
 
 

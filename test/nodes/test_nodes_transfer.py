@@ -393,6 +393,7 @@ def test_set_parameters_is_validated_as_a_whole(client, node):
     assert online_now() == (False, False)
     for bad in (
         {"online": True, "points": 1},
+        {"online": True, "decode_knots": 3},
         {"online": True, "limit_policy": "wrap"},
         {"online": True, "condition_phases": "0.5,2"},
         {"online": True, "model": "/no/such/file"},

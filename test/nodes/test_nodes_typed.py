@@ -551,6 +551,18 @@ def test_condition_observations_give_what_the_model_gives(iface, outputs, transf
     request.points = 0
     response = condition(client, iface, request)
     assert response.success and len(response.trajectories[1].joint_trajectory.points) == 50
+    # decode_knots: the decoders at that many phases, a spline to the rest, as the model does it offline.
+    assert client.set_parameters(TRANSFER, decode_knots=8)[0].successful
+    try:
+        request.points = 40
+        response = condition(client, iface, request)
+        assert response.success, response.message
+        splined = model.transfer("arm2", phases, states, points=40, knots=8)
+        for message in response.trajectories:
+            assert_matches(model, message, splined[message.robot], 1000.5)
+        assert not np.allclose(splined["arm3"].mean, expected["arm3"].mean, rtol=0, atol=1e-9)
+    finally:
+        assert client.set_parameters(TRANSFER, decode_knots=0)[0].successful
     time.sleep(0.5)
     for topic in ("/arm3/joint_trajectory", "/base/plan"):  # publish false: nothing sent
         assert not [m for m in client.wait_for(topic, 0) if stamp_of(m) == pytest.approx(1000.5)], topic
