@@ -178,6 +178,15 @@ def search_summary(record: dict, every_trial: bool = False) -> str:
         "its settings: "
         + (", ".join(f"{k}={v}" for k, v in sorted((winner["settings"] or {}).items())) or "the defaults"),
     ]
+    if confirmation := record.get("confirmation"):
+        scored = "; ".join(
+            f"trial {e['number']} {e['first']:.4g} / {e['second']:.4g} -> {e['combined']:.4g}"
+            for e in confirmation["trials"]
+        )
+        chosen = next(e for e in confirmation["trials"] if e["number"] == confirmation["winner"])
+        lines.append(
+            f"second split (first / second -> mean): {scored}; the winner refits to step {chosen['best_step']}"
+        )
     if every_trial:
         lines.append(f"{'trial':>5}  {'state':<8} {'score':>9} {'seconds':>7}  preset / settings")
         for t in record["trials"]:

@@ -166,6 +166,14 @@ class SearchConfig(BaseModel):
         description="most trials the search runs (this process's; with a shared study, the study's total)",
     )
     folds: int = Field(3, ge=2, le=50, description="cross-validation folds over whole demonstrations")
+    search_confirm: int = Field(
+        3,
+        ge=0,
+        le=100,
+        description="the best this many trials are scored again on a second, differently seeded fold split "
+        "and the winner is the best on both splits' mean (0 or 1: no second split); its time is kept out of "
+        "the budget's trials",
+    )
     search_jobs: int = Field(
         2,
         ge=1,

@@ -10,8 +10,14 @@ of that error averaged over the folds; the step it falls at is the step the refi
 Optuna's TPE sampler proposes settings; the presets under config/train/ are its first trials (the
 cheapest first), so
 the winner is never worse on this score than the best preset that fitted in the budget. A trial
-whose first fold is worse than the median of earlier trials at the same step is pruned. After the
-search, the winning settings train once on all demonstrations up to the chosen step.
+whose first fold is worse than the median of earlier trials at the same step is pruned.
+
+The lowest of many noisy scores is biased low (the winner's curse): with ten demonstrations a trial
+can win by the luck of its folds. So the best `search_confirm` trials are scored again on a second
+fold split, seeded apart from the first, and the winner is the best on the mean of both splits
+(its step too). The trials leave that second split its time: they stop once the budget left would
+not cover it at their mean duration. Then the winning settings train once on all demonstrations up
+to the chosen step.
 
 Settings the user gave (flags, --set, --config) are fixed, not searched. A trial's folds after the
 first train in `search_jobs - 1` worker processes beside it, each on one thread, so the scores do
@@ -239,6 +245,14 @@ def search_settings(
     start = time.monotonic()
     stop = {"asked": False}
 
+    def trials_over() -> bool:
+        """Past the budget, less the second split's time at the completed trials' mean duration."""
+        spent = time.monotonic() - start
+        done = [t.user_attrs.get("seconds", 0.0) for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+        confirming = min(search.search_confirm, len(done)) if search.search_confirm >= 2 else 0
+        reserve = confirming * float(np.mean(done)) if confirming else 0.0
+        return spent > search.search_budget - reserve
+
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     name = search.study_name or study_name(demos, robots, base.method, fixed, data_digest)
     study = _open_study(name, search.study_storage, base.seed)
@@ -261,6 +275,7 @@ def search_settings(
         best_step = min(mean, key=mean.__getitem__)
         trial.set_user_attr("fold_scores", [min(c.error.values()) for c in curves])
         trial.set_user_attr("best_step", best_step)
+        trial.set_user_attr("step_scores", {str(k): v for k, v in mean.items()})  # JSON keys: strings
         # The std calibration at that step: each robot's factor, the geometric mean over the folds.
         trial.set_user_attr(
             "std_scale",
@@ -297,7 +312,7 @@ def search_settings(
             if should_stop is not None and should_stop():
                 stop["asked"] = True
                 raise optuna.TrialPruned()
-            if time.monotonic() - start > search.search_budget and _best_value(study) is not None:
+            if trials_over() and _best_value(study) is not None:
                 raise optuna.TrialPruned()  # over budget, and a completed trial to fall back on
             if score is not None:
                 trial.report(score, step)
@@ -335,7 +350,7 @@ def search_settings(
         if best is not None:
             bar.set_postfix(best=f"{best:.4g}")
         done = [t for t in study.trials if t.state.is_finished()]
-        if stop["asked"] or len(done) >= search.search_trials or time.monotonic() - start >= search.search_budget:
+        if stop["asked"] or len(done) >= search.search_trials or trials_over():
             study.stop()
 
     jobs = min(search.search_jobs, len(splits))
@@ -344,21 +359,43 @@ def search_settings(
     torch.set_num_threads(1)  # every fold on one thread, here as in the workers: the same bits either way
     try:
         study.optimize(objective, n_trials=search.search_trials, callbacks=[after_trial], catch=(ValueError,))
+        bar.close()
+        if search.study_storage:
+            _wait_for_running(study, search.search_budget)
+        complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+        if not complete:
+            raise SearchError(
+                "the settings search was cancelled before any trial completed"
+                if stop["asked"]
+                else "no trial of the settings search completed (raise --search-budget)"
+            )
+        ranked = sorted(complete, key=lambda t: (t.value, t.number))
+        confirmation = None
+        if search.search_confirm >= 2 and len(ranked) >= 2 and not stop["asked"]:
+            second = _another_split(len(demos), search.folds, base.seed, splits)
+            if second is not None:  # None: leave-one-out folds, of which every split is the same
+                confirmation = _second_split(
+                    ranked[: search.search_confirm],
+                    second,
+                    demos,
+                    robots,
+                    fixed,
+                    grid,
+                    data_digest,
+                    pool,
+                    lambda: _asked(stop, should_stop),
+                    progress,
+                )
     finally:
         bar.close()
         torch.set_num_threads(threads)
         if pool:
             pool.close()
-    if search.study_storage:
-        _wait_for_running(study, search.search_budget)
-    complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
-    if not complete:
-        raise SearchError(
-            "the settings search was cancelled before any trial completed"
-            if stop["asked"]
-            else "no trial of the settings search completed (raise --search-budget)"
-        )
-    winner = min(complete, key=lambda t: (t.value, t.number))
+    winner, stop_at = ranked[0], int(ranked[0].user_attrs["best_step"])
+    if confirmation is not None:
+        chosen = min(confirmation["trials"], key=lambda e: (e["combined"], e["number"]))
+        confirmation["winner"] = chosen["number"]
+        winner, stop_at = next(t for t in ranked if t.number == chosen["number"]), chosen["best_step"]
     config = settings.build(
         TrainConfig, winner.user_attrs["settings"], fixed, {"refit": False, "validation_fraction": 0.0}
     )
@@ -375,6 +412,7 @@ def search_settings(
         "score": "cross-validated transfer MSE, each dimension in units of its spread over the "
         "training folds' demonstrations",
         "winner": _trial_record(winner),
+        "confirmation": confirmation,
         "cancelled": stop["asked"],
         "trials": [_trial_record(t) for t in study.trials if t.state.is_finished()],
     }
@@ -383,7 +421,92 @@ def search_settings(
         if config.calibrate_std
         else {}
     )
-    return SearchOutcome(config, int(winner.user_attrs["best_step"]), record=record, std_scale=std_scale)
+    return SearchOutcome(config, stop_at, record=record, std_scale=std_scale)
+
+
+def _another_split(count: int, k: int, seed: int, first: list[list[int]]) -> list[list[int]] | None:
+    """folds() for the next seed after `seed` whose partition differs from `first` (None if none of 20 does)."""
+    seen = sorted(map(tuple, first))
+    for offset in range(1, 21):
+        split = folds(count, k, seed + offset)
+        if sorted(map(tuple, split)) != seen:
+            return split
+    return None
+
+
+def _asked(stop: dict, should_stop: Callable[[], bool] | None) -> bool:
+    """Whether the search was told to stop (remembered in `stop`, as the trials' check does)."""
+    if not stop["asked"] and should_stop is not None and should_stop():
+        stop["asked"] = True
+    return stop["asked"]
+
+
+def _second_split(
+    finalists: list[optuna.trial.FrozenTrial],
+    split: list[list[int]],
+    demos: list[Demonstration],
+    robots: RobotSet,
+    fixed: dict[str, Any],
+    grid: np.ndarray,
+    data_digest: str,
+    pool: FoldPool | None,
+    stopped: Callable[[], bool],
+    progress: bool,
+) -> dict | None:
+    """The finalists scored on a second fold split: per trial its first and second scores and, at the step
+    where their mean is lowest, that mean ("combined"). None if fewer than two were scored (cancelled)."""
+    data = []
+    for held in split:
+        train_part = [d for i, d in enumerate(demos) if i not in held]
+        data.append((held, [demos[i] for i in held], state_scales(train_part, robots.names, grid)))
+    entries = []
+    bar = progress_bar(total=len(finalists), desc="second split", disable=not progress, unit="trial")
+
+    def check(step: int, score: float | None = None) -> None:
+        if stopped():
+            raise _FoldEnded  # fold_curve ends the fold there
+
+    for trial in finalists:
+        if stopped():
+            break
+        config = settings.build(
+            TrainConfig, trial.user_attrs["settings"], fixed, {"refit": False, "validation_fraction": 0.0}
+        )
+        pending = [pool.submit(settings.record(config), h, sc, trial.number) for h, _, sc in data[1:]] if pool else []
+        try:
+            curves = [
+                fold_curve(demos, robots, config, held, held_demos, scales, grid, data_digest, check)
+                for held, held_demos, scales in (data if not pool else data[:1])
+            ]
+            if stopped():
+                break
+            curves += [future.result() for future in pending]
+        finally:
+            if pool:
+                pool.end_trial()
+        # A trial from a study an older version ran has no step scores: its score at its own step.
+        kept = trial.user_attrs.get("step_scores") or {str(trial.user_attrs["best_step"]): trial.value}
+        first = {int(k): float(v) for k, v in kept.items()}
+        steps = sorted(set(first).intersection(*(set(c.error) for c in curves)))
+        if not steps:
+            continue
+        again = {s: float(np.mean([c.error[s] for c in curves])) for s in steps}
+        combined = {s: (first[s] + again[s]) / 2 for s in steps}
+        best_step = min(combined, key=combined.__getitem__)
+        entries.append(
+            {
+                "number": trial.number,
+                "first": trial.value,
+                "second": min(again.values()),
+                "combined": combined[best_step],
+                "best_step": best_step,
+            }
+        )
+        bar.update(1)
+    bar.close()
+    if len(entries) < 2:
+        return None
+    return {"fold_members": [[demos[i].task for i in held] for held in split], "trials": entries}
 
 
 class _FoldEnded(Exception):
@@ -556,15 +679,22 @@ def search_and_train(
         stop_at=outcome.stop_at,
         **train_options,
     )
-    winner = outcome.record["winner"]
+    winner, confirmation = outcome.record["winner"], outcome.record.get("confirmation")
     preset = f" (the preset '{winner['preset']}')" if winner.get("preset") else ""
+    score = winner["score"]
+    how = f"{outcome.record['folds']}-fold cross-validation (score {score:.4g})"
+    if confirmation is not None:
+        score = next(e["combined"] for e in confirmation["trials"] if e["number"] == winner["number"])
+        how = (
+            f"{outcome.record['folds']}-fold cross-validation, its best {len(confirmation['trials'])} trials "
+            f"scored again on a second split (mean of both: {score:.4g})"
+        )
     result.summary["selection"] = (
-        f"settings of trial {winner['number']}{preset} of {len(outcome.record['trials'])}, chosen by "
-        f"{outcome.record['folds']}-fold cross-validation (score {winner['score']:.4g}); refit on all "
-        f"{len(demos)} demonstrations to step {outcome.stop_at}"
+        f"settings of trial {winner['number']}{preset} of {len(outcome.record['trials'])}, chosen by {how}; "
+        f"refit on all {len(demos)} demonstrations to step {outcome.stop_at}"
     )
     result.summary["kept_step"] = outcome.stop_at
-    result.summary["held_out_error"] = winner["score"]
+    result.summary["held_out_error"] = score
     result.summary["search"] = outcome.record
     result.summary["std_scale"] = outcome.std_scale or None
     calibrated(result.model, outcome.std_scale)

@@ -50,13 +50,27 @@ def test_the_search_tries_the_presets_first_keeps_the_fixed_settings_and_records
     assert all(t["preset"] is None for t in trials[len(PRESET_TRIALS) :])  # then TPE's own proposals
     complete = [t for t in trials if t["state"] == "COMPLETE"]
     assert complete and all(len(t["fold_scores"]) == 2 and np.isfinite(t["score"]) for t in complete)
-    # The winner is the best completed trial, and the model is that trial's settings refit on everything.
-    assert record["winner"]["score"] == min(t["score"] for t in complete)
+    # The best 3 (search_confirm) are scored again on a second split; the winner is the best on the mean of
+    # both, and the model is its settings refit on everything, to the step where that mean is lowest.
+    confirmation = record["confirmation"]
+    ranked = sorted(complete, key=lambda t: (t["score"], t["number"]))
+    assert [e["number"] for e in confirmation["trials"]] == [t["number"] for t in ranked[:3]]
+    assert [e["first"] for e in confirmation["trials"]] == [t["score"] for t in ranked[:3]]
+    assert sorted(map(sorted, confirmation["fold_members"])) != sorted(map(sorted, record["fold_members"]))
+    chosen = min(confirmation["trials"], key=lambda e: (e["combined"], e["number"]))
+    assert confirmation["winner"] == record["winner"]["number"] == chosen["number"]
     assert all(t["settings"]["steps"] == 40 and t["settings"]["eval_every"] == 20 for t in trials)
     hyper = result.model.hyperparameters
     for key, value in record["winner"]["settings"].items():
         assert hyper[key] == value, key
-    assert result.summary["kept_step"] == record["winner"]["best_step"] == result.summary["steps_run"]
+    assert result.summary["kept_step"] == chosen["best_step"] == result.summary["steps_run"]
+    assert result.summary["held_out_error"] == chosen["combined"]
+    # Without the second split, the winner is the best completed trial at its own step.
+    plain = search_settings(
+        synthetic_demos, synthetic_robots, search.model_copy(update={"search_confirm": 0}), FIXED, progress=False
+    )
+    assert plain.record["confirmation"] is None
+    assert plain.record["winner"]["number"] == ranked[0]["number"] and plain.stop_at == ranked[0]["best_step"]
     assert result.model.info["search"] is record
     # The std is calibrated by the winner's folds at its step (the refit holds nothing out to do it on).
     factors = {n: norm.std_scale for n, norm in zip(synthetic_robots.names, result.model.normalizers)}
