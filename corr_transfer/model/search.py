@@ -385,6 +385,7 @@ def search_settings(
                     pool,
                     lambda: _asked(stop, should_stop),
                     progress,
+                    (lambda status: on_trial({**status, "trials": search.search_trials})) if on_trial else None,
                 )
     finally:
         bar.close()
@@ -452,14 +453,16 @@ def _second_split(
     pool: FoldPool | None,
     stopped: Callable[[], bool],
     progress: bool,
+    on_trial: Callable[[dict], None] | None = None,
 ) -> dict | None:
     """The finalists scored on a second fold split: per trial its first and second scores and, at the step
-    where their mean is lowest, that mean ("combined"). None if fewer than two were scored (cancelled)."""
+    where their mean is lowest, that mean ("combined"). None if fewer than two were scored (cancelled).
+    `on_trial` hears of each finalist as search_settings' does of a trial, its score the combined one."""
     data = []
     for held in split:
         train_part = [d for i, d in enumerate(demos) if i not in held]
         data.append((held, [demos[i] for i in held], state_scales(train_part, robots.names, grid)))
-    entries = []
+    entries: list[dict[str, Any]] = []
     bar = progress_bar(total=len(finalists), desc="second split", disable=not progress, unit="trial")
 
     def check(step: int, score: float | None = None) -> None:
@@ -503,6 +506,17 @@ def _second_split(
             }
         )
         bar.update(1)
+        if on_trial is not None:
+            best = min(e["combined"] for e in entries)
+            on_trial(
+                {
+                    "trial": trial.number,
+                    "fold": len(curves),
+                    "folds": len(split),
+                    "score": combined[best_step],
+                    "best": best,
+                }
+            )
     bar.close()
     if len(entries) < 2:
         return None

@@ -34,7 +34,10 @@ def test_the_search_tries_the_presets_first_keeps_the_fixed_settings_and_records
 ):
     torch.set_num_threads(1)
     search = SearchConfig(search_trials=len(PRESET_TRIALS) + 2, folds=2)
-    result = search_and_train(synthetic_demos, synthetic_robots, search, FIXED, progress=False)
+    statuses: list[dict] = []
+    result = search_and_train(
+        synthetic_demos, synthetic_robots, search, FIXED, progress=False, on_trial=statuses.append
+    )
     record = result.summary["search"]
     trials = record["trials"]
     assert len(trials) == search.search_trials
@@ -59,6 +62,11 @@ def test_the_search_tries_the_presets_first_keeps_the_fixed_settings_and_records
     assert sorted(map(sorted, confirmation["fold_members"])) != sorted(map(sorted, record["fold_members"]))
     chosen = min(confirmation["trials"], key=lambda e: (e["combined"], e["number"]))
     assert confirmation["winner"] == record["winner"]["number"] == chosen["number"]
+    # Progress goes on through the second split: one status per finalist, its score the mean of both.
+    assert [(s["trial"], s["score"]) for s in statuses[-3:]] == [
+        (e["number"], e["combined"]) for e in confirmation["trials"]
+    ]
+    assert statuses[-1]["best"] == chosen["combined"] and statuses[-1]["fold"] == statuses[-1]["folds"] == 2
     assert all(t["settings"]["steps"] == 40 and t["settings"]["eval_every"] == 20 for t in trials)
     hyper = result.model.hyperparameters
     for key, value in record["winner"]["settings"].items():
