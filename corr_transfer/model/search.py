@@ -238,10 +238,7 @@ def search_settings(
     splits = folds(len(demos), search.folds, base.seed)
     grid = np.linspace(0.0, 1.0, base.grid_size)
     names = robots.names
-    fold_data = []
-    for held in splits:
-        train_part = [d for i, d in enumerate(demos) if i not in held]
-        fold_data.append((held, [demos[i] for i in held], state_scales(train_part, names, grid)))
+    fold_data = _fold_data(demos, splits, names, grid)
     start = time.monotonic()
     stop = {"asked": False}
 
@@ -249,8 +246,8 @@ def search_settings(
         """Past the budget, less the second split's time at the completed trials' mean duration."""
         spent = time.monotonic() - start
         done = [t.user_attrs.get("seconds", 0.0) for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
-        confirming = min(search.search_confirm, len(done)) if search.search_confirm >= 2 else 0
-        reserve = confirming * float(np.mean(done)) if confirming else 0.0
+        confirming = min(search.search_confirm, len(done))
+        reserve = confirming * float(np.mean(done)) if confirming >= 2 else 0.0  # none: nothing to confirm yet
         return spent > search.search_budget - reserve
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -425,6 +422,17 @@ def search_settings(
     return SearchOutcome(config, stop_at, record=record, std_scale=std_scale)
 
 
+def _fold_data(
+    demos: list[Demonstration], split: list[list[int]], names: list[str], grid: np.ndarray
+) -> list[tuple[list[int], list[Demonstration], dict[str, np.ndarray]]]:
+    """Per fold: (held-out indices, their demonstrations, the training part's state scales)."""
+    data = []
+    for held in split:
+        train_part = [d for i, d in enumerate(demos) if i not in held]
+        data.append((held, [demos[i] for i in held], state_scales(train_part, names, grid)))
+    return data
+
+
 def _another_split(count: int, k: int, seed: int, first: list[list[int]]) -> list[list[int]] | None:
     """folds() for the next seed after `seed` whose partition differs from `first` (None if none of 20 does)."""
     seen = sorted(map(tuple, first))
@@ -458,10 +466,7 @@ def _second_split(
     """The finalists scored on a second fold split: per trial its first and second scores and, at the step
     where their mean is lowest, that mean ("combined"). None if fewer than two were scored (cancelled).
     `on_trial` hears of each finalist as search_settings' does of a trial, its score the combined one."""
-    data = []
-    for held in split:
-        train_part = [d for i, d in enumerate(demos) if i not in held]
-        data.append((held, [demos[i] for i in held], state_scales(train_part, robots.names, grid)))
+    data = _fold_data(demos, split, robots.names, grid)
     entries: list[dict[str, Any]] = []
     bar = progress_bar(total=len(finalists), desc="second split", disable=not progress, unit="trial")
 
