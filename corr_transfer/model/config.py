@@ -171,8 +171,8 @@ class SearchConfig(BaseModel):
         ge=0,
         le=100,
         description="the best this many trials are scored again on a second, differently seeded fold split "
-        "and the winner is the best on both splits' mean (0 or 1: no second split); its time is kept out of "
-        "the budget's trials",
+        "and the winner is the best on both splits' mean, once twice as many trials have completed (0 or 1: "
+        "never); its time is kept out of the budget's trials",
     )
     search_jobs: int = Field(
         2,

@@ -15,9 +15,10 @@ whose first fold is worse than the median of earlier trials at the same step is 
 The lowest of many noisy scores is biased low (the winner's curse): with ten demonstrations a trial
 can win by the luck of its folds. So the best `search_confirm` trials are scored again on a second
 fold split, seeded apart from the first, and the winner is the best on the mean of both splits
-(its step too). The trials leave that second split its time: they stop once the budget left would
-not cover it at their mean duration. Then the winning settings train once on all demonstrations up
-to the chosen step.
+(its step too), once at least twice as many trials have completed (re-scoring costs no more than a
+third of the trials' work). The trials leave that second split its time: from then on they stop
+once the budget left would not cover it at their mean duration. Then the winning settings train
+once on all demonstrations up to the chosen step.
 
 Settings the user gave (flags, --set, --config) are fixed, not searched. A trial's folds after the
 first train in `search_jobs - 1` worker processes beside it, each on one thread, so the scores do
@@ -246,8 +247,7 @@ def search_settings(
         """Past the budget, less the second split's time at the completed trials' mean duration."""
         spent = time.monotonic() - start
         done = [t.user_attrs.get("seconds", 0.0) for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
-        confirming = min(search.search_confirm, len(done))
-        reserve = confirming * float(np.mean(done)) if confirming >= 2 else 0.0  # none: nothing to confirm yet
+        reserve = search.search_confirm * float(np.mean(done)) if _confirms(search, len(done)) else 0.0
         return spent > search.search_budget - reserve
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -368,7 +368,7 @@ def search_settings(
             )
         ranked = sorted(complete, key=lambda t: (t.value, t.number))
         confirmation = None
-        if search.search_confirm >= 2 and len(ranked) >= 2 and not stop["asked"]:
+        if _confirms(search, len(ranked)) and not stop["asked"]:
             second = _another_split(len(demos), search.folds, base.seed, splits)
             if second is not None:  # None: leave-one-out folds, of which every split is the same
                 confirmation = _second_split(
@@ -420,6 +420,12 @@ def search_settings(
         else {}
     )
     return SearchOutcome(config, stop_at, record=record, std_scale=std_scale)
+
+
+def _confirms(search: SearchConfig, completed: int) -> bool:
+    """Whether the best trials get a second split: at least two of them, and no more than a third of the
+    trials' work (a short budget explores, presets first, instead of re-scoring its first few)."""
+    return search.search_confirm >= 2 and completed >= 2 * search.search_confirm
 
 
 def _fold_data(
