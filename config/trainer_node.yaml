@@ -38,6 +38,7 @@ trainer_node:
     search_budget: 300.0
     search_trials: 24
     folds: 3
+    search_confirm: 3
     search_jobs: 2
     study_storage: ""
     study_name: ""

@@ -10,6 +10,7 @@ transfer_node:
     autostart: true           # configure and activate at start-up; false: wait for lifecycle transitions
     online: false             # true: re-condition and republish as observations arrive
     points: 100               # points per published trajectory
+    decode_knots: 0           # 0: decode every point; e.g. 32: decode 32 phases, spline the rest (faster)
     online_rate: 20.0         # online: most re-conditionings per second
     min_observations: 1       # online: observations before the first publication
     online_min_phase: 0.0     # online: publish once the source has reached this phase
