@@ -41,6 +41,7 @@ import numpy as np
 import torch
 
 from corr_transfer import settings
+from corr_transfer.cli.main import search_summary
 from corr_transfer.data import external
 from corr_transfer.data.conditioning import nearest_indices
 from corr_transfer.data.demonstration import Demonstration
@@ -195,6 +196,8 @@ def run_auto(bench: Bench, budget: float, seed: int, steps: int | None, method: 
         )
         if part
     )
+    if isinstance(trials, list) and trials:  # every trial's cross-validated score: where each preset ranked
+        print(f"[bench] {label}'s search:\n" + search_summary(record, every_trial=True), flush=True)
     # What it chose, as the settings that differ from TrainConfig's defaults (whatever the record's layout).
     defaults = settings.record(TrainConfig())
     chosen = {
