@@ -157,27 +157,28 @@ class CorrespondenceModel:
         robots = list(robots) if robots is not None else self.robots.names
         phases = np.asarray(phases, dtype=np.float64)
         indices = [self.robots.index(name) for name in robots]
-        spline = self._spline(phases, knots) if knots and len(phases) > knots else None
-        grid = phases if spline is None else knot_phases(phases, knots)
-        decoded = self.network.decoder_stack()(indices, latents, torch.from_numpy(grid.astype(np.float32)))
-        if spline is not None:
-            decoded = _interpolated(spline, decoded)
+        if knots and len(phases) > knots:
+            grid, spline = self._spline(phases, knots)
+            decoded = _interpolated(spline, self.network.decoder_stack()(indices, latents, grid))
+        else:
+            decoded = self.network.decoder_stack()(indices, latents, torch.from_numpy(phases.astype(np.float32)))
         return {
             name: self.normalizers[r].generated(mean.cpu().numpy(), std.cpu().numpy(), phases)
             for name, r, (mean, std) in zip(robots, indices, decoded)
         }
 
-    def _spline(self, phases: np.ndarray, knots: int) -> torch.Tensor:
-        """The (T, K) spline matrix from `knots` knots to `phases`, kept per grid."""
+    def _spline(self, phases: np.ndarray, knots: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The knots' phases (K,) and the (T, K) spline matrix from them to `phases`, kept per grid."""
         if knots < MIN_KNOTS:
             raise ConditioningError(f"knots must be 0 (every phase) or at least {MIN_KNOTS}, got {knots}")
-        key = (phases.tobytes(), knots)
+        key = (phases.tobytes(), knots, str(self.device))  # the device too: the model may move (to())
         kept = self._splines.get(key)
         if kept is None:
             if len(self._splines) >= 8:  # a node asks for one or two grids; bound it anyway
                 self._splines.pop(next(iter(self._splines)))
-            matrix = spline_matrix(knot_phases(phases, knots), phases)
-            kept = self._splines[key] = torch.from_numpy(matrix.astype(np.float32)).to(self.device)
+            at = knot_phases(phases, knots)
+            matrix = torch.from_numpy(spline_matrix(at, phases).astype(np.float32)).to(self.device)
+            kept = self._splines[key] = (torch.from_numpy(at.astype(np.float32)), matrix)
         return kept
 
     @torch.inference_mode()
