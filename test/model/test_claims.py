@@ -21,11 +21,21 @@ transfer error on a fifth of the training demonstrations, as it always does. The
 were measured once these were fixed, with training seeds 0, 1 and 2 (figures in each test's
 docstring; the tests run seed 0, deterministic on one torch thread).
 
-What did not reproduce, measured with those settings and left as an expected failure (not re-tuned
-on the held-out tasks): blending does not beat binary p here (it ties). The likelihood's own std
-covered 76-78 % of held-out points within two std, under the 80 % the claim asks; training now
-calibrates it on the demonstrations it holds out (calibrate_std, chosen on that principle, not on
-these tasks), which gives 93-97 %.
+Blend against binary p, as the paper has it (its Sec. III and V-A): binary p "was also effective in
+learning the correspondences, albeit at a slower rate", with no "significant decrease in accuracy
+between the two", but "a common latent space was not formed". So the tests assert blend's accuracy
+within a margin of binary's, and the common latent space by what it is for: a blend of two robots'
+latents decodes well only in a blend-trained model. Issue 27 asked for blending to beat binary p when
+transferring; the paper does not claim that, and here they tie (figures in the arm -> base test).
+
+What did not reproduce, measured with those settings and not re-tuned on the held-out tasks: the
+slower rate (the error on the demonstrations training holds out, at step 500, training seeds 0 / 1 /
+2: blend 0.083 / 0.199 / 0.087, binary 0.075 / 0.304 / 0.086), and the latents' coming together of
+the paper's PCA figure (the mean distance between two robots' latents of one held-out task, over the
+mean distance between tasks' latents, at step 1000: blend 0.93 / 0.73 / 0.86, binary 0.68 / 0.50 /
+0.57; binary's are the closer). The likelihood's own std covered 76-78 % of held-out points within
+two std, under the 80 % the claim asks; training now calibrates it on the demonstrations it holds out
+(calibrate_std, chosen on that principle, not on these tasks), which gives 93-97 %.
 """
 
 from __future__ import annotations
@@ -202,7 +212,7 @@ def _arm_to_base_ratio(trained, train_demos, held_out) -> tuple[float, float, fl
 
 
 def test_blending_transfers_from_arm_to_base_as_well_as_binary_p(trained, train_demos, held_out):
-    """What holds here (the paper's stronger claim is the next test): from each arm to the base (the
+    """The paper's accuracy claim, no significant loss against binary p: from each arm to the base (the
     paper's Table I direction) on the held-out tasks, blend's error (averaged over both arms) is within
     1.3x binary p's, training seed 0. Measured per seed, blend / binary: 0.0857 / 0.0836, 0.0681 / 0.0691,
     0.0855 / 0.0738 (seed 2): ratios 1.03, 0.99, 1.16; over all six pairs 0.99, 0.98, 1.17. A blend whose
@@ -210,20 +220,6 @@ def test_blending_transfers_from_arm_to_base_as_well_as_binary_p(trained, train_
     decoded) measured 3.2x (in a scratch copy)."""
     ratio, _, _ = _arm_to_base_ratio(trained, train_demos, held_out)
     assert ratio < 1.3
-
-
-@pytest.mark.xfail(
-    reason="not reproduced: blend and binary p tie on these tasks (arm -> base, training seeds 0 / 1 / 2: "
-    "blend / binary 1.03 / 0.99 / 1.16); cross-validated on the training tasks with each method's best "
-    "preset, blend 0.093 against binary 0.098 over all pairs, within the folds' spread",
-    strict=False,
-)
-def test_blending_beats_binary_p_from_arm_to_base(trained, train_demos, held_out):
-    """The paper's claim: blend p transfers better than binary p (which the paper found 'effective ... albeit
-    at a slower rate'). Asserted as blend's arm -> base error under 0.9x binary's (clearly below, not
-    by luck), training seed 0."""
-    ratio, _, _ = _arm_to_base_ratio(trained, train_demos, held_out)
-    assert ratio < 0.9
 
 
 def test_predicted_std_is_calibrated_on_held_out_tasks(trained, held_out):
@@ -276,6 +272,22 @@ def blended_error(model, train_demos, test_demos, sources: list[str], target: st
     return float(np.mean(errors))
 
 
+def source_rows(model, train_demos, test_demos) -> list[tuple[str, dict[str, float], float]]:
+    """Per target robot: (target, the error from each other robot observed alone, the error from both at once)."""
+    names = model.robots.names
+    rows = []
+    for target in names:
+        sources = [n for n in names if n != target]
+        alone = {s: blended_error(model, train_demos, test_demos, [s], target) for s in sources}
+        rows.append((target, alone, blended_error(model, train_demos, test_demos, sources, target)))
+    return rows
+
+
+def together_over_best_single(rows: list[tuple[str, dict[str, float], float]]) -> float:
+    """Over the targets, the mean two-source error against the mean best single source's."""
+    return float(np.mean([both for _, _, both in rows]) / np.mean([min(alone.values()) for _, alone, _ in rows]))
+
+
 def test_two_sources_together_transfer_no_worse_than_the_best_single_source(trained, train_demos, held_out):
     """Several sources at once (issue 30; this project's claim, not the paper's): each robot in turn is the
     target, the other two are observed at OBSERVED together (L = sum_r p_r L_r, p by observation counts:
@@ -286,18 +298,25 @@ def test_two_sources_together_transfer_no_worse_than_the_best_single_source(trai
     source (arm2, seed 0, at 1.15; the mean of the three ratios 1.00 / 0.97 / 0.99), and 0.42-0.85 times
     the other one. Asserted: the mean within 5 % of the best single sources', and every target within 1.25x
     its best single source and below its other one."""
-    model = trained("blend", 0)[0].model
-    names = model.robots.names
-    rows = []
-    for target in names:
-        sources = [n for n in names if n != target]
-        alone = {s: blended_error(model, train_demos, held_out, [s], target) for s in sources}
-        rows.append((target, alone, blended_error(model, train_demos, held_out, sources, target)))
+    rows = source_rows(trained("blend", 0)[0].model, train_demos, held_out)
     for target, alone, both in rows:
         print(f"-> {target}: " + ", ".join(f"{s} alone {e:.4f}" for s, e in alone.items()) + f", together {both:.4f}")
-    best = float(np.mean([min(alone.values()) for _, alone, _ in rows]))
-    together = float(np.mean([both for _, _, both in rows]))
-    print(f"mean over targets: together {together:.4f}, best single source {best:.4f}, ratio {together / best:.3f}")
-    assert together <= 1.05 * best
+    ratio = together_over_best_single(rows)
+    print(f"mean over targets: together / best single source {ratio:.3f}")
+    assert ratio <= 1.05
     for target, alone, both in rows:
         assert both <= 1.25 * min(alone.values()) and both < max(alone.values()), target
+
+
+def test_only_a_blend_trained_model_decodes_two_sources_latents_blended(trained, train_demos, held_out):
+    """The paper's common latent space, as what it is for: trained with a convex blend, the decoders take any
+    convex combination of the robots' latents; trained with binary p, only one robot's at a time (the paper:
+    with binary p 'a common latent space was not formed'). The previous test's ratio, two sources together
+    against the best single source, over the three targets, held-out tasks. Measured (training seeds 0 / 1 /
+    2): blend 0.949 / 0.964 / 0.976, binary 1.095 / 1.070 / 1.162, so binary's blend of two sources is worse
+    than its better source alone. Asserted, seed 0: binary's ratio above 1 and blend's at least 0.05 under it."""
+    blend = together_over_best_single(source_rows(trained("blend", 0)[0].model, train_demos, held_out))
+    binary = together_over_best_single(source_rows(trained("binary", 0)[0].model, train_demos, held_out))
+    print(f"two sources together / best single source: blend {blend:.3f}, binary {binary:.3f}")
+    assert binary > 1.0
+    assert blend < binary - 0.05
