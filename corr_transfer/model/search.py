@@ -299,8 +299,7 @@ def search_settings(
 
     def objective(trial: optuna.Trial) -> float:
         began = time.monotonic()
-        values = {**fixed, **_suggest(trial, fixed, base.method)}
-        config = settings.build(TrainConfig, values, {"refit": False, "validation_fraction": 0.0})
+        config = fold_config(fixed, _suggest(trial, fixed, base.method))
         trial.set_user_attr("settings", settings.changed(config))
         trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")
 
@@ -316,30 +315,18 @@ def search_settings(
                 if trial.should_prune():
                     raise optuna.TrialPruned()
 
-        # The other folds go to the worker processes at once; the first runs here, where it can prune.
-        pending = (
-            [pool.submit(settings.record(config), held, scales, trial.number) for held, _, scales in fold_data[1:]]
-            if pool
-            else []
+        scores: list[float] = []
+        score_folds(
+            pool,
+            config,
+            fold_data,
+            trial.number,
+            lambda k, held, held_demos, scales: fold_curve(
+                demos, robots, config, held, held_demos, scales, grid, data_digest, check if k == 0 else None
+            ),
+            lambda curves: scores.append(fold_status(trial, curves, began)),
         )
-        curves: list[FoldCurve] = []
-        try:
-            for k, (held, held_demos, scales) in enumerate(fold_data if not pool else fold_data[:1]):
-                curves.append(
-                    fold_curve(
-                        demos, robots, config, held, held_demos, scales, grid, data_digest, check if k == 0 else None
-                    )
-                )
-                score = fold_status(trial, curves, began)
-            for future in pending:
-                curves.append(future.result())
-                score = fold_status(trial, curves, began)
-        finally:
-            if pool:
-                pool.end_trial()  # a pruned or failed trial's folds stop at their next evaluation
-                for future in pending:
-                    future.exception()
-        return score
+        return scores[-1]
 
     def after_trial(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
         bar.update(1)
@@ -394,9 +381,7 @@ def search_settings(
         chosen = min(confirmation["trials"], key=lambda e: (e["combined"], e["number"]))
         confirmation["winner"] = chosen["number"]
         winner, stop_at = next(t for t in ranked if t.number == chosen["number"]), chosen["best_step"]
-    config = settings.build(
-        TrainConfig, winner.user_attrs["settings"], fixed, {"refit": False, "validation_fraction": 0.0}
-    )
+    config = fold_config(winner.user_attrs["settings"], fixed)
     record = {
         "study": name,
         "storage": search.study_storage or None,
@@ -420,6 +405,49 @@ def search_settings(
         else {}
     )
     return SearchOutcome(config, stop_at, record=record, std_scale=std_scale)
+
+
+# A fold trains once, on all its training part (its score is on the held-out demonstrations).
+FOLD_ONLY = {"refit": False, "validation_fraction": 0.0}
+
+
+def fold_config(*layers: dict[str, Any]) -> TrainConfig:
+    """A trial's settings as its folds train them: `layers` in override order, then FOLD_ONLY."""
+    return settings.build(TrainConfig, *layers, FOLD_ONLY)
+
+
+def score_folds(
+    pool: FoldPool | None,
+    config: TrainConfig,
+    data: list[tuple[list[int], list[Demonstration], dict[str, np.ndarray]]],
+    trial: int,
+    train_fold: Callable[[int, list[int], list[Demonstration], dict[str, np.ndarray]], FoldCurve],
+    scored: Callable[[list[FoldCurve]], None] = lambda curves: None,
+    stopped: Callable[[], bool] = lambda: False,
+) -> list[FoldCurve]:
+    """One trial's fold curves: the first fold (every fold, without a pool) by `train_fold(k, ...)` in this
+    process, where it can end the trial by raising; the others in the pool's workers, sent at once.
+    `scored(curves)` after each fold; once `stopped()`, the workers' folds are not waited for. Whatever
+    happens, the workers' folds of this trial stop at their next evaluation."""
+    pending = (
+        [pool.submit(settings.record(config), held, scales, trial) for held, _, scales in data[1:]] if pool else []
+    )
+    curves: list[FoldCurve] = []
+    try:
+        for k, (held, held_demos, scales) in enumerate(data[:1] if pool else data):
+            curves.append(train_fold(k, held, held_demos, scales))
+            scored(curves)
+        for future in pending:
+            if stopped():
+                break
+            curves.append(future.result())
+            scored(curves)
+    finally:
+        if pool:
+            pool.end_trial()
+            for future in pending:
+                future.exception()
+    return curves
 
 
 def _confirms(search: SearchConfig, completed: int) -> bool:
@@ -480,24 +508,25 @@ def _second_split(
         if stopped():
             raise _FoldEnded  # fold_curve ends the fold there
 
+    def fold_trainer(config: TrainConfig) -> Callable[[int, list[int], list[Demonstration], dict], FoldCurve]:
+        return lambda k, held, held_demos, scales: fold_curve(
+            demos, robots, config, held, held_demos, scales, grid, data_digest, check
+        )
+
     for trial in finalists:
         if stopped():
             break
-        config = settings.build(
-            TrainConfig, trial.user_attrs["settings"], fixed, {"refit": False, "validation_fraction": 0.0}
+        config = fold_config(trial.user_attrs["settings"], fixed)
+        curves = score_folds(
+            pool,
+            config,
+            data,
+            trial.number,
+            fold_trainer(config),
+            stopped=stopped,
         )
-        pending = [pool.submit(settings.record(config), h, sc, trial.number) for h, _, sc in data[1:]] if pool else []
-        try:
-            curves = [
-                fold_curve(demos, robots, config, held, held_demos, scales, grid, data_digest, check)
-                for held, held_demos, scales in (data if not pool else data[:1])
-            ]
-            if stopped():
-                break
-            curves += [future.result() for future in pending]
-        finally:
-            if pool:
-                pool.end_trial()
+        if stopped():
+            break
         # A trial from a study an older version ran has no step scores: its score at its own step.
         kept = trial.user_attrs.get("step_scores") or {str(trial.user_attrs["best_step"]): trial.value}
         first = {int(k): float(v) for k, v in kept.items()}
