@@ -8,9 +8,11 @@ with different normalisations compare). The trial's score is the lowest, over ev
 of that error averaged over the folds; the step it falls at is the step the refit stops at.
 
 Optuna's TPE sampler proposes settings; the presets under config/train/ are its first trials (the
-cheapest first), so
-the winner is never worse on this score than the best preset that fitted in the budget. A trial
-whose first fold is worse than the median of earlier trials at the same step is pruned.
+cheapest first) and are never pruned, so the winner is never worse on this score than the best
+preset that fitted in the budget. Pruning is by whole folds: any other trial whose score after its
+first k folds is worse than the median of earlier trials' after k folds ends there. (Pruning within
+a fold, by the error at each training step, ended slow starters such as a long squared-error
+warm-up at their first evaluation, before their error meant much.)
 
 The lowest of many noisy scores is biased low (the winner's curse): with ten demonstrations a trial
 can win by the luck of its folds. So the best `search_confirm` trials are scored again on a second
@@ -304,18 +306,24 @@ def search_settings(
         trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")
 
         def check(step: int, score: float | None = None) -> None:
-            """At every evaluation of the first fold: cancel, budget, pruning."""
+            """At every evaluation of the first fold: cancel and budget."""
             if should_stop is not None and should_stop():
                 stop["asked"] = True
                 raise optuna.TrialPruned()
             if trials_over() and _best_value(study) is not None:
                 raise optuna.TrialPruned()  # over budget, and a completed trial to fall back on
-            if score is not None:
-                trial.report(score, step)
-                if trial.should_prune():
-                    raise optuna.TrialPruned()
 
         scores: list[float] = []
+        preset = trial.user_attrs.get("preset")  # a preset runs all its folds: the winner is never worse
+
+        def scored(curves: list[FoldCurve]) -> None:
+            """After each fold: the score so far, against earlier trials' after as many folds (pruning)."""
+            scores.append(fold_status(trial, curves, began))
+            if len(curves) < len(fold_data):
+                trial.report(scores[-1], len(curves))
+                if preset is None and trial.should_prune():
+                    raise optuna.TrialPruned()
+
         score_folds(
             pool,
             config,
@@ -324,7 +332,7 @@ def search_settings(
             lambda k, held, held_demos, scales: fold_curve(
                 demos, robots, config, held, held_demos, scales, grid, data_digest, check if k == 0 else None
             ),
-            lambda curves: scores.append(fold_status(trial, curves, began)),
+            scored,
         )
         return scores[-1]
 
