@@ -19,7 +19,7 @@ can win by the luck of its folds. So the best `search_confirm` trials are scored
 fold split, seeded apart from the first, and the winner is the best on the mean of both splits
 (its step too), once at least twice as many trials have completed (re-scoring costs no more than a
 third of the trials' work). The trials leave that second split its time: from then on they stop
-once the budget left would not cover it at their mean duration. Then the winning settings train
+once the budget left would not cover the finalists' own durations. Then the winning settings train
 once on all demonstrations up to the chosen step.
 
 Settings the user gave (flags, --set, --config) are fixed, not searched. A trial's folds after the
@@ -246,11 +246,13 @@ def search_settings(
     stop = {"asked": False}
 
     def trials_over() -> bool:
-        """Past the budget, less the second split's time at the completed trials' mean duration."""
+        """Past the budget, less the second split's time: what the trials it would re-score took."""
         spent = time.monotonic() - start
-        done = [t.user_attrs.get("seconds", 0.0) for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
-        reserve = search.search_confirm * float(np.mean(done)) if _confirms(search, len(done)) else 0.0
-        return spent > search.search_budget - reserve
+        done = sorted(
+            (t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE), key=lambda t: (t.value, t.number)
+        )
+        finalists = done[: search.search_confirm] if _confirms(search, len(done)) else []
+        return spent > search.search_budget - sum(t.user_attrs.get("seconds", 0.0) for t in finalists)
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     name = search.study_name or study_name(demos, robots, base.method, fixed, data_digest)
