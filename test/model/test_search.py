@@ -55,7 +55,6 @@ def test_the_search_tries_the_presets_first_keeps_the_fixed_settings_and_records
     assert complete and all(len(t["fold_scores"]) == 2 and np.isfinite(t["score"]) for t in complete)
     # The presets run all their folds; another trial is pruned only by whole folds, never within its first.
     assert all(t["state"] == "COMPLETE" for t in trials[: len(PRESET_TRIALS)])
-    print("trials:", [(t["number"], t["state"], t["fold_scores"]) for t in trials])
     assert all(len(t["fold_scores"]) == 1 for t in trials if t["state"] == "PRUNED")
     # The best 3 (search_confirm) are scored again on a second split; the winner is the best on the mean of
     # both, and the model is its settings refit on everything, to the step where that mean is lowest.
