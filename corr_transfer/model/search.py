@@ -308,7 +308,7 @@ def search_settings(
         trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")
 
         def check(step: int, score: float | None = None) -> None:
-            """At every evaluation of the first fold: cancel and budget."""
+            """At every evaluation of the folds trained here: cancel and budget."""
             if should_stop is not None and should_stop():
                 stop["asked"] = True
                 raise optuna.TrialPruned()
@@ -327,14 +327,7 @@ def search_settings(
                     raise optuna.TrialPruned()
 
         score_folds(
-            pool,
-            config,
-            fold_data,
-            trial.number,
-            lambda k, held, held_demos, scales: fold_curve(
-                demos, robots, config, held, held_demos, scales, grid, data_digest, check if k == 0 else None
-            ),
-            scored,
+            pool, config, fold_data, trial.number, fold_trainer(demos, robots, config, grid, data_digest, check), scored
         )
         return scores[-1]
 
@@ -518,23 +511,12 @@ def _second_split(
         if stopped():
             raise _FoldEnded  # fold_curve ends the fold there
 
-    def fold_trainer(config: TrainConfig) -> Callable[[int, list[int], list[Demonstration], dict], FoldCurve]:
-        return lambda k, held, held_demos, scales: fold_curve(
-            demos, robots, config, held, held_demos, scales, grid, data_digest, check
-        )
-
     for trial in finalists:
         if stopped():
             break
         config = fold_config(trial.user_attrs["settings"], fixed)
-        curves = score_folds(
-            pool,
-            config,
-            data,
-            trial.number,
-            fold_trainer(config),
-            stopped=stopped,
-        )
+        trainer = fold_trainer(demos, robots, config, grid, data_digest, check)
+        curves = score_folds(pool, config, data, trial.number, trainer, stopped=stopped)
         if stopped():
             break
         # A trial from a study an older version ran has no step scores: its score at its own step.
@@ -585,6 +567,20 @@ class FoldCurve:
     std_scale: dict[int, dict[str, float]] = field(default_factory=dict)  # evaluation.HeldOutScores.std_scale
 
 
+def fold_trainer(
+    demos: list[Demonstration],
+    robots: RobotSet,
+    config: TrainConfig,
+    grid: np.ndarray,
+    data_digest: str,
+    check: Callable[[int, float | None], None],
+) -> Callable[[int, list[int], list[Demonstration], dict[str, np.ndarray]], FoldCurve]:
+    """score_folds' `train_fold` for the folds trained in this process: each with `check` at every evaluation."""
+    return lambda k, held, held_demos, scales: fold_curve(
+        demos, robots, config, held, held_demos, scales, grid, data_digest, check
+    )
+
+
 def fold_curve(
     demos: list[Demonstration],
     robots: RobotSet,
@@ -598,7 +594,8 @@ def fold_curve(
     ended: Callable[[], bool] | None = None,
 ) -> FoldCurve:
     """Train on every demonstration but `held`; the held-out scores at each evaluation step.
-    `check(step, score)` may raise to end the trial (the first fold); `ended()` ends a worker's fold."""
+    `check(step, score)` may raise to end the trial (a fold trained in the search's own process);
+    `ended()` ends a worker's fold."""
     curve = FoldCurve()
 
     def score(step: int, model: CorrespondenceModel) -> None:
