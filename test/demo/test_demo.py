@@ -155,8 +155,19 @@ def test_the_bags_built_on_every_core_are_those_this_process_writes(cache, tmp_p
 
 def test_sections_run_in_parallel_worker_processes(tmp_path, cache):
     out = tmp_path / "report"
+    # --quick: C re-executes one training direction for its Why line, not all of them (this is about the workers).
     proc = run_demo(
-        "--experiments", "external,C", "--steps", "30", "--jobs", "2", "--out", str(out), "--cache", str(cache)
+        "--quick",
+        "--experiments",
+        "external,C",
+        "--steps",
+        "30",
+        "--jobs",
+        "2",
+        "--out",
+        str(out),
+        "--cache",
+        str(cache),
     )
     report = (out / "README.md").read_text()
     assert "in 2 worker processes in parallel" in report
