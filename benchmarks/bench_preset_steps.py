@@ -8,7 +8,7 @@ cross-validation over the experiment's training demonstrations only, with the se
 held-out transfer error, model/evaluation.py) at the last step, which is the model the demo keeps.
 Side by side in one run, with each fold's training time:
 
-    python benchmarks/bench_preset_steps.py --experiments A,B,C --fractions 1.0,0.8   # about 25 min
+    python benchmarks/bench_preset_steps.py --experiments A,B,C --fractions 1.0,0.8   # about 50 min
 """
 
 from __future__ import annotations
