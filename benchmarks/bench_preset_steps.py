@@ -29,9 +29,8 @@ from corr_transfer.data.dataset import dataset_digest
 from corr_transfer.demo import eval_every
 from corr_transfer.demo.runner import PRESETS, DemoSettings, experiment_data, preset_training
 from corr_transfer.model.config import TrainConfig
-from corr_transfer.model.evaluation import state_scales
 from corr_transfer.model.presets import scaled_to
-from corr_transfer.model.search import fold_curve, folds
+from corr_transfer.model.search import _fold_data, fold_curve, folds
 from corr_transfer.settings import build
 
 
@@ -49,12 +48,9 @@ def _fold(experiment: str, steps: int, held: list[int], cache: str, seed: int) -
         {"method": "blend", "seed": seed, "eval_every": eval_every(steps), "validation_fraction": 0.0},
     )
     grid = np.linspace(0.0, 1.0, config.grid_size)
-    train_part = [d for i, d in enumerate(demos) if i not in held]
-    scales = state_scales(train_part, robots.names, grid)
+    (_, held_demos, scales) = _fold_data(demos, [held], robots.names, grid)[0]  # as the search scores a fold
     start = time.perf_counter()
-    curve = fold_curve(
-        demos, robots, config, held, [demos[i] for i in held], scales, grid, dataset_digest(demos, robots)
-    )
+    curve = fold_curve(demos, robots, config, held, held_demos, scales, grid, dataset_digest(demos, robots))
     return curve.error[max(curve.error)], time.perf_counter() - start
 
 

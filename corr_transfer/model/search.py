@@ -424,11 +424,11 @@ def score_folds(
     config: TrainConfig,
     data: list[tuple[list[int], list[Demonstration], dict[str, np.ndarray]]],
     trial: int,
-    train_fold: Callable[[int, list[int], list[Demonstration], dict[str, np.ndarray]], FoldCurve],
+    train_fold: Callable[[list[int], list[Demonstration], dict[str, np.ndarray]], FoldCurve],
     scored: Callable[[list[FoldCurve]], None] = lambda curves: None,
     stopped: Callable[[], bool] = lambda: False,
 ) -> list[FoldCurve]:
-    """One trial's fold curves: the first fold (every fold, without a pool) by `train_fold(k, ...)` in this
+    """One trial's fold curves: the first fold (every fold, without a pool) by `train_fold(...)` in this
     process, where it can end the trial by raising; the others in the pool's workers, sent at once.
     `scored(curves)` after each fold; once `stopped()`, the workers' folds are not waited for. Whatever
     happens, the workers' folds of this trial stop at their next evaluation."""
@@ -437,8 +437,8 @@ def score_folds(
     )
     curves: list[FoldCurve] = []
     try:
-        for k, (held, held_demos, scales) in enumerate(data[:1] if pool else data):
-            curves.append(train_fold(k, held, held_demos, scales))
+        for held, held_demos, scales in data[:1] if pool else data:
+            curves.append(train_fold(held, held_demos, scales))
             scored(curves)
         for future in pending:
             if stopped():
@@ -574,9 +574,9 @@ def fold_trainer(
     grid: np.ndarray,
     data_digest: str,
     check: Callable[[int, float | None], None],
-) -> Callable[[int, list[int], list[Demonstration], dict[str, np.ndarray]], FoldCurve]:
+) -> Callable[[list[int], list[Demonstration], dict[str, np.ndarray]], FoldCurve]:
     """score_folds' `train_fold` for the folds trained in this process: each with `check` at every evaluation."""
-    return lambda k, held, held_demos, scales: fold_curve(
+    return lambda held, held_demos, scales: fold_curve(
         demos, robots, config, held, held_demos, scales, grid, data_digest, check
     )
 
