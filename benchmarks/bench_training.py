@@ -1,8 +1,9 @@
 """Training speed: batched trainer against the published one-sample-per-step loop, how a
-step's cost grows with the number of robots for blend against acnmp, the fused Adam, and
-denormal floats flushed to zero (what train() does) against computed.
+step's cost grows with the number of robots for blend against acnmp, the fused Adam,
+denormal floats flushed to zero (what train() does) against computed, and encoders run on the
+real observation rows only (what they do) against every padded row (what they did).
 
-    python benchmarks/bench_training.py [--seconds S]
+    python benchmarks/bench_training.py [--seconds S] [--padding-only]
 
 Prints figures and ratios measured side by side in this one run.
 """
@@ -15,6 +16,7 @@ import pinned  # noqa: F401  (first: the CPU kernels are pinned before numpy and
 import argparse
 import contextlib
 import copy
+import dataclasses
 import time
 
 import numpy as np
@@ -153,6 +155,36 @@ def denormal_cost(robots, demos, steps: int, chunk: int = 100) -> dict[str, tupl
     return {mode: (a / steps * 1e3, w / steps * 1e3, most, weights) for mode, (_, _, _, (a, w, most)) in runs.items()}
 
 
+def padding_cost(steps: int, chunk: int = 20) -> tuple[float, float, float]:
+    """(ms per training step with the encoders on the real rows, ms with every row real, share of rows
+    real) for a network of B's sizes (four robots, weighted pooling) at B's batch of 48, one torch
+    thread. Every row real is the work the encoders did before they skipped padding: the same
+    batches with all masks set to one, in alternating chunks of steps."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    robots = random_robot_set(4)
+    data, _ = tensors(robots, smooth_demos(robots, 8))
+    net = CorrespondenceNetwork([r.state_size for r in robots], aggregation="weighted")
+    optimizer = torch.optim.Adam(net.parameters(), lr=1e-4, fused=True)
+    g = torch.Generator().manual_seed(0)
+    batches = [data.sample(48, 10, 10, g) for _ in range(chunk)]
+    full = [dataclasses.replace(b, masks=[torch.ones_like(m) for m in b.masks]) for b in batches]
+    share = float(torch.stack([b.masks[0].mean() for b in batches]).mean())
+    totals = {"real": 0.0, "every": 0.0}
+    for _ in range(max(1, steps // chunk)):
+        for mode, chunk_batches in (("real", batches), ("every", full)):
+            start = time.perf_counter()
+            for b in chunk_batches:
+                loss, _ = training_loss(net, b, "blend", g)
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                optimizer.step()
+            totals[mode] += time.perf_counter() - start
+    torch.set_num_threads(threads)
+    runs = max(1, steps // chunk) * chunk
+    return totals["real"] / runs * 1e3, totals["every"] / runs * 1e3, share
+
+
 def tying_cost(robot_count: int, method: str, repeats: int = 200) -> float:
     """ms for the part that ties latents together, forward and backward: blend's convex
     combination (one pass over R latents) or acnmp's pairwise alignment (R(R-1)/2 terms)."""
@@ -177,7 +209,18 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--seconds", type=float, default=10.0, help="measuring time per throughput figure")
     parser.add_argument("--cap", type=float, default=120.0, help="time limit for the time-to-error race")
+    parser.add_argument("--padding-only", action="store_true", help="only the encoders' padding section")
     args = parser.parse_args()
+    real, every, share = padding_cost(400)
+    print("## encoders on the real observation rows only (train()) against every padded row (before), ms/step")
+    print(
+        f"(B's network sizes, four robots, batch 48, 1 to 10 observations a sample: {share:.0%} of the rows "
+        "real; one torch thread)"
+    )
+    print("real rows | every row | ratio")
+    print(f"{real:9.1f} | {every:9.1f} | {every / real:5.2f}")
+    if args.padding_only:
+        return
     torch.set_num_threads(max(1, torch.get_num_threads()))
     robots = synthetic.robot_set()
     demos = [synthetic.demonstrate(t) for t in synthetic.tasks(10, seed=0)]

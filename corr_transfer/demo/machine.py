@@ -49,6 +49,8 @@ def reference_step_ms(steps: int = 30, warmup: int = 5) -> float:
 def _random_batch(generator: torch.Generator) -> Batch:
     b, o, k = REFERENCE_BATCH, REFERENCE_OBSERVATIONS, REFERENCE_TARGETS
     obs = [torch.rand(b, o, 1 + d, generator=generator) for d in REFERENCE_STATE_SIZES]
-    masks = [(torch.rand(b, o, generator=generator) < 0.55).float() for _ in REFERENCE_STATE_SIZES]
+    # Every row real: the encoders then run on all b * o rows, as every version of the code did, so the
+    # step stays the same work after encoders learned to skip padding (CHANGELOG.md, 2026-12-21).
+    masks = [torch.ones(b, o) for _ in REFERENCE_STATE_SIZES]
     targets = [torch.randn(b, k, d, generator=generator) for d in REFERENCE_STATE_SIZES]
     return Batch(obs=obs, masks=masks, target_phases=torch.rand(b, k, generator=generator), targets=targets)

@@ -138,17 +138,30 @@ class CorrespondenceNetwork(nn.Module):
 
         obs: (B, O, 1 + D) rows of (t, state); mask: (B, O), 1 where a row is real.
         Samples without any observation get a zero latent.
+
+        On the CPU only the real rows go through the encoder: in training a sample has 1 to
+        max_observations of them, so about half the rows are padding, whose latents the mask zeroes
+        anyway. Elsewhere every row does: on a GPU padding costs next to nothing while picking the
+        real rows waits for the device, and on "meta" there are no values to pick by.
         """
-        latents = self.encoders[robot](obs)
+        real = mask > 0
+        packed = obs.device.type == "cpu" and not bool(real.all())
+        rows = obs[real] if packed else obs  # (N, 1 + D) real rows, or every row when all are real
+        latents = self.encoders[robot](rows)
         if self.linear_paths:  # sum_k b_k(t) W_k s as one product (not einsum: its order would follow opt_einsum)
-            bumps = phase_bumps(obs[..., 0], self.linear_paths)
+            bumps = phase_bumps(rows[..., 0], self.linear_paths)
             paths = self.encoder_paths[robot]
-            features = (bumps.unsqueeze(-1) * obs[..., 1:].unsqueeze(-2)).flatten(-2)  # (B, O, K * D)
+            features = (bumps.unsqueeze(-1) * rows[..., 1:].unsqueeze(-2)).flatten(-2)  # (N, K * D)
             latents = latents + features @ paths.reshape(-1, paths.shape[-1])
+        if packed:  # back to (B, O, H), padding rows zero
+            latents = latents.new_zeros(*mask.shape, latents.shape[-1]).index_put((real,), latents)
         if self.aggregation == "weighted":
             # Padding gets a finite -1e9, not -inf: a sample without observations then gets
             # uniform weights, zeroed by the mask, instead of NaN.
-            scores = self.scorers[robot](obs).squeeze(-1).masked_fill(mask <= 0, -1e9)
+            scores = self.scorers[robot](rows).squeeze(-1)
+            if packed:
+                scores = scores.new_full(mask.shape, -1e9).index_put((real,), scores)
+            scores = scores.masked_fill(mask <= 0, -1e9)
             weights = (torch.softmax(scores, dim=1) * mask).unsqueeze(-1)
             return (latents * weights).sum(dim=1)
         weights = mask.unsqueeze(-1)

@@ -15,7 +15,7 @@ from corr_transfer.model.checkpoint import ModelFileError, load_model, read_meta
 from corr_transfer.model.correspondence import ConditioningError
 from corr_transfer.model.ensemble import ModelEnsemble
 from corr_transfer.model.methods import blend_weights, training_loss
-from corr_transfer.model.network import CorrespondenceNetwork, phase_bumps, phase_encoding
+from corr_transfer.model.network import AGGREGATIONS, CorrespondenceNetwork, phase_bumps, phase_encoding
 from corr_transfer.model.normalization import Normalizer
 from corr_transfer.model.training import TrainConfig, constant_dimensions_note, train
 from corr_transfer.robots import robot_set_from_dict
@@ -555,3 +555,44 @@ def test_training_flushes_denormal_floats_and_leaves_the_cpu_as_it_found_it(synt
     )
     assert seen and all(v == 0.0 for v in seen)
     assert float(denormal * 1.0) == pytest.approx(1e-39, rel=1e-6)
+
+
+@pytest.mark.parametrize("aggregation", AGGREGATIONS)
+def test_encoders_skip_padding_rows_with_the_same_latents_and_gradients(aggregation):
+    # Only real rows go through the encoders; the latents and every weight's gradient are those of
+    # running every row and letting the mask zero the padding, and a NaN in a padding row stays out.
+    torch.manual_seed(0)
+    net = CorrespondenceNetwork(
+        [3], encoder_layers=(16, 8), decoder_layers=(16,), aggregation=aggregation, linear_paths=4
+    )
+    with torch.no_grad():
+        net.encoder_paths[0].normal_()
+    obs = torch.randn(3, 5, 4)
+    mask = torch.tensor([[1.0, 1, 0, 0, 0], [1, 1, 1, 1, 1], [0, 0, 0, 0, 0]])
+
+    def every_row() -> torch.Tensor:  # the encoder over all rows, the mask applied after
+        latents = net.encoders[0](obs)
+        bumps = phase_bumps(obs[..., 0], 4)
+        latents = latents + torch.einsum("bok,bod,kdh->boh", bumps, obs[..., 1:], net.encoder_paths[0])
+        if aggregation == "weighted":
+            scores = net.scorers[0](obs).squeeze(-1).masked_fill(mask <= 0, -1e9)
+            weights = torch.softmax(scores, dim=1) * mask
+        else:
+            weights = mask / mask.sum(dim=1, keepdim=True).clamp_min(1.0)
+        return (latents * weights.unsqueeze(-1)).sum(dim=1)
+
+    def gradients(latent: torch.Tensor) -> list[torch.Tensor]:
+        net.zero_grad()
+        latent.square().sum().backward()
+        return [p.grad.clone() for p in net.parameters() if p.grad is not None]
+
+    expected = every_row()
+    expected_grads = gradients(expected)
+    packed = net.encode(0, obs, mask)
+    torch.testing.assert_close(packed, expected)
+    for got, want in zip(gradients(packed), expected_grads, strict=True):
+        torch.testing.assert_close(got, want)
+    assert torch.equal(packed[2], torch.zeros(8))  # no observation: a zero latent
+    poisoned = obs.clone()
+    poisoned[0, 2:] = float("nan")
+    assert torch.equal(net.encode(0, poisoned, mask), net.encode(0, obs, mask))

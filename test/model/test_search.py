@@ -93,15 +93,22 @@ def test_the_search_tries_the_presets_first_keeps_the_fixed_settings_and_records
 
 def test_the_search_is_deterministic_for_a_seed(synthetic_demos, synthetic_robots):
     torch.set_num_threads(1)
-    search = SearchConfig(search_trials=len(PRESET_TRIALS) + 1, folds=2)
+    # Half the other tests' steps: what is compared is every trial's draws and scores, not their quality.
+    search, fixed = (
+        SearchConfig(search_trials=len(PRESET_TRIALS) + 1, folds=2),
+        {**FIXED, "steps": 20, "eval_every": 10},
+    )
     runs = [
-        search_settings(synthetic_demos, synthetic_robots, search, {**FIXED, "seed": 3}, progress=False)
+        search_settings(synthetic_demos, synthetic_robots, search, {**fixed, "seed": 3}, progress=False)
         for _ in range(2)
     ]
     first, second = ([(t["params"], t["score"], t["state"]) for t in r.record["trials"]] for r in runs)
     assert first == second
+    assert runs[0].record["confirmation"] == runs[1].record["confirmation"]
     assert runs[0].config == runs[1].config and runs[0].stop_at == runs[1].stop_at
-    other = search_settings(synthetic_demos, synthetic_robots, search, {**FIXED, "seed": 4}, progress=False)
+    # Another seed: only the sampler's first own draw is compared, so no second split is needed.
+    unconfirmed = search.model_copy(update={"search_confirm": 0})
+    other = search_settings(synthetic_demos, synthetic_robots, unconfirmed, {**fixed, "seed": 4}, progress=False)
     assert other.record["trials"][-1]["params"] != first[-1][0]  # the sampler's first own draw follows the seed
 
 
