@@ -431,121 +431,61 @@ def one_line_error(proc: subprocess.CompletedProcess, *words: str) -> None:
         assert word in lines[0], lines[0]
 
 
+def run_together(*commands: tuple[str, ...]) -> list[subprocess.CompletedProcess]:
+    """Each command as `run` runs it, all started at once: an early error is mostly the import, so they
+    share the cores instead of queueing."""
+    procs = [subprocess.Popen([EXE, *c], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for c in commands]
+    done = []
+    for proc in procs:
+        out, err = proc.communicate(timeout=600)
+        done.append(subprocess.CompletedProcess(proc.args, proc.returncode, out, err))
+    return done
+
+
 def test_bad_inputs_give_one_clear_line(tmp_path, trained_model, source_bag, robots_yaml, synthetic_bags):
-    one_line_error(
-        run("train", str(tmp_path / "nope"), "--robots", str(robots_yaml), "--out", str(tmp_path / "m")),
-        "dataset folder not found",
-    )
-    one_line_error(
-        run("train", str(synthetic_bags), "--robots", str(tmp_path / "r.yaml"), "--out", "m"),
-        "robot-set file not found",
-    )
-    one_line_error(
-        run(
-            "train",
-            str(synthetic_bags),
-            "--robots",
-            str(robots_yaml),
-            "--out",
-            str(tmp_path / "o"),
-            "--mixup-neighbours",
-            "-1",
-        ),
-        "mixup_neighbours",
-        "greater than or equal to 0",
-    )
-    one_line_error(
-        run(
-            "train",
-            str(synthetic_bags),
-            "--robots",
-            str(robots_yaml),
-            "--out",
-            str(tmp_path / "o"),
-            "--learning-rate",
-            "0",
-        ),
-        "learning_rate",
-        "greater than 0",
-    )
-    one_line_error(
-        run("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", str(tmp_path / "o"), "--threads", "0"),
-        "--threads must be at least 1",
-    )
-    # argparse's own refusals come with the usage line, and name the option and what is wrong with it.
-    proc = run(
-        "train",
-        str(synthetic_bags),
-        "--robots",
-        str(robots_yaml),
-        "--out",
-        str(tmp_path / "o"),
-        "--encoder-layers",
-        "64,x",
-    )
-    assert proc.returncode == 2 and "Traceback" not in proc.stderr
-    assert "--encoder-layers: encoder_layers: '64,x' is not a comma-separated list" in proc.stderr
-    one_line_error(
-        run(
-            "transfer", str(trained_model), "--source", "drone", "--bag", str(source_bag), "--out", str(tmp_path / "o")
-        ),
-        "unknown source robot 'drone'",
-    )
-    one_line_error(
-        run("transfer", str(trained_model), "--source", "base", "--bag", str(source_bag), "--out", str(tmp_path / "o")),
-        "'base'",
-        "/base/odom",
-    )
-    one_line_error(
-        run(
-            "transfer",
-            str(tmp_path / "missing.safetensors"),
-            "--source",
-            "arm2",
-            "--bag",
-            str(source_bag),
-            "--out",
-            str(tmp_path / "o"),
-        ),
-        "model file not found",
-    )
-    one_line_error(
-        run(
-            "transfer",
-            str(trained_model),
-            "--source",
-            "arm2",
-            "--bag",
-            str(source_bag),
-            "--times",
-            "0,2",
-            "--out",
-            str(tmp_path / "o"),
-        ),
-        "--times",
-    )
+    out = str(tmp_path / "o")
+    train = ("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", out)
+    transfer = ("transfer", str(trained_model), "--bag", str(source_bag), "--out", out)
     # A model for another robot set, used with this robot set's data.
     other = tmp_path / "other.yaml"
     other.write_text(robots_yaml.read_text().replace("j3", "j4"))
-    one_line_error(
-        run(
-            "transfer",
-            str(trained_model),
-            "--robots",
-            str(other),
-            "--source",
-            "arm2",
-            "--bag",
-            str(source_bag),
-            "--out",
-            str(tmp_path / "o"),
+    cases: list[tuple[tuple[str, ...], tuple[str, ...]]] = [
+        (("train", str(tmp_path / "nope"), "--robots", str(robots_yaml), "--out", out), ("dataset folder not found",)),
+        (
+            ("train", str(synthetic_bags), "--robots", str(tmp_path / "r.yaml"), "--out", out),
+            ("robot-set file not found",),
         ),
-        "another robot set",
-        "arm3.joints",
-    )
-    one_line_error(run("demo", "--jobs", "0", "--out", str(tmp_path / "o")), "--jobs must be at least 1")
-    one_line_error(run("demo", "--experiments", "A,Z", "--out", str(tmp_path / "o")), "--experiments", "'Z'")
-    one_line_error(run("demo", "--seed", "1", "--seeds", "0,1", "--out", str(tmp_path / "o")), "--seed or --seeds")
-    one_line_error(run("demo", "--seeds", "0,x", "--out", str(tmp_path / "o")), "--seeds", "'0,x'")
+        ((*train, "--mixup-neighbours", "-1"), ("mixup_neighbours", "greater than or equal to 0")),
+        ((*train, "--learning-rate", "0"), ("learning_rate", "greater than 0")),
+        ((*train, "--threads", "0"), ("--threads must be at least 1",)),
+        ((*transfer, "--source", "drone"), ("unknown source robot 'drone'",)),
+        ((*transfer, "--source", "base"), ("'base'", "/base/odom")),
+        (
+            (
+                "transfer",
+                str(tmp_path / "missing.safetensors"),
+                "--source",
+                "arm2",
+                "--bag",
+                str(source_bag),
+                "--out",
+                out,
+            ),
+            ("model file not found",),
+        ),
+        ((*transfer, "--source", "arm2", "--times", "0,2"), ("--times",)),
+        ((*transfer, "--robots", str(other), "--source", "arm2"), ("another robot set", "arm3.joints")),
+        (("demo", "--jobs", "0", "--out", out), ("--jobs must be at least 1",)),
+        (("demo", "--experiments", "A,Z", "--out", out), ("--experiments", "'Z'")),
+        (("demo", "--seed", "1", "--seeds", "0,1", "--out", out), ("--seed or --seeds",)),
+        (("demo", "--seeds", "0,x", "--out", out), ("--seeds", "'0,x'")),
+    ]
+    # argparse's own refusals come with the usage line, and name the option and what is wrong with it.
+    argparse_refusal = (*train, "--encoder-layers", "64,x")
+    *procs, refused = run_together(*(command for command, _ in cases), argparse_refusal)
+    for (_, words), proc in zip(cases, procs, strict=True):
+        one_line_error(proc, *words)
+    assert refused.returncode == 2 and "Traceback" not in refused.stderr
+    assert "--encoder-layers: encoder_layers: '64,x' is not a comma-separated list" in refused.stderr
     # Nothing was written by the failures.
     assert not (tmp_path / "o").exists()
