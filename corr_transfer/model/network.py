@@ -161,7 +161,8 @@ class CorrespondenceNetwork(nn.Module):
             scores = self.scorers[robot](rows).squeeze(-1)
             if packed:
                 scores = scores.new_full(mask.shape, -1e9).index_put((real,), scores)
-            scores = scores.masked_fill(mask <= 0, -1e9)
+            else:
+                scores = scores.masked_fill(~real, -1e9)
             weights = (torch.softmax(scores, dim=1) * mask).unsqueeze(-1)
             return (latents * weights).sum(dim=1)
         weights = mask.unsqueeze(-1)
