@@ -30,7 +30,7 @@ from corr_transfer.demo import eval_every
 from corr_transfer.demo.runner import PRESETS, DemoSettings, experiment_data, preset_training
 from corr_transfer.model.config import TrainConfig
 from corr_transfer.model.presets import scaled_to
-from corr_transfer.model.search import _fold_data, fold_curve, folds
+from corr_transfer.model.search import fold_curve, folds, held_out_parts
 from corr_transfer.settings import build
 
 
@@ -48,7 +48,7 @@ def _fold(experiment: str, steps: int, held: list[int], cache: str, seed: int) -
         {"method": "blend", "seed": seed, "eval_every": eval_every(steps), "validation_fraction": 0.0},
     )
     grid = np.linspace(0.0, 1.0, config.grid_size)
-    (_, held_demos, scales) = _fold_data(demos, [held], robots.names, grid)[0]  # as the search scores a fold
+    (_, held_demos, scales) = held_out_parts(demos, [held], robots.names, grid)[0]  # as the search scores a fold
     start = time.perf_counter()
     curve = fold_curve(demos, robots, config, held, held_demos, scales, grid, dataset_digest(demos, robots))
     return curve.error[max(curve.error)], time.perf_counter() - start

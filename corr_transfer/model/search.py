@@ -241,7 +241,7 @@ def search_settings(
     splits = folds(len(demos), search.folds, base.seed)
     grid = np.linspace(0.0, 1.0, base.grid_size)
     names = robots.names
-    fold_data = _fold_data(demos, splits, names, grid)
+    fold_data = held_out_parts(demos, splits, names, grid)
     start = time.monotonic()
     stop = {"asked": False}
 
@@ -459,7 +459,7 @@ def _confirms(search: SearchConfig, completed: int) -> bool:
     return search.search_confirm >= 2 and completed >= 2 * search.search_confirm
 
 
-def _fold_data(
+def held_out_parts(
     demos: list[Demonstration], split: list[list[int]], names: list[str], grid: np.ndarray
 ) -> list[tuple[list[int], list[Demonstration], dict[str, np.ndarray]]]:
     """Per fold: (held-out indices, their demonstrations, the training part's state scales)."""
@@ -503,7 +503,7 @@ def _second_split(
     """The finalists scored on a second fold split: per trial its first and second scores and, at the step
     where their mean is lowest, that mean ("combined"). None if fewer than two were scored (cancelled).
     `on_trial` hears of each finalist as search_settings' does of a trial, its score the combined one."""
-    data = _fold_data(demos, split, robots.names, grid)
+    data = held_out_parts(demos, split, robots.names, grid)
     entries: list[dict[str, Any]] = []
     bar = progress_bar(total=len(finalists), desc="second split", disable=not progress, unit="trial")
 

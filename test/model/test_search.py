@@ -94,10 +94,8 @@ def test_the_search_tries_the_presets_first_keeps_the_fixed_settings_and_records
 def test_the_search_is_deterministic_for_a_seed(synthetic_demos, synthetic_robots):
     torch.set_num_threads(1)
     # Half the other tests' steps: what is compared is every trial's draws and scores, not their quality.
-    search, fixed = (
-        SearchConfig(search_trials=len(PRESET_TRIALS) + 1, folds=2),
-        {**FIXED, "steps": 20, "eval_every": 10},
-    )
+    search = SearchConfig(search_trials=len(PRESET_TRIALS) + 1, folds=2)
+    fixed = {**FIXED, "steps": 20, "eval_every": 10}
     runs = [
         search_settings(synthetic_demos, synthetic_robots, search, {**fixed, "seed": 3}, progress=False)
         for _ in range(2)
