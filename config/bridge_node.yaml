@@ -12,6 +12,7 @@ bridge_node:
     start_at_demo_pose: true  # after a reset, arms stand where the task's demonstration starts
     pause_when_idle: false    # simulate only while a demonstration or trajectory runs (use with publish_clock)
     settle_time: 2.0          # pause_when_idle: seconds simulated after a trajectory ends
-    teleport_to_start: true   # an arm that has not moved since the reset starts at its trajectory's first state
+    teleport_to_start: false  # true: an arm that has not moved since the reset starts at its trajectory's first state (hides a start jump)
+    controller_rate: 120.0    # Hz of the bridge's clock: each arm's simulated joint_trajectory_controller ticks, publishing ~/<robot>/controller_state
     base_input: path          # path: a base follows its nav_msgs/Path; cmd_vel: driven by TwistStamped on /<robot>/cmd_vel
     diagnostics_period: 1.0   # /diagnostics every this many seconds (0: none)

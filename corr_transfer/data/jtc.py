@@ -318,3 +318,39 @@ def hold(position: np.ndarray, time_from_start: float = 0.0) -> ReceivedTrajecto
     a stop (a point at time_from_start > 0 makes the controller move there from its reference instead)."""
     position = np.asarray(position, dtype=float).reshape(1, -1)
     return ReceivedTrajectory(stamp=0.0, times=np.array([float(time_from_start)]), positions=position)
+
+
+class TrajectoryController:
+    """What a joint_trajectory_controller does with the trajectories it receives, for one joint group.
+
+    Each accepted trajectory replaces the active one and is sampled from the reference the controller
+    had when it arrived (before any trajectory: the position it was given, at rest, as JTC holds the
+    current position at activation). A rejected one changes nothing.
+    """
+
+    def __init__(self, joints: Sequence[str], allow_nonzero_velocity_at_end: bool = False) -> None:
+        self.joints = tuple(joints)
+        self.allow_nonzero_velocity_at_end = allow_nonzero_velocity_at_end
+        self.active: ActiveTrajectory | None = None
+
+    def receive(self, received: ReceivedTrajectory, now: float, position: np.ndarray) -> str:
+        """Take `received` at controller time `now` ('' when accepted, else why it was rejected);
+        `position` is the joints' position, used when no trajectory was active."""
+        problem = check_received(received, len(self.joints), now, self.allow_nonzero_velocity_at_end)
+        if problem:
+            return problem
+        if self.active is not None:
+            state = self.active.sample(now)
+        else:
+            position = np.asarray(position, dtype=float).reshape(-1)
+            state = (position, np.zeros_like(position), np.zeros_like(position))
+        self.active = ActiveTrajectory(received, now, state)
+        return ""
+
+    def reference(self, t: float) -> State | None:
+        """The reference (pos, vel, acc) at controller time t; None before any trajectory."""
+        return None if self.active is None else self.active.sample(t)
+
+    def release(self) -> None:
+        """Forget the active trajectory (the next one starts from the position it is given)."""
+        self.active = None

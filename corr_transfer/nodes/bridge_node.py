@@ -5,12 +5,22 @@ robots named in `robots` (default: all of the experiment), each in its own cell.
 
 Subscribes, per robot (reliable, volatile)
     <command_topic>     trajectory_msgs/JointTrajectory (arms, joints by name) or nav_msgs/Path
-                        (bases). Executed like a trajectory controller does: it replaces the
-                        current one and runs on the bridge's clock from its start stamp
-                        (JointTrajectory header stamp, first Path pose stamp; zero = now). A start
-                        in the future waits; one in the past starts part-way through; one
-                        that has already ended is ignored. Malformed trajectories are logged
-                        and ignored.
+                        (bases).
+                        A JointTrajectory is executed as ROS 2 Jazzy's joint_trajectory_controller
+                        (JTC) executes it, by corr_transfer.data.jtc (see "How the bridge models a
+                        joint_trajectory_controller" below): it replaces the active one at once; a
+                        header stamp of 0 means on receipt; before its first point the reference is
+                        interpolated from the one the arm's controller had when it arrived (so a
+                        first point at time_from_start > 0 is approached smoothly, and a start in the
+                        future is approached at once); a start in the past is sampled at now; past
+                        its end the last point is held. A trajectory JTC would reject (no points,
+                        times not strictly increasing, wrong joints or sizes, non-zero velocity at
+                        the end, a stamped one that has already ended) is rejected with a log line,
+                        and the arm goes on as before.
+                        A Path runs on the bridge's clock from its start stamp (first pose stamp,
+                        else header stamp; zero = now): a start in the future waits, one in the past
+                        starts part-way through, one that has already ended is ignored. Malformed
+                        commands are logged and ignored.
 
     <cmd_vel_topic>     geometry_msgs/TwistStamped, bases, with `base_input: cmd_vel`: the base is
                         driven by velocity commands (forward speed, yaw rate) as a real
@@ -33,6 +43,16 @@ Publishes
                         corr_transfer.sim (cup pose, goal error, direction error, or path error
                         for experiment A) and whether it is within the simulation's tolerance.
     ~/<robot>/cup_pose  geometry_msgs/PoseStamped of that robot's cup (cup experiments).
+    ~/<robot>/controller_state
+                        each arm's controller reference, as JTC's ~/controller_state: at every
+                        control tick (`controller_rate` Hz of the bridge's clock) from the arm's first
+                        trajectory on, stamped with the tick's time. control_msgs/msg/
+                        JointTrajectoryControllerState when control_msgs is importable (reference,
+                        feedback: the measured positions, error, output: the command for the next
+                        tick); else trajectory_msgs/msg/JointTrajectory whose one point is the
+                        reference (positions, velocities, accelerations; the measured positions are on
+                        the state topic). ~/reset_world and ~/play_demo hand the arm back to the
+                        simulation's own control until its next trajectory.
     ~/events            std_msgs/String JSON: reset, demo_started, demo_finished (one per robot, when
                         its demonstration ends: stop its recorder then), command (a trajectory started).
     /diagnostics        diagnostic_msgs/DiagnosticArray every `diagnostics_period` s: simulated time,
@@ -51,8 +71,25 @@ paused Gazebo in between; simulated time stands still while nobody runs. A robot
 messages then start exactly with its demonstration and end with it, so recorders get no
 idle lead-in or tail. Use it with /clock.
 
-With `teleport_to_start`, an arm that has not moved since the last reset is put at the first
-state of the trajectory it receives (as corr_transfer.sim's execute and demonstrators do).
+With `teleport_to_start` (default false), an arm that has not moved since the last reset is put at
+the first state of the trajectory it receives (as corr_transfer.sim's execute and demonstrators do);
+that hides a jump from the arm's position to the trajectory's start, which a real arm would make.
+
+How the bridge models a joint_trajectory_controller
+    corr_transfer.data.jtc follows ros2_controllers' Jazzy joint_trajectory_controller:
+    Trajectory::sample and interpolate_between_points (src/trajectory.cpp: linear between points
+    with positions only, cubic with velocities, quintic with velocities and accelerations; the
+    approach to the first point from the state at arrival; the last point held) and
+    validate_trajectory_msg (src/joint_trajectory_controller.cpp: what it rejects, with Jazzy's
+    default allow_nonzero_velocity_at_trajectory_end: false). Each `controller_rate` tick the bridge
+    samples the reference at now and at now + one tick (JTC's command for the next update) and
+    moves the simulated arm's position targets linearly between the two over the tick.
+    Simplifications: one controller per arm, on its command_topic (a robot set's `controllers` are
+    not simulated); the state a new trajectory starts from is the controller's reference, as JTC
+    with open_loop_control: true (Jazzy's default takes the measured state, which differs by the
+    tracking error); velocities and accelerations on every point or on none; no tolerances, goal
+    handling, FollowJointTrajectory action, angle wraparound or partial joint goals; the arm's
+    tracking is PyBullet's position control, not a hardware interface.
 
 Over 400 lines: one ROS node (its interface, declared above, its callbacks and its reports) per file,
 as in ros2_controllers.
@@ -71,6 +108,7 @@ from rclpy.node import Node
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from corr_transfer.data.jtc import TrajectoryController, check_received, from_joint_trajectory
 from corr_transfer.data.states import quaternion_from_yaw, split_seconds, stamp_seconds
 from corr_transfer.data.trajectory import command_to_arrays
 from corr_transfer.nodes.common import (
@@ -85,10 +123,27 @@ from corr_transfer.nodes.common import (
     log_response,
     message_class,
     run,
+    wall_timer,
 )
 from corr_transfer.robots import MOBILE, Robot
 
 BASE_INPUTS = ("path", "cmd_vel")
+# What ~/<robot>/controller_state carries: JTC's own message when control_msgs is importable, else ours.
+CONTROL_MSGS_STATE = "control_msgs/msg/JointTrajectoryControllerState"
+FALLBACK_STATE = "trajectory_msgs/msg/JointTrajectory"
+
+
+def controller_state_class() -> tuple[type, str]:
+    """(message class, type name) of ~/<robot>/controller_state."""
+    try:
+        from control_msgs.msg import JointTrajectoryControllerState
+
+        return JointTrajectoryControllerState, CONTROL_MSGS_STATE
+    except ImportError:  # no control_msgs, or one without this message (the tests' FollowJointTrajectory build)
+        from trajectory_msgs.msg import JointTrajectory
+
+        return JointTrajectory, FALLBACK_STATE
+
 
 NAME = "bridge_node"
 
@@ -135,8 +190,21 @@ class BridgeNode(Node):
             declare(
                 self,
                 "teleport_to_start",
-                True,
-                "put an arm that has not moved since the reset at the first state of its first trajectory",
+                False,
+                "put an arm that has not moved since the reset at the first state of its first trajectory "
+                "(hides the jump a real arm would make to it)",
+            )
+        )
+        self.controller_rate = float(
+            declare(
+                self,
+                "controller_rate",
+                120.0,
+                "Hz of the bridge's clock at which each arm's simulated joint_trajectory_controller samples "
+                "its trajectory and publishes ~/<robot>/controller_state (rounded to whole 1/240 s physics steps)",
+                read_only=True,
+                minimum=1.0,
+                maximum=240.0,
             )
         )
         self.start_at_demo_pose = bool(
@@ -192,7 +260,17 @@ class BridgeNode(Node):
         self._pose_arms()
         self._throttle = Throttle()
         self._clock_base = 0.0  # simulated seconds before the last reset: /clock never goes back
-        self._pending: dict[str, tuple[float, np.ndarray, np.ndarray]] = {}
+        self._pending: dict[str, tuple[float, np.ndarray, np.ndarray]] = {}  # bases' paths not yet started
+        # Each arm's simulated joint_trajectory_controller, ticking every _control_steps physics steps.
+        self._controllers = {r.name: TrajectoryController(r.joints) for r in self.robots if r.kind != MOBILE}
+        self._control_steps = max(1, round(1.0 / (self.controller_rate * sim.TIMESTEP)))
+        self.control_period = self._control_steps * sim.TIMESTEP
+        self._steps_to_control = self._control_steps
+        state_type, self.controller_state_type = controller_state_class()
+        self._controller_state_pubs = {
+            name: self.create_publisher(state_type, f"~/{name}/controller_state", RELIABLE)
+            for name in self._controllers
+        }
         self._moved: set[str] = set()
         self._points: dict[str, list[np.ndarray]] = {n: [] for n in names}
         self._demo_ends: dict[str, float] = {}  # robot -> simulated time its demonstration ends
@@ -240,14 +318,16 @@ class BridgeNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._anchor = (time.monotonic(), self._sim_clock)
         self._stats = {"ticks": 0, "behind": 0}
-        self.create_timer(0.005, self._tick)
+        # Wall timers: with use_sim_time the node's clock is the /clock this node itself publishes.
+        wall_timer(self, 0.005, self._tick)
         if self.outcome_rate > 0:
-            self.create_timer(1.0 / self.outcome_rate, self._publish_outcome)
+            wall_timer(self, 1.0 / self.outcome_rate, self._publish_outcome)
         self._diag_anchor = (time.monotonic(), self._clock_base + self._sim_clock, 0, 0)
         self.diagnostics = Diagnostics(self, self._diagnostics, diagnostics_period) if diagnostics_period > 0 else None
         self.get_logger().info(
             f"ready: experiment {name}, task {self.task.label}, robots {', '.join(names)}; "
-            f"states at {self.publish_rate:g} Hz, real-time factor {self.real_time_factor:g}"
+            f"states at {self.publish_rate:g} Hz, real-time factor {self.real_time_factor:g}; "
+            f"arm controllers at {1.0 / self.control_period:g} Hz publishing {self.controller_state_type}"
             + (", publishing /clock" if self.publish_clock else "")
             + (
                 f"; bases driven by velocity commands on {', '.join(self.cmd_vel_topics.values())}"
@@ -311,6 +391,10 @@ class BridgeNode(Node):
             for name in running:
                 self.world.cells[name].step(1)  # each cell keeps its own time (SimWorld.set_command uses it)
             self._sim_clock += dt
+            self._steps_to_control -= 1
+            if self._steps_to_control <= 0:
+                self._steps_to_control = self._control_steps
+                self._control(running)
             if self._sim_clock + 1e-9 >= self._next_publish:
                 self._publish_states(running)
                 self._next_publish += 1.0 / self.publish_rate
@@ -362,6 +446,9 @@ class BridgeNode(Node):
     # ------------------------------------------------------------------- commands
 
     def _on_command(self, robot: Robot, msg) -> None:
+        if robot.kind != MOBILE:
+            self._on_joint_trajectory(robot, msg)
+            return
         try:
             times, states = command_to_arrays(robot, msg)
             if len(times) == 0:
@@ -370,10 +457,7 @@ class BridgeNode(Node):
                 raise ValueError("non-finite times or values")
             if len(times) > 1 and np.any(np.diff(times) <= 0):
                 raise ValueError("times must strictly increase")
-            if robot.kind == MOBILE:
-                start = stamp_seconds(msg.poses[0].header.stamp) or stamp_seconds(msg.header.stamp)
-            else:
-                start = stamp_seconds(msg.header.stamp)
+            start = stamp_seconds(msg.poses[0].header.stamp) or stamp_seconds(msg.header.stamp)
         except (ValueError, IndexError, AttributeError) as exc:
             self._counts["ignored"] += 1
             self._last_error = f"ignored a malformed command for '{robot.name}' on {robot.command_topic}: {exc}"
@@ -395,7 +479,7 @@ class BridgeNode(Node):
                 self.get_logger().warning(text)
             return
         self._counts["commands"] += 1
-        if robot.kind == MOBILE and robot.name in self.cmd_vel_topics:
+        if robot.name in self.cmd_vel_topics:
             # Driven by cmd_vel: the plan is not executed, but while it runs the base has work to do.
             end = self._sim_clock + max(0.0, start - self.now()) + float(times[-1] - times[0]) + self.settle_time
             self._busy[robot.name] = max(self._busy.get(robot.name, -math.inf), end)
@@ -416,6 +500,92 @@ class BridgeNode(Node):
         )
         if text:
             self.get_logger().info(text)
+
+    def _on_joint_trajectory(self, robot: Robot, msg) -> None:
+        """An arm's trajectory, to its simulated joint_trajectory_controller: taken at once, or rejected."""
+        controller = self._controllers[robot.name]
+        now = self.now()
+        try:
+            received = from_joint_trajectory(msg, robot.joints)
+            reason = check_received(received, len(robot.joints), now)
+        except (ValueError, AttributeError, TypeError) as exc:
+            reason = str(exc)
+        if not reason:
+            cell = self.world.cells[robot.name]
+            if self.teleport_to_start and robot.name not in self._moved and hasattr(cell.robot, "reset_joints"):
+                cell.robot.reset_joints(received.positions[0, : len(cell.robot.spec.joints)])  # where it begins
+                controller.release()
+            _, position = self.world.joint_state(robot.name)
+            reason = controller.receive(received, now, position)
+        if reason:
+            self._counts["ignored"] += 1
+            self._last_error = f"rejected a trajectory for '{robot.name}' on {robot.command_topic}: {reason}"
+            kind = reason.split("(")[0].split(":")[0][:40]  # each kind of rejection has its own log line
+            text = self._throttle(f"reject-{robot.name}-{kind}", self._last_error)
+            if text:
+                self.get_logger().warning(text)
+            return
+        active = controller.active
+        assert active is not None
+        self._counts["commands"] += 1
+        self._moved.add(robot.name)
+        self._points[robot.name] = []
+        end = self._sim_clock + max(0.0, active.end - now) + self.settle_time
+        self._busy[robot.name] = max(self._busy.get(robot.name, -math.inf), end)
+        late = max(0.0, now - active.start)
+        self._event(
+            "command", robot=robot.name, points=len(received.times), start=active.start, end=active.end, late=late
+        )
+        text = self._throttle(
+            f"cmd-{robot.name}",
+            f"'{robot.name}': {len(received.times)} points over {received.times[-1]:.2f} s from {active.start:.3f} s"
+            + (f" ({late:.3f} s late: sampled from now on)" if late > 0 else ""),
+        )
+        if text:
+            self.get_logger().info(text)
+
+    def _control(self, running: list[str]) -> None:
+        """One control tick of every running arm's controller: its reference now, and the command for
+        the next tick (JTC's command_next_), which the arm's position targets move towards over the tick."""
+        now = self.now()
+        for name, controller in self._controllers.items():
+            if controller.active is None or name not in running:
+                continue
+            reference = controller.reference(now)
+            command = controller.reference(now + self.control_period)
+            assert reference is not None and command is not None
+            try:
+                self.world.set_command(
+                    name, np.array([0.0, self.control_period]), np.vstack([reference[0], command[0]])
+                )
+            except ValueError as exc:
+                controller.release()
+                self._last_error = f"'{name}' cannot execute its trajectory: {exc}"
+                self.get_logger().error(self._last_error)
+                continue
+            self._publish_controller_state(name, now, reference, command)
+
+    def _publish_controller_state(self, name: str, now: float, reference, command) -> None:
+        from trajectory_msgs.msg import JointTrajectoryPoint
+
+        def point(target, state) -> None:
+            target.positions, target.velocities, target.accelerations = (v.tolist() for v in state)
+
+        pub = self._controller_state_pubs[name]
+        msg = pub.msg_type()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = split_seconds(now)
+        msg.joint_names = list(self._controllers[name].joints)
+        if self.controller_state_type == CONTROL_MSGS_STATE:
+            _, measured = self.world.joint_state(name)
+            point(msg.reference, reference)
+            msg.feedback.positions = measured.tolist()
+            msg.error.positions = (reference[0] - measured).tolist()
+            point(msg.output, command)
+        else:
+            sample = JointTrajectoryPoint()
+            point(sample, reference)
+            msg.points = [sample]
+        pub.publish(msg)
 
     def _on_cmd_vel(self, robot: Robot, msg) -> None:
         try:
@@ -439,7 +609,7 @@ class BridgeNode(Node):
         self._busy[robot.name] = max(self._busy.get(robot.name, -math.inf), self._sim_clock + 0.5 + self.settle_time)
 
     def _start_pending(self) -> None:
-        """Start every received trajectory whose start time has come, part-way if it is late."""
+        """Start every received path whose start time has come, part-way if it is late."""
         if not self._pending:
             return
         now = self.now()
@@ -448,7 +618,6 @@ class BridgeNode(Node):
             if late < 0:
                 continue
             del self._pending[name]
-            cell = self.world.cells[name]
             if late > 0 and len(times) > 1:
                 reference = self._sim_reference(times, states)
                 keep = times > late
@@ -457,8 +626,6 @@ class BridgeNode(Node):
                     states = np.vstack([reference.at(late), states[keep]])
                 else:
                     times, states = np.zeros(1), states[-1:]
-            if self.teleport_to_start and name not in self._moved and hasattr(cell.robot, "reset_joints"):
-                cell.robot.reset_joints(states[0, : len(cell.robot.spec.joints)])  # where this trajectory begins
             try:
                 self.world.set_command(name, times, states)
             except ValueError as exc:
@@ -485,6 +652,8 @@ class BridgeNode(Node):
             self.world.reset(self.task)
             self._pose_arms()
             self._pending.clear()
+            for controller in self._controllers.values():  # the simulation's own control holds the reset pose
+                controller.release()
             self._moved.clear()
             self._points = {n: [] for n in self._points}
             self._demo_ends.clear()
@@ -517,6 +686,8 @@ class BridgeNode(Node):
                 if hasattr(cell.robot, "reset_joints"):  # planning moved the arm; start where the demo starts
                     cell.robot.reset_joints(states[0, : len(cell.robot.spec.joints)])
                 self.world.set_command(name, times, states)
+                if name in self._controllers:  # the demonstrator drives it, not its controller
+                    self._controllers[name].release()
                 self._moved.add(name)
                 self._points[name] = []
                 durations[name] = float(times[-1] - times[0])

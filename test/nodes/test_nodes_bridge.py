@@ -111,12 +111,15 @@ def test_executes_joint_trajectories_by_name_and_ignores_bad_ones(client, bridge
     nan.points[3].positions[0] = float("nan")
     for bad in (trajectory_to(joints[:-1], now[:-1], goal[:-1], 1.0), bad_time, nan, JointTrajectory()):
         pub.publish(bad)
-    # One that ended before the bridge's clock is not executed (no jump to its last point).
+    # One that ended before the bridge's clock is rejected (no jump to its last point), as a JTC does.
     wait_sim(client, 2.0)
     pub.publish(trajectory_to(joints, now, goal, 0.5, stamp=stamp_seconds(latest(client, "/clock").clock) - 1.5))
     time.sleep(0.5)
-    assert bridge.alive() and "ignored a malformed command" in bridge.log()
-    assert "that ended" in bridge.log()
+    log = bridge.log()
+    assert bridge.alive() and "rejected a trajectory for 'grasp_arm'" in log
+    for reason in ("missing ['gripper']", "does not strictly increase", "non-finite", "empty joint names"):
+        assert reason in log, reason
+    assert "ends in the past" in log
     client.clear("/bridge_node/events")
     pub.publish(trajectory_to([joints[i] for i in order], now[order], goal[order], 1.0))
     client.wait_for("/bridge_node/events", 1, predicate=lambda m: '"command"' in m.data)
