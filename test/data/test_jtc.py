@@ -8,6 +8,7 @@ import pytest
 from corr_transfer.data.jtc import (
     ActiveTrajectory,
     ReceivedTrajectory,
+    TrajectoryController,
     check_received,
     from_joint_trajectory,
     hold,
@@ -223,3 +224,22 @@ def test_from_joint_trajectory_refuses_what_it_cannot_carry(names, points, reaso
     with pytest.raises(ValueError) as info:
         from_joint_trajectory(message(names, points), ["a", "b"])
     assert reason in str(info.value)
+
+
+def test_a_controller_replaces_its_trajectory_from_the_reference_it_has():
+    controller = TrajectoryController(["a", "b"])
+    assert controller.reference(0.0) is None
+    # The first trajectory starts from the position given, at rest.
+    assert controller.receive(received([1.0], [[1.0, 0.0]]), 0.0, np.array([0.0, 0.0])) == ""
+    assert np.allclose(controller.reference(0.5)[0], [0.5, 0.0])
+    # A rejected one changes nothing; the reason says why.
+    assert "empty" in controller.receive(received(np.zeros(0), np.zeros((0, 2))), 0.5, np.zeros(2))
+    assert "ends in the past" in controller.receive(received([0.1], [[5.0, 5.0]], stamp=0.2), 0.5, np.zeros(2))
+    assert np.allclose(controller.reference(0.5)[0], [0.5, 0.0])
+    # A replacement starts from the reference (pos, vel) at its arrival, not from the position given.
+    assert controller.receive(received([1.0], [[0.5, 1.0]], [[0.0, 0.0]]), 0.5, np.array([9.0, 9.0])) == ""
+    pos, vel, _ = controller.reference(0.5)
+    assert np.allclose(pos, [0.5, 0.0]) and np.allclose(vel, [1.0, 0.0])
+    assert np.allclose(controller.reference(1.5)[0], [0.5, 1.0])
+    controller.release()
+    assert controller.reference(2.0) is None
