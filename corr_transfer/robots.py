@@ -29,6 +29,9 @@ manipulators
     velocity_limits    {joint: rad/s}: a trajectory faster than this is refused.
     max_start_jump     rad: a trajectory starting further than this from the arm's current
                        joint state (any joint) is refused.
+    joint_state_topic  where the arm's current state is read when it is not its state_topic: a
+                       shared sensor_msgs/JointState topic such as ros2_control's /joint_states
+                       (joint_state_broadcaster), taken by this arm's joint names.
 mobile bases
     cmd_vel_topic      geometry_msgs/TwistStamped velocity commands from the path tracker.
     velocity_limits    {linear: m/s, angular: rad/s} for the tracker.
@@ -61,8 +64,9 @@ _OPTIONAL = (
     "acceleration_limits",
     "max_start_jump",
     "cmd_vel_topic",
+    "joint_state_topic",
 )
-_MANIPULATOR_ONLY = ("controllers",)
+_MANIPULATOR_ONLY = ("controllers", "joint_state_topic")
 _MOBILE_ONLY = ("cmd_vel_topic", "acceleration_limits")
 BASE_LIMIT_KEYS = ("linear", "angular")
 _NAME = re.compile(r"^/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$")
@@ -116,6 +120,12 @@ class Robot:
     acceleration_limits: dict[str, float] = field(default_factory=dict)  # mobile: linear, angular
     max_start_jump: float | None = None
     cmd_vel_topic: str = ""
+    joint_state_topic: str = ""  # manipulators: a shared JointState topic for the current state
+
+    @property
+    def current_state_topic(self) -> str:
+        """Where the robot's current state is read: joint_state_topic when given, else state_topic."""
+        return self.joint_state_topic or self.state_topic
 
     @property
     def dimensions(self) -> tuple[str, ...]:
@@ -163,6 +173,8 @@ class Robot:
             out["max_start_jump"] = self.max_start_jump
         if self.cmd_vel_topic:
             out["cmd_vel_topic"] = self.cmd_vel_topic
+        if self.joint_state_topic:
+            out["joint_state_topic"] = self.joint_state_topic
         return out
 
     def joint_velocity_limits(self) -> list[float]:
@@ -258,6 +270,12 @@ def robot_set_from_dict(data: Any, source: str = "<robot set>") -> RobotSet:
         cmd_vel = entry.get("cmd_vel_topic", "")
         if cmd_vel and (not isinstance(cmd_vel, str) or not _NAME.match(cmd_vel) or not cmd_vel.startswith("/")):
             raise RobotSetError(f"{where}: field 'cmd_vel_topic' must be an absolute topic name, got {cmd_vel!r}")
+        shared = entry.get("joint_state_topic", "")
+        if shared and (not isinstance(shared, str) or not _NAME.match(shared) or not shared.startswith("/")):
+            raise RobotSetError(
+                f"{where}: field 'joint_state_topic' must be an absolute topic name (e.g. /joint_states), "
+                f"got {shared!r}"
+            )
         jump = entry.get("max_start_jump")
         if jump is not None and (
             isinstance(jump, bool) or not isinstance(jump, (int, float)) or not math.isfinite(jump) or jump <= 0
@@ -282,6 +300,7 @@ def robot_set_from_dict(data: Any, source: str = "<robot set>") -> RobotSet:
                 ),
                 max_start_jump=None if jump is None else float(jump),
                 cmd_vel_topic=cmd_vel,
+                joint_state_topic=shared,
             )
         )
     names = [r.name for r in robots]
@@ -300,6 +319,12 @@ def robot_set_from_dict(data: Any, source: str = "<robot set>") -> RobotSet:
             raise RobotSetError(
                 f"{source}: robot '{name}': output topic {topic} (a controller's or cmd_vel_topic) "
                 f"is used twice, or is also a state_topic or command_topic"
+            )
+    commands = {r.command_topic for r in robots} | {t for _, t in outputs}
+    for robot in robots:
+        if robot.joint_state_topic in commands:
+            raise RobotSetError(
+                f"{source}: robot '{robot.name}': joint_state_topic {robot.joint_state_topic} is also a command topic"
             )
     return RobotSet(tuple(robots))
 

@@ -73,6 +73,59 @@ def io(client, node):
     return pub
 
 
+class TargetStates:
+    """The targets' current states, published at `rate` Hz stamped now (as a robot's joint_state_broadcaster
+    and odometry do), from a thread: transfer_node requires a fresh current state by default. Each starts
+    where the synthetic demonstrations start; `set` moves one, `stop` silences one."""
+
+    def __init__(self, client, rate: float = 20.0) -> None:
+        import threading
+
+        from nav_msgs.msg import Odometry
+        from sensor_msgs.msg import JointState
+
+        from corr_transfer.nodes.common import SENSOR
+
+        start = synthetic.demonstrate(synthetic.tasks(1, seed=42)[0]).trajectories
+        self.states = {"arm3": start["arm3"].states[0], "base": start["base"].states[0]}
+        self._pubs = {
+            "arm3": client.publisher("/arm3/joint_states", JointState, SENSOR),
+            "base": client.publisher("/base/odom", Odometry, SENSOR),
+        }
+        self._period = 1.0 / rate
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def set(self, robot: str, state) -> None:
+        self.states[robot] = state
+
+    def stop(self, robot: str) -> None:
+        self.states.pop(robot, None)
+
+    def _run(self) -> None:
+        from ros_helpers import odometry
+
+        while not self._done.wait(self._period):
+            for robot, state in list(self.states.items()):
+                if robot == "arm3":
+                    self._pubs[robot].publish(joint_state(["j1", "j2", "j3"], state, time.time()))
+                else:
+                    self._pubs[robot].publish(odometry(*state, time.time()))
+
+    def close(self) -> None:
+        self._done.set()
+        self._thread.join(2)
+
+
+@pytest.fixture(scope="module")
+def targets(client, node):
+    """TargetStates for the module's node."""
+    states = TargetStates(client)
+    yield states
+    states.close()
+
+
 def demo_states(task_index: int = 0, every: int = 4):
     """A new task instance for arm2: (stamps, states), thinned to keep the test quick.
 

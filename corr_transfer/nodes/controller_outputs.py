@@ -5,7 +5,10 @@ each controller last answered.
 
 A controller's result is kept per action for /diagnostics; `failure` says when the latest goal of a
 target's controllers failed (aborted, rejected, canceled by someone else). `cancel_goals` cancels the
-goals still executing, as a node that stops driving an arm must.
+goals still executing, as a node that stops driving an arm must; `hold` sends a trajectory that stops
+an arm where it is on the topics (Jazzy's joint_trajectory_controller rejects an empty trajectory, so a
+one-point trajectory is how a topic client stops it). `unready` says why a target's outputs would go
+nowhere (no subscriber on a topic, no action server), so that a send is a failure, not a silent loss.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from corr_transfer.robots import MOBILE, Robot
 
 # Latest results of a controller's goal that mean the arm did not do what was sent.
 FAILED = ("aborted", "canceled", "goal rejected")
+HOLD_TIME = 0.2  # s: a hold trajectory's one point is this far after its receipt (JTC needs > 0 to interpolate)
 
 
 def std_message(robot: Robot, std: np.ndarray):
@@ -36,20 +40,57 @@ def std_message(robot: Robot, std: np.ndarray):
 
 
 def controller_part(types, robot: Robot, controller, msg):
-    """The controller's joints of a full JointTrajectory (same header and timing)."""
+    """The controller's joints of a full JointTrajectory (same header, timing, and velocities and
+    accelerations where the full one has them)."""
     columns = [robot.joints.index(j) for j in controller.joints]
     empty = types.float_array([])
+
+    def part(values):
+        return types.float_array([values[i] for i in columns]) if len(values) else empty
+
     points = [
         types.JointTrajectoryPoint(
-            positions=[p.positions[i] for i in columns],
-            velocities=empty,
-            accelerations=empty,
+            positions=part(p.positions),
+            velocities=part(p.velocities),
+            accelerations=part(p.accelerations),
             effort=empty,
             time_from_start=p.time_from_start,
         )
         for p in msg.points
     ]
     return types.JointTrajectory(header=msg.header, joint_names=list(controller.joints), points=points)
+
+
+def command_message(types, robot: Robot, trajectory, start_seconds: float):
+    """build_command's message, its JointTrajectory points carrying the trajectory's velocities and
+    accelerations when it has them (a SplicedTrajectory): JTC then interpolates quintically between
+    points instead of giving piecewise-constant feed-forward velocities."""
+    msg = build_command(types, robot, trajectory, start_seconds)
+    velocities = getattr(trajectory, "velocities", None)
+    accelerations = getattr(trajectory, "accelerations", None)
+    if robot.kind == MOBILE or velocities is None or np.shape(velocities) != np.shape(trajectory.mean):
+        return msg
+    for point, v, a in zip(msg.points, np.asarray(velocities).tolist(), np.asarray(accelerations).tolist()):
+        point.velocities = types.float_array(v)
+        point.accelerations = types.float_array(a)
+    return msg
+
+
+def hold_message(types, robot: Robot, position: np.ndarray):
+    """One point at `position`, at rest, HOLD_TIME after receipt (stamp 0: JTC starts it on receipt)."""
+    from corr_transfer.data.states import split_seconds
+
+    sec, nsec = split_seconds(HOLD_TIME)
+    zero = types.float_array([0.0] * len(robot.joints))
+    point = types.JointTrajectoryPoint(
+        positions=types.float_array([float(x) for x in position]),
+        velocities=zero,
+        accelerations=zero,
+        effort=types.float_array([]),
+        time_from_start=types.Duration(sec=sec, nanosec=nsec),
+    )
+    header = types.Header(stamp=types.Time(sec=0, nanosec=0), frame_id="")
+    return types.JointTrajectory(header=header, joint_names=list(robot.joints), points=[point])
 
 
 class ControllerOutputs:
@@ -100,9 +141,50 @@ class ControllerOutputs:
         """The publisher of a base's cmd_vel_topic, or None."""
         return self._pubs.get((robot.cmd_vel_topic, "cmd_vel")) if robot.cmd_vel_topic else None
 
+    def unready(self, robot: Robot) -> str:
+        """Why the robot's trajectory would reach no controller ('' when each output has a receiver): a
+        controller topic (or, without controllers, the command_topic) nothing subscribes to, or an action
+        server that is not ready. A joint_trajectory_controller that is not active drops what it gets."""
+        missing = []
+        if not robot.controllers:
+            pub = self._pubs.get((robot.command_topic, robot.command_type))
+            if pub is not None and pub.get_subscription_count() == 0:
+                missing.append(f"nothing subscribes to {robot.command_topic}")
+        for controller in robot.controllers:
+            client = self._clients.get(controller.action_name)
+            if client is not None:
+                if not client.server_is_ready():
+                    self.results[controller.action_name] = "no action server"
+                    missing.append(f"no action server on {controller.action_name}")
+                continue
+            pub = self._pubs.get((controller.trajectory_topic, "controller"))
+            if pub is not None and pub.get_subscription_count() == 0:
+                missing.append(f"nothing subscribes to {controller.trajectory_topic}")
+        if not missing:
+            return ""
+        return "; ".join(missing) + " (is its controller loaded and active?)"
+
+    def hold(self, robot: Robot, position: np.ndarray) -> list[str]:
+        """Stop an arm at `position` on its command_topic and every controller topic (not the actions:
+        cancel_goals stops those, and a controller holds where a cancelled goal left it); returns where."""
+        if robot.kind == MOBILE:
+            return []
+        msg = hold_message(self._types, robot, position)
+        where = []
+        pub = self._pubs.get((robot.command_topic, robot.command_type))
+        if pub is not None:
+            pub.publish(msg)
+            where.append(robot.command_topic)
+        for controller in robot.controllers:
+            pub = self._pubs.get((controller.trajectory_topic, "controller"))
+            if pub is not None:
+                pub.publish(controller_part(self._types, robot, controller, msg))
+                where.append(controller.trajectory_topic)
+        return where
+
     def publish(self, robot: Robot, trajectory, start_seconds: float) -> list[str]:
         """Send one target's trajectory to its command_topic, its std and its controllers; returns where."""
-        msg = build_command(self._types, robot, trajectory, start_seconds)
+        msg = command_message(self._types, robot, trajectory, start_seconds)
         self._pubs[(robot.command_topic, robot.command_type)].publish(msg)
         where = [robot.command_topic]
         std_pub = self._pubs.get((f"~/{robot.name}/std", "std"))

@@ -30,7 +30,8 @@ from corr_transfer.data.states import (
     state_from_message,
     unwrap_yaw,
 )
-from corr_transfer.data.trajectory import GeneratedTrajectory, build_command
+from corr_transfer.data.trajectory import GeneratedTrajectory
+from corr_transfer.nodes.controller_outputs import command_message
 from corr_transfer.robots import MOBILE, Robot
 
 PACKAGE = "corr_transfer_interfaces"
@@ -293,7 +294,7 @@ def target_trajectory(
     corr_transfer.nodes.common.ros_types(); `std` the trajectory whose std to report (default: it)."""
     out = iface.msg.TargetTrajectory(robot=robot.name, kind=robot.kind, note=note, refused=trajectory is None)
     if trajectory is not None:
-        command = build_command(types, robot, trajectory, start_seconds)
+        command = command_message(types, robot, trajectory, start_seconds)  # what is sent: with velocities
         if robot.kind == MOBILE:
             out.path = command
         else:

@@ -139,8 +139,9 @@ from rclpy.qos import HistoryPolicy, QoSProfile
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from corr_transfer.data.approach import check_velocities, start_from
+from corr_transfer.data.approach import check_velocities, hold, splice
 from corr_transfer.data.conditioning import nearest_indices, parse_names, parse_phases, parse_weights
+from corr_transfer.data.jtc import ActiveTrajectory, ReceivedTrajectory, check_received
 from corr_transfer.data.limits import check_trajectory
 from corr_transfer.data.states import StateError, stamp_seconds, state_from_message, unwrap_yaw
 from corr_transfer.model.checkpoint import ModelFileError
@@ -169,13 +170,27 @@ from corr_transfer.nodes.common import (
     run,
     wall_timer,
 )
-from corr_transfer.nodes.controller_outputs import ControllerOutputs
+from corr_transfer.nodes.controller_outputs import HOLD_TIME, ControllerOutputs
 from corr_transfer.nodes.observation_streams import ObservationBuffer, SourceStream, TargetState, spread, stamp_problem
 from corr_transfer.nodes.transfer_parameters import MAX_POINTS, SOURCE_PARAMETERS
 from corr_transfer.robots import MOBILE, Robot, RobotSet, RobotSetError, load_robot_set
 
 NAME = "transfer_node"
 CANCEL_WAIT = 1.0  # s a shutting-down node waits for its controllers to confirm a cancel
+
+
+def prediction(trajectory, origin: float):
+    """A reference sampler that is the prediction itself (times after `origin`): for a target whose state is
+    unknown and not required, the trajectory then starts at the prediction."""
+
+    def sample(t: float):
+        rel = np.clip(t - origin, trajectory.times[0], trajectory.times[-1])
+        pos = np.array(
+            [np.interp(rel, trajectory.times, trajectory.mean[:, d]) for d in range(trajectory.mean.shape[1])]
+        )
+        return pos, np.zeros_like(pos), np.zeros_like(pos)
+
+    return sample
 
 
 def on_device(model, device: str):
@@ -203,7 +218,8 @@ class TransferNode(LifecycleNode):
         self._streams: dict[str, SourceStream] = {}  # source robot -> its observations, in the sources' order
         self._capacity = ObservationBuffer(self.buffer_size).capacity  # each source's
         self._online_origin: float | None = None
-        self._start_states: dict[str, np.ndarray | None] = {}
+        # robot -> the last trajectory sent to it, as its controller samples it: where the next one starts
+        self._sent: dict[str, ActiveTrajectory] = {}
         self._reset()  # the rest of the per-task state, as a reset leaves it
         self._target_subs: dict[str, object] = {}
         self._current: dict[str, TargetState] = {}
@@ -300,6 +316,7 @@ class TransferNode(LifecycleNode):
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.lifecycle = "active"
+        self._sent = {}  # while inactive someone else may have moved the robots: start from their states
         self._setup_inputs(resubscribe=True)
         self._lifecycle_timers = [
             self.create_timer(1.0 / max(self.online_rate, 1e-3), self._online_tick),
@@ -338,6 +355,7 @@ class TransferNode(LifecycleNode):
     def _stop_output(self, why: str) -> list:
         """No subscriptions, timers or trajectories any more; every base this node drives stopped, every
         controller goal still executing cancelled (returns the cancel futures)."""
+        self._send_holds(why)
         self.lifecycle = "inactive"
         for timer in self._lifecycle_timers:
             self.destroy_timer(timer)
@@ -345,7 +363,33 @@ class TransferNode(LifecycleNode):
         self._bases.stop(why, self.robot_set, force=True)
         cancels = self._outputs.cancel_goals(why)
         self._teardown_inputs()
+        self._sent = {}
         return cancels
+
+    def _send_holds(self, why: str) -> list[str]:
+        """Stop every arm this node sent a trajectory to: a one-point trajectory, at rest HOLD_TIME after
+        receipt, where its reference would come to rest decelerating evenly from where it is now (as
+        `data/jtc.py` samples the last trajectory). Returns what was sent, for the log and the response."""
+        if self.robot_set is None:
+            return []
+        now, said = self._now(), []
+        for name, sent in list(self._sent.items()):
+            if name not in self.robot_set or self.robot_set[name].kind == MOBILE:
+                continue
+            robot = self.robot_set[name]
+            pos, vel, acc = sent.sample(now)
+            stop = pos + 0.5 * HOLD_TIME * vel
+            where = self._outputs.hold(robot, stop)
+            if not where:
+                continue
+            zero = np.zeros_like(stop)
+            received = ReceivedTrajectory(0.0, np.array([HOLD_TIME]), stop[None, :], zero[None, :], zero[None, :])
+            self._sent[name] = ActiveTrajectory(received, now, (pos, vel, acc))
+            self._last_outputs[name] = f"held ({why}) on {', '.join(where)}"
+            said.append(f"{name} held on {', '.join(where)}")
+        if said:
+            self.get_logger().info(f"{why}: {'; '.join(said)}")
+        return said
 
     def _unload(self, why: str) -> None:
         self._teardown_inputs()
@@ -358,6 +402,7 @@ class TransferNode(LifecycleNode):
         self.model, self.robot_set = None, None
         self.model_error = "not configured"
         self.lifecycle = "unconfigured"
+        self._sent = {}
         self._reset()
 
     def close(self) -> None:
@@ -365,6 +410,7 @@ class TransferNode(LifecycleNode):
         waiting a moment for the controllers to confirm."""
         if self.lifecycle != "active":
             return
+        self._send_holds("shutting down")
         self._bases.stop("shutting down", self.robot_set, force=True)
         cancels = self._outputs.cancel_goals("shutting down")
         if cancels:
@@ -543,7 +589,7 @@ class TransferNode(LifecycleNode):
                 )
         wanted = {r.name: r for r in self._targets()}
         for name in list(self._target_subs):
-            if name not in wanted or self._target_subs[name][0] != wanted[name].state_topic:
+            if name not in wanted or self._target_subs[name][0] != wanted[name].current_state_topic:
                 self.destroy_subscription(self._target_subs.pop(name)[1])
                 self._current.pop(name, None)
         qos = QoSProfile(
@@ -553,11 +599,11 @@ class TransferNode(LifecycleNode):
             if name not in self._target_subs:
                 sub = self.create_subscription(
                     message_class(robot.state_type),
-                    robot.state_topic,
+                    robot.current_state_topic,
                     lambda msg, r=robot: self._on_target_state(r, msg),
                     qos,
                 )
-                self._target_subs[name] = (robot.state_topic, sub)
+                self._target_subs[name] = (robot.current_state_topic, sub)
 
     def _teardown_inputs(self) -> None:
         for stream in self._streams.values():
@@ -595,7 +641,6 @@ class TransferNode(LifecycleNode):
     def _reset(self) -> int:
         count = sum(stream.clear() for stream in self._streams.values())
         self._online_origin = None
-        self._start_states = {}
         self._counts.reset_skips()
         self._dirty = False
         return count
@@ -603,6 +648,7 @@ class TransferNode(LifecycleNode):
     def _on_clock_jump(self, jump: TimeJump) -> None:
         count = self._reset()
         self._current.clear()  # the old world's states and times mean nothing now
+        self._sent = {}
         self._bases.stop("the clock jumped back", self.robot_set)
         self.get_logger().warning(
             f"the clock jumped back by {-jump.delta.nanoseconds * 1e-9:.3f} s (simulation "
@@ -657,9 +703,11 @@ class TransferNode(LifecycleNode):
         try:
             stamp, state = state_from_message(robot, msg)
         except Exception as exc:  # StateError, or anything a malformed message causes: skip it
+            if robot.joint_state_topic and isinstance(exc, StateError) and exc.kind == "missing joints":
+                return  # a shared topic carries other robots' joints too
             text = self._throttle(
                 f"target-{robot.name}",
-                f"skipped a message on {robot.state_topic} (current state of '{robot.name}'): {exc}",
+                f"skipped a message on {robot.current_state_topic} (current state of '{robot.name}'): {exc}",
             )
             if text:
                 self.get_logger().warning(text)
@@ -680,25 +728,38 @@ class TransferNode(LifecycleNode):
     def _current_state(self, robot: Robot) -> tuple[np.ndarray | None, str]:
         """The target's current state, or None and why it is not known."""
         entry = self._current.get(robot.name)
+        topic = robot.current_state_topic
         if entry is None:
-            return None, f"no current state of '{robot.name}' on {robot.state_topic} yet"
+            sub = self._target_subs.get(robot.name)
+            quiet = sub is not None and sub[1].get_publisher_count() == 0
+            hint = ""
+            if quiet:
+                hint = " (nothing publishes on it" + (
+                    "; ros2_control's joint_state_broadcaster publishes /joint_states: name it as the robot "
+                    "set's joint_state_topic)"
+                    if robot.kind != MOBILE and not robot.joint_state_topic
+                    else ")"
+                )
+            return None, f"no current state of '{robot.name}' on {topic} yet{hint}"
         age = self._now() - entry.stamp
         if 0 < self.max_state_age < age:
             return None, (
-                f"the current state of '{robot.name}' on {robot.state_topic} is {age:.2f} s old "
+                f"the current state of '{robot.name}' on {topic} is {age:.2f} s old "
                 f"(max_state_age {self.max_state_age:g} s)"
             )
         return entry.state, ""
 
-    def _start_state(self, robot: Robot, online: bool) -> tuple[np.ndarray | None, str]:
-        """Where this target's trajectory starts: its current state, or (online republications) its state at
-        the first publication since the reset, as the trajectory's start time stays the same."""
-        if online and robot.name in self._start_states:
-            return self._start_states[robot.name], ""
+    def _reference(self, robot: Robot):
+        """(sampler of where the target's controller reference is, whether that is its current state, why
+        neither is known): the last trajectory sent to it, as its controller samples it, else a hold at its
+        current state, else (None, False, why)."""
+        sent = self._sent.get(robot.name)
+        if sent is not None:
+            return sent.sample, False, ""
         state, why = self._current_state(robot)
-        if online:
-            self._start_states[robot.name] = state
-        return state, why
+        if state is None:
+            return None, False, why
+        return hold(state), True, ""
 
     def _not_active(self) -> str:
         why = f"{NAME} is {self.lifecycle}" + (f" ({self.model_error})" if self.model_error else "")
@@ -751,15 +812,19 @@ class TransferNode(LifecycleNode):
         silent = [f"'{n}'" for n, s in self._streams.items() if not len(s.buffer)]
         if silent:
             used[-1] += f" (none of {', '.join(silent)} since the last reset: left out)"
+        # Where the prediction's time line starts (origin) and the message's stamp: each republication is
+        # stamped now and spliced onto the last trajectory, on the time line of the first publication (or
+        # of the source's first observation), so the targets keep one time line without a step.
+        now = self._now()
         if online and self.online_start == "first_observation":
-            start_seconds = min(float(s.t0) for s in held)
-        elif online and self._online_origin is not None:
-            start_seconds = self._online_origin
+            origin, stamp = min(float(s.t0) for s in held), now
+        elif self._online_origin is not None:  # also ~/condition after online publications: the same run
+            origin, stamp = self._online_origin, now
         else:
-            start_seconds = self._now() + self.start_delay
+            origin = stamp = now + self.start_delay
             if online:
-                self._online_origin = start_seconds
-        _, published, notes = self._check_and_send(self._targets(), trajectories, start_seconds, online)
+                self._online_origin = origin
+        _, published, notes = self._check_and_send(self._targets(), trajectories, origin, stamp)
         took = self._count_conditioning(start)
         self._dirty = False
         text = (
@@ -771,18 +836,23 @@ class TransferNode(LifecycleNode):
         return bool(published), text
 
     def _check_and_send(
-        self, targets: list[Robot], trajectories: dict, start_seconds: float, online: bool = False, publish: bool = True
+        self, targets: list[Robot], trajectories: dict, origin: float, stamp: float, publish: bool = True
     ) -> tuple[dict, list[str], list[str]]:
-        """Each target's generated trajectory checked (`_checked`: from its current state, limits,
-        velocities) and, with `publish`, sent everywhere it goes: the one path of ~/condition, online
-        mode and ~/condition_observations. Returns ({robot: (trajectory to send or None, notes)},
-        [what was published / would be sent], [notes prefixed by the robot])."""
+        """Each target's generated trajectory (its times after `origin`) checked and spliced (`_checked`)
+        into a trajectory stamped `stamp` and, with `publish`, sent everywhere it goes, unless nothing
+        would receive it: the one path of ~/condition, online mode and ~/condition_observations. Returns
+        ({robot: (trajectory to send or None, notes)}, [what was published / would be sent], [notes
+        prefixed by the robot])."""
         outcomes, published, notes = {}, [], []
         for target in targets:
             trajectory = trajectories.get(target.name)
             if trajectory is None:
                 continue
-            trajectory, said = self._checked(target, trajectory, online)
+            trajectory, said, reference = self._checked(target, trajectory, origin, stamp)
+            if trajectory is not None and publish:
+                unready = self._outputs.unready(target)
+                if unready:
+                    trajectory, said = None, said + [f"not sent: {unready}"]
             outcomes[target.name] = (trajectory, said)
             notes += [f"{target.name} {note}" for note in said]
             if trajectory is None:
@@ -794,43 +864,57 @@ class TransferNode(LifecycleNode):
                 f"{float(np.mean(trajectory.std)):.3g}"
             )
             if publish:
-                where = self._publish_trajectory(target, trajectory, start_seconds)
+                where = self._publish_trajectory(target, trajectory, stamp)
+                self._remember(target, trajectory, stamp, reference)
                 self._last_outputs[target.name] = f"published on {where}"
                 published.append(f"{target.name} on {where} ({shape})")
             else:
                 published.append(f"{target.name} ({shape})")
         return outcomes, published, notes
 
+    def _remember(self, robot: Robot, trajectory, stamp: float, reference) -> None:
+        """Keep what was sent as the controller will sample it: it arrives about now, from the reference."""
+        now = self._now()
+        received = ReceivedTrajectory(
+            stamp, trajectory.times, trajectory.mean, trajectory.velocities, trajectory.accelerations
+        )
+        self._sent[robot.name] = ActiveTrajectory(received, now, reference(now))
+
     def _count_conditioning(self, start: float) -> float:
         """Count a conditioning that began at perf_counter() `start`; returns its duration (ms)."""
         return self._counts.count_conditioning(start, self._now())
 
-    def _checked(self, robot: Robot, trajectory, online: bool):
-        """(the trajectory to send or None, [what was changed, or last, why it was refused])."""
-        notes = []
-        current, why = self._start_state(robot, online)
-        if current is None:
-            if self.require_current_state:
-                return None, [f"refused: {why} (require_current_state)"]
-            notes.append(f"starts at the generated start, unchecked: {why}")
-        else:
-            start = start_from(robot, trajectory, current, self.approach_time)
-            if start.refused:
-                return None, [start.note]
-            trajectory = start.trajectory
-            if start.note:
-                notes.append(start.note)
+    def _checked(self, robot: Robot, trajectory, origin: float, stamp: float):
+        """(the trajectory to send or None, [what was changed, or last, why it was refused], the reference
+        it starts from). The prediction is checked against the joint limits, then spliced onto where the
+        controller's reference will be at its first point (`_reference`; data/approach.py `splice`), then
+        checked against the velocity limits, and against what a joint_trajectory_controller accepts."""
         check = check_trajectory(robot, trajectory, self.limit_policy)
         if check.refused:
-            return None, notes + [check.note]
-        if check.note:
-            notes.append(check.note)
-        too_fast = check_velocities(robot, check.trajectory)
+            return None, [check.note], None
+        notes = [check.note] if check.note else []
+        reference, from_state, why = self._reference(robot)
+        if reference is None:
+            if self.require_current_state:
+                return None, notes + [f"refused: {why} (require_current_state)"], None
+            notes.append(f"starts at the generated start, unchecked: {why}")
+            reference = prediction(check.trajectory, origin)
+        spliced = splice(
+            robot, check.trajectory, origin, stamp, reference, self.lead_time, self.approach_time, from_state
+        )
+        if spliced.trajectory is None:
+            return None, notes + [spliced.note], None
+        if spliced.note:
+            notes.append(spliced.note)
+        out = spliced.trajectory
+        too_fast = check_velocities(robot, out)
         if too_fast:
-            return None, notes + [
-                too_fast + (f" (approach_time {self.approach_time:g} s)" if current is not None else "")
-            ]
-        return check.trajectory, notes
+            return None, notes + [too_fast + f" (approach_time {self.approach_time:g} s)"], None
+        received = ReceivedTrajectory(stamp, out.times, out.mean, out.velocities, out.accelerations)
+        rejected = check_received(received, robot.state_size)
+        if rejected:  # a bug here, not a bad input: never send what the controller would drop
+            return None, notes + [f"refused: a joint_trajectory_controller would reject it: {rejected}"], None
+        return out, notes, reference
 
     def _publish_trajectory(self, robot: Robot, trajectory, start_seconds: float) -> str:
         """Send one target's trajectory everywhere it goes; returns where, for the response."""
@@ -859,7 +943,13 @@ class TransferNode(LifecycleNode):
 
     def _srv_reset(self, request, response):
         count = self._reset()
-        response.success, response.message = True, f"forgot {count} observation(s); the next one is phase 0"
+        held = self._send_holds("reset") if self.lifecycle == "active" else []
+        self._sent = {}  # held still: the next trajectory starts from the targets' current states
+        self._bases.stop("reset", self.robot_set)
+        response.success, response.message = (
+            True,
+            f"forgot {count} observation(s); the next one is phase 0" + (f"; {'; '.join(held)}" if held else ""),
+        )
         self.get_logger().info(f"~/reset: {response.message}")
         return response
 
@@ -950,7 +1040,7 @@ class TransferNode(LifecycleNode):
         )
         targets = [self.robot_set[n] for n in condition.targets]
         outcomes, done, notes = self._check_and_send(
-            targets, generated, start_seconds, online=False, publish=bool(request.publish)
+            targets, generated, start_seconds, start_seconds, publish=bool(request.publish)
         )
         trajectories = []
         for robot in targets:

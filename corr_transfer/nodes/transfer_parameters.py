@@ -130,15 +130,24 @@ def declare_parameters(node) -> dict:
     )
     p(
         "require_current_state",
-        False,
-        "refuse a target's trajectory while its current state is unknown (false: publish it as generated, and say so)",
+        True,
+        "refuse a target's first trajectory while its current state is unknown (false: start it at the "
+        "generated start, and say so; a real controller's reference then jumps there)",
     )
     p(
         "max_state_age",
-        0.0,
+        1.0,
         "a target state stamped more than this many seconds before the node's clock "
         "counts as unknown (0: the latest one counts, however old)",
         minimum=0.0,
+    )
+    p(
+        "lead_time",
+        0.1,
+        "seconds from publishing a trajectory to its first point: time for it to reach the controller, "
+        "which interpolates from its reference to that point (must be > 0)",
+        minimum=0.001,
+        maximum=10.0,
     )
     p(
         "odom_timeout",

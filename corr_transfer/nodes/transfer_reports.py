@@ -127,6 +127,8 @@ def status_record(snap: Snapshot, counts: Counters) -> tuple[dict, dict]:
         "lag_s": stats(lags),
         "condition_ms": stats(times),
         "error": snap.model_error,
+        # What the last ~/condition, online conditioning or Condition request did, or why not (a refusal's reason).
+        "last_result": counts.last_result[:1000],
     }
     typed = {
         **record,
@@ -200,7 +202,11 @@ def diagnostics(snap: Snapshot, counts: Counters, targets: list[TargetReport]) -
             values["tracker note"] = t.tracker_note
             values["cmd_vel (v, w)"] = f"{t.tracker.v:.3f} {t.tracker.w:.3f}"
         values.update(t.controller_results)
-        warn = t.output.startswith("refused") or "stopped: no odometry" in t.tracker_note or t.controller_failure
+        warn = (
+            t.output.startswith(("refused", "not sent"))
+            or "stopped: no odometry" in t.tracker_note
+            or t.controller_failure
+        )
         message = t.why or t.output[:200]
         if t.controller_failure:
             message = f"{t.controller_failure}; {message}"[:200]

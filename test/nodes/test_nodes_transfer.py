@@ -28,6 +28,24 @@ from ros_helpers import (
 from transfer_fixtures import NODE, SOURCE, demo_states, publish_demo, reset
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _target_states(targets, client, tmp_path_factory):
+    """Every target's current state streams (the node requires one by default), and the robot set lets
+    the tiny test models' predicted starts (up to about 0.5 rad and 0.8 m from the demonstrated start
+    after 60 training steps) be approached instead of refused by the default max_start_jump."""
+    robots = loose_robots(tmp_path_factory.mktemp("robots") / "loose.yaml")
+    assert client.set_parameters(NODE, robots=str(robots))[0].successful
+    yield robots
+
+
+def loose_robots(path, **extra):
+    """The synthetic robot set with a max_start_jump the tiny test models' starts stay within."""
+    keys = {"arm2": {"max_start_jump": 3.0}, "arm3": {"max_start_jump": 3.0}, "base": {"max_start_jump": 5.0}}
+    for robot, more in extra.items():
+        keys[robot] = {**keys.get(robot, {}), **more}
+    return synthetic_robots_file(path, **keys)
+
+
 def test_condition_without_observations_says_why(client, io):
     reset(client)
     r = client.trigger(f"/{NODE}/condition")
@@ -35,7 +53,7 @@ def test_condition_without_observations_says_why(client, io):
     assert "no observations" in r.message and "/arm2/joint_states" in r.message
 
 
-def test_condition_publishes_every_target_with_std(client, io, models, node):
+def test_condition_publishes_every_target_with_std(client, io, models, node, targets):
     reset(client)
     stamps, states = demo_states()
     publish_demo(client, io, stamps, states)
@@ -47,25 +65,40 @@ def test_condition_publishes_every_target_with_std(client, io, models, node):
     expected = model.transfer(SOURCE, model.phase_of(SOURCE, stamps - stamps[0]), states, points=50)
     arm3 = client.wait_for("/arm3/joint_trajectory")[-1]
     times, values = command_to_arrays(model.robots["arm3"], arm3)
-    assert len(times) == 50 and np.all(np.diff(times) > 0)
+    # From where the arm is (its first point, 0.1 s out: lead_time), joining the prediction within
+    # approach_time (1 s), and the prediction's own points from then on, ending at rest.
+    # The prediction's point at 0 s gives way to the first point: 49 of the 50.
+    assert len(times) == 49 and times[0] == pytest.approx(0.1) and np.all(np.diff(times) > 0)
     assert times[-1] == pytest.approx(model.durations["arm3"], rel=1e-3)
-    assert np.allclose(values, expected["arm3"].mean, atol=0.05)
+    assert np.allclose(values[0], targets.states["arm3"], atol=1e-9)
+    joined = times > 1.1
+    assert np.allclose(values[joined], at_times(expected["arm3"], times[joined]), atol=0.05)
+    assert all(len(p.velocities) == 3 and len(p.accelerations) == 3 for p in arm3.points)
+    assert list(arm3.points[-1].velocities) == [0.0] * 3
     base = client.wait_for("/base/plan")[-1]
-    _, base_values = command_to_arrays(model.robots["base"], base)
-    assert np.allclose(base_values[:, :2], expected["base"].mean[:, :2], atol=0.1)
+    base_times, base_values = command_to_arrays(model.robots["base"], base)
+    late = base_times > 1.1
+    assert np.allclose(base_values[late, :2], at_times(expected["base"], base_times[late])[:, :2], atol=0.1)
     # The uncertainty on its own topic, of a type no controller executes: rows are the command's points.
     std = client.wait_for(f"/{NODE}/arm3/std")[-1]
-    assert [(d.label, d.size) for d in std.layout.dim] == [("points", 50), ("j1,j2,j3", 3)]
-    std_values = np.array(std.data).reshape(50, 3)
-    assert np.all(std_values > 0) and np.allclose(std_values, expected["arm3"].std, rtol=0.2, atol=0.01)
+    assert [(d.label, d.size) for d in std.layout.dim] == [("points", 49), ("j1,j2,j3", 3)]
+    std_values = np.array(std.data).reshape(49, 3)
+    expected_std = at_times(expected["arm3"], times, "std")
+    assert np.all(std_values > 0) and np.allclose(std_values, expected_std, rtol=0.2, atol=0.01)
     base_std = client.wait_for(f"/{NODE}/base/std")[-1]
-    assert base_std.layout.dim[1].label == "x,y,yaw" and len(base_std.data) == 150
+    assert base_std.layout.dim[1].label == "x,y,yaw" and len(base_std.data) == 3 * len(base_times)
     # Nothing is published on the old <command_topic>/std, which carried the command's own type.
     assert not client.node.get_publishers_info_by_topic("/arm3/joint_trajectory/std")
     # ~/reset forgets: conditioning again has nothing to work with.
     reset(client)
     r = client.trigger(f"/{NODE}/condition")
     assert not r.success and "no observations" in r.message
+
+
+def at_times(trajectory, times, field="mean"):
+    """A generated trajectory's mean (or std) at `times` (s from its start), interpolated."""
+    values = getattr(trajectory, field)
+    return np.column_stack([np.interp(times, trajectory.times, values[:, d]) for d in range(values.shape[1])])
 
 
 def test_late_subscriber_gets_the_latched_trajectory(client, io):
@@ -113,19 +146,27 @@ def test_online_mode_publishes_without_a_service_call(client, io, node, mode):
     assert all(r.successful for r in client.set_parameters(NODE, online=True, online_start=mode))
     try:
         stamps, states = demo_states(3)
+        stamps = stamps - stamps[0] + time.time() - 0.5  # the source started just now: arm3's 5 s lie ahead
         publish_demo(client, io, stamps[:5], states[:5])
         first = client.wait_for("/arm3/joint_trajectory")
         publish_demo(client, io, stamps[5:], states[5:])
         time.sleep(1.0)
         msgs = client.wait_for("/arm3/joint_trajectory")
         assert len(msgs) >= 2 and first
-        # Republications after a reset share one start, so the targets follow one time line.
-        starts = {m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in msgs}
-        assert len(starts) == 1
-        if mode == "first_observation":
-            assert abs(starts.pop() - stamps[0]) < 1e-6
+
+        # Each republication is stamped when it is sent and spliced onto the last one, on one time line
+        # since the reset: every one ends (stamp + last time_from_start) at the same time.
+        def seconds(t):
+            return t.sec + t.nanosec * 1e-9
+
+        starts = [seconds(m.header.stamp) for m in msgs]
+        ends = [seconds(m.header.stamp) + seconds(m.points[-1].time_from_start) for m in msgs]
+        assert np.all(np.diff(starts) > 0) and max(ends) - min(ends) < 1e-6, ends
+        assert all(seconds(m.points[0].time_from_start) > 0 for m in msgs)
+        if mode == "first_observation":  # the source's first observation, plus arm3's 5 s
+            assert abs(ends[0] - (stamps[0] + 5.0)) < 1e-6
         else:  # the node's clock when it first published (wall time here)
-            assert abs(starts.pop() - time.time()) < 60.0
+            assert abs(ends[0] - 5.0 - time.time()) < 60.0
     finally:
         assert all(r.successful for r in client.set_parameters(NODE, online=False))
     assert not client.set_parameters(NODE, online_start="whenever")[0].successful
@@ -166,8 +207,10 @@ def test_model_swap_by_parameter_and_reload(client, io, models, node):
     averaged = client.wait_for("/arm3/joint_trajectory")[-1]
     ensemble = ModelEnsemble([load_model(m) for m in models])
     expected = ensemble.transfer(SOURCE, ensemble.phase_of(SOURCE, stamps - stamps[0]), states, points=50)
-    _, values = command_to_arrays(ensemble.robots["arm3"], averaged)
-    assert np.allclose(values, expected["arm3"].mean, atol=1e-6) and not np.allclose(values, b, atol=1e-3)
+    times, values = command_to_arrays(ensemble.robots["arm3"], averaged)
+    joined = times > 1.1  # spliced onto the last trajectory, then the prediction's own points
+    assert np.allclose(values[joined], at_times(expected["arm3"], times[joined]), atol=1e-6)
+    assert not np.allclose(values, b, atol=1e-3)
     # A model announced on the trainer's topic is followed only when model_topic is set (it is not here).
     pub = client.publisher("/trainer_node/model", String, LATCHED)
     pub.publish(String(data=str(models[0])))
@@ -215,6 +258,7 @@ def test_follows_announced_models_and_stops_cleanly(models, tmp_path, client):
 def test_mobile_source_by_odometry(client, io, node, models):
     """A base as the source: Odometry (x, y, yaw), yaw kept continuous across +-pi, bad poses skipped."""
     from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import JointState
     from trajectory_msgs.msg import JointTrajectory
 
     from corr_transfer.nodes.common import SENSOR
@@ -237,6 +281,13 @@ def test_mobile_source_by_odometry(client, io, node, models):
             if k == 10:
                 pub.publish(odometry(float("nan"), 0.0, 0.0, stamp + 0.001))
             time.sleep(0.002)
+        arm2 = client.publisher("/arm2/joint_states", JointState, SENSOR)  # arm2, a target now: its state
+        client.wait_for_subscribers(arm2)
+        time.sleep(0.3)
+        start = synthetic.demonstrate(task).trajectories["arm2"].states[0]
+        for _ in range(3):  # best effort: one may be lost
+            arm2.publish(joint_state(["shoulder", "elbow"], start, time.time()))
+            time.sleep(0.05)
         r = client.trigger(f"/{NODE}/condition")
         assert r.success, r.message
         assert "arm2 on /arm2/joint_trajectory" in r.message and "arm3 on /arm3/joint_trajectory" in r.message
@@ -282,7 +333,7 @@ def test_lifecycle_transitions_through_the_lifecycle_services(client, io, models
     from trajectory_msgs.msg import JointTrajectory
 
     name = "managed"
-    robots = synthetic_robots_file(
+    robots = loose_robots(
         tmp_path / "robots.yaml",
         arm3={"controllers": {"/managed_arm/arm_controller": ["j1", "j2"], "/managed_arm/gripper_controller": ["j3"]}},
     )
@@ -339,17 +390,32 @@ def test_lifecycle_transitions_through_the_lifecycle_services(client, io, models
         arm = client.wait_for("/managed_arm/arm_controller/joint_trajectory")[-1]
         gripper = client.wait_for("/managed_arm/gripper_controller/joint_trajectory")[-1]
         assert list(arm.joint_names) == ["j1", "j2"] and list(gripper.joint_names) == ["j3"]
-        assert arm.header.stamp == full.header.stamp and len(arm.points) == len(full.points) == 50
+        assert arm.header.stamp == full.header.stamp and len(arm.points) == len(full.points) == 49
         for a, g, f in zip(arm.points, gripper.points, full.points):
             assert list(a.positions) + list(g.positions) == list(f.positions)
+            assert list(a.velocities) + list(g.velocities) == list(f.velocities)
             assert a.time_from_start == f.time_from_start
-        # deactivate: no output, ~/condition says why; the observations no longer come in.
+        # deactivate: a hold on every controller topic it drove (Jazzy's JTC rejects an empty trajectory:
+        # one point, at rest, 0.2 s after receipt), then no output; ~/condition says why.
+        topics = ("/managed_arm/arm_controller/joint_trajectory", "/managed_arm/gripper_controller/joint_trajectory")
+        for topic in topics:
+            client.clear(topic)
         assert lifecycle(client, name, Transition.TRANSITION_DEACTIVATE) == "inactive"
-        client.clear("/managed_arm/arm_controller/joint_trajectory")
+        for topic, joints in zip(topics, (["j1", "j2"], ["j3"])):
+            stop = client.wait_for(topic, 1, 10)[-1]
+            assert list(stop.joint_names) == joints and len(stop.points) == 1, stop
+            assert stop.header.stamp.sec == stop.header.stamp.nanosec == 0  # started on receipt
+            point = stop.points[0]
+            assert point.time_from_start.sec == 0 and point.time_from_start.nanosec == 200_000_000
+            assert list(point.velocities) == [0.0] * len(joints) and list(point.accelerations) == [0.0] * len(joints)
+            # Where the arm's reference was going: on the path it was sent, not back at its start.
+            assert np.all(np.abs(np.array(point.positions) - np.array(full.points[0].positions)[: len(joints)]) < 3)
+        assert "deactivated: arm3 held on /arm3/joint_trajectory" in proc.log(), proc.log()
         r = client.trigger(f"/{name}/condition")
         assert not r.success and "inactive" in r.message, r.message
+        client.clear(topics[0])
         time.sleep(0.5)
-        assert not client.messages["/managed_arm/arm_controller/joint_trajectory"]
+        assert not client.messages[topics[0]]
         # cleanup unloads; configure and activate again work.
         assert lifecycle(client, name, Transition.TRANSITION_CLEANUP) == "unconfigured"
         assert "model unloaded" in proc.log()
@@ -427,51 +493,46 @@ def test_set_parameters_is_validated_as_a_whole(client, node):
     assert not client.set_parameters(NODE, queue_depth=5)[0].successful  # read-only at run time
 
 
-def test_trajectories_start_from_the_target_state_or_are_refused(client, io, node, tmp_path):
-    """arm3's current state (its joint_states) is where its trajectory starts; past max_start_jump it is
-    refused; a base with cmd_vel_topic is driven, and stopped when its odometry stops."""
+def test_trajectories_start_from_the_target_state_or_are_refused(client, io, node, tmp_path, targets, _target_states):
+    """arm3's current state (its joint_states) is where its trajectory starts; a target whose state is
+    older than max_state_age (1 s by default) is refused with the reason (require_current_state, true by
+    default); past max_start_jump it is refused; a base with cmd_vel_topic is driven, and stopped when its
+    odometry stops."""
     from geometry_msgs.msg import TwistStamped
-    from nav_msgs.msg import Odometry
-    from sensor_msgs.msg import JointState
 
-    from corr_transfer.nodes.common import RELIABLE, SENSOR
-
-    from ros_helpers import odometry
+    from corr_transfer.nodes.common import RELIABLE
 
     client.subscribe("/base/cmd_vel", TwistStamped, RELIABLE)
-    arm3 = client.publisher("/arm3/joint_states", JointState, SENSOR)
-    base = client.publisher("/base/odom", Odometry, SENSOR)
-    client.wait_for_subscribers(arm3)
-    client.wait_for_subscribers(base)
-    time.sleep(0.5)
-    here = [0.3, -0.2, 0.1]
-    for _ in range(3):  # best effort: one may be lost
-        arm3.publish(joint_state(["j3", "j1", "j2"], [here[2], here[0], here[1]], time.time()))
-        time.sleep(0.05)
-    reset(client)
-    stamps, states = demo_states(6)
-    publish_demo(client, io, stamps, states)
-    r = client.trigger(f"/{NODE}/condition")
-    assert r.success and "arm3 starts where it is" in r.message, r.message
-    assert "base starts at the generated start, unchecked: no current state of 'base'" in r.message, r.message
-    first = client.wait_for("/arm3/joint_trajectory")[-1].points[0]
-    assert np.allclose(first.positions, here, atol=1e-9)
-    # A robot set with a small max_start_jump for arm3 and a cmd_vel_topic for the base.
-    robots = synthetic_robots_file(
-        tmp_path / "robots.yaml",
-        arm3={"max_start_jump": 0.01},
-        base={"cmd_vel_topic": "/base/cmd_vel", "velocity_limits": {"linear": 0.3}},
-    )
-    assert client.set_parameters(NODE, robots=str(robots))[0].successful
+    start = dict(targets.states)
+    here = start["arm3"] + np.array([0.1, -0.1, 0.1])
+    targets.set("arm3", here)
+    targets.stop("base")
+    time.sleep(1.3)  # the base's last odometry is now older than max_state_age
     try:
-        plan = client.wait_for("/base/plan")[-1].poses[0].pose.position
-        for _ in range(3):
-            base.publish(odometry(plan.x + 0.05, plan.y, 0.0, time.time()))
-            time.sleep(0.05)
+        reset(client)
+        stamps, states = demo_states(6)
+        publish_demo(client, io, stamps, states)
+        r = client.trigger(f"/{NODE}/condition")
+        assert r.success and "arm3 starts where it is" in r.message, r.message
+        assert "base refused: the current state of 'base' on /base/odom is" in r.message, r.message
+        assert "(max_state_age 1 s) (require_current_state)" in r.message, r.message
+        first = client.wait_for("/arm3/joint_trajectory")[-1].points[0]
+        assert np.allclose(first.positions, here, atol=1e-9)
+        # A robot set with a small max_start_jump for arm3 and a cmd_vel_topic for the base.
+        robots = loose_robots(
+            tmp_path / "robots.yaml",
+            arm3={"max_start_jump": 0.01},
+            base={"cmd_vel_topic": "/base/cmd_vel", "velocity_limits": {"linear": 0.3}},
+        )
+        assert client.set_parameters(NODE, robots=str(robots))[0].successful
+        targets.set("base", start["base"] + np.array([0.05, 0.0, 0.0]))
+        time.sleep(0.3)
         client.clear("/base/cmd_vel")
         r = client.trigger(f"/{NODE}/condition")
+        # arm3 is on its way along the last trajectory: the new one would start far from that reference.
         assert "arm3 refused: starts" in r.message and "max_start_jump 0.01 rad" in r.message, r.message
         assert "base on /base/plan, /base/cmd_vel (tracking)" in r.message, r.message
+        targets.stop("base")
         # The tracker drives at 20 Hz within the base's limits, and stops it once the odometry is 1 s old.
         commands = client.wait_for("/base/cmd_vel", 5, 10)
         assert all(abs(m.twist.linear.x) <= 0.3 + 1e-9 for m in commands)
@@ -484,7 +545,9 @@ def test_trajectories_start_from_the_target_state_or_are_refused(client, io, nod
         refused = client.set_parameters(NODE, robots=str(wrong))[0]
         assert not refused.successful and "does not match the model's" in refused.reason, refused.reason
     finally:
-        assert client.set_parameters(NODE, robots="")[0].successful
+        for robot, state in start.items():
+            targets.set(robot, state)
+        assert client.set_parameters(NODE, robots=str(_target_states))[0].successful
 
 
 def test_diagnostics(client, io, node):
