@@ -1,10 +1,13 @@
-"""Shared set-up for benchmarks: synthetic paired data for any number of robots."""
+"""Shared set-up for benchmarks: synthetic paired data for any number of robots, and predictors scored alike."""
 
 from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
 from corr_transfer.data.demonstration import Demonstration, RobotTrajectory
+from corr_transfer.model.correspondence import generate_trajectories
 from corr_transfer.robots import RobotSet, robot_set_from_dict
 
 
@@ -47,3 +50,32 @@ def smooth_demos(robots: RobotSet, count: int, seed: int = 0, samples: int = 100
 
 def percentile_ms(samples: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(samples) * 1e3, q))
+
+
+class Transferring:
+    """A predictor with robots, durations and predict(), given the transfer() the scorers call."""
+
+    def __init__(self, predictor) -> None:
+        self.predictor, self.robots, self.durations = predictor, predictor.robots, predictor.durations
+
+    def predict(
+        self, observations: Mapping, phases: np.ndarray, robots: Sequence[str] | None = None
+    ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        return self.predictor.predict(observations, phases, robots=robots)
+
+    def transfer(self, source: str, phases: np.ndarray, states: np.ndarray, points: int = 100) -> dict:
+        return generate_trajectories(self, source, phases, states, points)
+
+
+def head_class() -> tuple[type | None, str]:
+    """LinearGaussianHead if corr_transfer.model.linear_gaussian provides it, else None and why not."""
+    try:
+        from corr_transfer.model import linear_gaussian
+    except ModuleNotFoundError as exc:
+        if exc.name == "corr_transfer.model.linear_gaussian":
+            return None, "n/a (no linear_gaussian module)"
+        return None, f"n/a (linear_gaussian failed to import: {exc})"
+    except Exception as exc:  # a module half written by someone else: say so, run the rest
+        return None, f"n/a (linear_gaussian failed to import: {type(exc).__name__}: {exc})"
+    found = getattr(linear_gaussian, "LinearGaussianHead", None)
+    return (found, "") if found is not None else (None, "n/a (no LinearGaussianHead in linear_gaussian)")

@@ -1,4 +1,4 @@
-"""Leave-one-out transfer accuracy of a training regime, beside the ProMP and the mean demonstration.
+"""Leave-one-out transfer accuracy of a training regime, beside the closed-form predictors and the mean demonstration.
 
 The demo scores experiment A on its 2 test configurations and the ACNMP experiment-4 data (real
 data from another group) on its 1 test task, so a training regime chosen on them can be chosen
@@ -8,6 +8,13 @@ defaults, experiment A's), side by side in one run:
 
     python benchmarks/bench_leave_one_out.py --data acnmp4 --seeds 0      # 13 folds, about 25 min
     python benchmarks/bench_leave_one_out.py --data A --seeds 0           # 8 folds, about 15 min
+    python benchmarks/bench_leave_one_out.py --data acnmp4 --quick        # no training: seconds
+
+Beside the trained regimes, every fold fits the predictors that need no training, each choosing
+its own hyperparameters by leave-one-out inside the fold's training demonstrations: the
+linear-Gaussian head (model/linear_gaussian.py, when present), the GP (model/gp_regression.py),
+the ridge regression of model/baselines.py, and the joint ProMP (tuned; also at its former fixed
+noise 1e-3 and ridge 1e-4, to show what the tuning changes).
 
 acnmp4: 3-DOF -> 4-DOF on the test protocol's 11 observation steps, with `corr-transfer train`'s
 held-out selection (12 training tasks per fold). A: both directions on the paper's 4 phases, every
@@ -34,13 +41,18 @@ from corr_transfer.demo import DEFAULT_STEPS, eval_every
 from corr_transfer.demo.external_data import external_transfer_mse, simple_predictors
 from corr_transfer.demo.runner import DemoSettings, experiment_data
 from corr_transfer.demo.transfers import MeanDemonstration, transfer_mse
+from corr_transfer.model.baselines import RidgeRegression
 from corr_transfer.model.config import TrainConfig
+from corr_transfer.model.gp_regression import GaussianProcessTransfer
 from corr_transfer.model.presets import load_preset
 from corr_transfer.model.promp_baseline import JointProMP
 from corr_transfer.model.training import train
 from corr_transfer.robots import RobotSet
 
+from bench_common import Transferring, head_class
+
 MEAN = "mean demonstration"
+PROMP = "ProMP (noise and ridge by leave-one-out)"
 
 
 def regime(name: str, seed: int, validation_fraction: float) -> TrainConfig:
@@ -97,6 +109,7 @@ def main() -> None:
         help="comma-separated presets of config/train/ (default: %(default)s)",
     )
     parser.add_argument("--folds", default=None, help="comma-separated tasks to leave out, from 1 (default: all)")
+    parser.add_argument("--quick", action="store_true", help="no trained regime: only the predictors without training")
     parser.add_argument(
         "--cache",
         type=Path,
@@ -105,14 +118,24 @@ def main() -> None:
     )
     args = parser.parse_args()
     robots, tasks, score, extra, validation = acnmp4_folds() if args.data == "acnmp4" else a_folds(args.cache)
-    seeds, regimes = [int(s) for s in args.seeds.split(",")], args.regimes.split(",")
+    seeds = [int(s) for s in args.seeds.split(",")]
+    regimes = [] if args.quick else [r for r in args.regimes.split(",") if r]
+    head, head_missing = head_class()
     folds = [int(f) - 1 for f in args.folds.split(",")] if args.folds else range(len(tasks))
     rows: dict[str, list[dict[str, float]]] = {}
     for i in folds:
         left_out = tasks[i]
         rest = [t for j, t in enumerate(tasks) if j != i]
-        rows.setdefault("ProMP", []).append(score(JointProMP(robots).fit(rest), rest, left_out))
+        rows.setdefault(PROMP, []).append(score(JointProMP(robots).fit(rest), rest, left_out))
+        fixed = JointProMP(robots, observation_noise=1e-3, weight_ridge=1e-4).fit(rest)
+        rows.setdefault("ProMP, fixed noise 1e-3 and ridge 1e-4", []).append(score(fixed, rest, left_out))
         rows.setdefault(MEAN, []).append(score(MeanDemonstration(rest, robots), rest, left_out))
+        if head is not None:
+            fitted = Transferring(head.fit(rest, robots))
+            rows.setdefault("linear-Gaussian head", []).append(score(fitted, rest, left_out))
+        gp = GaussianProcessTransfer.from_demonstrations(rest, robots)
+        rows.setdefault("GP (linear + RBF)", []).append(score(gp, rest, left_out))
+        rows.setdefault("ridge (LOO lambda)", []).append(score(RidgeRegression(rest, robots), rest, left_out))
         for name, errors in extra(rest, left_out).items():
             rows.setdefault(name, []).append(errors)
         for name in regimes:
@@ -127,8 +150,10 @@ def main() -> None:
                     f"({time.perf_counter() - t0:.0f} s)",
                     flush=True,
                 )
-    targets = list(rows["ProMP"][0])
+    targets = list(rows[PROMP][0])
     print(f"\n{args.data}: {len(folds)} of {len(tasks)} folds, mean squared transfer error on the task left out")
+    if head is None:
+        print(f"linear-Gaussian head: {head_missing}")
     print(
         "| predictor | "
         + " | ".join(
@@ -143,7 +168,7 @@ def main() -> None:
             errors = np.array([r[t] for r in fold_scores])
             cells += [f"{errors.mean():.5f}"] + [
                 f"{int((errors < np.array([r[t] for r in rows[other]])).sum())} of {len(errors)}"
-                for other in (MEAN, "ProMP")
+                for other in (MEAN, PROMP)
             ]
         print(f"| {name} | " + " | ".join(cells) + " |")
 
