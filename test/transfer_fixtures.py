@@ -126,6 +126,20 @@ def targets(client, node):
     states.close()
 
 
+def loose_robot_set(path, **extra):
+    """The synthetic robot set (the test models' own) with a max_start_jump the tiny test models'
+    predicted starts stay within (up to about 0.5 rad and 0.8 m from the demonstrated start after 60
+    training steps), plus deployment keys per robot: {robot: {key: value}}."""
+    import yaml
+
+    keys = {"arm2": {"max_start_jump": 3.0}, "arm3": {"max_start_jump": 3.0}, "base": {"max_start_jump": 5.0}}
+    spec = synthetic.robot_set().to_dict()
+    for robot in spec["robots"]:
+        robot.update({**keys.get(robot["name"], {}), **extra.get(robot["name"], {})})
+    path.write_text(yaml.safe_dump(spec, sort_keys=False))
+    return path
+
+
 def demo_states(task_index: int = 0, every: int = 4):
     """A new task instance for arm2: (stamps, states), thinned to keep the test quick.
 

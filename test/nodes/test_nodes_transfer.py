@@ -25,7 +25,7 @@ from ros_helpers import (
     ros_args,
     write_params,
 )
-from transfer_fixtures import NODE, SOURCE, demo_states, publish_demo, reset
+from transfer_fixtures import NODE, SOURCE, demo_states, loose_robot_set, publish_demo, reset
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -40,10 +40,7 @@ def _target_states(targets, client, tmp_path_factory):
 
 def loose_robots(path, **extra):
     """The synthetic robot set with a max_start_jump the tiny test models' starts stay within."""
-    keys = {"arm2": {"max_start_jump": 3.0}, "arm3": {"max_start_jump": 3.0}, "base": {"max_start_jump": 5.0}}
-    for robot, more in extra.items():
-        keys[robot] = {**keys.get(robot, {}), **more}
-    return synthetic_robots_file(path, **keys)
+    return loose_robot_set(path, **extra)
 
 
 def test_condition_without_observations_says_why(client, io):

@@ -22,10 +22,19 @@ from corr_transfer.model.training import TrainConfig, train
 from corr_transfer.robots import robot_set_from_dict
 
 from ros_helpers import RosClient, feed_joint_states, joint_state, proc_sample
-from transfer_fixtures import NODE, SOURCE, demo_states, publish_demo, reset, wait_until_held
+from transfer_fixtures import NODE, SOURCE, demo_states, loose_robot_set, publish_demo, reset, wait_until_held
 
 TARGET = "/arm3/joint_trajectory"
 JOINTS = ("shoulder", "elbow")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _target_states(targets, client, tmp_path_factory):
+    """Every target's current state streams (the node requires one by default), on a robot set that lets
+    the tiny test models' predicted starts be approached instead of refused by the default max_start_jump."""
+    robots = loose_robot_set(tmp_path_factory.mktemp("robots") / "loose.yaml")
+    assert client.set_parameters(NODE, robots=str(robots))[0].successful
+    yield robots
 
 
 def condition(client):
@@ -127,7 +136,8 @@ def test_unknown_source_robot_is_refused(client, node):
 
 
 def test_bad_model_files_are_refused_and_the_old_model_kept(client, io, node, models, tmp_path):
-    """Missing, truncated, another robot set (no 'arm2' to watch), a pickle with code: refused, nothing run."""
+    """Missing, truncated, another robot set (no 'arm2': not the deployed robot set), a pickle with code:
+    refused, nothing run."""
     import pickle
 
     marker = tmp_path / "pwned"
@@ -152,7 +162,7 @@ def test_bad_model_files_are_refused_and_the_old_model_kept(client, io, node, mo
         tmp_path / "missing.safetensors": "not found",
         truncated: "not a readable model file",
         evil: "",
-        other: "unknown source robot 'arm2'",
+        other: "does not match the model's: robots ['base', 'scara', 'arm3']",  # the deployed set has arm2
     }
     for path, reason in cases.items():
         result = client.set_parameters(NODE, model=str(path))[0]
@@ -179,9 +189,14 @@ def nan_model(limited_model, tmp_path_factory):
     return save_model(model, tmp_path_factory.mktemp("nan") / "nan.safetensors")
 
 
-def test_outputs_past_joint_limits_are_clipped_or_refused(client, io, node, models, limited_model):
+def test_outputs_past_joint_limits_are_clipped_or_refused(
+    client, io, node, models, limited_model, targets, _target_states, tmp_path
+):
     limited = limited_model
-    assert client.set_parameters(NODE, model=str(limited))[0].successful
+    robots = loose_robot_set(tmp_path / "limited.yaml", arm3={"joint_limits": {"j1": [-0.05, 0.05]}})
+    assert client.set_parameters_atomically(NODE, model=str(limited), robots=str(robots)).successful
+    start = targets.states["arm3"]
+    targets.set("arm3", np.array([0.0, *start[1:]]))  # within j1's limits: the trajectory starts there
     try:
         reset(client)
         stamps, states = demo_states(2)
@@ -205,7 +220,10 @@ def test_outputs_past_joint_limits_are_clipped_or_refused(client, io, node, mode
         assert_nothing_published(client)
         assert not client.set_parameters(NODE, limit_policy="ignore")[0].successful
     finally:
-        assert client.set_parameters(NODE, limit_policy="clip", model=str(models[0]))[0].successful
+        targets.set("arm3", start)
+        assert client.set_parameters_atomically(
+            NODE, limit_policy="clip", model=str(models[0]), robots=str(_target_states)
+        ).successful
 
 
 def test_non_finite_outputs_are_never_published(client, io, node, models, nan_model):
