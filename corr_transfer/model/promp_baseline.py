@@ -158,8 +158,7 @@ class JointProMP:
             rest = np.arange(count) != i
             normalizers, weights = self._weights([x[rest] for x in per_robot])
             mean = weights.mean(axis=0)
-            centred = weights - mean
-            spread = centred.T @ centred / (len(weights) - 1)
+            centred = (weights - mean) / np.sqrt(len(weights) - 1)  # the covariance is centred.T @ centred
             for s, source in enumerate(names):
                 block = self.slices[source]
                 states = self._tuning_states(demos[i], source, normalizers[s])
@@ -172,9 +171,12 @@ class JointProMP:
                 innovation = states.reshape(-1) - rows @ mean
                 targets = [t for t in range(len(names)) if t != s]
                 terms += len(targets)
+                # The covariance is low rank plus the ridge: its products with the rows never form a P x P matrix.
+                seen = centred @ rows.T
+                spread_rows, seen_seen, rows_rows = centred.T @ seen, seen.T @ seen, rows @ rows.T
                 for r, ridge in enumerate(ridges):
-                    gain = (spread + ridge * np.eye(len(mean))) @ rows.T
-                    values, vectors = np.linalg.eigh(rows @ gain)  # one decomposition for every noise
+                    gain = spread_rows + ridge * rows.T
+                    values, vectors = np.linalg.eigh(seen_seen + ridge * rows_rows)  # one decomposition, every noise
                     solved = vectors @ ((vectors.T @ innovation)[:, None] / (values[:, None] + np.asarray(noises)))
                     posterior = (mean[:, None] + gain @ solved).T.reshape(len(noises), self.n_dims, self.n_weights)
                     for t in targets:
