@@ -1,6 +1,7 @@
 """The whole loop over real DDS, every node its own process, driven through ROS alone.
 
-bridge_node (PyBullet, experiment C, faster than real time on /clock) plays the scripted
+bridge_node (PyBullet, experiment C, faster than real time on the /clock it publishes, every node with
+use_sim_time:=true, as loop.launch.py use_sim_time:=true starts them) plays the scripted
 demonstrations; recorder_node records them as bags; trainer_node trains on those bags and
 announces the model; transfer_node (following the announcement) watches the base do a new
 task instance and sends the arm its trajectory; the bridge executes it and reports the
@@ -53,6 +54,7 @@ def nodes(tmp_path_factory, client):
     params = {
         # As fast as the machine goes, on /clock; simulating only while something runs, so that a
         # recording holds exactly one demonstration (no idle lead-in or tail to skew its phase).
+        # use_sim_time as loop.launch.py gives it: the bridge runs on the /clock it publishes itself.
         "bridge_node": {
             "experiment": EXPERIMENT,
             "real_time_factor": 0.0,
@@ -61,6 +63,7 @@ def nodes(tmp_path_factory, client):
             "outcome_rate": 4.0,
             "pause_when_idle": True,
             "settle_time": 2.0,
+            **SIM,
         },
         # One recorder per robot, each recording its robot's demonstration alone: a robot's phase
         # runs from its first to its last message, so the arm must not be recorded standing idle
@@ -80,7 +83,9 @@ def nodes(tmp_path_factory, client):
             "validation_fraction": 0.0,
             **SIM,
         },
-        "transfer_node": {"source": SOURCE, "model_topic": "/trainer_node/model", **SIM},
+        # With pause_when_idle the arm, idle while the base demonstrates, publishes no state for that
+        # long (its last one stays true): a state age limit shorter than the demonstration would refuse it.
+        "transfer_node": {"source": SOURCE, "model_topic": "/trainer_node/model", "max_state_age": 60.0, **SIM},
     }
     procs = {}
     try:
@@ -175,9 +180,6 @@ def trained(client, nodes):
 
 
 def test_condition_after_demonstration_transfers_the_task(client, nodes, trained):
-    from corr_transfer.model.checkpoint import load_model
-
-    duration = load_model(trained).durations[TARGET]
     assert all(r.successful for r in client.set_parameters("bridge_node", demo_robots=SOURCE))
     new_world(client, TEST_TASK)
     ok(client.trigger("/transfer_node/reset"))
@@ -188,7 +190,7 @@ def test_condition_after_demonstration_transfers_the_task(client, nodes, trained
     assert f"{TARGET} on /{TARGET}/joint_trajectory" in r.message
     command = wait_event(client, "command", since)
     assert command["robot"] == TARGET
-    result = outcome_after(client, command["time"] + duration + 1.5)["robots"][TARGET]
+    result = outcome_after(client, command["end"] + 1.5)["robots"][TARGET]
     print(f"~/condition transfer {SOURCE} -> {TARGET} on {TEST_TASK}: {result}")
     assert result["success"], result
 
