@@ -169,9 +169,17 @@ def search_summary(record: dict, every_trial: bool = False) -> str:
     states = [t["state"] for t in record["trials"]]
     counts = ", ".join(f"{states.count(s)} {s.lower()}" for s in sorted(set(states)))
     winner = record["winner"]
+    choice = record.get("choice")  # records written before the closed-form heads have none
     lines = [
         f"{len(states)} trials ({counts}) in {record['seconds']:.0f} s of a {record['budget_s']:g} s budget, "
         f"{record['folds']}-fold; study {record['study']}" + (f" in {record['storage']}" if record["storage"] else ""),
+    ]
+    if choice:
+        lines.append(
+            f"chose {choice['chosen']} ({choice['rule']}): "
+            + ", ".join(f"{k} {v:.4g}" for k, v in sorted(choice["scores"].items(), key=lambda kv: kv[1]))
+        )
+    lines += [
         f"winner: trial {winner['number']}"
         + (f" (preset {winner['preset']})" if winner.get("preset") else "")
         + f", score {winner['score']:.4g}, stopped at step {winner['best_step']}",
@@ -209,6 +217,9 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         f"robots      " + ", ".join(f"{r['name']} ({r['kind']})" for r in robots) + "\n"
         "durations   " + ", ".join(f"{k} {v:.2f} s" for k, v in meta["durations"].items())
     )
+    if head := meta.get("head"):
+        role = "the network adds its residual" if head.get("role") == "residual" else "the network is not used"
+        print(f"predictor   {info.get('head') or head.get('kind')}; {role}")
     if info:
         print(
             f"trained     {info.get('steps_run')} steps in {info.get('seconds', 0):.1f} s on "

@@ -20,11 +20,16 @@ from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 
 from corr_transfer.model.correspondence import CorrespondenceModel
+from corr_transfer.model.heads import ROLES, head_from_record, head_record
 from corr_transfer.model.network import CorrespondenceNetwork
 from corr_transfer.model.normalization import Normalizer
 from corr_transfer.robots import RobotSet, RobotSetError, robot_set_from_dict
 
 FORMAT = "corr_transfer.model/1"
+# A model with a closed-form head (model/heads.py): a reader of format 1 refuses it by its format, rather than
+# decoding its network alone, which was trained on the head's residual or not at all.
+FORMAT_WITH_HEAD = "corr_transfer.model/2"
+FORMATS = (FORMAT, FORMAT_WITH_HEAD)
 _META_KEY = "corr_transfer"
 
 
@@ -41,8 +46,13 @@ def save_model(model: CorrespondenceModel, path: str | Path) -> Path:
         if norm.constant_std is not None:
             tensors[f"norm.{name}.constant_std"] = torch.tensor(norm.constant_std, dtype=torch.float64)
         tensors[f"norm.{name}.std_scale"] = torch.tensor(norm.std_scale, dtype=torch.float64)
+    head = None
+    if model.head is not None:
+        arrays, record = head_record(model.head)
+        tensors.update({k: torch.from_numpy(np.ascontiguousarray(v, dtype=np.float64)) for k, v in arrays.items()})
+        head = {**record, "role": model.head_role}
     meta = {
-        "format": FORMAT,
+        "format": FORMAT if head is None else FORMAT_WITH_HEAD,
         "robots": model.robots.to_dict(),
         "method": model.method,
         "hyperparameters": model.hyperparameters,
@@ -54,6 +64,8 @@ def save_model(model: CorrespondenceModel, path: str | Path) -> Path:
         "linear_paths": model.network.linear_paths,
         "info": model.info,
     }
+    if head is not None:
+        meta["head"] = head
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
@@ -122,8 +134,10 @@ def read_metadata(path: str | Path) -> dict:
         meta = json.loads(raw)
     except json.JSONDecodeError as exc:
         raise ModelFileError(f"{path}: damaged model metadata: {exc}") from None
-    if meta.get("format") != FORMAT:
-        raise ModelFileError(f"{path}: model format {meta.get('format')!r}, this version reads {FORMAT!r}")
+    if meta.get("format") not in FORMATS:
+        raise ModelFileError(
+            f"{path}: model format {meta.get('format')!r}, this version reads {' and '.join(map(repr, FORMATS))}"
+        )
     return meta
 
 
@@ -176,6 +190,17 @@ def load_model(path: str | Path, expected_robots: RobotSet | None = None) -> Cor
         ]
     except KeyError as exc:
         raise ModelFileError(f"{path}: missing normalisation {exc}") from None
+    head, role = None, "alone"
+    if meta.get("head") is not None:
+        record = meta["head"]
+        role = record.get("role", "alone")
+        if role not in ROLES:
+            raise ModelFileError(f"{path}: unknown head role {role!r} (this version knows {', '.join(ROLES)})")
+        arrays = {k: v.numpy() for k, v in tensors.items() if not k.startswith(("net.", "norm."))}
+        try:
+            head = head_from_record(robots, arrays, record)
+        except (ValueError, KeyError) as exc:
+            raise ModelFileError(f"{path}: damaged head: {exc}") from None
     return CorrespondenceModel(
         robots,
         network,
@@ -184,6 +209,8 @@ def load_model(path: str | Path, expected_robots: RobotSet | None = None) -> Cor
         meta["method"],
         meta.get("hyperparameters", {}),
         meta.get("info", {}),
+        head,
+        role,
     )
 
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import shlex
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
@@ -24,6 +24,9 @@ from corr_transfer.model.network import DECODER_LAYERS, ENCODER_LAYERS, Aggregat
 from corr_transfer.model.normalization import Normalization
 
 Layers = tuple[int, ...]
+# What predicts: the paper's network alone, a closed-form head alone, or the network on the head's residual.
+PredictorKind = Literal["network", "head", "gp", "head+network"]
+PREDICTORS: tuple[str, ...] = get_args(PredictorKind)
 
 
 class TrainConfig(BaseModel):
@@ -31,6 +34,12 @@ class TrainConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
 
+    predictor: PredictorKind = Field(
+        "network",
+        description="network: the paper's blended CNMP alone; head: the multi-robot linear-Gaussian model "
+        "(closed form, model/linear_gaussian.py); gp: Gaussian-process regression from the source's observations; "
+        "head+network: the blended CNMP trained on the head's cross-fitted residual",
+    )
     method: Method = Field(
         "blend",
         description="blend: the paper's convex combination; binary: p one-hot; acnmp: separate latents "

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -18,12 +18,15 @@ from corr_transfer.data.states import align_yaw
 from corr_transfer.data.trajectory import GeneratedTrajectory
 from corr_transfer.model.device import device_of, resolve_device
 from corr_transfer.model.knots import MIN_KNOTS, knot_phases, spline_matrix
-from corr_transfer.model.network import CorrespondenceNetwork
+from corr_transfer.model.linear_gaussian import HeadError
+from corr_transfer.model.network import MIN_STD, CorrespondenceNetwork
 from corr_transfer.model.normalization import Normalizer
 from corr_transfer.robots import RobotSet
 
 # One robot's observations: phases (n,) in [0, 1] and states (n, D) in its own units.
 Observations = tuple[np.ndarray, np.ndarray]
+# The decoders' std where their output layer is zero: a residual network's std is this share of the head's.
+STD_AT_ZERO = float(np.log(2.0)) + MIN_STD
 
 
 class ConditioningError(ValueError):
@@ -55,6 +58,11 @@ class CorrespondenceModel:
     method: str = "blend"
     hyperparameters: dict = field(default_factory=dict)
     info: dict = field(default_factory=dict)  # training summary, data digest, ...
+    # A closed-form head (model/heads.py) and what the network does beside it: "alone", the head predicts
+    # (the network is not used); "residual", the network's output is added to the head's (its mean to the
+    # mean, in units of the normalisers' std; its std as a factor of the head's, 1 where its output is zero).
+    head: Any = None
+    head_role: str = "alone"
     # (phase grid, knots) -> its spline matrix (model.knots), made once per grid
     _splines: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
@@ -106,16 +114,10 @@ class CorrespondenceModel:
             if not (np.all(np.isfinite(phases)) and np.all(np.isfinite(states))):
                 raise ConditioningError(f"robot '{name}': observations hold NaN or infinite values")
 
-    @torch.inference_mode()
-    def latents(
-        self, conditions: Sequence[Mapping[str, Observations]], weights: Sequence[Mapping[str, float]] | None = None
-    ) -> torch.Tensor:
-        """(B, H) common latents, one per condition.
-
-        Each condition maps robot names to observations. Weights (finite, non-negative, not all
-        zero; normalised to sum 1) default to count_weights: each observed robot's share of the
-        condition's observations (p = 1 for a single source, as in transfer).
-        """
+    def _shares(
+        self, conditions: Sequence[Mapping[str, Observations]], weights: Sequence[Mapping[str, float]] | None
+    ) -> np.ndarray:
+        """(B, R) blend weights p per condition, checked and normalised (ConditioningError otherwise)."""
         for cond in conditions:
             self.validate_observations(cond)
         names = self.robots.names
@@ -132,6 +134,20 @@ class CorrespondenceModel:
             if not total > 0:
                 raise ConditioningError("blend weights must be non-negative and not all zero")
             p[b] /= total
+        return p
+
+    @torch.inference_mode()
+    def latents(
+        self, conditions: Sequence[Mapping[str, Observations]], weights: Sequence[Mapping[str, float]] | None = None
+    ) -> torch.Tensor:
+        """(B, H) common latents, one per condition.
+
+        Each condition maps robot names to observations. Weights (finite, non-negative, not all
+        zero; normalised to sum 1) default to count_weights: each observed robot's share of the
+        condition's observations (p = 1 for a single source, as in transfer).
+        """
+        p = self._shares(conditions, weights)
+        names = self.robots.names
         # Only the encoders of robots with a weight run (as in network.blend_observed, the same sums in
         # the same order); the others' observation tensors are not even built.
         shares = torch.from_numpy(p).to(self.device)
@@ -156,16 +172,23 @@ class CorrespondenceModel:
         """
         robots = list(robots) if robots is not None else self.robots.names
         phases = np.asarray(phases, dtype=np.float64)
+        return {
+            name: self.normalizers[self.robots.index(name)].generated(mean, std, phases)
+            for name, (mean, std) in self._decode_normalized(latents, phases, robots, knots).items()
+        }
+
+    @torch.inference_mode()
+    def _decode_normalized(
+        self, latents: torch.Tensor, phases: np.ndarray, robots: Sequence[str], knots: int
+    ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """The decoders' own mean and std (B, T, D), in normalised units (decode without the normalisers)."""
         indices = [self.robots.index(name) for name in robots]
         if knots and len(phases) > knots:
             grid, spline = self._spline(phases, knots)
             decoded = _interpolated(spline, self.network.decoder_stack()(indices, latents, grid))
         else:
             decoded = self.network.decoder_stack()(indices, latents, torch.from_numpy(phases.astype(np.float32)))
-        return {
-            name: self.normalizers[r].generated(mean.cpu().numpy(), std.cpu().numpy(), phases)
-            for name, r, (mean, std) in zip(robots, indices, decoded)
-        }
+        return {name: (mean.cpu().numpy(), std.cpu().numpy()) for name, (mean, std) in zip(robots, decoded)}
 
     def _spline(self, phases: np.ndarray, knots: int) -> tuple[torch.Tensor, torch.Tensor]:
         """The knots' phases (K,) and the (T, K) spline matrix from them to `phases`, kept per grid."""
@@ -208,8 +231,46 @@ class CorrespondenceModel:
         knots: int = 0,
     ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Every (named) robot's mean and std (T, D) at phases, from one condition (`knots`: as decode's)."""
-        latent = self.latents([observations], None if weights is None else [weights])
-        return {n: (m[0], s[0]) for n, (m, s) in self.decode(latent, phases, robots, knots).items()}
+        return self.predict_many([observations], phases, None if weights is None else [weights], robots, knots)[0]
+
+    def predict_many(
+        self,
+        conditions: Sequence[Mapping[str, Observations]],
+        phases: np.ndarray,
+        weights: Sequence[Mapping[str, float]] | None = None,
+        robots: Sequence[str] | None = None,
+        knots: int = 0,
+    ) -> list[dict[str, tuple[np.ndarray, np.ndarray]]]:
+        """predict() for each of `conditions` (one batched pass through the network)."""
+        names = list(robots) if robots is not None else self.robots.names
+        phases = np.asarray(phases, dtype=np.float64)
+        if self.head is None:
+            decoded = self.decode(self.latents(conditions, weights), phases, names, knots)
+            return [{n: (m[b], s[b]) for n, (m, s) in decoded.items()} for b in range(len(conditions))]
+        self._shares(conditions, weights)  # the same checks and messages as the network's
+        try:
+            heads = [
+                self.head.predict(c, phases, None if weights is None else weights[b], names)
+                for b, c in enumerate(conditions)
+            ]
+        except HeadError as exc:
+            raise ConditioningError(str(exc)) from None
+        if self.head_role != "residual":
+            return [dict(h) for h in heads]
+        residual = self._decode_normalized(self.latents(conditions, weights), phases, names, knots)
+        out: list[dict[str, tuple[np.ndarray, np.ndarray]]] = []
+        for b, head in enumerate(heads):
+            result = {}
+            for name in names:
+                norm = self.normalizers[self.robots.index(name)]
+                mean, std = residual[name][0][b], residual[name][1][b]
+                head_mean, head_std = head[name]
+                combined = head_mean + mean * norm.std
+                spread = head_std * (std / STD_AT_ZERO) * norm.std_scale
+                held = norm.constant  # a dimension taken as constant: the head's, untouched
+                result[name] = (np.where(held, head_mean, combined), np.where(held, head_std, spread))
+            out.append(result)
+        return out
 
     def transfer(
         self, source: str, phases: np.ndarray, states: np.ndarray, points: int = 100, knots: int = 0

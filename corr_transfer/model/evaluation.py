@@ -84,7 +84,7 @@ def held_out_scores(
 ) -> HeldOutScores:
     """Transfer from each robot in turn, with `observations` evenly spaced observations of it, to every other
     robot on `grid`, for each of `demos`. Errors are in units of `scales` (state_scales of the training
-    demonstrations). `model` is a CorrespondenceModel or anything with its `latents` and `decode`."""
+    demonstrations). `model` is a CorrespondenceModel or anything with its `predict_many`."""
     names = model.robots.names
     seen = grid[evenly_spaced(len(grid), observations).numpy()]
     truth = {n: np.stack([d.trajectories[n].at_phases(grid) for d in demos]) for n in names}
@@ -93,9 +93,9 @@ def held_out_scores(
     for source in names:
         conditions = [{source: (seen, d.trajectories[source].at_phases(seen))} for d in demos]
         targets = [n for n in names if n != source]
-        decoded = model.decode(model.latents(conditions), grid, targets)
+        decoded = model.predict_many(conditions, grid, robots=targets)
         for t in targets:
-            mean, std = decoded[t]
+            mean, std = (np.stack([d[t][k] for d in decoded]) for k in (0, 1))
             errors.append(float((((mean - truth[t]) / scales[t]) ** 2).mean()))
             kept = std > 0  # a dimension held constant can come with a zero std: it says nothing of the rest
             z[t].append(np.abs(mean - truth[t])[kept] / std[kept])

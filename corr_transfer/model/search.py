@@ -43,7 +43,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import optuna
@@ -90,6 +90,14 @@ SPACE = {
     "acnmp_lambda": "log-uniform in [0.01, 10] (acnmp only)",
 }
 PRESET_TRIALS = ("defaults", "paper", "experiment_a", "experiment_b", "experiment_c")
+# The closed-form candidates, scored on the same folds before any network trains (seconds, not minutes),
+# reported to on_trial as trials -1 and -2. From the simplest predictor to the richest:
+CLOSED_FORM = ("head", "gp")
+SIMPLICITY = ("head", "gp", "head+network", "network")
+# A richer predictor wins only if its cross-validated error is below the simpler one's by this share:
+# three-fold scores on ten demonstrations move by far more than that between splits (fixed a priori,
+# not chosen on any result).
+RICHER_MARGIN = 0.2
 
 
 def training_cost(config: TrainConfig) -> float:
@@ -244,6 +252,25 @@ def search_settings(
     fold_data = held_out_parts(demos, splits, names, grid)
     start = time.monotonic()
     stop = {"asked": False}
+    fixed_predictor = fixed.get("predictor")
+    closed = [k for k in CLOSED_FORM if fixed_predictor in (None, k)]
+    candidates = {
+        kind: _closed_form_scores(kind, demos, robots, fixed, fold_data, grid, data_digest) for kind in closed
+    }
+    for number, kind in enumerate(closed, start=1):
+        if on_trial is not None:
+            best_closed = min(c["score"] for c in candidates.values())
+            on_trial(
+                {
+                    "trial": -number,
+                    "trials": search.search_trials,
+                    "fold": len(fold_data),
+                    "folds": len(fold_data),
+                    "score": candidates[kind]["score"],
+                    "best": best_closed,
+                }
+            )
+    networks = fixed_predictor in (None, "network", "head+network")
 
     def trials_over() -> bool:
         """Past the budget, less the second split's time: what the trials it would re-score took."""
@@ -312,8 +339,8 @@ def search_settings(
             if should_stop is not None and should_stop():
                 stop["asked"] = True
                 raise optuna.TrialPruned()
-            if trials_over() and _best_value(study) is not None:
-                raise optuna.TrialPruned()  # over budget, and a completed trial to fall back on
+            if trials_over() and (_best_value(study) is not None or candidates):
+                raise optuna.TrialPruned()  # over budget, and a completed trial (or a head) to fall back on
 
         scores: list[float] = []
         preset = trial.user_attrs.get("preset")  # a preset runs all its folds: the winner is never worse
@@ -345,12 +372,13 @@ def search_settings(
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # every fold on one thread, here as in the workers: the same bits either way
     try:
-        study.optimize(objective, n_trials=search.search_trials, callbacks=[after_trial], catch=(ValueError,))
+        if networks:
+            study.optimize(objective, n_trials=search.search_trials, callbacks=[after_trial], catch=(ValueError,))
         bar.close()
-        if search.study_storage:
+        if search.study_storage and networks:
             _wait_for_running(study, search.search_budget)
-        complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
-        if not complete:
+        complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE] if networks else []
+        if not complete and not candidates:
             raise SearchError(
                 "the settings search was cancelled before any trial completed"
                 if stop["asked"]
@@ -358,8 +386,8 @@ def search_settings(
             )
         ranked = sorted(complete, key=lambda t: (t.value, t.number))
         confirmation = None
+        second = _another_split(len(demos), search.folds, base.seed, splits)
         if _confirms(search, len(ranked)) and not stop["asked"]:
-            second = _another_split(len(demos), search.folds, base.seed, splits)
             if second is not None:  # None: leave-one-out folds, of which every split is the same
                 confirmation = _second_split(
                     ranked[: search.search_confirm],
@@ -379,12 +407,48 @@ def search_settings(
         torch.set_num_threads(threads)
         if pool:
             pool.close()
-    winner, stop_at = ranked[0], int(ranked[0].user_attrs["best_step"])
-    if confirmation is not None:
-        chosen = min(confirmation["trials"], key=lambda e: (e["combined"], e["number"]))
-        confirmation["winner"] = chosen["number"]
-        winner, stop_at = next(t for t in ranked if t.number == chosen["number"]), chosen["best_step"]
-    config = fold_config(winner.user_attrs["settings"], fixed)
+    network_score, winner, stop_at = None, None, 0
+    if ranked:
+        winner, stop_at = ranked[0], int(ranked[0].user_attrs["best_step"])
+        network_score = float(cast(float, winner.value))
+        if confirmation is not None:
+            chosen = min(confirmation["trials"], key=lambda e: (e["combined"], e["number"]))
+            confirmation["winner"] = chosen["number"]
+            winner, stop_at = next(t for t in ranked if t.number == chosen["number"]), chosen["best_step"]
+            network_score = float(chosen["combined"])
+            assert second is not None  # a confirmation ran on it
+            for kind, entry in candidates.items():  # on both splits too, so that the scores compare
+                again = _closed_form_scores(
+                    kind, demos, robots, fixed, held_out_parts(demos, second, names, grid), grid, data_digest
+                )
+                entry["second"] = again["score"]
+                entry["combined"] = (entry["score"] + again["score"]) / 2
+    scores = {kind: entry.get("combined", entry["score"]) for kind, entry in candidates.items()}
+    if winner is not None and network_score is not None:
+        scores[fold_config(winner.user_attrs["settings"], fixed).predictor] = network_score
+    chosen_kind = choose_predictor(scores)
+    choice = {
+        "scores": scores,
+        "chosen": chosen_kind,
+        "rule": f"the simplest of {' < '.join(SIMPLICITY)} within {RICHER_MARGIN:.0%} of the lowest score",
+    }
+    if chosen_kind in CLOSED_FORM:
+        config = fold_config(fixed, {"predictor": chosen_kind})
+        winner_record = {
+            "number": -(closed.index(chosen_kind) + 1),
+            "state": "COMPLETE",
+            "params": {},
+            "score": scores[chosen_kind],
+            "preset": None,
+            "best_step": 0,
+            "settings": {"predictor": chosen_kind},
+            "predictor": chosen_kind,
+        }
+        stop_at = 0
+    else:
+        assert winner is not None
+        config = fold_config(winner.user_attrs["settings"], fixed)
+        winner_record = {**_trial_record(winner), "predictor": config.predictor}
     record = {
         "study": name,
         "storage": search.study_storage or None,
@@ -397,17 +461,70 @@ def search_settings(
         "space": SPACE,
         "score": "cross-validated transfer MSE, each dimension in units of its spread over the "
         "training folds' demonstrations",
-        "winner": _trial_record(winner),
+        "winner": winner_record,
+        "closed_form": candidates,
+        "choice": choice,
         "confirmation": confirmation,
         "cancelled": stop["asked"],
         "trials": [_trial_record(t) for t in study.trials if t.state.is_finished()],
     }
     std_scale = (
         {n: float(np.clip(v, *STD_SCALE_RANGE)) for n, v in winner.user_attrs.get("std_scale", {}).items()}
-        if config.calibrate_std
+        if config.calibrate_std and winner is not None and chosen_kind not in CLOSED_FORM
         else {}
     )
     return SearchOutcome(config, stop_at, record=record, std_scale=std_scale)
+
+
+def selection_text(record: dict, demos: int, stop_at: int) -> str:
+    """What the search chose and by how much, in a sentence (the training summary's "selection")."""
+    winner, confirmation, choice = record["winner"], record.get("confirmation"), record["choice"]
+    chosen = choice["chosen"]
+    others = ", ".join(f"{k} {v:.4g}" for k, v in sorted(choice["scores"].items(), key=lambda kv: kv[1]) if k != chosen)
+    folds = f"{record['folds']}-fold cross-validation"
+    if confirmation is not None:
+        folds += f", the best {len(confirmation['trials'])} network trials and the closed-form heads on a second split"
+    versus = (
+        f"{chosen} scored {choice['scores'][chosen]:.4g} by {folds} (others: {others or 'none'}; "
+        f"a richer predictor must be {RICHER_MARGIN:.0%} better)"
+    )
+    if chosen in CLOSED_FORM:
+        return f"{versus}; fitted in closed form on all {demos} demonstrations"
+    preset = f" (the preset '{winner['preset']}')" if winner.get("preset") else ""
+    return (
+        f"{versus}; the network of trial {winner['number']}{preset} of {len(record['trials'])}, refit on all "
+        f"{demos} demonstrations to step {stop_at}"
+    )
+
+
+def choose_predictor(scores: dict[str, float]) -> str:
+    """The simplest predictor (SIMPLICITY order) whose score is within RICHER_MARGIN of the lowest."""
+    best = min(scores.values())
+    return next(k for k in SIMPLICITY if k in scores and scores[k] <= best * (1.0 + RICHER_MARGIN))
+
+
+def _closed_form_scores(
+    kind: str,
+    demos: list[Demonstration],
+    robots: RobotSet,
+    fixed: dict[str, Any],
+    fold_data: list[tuple[list[int], list[Demonstration], dict[str, np.ndarray]]],
+    grid: np.ndarray,
+    data_digest: str,
+) -> dict[str, Any]:
+    """A closed-form head's cross-validated score on `fold_data`'s folds, as a trial's is measured."""
+    began = time.monotonic()
+    config = fold_config(fixed, {"predictor": kind})
+    curves = [
+        fold_curve(demos, robots, config, held, held_demos, scales, grid, data_digest)
+        for held, held_demos, scales in fold_data
+    ]
+    fold_scores = [c.error[0] for c in curves]
+    return {
+        "score": float(np.mean(fold_scores)),
+        "fold_scores": fold_scores,
+        "seconds": round(time.monotonic() - began, 1),
+    }
 
 
 # A fold trains once, on all its training part (its score is on the held-out demonstrations).
@@ -740,20 +857,9 @@ def search_and_train(
         stop_at=outcome.stop_at,
         **train_options,
     )
-    winner, confirmation = outcome.record["winner"], outcome.record.get("confirmation")
-    preset = f" (the preset '{winner['preset']}')" if winner.get("preset") else ""
-    score = winner["score"]
-    how = f"{outcome.record['folds']}-fold cross-validation (score {score:.4g})"
-    if confirmation is not None:
-        score = next(e["combined"] for e in confirmation["trials"] if e["number"] == winner["number"])
-        how = (
-            f"{outcome.record['folds']}-fold cross-validation, its best {len(confirmation['trials'])} trials "
-            f"scored again on a second split (mean of both: {score:.4g})"
-        )
-    result.summary["selection"] = (
-        f"settings of trial {winner['number']}{preset} of {len(outcome.record['trials'])}, chosen by {how}; "
-        f"refit on all {len(demos)} demonstrations to step {outcome.stop_at}"
-    )
+    result.summary["selection"] = selection_text(outcome.record, len(demos), outcome.stop_at)
+    choice = outcome.record["choice"]
+    score = choice["scores"][choice["chosen"]]
     result.summary["kept_step"] = outcome.stop_at
     result.summary["held_out_error"] = score
     result.summary["search"] = outcome.record

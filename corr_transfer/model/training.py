@@ -55,6 +55,7 @@ from corr_transfer.model.evaluation import (
     state_scales,
     transfer_error_matrix,
 )
+from corr_transfer.model.heads import HEAD_KINDS, describe_head, fit_head
 from corr_transfer.model.methods import training_loss
 from corr_transfer.model.network import CorrespondenceNetwork
 from corr_transfer.model.normalization import CONSTANT_STD, Normalizer, constant_dimensions
@@ -372,6 +373,48 @@ def _network(robots: RobotSet, config: TrainConfig) -> CorrespondenceNetwork:
     )
 
 
+def _train_head(
+    demos: list[Demonstration],
+    robots: RobotSet,
+    config: TrainConfig,
+    data_digest: str,
+    on_eval: Callable[[int, CorrespondenceModel], None] | None,
+    start: float,
+    held_out: list[str],
+) -> TrainResult:
+    """A model that predicts with a closed-form head alone (config.predictor "head" or "gp"); its network
+    is built but never trained or used, so that the model file keeps one layout."""
+    head = fit_head(config.predictor, demos, robots, config.grid_size)
+    normalizers, constant = fit_normalizers(demos, robots.names, config)
+    durations = {n: float(np.mean([d.trajectories[n].duration for d in demos])) for n in robots.names}
+    torch.manual_seed(config.seed)
+    model = CorrespondenceModel(
+        robots, _network(robots, config), normalizers, durations, config.method, _config_record(config), head=head
+    )
+    if on_eval is not None:
+        on_eval(0, model)
+    summary = {
+        "method": config.method,
+        "predictor": config.predictor,
+        "head": describe_head(head),
+        "steps_run": 0,
+        "kept_step": 0,
+        "selection": f"{describe_head(head)}; no network",
+        "final_loss": float("nan"),
+        "held_out_error": None,
+        "train_demos": [d.task for d in demos],
+        "validation_demos": held_out,
+        "seconds": time.perf_counter() - start,
+        "data_digest": data_digest,
+        "resumed_from": None,
+        "constant_dimensions": _constant_names(robots, constant),
+        "std_scale": None,
+        "device": "cpu",
+    }
+    model.info = summary
+    return TrainResult(model, {"step": [], "loss": [], "val_step": [], "val_error": []}, summary)
+
+
 def train(
     demos: list[Demonstration],
     robots: RobotSet,
@@ -426,6 +469,11 @@ def train(
         train_idx = [i for i in range(len(demos)) if i not in set(val_idx)]
     else:
         train_idx, val_idx = split_demonstrations(demos, config)
+    if config.predictor in HEAD_KINDS:
+        # A closed-form head has no steps to choose: it fits on every demonstration it may see (a fold's
+        # training part when `held_out` is given) and chooses its own settings by leave-one-out there.
+        seen = [demos[i] for i in train_idx] if held_out is not None else demos
+        return _train_head(seen, robots, config, data_digest, on_eval, start, [d.task for d in demos if d not in seen])
     # Normalise by the training demonstrations only, so validation stays unseen.
     normalizers, constant = fit_normalizers([demos[i] for i in train_idx], names, config)
     train_data = DemonstrationTensors(

@@ -13,12 +13,24 @@ import pytest
 import torch
 
 from corr_transfer.model.config import SearchConfig
-from corr_transfer.model.search import PRESET_TRIALS, SearchError, folds, search_and_train, search_settings
+from corr_transfer.model.search import (
+    PRESET_TRIALS,
+    RICHER_MARGIN,
+    SearchError,
+    choose_predictor,
+    folds,
+    search_and_train,
+    search_settings,
+)
 
 EXE = shutil.which("corr-transfer", path=os.path.dirname(sys.executable)) or "corr-transfer"
-# Small trainings: the search's choices are what is tested, not the network's accuracy.
-FIXED = {"steps": 40, "eval_every": 20, "targets_per_sample": 4}
-SMALL_CLI = ["--steps", "40", "--eval-every", "20", "--targets-per-sample", "4", "--threads", "1", "--quiet"]
+# Small trainings: the search's choices are what is tested, not the network's accuracy. The network alone:
+# these tests are of the network trials' mechanics (the closed-form candidates have tests of their own).
+FIXED = {"steps": 40, "eval_every": 20, "targets_per_sample": 4, "predictor": "network"}
+SMALL_CLI = [
+    *("--steps", "40", "--eval-every", "20", "--targets-per-sample", "4", "--predictor", "network"),
+    *("--threads", "1", "--quiet"),
+]
 
 
 def test_folds_cover_every_demonstration_once():
@@ -108,6 +120,44 @@ def test_the_search_is_deterministic_for_a_seed(synthetic_demos, synthetic_robot
     unconfirmed = search.model_copy(update={"search_confirm": 0})
     other = search_settings(synthetic_demos, synthetic_robots, unconfirmed, {**fixed, "seed": 4}, progress=False)
     assert other.record["trials"][-1]["params"] != first[-1][0]  # the sampler's first own draw follows the seed
+
+
+def test_a_richer_predictor_must_beat_a_simpler_one_by_the_margin():
+    assert choose_predictor({"head": 1.0, "gp": 0.9, "network": 0.85}) == "head"  # within 20 % of the best
+    assert choose_predictor({"head": 1.0, "gp": 0.7, "network": 0.65}) == "gp"
+    assert choose_predictor({"head": 1.0, "gp": 1.0, "network": 1.0 / (1 + RICHER_MARGIN) - 0.01}) == "network"
+    assert choose_predictor({"network": 2.0}) == "network"
+
+
+def test_the_closed_form_heads_are_scored_first_and_a_network_must_beat_them():
+    """Without a fixed predictor the head and the GP are scored on the same folds before any network, reported
+    as trials -1 and -2. On a linear world a 40-step network does not come within the margin of them, so a
+    head is the model, fitted on every demonstration, and the record says which won and by how much."""
+    from corr_transfer.data.worlds import world
+    from corr_transfer.model.heads import fit_head
+
+    torch.set_num_threads(1)
+    robots, demos, _ = world("planar", 4242)
+    statuses: list[dict] = []
+    fixed = {k: v for k, v in FIXED.items() if k != "predictor"}
+    search = SearchConfig(search_trials=2, folds=2)
+    result = search_and_train(demos, robots, search, fixed, False, on_trial=statuses.append)
+    record = result.summary["search"]
+    assert [s["trial"] for s in statuses[:2]] == [-1, -2]
+    assert set(record["closed_form"]) == {"head", "gp"} and set(record["choice"]["scores"]) == {"head", "gp", "network"}
+    scores = record["choice"]["scores"]
+    chosen = record["choice"]["chosen"]
+    assert chosen == choose_predictor(scores) in ("head", "gp")
+    assert scores["network"] > min(scores["head"], scores["gp"]) * (1 + RICHER_MARGIN)
+    assert chosen in result.summary["selection"] and "20%" in result.summary["selection"]
+    model = result.model
+    assert model.head is not None and model.head_role == "alone"
+    alone = fit_head(chosen, demos, robots, 128)
+    phases = np.linspace(0, 1, 5)
+    obs = {"rover": (phases, demos[0].trajectories["rover"].at_phases(phases))}
+    got, want = model.predict(obs, phases), alone.predict(obs, phases)
+    for name in robots.names:
+        np.testing.assert_allclose(got[name][0], want[name][0])
 
 
 def test_a_cancelled_search_ends_at_once(synthetic_demos, synthetic_robots):
