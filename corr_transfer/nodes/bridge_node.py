@@ -54,7 +54,8 @@ Publishes
                         the state topic). ~/reset_world and ~/play_demo hand the arm back to the
                         simulation's own control until its next trajectory.
     ~/events            std_msgs/String JSON: reset, demo_started, demo_finished (one per robot, when
-                        its demonstration ends: stop its recorder then), command (a trajectory started).
+                        its demonstration ends: stop its recorder then), command (a trajectory taken:
+                        an arm's on receipt, with its start and end times; a base's when it starts).
     /diagnostics        diagnostic_msgs/DiagnosticArray every `diagnostics_period` s: simulated time,
                         real-time factor reached, ticks behind, robots running, commands taken and
                         ignored, the last error.
@@ -75,21 +76,22 @@ With `teleport_to_start` (default false), an arm that has not moved since the la
 the first state of the trajectory it receives (as corr_transfer.sim's execute and demonstrators do);
 that hides a jump from the arm's position to the trajectory's start, which a real arm would make.
 
-How the bridge models a joint_trajectory_controller
-    corr_transfer.data.jtc follows ros2_controllers' Jazzy joint_trajectory_controller:
-    Trajectory::sample and interpolate_between_points (src/trajectory.cpp: linear between points
-    with positions only, cubic with velocities, quintic with velocities and accelerations; the
-    approach to the first point from the state at arrival; the last point held) and
-    validate_trajectory_msg (src/joint_trajectory_controller.cpp: what it rejects, with Jazzy's
-    default allow_nonzero_velocity_at_trajectory_end: false). Each `controller_rate` tick the bridge
-    samples the reference at now and at now + one tick (JTC's command for the next update) and
-    moves the simulated arm's position targets linearly between the two over the tick.
-    Simplifications: one controller per arm, on its command_topic (a robot set's `controllers` are
-    not simulated); the state a new trajectory starts from is the controller's reference, as JTC
-    with open_loop_control: true (Jazzy's default takes the measured state, which differs by the
-    tracking error); velocities and accelerations on every point or on none; no tolerances, goal
-    handling, FollowJointTrajectory action, angle wraparound or partial joint goals; the arm's
-    tracking is PyBullet's position control, not a hardware interface.
+How the bridge models a joint_trajectory_controller (JTC). corr_transfer.data.jtc follows ros2_controllers'
+Jazzy joint_trajectory_controller: Trajectory::sample and interpolate_between_points (src/trajectory.cpp:
+linear between points with positions only, cubic with velocities, quintic with velocities and
+accelerations; the approach to the first point from the state at arrival; the last point held) and
+validate_trajectory_msg (src/joint_trajectory_controller.cpp: what it rejects, with Jazzy's default
+allow_nonzero_velocity_at_trajectory_end: false). Every `controller_rate` tick the bridge samples the
+reference at now and at now + one tick (JTC's command for its next update) and moves the simulated arm's
+position targets linearly between the two over the tick.
+
+Where it simplifies: one controller per arm, on the arm's command_topic (a robot set's `controllers` are
+not simulated); a new trajectory starts from the controller's reference, as JTC does with
+open_loop_control: true (Jazzy's default takes the measured state, which differs by the tracking error);
+velocities and accelerations on every point or on none; no tolerances, goal handling,
+FollowJointTrajectory action, angle wraparound or partial joint goals; the arm's tracking is PyBullet's
+position control, not a ros2_control hardware interface. Tests: test/data/test_jtc.py (the sampling),
+test/nodes/test_bridge_jtc.py (the reference over DDS).
 
 Over 400 lines: one ROS node (its interface, declared above, its callbacks and its reports) per file,
 as in ros2_controllers.
@@ -635,7 +637,9 @@ class BridgeNode(Node):
             self._points[name] = []
             end = self._sim_clock + float(times[-1]) + self.settle_time
             self._busy[name] = max(self._busy.get(name, -math.inf), end)
-            self._event("command", robot=name, points=len(times), late=round(late, 3))
+            self._event(
+                "command", robot=name, points=len(times), start=now - late, end=now + float(times[-1]), late=late
+            )
 
     @staticmethod
     def _sim_reference(times, states):
