@@ -130,10 +130,10 @@ class ControllerOutputs:
                 wanted[(robot.cmd_vel_topic, "cmd_vel")] = (TwistStamped, RELIABLE)
         for key in list(self._pubs):
             if key not in wanted:
-                self._node.destroy_publisher(self._pubs.pop(key))
+                self._destroy(self._pubs.pop(key))
         for key, (msg_type, qos) in wanted.items():
             if key not in self._pubs:
-                self._pubs[key] = self._node.create_publisher(msg_type, key[0], qos)
+                self._pubs[key] = self._create(msg_type, key[0], qos)
         if use_actions:
             self._setup_action_clients({c.action_name for r in targets for c in r.controllers})
 
@@ -224,9 +224,24 @@ class ControllerOutputs:
                 self._cancel_when_accepted[id(sent)] = why
         return futures
 
+    def _create(self, msg_type, topic: str, qos):
+        """A lifecycle publisher (it publishes only while the node is active: rclpy.lifecycle enables
+        it on activate and disables it on deactivate), enabled at once when made while active."""
+        make = getattr(self._node, "create_lifecycle_publisher", None)
+        if make is None:
+            return self._node.create_publisher(msg_type, topic, qos)
+        pub = make(msg_type, topic, qos)
+        if getattr(self._node, "lifecycle", "") == "active":
+            pub.on_activate(None)
+        return pub
+
+    def _destroy(self, pub) -> None:
+        destroy = getattr(self._node, "destroy_lifecycle_publisher", self._node.destroy_publisher)
+        destroy(pub)
+
     def destroy(self) -> None:
         for key in list(self._pubs):
-            self._node.destroy_publisher(self._pubs.pop(key))
+            self._destroy(self._pubs.pop(key))
         for client in self._clients.values():
             client.destroy()
         self._clients.clear()

@@ -227,9 +227,19 @@ class TransferNode(LifecycleNode):
         self._bases = BaseTrackers(self, self._outputs.cmd_vel, self._counts.set_error)
         self._last_outputs: dict[str, str] = {}  # robot -> what happened to its last trajectory
         self._lifecycle_timers: list = []
-        self._model_sub = None
+        # Announced models are followed in every state: one announced to an unconfigured node configures it.
+        self._model_sub = (
+            self.create_subscription(String, self.model_topic, self._on_model_announced, LATCHED)
+            if self.model_topic
+            else None
+        )
 
+        # A call is validated as a whole (and a new model loaded) in the on-set callback, then applied in the
+        # post-set one, once rclpy has committed the values; an application that fails puts the old back.
+        self._pending: tuple[dict, tuple | None, dict] | None = None
+        self._reverting = False
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._after_set_parameters)
         self.create_service(Trigger, "~/condition", self._srv_condition, qos_profile=SERVICE_QOS)
         self.create_service(Trigger, "~/reset", self._srv_reset, qos_profile=SERVICE_QOS)
         self.create_service(Trigger, "~/reload", self._srv_reload, qos_profile=SERVICE_QOS)
@@ -271,7 +281,10 @@ class TransferNode(LifecycleNode):
     # ------------------------------------------------------------------ parameters
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
-        """All of a call's values checked first, the model loaded if it changes, and only then applied."""
+        """All of a call's values checked (and the model loaded if it changes) before any is committed;
+        nothing is applied here (`_after_set_parameters` does, once rclpy has committed them)."""
+        if self._reverting:  # the old values, put back after a failed application
+            return SetParametersResult(successful=True)
         values = {p.name: p.value for p in params}
         current = {name: getattr(self, transfer_parameters.ATTRIBUTES.get(name, name)) for name in SOURCE_PARAMETERS}
         why, prepared = transfer_parameters.validate(
@@ -281,6 +294,50 @@ class TransferNode(LifecycleNode):
             self._set_error(f"refused {', '.join(sorted(values))} change: {why}")
             self.get_logger().error(self._counts.error[0])
             return SetParametersResult(successful=False, reason=why)
+        self._pending = (values, prepared, {name: self.get_parameter(name).value for name in values})
+        return SetParametersResult(successful=True)
+
+    def _after_set_parameters(self, params: list[Parameter]) -> None:
+        """Apply what `_on_set_parameters` validated. Should applying fail (a publisher or subscription that
+        cannot be made, a device that fails), the node goes back to its old model, sources and outputs and
+        the old values are set again, so what `get_parameters` says is what runs; the error is logged and in
+        /diagnostics."""
+        if self._reverting or self._pending is None:
+            return
+        values, prepared, old = self._pending
+        self._pending = None
+        before = (
+            self.model,
+            self.model_path,
+            self.source,
+            self.robots,
+            self.robot_set,
+            self.sources,
+            self.source_weights,
+        )
+        attributes = {n: getattr(self, transfer_parameters.ATTRIBUTES.get(n, n)) for n in values}
+        try:
+            self._apply_parameters(values, prepared)
+        except Exception as exc:
+            why = f"could not apply {', '.join(sorted(values))} ({exc!r}): kept the old values and model"
+            self._set_error(why)
+            self.get_logger().error(why)
+            for name, value in attributes.items():
+                setattr(self, transfer_parameters.ATTRIBUTES.get(name, name), value)
+            try:
+                self._apply(*before)
+                if "device" in values and self.model is not None:
+                    on_device(self.model, self.device)
+            except Exception as again:  # nothing more to fall back to: say so
+                self.get_logger().error(f"while going back to the old model: {again!r}")
+            self._reverting = True
+            try:
+                self.set_parameters([Parameter(name, value=value) for name, value in old.items()])
+            finally:
+                self._reverting = False
+
+    def _apply_parameters(self, values: dict, prepared: tuple | None) -> None:
+        """Make the node run with the validated `values` (`prepared`: the model and sources they load)."""
         transfer_parameters.assign(self, values, skip=SOURCE_PARAMETERS if prepared is not None else ())
         for name, value in values.items():
             if prepared is None or name not in SOURCE_PARAMETERS:  # _apply below logs the model and sources
@@ -294,7 +351,6 @@ class TransferNode(LifecycleNode):
             self.get_logger().info(f"inference on {resolve_device(self.device)}")
         if {"lookahead_time", "goal_tolerance"} & set(values):
             self._bases.set_settings(tracker_settings(self.lookahead_time, self.goal_tolerance))
-        return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -308,10 +364,21 @@ class TransferNode(LifecycleNode):
             self._set_error(self.model_error)
             self.get_logger().error(self.model_error)
             return TransitionCallbackReturn.FAILURE
+        unusable = (
+            "no model: set the 'model' parameter to a model file"
+            + (f" (or wait for one on {self.model_topic})" if self.model_topic else "")
+            if model is None
+            else ""
+        )
+        if model is not None and not self._source_names(source, sources):
+            unusable = f"no source: set the 'source' parameter to one of {', '.join(model.robots.names)}"
+        if unusable:  # as nav2 does: a node that could not transfer anything does not configure
+            self.model_error = f"configure failed: {unusable}"
+            self._set_error(self.model_error)
+            self.get_logger().error(self.model_error)
+            return TransitionCallbackReturn.FAILURE
         self.lifecycle = "inactive"
         self._apply(model, path, source, robots_file, robots, sources, weights)
-        if self.model_topic and self._model_sub is None:
-            self._model_sub = self.create_subscription(String, self.model_topic, self._on_model_announced, LATCHED)
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -323,13 +390,13 @@ class TransferNode(LifecycleNode):
             self.create_timer(1.0 / max(self.control_rate, 1e-3), self._control_tick),
         ]
         self.get_logger().info("active: subscribing and publishing")
-        return TransitionCallbackReturn.SUCCESS
+        return super().on_activate(state)  # enables the lifecycle publishers
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._stop_output("deactivated")
+        self._stop_output("deactivated")  # the holds go out before the publishers are disabled
         self.lifecycle = "inactive"
         self.get_logger().info("inactive: no subscriptions, no output")
-        return TransitionCallbackReturn.SUCCESS
+        return super().on_deactivate(state)
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._unload("cleaned up")
@@ -396,9 +463,6 @@ class TransferNode(LifecycleNode):
         self._outputs.cancel_goals(why)
         self._outputs.destroy()
         self._bases.trackers.clear()
-        if self._model_sub is not None:
-            self.destroy_subscription(self._model_sub)
-            self._model_sub = None
         self.model, self.robot_set = None, None
         self.model_error = "not configured"
         self.lifecycle = "unconfigured"
@@ -635,6 +699,9 @@ class TransferNode(LifecycleNode):
         result = self.set_parameters([Parameter("model", value=path)])[0]
         if not result.successful:
             self.get_logger().error(f"kept the current model: {result.reason}")
+        elif self.lifecycle == "unconfigured" and self.autostart:  # it waited for this model
+            if self.trigger_configure() == TransitionCallbackReturn.SUCCESS:
+                self.trigger_activate()
 
     # ------------------------------------------------------------------- observations
 

@@ -228,8 +228,8 @@ def test_follows_announced_models_and_stops_cleanly(models, tmp_path, client):
     )
     try:
         assert proc.wait_for_log("ready"), proc.log()
-        r = client.trigger("/follower/condition")
-        assert not r.success and "no model" in r.message
+        r = client.trigger("/follower/condition")  # as nav2 does: configure fails without a usable model
+        assert not r.success and "unconfigured (configure failed: no model" in r.message, r.message
         pub = client.publisher("/test/model", String, LATCHED)
         pub.publish(String(data=str(models[1])))
         assert proc.wait_for_log("model " + str(models[1])), proc.log()
@@ -580,3 +580,40 @@ def test_diagnostics(client, io, node):
     assert values["source queue depth"] == "50"
     target = {kv.key: kv.value for kv in status[f"{NODE}: target arm3"].values}
     assert target["last output"].startswith("published on /arm3/joint_trajectory")
+
+
+def test_a_change_that_fails_to_apply_leaves_the_old_parameters_and_model(client, io, node, models, tmp_path):
+    """The set-parameters call is validated whole, then applied after rclpy commits it (post-set callback).
+    A model whose robot set names a state topic no subscription can be made on (a space in it: the robot
+    set's loader takes any absolute name) passes validation but fails to apply: the node goes back to
+    the old model, robot set and outputs, and sets the old values again."""
+    from rcl_interfaces.srv import GetParameters
+
+    from corr_transfer.model.checkpoint import save_model
+    from corr_transfer.robots import robot_set_from_dict
+
+    model = load_model(models[0])
+    spec = model.robots.to_dict()
+    spec["robots"][2]["state_topic"] = "/arm3/joint states"
+    model.robots = robot_set_from_dict(spec, "bad topic")
+    bad = save_model(model, tmp_path / "bad_topic.safetensors")
+
+    def parameters():
+        request = GetParameters.Request(names=["model", "robots"])
+        return [v.string_value for v in client.call(GetParameters, f"/{NODE}/get_parameters", request).values]
+
+    before = parameters()
+    assert before[0] == str(models[0])
+    reset(client)
+    stamps, states = demo_states(4)
+    publish_demo(client, io, stamps, states)
+    result = client.set_parameters_atomically(NODE, model=str(bad), robots="")
+    assert result.successful  # rclpy reports the committed call; applying it is what failed
+    assert node.wait_for_log("could not apply model, robots ("), node.log()
+    assert "kept the old values and model" in node.log()
+    assert parameters() == before
+    client.clear("/arm3/joint_trajectory")
+    r = client.trigger(f"/{NODE}/condition")  # the old model, robot set, outputs and observations
+    assert r.success and "arm3 on /arm3/joint_trajectory" in r.message, r.message
+    assert client.wait_for("/arm3/joint_trajectory")
+    assert node.alive()

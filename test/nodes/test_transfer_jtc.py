@@ -190,7 +190,9 @@ def test_a_joint_state_topic_nothing_publishes_is_refused_with_the_reason(client
         time.sleep(0.3)
         here = states.states["arm3"] + 0.05
         for _ in range(3):  # best effort: one may be lost; a message without arm3's joints is skipped
-            pub.publish(joint_state(["elbow", "j3", "other", "j1", "j2"], [9.0, here[2], 9.0, here[0], here[1]], time.time()))
+            pub.publish(
+                joint_state(["elbow", "j3", "other", "j1", "j2"], [9.0, here[2], 9.0, here[0], here[1]], time.time())
+            )
             pub.publish(joint_state(["other"], [1.0], time.time()))
             time.sleep(0.05)
         controller.clear()
