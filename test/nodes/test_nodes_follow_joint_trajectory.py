@@ -31,7 +31,7 @@ NAME = "fjt_transfer"
 ARM = "/fjt_arm/arm_controller"
 GRIPPER = "/fjt_arm/gripper_controller"
 CONTROLLERS = {ARM: ("j1", "j2"), GRIPPER: ("j3",)}
-CURRENT = (0.1, -0.2, 0.3)  # arm3's joint state, as its joint_state_broadcaster would publish it
+CURRENT = (0.1, -1.2, 2.7)  # arm3's joint state (near its demonstrated start), as its joint_state_broadcaster gives it
 POINTS = 20
 # RIHS01 type hashes of control_msgs 5.x (Jazzy) as its released build generates them (the
 # generated headers' TYPE_HASH): the same hash is the same fields, types and nesting.
@@ -226,6 +226,7 @@ def transfer(built, control_msgs, controllers, client, synthetic_robots, tmp_pat
     for robot in spec["robots"]:
         if robot["name"] == "arm3":
             robot["controllers"] = {name: list(joints) for name, joints in CONTROLLERS.items()}
+            robot["max_start_jump"] = 3.0  # the tiny test model's start may lie 0.5 rad or more from the arm
     robots = folder / "robots.yaml"
     robots.write_text(yaml.safe_dump(spec, sort_keys=False))
     params = write_params(
@@ -281,7 +282,18 @@ def io(client, transfer):
         assert time.monotonic() < deadline, f"the node did not take arm3's state: {target_values(client)}"
         arm3.publish(joint_state(["j1", "j2", "j3"], CURRENT, time.time()))
         time.sleep(0.2)
-    return source
+    # and on, at 20 Hz: the node takes a state older than max_state_age (1 s) as unknown.
+    done = threading.Event()
+
+    def stream():
+        while not done.wait(0.05):
+            arm3.publish(joint_state(["j1", "j2", "j3"], CURRENT, time.time()))
+
+    thread = threading.Thread(target=stream, daemon=True)
+    thread.start()
+    yield source
+    done.set()
+    thread.join(2)
 
 
 def target_status(client, timeout: float = DISCOVERY_TIMEOUT):
@@ -330,8 +342,8 @@ def condition(client, source, task: int = 0) -> str:
     deadline = time.monotonic() + DISCOVERY_TIMEOUT
     while True:
         r = client.trigger(f"/{NAME}/condition")
-        assert r.success, r.message
-        if "no server" not in r.message:
+        if "no action server" not in r.message:  # a server not matched yet: arm3 not sent, said so
+            assert r.success, r.message
             return r.message
         assert time.monotonic() < deadline, r.message
         time.sleep(0.5)
