@@ -32,11 +32,18 @@ manipulators
     joint_state_topic  where the arm's current state is read when it is not its state_topic: a
                        shared sensor_msgs/JointState topic such as ros2_control's /joint_states
                        (joint_state_broadcaster), taken by this arm's joint names.
+    path_tolerance     {joint: rad}: FollowJointTrajectory goals' path tolerance per joint (the
+                       controller aborts a goal whose tracking error exceeds it).
+    goal_tolerance     {joint: rad}: the goals' goal tolerance per joint (how near the end counts).
+    goal_time_tolerance s: how late the end may be reached (the goals' goal_time_tolerance).
 mobile bases
     cmd_vel_topic      geometry_msgs/TwistStamped velocity commands from the path tracker.
     velocity_limits    {linear: m/s, angular: rad/s} for the tracker.
     acceleration_limits {linear: m/s^2, angular: rad/s^2} for the tracker.
     max_start_jump     m: a path starting further than this from the base's odometry is refused.
+    base_frame         the frame of the velocity commands (TwistStamped header.frame_id; default
+                       base_link). The Path is in `frame_id` (default odom), which the odometry's
+                       header.frame_id must match.
 """
 
 from __future__ import annotations
@@ -65,9 +72,13 @@ _OPTIONAL = (
     "max_start_jump",
     "cmd_vel_topic",
     "joint_state_topic",
+    "path_tolerance",
+    "goal_tolerance",
+    "goal_time_tolerance",
+    "base_frame",
 )
-_MANIPULATOR_ONLY = ("controllers", "joint_state_topic")
-_MOBILE_ONLY = ("cmd_vel_topic", "acceleration_limits")
+_MANIPULATOR_ONLY = ("controllers", "joint_state_topic", "path_tolerance", "goal_tolerance", "goal_time_tolerance")
+_MOBILE_ONLY = ("cmd_vel_topic", "acceleration_limits", "base_frame")
 BASE_LIMIT_KEYS = ("linear", "angular")
 _NAME = re.compile(r"^/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$")
 
@@ -121,6 +132,10 @@ class Robot:
     max_start_jump: float | None = None
     cmd_vel_topic: str = ""
     joint_state_topic: str = ""  # manipulators: a shared JointState topic for the current state
+    path_tolerance: dict[str, float] = field(default_factory=dict)  # manipulators: rad per joint
+    goal_tolerance: dict[str, float] = field(default_factory=dict)  # manipulators: rad per joint
+    goal_time_tolerance: float | None = None  # manipulators: s
+    base_frame: str = "base_link"  # mobile: the velocity commands' frame
 
     @property
     def current_state_topic(self) -> str:
@@ -175,6 +190,13 @@ class Robot:
             out["cmd_vel_topic"] = self.cmd_vel_topic
         if self.joint_state_topic:
             out["joint_state_topic"] = self.joint_state_topic
+        for key in ("path_tolerance", "goal_tolerance"):
+            if getattr(self, key):
+                out[key] = dict(getattr(self, key))
+        if self.goal_time_tolerance is not None:
+            out["goal_time_tolerance"] = self.goal_time_tolerance
+        if self.base_frame != "base_link":
+            out["base_frame"] = self.base_frame
         return out
 
     def joint_velocity_limits(self) -> list[float]:
@@ -284,6 +306,14 @@ def robot_set_from_dict(data: Any, source: str = "<robot set>") -> RobotSet:
                 f"{where}: field 'max_start_jump' must be a positive number ({'rad' if joints else 'm'}), got {jump!r}"
             )
         speed_keys = joints if joints else BASE_LIMIT_KEYS
+        late = entry.get("goal_time_tolerance")
+        if late is not None and (
+            isinstance(late, bool) or not isinstance(late, (int, float)) or not math.isfinite(late) or late < 0
+        ):
+            raise RobotSetError(f"{where}: field 'goal_time_tolerance' must be a number of seconds >= 0, got {late!r}")
+        base_frame = entry.get("base_frame", "base_link")
+        if not isinstance(base_frame, str) or not base_frame:
+            raise RobotSetError(f"{where}: field 'base_frame' must be a non-empty frame name, got {base_frame!r}")
         robots.append(
             Robot(
                 name=entry["name"],
@@ -301,6 +331,10 @@ def robot_set_from_dict(data: Any, source: str = "<robot set>") -> RobotSet:
                 max_start_jump=None if jump is None else float(jump),
                 cmd_vel_topic=cmd_vel,
                 joint_state_topic=shared,
+                path_tolerance=_parse_rates(entry.get("path_tolerance"), "path_tolerance", joints, where),
+                goal_tolerance=_parse_rates(entry.get("goal_tolerance"), "goal_tolerance", joints, where),
+                goal_time_tolerance=None if late is None else float(late),
+                base_frame=base_frame,
             )
         )
     names = [r.name for r in robots]

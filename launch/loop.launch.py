@@ -19,7 +19,7 @@ trainer's announcements on /trainer_node/model. Then, as in docs/usage.md:
 
 from launch.actions import DeclareLaunchArgument
 from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
-from launch_ros.actions import Node
+from launch_ros.actions import LifecycleNode, Node
 from launch_ros.substitutions import FindPackageShare
 
 from launch import LaunchDescription
@@ -31,6 +31,7 @@ ARGUMENTS = {
     "source": ("base", "the robot transfer_node watches"),
     "output": ("demonstrations", "folder the recorder writes bags into and the trainer reads"),
     "model": ("model.safetensors", "model file the trainer writes"),
+    "autostart": ("true", "transfer_node configures and activates itself (false: wait for lifecycle transitions)"),
     "use_sim_time": ("false", "true: the bridge publishes /clock and every node runs on it"),
 }
 
@@ -39,11 +40,15 @@ def generate_launch_description():
     config = PathJoinSubstitution([FindPackageShare(PACKAGE), "config"])
     arg = {name: LaunchConfiguration(name) for name in ARGUMENTS}
 
-    def node(executable, extra):
-        return Node(
+    def node(executable, extra, lifecycle=False):
+        # transfer_node is a lifecycle node: launched as one, a lifecycle manager (or `ros2 lifecycle`) can
+        # drive it; with `autostart` (the default) it configures and activates itself.
+        kind, where = (LifecycleNode, {"namespace": ""}) if lifecycle else (Node, {})
+        return kind(
             package=PACKAGE,
             executable=executable,
             name=executable,
+            **where,
             output="screen",
             emulate_tty=True,
             parameters=[
@@ -61,6 +66,10 @@ def generate_launch_description():
             node("bridge_node", {"experiment": arg["experiment"], "publish_clock": arg["use_sim_time"]}),
             node("recorder_node", {"robots": arg["robots"], "output": arg["output"]}),
             node("trainer_node", {"robots": arg["robots"], "dataset": arg["output"], "output": arg["model"]}),
-            node("transfer_node", {"source": arg["source"], "model_topic": "/trainer_node/model"}),
+            node(
+                "transfer_node",
+                {"source": arg["source"], "model_topic": "/trainer_node/model", "autostart": arg["autostart"]},
+                lifecycle=True,
+            ),
         ]
     )

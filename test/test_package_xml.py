@@ -33,6 +33,8 @@ JAZZY_PACKAGES = {
     "launch": "launch 3.4.9-1",
     "launch_ros": "launch_ros 0.26.10-1",
     "ros2launch": "launch_ros 0.26.10-1",
+    # ros-controls/control_msgs, jazzy branch, released as control_msgs 5.x (ros2-gbp/control_msgs-release).
+    "control_msgs": "control_msgs 5.x",
 }
 # ros/rosdistro rosdep/python.yaml (commit 000730dc5f916eb05b15d3f183bd1c17bf1b4722): keys with a
 # Debian and Ubuntu rule.

@@ -82,7 +82,7 @@ class BaseTrackers:
                     miss = math.hypot(entry.state[0] - end[0], entry.state[1] - end[1])
                     ended = f"{tracker.status}: {miss:.3f} m from the path's end"
                     self.notes[name] = ended
-            self._publisher(robot).publish(self._twist(v, w))
+            self._publisher(robot).publish(self._twist(v, w, robot.base_frame))
             if ended is not None:  # logged once its command is out: a reader of the log sees that command
                 # One call line per severity: rclpy refuses a call site that changes severity.
                 if tracker.status == DONE:
@@ -98,14 +98,14 @@ class BaseTrackers:
             tracker.stop()
             pub = self._publisher(robot_set[name]) if robot_set else None
             if pub is not None:
-                pub.publish(self._twist(0.0, 0.0))
+                pub.publish(self._twist(0.0, 0.0, robot_set[name].base_frame))
             self.notes[name] = f"stopped ({why})"
 
-    def _twist(self, v: float, w: float):
+    def _twist(self, v: float, w: float, frame: str):
         from geometry_msgs.msg import TwistStamped
 
         msg = TwistStamped()
         msg.header.stamp = self._node.get_clock().now().to_msg()
-        msg.header.frame_id = "base_link"
+        msg.header.frame_id = frame  # the robot set's base_frame
         msg.twist.linear.x, msg.twist.angular.z = float(v), float(w)
         return msg

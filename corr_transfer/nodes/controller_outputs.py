@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 from rclpy.qos import QoSProfile
 
+from corr_transfer.data.bag_writer import std_layout
 from corr_transfer.data.trajectory import build_command
 from corr_transfer.nodes.common import LATCHED, RELIABLE, message_class
 from corr_transfer.robots import MOBILE, Robot
@@ -29,13 +30,10 @@ def std_message(robot: Robot, std: np.ndarray):
     """std_msgs/Float64MultiArray of a (points x dimensions) std: dim[0] "points", dim[1] the names."""
     from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
+    dims, data = std_layout(robot, std)  # the arrays are the core's, shared with the bags' std messages
     msg = Float64MultiArray()
-    rows, cols = std.shape
-    msg.layout.dim = [
-        MultiArrayDimension(label="points", size=rows, stride=rows * cols),
-        MultiArrayDimension(label=",".join(robot.dimensions), size=cols, stride=cols),
-    ]
-    msg.data = np.ascontiguousarray(std, dtype=np.float64).ravel().tolist()
+    msg.layout.dim = [MultiArrayDimension(label=label, size=size, stride=stride) for label, size, stride in dims]
+    msg.data = data.tolist()
     return msg
 
 
@@ -74,6 +72,14 @@ def command_message(types, robot: Robot, trajectory, start_seconds: float):
         point.velocities = types.float_array(v)
         point.accelerations = types.float_array(a)
     return msg
+
+
+def tolerances(per_joint: dict[str, float], joints) -> list:
+    """control_msgs/JointTolerance of each of `joints` the robot set gives a position tolerance (rad); the
+    others are left out (the controller's own tolerance applies to them)."""
+    from control_msgs.msg import JointTolerance
+
+    return [JointTolerance(name=j, position=float(per_joint[j])) for j in joints if j in per_joint]
 
 
 def hold_message(types, robot: Robot, position: np.ndarray):
@@ -194,7 +200,7 @@ class ControllerOutputs:
             part = controller_part(self._types, robot, controller, msg)
             client = self._clients.get(controller.action_name)
             if client is not None:
-                where.append(self._send_goal(controller.action_name, client, part))
+                where.append(self._send_goal(controller.action_name, client, part, robot, controller.joints))
             else:
                 self._pubs[(controller.trajectory_topic, "controller")].publish(part)
                 where.append(controller.trajectory_topic)
@@ -274,7 +280,7 @@ class ControllerOutputs:
             if name not in self._clients:
                 self._clients[name] = ActionClient(self._node, self._follow_joint_trajectory, name)
 
-    def _send_goal(self, action: str, client, trajectory) -> str:
+    def _send_goal(self, action: str, client, trajectory, robot: Robot, joints) -> str:
         if not client.server_is_ready():
             self.results[action] = "no action server"
             text = self._throttle(f"action-{action}", f"no action server on {action}: goal not sent")
@@ -283,6 +289,15 @@ class ControllerOutputs:
             return f"{action} (no server: not sent)"
         goal = self._follow_joint_trajectory.Goal()
         goal.trajectory = trajectory
+        goal.path_tolerance = tolerances(robot.path_tolerance, joints)
+        goal.goal_tolerance = tolerances(robot.goal_tolerance, joints)
+        if robot.goal_time_tolerance is not None:
+            from builtin_interfaces.msg import Duration
+
+            from corr_transfer.data.states import split_seconds
+
+            sec, nsec = split_seconds(robot.goal_time_tolerance)
+            goal.goal_time_tolerance = Duration(sec=sec, nanosec=nsec)
         future = client.send_goal_async(goal)
         # A controller preempts its running goal for a new one: the answers about older goals are only logged.
         self._latest[action] = future

@@ -85,11 +85,13 @@ class SourceStream:
 
 @dataclasses.dataclass
 class TargetState:
-    """A target robot's latest state: stamp (s, node clock), state, when it was taken (steady s)."""
+    """A target robot's latest state: stamp (s, node clock), state, when it was taken (steady s), and the
+    frame it is in (an Odometry's header.frame_id; '' for a joint state)."""
 
     stamp: float
     state: np.ndarray
     received: float
+    frame: str = ""
 
 
 def stamp_problem(

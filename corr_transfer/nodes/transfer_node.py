@@ -779,7 +779,8 @@ class TransferNode(LifecycleNode):
             if text:
                 self.get_logger().warning(text)
             return
-        self._current[robot.name] = TargetState(stamp if stamp > 0 else self._now(), state, time.monotonic())
+        frame = str(msg.header.frame_id) if robot.kind == MOBILE else ""
+        self._current[robot.name] = TargetState(stamp if stamp > 0 else self._now(), state, time.monotonic(), frame)
 
     def _skip(self, key: str, text: str) -> None:
         self._counts.skip(text)
@@ -808,6 +809,11 @@ class TransferNode(LifecycleNode):
                     else ")"
                 )
             return None, f"no current state of '{robot.name}' on {topic} yet{hint}"
+        if entry.frame and entry.frame != robot.frame_id:  # a Path in one frame, a position in another
+            return None, (
+                f"the odometry of '{robot.name}' on {topic} is in frame '{entry.frame}', its Path in "
+                f"'{robot.frame_id}' (the robot set's frame_id)"
+            )
         age = self._now() - entry.stamp
         if 0 < self.max_state_age < age:
             return None, (

@@ -93,8 +93,13 @@ def test_launch_file_lists_its_nodes_and_existing_parameter_files(file, monkeypa
     assert type(description).__name__ == "LaunchDescription"
     (actions,) = description.args
     arguments = {a.args[0]: a.kwargs["default_value"] for a in actions if type(a).__name__ == "DeclareLaunchArgument"}
-    nodes = [a for a in actions if type(a).__name__ == "Node"]
+    nodes = [a for a in actions if type(a).__name__ in ("Node", "LifecycleNode")]
     assert [n.kwargs["executable"] for n in nodes] == EXPECTED[file]
+    # transfer_node is a lifecycle node, launched as one (launch_ros.actions.LifecycleNode needs a namespace).
+    kinds = {n.kwargs["executable"]: type(n).__name__ for n in nodes}
+    assert kinds["transfer_node"] == "LifecycleNode" and set(kinds.values()) <= {"Node", "LifecycleNode"}
+    lifecycle = next(n for n in nodes if n.kwargs["executable"] == "transfer_node")
+    assert lifecycle.kwargs["namespace"] == "" and "autostart" in arguments
     scripts = console_scripts()
     for node in nodes:
         kw = node.kwargs

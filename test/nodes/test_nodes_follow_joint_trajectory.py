@@ -227,6 +227,9 @@ def transfer(built, control_msgs, controllers, client, synthetic_robots, tmp_pat
         if robot["name"] == "arm3":
             robot["controllers"] = {name: list(joints) for name, joints in CONTROLLERS.items()}
             robot["max_start_jump"] = 3.0  # the tiny test model's start may lie 0.5 rad or more from the arm
+            robot["path_tolerance"] = {"j1": 0.2, "j2": 0.25}  # rad: the goals carry them
+            robot["goal_tolerance"] = {"j3": 0.01}
+            robot["goal_time_tolerance"] = 0.5
     robots = folder / "robots.yaml"
     robots.write_text(yaml.safe_dump(spec, sort_keys=False))
     params = write_params(
@@ -384,6 +387,12 @@ def test_each_controller_gets_its_joints_from_where_the_arm_is_and_succeeds(clie
     for a, g, f in zip(arm_goal.points, gripper_goal.points, full.points):
         assert list(a.positions) + list(g.positions) == list(f.positions)
         assert a.time_from_start == g.time_from_start == f.time_from_start
+    # The robot set's tolerances, per controller's joints (none given: the controller's own).
+    assert [(t.name, t.position) for t in arm.goals[-1].path_tolerance] == [("j1", 0.2), ("j2", 0.25)]
+    assert not arm.goals[-1].goal_tolerance and not gripper.goals[-1].path_tolerance
+    assert [(t.name, t.position) for t in gripper.goals[-1].goal_tolerance] == [("j3", 0.01)]
+    late = arm.goals[-1].goal_time_tolerance
+    assert (late.sec, late.nanosec) == (0, 500_000_000)
     # Started from where the robot is.
     np.testing.assert_allclose(list(arm_goal.points[0].positions) + list(gripper_goal.points[0].positions), CURRENT)
     assert f"{ARM}/follow_joint_trajectory: succeeded" in transfer.log()

@@ -442,6 +442,10 @@ def transfer(iface, client, model_file, tmp_path_factory):
             "max_conditioning": 1000,
             "status_rate": 5.0,
             "threads": 1,
+            # This module checks the typed interface against the model: a target whose state is unknown
+            # starts at the prediction (said in its note) instead of being refused, as the default does
+            # (test_publish_true_sends_what_condition_sends_from_the_current_state sets it back).
+            "require_current_state": False,
         },
     )
     proc = NodeProcess(
@@ -514,21 +518,32 @@ def assert_matches(model, message, expected, start: float, atol: float = 1e-5) -
     assert not message.refused and message.kind == robot.kind, message.note
     command = command_of(message, robot)
     times, values = command_to_arrays(robot, command)
-    np.testing.assert_allclose(times, expected.times, atol=1e-6)
+    # The trajectory as sent: its first point lead_time (0.1 s) after the start, the prediction's points
+    # after it (one within half a spacing of the first given way to it), all on the prediction.
+    first = 0.1 if robot.kind != "mobile" else 0.0  # a Path's times count from its first pose
+    assert times[0] == pytest.approx(first, abs=1e-6) and times[-1] + 0.1 - first == pytest.approx(expected.times[-1])
+    later = expected.times[expected.times > 0.1 + 0.5 * np.diff(expected.times).mean() + 1e-9]
+    np.testing.assert_allclose(times[1:] + 0.1 - first, later, atol=1e-6)
+    want = at(expected, times + 0.1 - first)
     if robot.kind == "mobile":
-        np.testing.assert_allclose(values[:, :2], expected.mean[:, :2], atol=atol)
-        yaw_error = (values[:, 2] - expected.mean[:, 2] + math.pi) % (2 * math.pi) - math.pi
+        np.testing.assert_allclose(values[:, :2], want[:, :2], atol=atol)
+        yaw_error = (values[:, 2] - want[:, 2] + math.pi) % (2 * math.pi) - math.pi
         np.testing.assert_allclose(yaw_error, 0.0, atol=atol)
-        assert stamp_seconds(command.poses[0].header.stamp) == pytest.approx(start, abs=1e-6)
+        assert stamp_seconds(command.poses[0].header.stamp) == pytest.approx(start + 0.1, abs=1e-6)
     else:
         assert list(command.joint_names) == list(robot.joints)
-        np.testing.assert_allclose(values, expected.mean, atol=atol)
+        np.testing.assert_allclose(values, want, atol=atol)
         assert stamp_seconds(command.header.stamp) == pytest.approx(start, abs=1e-6)
     std_times, names, std = interfaces.std_arrays(message.std)
     assert message.std.robot == robot.name and names == list(robot.dimensions)
-    np.testing.assert_allclose(std, expected.std, rtol=1e-4, atol=1e-7)
-    np.testing.assert_allclose(std_times, expected.times, atol=1e-6)
+    np.testing.assert_allclose(std, at(expected, times + 0.1 - first, "std"), rtol=1e-4, atol=1e-7)
     assert np.all(std > 0)
+
+
+def at(trajectory, times, field="mean"):
+    """A generated trajectory's mean (or std) at `times` (s from its start), interpolated as the node does."""
+    values = getattr(trajectory, field)
+    return np.column_stack([np.interp(times, trajectory.times, values[:, d]) for d in range(values.shape[1])])
 
 
 def test_condition_observations_give_what_the_model_gives(iface, outputs, transfer, model):
@@ -550,7 +565,7 @@ def test_condition_observations_give_what_the_model_gives(iface, outputs, transf
     # points 0: the node's `points` (50); the node's own held observations are neither used nor needed.
     request.points = 0
     response = condition(client, iface, request)
-    assert response.success and len(response.trajectories[1].joint_trajectory.points) == 50
+    assert response.success and len(response.trajectories[1].joint_trajectory.points) == 49  # 50, one given way
     # decode_knots: the decoders at that many phases, a spline to the rest, as the model does it offline.
     assert client.set_parameters(TRANSFER, decode_knots=8)[0].successful
     try:
@@ -783,9 +798,9 @@ def test_publish_true_sends_what_condition_sends_from_the_current_state(iface, o
         assert "/arm3/joint_trajectory" in response.message and "/base/plan" in response.message
         arm3 = response.trajectories[1]
         times, values = command_to_arrays(model.robots["arm3"], arm3.joint_trajectory)
-        np.testing.assert_allclose(values[0], current, atol=1e-9)  # begins where the arm is
-        joined = times >= 1.0  # approach_time 1 s: from then on, exactly the generated trajectory
-        np.testing.assert_allclose(values[joined], expected.mean[joined], atol=1e-5)
+        np.testing.assert_allclose(values[0], current, atol=1e-9)  # begins where the arm is (0.1 s out)
+        joined = times >= 1.1  # lead 0.1 s and approach_time 1 s: from then on, the generated trajectory
+        np.testing.assert_allclose(values[joined], at(expected, times[joined]), atol=1e-5)
         published = client.wait_for(
             "/arm3/joint_trajectory", predicate=lambda m: stamp_of(m) == pytest.approx(5000.25)
         )[-1]
@@ -793,9 +808,9 @@ def test_publish_true_sends_what_condition_sends_from_the_current_state(iface, o
             list(p.positions) for p in arm3.joint_trajectory.points
         ]
         plan = client.wait_for("/base/plan", predicate=lambda m: stamp_of(m) == pytest.approx(5000.25))[-1]
-        assert len(plan.poses) == 60 and len(response.trajectories[0].path.poses) == 60
-        std = client.wait_for(f"/{TRANSFER}/arm3/std", predicate=lambda m: m.layout.dim[0].size == 60)[-1]
-        np.testing.assert_allclose(np.array(std.data).reshape(60, 3), interfaces.std_arrays(arm3.std)[2])
+        assert len(plan.poses) == len(response.trajectories[0].path.poses) == 59  # 60, one given way
+        std = client.wait_for(f"/{TRANSFER}/arm3/std", predicate=lambda m: m.layout.dim[0].size == len(times))[-1]
+        np.testing.assert_allclose(np.array(std.data).reshape(len(times), 3), interfaces.std_arrays(arm3.std)[2])
         # require_current_state: the base (no odometry here) is refused with the reason, the arm is not.
         assert all(r.successful for r in client.set_parameters(TRANSFER, require_current_state=True))
         request.publish = False
