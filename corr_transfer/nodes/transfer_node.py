@@ -1,9 +1,11 @@
 """transfer_node: watch the source robot, drive every other robot to do the same task.
 
 The ROS side of CorrespondenceModel.transfer (DESIGN.md, "ROS interface"). A lifecycle
-node (rclpy.lifecycle): `configure` loads the model and checks it against the robot set,
-`activate` subscribes and lets output out, `deactivate` stops output (stops any base it
-drives and cancels the FollowJointTrajectory goals still executing), `cleanup` unloads.
+node (rclpy.lifecycle), as nav2's are: `configure` loads the model and checks it against the
+robot set, and fails without a usable model (none given, or no source); `activate` subscribes
+and enables its output (every command publisher is a lifecycle publisher); `deactivate` stops
+each arm it drove (a hold trajectory, below), stops any base it drives, cancels the
+FollowJointTrajectory goals still executing and disables the publishers; `cleanup` unloads.
 With `autostart` (the default) it configures and activates itself, so `ros2 run
 corr_transfer transfer_node` works in one step; otherwise drive it with
 `ros2 lifecycle set /transfer_node configure|activate|deactivate|cleanup`.
@@ -23,7 +25,9 @@ Subscribes (while active)
                             clock) are logged and skipped. When the clock jumps back (a
                             simulator restarted, with use_sim_time), the observations are
                             forgotten as on ~/reset.
-    <target state_topic>    every other robot's current state (sensor-data QoS): where its
+    <target state_topic>    every other robot's current state (sensor-data QoS; an arm's
+                            `joint_state_topic` instead when the robot set names one, e.g.
+                            ros2_control's /joint_states, read by the arm's joint names): where its
                             trajectory starts (below) and, for a base, the path tracker's odometry.
     <model_topic>           std_msgs/String, optional: a model path announced by trainer_node;
                             the node switches to it as if the `model` parameter had changed.
@@ -59,13 +63,37 @@ Publishes (while active), for every robot of the model but the source
                             command's points, row i for point i; layout dim[0] "points" (T),
                             dim[1] the dimension names, comma-separated (joints; x,y,yaw).
 
-    A trajectory's start (JointTrajectory header stamp, first Path pose stamp) is "now +
-    start_delay" for ~/condition. In online mode every republication after a reset keeps one
-    start, so the targets follow one time line while predictions improve: the time of the
-    first publication (`online_start: first_publication`, after the source has reached
-    `online_min_phase`) or the source's first observation (`first_observation`: the
-    targets move in step with the source); they start from the targets' states at the first
-    publication.
+    Every trajectory sent is spliced, never stepped: it starts where the controller's reference
+    will be when it lands and blends into the prediction (data/approach.py `splice`). Its first
+    point is `lead_time` (0.1 s) after its header stamp, at the last trajectory sent to that robot
+    as a joint_trajectory_controller samples it (data/jtc.py), or at the robot's current state
+    when none was sent since activate or ~/reset; from there it fades into the prediction along a
+    minimum-jerk curve over `approach_time` (position, velocity and acceleration continuous), and
+    is the prediction from then on. Points carry positions, velocities and accelerations (JTC
+    then interpolates quintically), the last at rest. ~/condition stamps a trajectory "now +
+    start_delay" and starts the prediction (phase 0) there. Online, each republication is stamped
+    now, on the time line of the first publication since the reset (`online_start:
+    first_publication`, once the source has reached `online_min_phase`) or of the source's first
+    observation (`first_observation`: the targets join the source's time line within
+    approach_time, as a republication does; predicted points already past are dropped); the
+    final ~/condition after online publications keeps that time line. A JTC that receives a
+    trajectory starting in the past samples it at now: a start that is not its reference would
+    step it (test/nodes/test_transfer_jtc.py measures the reference through all of these).
+
+    Refused (the reason in the ~/condition response, `last_result` in ~/status, and the target's
+    /diagnostics entry, WARN): a target whose current state is unknown or older than
+    `max_state_age` (1 s) while nothing was sent to it (`require_current_state`, true), a start
+    further than max_start_jump from the reference (the robot set's, else 0.5 rad or 0.5 m), a
+    joint faster than its velocity limit (the robot set's, else pi rad/s), an odometry frame that
+    is not the robot set's frame_id. Not sent, and a failure with the reason (WARN): a target
+    whose outputs have no receiver: a controller topic (or, without controllers, its
+    command_topic) nothing subscribes to, a FollowJointTrajectory server that is not ready; a
+    joint_trajectory_controller that is not active drops what it gets.
+
+    Stop means stop: deactivate, shutdown and ~/reset send every arm driven since activate a hold
+    on its command_topic and each controller topic: one point, at rest, 0.2 s after receipt
+    (header stamp 0), where its reference comes to rest decelerating evenly (Jazzy's JTC rejects
+    an empty trajectory); action goals are cancelled, bases get a zero velocity.
 
     ~/status                std_msgs/String JSON at `status_rate` Hz: lifecycle state, observations
                             held, received and skipped, conditionings, receive lag and
@@ -87,7 +115,8 @@ Services (std_srvs/Trigger unless said; in every lifecycle state, answering why 
                   `sources`, their latents blend by `source_weights` (default: each source's
                   share of the observations conditioned on); a source with no observations
                   yet is left out, and the response says so.
-    ~/reset       forget the observations; the next one is phase 0 again.
+    ~/reset       forget the observations (the next one is phase 0 again) and hold every arm driven
+                  (the response names them); the next trajectory starts from the current states.
     ~/reload      read the `model` file again (e.g. after retraining); keeps the observations.
     ~/condition_observations   corr_transfer_interfaces/srv/Condition, only where that package is
                   built (otherwise the node says so once and has no such service): the
@@ -110,10 +139,28 @@ and the tuning below,
 with ranges and choices in their descriptors; those unsafe to change at run time are
 read-only. A set-parameters call is validated as a whole before anything is applied (with
 SetParametersAtomically, all or nothing; the plain SetParameters service sets each
-parameter alone, as ROS defines it). Setting `model`, `source`, `sources`, `source_weights` or
+parameter alone, as ROS defines it) in the on-set callback, and applied in a post-set callback
+once rclpy has committed it; should applying fail (a subscription that cannot be made), the node
+goes back to its old model and outputs and sets the old values again, saying why in its log and
+/diagnostics. Setting `model`, `source`, `sources`, `source_weights` or
 `robots` at run time swaps them without restarting; one that cannot be loaded is refused and the
 old one kept. `device` (auto, cpu or cuda) is where inference runs: the model is loaded onto it, and
 moved when it changes; a device this machine lacks is refused as a bad value, changing nothing.
+
+Driving ros2_control controllers: what a user of joint_trajectory_controller (JTC) sets
+    In the `robots` file, per arm: `controllers` ({controller: [joints]}: each joint group to its
+    JTC's <controller>/joint_trajectory, or its follow_joint_trajectory action with
+    `controller_interface: action`; a gripper gets a controller of its own), `joint_state_topic:
+    /joint_states` when its state comes from joint_state_broadcaster, `velocity_limits` and
+    `max_start_jump` (else the defaults above), and for action goals `path_tolerance` and
+    `goal_tolerance` ({joint: rad}) and `goal_time_tolerance` (s), sent in every goal (joints
+    without one: the controller's own). Per base: `cmd_vel_topic` (a diff_drive_controller's
+    TwistStamped input), `base_frame` (the commands' frame_id, default base_link), `frame_id`
+    (the Path's, default odom, which the odometry's header.frame_id must match), velocity and
+    acceleration limits. In the node's parameters: `controller_interface`, `approach_time`,
+    `lead_time` (longer than the network's delivery time), `require_current_state` and
+    `max_state_age` (keep them on). The learned gripper value is sent as the gripper joint's
+    position on its JTC; GripperCommand and ParallelGripperCommand are not driven.
 
 The node is in its own modules beside this one: its parameters (transfer_parameters), observations
 (observation_streams), outputs to the controllers (controller_outputs), base drivers (base_tracking)
