@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from corr_transfer import settings
+from corr_transfer.data.bag_writer import STD_NODE, std_topic
 from corr_transfer.data.bags import BagError
 from corr_transfer.data.conditioning import nearest_indices, parse_names, parse_phases, parse_weights
 from corr_transfer.data.dataset import DatasetError, dataset_digest, read_dataset, read_robot
@@ -271,13 +272,14 @@ def cmd_transfer(args: argparse.Namespace) -> int:
         )
     out = Path(args.out)
     start = min(float(r.stamps[0]) for r in recordings.values())
-    write_commands_bag(out, model.robots, trajectories, start, overwrite=args.force)
+    # Each command with its std on the topic transfer_node publishes it on, so offline users get it too.
+    write_commands_bag(out, model.robots, trajectories, start, overwrite=args.force, std_node=STD_NODE)
     for name, check in checks.items():
         target, traj = model.robots[name], check.trajectory
         if traj is not None:
             print(
                 f"{name:>12}: {len(traj.times)} points over {traj.duration:.2f} s on {target.command_topic} "
-                f"({target.command_type}), mean std {float(np.mean(traj.std)):.3g}"
+                f"({target.command_type}), mean std {float(np.mean(traj.std)):.3g} on {std_topic(name)}"
             )
         if check.note:
             print(f"{name:>12}: {check.note}", file=sys.stderr)
@@ -418,7 +420,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="T1,T2,...",
         help="phases in [0, 1] to condition at (nearest messages); default: all messages",
     )
-    tf.add_argument("--out", required=True, metavar="OUT_BAG")
+    tf.add_argument(
+        "--out",
+        required=True,
+        metavar="OUT_BAG",
+        help="the bag written: each generated robot's command on its command_topic, and its standard deviation "
+        "on /transfer_node/<robot>/std (std_msgs/Float64MultiArray, as transfer_node publishes them)",
+    )
     tf.add_argument(
         "--robots", default=None, metavar="ROBOTS.yaml", help="check that the model was trained on this robot set"
     )

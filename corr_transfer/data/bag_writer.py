@@ -4,6 +4,10 @@ Crash-safe: a bag grows in `<name>.partial/` and is renamed to `<name>` only onc
 complete, and with a `flush_period` every message reaches the file within that time, so
 a writer killed mid-bag leaves a `.partial` folder that bag_recovery.recover_bag turns
 into a complete bag.
+
+Also the standard deviation transfer_node publishes beside each command, `~/<robot>/std`
+(std_msgs/Float64MultiArray): std_layout gives its arrays (the nodes fill rclpy's message
+with them), std_message rosbags' message for a bag, on std_topic's name.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import yaml
 from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
@@ -40,8 +45,39 @@ from corr_transfer.data.bags import (
 if TYPE_CHECKING:
     from types import TracebackType
 
+    from corr_transfer.robots import Robot
+
 DEFAULT_FLUSH_PERIOD = 0.5  # recorder default, seconds; see BagWriter
 _LIBRARY = "corr_transfer (mcap python writer)"
+STD_TYPE = "std_msgs/msg/Float64MultiArray"
+STD_NODE = "transfer_node"  # the node whose ~/<robot>/std a bag's std topic is named after
+
+
+def std_topic(robot: str, node: str = STD_NODE) -> str:
+    """The resolved name of `node`'s ~/<robot>/std: /transfer_node/<robot>/std by default."""
+    return f"/{node.strip('/')}/{robot}/std"
+
+
+def std_layout(robot: Robot, std: np.ndarray) -> tuple[list[tuple[str, int, int]], np.ndarray]:
+    """The arrays of a (points x dimensions) std's Float64MultiArray: its layout's dimensions as (label,
+    size, stride), dim[0] "points" and dim[1] the robot's dimension names comma-separated, and the data,
+    row i for point i (float64, flat)."""
+    values = np.asarray(std, dtype=np.float64)
+    if values.ndim != 2 or values.shape[1] != robot.state_size:
+        raise ValueError(f"robot '{robot.name}': a std must be (points, {robot.state_size}), got {values.shape}")
+    rows, cols = values.shape
+    dims = [("points", rows, rows * cols), (",".join(robot.dimensions), cols, cols)]
+    return dims, np.ascontiguousarray(values).ravel()
+
+
+def std_message(robot: Robot, std: np.ndarray) -> Any:
+    """rosbags' std_msgs/Float64MultiArray of a (points x dimensions) std, as transfer_node publishes it."""
+    dims, data = std_layout(robot, std)
+    dimension = TYPESTORE.types["std_msgs/msg/MultiArrayDimension"]
+    layout = TYPESTORE.types["std_msgs/msg/MultiArrayLayout"](
+        dim=[dimension(label=label, size=size, stride=stride) for label, size, stride in dims], data_offset=0
+    )
+    return TYPESTORE.types[STD_TYPE](layout=layout, data=data)
 
 
 def _write_durable(path: Path, text: str) -> None:

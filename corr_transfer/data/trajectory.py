@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from corr_transfer.data.bag_writer import BagWriter
+from corr_transfer.data.bag_writer import STD_TYPE, BagWriter, std_message, std_topic
 from corr_transfer.data.bags import BAG_TYPES, LATCHED_QOS
 from corr_transfer.data.states import quaternion_from_yaw, split_seconds, yaw_from_quaternion
 from corr_transfer.robots import MOBILE, Robot, RobotSet
@@ -123,12 +123,18 @@ def write_commands_bag(
     trajectories: dict[str, GeneratedTrajectory],
     start_seconds: float,
     overwrite: bool = False,
+    std_node: str | None = None,
 ) -> str | Path:
-    """One command message per robot (its command_topic, latched QoS): what transfer_node publishes."""
+    """One command message per robot (its command_topic, latched QoS): what transfer_node publishes; with
+    `std_node`, also its std on that node's ~/<robot>/std (bag_writer.std_topic), as the node publishes it."""
     stamp_ns = int(round(start_seconds * 1e9))
     with BagWriter(path, overwrite=overwrite) as writer:
         for name, trajectory in trajectories.items():
             robot = robots[name]
             writer.add_topic(robot.command_topic, robot.command_type, LATCHED_QOS)
             writer.write(robot.command_topic, build_command(BAG_TYPES, robot, trajectory, start_seconds), stamp_ns)
+            if std_node is not None:
+                topic = std_topic(name, std_node)
+                writer.add_topic(topic, STD_TYPE, LATCHED_QOS)
+                writer.write(topic, std_message(robot, trajectory.std), stamp_ns)
     return path

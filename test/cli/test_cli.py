@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from mcap_ros2.reader import read_ros2_messages
 
 from corr_transfer.data import synthetic
@@ -269,7 +270,8 @@ def test_transfer_writes_one_timed_command_per_other_robot(trained_model, source
     assert "conditioned on 4 of 201" in proc.stdout
     msgs = [m for m in read_ros2_messages(str(next(out.glob("*.mcap"))))]
     by_topic = {m.channel.topic: m.ros_msg for m in msgs}
-    assert sorted(by_topic) == ["/arm3/joint_trajectory", "/base/plan"] and len(msgs) == 2
+    commands = ["/arm3/joint_trajectory", "/base/plan"]
+    assert sorted(by_topic) == sorted([*commands, *STD_TOPICS.values()]) and len(msgs) == 4
     jt = by_topic["/arm3/joint_trajectory"]
     tfs = np.array([p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in jt.points])
     assert np.all(np.diff(tfs) > 0) and tfs[0] == 0 and tfs[-1] == pytest.approx(synthetic.TIMING["arm3"][1])
@@ -281,6 +283,60 @@ def test_transfer_writes_one_timed_command_per_other_robot(trained_model, source
         "transfer", str(trained_model), "--source", "arm2", "--bag", str(source_bag), "--out", str(tmp_path / "b2")
     )
     assert proc.returncode == 0 and "conditioned on 201 of 201" in proc.stdout
+
+
+STD_TOPICS = {"arm3": "/transfer_node/arm3/std", "base": "/transfer_node/base/std"}
+
+
+def bag_messages(bag: Path) -> dict[str, list]:
+    """Every message of a bag by topic, read with rosbags (deserialised by the Jazzy type store)."""
+    from rosbags.rosbag2 import Reader
+
+    from corr_transfer.data.bags import TYPESTORE
+
+    out: dict[str, list] = {}
+    with Reader(bag) as reader:
+        for connection, _, data in reader.messages():
+            out.setdefault(connection.topic, []).append(
+                (connection.msgtype, TYPESTORE.deserialize_cdr(data, connection.msgtype))
+            )
+    return out
+
+
+def test_transfer_writes_each_targets_std_as_transfer_node_publishes_it(trained_model, source_bag, tmp_path):
+    """Beside each command, its std on the node's resolved ~/<robot>/std (Float64MultiArray, latched): what
+    model.predict gives for the same observations, read back with rosbags and cross-checked with mcap."""
+    from corr_transfer.data.conditioning import nearest_indices
+    from corr_transfer.data.dataset import read_robot
+    from corr_transfer.model.checkpoint import load_model
+
+    out = tmp_path / "with_std"
+    args = ("transfer", str(trained_model), "--source", "arm2", "--bag", str(source_bag), "--times", "0,0.5,1")
+    proc = run(*args, "--points", "40", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert "on /transfer_node/arm3/std" in proc.stdout and "on /transfer_node/base/std" in proc.stdout
+    model = load_model(trained_model)
+    recording = read_robot(source_bag, model.robots["arm2"]).trajectory
+    idx = nearest_indices(recording.phases, [0.0, 0.5, 1.0])
+    predicted = model.predict({"arm2": (recording.phases[idx], recording.states[idx])}, np.linspace(0, 1, 40))
+    read = bag_messages(out)
+    by_mcap = {m.channel.topic: m for m in read_ros2_messages(str(next(out.glob("*.mcap"))))}
+    for robot, topic in STD_TOPICS.items():
+        [(msgtype, msg)] = read[topic]
+        assert msgtype == "std_msgs/msg/Float64MultiArray"
+        dims = [(d.label, d.size, d.stride) for d in msg.layout.dim]
+        names = ",".join(model.robots[robot].dimensions)
+        assert dims == [("points", 40, 40 * len(model.robots[robot].dimensions)), (names, *dims[1][1:])]
+        std = np.asarray(msg.data).reshape(40, -1)
+        np.testing.assert_allclose(std, predicted[robot][1], rtol=1e-6, atol=1e-9)
+        assert np.all(std > 0)
+        cross = by_mcap[topic]  # the same message through the mcap library's own decoder
+        assert list(cross.ros_msg.data) == list(msg.data) and cross.ros_msg.layout.dim[1].label == names
+        assert cross.log_time_ns == by_mcap[model.robots[robot].command_topic].log_time_ns
+    meta = yaml.safe_load((out / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    topics = {t["topic_metadata"]["name"]: t["topic_metadata"] for t in meta["topics_with_message_count"]}
+    for topic in STD_TOPICS.values():  # latched, as the node's publisher: a late subscriber of a replay gets it
+        assert topics[topic]["offered_qos_profiles"][0]["durability"] == "transient_local"
 
 
 def test_transfer_with_several_models_writes_their_average(
