@@ -14,5 +14,6 @@ bridge_node:
     settle_time: 2.0          # pause_when_idle: seconds simulated after a trajectory ends
     teleport_to_start: false  # true: an arm that has not moved since the reset starts at its trajectory's first state (hides a start jump)
     controller_rate: 120.0    # Hz of the bridge's clock: each arm's simulated joint_trajectory_controller ticks, publishing ~/<robot>/controller_state
+    controllers_from: ""      # robot-set file whose arms' controllers are simulated (e.g. robots_c_ros2_control.yaml); empty: one per arm on its command_topic
     base_input: path          # path: a base follows its nav_msgs/Path; cmd_vel: driven by TwistStamped on /<robot>/cmd_vel
     diagnostics_period: 1.0   # /diagnostics every this many seconds (0: none)

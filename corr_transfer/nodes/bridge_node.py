@@ -6,7 +6,12 @@ robots named in `robots` (default: all of the experiment), each in its own cell.
 Subscribes, per robot (reliable, volatile)
     <command_topic>     trajectory_msgs/JointTrajectory (arms, joints by name) or nav_msgs/Path
                         (bases).
-                        A JointTrajectory is executed as ROS 2 Jazzy's joint_trajectory_controller
+                        An arm's JointTrajectory goes to its simulated joint_trajectory_controller;
+                        with `controllers_from` (a robot set with `controllers`, e.g.
+                        robots_c_ros2_control.yaml), each controller takes its own joints on
+                        <controller>/joint_trajectory and the arm's command_topic is not subscribed,
+                        as on a ros2_control robot. A JointTrajectory is executed as ROS 2 Jazzy's
+                        joint_trajectory_controller
                         (JTC) executes it, by corr_transfer.data.jtc (see "How the bridge models a
                         joint_trajectory_controller" below): it replaces the active one at once; a
                         header stamp of 0 means on receipt; before its first point the reference is
@@ -44,6 +49,7 @@ Publishes
                         for experiment A) and whether it is within the simulation's tolerance.
     ~/<robot>/cup_pose  geometry_msgs/PoseStamped of that robot's cup (cup experiments).
     ~/<robot>/controller_state
+                        (<controller>/controller_state with `controllers_from`)
                         each arm's controller reference, as JTC's ~/controller_state: at every
                         control tick (`controller_rate` Hz of the bridge's clock) from the arm's first
                         trajectory on, stamped with the tick's time. control_msgs/msg/
@@ -51,8 +57,9 @@ Publishes
                         feedback: the measured positions, error, output: the command for the next
                         tick); else trajectory_msgs/msg/JointTrajectory whose one point is the
                         reference (positions, velocities, accelerations; the measured positions are on
-                        the state topic). ~/reset_world and ~/play_demo hand the arm back to the
-                        simulation's own control until its next trajectory.
+                        the state topic). A controller that has received nothing holds its
+                        joints from when a sibling started. ~/reset_world and ~/play_demo hand the
+                        arm back to the simulation's own control until its next trajectory.
     ~/events            std_msgs/String JSON: reset, demo_started, demo_finished (one per robot, when
                         its demonstration ends: stop its recorder then), command (a trajectory taken:
                         an arm's on receipt, with its start and end times; a base's when it starts).
@@ -85,8 +92,7 @@ allow_nonzero_velocity_at_trajectory_end: false). Every `controller_rate` tick t
 reference at now and at now + one tick (JTC's command for its next update) and moves the simulated arm's
 position targets linearly between the two over the tick.
 
-Where it simplifies: one controller per arm, on the arm's command_topic (a robot set's `controllers` are
-not simulated); a new trajectory starts from the controller's reference, as JTC does with
+Where it simplifies: a new trajectory starts from the controller's reference, as JTC does with
 open_loop_control: true (Jazzy's default takes the measured state, which differs by the tracking error);
 velocities and accelerations on every point or on none; no tolerances, goal handling,
 FollowJointTrajectory action, angle wraparound or partial joint goals; the arm's tracking is PyBullet's
@@ -103,6 +109,8 @@ import json
 import math
 import sys
 import time
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
@@ -110,7 +118,7 @@ from rclpy.node import Node
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from corr_transfer.data.jtc import TrajectoryController, check_received, from_joint_trajectory
+from corr_transfer.data.jtc import TrajectoryController, check_received, from_joint_trajectory, hold
 from corr_transfer.data.states import quaternion_from_yaw, split_seconds, stamp_seconds
 from corr_transfer.data.trajectory import command_to_arrays
 from corr_transfer.nodes.common import (
@@ -124,6 +132,7 @@ from corr_transfer.nodes.common import (
     declare_diagnostics_period,
     log_response,
     message_class,
+    resolve_config,
     run,
     wall_timer,
 )
@@ -133,6 +142,23 @@ BASE_INPUTS = ("path", "cmd_vel")
 # What ~/<robot>/controller_state carries: JTC's own message when control_msgs is importable, else ours.
 CONTROL_MSGS_STATE = "control_msgs/msg/JointTrajectoryControllerState"
 FALLBACK_STATE = "trajectory_msgs/msg/JointTrajectory"
+
+
+@dataclass
+class ControllerGroup:
+    """One simulated joint_trajectory_controller of an arm: its joints (and their columns in the arm's state),
+    the topic it takes trajectories on and the one it publishes its state on."""
+
+    name: str
+    joints: tuple[str, ...]
+    indices: np.ndarray
+    topic: str
+    state_topic: str
+    controller: TrajectoryController = field(init=False)
+    publisher: Any = None
+
+    def __post_init__(self) -> None:
+        self.controller = TrajectoryController(self.joints)
 
 
 def controller_state_class() -> tuple[type, str]:
@@ -250,6 +276,16 @@ class BridgeNode(Node):
         )
         if self.base_input not in BASE_INPUTS:
             raise ValueError(f"base_input must be one of {', '.join(BASE_INPUTS)}, got '{self.base_input}'")
+        controllers_file = str(
+            declare(
+                self,
+                "controllers_from",
+                "",
+                "robot-set file (a bare name is looked up in config/) whose arms' `controllers` the bridge "
+                "simulates, each on its own topic; empty: one controller per arm, on its command_topic",
+                read_only=True,
+            )
+        )
         diagnostics_period = declare_diagnostics_period(self)
         if name not in sim.EXPERIMENTS:
             raise ValueError(f"unknown experiment '{name}' (choose from {', '.join(sim.EXPERIMENTS)})")
@@ -264,15 +300,13 @@ class BridgeNode(Node):
         self._clock_base = 0.0  # simulated seconds before the last reset: /clock never goes back
         self._pending: dict[str, tuple[float, np.ndarray, np.ndarray]] = {}  # bases' paths not yet started
         # Each arm's simulated joint_trajectory_controller, ticking every _control_steps physics steps.
-        self._controllers = {r.name: TrajectoryController(r.joints) for r in self.robots if r.kind != MOBILE}
+        self._groups = self._controller_groups(controllers_file)  # robot -> its controllers
         self._control_steps = max(1, round(1.0 / (self.controller_rate * sim.TIMESTEP)))
         self.control_period = self._control_steps * sim.TIMESTEP
         self._steps_to_control = self._control_steps
         state_type, self.controller_state_type = controller_state_class()
-        self._controller_state_pubs = {
-            name: self.create_publisher(state_type, f"~/{name}/controller_state", RELIABLE)
-            for name in self._controllers
-        }
+        for group in (g for groups in self._groups.values() for g in groups):
+            group.publisher = self.create_publisher(state_type, group.state_topic, RELIABLE)
         self._moved: set[str] = set()
         self._points: dict[str, list[np.ndarray]] = {n: [] for n in names}
         self._demo_ends: dict[str, float] = {}  # robot -> simulated time its demonstration ends
@@ -287,12 +321,20 @@ class BridgeNode(Node):
             self._state_pubs[robot.name] = self.create_publisher(
                 message_class(robot.state_type), robot.state_topic, RELIABLE
             )
-            self.create_subscription(
-                message_class(robot.command_type),
-                robot.command_topic,
-                lambda msg, r=robot: self._on_command(r, msg),
-                RELIABLE,
-            )
+            if robot.kind == MOBILE:
+                self.create_subscription(
+                    message_class(robot.command_type),
+                    robot.command_topic,
+                    lambda msg, r=robot: self._on_command(r, msg),
+                    RELIABLE,
+                )
+            for group in self._groups.get(robot.name, []):
+                self.create_subscription(
+                    message_class(robot.command_type),
+                    group.topic,
+                    lambda msg, r=robot, g=group: self._on_joint_trajectory(r, g, msg),
+                    RELIABLE,
+                )
             if robot.kind == MOBILE and self.base_input == "cmd_vel":
                 from geometry_msgs.msg import TwistStamped
 
@@ -329,7 +371,8 @@ class BridgeNode(Node):
         self.get_logger().info(
             f"ready: experiment {name}, task {self.task.label}, robots {', '.join(names)}; "
             f"states at {self.publish_rate:g} Hz, real-time factor {self.real_time_factor:g}; "
-            f"arm controllers at {1.0 / self.control_period:g} Hz publishing {self.controller_state_type}"
+            f"arm controllers ({', '.join(g.name for gs in self._groups.values() for g in gs) or 'none'}) "
+            f"at {1.0 / self.control_period:g} Hz publishing {self.controller_state_type}"
             + (", publishing /clock" if self.publish_clock else "")
             + (
                 f"; bases driven by velocity commands on {', '.join(self.cmd_vel_topics.values())}"
@@ -448,9 +491,7 @@ class BridgeNode(Node):
     # ------------------------------------------------------------------- commands
 
     def _on_command(self, robot: Robot, msg) -> None:
-        if robot.kind != MOBILE:
-            self._on_joint_trajectory(robot, msg)
-            return
+        """A base's Path."""
         try:
             times, states = command_to_arrays(robot, msg)
             if len(times) == 0:
@@ -503,31 +544,35 @@ class BridgeNode(Node):
         if text:
             self.get_logger().info(text)
 
-    def _on_joint_trajectory(self, robot: Robot, msg) -> None:
-        """An arm's trajectory, to its simulated joint_trajectory_controller: taken at once, or rejected."""
-        controller = self._controllers[robot.name]
+    def _on_joint_trajectory(self, robot: Robot, group: ControllerGroup, msg) -> None:
+        """A trajectory for one of an arm's simulated joint_trajectory_controllers: taken at once, or rejected."""
         now = self.now()
         try:
-            received = from_joint_trajectory(msg, robot.joints)
-            reason = check_received(received, len(robot.joints), now)
+            received = from_joint_trajectory(msg, group.joints)
+            reason = check_received(received, len(group.joints), now)
         except (ValueError, AttributeError, TypeError) as exc:
             reason = str(exc)
         if not reason:
             cell = self.world.cells[robot.name]
             if self.teleport_to_start and robot.name not in self._moved and hasattr(cell.robot, "reset_joints"):
-                cell.robot.reset_joints(received.positions[0, : len(cell.robot.spec.joints)])  # where it begins
-                controller.release()
+                _, q = self.world.joint_state(robot.name)
+                q[group.indices] = received.positions[0]
+                cell.robot.reset_joints(q[: len(cell.robot.spec.joints)])  # where it begins
+                self._release(robot.name)
             _, position = self.world.joint_state(robot.name)
-            reason = controller.receive(received, now, position)
+            for sibling in self._groups[robot.name]:  # JTCs hold their joints from their activation on
+                if sibling is not group and sibling.controller.active is None:
+                    sibling.controller.receive(hold(position[sibling.indices]), now, position[sibling.indices])
+            reason = group.controller.receive(received, now, position[group.indices])
         if reason:
             self._counts["ignored"] += 1
-            self._last_error = f"rejected a trajectory for '{robot.name}' on {robot.command_topic}: {reason}"
+            self._last_error = f"rejected a trajectory for '{robot.name}' on {group.topic}: {reason}"
             kind = reason.split("(")[0].split(":")[0][:40]  # each kind of rejection has its own log line
-            text = self._throttle(f"reject-{robot.name}-{kind}", self._last_error)
+            text = self._throttle(f"reject-{group.name}-{kind}", self._last_error)
             if text:
                 self.get_logger().warning(text)
             return
-        active = controller.active
+        active = group.controller.active
         assert active is not None
         self._counts["commands"] += 1
         self._moved.add(robot.name)
@@ -536,49 +581,64 @@ class BridgeNode(Node):
         self._busy[robot.name] = max(self._busy.get(robot.name, -math.inf), end)
         late = max(0.0, now - active.start)
         self._event(
-            "command", robot=robot.name, points=len(received.times), start=active.start, end=active.end, late=late
+            "command",
+            robot=robot.name,
+            controller=group.name,
+            points=len(received.times),
+            start=active.start,
+            end=active.end,
+            late=late,
         )
         text = self._throttle(
-            f"cmd-{robot.name}",
-            f"'{robot.name}': {len(received.times)} points over {received.times[-1]:.2f} s from {active.start:.3f} s"
+            f"cmd-{group.name}",
+            f"'{group.name}': {len(received.times)} points over {received.times[-1]:.2f} s from {active.start:.3f} s"
             + (f" ({late:.3f} s late: sampled from now on)" if late > 0 else ""),
         )
         if text:
             self.get_logger().info(text)
 
+    def _release(self, robot: str) -> None:
+        """Hand the arm back to the simulation's own control (its controllers forget their trajectories)."""
+        for group in self._groups.get(robot, []):
+            group.controller.release()
+
     def _control(self, running: list[str]) -> None:
-        """One control tick of every running arm's controller: its reference now, and the command for
+        """One control tick of every running arm's controllers: each one's reference now, and its command for
         the next tick (JTC's command_next_), which the arm's position targets move towards over the tick."""
         now = self.now()
-        for name, controller in self._controllers.items():
-            if controller.active is None or name not in running:
+        for name, groups in self._groups.items():
+            if name not in running or all(g.controller.active is None for g in groups):
                 continue
-            reference = controller.reference(now)
-            command = controller.reference(now + self.control_period)
-            assert reference is not None and command is not None
+            _, measured = self.world.joint_state(name)
+            targets = np.vstack([measured, measured])
+            samples = []
+            for group in groups:
+                reference = group.controller.reference(now)
+                command = group.controller.reference(now + self.control_period)
+                if reference is None or command is None:
+                    continue
+                targets[0, group.indices], targets[1, group.indices] = reference[0], command[0]
+                samples.append((group, reference, command))
             try:
-                self.world.set_command(
-                    name, np.array([0.0, self.control_period]), np.vstack([reference[0], command[0]])
-                )
+                self.world.set_command(name, np.array([0.0, self.control_period]), targets)
             except ValueError as exc:
-                controller.release()
+                self._release(name)
                 self._last_error = f"'{name}' cannot execute its trajectory: {exc}"
                 self.get_logger().error(self._last_error)
                 continue
-            self._publish_controller_state(name, now, reference, command)
+            for group, reference, command in samples:
+                self._publish_controller_state(group, now, reference, command, measured[group.indices])
 
-    def _publish_controller_state(self, name: str, now: float, reference, command) -> None:
+    def _publish_controller_state(self, group: ControllerGroup, now: float, reference, command, measured) -> None:
         from trajectory_msgs.msg import JointTrajectoryPoint
 
         def point(target, state) -> None:
             target.positions, target.velocities, target.accelerations = (v.tolist() for v in state)
 
-        pub = self._controller_state_pubs[name]
-        msg = pub.msg_type()
+        msg = group.publisher.msg_type()
         msg.header.stamp.sec, msg.header.stamp.nanosec = split_seconds(now)
-        msg.joint_names = list(self._controllers[name].joints)
+        msg.joint_names = list(group.joints)
         if self.controller_state_type == CONTROL_MSGS_STATE:
-            _, measured = self.world.joint_state(name)
             point(msg.reference, reference)
             msg.feedback.positions = measured.tolist()
             msg.error.positions = (reference[0] - measured).tolist()
@@ -587,7 +647,42 @@ class BridgeNode(Node):
             sample = JointTrajectoryPoint()
             point(sample, reference)
             msg.points = [sample]
-        pub.publish(msg)
+        group.publisher.publish(msg)
+
+    def _controller_groups(self, robots_file: str) -> dict[str, list[ControllerGroup]]:
+        """Each simulated arm's controllers: the `controllers` of `robots_file`'s arm of that name (its joints
+        must be the simulation's), else one on the arm's command_topic."""
+        from corr_transfer.robots import load_robot_set
+
+        deployed = load_robot_set(resolve_config(robots_file)) if robots_file else None
+        groups: dict[str, list[ControllerGroup]] = {}
+        for robot in self.robots:
+            if robot.kind == MOBILE:
+                continue
+            given = deployed[robot.name] if deployed is not None and robot.name in deployed.names else None
+            if given is not None and given.joints != robot.joints:
+                raise ValueError(
+                    f"{robots_file}: '{robot.name}' has joints {list(given.joints)}, "
+                    f"the simulation {list(robot.joints)}"
+                )
+            if given is not None and given.controllers:
+                groups[robot.name] = [
+                    ControllerGroup(
+                        c.name,
+                        c.joints,
+                        np.array([robot.joints.index(j) for j in c.joints]),
+                        c.trajectory_topic,
+                        f"{c.name}/controller_state",
+                    )
+                    for c in given.controllers
+                ]
+            else:
+                indices = np.arange(len(robot.joints))
+                state_topic = f"~/{robot.name}/controller_state"
+                groups[robot.name] = [
+                    ControllerGroup(robot.name, robot.joints, indices, robot.command_topic, state_topic)
+                ]
+        return groups
 
     def _on_cmd_vel(self, robot: Robot, msg) -> None:
         try:
@@ -656,8 +751,8 @@ class BridgeNode(Node):
             self.world.reset(self.task)
             self._pose_arms()
             self._pending.clear()
-            for controller in self._controllers.values():  # the simulation's own control holds the reset pose
-                controller.release()
+            for robot in self._groups:  # the simulation's own control holds the reset pose
+                self._release(robot)
             self._moved.clear()
             self._points = {n: [] for n in self._points}
             self._demo_ends.clear()
@@ -690,8 +785,7 @@ class BridgeNode(Node):
                 if hasattr(cell.robot, "reset_joints"):  # planning moved the arm; start where the demo starts
                     cell.robot.reset_joints(states[0, : len(cell.robot.spec.joints)])
                 self.world.set_command(name, times, states)
-                if name in self._controllers:  # the demonstrator drives it, not its controller
-                    self._controllers[name].release()
+                self._release(name)  # the demonstrator drives it, not its controllers
                 self._moved.add(name)
                 self._points[name] = []
                 durations[name] = float(times[-1] - times[0])
