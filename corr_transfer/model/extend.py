@@ -10,6 +10,13 @@ Every existing weight is left as it was, bit for bit: transfers among the old ro
 
 The step kept is the one with the lowest held-out transfer error between the new robot and the
 robots it is paired with (both directions), on a seeded share of the demonstrations.
+
+A model that predicts with its linear-Gaussian head alone (predictor "head") is extended in closed form
+instead (model/head_extend.py): the new robot's basis weights are regressed on the head's common latent
+(its posterior given the paired old robots' demonstration of each task), so it joins the head's joint
+Gaussian; the head's old robots, and so every transfer among them, are left exactly as they were. Its
+network, unused, grows a fresh part for the new robot so that the file keeps one layout. A model whose
+network adds to its head (head+network) or whose predictor is the GP is refused, saying why.
 """
 
 from __future__ import annotations
@@ -30,6 +37,8 @@ from corr_transfer.model.config import TrainConfig
 from corr_transfer.model.correspondence import CorrespondenceModel
 from corr_transfer.model.device import device_of, resolve_device
 from corr_transfer.model.evaluation import evenly_spaced
+from corr_transfer.model.head_extend import ExtendedHead, extend_head
+from corr_transfer.model.linear_gaussian import HeadError, LinearGaussianHead
 from corr_transfer.model.methods import blend_weights, gaussian_nll
 from corr_transfer.model.network import CorrespondenceNetwork
 from corr_transfer.model.training import fit_normalizers, learning_rate_at, split_demonstrations
@@ -146,6 +155,8 @@ def extend_model(
         raise ExtendError(f"need at least 2 paired demonstrations, got {len(demos)}")
     if config is None:
         config = extend_config(model)
+    if model.head is not None:
+        return _extend_head(model, demos, paired, new_robot, robots, old_names, config, start)
     names = [*old_names, new_robot]
     indices = [robots.index(n) for n in names]
     new = robots.index(new_robot)
@@ -250,3 +261,64 @@ def extend_model(
     info = {**model.info, "lineage": [*model.info.get("lineage", []), {"added": new_robot, **summary}]}
     extended = CorrespondenceModel(robots, network, normalizers, durations, model.method, model.hyperparameters, info)
     return ExtendResult(extended, history, summary)
+
+
+def _extend_head(
+    model: CorrespondenceModel,
+    demos: list[Demonstration],
+    paired: RobotSet,
+    new_robot: str,
+    robots: RobotSet,
+    old_names: list[str],
+    config: TrainConfig,
+    start: float,
+) -> ExtendResult:
+    """extend_model for a model that predicts with its linear-Gaussian head alone (module docstring)."""
+    if not isinstance(model.head, LinearGaussianHead | ExtendedHead):
+        raise ExtendError(
+            f"the model predicts with a {type(model.head).__name__} (the GP), which is fitted on every robot's "
+            "demonstrations together and has no common latent to regress a new robot on: train a model with "
+            "the new robot instead (corr-transfer train), or extend a model whose predictor is head or network"
+        )
+    if model.head_role != "alone":
+        raise ExtendError(
+            "the model's network adds its residual to its linear-Gaussian head (predictor head+network); "
+            "extending such a model is not supported: train one with the new robot (corr-transfer train), or "
+            "extend a model whose predictor is head or network"
+        )
+    try:
+        head = extend_head(model.head, demos, robots, new_robot)
+    except HeadError as exc:
+        raise ExtendError(str(exc)) from None
+    torch.manual_seed(config.seed)
+    network = _grown_network(model.network, paired[new_robot].state_size)  # unused: keeps the file's layout
+    for p in network.parameters():
+        p.requires_grad_(False)
+    new_norm, _ = fit_normalizers(demos, [new_robot], config)
+    normalizers = [*model.normalizers, replace(new_norm[0], std_scale=1.0)]
+    added = head.added[-1]
+    selection = (
+        f"regressed '{new_robot}''s weights on the head's common latent given {', '.join(old_names)}: ridge "
+        f"{added.ridge:.3g} by leave-one-out over {len(demos)} demonstrations (error "
+        f"{added.selection['loo_error']:.4g}, scaled MSE); std scale {added.std_scale:.3g}"
+    )
+    summary = {
+        "added_robot": new_robot,
+        "paired_with": old_names,
+        "predictor": "head",
+        "steps_run": 0,
+        "final_loss": float("nan"),
+        "resumed_from": None,
+        "kept_step": 0,
+        "held_out_error": added.selection["loo_error"],
+        "selection": selection,
+        "train_demos": [d.task for d in demos],
+        "validation_demos": [],
+        "seconds": time.perf_counter() - start,
+        "std_scale": added.std_scale,
+    }
+    info = {**model.info, "lineage": [*model.info.get("lineage", []), {"added": new_robot, **summary}]}
+    extended = CorrespondenceModel(
+        robots, network, normalizers, head.durations, model.method, model.hyperparameters, info, head, "alone"
+    )
+    return ExtendResult(extended, {"step": [], "loss": [], "val_step": [], "val_error": []}, summary)

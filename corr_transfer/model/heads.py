@@ -16,6 +16,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from corr_transfer.data.demonstration import Demonstration
+from corr_transfer.model.head_extend import ExtendedHead, is_extended_record
 from corr_transfer.model.linear_gaussian import LinearGaussianHead
 from corr_transfer.robots import RobotSet
 
@@ -49,7 +50,7 @@ def fit_head(kind: str, demos: Sequence[Demonstration], robots: RobotSet, grid_s
 
 
 def head_kind(head: Any) -> str:
-    if isinstance(head, LinearGaussianHead):
+    if isinstance(head, LinearGaussianHead | ExtendedHead):  # a linear-Gaussian head, robots added or not
         return "head"
     from corr_transfer.model.gp_regression import GaussianProcessTransfer
 
@@ -70,6 +71,8 @@ def head_from_record(robots: RobotSet, arrays: Mapping[str, np.ndarray], record:
     """head_record's inverse; ValueError naming what does not fit."""
     kind = record.get("kind")
     if kind == "head":
+        if is_extended_record(record["settings"]):  # robots added by extend (model/head_extend.py)
+            return ExtendedHead.from_arrays(robots, arrays, record["settings"])
         return LinearGaussianHead.from_arrays(robots, arrays, record["settings"])
     if kind == "gp":
         from corr_transfer.model.gp_regression import GaussianProcessTransfer

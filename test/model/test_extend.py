@@ -153,3 +153,114 @@ def test_the_extend_command(models, tmp_path):
         timeout=300,
     )
     assert bad.returncode == 2 and "robot 'arm9' is not in the demonstrations' robot set" in bad.stderr, bad.stderr
+
+
+# -- a model that predicts with its linear-Gaussian head alone (model/head_extend.py) ----------------------
+
+HEAD_CONFIG = TrainConfig(predictor="head", seed=0)
+
+
+@pytest.fixture(scope="module")
+def head_models():
+    """(a head model of the base and arm2, its extension with arm3, the demonstrations that paired arm3)."""
+    old = train(demonstrations(12, 2701, ["base", "arm2"]), subset(["base", "arm2"]), HEAD_CONFIG, progress=False).model
+    pairing = demonstrations(12, 2703, ["arm2", "arm3"])
+    result = extend_model(old, pairing, subset(["arm2", "arm3"]), "arm3", HEAD_CONFIG, progress=False)
+    return old, result.model, pairing
+
+
+def test_a_head_extension_leaves_every_old_transfer_bit_identical(head_models, tmp_path):
+    """From the old robots, to the old robots: the same bits whichever other targets are asked for, before
+    and after the model file's round trip; the old head itself is untouched."""
+    old, new, _ = head_models
+    assert new.robots.names == ["base", "arm2", "arm3"] and new.head_role == "alone"
+    assert new.head.base is old.head and new.head.weights.shape == old.head.weights.shape
+    loaded = load_model(save_model(new, tmp_path / "extended.safetensors"))
+    assert loaded.robots.names == new.robots.names
+    for d in demonstrations(3, 2702, ["base", "arm2", "arm3"]):
+        for condition in (
+            {"arm2": (OBSERVED, d.trajectories["arm2"].at_phases(OBSERVED))},
+            {"base": (OBSERVED, d.trajectories["base"].at_phases(OBSERVED))},
+            {n: (OBSERVED[:3], d.trajectories[n].at_phases(OBSERVED[:3])) for n in ("base", "arm2")},
+        ):
+            before = old.predict(condition, GRID)
+            for model in (new, loaded):
+                for targets in (["base", "arm2"], ["arm3", "arm2", "base"]):
+                    after = model.predict(condition, GRID, robots=targets)
+                    for name in ("base", "arm2"):
+                        assert np.array_equal(before[name][0], after[name][0])
+                        assert np.array_equal(before[name][1], after[name][1])
+            new_arm3, loaded_arm3 = (m.predict(condition, GRID, robots=["arm3"])["arm3"] for m in (new, loaded))
+            assert np.array_equal(new_arm3[0], loaded_arm3[0]) and np.array_equal(new_arm3[1], loaded_arm3[1])
+
+
+def test_transfers_to_and_from_the_robot_added_to_the_head(head_models):
+    """Held-out squared error as a ratio to the mean demonstration's, on tasks of another seed. Measured: arm2
+    -> arm3 0.064, arm3 -> arm2 0.045; through the common latent (the base and arm3 never demonstrated
+    together) base -> arm3 0.117, arm3 -> base 0.175 (the network extension above: 0.56, 0.55, 0.84, 0.95).
+    Two-sigma coverage of arm3's held-out points from arm2 measured 0.86 (the std calibrated by leave-one-out
+    on 12 demonstrations)."""
+    _, new, pairing = head_models
+    held_out = demonstrations(10, 2702, ["base", "arm2", "arm3"])
+    base_demos = demonstrations(12, 2701, ["base", "arm2"])
+    means = {
+        "arm3": mean_demonstration_error(pairing, held_out, "arm3"),
+        "arm2": mean_demonstration_error(pairing, held_out, "arm2"),
+        "base": mean_demonstration_error(base_demos, held_out, "base"),
+    }
+    ratios = {
+        f"{s}->{t}": error(new, held_out, s, t) / means[t]
+        for s, t in (("arm2", "arm3"), ("arm3", "arm2"), ("base", "arm3"), ("arm3", "base"))
+    }
+    print({k: round(v, 3) for k, v in ratios.items()})
+    assert ratios["arm2->arm3"] < 0.15 and ratios["arm3->arm2"] < 0.15, ratios
+    assert ratios["base->arm3"] < 0.3 and ratios["arm3->base"] < 0.3, ratios
+    inside = []
+    for d in held_out:
+        mean, std = new.predict({"arm2": (OBSERVED, d.trajectories["arm2"].at_phases(OBSERVED))}, GRID)["arm3"]
+        assert np.all(np.isfinite(std)) and np.all(std > 0)
+        inside.append(float((np.abs(mean - d.trajectories["arm3"].at_phases(GRID)) <= 2 * std).mean()))
+    assert 0.75 < np.mean(inside) <= 1.0, inside
+
+
+def test_a_head_extension_can_be_extended_again_and_records_its_lineage(head_models, tmp_path):
+    """A second robot added on the same common latent, paired with the one added first; the file says both."""
+    from dataclasses import replace
+
+    old, new, pairing = head_models
+    arm3 = next(r for r in FULL.to_dict()["robots"] if r["name"] == "arm3")
+    renamed = {**arm3, "name": "arm3b", "state_topic": "/arm3b/joint_states", "command_topic": "/arm3b/jt"}
+    paired = robot_set_from_dict({"robots": [arm3, renamed]})
+    demos = [replace(d, trajectories={**d.trajectories, "arm3b": d.trajectories["arm3"]}) for d in pairing]
+    demos = [replace(d, trajectories={k: v for k, v in d.trajectories.items() if k != "arm2"}) for d in demos]
+    twice = extend_model(new, demos, paired, "arm3b", HEAD_CONFIG, progress=False).model
+    assert twice.robots.names == ["base", "arm2", "arm3", "arm3b"]
+    d = demonstrations(1, 2702, ["arm2", "arm3"])[0]
+    condition = {"arm2": (OBSERVED, d.trajectories["arm2"].at_phases(OBSERVED))}
+    both = twice.predict(condition, GRID, robots=["arm3", "arm3b"])
+    assert np.array_equal(both["arm3"][0], new.predict(condition, GRID, robots=["arm3"])["arm3"][0])
+    # arm3b is arm3 by another name: regressed on the same latent, it predicts what arm3 does
+    assert np.abs(both["arm3b"][0] - both["arm3"][0]).max() < 0.05 * np.ptp(both["arm3"][0])
+    path = save_model(twice, tmp_path / "twice.safetensors")
+    meta = read_metadata(path)
+    assert [step["added"] for step in meta["info"]["lineage"]] == ["arm3", "arm3b"]
+    assert [a["robot"] for a in meta["head"]["settings"]["added"]] == ["arm3", "arm3b"]
+    assert load_model(path).predict(condition, GRID, robots=["arm3b"])["arm3b"][0].shape == (len(GRID), 3)
+
+
+def test_a_gp_or_head_plus_network_model_refuses_extension(head_models):
+    from dataclasses import replace
+
+    from corr_transfer.model.heads import fit_head
+
+    old, _, pairing = head_models
+    gp = fit_head("gp", demonstrations(6, 2701, ["base", "arm2"]), old.robots, old.head.grid_size)
+    for model, says in (
+        (replace(old, head=gp), "no common latent to regress a new robot on"),
+        (replace(old, head_role="residual"), "adds its residual to its linear-Gaussian head"),
+    ):
+        with pytest.raises(ExtendError, match=says):
+            extend_model(model, pairing, subset(["arm2", "arm3"]), "arm3", HEAD_CONFIG, progress=False)
+    with pytest.raises(ExtendError, match="at least 3 paired demonstrations"):
+        extend_model(old, pairing[:2], subset(["arm2", "arm3"]), "arm3", HEAD_CONFIG, progress=False)
+    assert old.robots.names == ["base", "arm2"] and old.head.robots.names == ["base", "arm2"]
