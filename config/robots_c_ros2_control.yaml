@@ -11,6 +11,7 @@ robots:
   velocity_limits: {linear: 0.5, angular: 1.2}         # m/s, rad/s (the simulated Husky: 0.6, 1.5)
   acceleration_limits: {linear: 1.0, angular: 2.5}     # m/s^2, rad/s^2
   max_start_jump: 0.5                  # m: refuse a path starting further than this from the odometry
+  # base_frame: base_link              # the TwistStamped frame_id (the Path and odometry are in frame_id: odom)
 - name: grasp_arm
   kind: manipulator
   state_topic: /grasp_arm/joint_states
@@ -29,3 +30,9 @@ robots:
     /grasp_arm/gripper_controller: [gripper]
   velocity_limits: {joint1: 2.0, joint2: 2.0, joint3: 2.0, joint4: 2.0, joint5: 2.0, joint6: 2.0}   # rad/s
   max_start_jump: 0.5                  # rad, any joint
+  # On a ros2_control robot whose joint_state_broadcaster publishes /joint_states (by joint name):
+  # joint_state_topic: /joint_states
+  # FollowJointTrajectory goals (controller_interface: action) carry these, per joint (rad) and s:
+  # path_tolerance: {joint1: 0.2, joint2: 0.2, joint3: 0.2}
+  # goal_tolerance: {joint1: 0.01, joint2: 0.01, joint3: 0.01}
+  # goal_time_tolerance: 0.5

@@ -27,7 +27,7 @@ transfer_node:
     max_stamp_lead: 1.0       # skip observations stamped this many seconds after the clock (0: off)
     approach_time: 1.0        # s from a target's current state to the generated trajectory (0: start at its start)
     lead_time: 0.1            # s from publishing a trajectory to its first point (spliced onto the last one sent)
-    require_current_state: true    # refuse a target's first trajectory while its current state is unknown
+    require_current_state: true    # refuse a target's trajectory while its current state is unknown
     max_state_age: 1.0        # a target state older than this (s, node clock) counts as unknown (0: any age)
     controller_interface: topic    # with controllers: topic (<controller>/joint_trajectory) or action
                                    # (FollowJointTrajectory; needs control_msgs, else the topic)

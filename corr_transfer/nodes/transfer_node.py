@@ -82,7 +82,7 @@ Publishes (while active), for every robot of the model but the source
 
     Refused (the reason in the ~/condition response, `last_result` in ~/status, and the target's
     /diagnostics entry, WARN): a target whose current state is unknown or older than
-    `max_state_age` (1 s) while nothing was sent to it (`require_current_state`, true), a start
+    `max_state_age` (1 s) (`require_current_state`, true), a start
     further than max_start_jump from the reference (the robot set's, else 0.5 rad or 0.5 m), a
     joint faster than its velocity limit (the robot set's, else pi rad/s), an odometry frame that
     is not the robot set's frame_id. Not sent, and a failure with the reason (WARN): a target
@@ -871,12 +871,16 @@ class TransferNode(LifecycleNode):
 
     def _reference(self, robot: Robot):
         """(sampler of where the target's controller reference is, whether that is its current state, why
-        neither is known): the last trajectory sent to it, as its controller samples it, else a hold at its
-        current state, else (None, False, why)."""
+        the current state is unknown or ''): the last trajectory sent to it, as its controller samples it,
+        else a hold at its current state; None when the current state is unknown and required (a robot
+        that says nothing may not be there, or not be where the last trajectory put it), or unknown and
+        nothing was sent."""
+        state, why = self._current_state(robot)
+        if state is None and self.require_current_state:
+            return None, False, why
         sent = self._sent.get(robot.name)
         if sent is not None:
             return sent.sample, False, ""
-        state, why = self._current_state(robot)
         if state is None:
             return None, False, why
         return hold(state), True, ""

@@ -131,8 +131,8 @@ def declare_parameters(node) -> dict:
     p(
         "require_current_state",
         True,
-        "refuse a target's first trajectory while its current state is unknown (false: start it at the "
-        "generated start, and say so; a real controller's reference then jumps there)",
+        "refuse a target's trajectory while its current state is unknown (false: splice it onto the last "
+        "one sent, or start it at the generated start and say so: a real controller's reference then jumps)",
     )
     p(
         "max_state_age",

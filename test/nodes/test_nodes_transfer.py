@@ -25,7 +25,7 @@ from ros_helpers import (
     ros_args,
     write_params,
 )
-from transfer_fixtures import NODE, SOURCE, demo_states, loose_robot_set, publish_demo, reset
+from transfer_fixtures import NODE, SOURCE, demo_states, loose_robot_set, publish_demo, reset, wait_until_held
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -127,6 +127,7 @@ def test_bad_messages_are_skipped_not_fatal(client, io, node):
     io.publish(joint_state(["shoulder", "elbow", "extra"], [0.1, 0.2], stamps[11]))  # names != positions
     publish_demo(client, io, stamps[10:], states[10:])
     good += len(stamps) - 10
+    wait_until_held(client, good - 3)  # a loaded machine may still be working through the burst
     r = client.trigger(f"/{NODE}/condition")
     assert r.success, r.message
     assert node.alive()
@@ -255,7 +256,6 @@ def test_follows_announced_models_and_stops_cleanly(models, tmp_path, client):
 def test_mobile_source_by_odometry(client, io, node, models):
     """A base as the source: Odometry (x, y, yaw), yaw kept continuous across +-pi, bad poses skipped."""
     from nav_msgs.msg import Odometry
-    from sensor_msgs.msg import JointState
     from trajectory_msgs.msg import JointTrajectory
 
     from corr_transfer.nodes.common import SENSOR
@@ -278,12 +278,9 @@ def test_mobile_source_by_odometry(client, io, node, models):
             if k == 10:
                 pub.publish(odometry(float("nan"), 0.0, 0.0, stamp + 0.001))
             time.sleep(0.002)
-        arm2 = client.publisher("/arm2/joint_states", JointState, SENSOR)  # arm2, a target now: its state
-        client.wait_for_subscribers(arm2)
-        time.sleep(0.3)
         start = synthetic.demonstrate(task).trajectories["arm2"].states[0]
-        for _ in range(3):  # best effort: one may be lost
-            arm2.publish(joint_state(["shoulder", "elbow"], start, time.time()))
+        for _ in range(3):  # arm2, a target now, is where it starts (io publishes its joint states)
+            io.publish(joint_state(["shoulder", "elbow"], start, time.time()))
             time.sleep(0.05)
         r = client.trigger(f"/{NODE}/condition")
         assert r.success, r.message
@@ -421,9 +418,17 @@ def test_lifecycle_transitions_through_the_lifecycle_services(client, io, models
         r = client.trigger(f"/{name}/condition")
         assert not r.success and "no observations" in r.message, r.message
         assert proc.alive()
+        reset(client)
+        publish_demo(client, io, stamps, states)
+        assert client.trigger(f"/{name}/condition").success
+        client.clear(topics[0])
     finally:
         assert proc.stop(signal.SIGINT) == 0, proc.log()
+    # Shutting down holds the arm too, before the node goes.
+    stop = client.wait_for(topics[0], 1, 10)[-1]
+    assert len(stop.points) == 1 and list(stop.points[0].velocities) == [0.0, 0.0], stop
     log = proc.log()
+    assert "shutting down: arm3 held on /arm3/joint_trajectory" in log, log
     assert log.count("control_msgs is not installed") == 1, log
     assert "Traceback" not in log
 
@@ -515,24 +520,43 @@ def test_trajectories_start_from_the_target_state_or_are_refused(client, io, nod
         assert "(max_state_age 1 s) (require_current_state)" in r.message, r.message
         first = client.wait_for("/arm3/joint_trajectory")[-1].points[0]
         assert np.allclose(first.positions, here, atol=1e-9)
+        # Odometry in another frame than the Path's (the robot set's frame_id, odom): refused, said why.
+        from nav_msgs.msg import Odometry
+
+        from corr_transfer.nodes.common import SENSOR
+
+        from ros_helpers import odometry
+
+        elsewhere = client.publisher("/base/odom", Odometry, SENSOR)
+        client.wait_for_subscribers(elsewhere)
+        time.sleep(0.3)
+        for _ in range(3):  # best effort: one may be lost
+            msg = odometry(*start["base"], time.time())
+            msg.header.frame_id = "map"
+            elsewhere.publish(msg)
+            time.sleep(0.05)
+        r = client.trigger(f"/{NODE}/condition")
+        assert "base refused: the odometry of 'base' on /base/odom is in frame 'map', its Path in 'odom'" in r.message
         # A robot set with a small max_start_jump for arm3 and a cmd_vel_topic for the base.
         robots = loose_robots(
             tmp_path / "robots.yaml",
             arm3={"max_start_jump": 0.01},
-            base={"cmd_vel_topic": "/base/cmd_vel", "velocity_limits": {"linear": 0.3}},
+            base={"cmd_vel_topic": "/base/cmd_vel", "velocity_limits": {"linear": 0.3}, "base_frame": "base_footprint"},
         )
         assert client.set_parameters(NODE, robots=str(robots))[0].successful
         targets.set("base", start["base"] + np.array([0.05, 0.0, 0.0]))
+        reset(client)  # held, and forgotten: arm3 starts from its state again, away from the predicted start
+        publish_demo(client, io, stamps, states)
         time.sleep(0.3)
         client.clear("/base/cmd_vel")
         r = client.trigger(f"/{NODE}/condition")
-        # arm3 is on its way along the last trajectory: the new one would start far from that reference.
         assert "arm3 refused: starts" in r.message and "max_start_jump 0.01 rad" in r.message, r.message
         assert "base on /base/plan, /base/cmd_vel (tracking)" in r.message, r.message
         targets.stop("base")
         # The tracker drives at 20 Hz within the base's limits, and stops it once the odometry is 1 s old.
         commands = client.wait_for("/base/cmd_vel", 5, 10)
         assert all(abs(m.twist.linear.x) <= 0.3 + 1e-9 for m in commands)
+        assert {m.header.frame_id for m in commands} == {"base_footprint"}  # the robot set's base_frame
         assert node.wait_for_log("'base' stopped: no odometry on /base/odom for 1 s", 10), node.log()
         time.sleep(0.3)
         last = client.wait_for("/base/cmd_vel")[-1]
@@ -613,7 +637,12 @@ def test_a_change_that_fails_to_apply_leaves_the_old_parameters_and_model(client
     assert "kept the old values and model" in node.log()
     assert parameters() == before
     client.clear("/arm3/joint_trajectory")
-    r = client.trigger(f"/{NODE}/condition")  # the old model, robot set, outputs and observations
+    deadline = time.monotonic() + 10.0
+    while True:  # the old model, robot set, outputs and observations; arm3's state heard again (20 Hz)
+        r = client.trigger(f"/{NODE}/condition")
+        if "no current state of 'arm3'" not in r.message or time.monotonic() > deadline:
+            break
+        time.sleep(0.2)
     assert r.success and "arm3 on /arm3/joint_trajectory" in r.message, r.message
     assert client.wait_for("/arm3/joint_trajectory")
     assert node.alive()

@@ -584,9 +584,10 @@ def test_condition_observations_give_what_the_model_gives(iface, outputs, transf
 
 
 def stamp_of(message) -> float:
+    """A trajectory's start: its header stamp (a Path's first pose is lead_time, 0.1 s, after it)."""
     from corr_transfer.data.states import stamp_seconds
 
-    return stamp_seconds(message.poses[0].header.stamp if hasattr(message, "poses") else message.header.stamp)
+    return stamp_seconds(message.header.stamp)
 
 
 def test_several_observed_robots_blend_by_their_weights(iface, outputs, model):
@@ -629,7 +630,10 @@ def test_several_observed_robots_blend_by_their_weights(iface, outputs, model):
         mean, std = model.predict(observed, grid, weights=blend, robots=["arm3"])["arm3"]
         from corr_transfer.data.trajectory import command_to_arrays
 
-        _, values = command_to_arrays(model.robots["arm3"], response.trajectories[0].joint_trajectory)
+        times, values = command_to_arrays(model.robots["arm3"], response.trajectories[0].joint_trajectory)
+        on_grid = grid * model.durations["arm3"]  # the prediction at the points sent (from 0.1 s: lead_time)
+        mean = np.column_stack([np.interp(times, on_grid, mean[:, d]) for d in range(3)])
+        std = np.column_stack([np.interp(times, on_grid, std[:, d]) for d in range(3)])
         np.testing.assert_allclose(values, mean, atol=1e-5)
         np.testing.assert_allclose(interfaces.std_arrays(response.trajectories[0].std)[2], std, rtol=1e-4, atol=1e-7)
         says = "by weights: arm2 0.25, base 0.75" if given else "by observation counts: arm2 0.75, base 0.25"
@@ -895,8 +899,10 @@ def test_sources_blend_what_several_robots_publish(iface, outputs, transfer, mod
             blend = {"arm2": 1.0, "base": 3.0} if weights else None
             expected = model.predict(observed, grid, weights=blend, robots=["arm3"])["arm3"][0]
             times, values = command_to_arrays(model.robots["arm3"], client.wait_for("/arm3/joint_trajectory")[-1])
-            joined = times >= 1.0  # past approach_time: exactly the generated trajectory
-            np.testing.assert_allclose(values[joined], expected[joined], atol=1e-5)
+            joined = times >= 1.1  # past lead_time and approach_time: exactly the generated trajectory
+            on_grid = grid * model.durations["arm3"]
+            want = np.column_stack([np.interp(times[joined], on_grid, expected[:, d]) for d in range(3)])
+            np.testing.assert_allclose(values[joined], want, atol=1e-5)
         time.sleep(0.3)
         assert not client.wait_for("/base/plan", 0)  # a source is not driven
     finally:
