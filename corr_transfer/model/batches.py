@@ -36,6 +36,12 @@ class Batch:
     masks: list[torch.Tensor]  # per robot (B, O)
     target_phases: torch.Tensor  # (B, K)
     targets: list[torch.Tensor]  # per robot (B, K, D_r)
+    # Which demonstration each sample is (mixtures: the first part) and how many observations it has:
+    # what a residual training needs to condition the head the sample was held out of (model/residual.py).
+    demos: torch.Tensor | None = None  # (B,)
+    counts: torch.Tensor | None = None  # (B,)
+    # Per robot (B, K, D_r), or None: the factor of the decoders' std (the head's std, for a residual network).
+    std_factors: list[torch.Tensor] | None = None
 
     @property
     def size(self) -> int:
@@ -50,6 +56,9 @@ class Batch:
             [m.to(device) for m in self.masks],
             self.target_phases.to(device),
             [t.to(device) for t in self.targets],
+            self.demos,
+            self.counts,
+            None if self.std_factors is None else [f.to(device) for f in self.std_factors],
         )
 
 
@@ -134,4 +143,11 @@ class DemonstrationTensors:
                     o + w[:, k + 1] * (s[ok, tgt_idx] - s[rows, tgt_idx]) for o, s in zip(tgt_states, self.states)
                 ]
         obs = [torch.cat([obs_t, o], dim=-1) for o in obs_states]
-        return Batch(obs=obs, masks=[mask] * len(self.states), target_phases=self.phases[tgt_idx], targets=tgt_states)
+        return Batch(
+            obs=obs,
+            masks=[mask] * len(self.states),
+            target_phases=self.phases[tgt_idx],
+            targets=tgt_states,
+            demos=demo,
+            counts=n_obs,
+        )

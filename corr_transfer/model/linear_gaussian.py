@@ -33,6 +33,7 @@ regression from the observed states to the target trajectories, lambda = kappa *
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import cast
@@ -164,6 +165,11 @@ class LinearGaussianHead:
             "by": "leave-one-demonstration-out transfer error, each robot the source in turn",
         }
         return head
+
+    def without(self, index: int) -> LinearGaussianHead:
+        """The head refitted without demonstration `index`, its settings and calibration kept (a cross-fitted
+        head: how it predicts a demonstration it has not seen)."""
+        return dataclasses.replace(self, weights=np.delete(self.weights, index, axis=0), selection={})
 
     # -- the prior --------------------------------------------------------------------------------
 

@@ -54,6 +54,7 @@ def training_loss(
     acnmp_lambda: float = 1.0,
     mse_mean: bool = False,
     isolate_std: bool = False,
+    weights: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, dict[str, float]]:
     """Loss of one batch and its parts (for logging).
 
@@ -64,12 +65,16 @@ def training_loss(
     layers it shares with the mean, its gradient can hold the mean at the demonstrations' average
     (experiment A: a one-robot model on 6 arm demonstrations, always observed at the same 10
     phases, stayed at normalised MSE 0.8 on the obstacle's joints after 3000 steps; isolated, 0.001).
+    weights: the step's blend weights p (B, R), when the caller drew them already (a residual training
+    conditions the head on them); else drawn here. batch.std_factors multiply the decoders' std.
     """
     latents = network.encode_all(batch.obs, batch.masks)  # (B, R, H)
     robots = network.robot_count
     if method in ("blend", "binary"):
         # Drawn on the CPU from the training's generator, so every device draws the same weights.
-        latent = network.blend(latents, blend_weights(method, batch.size, robots, generator).to(latents.device))
+        if weights is None:
+            weights = blend_weights(method, batch.size, robots, generator)
+        latent = network.blend(latents, weights.to(latents.device))
         sources = [latent] * robots
     elif method == "acnmp":
         sources = [latents[:, r] for r in range(robots)]
@@ -78,6 +83,8 @@ def training_loss(
     nll = torch.zeros((), device=latents.device)
     for r in range(robots):
         mean, std = network.decode(r, sources[r], batch.target_phases, detach_std=mse_mean and isolate_std)
+        if batch.std_factors is not None:
+            std = std * batch.std_factors[r]
         if mse_mean:
             nll = (
                 nll

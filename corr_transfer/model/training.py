@@ -56,9 +56,11 @@ from corr_transfer.model.evaluation import (
     transfer_error_matrix,
 )
 from corr_transfer.model.heads import HEAD_KINDS, describe_head, fit_head
-from corr_transfer.model.methods import training_loss
+from corr_transfer.model.linear_gaussian import LinearGaussianHead
+from corr_transfer.model.methods import blend_weights, training_loss
 from corr_transfer.model.network import CorrespondenceNetwork
 from corr_transfer.model.normalization import CONSTANT_STD, Normalizer, constant_dimensions
+from corr_transfer.model.residual import ResidualTargets, start_at_zero
 from corr_transfer.progress import progress_bar
 from corr_transfer.robots import RobotSet
 
@@ -142,6 +144,8 @@ def _fit(
     stage: str = "select",
     resume: tuple[dict[str, torch.Tensor], dict] | None = None,
     on_checkpoint: Checkpointer | None = None,
+    residual: ResidualTargets | None = None,
+    validation_error: Callable[[CorrespondenceNetwork], float] | None = None,
 ) -> tuple[dict, int, float, dict[str, list[float]]]:
     """Train `steps` steps; return (best state, best step, best val error, history).
 
@@ -149,7 +153,8 @@ def _fit(
     every status passed to on_step, so a progress display can tell the two apart.
     `on_checkpoint` gets the full state at every evaluation, before on_step (so a
     progress message for step N means the checkpoint of step N is on disk); `resume`
-    is such a state to continue from.
+    is such a state to continue from. `residual`: the network learns the head's cross-fitted residual
+    (model/residual.py); `validation_error(network)` then measures the held-out error of head and network.
     """
     device = device_of(network)
     generator = torch.Generator().manual_seed(config.seed)  # on the CPU: the same draws on every device
@@ -187,9 +192,21 @@ def _fit(
             generator,
             config.mixup,
             config.mixup_parts,
-        ).to(device)
+        )
+        weights = None
+        if residual is not None:  # p drawn where training_loss would draw it: the same stream of draws
+            weights = blend_weights(config.method, batch.size, network.robot_count, generator)
+            batch = residual.apply(batch, weights)
+        batch = batch.to(device)
         loss, parts = training_loss(
-            network, batch, config.method, generator, config.acnmp_lambda, step <= config.mse_warmup, config.isolate_std
+            network,
+            batch,
+            config.method,
+            generator,
+            config.acnmp_lambda,
+            step <= config.mse_warmup,
+            config.isolate_std,
+            weights,
         )
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -202,7 +219,11 @@ def _fit(
             running = 0.0
             status = {"step": step, "loss": history["loss"][-1], "stage": stage}
             if validation is not None:
-                err = mean_transfer_error(transfer_error_matrix(network, validation, config.eval_observations))
+                err = (
+                    validation_error(network)
+                    if validation_error is not None
+                    else mean_transfer_error(transfer_error_matrix(network, validation, config.eval_observations))
+                )
                 history["val_step"].append(step)
                 history["val_error"].append(err)
                 status["val_error"] = err
@@ -362,8 +383,9 @@ def _constant_names(robots: RobotSet, constant: dict[str, np.ndarray]) -> dict[s
 
 
 def _network(robots: RobotSet, config: TrainConfig) -> CorrespondenceNetwork:
-    """A freshly initialised network of the configured shape (draws from torch's global generator)."""
-    return CorrespondenceNetwork(
+    """A freshly initialised network of the configured shape (draws from torch's global generator); a residual
+    network's output layers start at zero (model/residual.py)."""
+    network = CorrespondenceNetwork(
         [r.state_size for r in robots],
         config.encoder_layers,
         config.decoder_layers,
@@ -371,6 +393,19 @@ def _network(robots: RobotSet, config: TrainConfig) -> CorrespondenceNetwork:
         config.phase_features,
         config.linear_paths,
     )
+    return start_at_zero(network) if config.predictor == "head+network" else network
+
+
+def _residual_head(config: TrainConfig, demos: list[Demonstration], robots: RobotSet) -> LinearGaussianHead | None:
+    """The head a "head+network" training learns the residual of, fitted on `demos` (None for other predictors)."""
+    if config.predictor != "head+network":
+        return None
+    if config.method == "acnmp":
+        raise ValueError(
+            "predictor head+network trains with method blend or binary: acnmp decodes each robot's own latent, "
+            "which has no head conditioning to be the residual of"
+        )
+    return LinearGaussianHead.fit(demos, robots, grid_size=config.grid_size)
 
 
 def _train_head(
@@ -484,6 +519,26 @@ def train(
     )
     network = _network(robots, config).to(device)
     durations = {n: float(np.mean([d.trajectories[n].duration for d in demos])) for n in names}
+    train_demos = [demos[i] for i in train_idx]
+    head = _residual_head(config, train_demos, robots)
+    role = "residual" if head is not None else "alone"
+    residual = (
+        ResidualTargets(head, len(train_demos), names, normalizers, config.grid_size) if head is not None else None
+    )
+
+    def with_head(net: CorrespondenceNetwork, norms: list[Normalizer]) -> CorrespondenceModel:
+        return CorrespondenceModel(robots, net, norms, durations, config.method, head=head, head_role=role)
+
+    validation_error = None
+    if head is not None and val_idx:
+        val_demos, val_grid = [demos[i] for i in val_idx], np.linspace(0.0, 1.0, config.grid_size)
+        val_scales = state_scales(train_demos, names, val_grid)
+
+        def validation_error(net: CorrespondenceNetwork) -> float:
+            return held_out_scores(
+                with_head(net, normalizers), val_demos, val_scales, config.eval_observations, val_grid
+            ).error
+
     earlier_seconds = float(saved_meta.get("seconds", 0.0))
 
     def checkpointer(stage_normalizers: list[Normalizer], select: dict | None) -> Checkpointer | None:
@@ -528,7 +583,7 @@ def train(
     if on_eval is not None:
 
         def live(step: int, net: CorrespondenceNetwork) -> None:
-            on_eval(step, CorrespondenceModel(robots, net, normalizers, durations, config.method))
+            on_eval(step, with_head(net, normalizers))
 
     resumed_from = {"stage": saved_meta["stage"], "step": int(saved_meta["step"])} if saved else None
     std_scale: dict[str, float] = {}
@@ -559,10 +614,12 @@ def train(
             live,
             resume=saved,
             on_checkpoint=checkpointer(normalizers, None),
+            residual=residual,
+            validation_error=validation_error,
         )
         if config.calibrate_std and val_idx:
             network.load_state_dict(best_state)
-            chosen = CorrespondenceModel(robots, network, normalizers, durations, config.method)
+            chosen = with_head(network, normalizers)
             std_scale = std_calibration(
                 chosen,
                 [demos[i] for i in val_idx],
@@ -587,6 +644,8 @@ def train(
         # Same number of steps on all the data: the held-out ones were only for choosing.
         normalizers, constant = fit_normalizers(demos, names, config)
         all_data = DemonstrationTensors(demos, names, normalizers, config.grid_size, config.mixup_neighbours)
+        head = _residual_head(config, demos, robots)
+        residual = ResidualTargets(head, len(demos), names, normalizers, config.grid_size) if head is not None else None
         network = _network(robots, config).to(device)
         torch.manual_seed(config.seed)
         refit_resume = saved if saved and saved_meta["stage"] == "refit" else None
@@ -605,6 +664,7 @@ def train(
             stage="refit",
             resume=refit_resume,
             on_checkpoint=checkpointer(normalizers, select),
+            residual=residual,
         )
         history["refit_loss"] = refit_history["loss"]
         reason += f"; then refit on all {len(demos)} demonstrations for {max(best_step, config.eval_every)} steps"
@@ -630,7 +690,13 @@ def train(
         "std_scale": std_scale or None,
         "device": str(device),
     }
+    if head is not None:
+        summary["predictor"] = config.predictor
+        summary["head"] = describe_head(head)
     model = calibrated(
-        CorrespondenceModel(robots, network, normalizers, durations, config.method, hyper, summary), std_scale
+        CorrespondenceModel(
+            robots, network, normalizers, durations, config.method, hyper, summary, head=head, head_role=role
+        ),
+        std_scale,
     )
     return TrainResult(model, history, summary)
