@@ -88,6 +88,7 @@ SPACE = {
     "phase_features": "one of [0, 3]",
     "linear_paths": "one of [0, 8]",
     "acnmp_lambda": "log-uniform in [0.01, 10] (acnmp only)",
+    "predictor": "network or head+network (blend and binary; the head and the GP are scored apart, first)",
 }
 PRESET_TRIALS = ("defaults", "paper", "experiment_a", "experiment_b", "experiment_c")
 # The closed-form candidates, scored on the same folds before any network trains (seconds, not minutes),
@@ -98,6 +99,7 @@ SIMPLICITY = ("head", "gp", "head+network", "network")
 # three-fold scores on ten demonstrations move by far more than that between splits (fixed a priori,
 # not chosen on any result).
 RICHER_MARGIN = 0.2
+NETWORK_PREDICTORS = ("network", "head+network")  # what the network trials choose between
 
 
 def training_cost(config: TrainConfig) -> float:
@@ -128,6 +130,8 @@ def _suggest(trial: optuna.Trial, fixed: dict[str, Any], method: str) -> dict[st
             values[name] = draw()
 
     pick("steps", lambda: trial.suggest_categorical("steps", STEPS))
+    if method != "acnmp":  # acnmp decodes each robot's own latent: no head conditioning to be the residual of
+        pick("predictor", lambda: trial.suggest_categorical("predictor", NETWORK_PREDICTORS))
     if "encoder_layers" not in fixed and "decoder_layers" not in fixed:
         encoder, decoder = NETWORKS[trial.suggest_categorical("network", tuple(NETWORKS))]
         values.update(encoder_layers=encoder, decoder_layers=decoder)
@@ -167,6 +171,7 @@ def _preset_params(values: dict[str, Any], fixed: dict[str, Any]) -> dict[str, A
         "phase_features": 3 if config.phase_features else 0,
         "linear_paths": 8 if config.linear_paths else 0,
         "acnmp_lambda": float(np.clip(config.acnmp_lambda, 0.01, 10)),
+        "predictor": config.predictor if config.predictor in NETWORK_PREDICTORS else "network",
     }
     network = [
         name
