@@ -215,6 +215,23 @@ def test_a_trajectory_stamped_in_the_past_is_sampled_at_now(client, arm):
     assert np.allclose(ref[-1], offset(target, joint1=-0.1), atol=1e-9)
 
 
+def test_a_start_in_the_future_is_approached_at_once(client, arm):
+    """Stamped 1 s ahead with its first point at time_from_start 0, 0.3 rad away: a JTC does not wait
+    for the start and jump, it moves from its reference to that point over the second to its start."""
+    here = position(client)
+    first = offset(here, joint1=0.3)
+    sent = clock(client)
+    arm.publish(trajectory([0.0, 1.0], [first, offset(first, joint2=0.2)], stamp=sent + 1.0))
+    wait_until(client, sent + 2.5)
+    stamps, ref = references(client, sent)
+    step, excess = largest_step(stamps, ref, (sent, here))
+    print(f"start in the future: largest reference step {step:.5f} rad (bound {BOUND:.4f})")
+    assert excess <= 1e-9, (step, BOUND)
+    halfway = ref[np.argmin(np.abs(stamps - (sent + 0.5)))]
+    assert 0.05 < halfway[0] - here[0] < 0.25  # on its way before the start, not waiting
+    assert np.allclose(ref[-1], offset(first, joint2=0.2), atol=1e-9)
+
+
 def test_a_stale_start_far_away_steps_the_reference_as_on_a_real_jtc(client, arm):
     """The contrast (the check can fail): stamped 1 s in the past with its first point at
     time_from_start 0, 0.3 rad away, a JTC samples it at now, part-way through: the reference jumps.
