@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import cast
 
 import numpy as np
 import torch
@@ -129,8 +130,8 @@ def start_at_zero(network: CorrespondenceNetwork) -> CorrespondenceNetwork:
     """Zero every decoder's output layer, so that the residual network adds nothing at step 0 and its std factor
     is 1: the model starts as the head, exactly (the linear paths start at zero already)."""
     with torch.no_grad():
-        for decoder in network.decoders:
-            last = decoder[-1]
+        for robot in range(network.robot_count):
+            last = cast(torch.nn.Linear, network.decoder(robot)[-1])
             last.weight.zero_()
             last.bias.zero_()
     return network

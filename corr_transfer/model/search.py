@@ -38,6 +38,7 @@ import json
 import multiprocessing
 import os
 import socket
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -48,6 +49,7 @@ from typing import TYPE_CHECKING, Any, cast
 import numpy as np
 import optuna
 import torch
+from tqdm import tqdm
 
 from corr_transfer import settings
 from corr_transfer.data.demonstration import Demonstration
@@ -259,12 +261,16 @@ def search_settings(
     stop = {"asked": False}
     fixed_predictor = fixed.get("predictor")
     closed = [k for k in CLOSED_FORM if fixed_predictor in (None, k)]
-    candidates = {
-        kind: _closed_form_scores(kind, demos, robots, fixed, fold_data, grid, data_digest) for kind in closed
-    }
+    candidates: dict[str, dict[str, Any]] = {}
     for number, kind in enumerate(closed, start=1):
+        candidates[kind] = _closed_form_scores(kind, demos, robots, fixed, fold_data, grid, data_digest)
+        if progress:  # a model at least this good exists from here on, whatever the budget does
+            tqdm.write(
+                f"search: {kind} scored {candidates[kind]['score']:.4g} by {len(fold_data)}-fold cross-validation "
+                f"in {candidates[kind]['seconds']:.1f} s ({time.monotonic() - start:.1f} s into the search)",
+                file=sys.stderr,
+            )
         if on_trial is not None:
-            best_closed = min(c["score"] for c in candidates.values())
             on_trial(
                 {
                     "trial": -number,
@@ -272,7 +278,7 @@ def search_settings(
                     "fold": len(fold_data),
                     "folds": len(fold_data),
                     "score": candidates[kind]["score"],
-                    "best": best_closed,
+                    "best": min(c["score"] for c in candidates.values()),
                 }
             )
     networks = fixed_predictor in (None, "network", "head+network")
