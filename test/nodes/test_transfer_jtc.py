@@ -1,11 +1,12 @@
 """transfer_node as a joint_trajectory_controller (JTC) receives it, over real DDS.
 
-A subscriber here plays arm3's JTC: every JointTrajectory it receives replaces the active one at the
-next control tick (100 Hz), which is sampled from the reference it had then, exactly as Jazzy's
-`Trajectory::sample` does (corr_transfer/data/jtc.py). The resulting reference must never step by more
-than the arm's velocity limit allows in one tick, nor change its velocity abruptly, through: a first
-publication with the arm away from the generated start, 20 Hz online republication while the source
-streams, the final offline ~/condition, and the hold ~/reset sends. Also here: a joint-state topic
+This process plays arm3's JTC: every JointTrajectory it receives replaces the active one, sampled
+from the reference it had then, exactly as Jazzy's `Trajectory::sample` does (corr_transfer/data/jtc.py),
+and that reference is arm3's joint state (published at 50 Hz). Replayed at 100 Hz control ticks, the
+reference must never move by more than the arm's velocity limit allows in one tick, nor change its
+velocity abruptly, through: a first publication with the arm away from the generated start, the hold
+~/reset sends, 20 Hz online republication while the source streams, the final offline ~/condition,
+and the last hold. Also here: a joint-state topic
 nothing publishes is refused with the reason, a shared /joint_states is read by joint name, and a
 controller topic nothing subscribes to is a failure with the reason, WARN in /diagnostics.
 """
@@ -49,24 +50,57 @@ def robots_file(path, **arm3):
 
 
 class Controller:
-    """arm3's joint_trajectory_controller, seen from here: what it received and when."""
+    """arm3's joint_trajectory_controller, played here: every JointTrajectory received replaces the active
+    one on arrival, sampled from the reference then (data/jtc.py), and the reference is published as
+    arm3's joint state at 50 Hz (a robot that tracks it perfectly: the joint_state_broadcaster's view)."""
 
-    def __init__(self, client, topic: str = "/arm3/joint_trajectory") -> None:
+    def __init__(self, client, initial, topic: str = "/arm3/joint_trajectory") -> None:
+        from sensor_msgs.msg import JointState
         from trajectory_msgs.msg import JointTrajectory
 
-        from corr_transfer.nodes.common import RELIABLE
+        from corr_transfer.nodes.common import RELIABLE, SENSOR
 
         self.received: list[tuple[float, object]] = []
         self._lock = threading.Lock()
+        self.move_to(initial)
         client.node.create_subscription(JointTrajectory, topic, self._on_trajectory, RELIABLE)
+        self._states = client.publisher("/arm3/joint_states", JointState, SENSOR)
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._publish, daemon=True)
+        self._thread.start()
 
-    def _on_trajectory(self, msg) -> None:
+    def move_to(self, position) -> None:
+        """Hold `position` from now (as if someone else had moved the arm there), forgetting what was received."""
+        position = np.asarray(position, dtype=float)
+        zero = np.zeros(len(JOINTS))
         with self._lock:
-            self.received.append((time.time(), msg))
+            self.initial, self.since = position, time.time()
+            self.active = ActiveTrajectory(hold(position), self.since, (position, zero, zero))
+            self.received.clear()
 
     def clear(self) -> None:
         with self._lock:
             self.received.clear()
+
+    def position(self) -> np.ndarray:
+        with self._lock:
+            return self.active.sample(time.time())[0]
+
+    def _on_trajectory(self, msg) -> None:
+        now = time.time()
+        taken = from_joint_trajectory(msg, JOINTS)
+        with self._lock:
+            self.active = ActiveTrajectory(taken, now, self.active.sample(now))
+            self.received.append((now, msg))
+
+    def _publish(self) -> None:
+        while not self._done.wait(0.02):
+            now = time.time()
+            self._states.publish(joint_state(JOINTS, self.position(), now))
+
+    def close(self) -> None:
+        self._done.set()
+        self._thread.join(2)
 
     def wait(self, count: int, timeout: float = 30.0) -> list:
         deadline = time.monotonic() + timeout
@@ -77,22 +111,21 @@ class Controller:
             time.sleep(0.02)
         raise TimeoutError(f"{len(self.received)} of {count} trajectories within {timeout} s")
 
-    def reference(self, initial: np.ndarray, start: float, end: float) -> np.ndarray:
-        """The reference (positions, one row per tick from `start` to `end`), starting held at `initial`:
-        each trajectory taken at the first tick after its arrival, from the reference then (JTC's
-        set_point_before_trajectory_msg with the desired state)."""
+    def reference(self, end: float) -> tuple[np.ndarray, np.ndarray]:
+        """(tick times, reference positions) at 100 Hz from `move_to` to `end`, replayed from what was
+        received as JTC runs it: each trajectory taken at the first control tick after its arrival."""
         with self._lock:
-            received = sorted(self.received, key=lambda r: r[0])
+            received, initial, since = sorted(self.received, key=lambda r: r[0]), self.initial, self.since
         zero = np.zeros(len(JOINTS))
-        active = ActiveTrajectory(hold(initial), start, (initial, zero, zero))
+        active = ActiveTrajectory(hold(initial), since, (initial, zero, zero))
+        ticks = np.arange(since, end, TICK)
         rows, i = [], 0
-        for t in np.arange(start, end, TICK):
+        for t in ticks:
             while i < len(received) and received[i][0] <= t:
-                taken = from_joint_trajectory(received[i][1], JOINTS)
-                active = ActiveTrajectory(taken, t, active.sample(t))
+                active = ActiveTrajectory(from_joint_trajectory(received[i][1], JOINTS), t, active.sample(t))
                 i += 1
             rows.append(active.sample(t)[0])
-        return np.array(rows)
+        return ticks, np.array(rows)
 
 
 def steps(reference: np.ndarray) -> tuple[float, float]:
@@ -103,68 +136,84 @@ def steps(reference: np.ndarray) -> tuple[float, float]:
 
 @pytest.fixture(scope="module")
 def arm3(client, node, tmp_path_factory):
-    """The node on the robot set above; a JTC here; arm3's and the base's current states streaming."""
+    """The node on the robot set above; arm3's JTC played here (its joint state its reference); the
+    base's current state streaming."""
     from transfer_fixtures import TargetStates
 
     robots = robots_file(tmp_path_factory.mktemp("robots") / "robots.yaml")
     assert client.set_parameters(NODE, robots=str(robots))[0].successful
     states = TargetStates(client)
-    controller = Controller(client)
+    start = states.states["arm3"]
+    states.stop("arm3")
+    controller = Controller(client, start)
     yield controller, states, robots
+    controller.close()
     states.close()
 
 
-def test_the_reference_never_steps_first_online_final_and_reset(client, io, node, arm3):
-    """Online: the first publication (the arm 0.3 rad from the demonstrated start on every joint), then a
-    republication at up to 20 Hz as the source streams in real time, then the final ~/condition, then
-    ~/reset's hold: the JTC's reference moves within the velocity limit per tick and never kinks."""
-    controller, states, _ = arm3
+def test_the_reference_never_steps(client, io, node, arm3):
+    """The JTC's reference moves within the velocity limit per tick and never kinks through: a first
+    ~/condition with the arm 0.3 rad from the demonstrated start on every joint; ~/reset's hold; online
+    republication at up to 20 Hz as the source streams in real time (its first publication from where
+    the hold left the arm); the final ~/condition; ~/reset's hold again, after which it is still."""
+    controller, _, _ = arm3
     start = synthetic.demonstrate(synthetic.tasks(1, seed=42)[0]).trajectories["arm3"].states[0]
-    away = start + 0.3
-    states.set("arm3", away)
-    time.sleep(0.3)
     reset(client)
-    controller.clear()
-    assert all(r.successful for r in client.set_parameters(NODE, online=True))
-    try:
-        stamps, observed = demo_states(8)
-        began = time.time()
-        stamps = stamps - stamps[0] + began  # the source moves now, in real time
+    controller.move_to(start + 0.3)
+    time.sleep(0.3)  # the node hears where the arm is
+    marks = {}
+
+    def stream(task):
+        stamps, observed = demo_states(task)
+        stamps = stamps - stamps[0] + time.time()  # the source moves now, in real time
         for stamp, state in zip(stamps, observed):
             time.sleep(max(0.0, stamp - time.time()))
             io.publish(joint_state(["shoulder", "elbow"], state, stamp))
-        online = len(controller.wait(10))
+
+    # 1. A first publication, offline, with the arm away from the start; cut short by the reset's hold.
+    stamps, observed = demo_states(7)
+    publish_demo(client, io, stamps, observed)
+    r = client.trigger(f"/{NODE}/condition")
+    assert r.success and "arm3 starts where it is" in r.message, r.message
+    marks["first publication"] = controller.wait(1)[-1][0]
+    time.sleep(1.5)  # through the approach (1 s)
+    r = client.trigger(f"/{NODE}/reset")
+    assert r.success and "arm3 held on /arm3/joint_trajectory" in r.message, r.message
+    marks["reset's hold"] = controller.wait(2)[-1][0]
+    time.sleep(0.5)
+    # 2. Online: the first publication from where the hold left the arm, then a republication at up to 20 Hz.
+    assert all(r.successful for r in client.set_parameters(NODE, online=True))
+    try:
+        before = len(controller.received)
+        stream(8)
+        online = len(controller.wait(before + 10))
+        marks["online (first publication, then republications)"] = controller.received[before][0]
     finally:
         assert all(r.successful for r in client.set_parameters(NODE, online=False))
-    r = client.trigger(f"/{NODE}/condition")  # the final offline condition, on the same time line
+    # 3. The final offline condition, on the online time line; 4. the reset's hold.
+    r = client.trigger(f"/{NODE}/condition")
     assert r.success and "spliced onto its last trajectory" in r.message, r.message
-    final = len(controller.wait(online + 1))
+    marks["final condition"] = controller.wait(online + 1)[-1][0]
     time.sleep(0.5)
     r = client.trigger(f"/{NODE}/reset")
     assert r.success and "arm3 held on /arm3/joint_trajectory" in r.message, r.message
-    received = controller.wait(final + 1)
+    received = controller.wait(online + 2)
+    marks["the last hold"] = received[-1][0]
     stop = received[-1][1]
     assert len(stop.points) == 1 and list(stop.points[0].velocities) == [0.0] * 3
+    end = marks["the last hold"] + 1.0  # the hold is reached 0.2 s after it arrives: then nothing moves
 
-    first_arrival, last_arrival = received[0][0], received[-1][0]
-    end = last_arrival + 1.0  # the hold is reached 0.2 s after it arrives: then nothing moves
-    reference = controller.reference(away, first_arrival - 0.2, end)
-    ticks = np.arange(first_arrival - 0.2, end, TICK)[: len(reference)]
-    assert np.allclose(reference[0], away)  # the arm starts where it is, away from the start
-    bounds = {}
-    for what, lo, hi in (
-        ("first publication", first_arrival - 0.2, received[1][0]),
-        ("online republication", received[1][0], received[online][0]),
-        ("final condition", received[online][0], received[final][0]),
-        ("reset's hold", received[final][0], end),
-    ):
-        part = reference[(ticks >= lo - TICK) & (ticks <= hi)]
-        bounds[what] = steps(part)
-    print("largest reference step, change of step per tick (rad):", json.dumps(bounds))
+    ticks, reference = controller.reference(end)
+    assert np.allclose(reference[0], start + 0.3)  # the arm starts where it is, away from the start
+    bounds, order = {}, sorted(marks.items(), key=lambda m: m[1])
+    for k, (what, since) in enumerate(order):
+        until = order[k + 1][1] if k + 1 < len(order) else end
+        bounds[what] = steps(reference[(ticks >= since - 2 * TICK) & (ticks <= until + TICK)])
+    print("largest reference step and change of step per tick (rad):", json.dumps(bounds))
     for what, (step, kink) in bounds.items():
         assert step <= STEP_BOUND and kink <= KINK_BOUND, (what, step, kink)
-    assert online >= 20, online  # republished while the source streamed (4 s at up to 20 Hz)
-    still = reference[ticks > last_arrival + 0.25]
+    assert online - before >= 20, online - before  # republished while the source streamed (4 s, up to 20 Hz)
+    still = reference[ticks > marks["the last hold"] + 0.25]
     assert np.abs(still - still[0]).max() < 1e-12  # held still after the reset
 
 
@@ -188,7 +237,7 @@ def test_a_joint_state_topic_nothing_publishes_is_refused_with_the_reason(client
         pub = client.publisher("/joint_states", JointState, SENSOR)
         client.wait_for_subscribers(pub)
         time.sleep(0.3)
-        here = states.states["arm3"] + 0.05
+        here = controller.position() + 0.05
         for _ in range(3):  # best effort: one may be lost; a message without arm3's joints is skipped
             pub.publish(
                 joint_state(["elbow", "j3", "other", "j1", "j2"], [9.0, here[2], 9.0, here[0], here[1]], time.time())
