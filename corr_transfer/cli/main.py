@@ -221,6 +221,12 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     if head := meta.get("head"):
         role = "the network adds its residual" if head.get("role") == "residual" else "the network is not used"
         print(f"predictor   {info.get('head') or head.get('kind')}; {role}")
+        for added in (head.get("settings") or {}).get("added") or []:  # robots added by `extend`
+            print(
+                f"added       {added['robot']}: its weights regressed on the head's common latent given "
+                f"{', '.join(added.get('selection', {}).get('paired_with') or [])} (ridge {added['ridge']:.3g} by "
+                f"leave-one-out, std scale {added['std_scale']:.3g})"
+            )
     if info:
         print(
             f"trained     {info.get('steps_run')} steps in {info.get('seconds', 0):.1f} s on "
@@ -301,9 +307,14 @@ def cmd_extend(args: argparse.Namespace) -> int:
     changes = {k: v for k, v in (("steps", args.steps), ("seed", args.seed)) if v is not None}
     config = extend_config(model, changes, {"device": args.device})
     demos = read_dataset(args.bags, paired)
+    how = (
+        "its weights regressed on the head's common latent, the head's old robots kept as they are"
+        if model.head is not None
+        else "the model's weights stay frozen"
+    )
     print(
         f"adding '{args.robot}' to {args.model} ({', '.join(model.robots.names)}) from {len(demos)} demonstrations "
-        f"pairing it with {', '.join(n for n in paired.names if n != args.robot)}; the model's weights stay frozen",
+        f"pairing it with {', '.join(n for n in paired.names if n != args.robot)}; {how}",
         file=sys.stderr,
     )
     result = extend_model(model, demos, paired, args.robot, config, progress=not args.quiet)
@@ -450,7 +461,8 @@ def build_parser() -> argparse.ArgumentParser:
     ext = sub.add_parser(
         "extend",
         help="add a robot to a trained model: train only its encoder and decoder against the frozen common "
-        "latent (every existing weight kept bit for bit)",
+        "latent (every existing weight kept bit for bit); a model that predicts with its linear-Gaussian head: "
+        "regress the new robot's weights on the head's common latent (old transfers bit-identical)",
     )
     ext.add_argument("model", metavar="MODEL")
     ext.add_argument("--robot", required=True, metavar="NEW", help="the robot to add (a robot of --robots)")
@@ -468,7 +480,9 @@ def build_parser() -> argparse.ArgumentParser:
         "the model)",
     )
     ext.add_argument("--out", required=True, metavar="MODEL2", help="the extended model file")
-    ext.add_argument("--steps", type=int, default=None, help="training steps (default: the model's own)")
+    ext.add_argument(
+        "--steps", type=int, default=None, help="training steps (default: the model's own; a head model has none)"
+    )
     ext.add_argument("--seed", type=int, default=None, help="random seed (default: the model's own)")
     add_device_flag(ext, "training")
     ext.add_argument("--force", action="store_true", help="overwrite MODEL2 if it exists")

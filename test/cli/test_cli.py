@@ -303,19 +303,19 @@ def bag_messages(bag: Path) -> dict[str, list]:
     return out
 
 
-def test_transfer_writes_each_targets_std_as_transfer_node_publishes_it(trained_model, source_bag, tmp_path):
-    """Beside each command, its std on the node's resolved ~/<robot>/std (Float64MultiArray, latched): what
-    model.predict gives for the same observations, read back with rosbags and cross-checked with mcap."""
+def transfer_and_check_std(model_path: Path, source_bag: Path, out: Path) -> None:
+    """`transfer` from arm2 at three phases; beside each command, its std on the node's resolved ~/<robot>/std
+    (Float64MultiArray, latched): what model.predict gives for the same observations, read back with rosbags
+    and cross-checked with mcap."""
     from corr_transfer.data.conditioning import nearest_indices
     from corr_transfer.data.dataset import read_robot
     from corr_transfer.model.checkpoint import load_model
 
-    out = tmp_path / "with_std"
-    args = ("transfer", str(trained_model), "--source", "arm2", "--bag", str(source_bag), "--times", "0,0.5,1")
+    args = ("transfer", str(model_path), "--source", "arm2", "--bag", str(source_bag), "--times", "0,0.5,1")
     proc = run(*args, "--points", "40", "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     assert "on /transfer_node/arm3/std" in proc.stdout and "on /transfer_node/base/std" in proc.stdout
-    model = load_model(trained_model)
+    model = load_model(model_path)
     recording = read_robot(source_bag, model.robots["arm2"]).trajectory
     idx = nearest_indices(recording.phases, [0.0, 0.5, 1.0])
     predicted = model.predict({"arm2": (recording.phases[idx], recording.states[idx])}, np.linspace(0, 1, 40))
@@ -337,6 +337,36 @@ def test_transfer_writes_each_targets_std_as_transfer_node_publishes_it(trained_
     topics = {t["topic_metadata"]["name"]: t["topic_metadata"] for t in meta["topics_with_message_count"]}
     for topic in STD_TOPICS.values():  # latched, as the node's publisher: a late subscriber of a replay gets it
         assert topics[topic]["offered_qos_profiles"][0]["durability"] == "transient_local"
+
+
+def test_transfer_writes_each_targets_std_as_transfer_node_publishes_it(trained_model, source_bag, tmp_path):
+    transfer_and_check_std(trained_model, source_bag, tmp_path / "with_std")
+
+
+def test_a_head_model_is_inspected_and_transfers_with_its_std(synthetic_bags, robots_yaml, source_bag, tmp_path):
+    """`train --predictor head`: inspect names the head and says the network is unused; transfer writes the
+    head's std (a closed-form posterior, through the same predict)."""
+    model = tmp_path / "head.safetensors"
+    proc = run(
+        "train",
+        str(synthetic_bags),
+        "--robots",
+        str(robots_yaml),
+        "--out",
+        str(model),
+        "--predictor",
+        "head",
+        "--recipe",
+        "defaults",
+        "--quiet",
+    )
+    assert proc.returncode == 0, proc.stderr
+    shown = run("inspect", str(model))
+    assert shown.returncode == 0, shown.stderr
+    line = next(x for x in shown.stdout.splitlines() if x.startswith("predictor"))
+    assert "linear-Gaussian head:" in line and "basis" in line and "the network is not used" in line, line
+    assert "over 8 demonstrations" in line and "* predictor                  head" in shown.stdout
+    transfer_and_check_std(model, source_bag, tmp_path / "head_std")
 
 
 def test_transfer_with_several_models_writes_their_average(

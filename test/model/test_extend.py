@@ -264,3 +264,29 @@ def test_a_gp_or_head_plus_network_model_refuses_extension(head_models):
     with pytest.raises(ExtendError, match="at least 3 paired demonstrations"):
         extend_model(old, pairing[:2], subset(["arm2", "arm3"]), "arm3", HEAD_CONFIG, progress=False)
     assert old.robots.names == ["base", "arm2"] and old.head.robots.names == ["base", "arm2"]
+
+
+def test_the_extend_command_on_a_head_model_and_inspect(head_models, tmp_path):
+    """`corr-transfer extend` on a head model from bags, as a user runs it; `inspect` shows the added robot."""
+    old, _, pairing = head_models
+    model_path = save_model(old, tmp_path / "old.safetensors")
+    paired = subset(["arm2", "arm3"])
+    robots_file = tmp_path / "paired.yaml"
+    robots_file.write_text(yaml.safe_dump(paired.to_dict(), sort_keys=False))
+    bags = tmp_path / "bags"
+    for i, demo in enumerate(pairing[:6]):
+        write_demonstration(bags / f"demo_{i:02d}", demo, paired)
+    out = tmp_path / "extended.safetensors"
+    cli = [sys.executable, "-m", "corr_transfer.cli.main"]
+    args = ["extend", str(model_path), "--bags", str(bags), "--robot", "arm3", "--robots", str(robots_file)]
+    run = subprocess.run([*cli, *args, "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert "regressed on the head's common latent" in run.stderr and "robots base, arm2, arm3" in run.stderr
+    extended = load_model(out)
+    d = demonstrations(1, 2702, ["base", "arm2"])[0]
+    condition = {"base": (OBSERVED, d.trajectories["base"].at_phases(OBSERVED))}
+    assert np.array_equal(old.predict(condition, GRID)["arm2"][0], extended.predict(condition, GRID)["arm2"][0])
+    shown = subprocess.run([*cli, "inspect", str(out)], capture_output=True, text=True, timeout=300)
+    assert shown.returncode == 0, shown.stderr
+    line = next(x for x in shown.stdout.splitlines() if x.startswith("added"))
+    assert "arm3: its weights regressed on the head's common latent given arm2 (ridge" in line, line
