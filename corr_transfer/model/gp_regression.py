@@ -9,7 +9,12 @@ chosen by exact leave-one-out in closed form, as ridge's penalty is: on training
 The inputs are the observed robots' states at the query's observation phases, read from each
 training demonstration (its trajectory on the stored phase grid, interpolated), so a GP is fitted
 at query time for each set of observed robots and phases, and cached. The model file holds only
-the demonstrations' trajectories on the grid: everything else is refitted from them.
+the demonstrations' trajectories on the grid (and what the grid misses of their recorded samples):
+everything else is refitted from them.
+
+The std is what held-out demonstrations were missed by: the kernel's scale comes from nested
+leave-one-out (fit_target), and the grid's own gap to the recorded samples is added, as the
+leave-one-out compares grid values only and a near-exact fit would otherwise claim a std of zero.
 """
 
 from __future__ import annotations
@@ -178,7 +183,9 @@ class GaussianProcessTransfer:
     """GP regression from the observed robots' states (at the observed phases) to each robot's trajectory.
 
     `trajectories`: every robot's (N, G, D) training demonstrations on `grid` (yaw unwrapped);
-    `durations`: each robot's mean demonstrated duration, seconds. Several observed robots: their
+    `durations`: each robot's mean demonstrated duration, seconds; `grid_variance`: per robot (D,), the
+    mean squared gap between the recorded samples and the grid interpolated (added to the predicted
+    variance: the leave-one-out sees only grid values; None: zero). Several observed robots: their
     features side by side in one GP. Every asked robot is predicted by the GP, an observed one too
     (a smooth trajectory near its observations, with its std), not its observations interpolated.
     """
@@ -189,6 +196,7 @@ class GaussianProcessTransfer:
         trajectories: Mapping[str, np.ndarray],
         durations: Mapping[str, float],
         grid: np.ndarray,
+        grid_variance: Mapping[str, np.ndarray] | None = None,
     ) -> None:
         grid = np.asarray(grid, dtype=np.float64)
         if grid.ndim != 1 or len(grid) < 2 or not np.all(np.isfinite(grid)) or np.any(np.diff(grid) <= 0):
@@ -213,7 +221,15 @@ class GaussianProcessTransfer:
             if not (np.isfinite(duration) and duration > 0):
                 raise ValueError(f"robot '{name}': duration {duration} is not a positive number of seconds")
             stored[name] = x
+        variance: dict[str, np.ndarray] = {}
+        for name in names:
+            size = robots[name].state_size
+            v = np.zeros(size) if grid_variance is None else np.asarray(grid_variance[name], dtype=np.float64)
+            if v.shape != (size,) or not np.all(np.isfinite(v)) or np.any(v < 0):
+                raise ValueError(f"robot '{name}': the grid variance must be ({size},), finite and >= 0, got {v}")
+            variance[name] = v
         self.robots = robots
+        self.grid_variance = variance
         self.grid = grid
         self.trajectories = stored
         self.durations = {n: float(durations[n]) for n in names}
@@ -236,12 +252,22 @@ class GaussianProcessTransfer:
             n: np.stack([unwrap_yaw(robots[n], d.trajectories[n].at_phases(grid)) for d in demos]) for n in robots.names
         }
         durations = {n: float(np.mean([d.trajectories[n].duration for d in demos])) for n in robots.names}
-        return cls(robots, trajectories, durations, grid)
+        # What the grid misses: a trajectory is scored against its recorded samples, not its grid values.
+        variance = {}
+        for n in robots.names:
+            gaps = []
+            for d, on_grid in zip(demos, trajectories[n]):
+                traj = d.trajectories[n]
+                interpolated = interpolation_matrix(grid, traj.phases) @ on_grid
+                gaps.append(align_yaw(robots[n], unwrap_yaw(robots[n], traj.states), interpolated) - interpolated)
+            variance[n] = (np.concatenate(gaps) ** 2).mean(axis=0)
+        return cls(robots, trajectories, durations, grid, variance)
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """Everything the GP is made of, as flat named arrays (for a safetensors model file)."""
         arrays = {f"{PREFIX}grid": self.grid.copy(), f"{PREFIX}durations": np.array(list(self.durations.values()))}
         arrays.update({f"{PREFIX}trajectory.{n}": x.copy() for n, x in self.trajectories.items()})
+        arrays.update({f"{PREFIX}grid_variance.{n}": v.copy() for n, v in self.grid_variance.items()})
         return arrays
 
     @classmethod
@@ -259,6 +285,8 @@ class GaussianProcessTransfer:
             {n: np.asarray(arrays[f"{PREFIX}trajectory.{n}"]) for n in robots.names},
             dict(zip(robots.names, durations.tolist())),
             np.asarray(arrays[f"{PREFIX}grid"]),
+            # Optional: arrays written without it read as a grid that misses nothing.
+            {n: arrays.get(f"{PREFIX}grid_variance.{n}", np.zeros(robots[n].state_size)) for n in robots.names},
         )
 
     def _checked(self, observations: Mapping[str, Observations]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -343,11 +371,15 @@ class GaussianProcessTransfer:
         for name in targets:
             t = fit.targets[name]
             k = kernel_matrix(row, fit.rows, t.hyper)[0]
-            prior = kernel_matrix(row, row, t.hyper)[0, 0] + t.hyper.noise
-            variance = max(float(prior - k @ t.inverse @ k), 0.0)
+            # The latent variance is a difference of two numbers near the prior's (BIAS + 1), so it is clipped
+            # at 0 before the noise is added: the variance is never below the noise, as each row's
+            # leave-one-out variance 1 / [K^-1]_ii is not (cancellation had made it 0 for near-exact fits).
+            latent = float(kernel_matrix(row, row, t.hyper)[0, 0] - k @ t.inverse @ k)
+            variance = max(latent, 0.0) + t.hyper.noise
             size = self.robots[name].state_size
             mean = (t.output_mean + t.output_scale * (k @ t.alpha)).reshape(-1, size)
-            std = (t.output_scale * np.sqrt(t.variance_scale * variance)).reshape(-1, size)
+            fitted = (t.output_scale**2 * t.variance_scale * variance).reshape(-1, size)
+            std = np.sqrt(fitted + self.grid_variance[name])
             out[name] = (carry @ mean, carry @ std)
         return out
 

@@ -114,7 +114,8 @@ def small():
 def test_round_trip_through_arrays_predicts_the_same(small):
     w, gp = small
     arrays = gp.to_arrays()
-    assert set(arrays) == {"gp.grid", "gp.durations", *(f"gp.trajectory.{n}" for n in w.robots.names)}
+    stored = {f"gp.{kind}.{n}" for kind in ("trajectory", "grid_variance") for n in w.robots.names}
+    assert set(arrays) == {"gp.grid", "gp.durations", *stored}
     again = GaussianProcessTransfer.from_arrays(w.robots, {k: v.copy() for k, v in arrays.items()})
     assert again.durations == gp.durations
     obs = {"base": observe(w.test[0], "base"), "arm2": observe(w.test[0], "arm2")}
@@ -124,7 +125,13 @@ def test_round_trip_through_arrays_predicts_the_same(small):
     for name, (mean, std) in expected.items():
         np.testing.assert_array_equal(got[name][0], mean)
         np.testing.assert_array_equal(got[name][1], std)
-        assert mean.shape == std.shape == (17, w.robots[name].state_size) and np.all(std >= 0)
+        assert mean.shape == std.shape == (17, w.robots[name].state_size)
+        # Never below what the grid misses of the recorded samples (it is not in the leave-one-out residuals).
+        assert np.all(gp.grid_variance[name] > 0) and np.all(std >= np.sqrt(gp.grid_variance[name]) * (1 - 1e-12))
+    # Arrays written without the grid variances read as a grid that misses nothing: the same means.
+    plain = GaussianProcessTransfer.from_arrays(w.robots, {k: v for k, v in arrays.items() if "grid_variance" not in k})
+    for name, (mean, _) in plain.predict(obs, phases).items():
+        np.testing.assert_array_equal(mean, expected[name][0])
     with pytest.raises(ValueError, match="lack gp.trajectory.arm3"):
         GaussianProcessTransfer.from_arrays(w.robots, {k: v for k, v in arrays.items() if k != "gp.trajectory.arm3"})
     bad = dict(arrays, **{"gp.trajectory.arm3": arrays["gp.trajectory.arm3"][:, :, :2]})
