@@ -95,7 +95,7 @@ def run_demo(args: argparse.Namespace) -> int:
     from corr_transfer.demo.goals import Goal
     from corr_transfer.demo.machine import reference_step_ms
     from corr_transfer.demo.report import SeedReport, section_seconds, seeds_summary
-    from corr_transfer.demo.runner import PRESETS, DemoSettings, preset_steps
+    from corr_transfer.demo.runner import PRESETS, SEARCH_BUDGETS_S, DemoSettings, preset_steps, search_budget
     from corr_transfer.kernels import cpu_model, kernel_description
 
     out = Path(args.out)
@@ -120,6 +120,12 @@ def run_demo(args: argparse.Namespace) -> int:
         "differently and train other models (corr_transfer/kernels.py)."
     )
     reports = {}
+    scaled = "" if steps == DEFAULT_STEPS else f" ({steps}/{DEFAULT_STEPS} of a default run's)"
+    baselines = (
+        f"; A's baselines binary and acnmp train with the preset `{PRESETS['A']}`, {preset_steps('A', steps)} steps"
+        if "A" in sections
+        else ""
+    )
     for seed, st in settings.items():
         st.out.mkdir(parents=True, exist_ok=True)
         reports[seed] = SeedReport(
@@ -128,10 +134,12 @@ def run_demo(args: argparse.Namespace) -> int:
             [
                 "# corr_transfer demo report",
                 "",
-                f"{command}: A, B and C train with their presets ("
-                + ", ".join(f"{n} `{p}`, {preset_steps(n, steps)} steps" for n, p in PRESETS.items())
-                + f"{'' if steps == DEFAULT_STEPS else f': each preset at {steps}/{DEFAULT_STEPS} of its steps'}), "
-                f"the external section {steps} steps, seed {seed}, sections {', '.join(sections)}, run {how}. "
+                f"{command}: each section's main model (blend) trains with `--recipe auto` within a search "
+                "budget of "
+                + ", ".join(f"{n} {search_budget(n, steps):g} s" for n in SEARCH_BUDGETS_S if n in sections)
+                + scaled
+                + baselines
+                + f"; seed {seed}, sections {', '.join(sections)}, run {how}. "
                 f"Every figure below was measured in this run, {machine}",
                 "",
             ],
@@ -166,6 +174,9 @@ def run_demo(args: argparse.Namespace) -> int:
                 f"{total:.0f} s",
                 total < limit,
                 f"{total - limit:.0f} s over; {speed}",
+                total,
+                "one run",
+                "s",
             )
         )
     machine_time = (

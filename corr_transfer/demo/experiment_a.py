@@ -1,7 +1,8 @@
 """Experiment A, same Cartesian path: a base and a 6-DOF arm around an obstacle.
 
-blend, binary and acnmp are trained, the ProMP and the mean demonstration fitted, every test task
-transferred both ways and executed; the paper's test MSEs are quoted beside ours.
+blend (the main model, `--recipe auto`), binary and acnmp (the preset) are trained, the ProMP and the
+mean demonstration fitted, every test task transferred both ways and executed; the paper's test MSEs
+are quoted beside ours.
 """
 
 from __future__ import annotations
@@ -15,10 +16,13 @@ from corr_transfer.demo.latents import LatentSnapshots
 from corr_transfer.demo.plots import plot_latents
 from corr_transfer.demo.runner import (
     DemoSettings,
+    auto_text,
+    choice_row,
     command_line,
     experiment_data,
     preset_text,
     preset_training,
+    train_auto,
     train_with_preset,
     trajectory_plots,
     transfer_all,
@@ -50,7 +54,7 @@ def _layers(sizes: Sequence[int]) -> str:
     return "-".join(str(n) for n in sizes)
 
 
-def experiment_a(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
+def experiment_a(settings: DemoSettings) -> tuple[list[str], list[Goal], list[str]]:
     data = experiment_data("A", settings)
     exp, robots, train_demos, test_demos, tasks, _ = data
     cfg = build(TrainConfig, preset_training("A", settings.steps))
@@ -60,9 +64,9 @@ def experiment_a(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
         f"{len(train_demos)} training and {len(test_demos)} test configurations; each test task is observed "
         "on one robot at the paper's 4 phases and transferred to the other, then executed in PyBullet.",
         "",
-        preset_text("A", cfg.steps, "configurations"),
+        preset_text("A", cfg.steps, "configurations", " of the baselines binary and acnmp"),
         "",
-        f"blend, binary and acnmp train alike: the means by squared error for {cfg.mse_warmup} of the "
+        f"binary and acnmp train alike: the means by squared error for {cfg.mse_warmup} of the "
         f"{cfg.steps} steps, the standard deviations by the likelihood on their own output weights only "
         f"({'on' if cfg.isolate_std else 'off'}: so that it cannot hold the means at the demonstrations' average, "
         "as the paper's loss did here), on mixtures of two demonstrations, each state normalised as "
@@ -78,13 +82,19 @@ def experiment_a(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     snapshots = {m: LatentSnapshots(test_demos[0]) for m in ("blend", "binary")}
     for method in ("blend", "binary", "acnmp"):
         snap = snapshots.get(method)
-        model, info = train_with_preset(method, data, settings, snap.record if snap else None)
+        if method == "blend":
+            model, info = train_auto(
+                "A", train_demos, robots, data.folder / "train", settings, snapshots["blend"].record
+            )
+        else:
+            model, info = train_with_preset(method, data, settings, snap.record if snap else None)
         predictors[method], infos[method] = model, info
         save_model(model, settings.out / f"A_{method}.safetensors")
         plot_training(info["history"], settings.out / f"A_{method}.loss.png", title=f"experiment A, {method}")
-    lines += command_line(
-        infos["blend"], "binary and acnmp train by the same command with `--method binary` or `--method acnmp`."
-    )
+    lines += command_line(infos["binary"], "acnmp trains by the same command with `--method acnmp`.")
+    lines += auto_text("A", infos["blend"])
+    if snapshots["blend"].steps[-1:] == [0]:  # a closed-form head: its network is never trained or used
+        del snapshots["blend"]
     predictors["promp"] = JointProMP(robots).fit(train_demos)
     predictors[MEAN_DEMO] = MeanDemonstration(train_demos, robots)
     runs = transfer_all(exp, predictors, test_demos, tasks, settings)
@@ -110,10 +120,11 @@ def experiment_a(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
         )
     ratio = [summary["blend"][i] / summary["acnmp"][i] for i in range(2)]
     promp_better = [summary["blend"][i] < summary["promp"][i] for i in range(2)]
-    goals = a_goals(summary["blend"], summary["acnmp"], summary["promp"])
+    covers = f"{len(test_demos)} test tasks, {len(test_demos)} transfers per robot"
+    goals = a_goals(summary["blend"], summary["acnmp"], summary["promp"], covers)
     lines += [
         "",
-        f"Goal: blend's error at most half of acnmp's at equal steps ({cfg.steps}): "
+        f"Goal: blend's error (`--recipe auto`) at most half of acnmp's (its preset, {cfg.steps} steps): "
         f"blend/acnmp = {ratio[0]:.3f} (base), {ratio[1]:.3f} (arm) -> "
         f"{'met' if max(ratio) <= 0.5 else 'not met'}; better than the ProMP baseline: "
         f"base {'yes' if promp_better[0] else 'no'}, arm {'yes' if promp_better[1] else 'no'}.",
@@ -137,10 +148,17 @@ def experiment_a(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
     spreads = {m: s.spread(len(s.steps) - 1) / max(s.spread(0), 1e-9) for m, s in snapshots.items()}
     plot_latents(snapshots, settings.out / "A_latent_pca.png")
     lines += [
-        f"Latent PCA (Fig. 6): ![latents](A_latent_pca.png) — distance between the robots' latents of the "
-        f"same phase, end of training relative to start: blend {spreads['blend']:.2f}, "
-        f"binary {spreads['binary']:.2f} (smaller: a more common latent space).",
+        "Latent PCA (Fig. 6): ![latents](A_latent_pca.png) — distance between the robots' latents of the "
+        "same phase, end of training relative to start: "
+        + ", ".join(f"{m} {v:.2f}" for m, v in spreads.items())
+        + " (smaller: a more common latent space)"
+        + (
+            "; blend's model is a closed-form head, whose common latent is its posterior weights "
+            "(docs/method.md), not an encoder's, so only binary's are shown."
+            if "blend" not in spreads
+            else "."
+        ),
         "",
     ]
     trajectory_plots(settings.out, "A", predictors["blend"], test_demos[0], robots, lines)
-    return lines, goals
+    return lines, goals, [choice_row("A", infos["blend"])]

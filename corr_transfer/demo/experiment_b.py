@@ -1,6 +1,6 @@
 """Experiment B, different paths: four robots retrieve a cup, each transferred to the three others.
 
-Section B trains blend and scores it against each target executing its own demonstration (the
+Section B trains blend (`--recipe auto`) and scores it against each target executing its own demonstration (the
 ceiling, demo/ceiling.py); section B-promp, its ProMP baseline, runs beside it in another worker.
 """
 
@@ -17,20 +17,17 @@ from corr_transfer.demo.goals import B_GOAL_ERROR_M, Goal, b_goal, cm, miss_size
 from corr_transfer.demo.plots import plot_progress, plot_snapshots
 from corr_transfer.demo.runner import (
     DemoSettings,
-    command_line,
+    auto_text,
+    choice_row,
     experiment_data,
-    preset_text,
-    preset_training,
-    train_with_preset,
+    train_auto,
     transfer_all,
 )
 from corr_transfer.demo.transfers import cup_missed, transfer_and_execute
 from corr_transfer.model.checkpoint import save_model
-from corr_transfer.model.config import TrainConfig
 from corr_transfer.model.promp_baseline import JointProMP
 from corr_transfer.plots import plot_training
 from corr_transfer.progress import progress_bar
-from corr_transfer.settings import build
 
 if TYPE_CHECKING:
     from corr_transfer.model.correspondence import CorrespondenceModel
@@ -40,23 +37,25 @@ def _cm_pair(mean_max: tuple[float, float]) -> str:
     return f"{cm(mean_max[0])} / {cm(mean_max[1])}"
 
 
-def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
+def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal], list[str]]:
     data = experiment_data("B", settings)
     exp, robots, train_demos, test_demos, tasks, folder = data
-    checkpoints: list[tuple[int, dict]] = []
-    cfg = build(TrainConfig, preset_training("B", settings.steps))
-    steps = cfg.steps
-    # Evaluations come every eval_every steps, which need not divide these marks: keep the
-    # first evaluation at or past each mark, and the last one.
-    marks = [steps * (i + 1) // settings.checkpoints for i in range(settings.checkpoints)]
+    # The refit's network at its evaluations (the search decides how many steps it runs), thinned to a few.
+    kept: dict[int, dict] = {}
 
     def keep(step: int, model: CorrespondenceModel) -> None:
-        if marks and (step >= marks[0] or step == steps):
-            while marks and step >= marks[0]:
-                marks.pop(0)
-            checkpoints.append((step, copy.deepcopy(model.network.state_dict())))
+        kept[step] = copy.deepcopy(model.network.state_dict())
+        if len(kept) > 4 * settings.checkpoints:  # every other one dropped, the newest kept: memory stays small
+            for old in sorted(kept)[:-1][::2]:
+                del kept[old]
 
-    model, info = train_with_preset("blend", data, settings, keep)
+    model, info = train_auto("B", train_demos, robots, folder / "train", settings, keep)
+    steps = max(kept, default=0)  # 0: a closed-form head, which trains no network
+    # Evaluations need not fall on these marks: the first kept one at or past each mark, and the last.
+    marks = [steps * (i + 1) // settings.checkpoints for i in range(settings.checkpoints)] if steps else []
+    checkpoints = (
+        [(s, kept[s]) for s in sorted({min(k for k in kept if k >= m) for m in marks} | {steps})] if marks else []
+    )
     save_model(model, settings.out / "B_blend.safetensors")
     plot_training(info["history"], settings.out / "B_blend.loss.png", title="experiment B, blend")
     predictors = {"blend": model}  # the ProMP baseline is section B-promp, run beside this one
@@ -73,18 +72,7 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
         f"({len(test_demos) * 3} runs per target robot and method). Score: the cup's final distance from "
         "the goal after the target executes the generated trajectory. Goal: mean under 3 cm per target.",
         "",
-        preset_text("B", steps, "places"),
-        "",
-        f"blend here trains for {steps} steps in batches of {cfg.batch_size} (the means by squared error for "
-        f"the first {cfg.mse_warmup}, its learning rate falling to 0 over the last {cfg.lr_decay:.0%}) with "
-        f"three changes to the paper's method: states are normalised as `{cfg.normalization}` (deviations from "
-        "the mean demonstration, scaled by the spread between demonstrations); mixup mixes each demonstration "
-        f"only with its {cfg.mixup_neighbours} nearest (so that a mixture stays close to a real task); and each "
-        f"encoder pools its observations `{cfg.aggregation}` (by learned weights instead of a plain mean, so "
-        "that the observations that tell the cup's place apart are not diluted by those that are the same "
-        "for every task).",
-        "",
-        *command_line(info),
+        *auto_text("B", info),
         "Beside them, each target executing its own demonstration of the test task (resampled to the "
         "100 points a generated trajectory has): what that misses is lost to the controller and the "
         "simulator, what blend misses beyond it is the model's. A missed cup is a run that never "
@@ -111,7 +99,8 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
                 f"; from {why_line.source}, even its own demonstrator planned at the place a linear regression "
                 f"reads from {why_line.source}'s observations lands {planned:.1f} cm off"
             )
-        goals.append(b_goal(target, blend, cells["demonstrated"][0], why))
+        covers = f"{len(test_demos)} test places, {missed[1]} transfers"
+        goals.append(b_goal(target, blend, cells["demonstrated"][0], why, covers))
         lines.append(
             f"| {target} | {_cm_pair(cells['blend'])} | {missed[0]}/{missed[1]} | "
             f"{_cm_pair(cells['demonstrated'])} | "
@@ -171,7 +160,7 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
             f"{cm(np.mean(off)) if off else '-'} |"
         )
     lines.append("")
-    # Fig. 11: final cup error as training goes on, base <-> grasping arm.
+    # Fig. 11: final cup error as training goes on, base <-> grasping arm (a closed-form head has no steps).
     progress = []
     pairs = (("base", "grasp_arm"), ("grasp_arm", "base"))
     for step, state in progress_bar(checkpoints, desc="error vs step", disable=not settings.progress):
@@ -186,15 +175,22 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
                 for r in transfer_and_execute(exp, model, "blend", tasks[demo.task], demo, source, targets=[target])
             ]
         progress.append((step, float(np.mean(errs)), float(np.std(errs))))
-    model.network.load_state_dict(checkpoints[-1][1])  # back to the trained model (the last checkpoint)
-    plot_progress(progress, info["history"], settings.out / "B_error_vs_step.png")
-    lines += [
-        "Final cup error against training step (Fig. 11, base <-> grasp_arm): ![error vs step](B_error_vs_step.png)",
-        "",
-        "| step | mean cup error cm | std cm |",
-        "|---|---|---|",
-    ]
-    lines += [f"| {s} | {cm(m)} | {cm(sd)} |" for s, m, sd in progress]
+    if progress:
+        model.network.load_state_dict(checkpoints[-1][1])  # back to the trained model (the last checkpoint)
+        plot_progress(progress, info["history"], settings.out / "B_error_vs_step.png")
+        lines += [
+            "Final cup error against training step (Fig. 11, base <-> grasp_arm): "
+            "![error vs step](B_error_vs_step.png)",
+            "",
+            "| step | mean cup error cm | std cm |",
+            "|---|---|---|",
+        ]
+        lines += [f"| {s} | {cm(m)} | {cm(sd)} |" for s, m, sd in progress]
+    else:
+        lines.append(
+            f"Final cup error against training step (Fig. 11): none, the chosen model ({info['choice']['chosen']}) "
+            "is fitted in closed form, without training steps."
+        )
     lines.append("")
     demo = test_demos[0]
     src_run = exp.execute(
@@ -215,10 +211,10 @@ def experiment_b(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
         settings.out / "B_snapshots.png",
     )
     lines += ["Simulator snapshots, same test task, at the end: ![snapshots](B_snapshots.png)", ""]
-    return lines, goals
+    return lines, goals, [choice_row("B", info)]
 
 
-def experiment_b_promp(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
+def experiment_b_promp(settings: DemoSettings) -> tuple[list[str], list[Goal], list[str]]:
     """B's classical baseline, the joint ProMP, on the same test places: a section of its own so
     that it runs beside B's training in the other worker (B is the demo's critical path)."""
     data = experiment_data("B", settings)
@@ -242,4 +238,4 @@ def experiment_b_promp(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
             f"| {target} | {_cm_pair((np.mean(errs), np.max(errs)))} | "
             f"{sum(cup_missed(o) for o in group)}/{len(group)} |"
         )
-    return lines + [""], []
+    return lines + [""], [], []

@@ -1,6 +1,6 @@
 """Experiment C, different complexity: a cup pushed (the base) or pulled (the arm) in different directions.
 
-blend is trained and the ProMP fitted; the paper's Table I is quoted beside this run's, and each
+blend is trained (`--recipe auto`) and the ProMP fitted; the paper's Table I is quoted beside this run's, and each
 target executing its own demonstration (demo/ceiling.py) shows what the simulator leaves to miss.
 """
 
@@ -14,21 +14,18 @@ from corr_transfer.demo.ceiling import demonstrated_runs
 from corr_transfer.demo.goals import Goal, c_goals, cm
 from corr_transfer.demo.runner import (
     DemoSettings,
-    command_line,
+    auto_text,
+    choice_row,
     experiment_data,
     fitting_or_generalising,
-    preset_text,
-    preset_training,
-    train_with_preset,
+    train_auto,
     trajectory_plots,
     transfer_all,
 )
 from corr_transfer.demo.transfers import TransferRun, cup_missed, transfer_and_execute
 from corr_transfer.model.checkpoint import save_model
-from corr_transfer.model.config import TrainConfig
 from corr_transfer.model.promp_baseline import JointProMP
 from corr_transfer.plots import plot_training
-from corr_transfer.settings import build
 from corr_transfer.sim.core import wrap_angle
 from corr_transfer.sim.demonstrators import BASE_APPROACH_S, BASE_PUSH_S
 
@@ -49,11 +46,10 @@ PAPER_TABLE_I = (
 )
 
 
-def experiment_c(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
+def experiment_c(settings: DemoSettings) -> tuple[list[str], list[Goal], list[str]]:
     data = experiment_data("C", settings)
     exp, robots, train_demos, test_demos, tasks, folder = data
-    cfg = build(TrainConfig, preset_training("C", settings.steps))
-    model, info = train_with_preset("blend", data, settings)
+    model, info = train_auto("C", train_demos, robots, folder / "train", settings)
     save_model(model, settings.out / "C_blend.safetensors")
     plot_training(info["history"], settings.out / "C_blend.loss.png", title="experiment C, blend")
     predictors = {"blend": model, "promp": JointProMP(robots).fit(train_demos)}
@@ -66,16 +62,7 @@ def experiment_c(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
         "",
         f"{len(train_demos)} training directions; tests at {directions} degrees.",
         "",
-        preset_text("C", cfg.steps, "directions"),
-        "",
-        f"blend here trains for {cfg.steps} steps in batches of {cfg.batch_size} (the means by squared error "
-        f"for the first {cfg.mse_warmup}, its learning rate falling to 0 over the last {cfg.lr_decay:.0%}), "
-        f"and {cfg.mixup:.0%} of its samples mix a direction with one of its {cfg.mixup_neighbours} neighbours "
-        f"(mixup); its decoders get sin and cos of the phase at {cfg.phase_features} frequencies besides the "
-        "phase, so that they can follow the base's sharp turn onto its push line; beside each encoder and "
-        f"decoder runs a linear path whose weights vary with the phase over {cfg.linear_paths} bumps, as in A.",
-        "",
-        *command_line(info),
+        *auto_text("C", info),
         "Table I (target: the base, source: the arm), on this run's test directions; beside each, the base "
         "executing its own demonstration of it:",
         "",
@@ -126,7 +113,8 @@ def experiment_c(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
             if method == "blend":
                 own_d, own_e, _, _ = means("demonstrated", target)
                 why = f"; {missed} of {count} runs missed the cup" if missed else ""
-                goals += c_goals(target, d, e, own_d, own_e, why)
+                covers = f"{len(test_demos)} test directions, {count} transfers"
+                goals += c_goals(target, d, e, own_d, own_e, why, covers)
             lines.append(f"| {method} | {target} | {d:.2f} | {cm(e)} | {'met' if d < 2 and e < 0.04 else 'not met'} |")
     lines += [
         "",
@@ -161,7 +149,7 @@ def experiment_c(settings: DemoSettings) -> tuple[list[str], list[Goal]]:
         "",
     ]
     trajectory_plots(settings.out, "C", model, test_demos[0], robots, lines)
-    return lines, goals
+    return lines, goals, [choice_row("C", info)]
 
 
 def _c_training_fit(

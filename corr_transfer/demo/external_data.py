@@ -1,26 +1,25 @@
 """The demo's section on real data from another group: ACNMP experiment 4.
 
-Bags are written from the embedded copy, read back, trained on (blend and the
+Bags are written from the embedded copy, read back, trained on (blend with `--recipe auto`, and the
 baselines), and the 3-DOF -> 4-DOF test transfer scored against simple predictors.
 """
 
 from __future__ import annotations
 
 import time
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from corr_transfer.data import external
-from corr_transfer.data.dataset import dataset_digest, read_dataset
-from corr_transfer.demo import eval_every
+from corr_transfer.data.dataset import read_dataset
+from corr_transfer.demo.runner import auto_text, choice_row, train_auto
 from corr_transfer.model.checkpoint import save_model
 from corr_transfer.model.promp_baseline import JointProMP
-from corr_transfer.model.training import TrainConfig, train
 from corr_transfer.plots import plot_training, plot_transfer
 
 if TYPE_CHECKING:
+    from corr_transfer.demo.runner import DemoSettings
     from corr_transfer.model.correspondence import CorrespondenceModel
 
 
@@ -61,10 +60,12 @@ def external_transfer_mse(model: CorrespondenceModel | JointProMP, data: externa
     return float(((mean - data.test.trajectories["arm4"].states) ** 2).mean())
 
 
-def run_external(out: Path, cache: Path, steps: int, seed: int, progress: bool = True) -> list[str]:
-    """Train on the ACNMP experiment-4 bags and report the 3 -> 4 DOF transfer error."""
+def run_external(settings: DemoSettings) -> tuple[list[str], list, list[str]]:
+    """Train on the ACNMP experiment-4 bags and report the 3 -> 4 DOF transfer error: (report lines,
+    no goals, the row of what `--recipe auto` chose)."""
+    out = settings.out
     data = external.load()
-    bags = cache / "acnmp_experiment4"
+    bags = settings.cache / "acnmp_experiment4"
     if not bags.is_dir():
         external.write_bags(data, bags)
     demos = read_dataset(bags, data.robots)
@@ -79,15 +80,16 @@ def run_external(out: Path, cache: Path, steps: int, seed: int, progress: bool =
     ]
     # blend only: the method comparison is experiment A's; three trainings here took half the demo's time.
     for method in ("blend",):
-        config = TrainConfig(method=method, seed=seed, steps=steps, eval_every=eval_every(steps))
         t0 = time.perf_counter()
-        result = train(demos, data.robots, config, progress=progress, data_digest=dataset_digest(demos, data.robots))
+        model, info = train_auto(
+            "external", demos, data.robots, bags, settings, model_file=f"acnmp4_{method}.safetensors"
+        )
         seconds = time.perf_counter() - t0
-        save_model(result.model, out / f"acnmp4_{method}.safetensors")
-        plot_training(result.history, out / f"acnmp4_{method}.loss.png", title=f"ACNMP exp. 4, {method}")
-        mse = external_transfer_mse(result.model, data)
+        save_model(model, out / f"acnmp4_{method}.safetensors")
+        plot_training(info["history"], out / f"acnmp4_{method}.loss.png", title=f"ACNMP exp. 4, {method}")
+        mse = external_transfer_mse(model, data)
         if method == "blend":
-            mean, std = external_transfer(result.model, data)
+            mean, std = external_transfer(model, data)
             src, truth = data.test.trajectories["arm3"], data.test.trajectories["arm4"]
             obs = external.TEST_OBSERVATION_STEPS
             plot_transfer(
@@ -101,16 +103,20 @@ def run_external(out: Path, cache: Path, steps: int, seed: int, progress: bool =
                 observed=(src.phases[obs], src.states[obs], list(data.robots["arm3"].joints)),
                 source_label="3-DOF",
             )
-        lines.append(f"| {method} | {mse:.4f} | {seconds:.0f} | step {result.summary['kept_step']} |")
+        chosen = info["choice"]["chosen"]
+        kept = f"{chosen} (auto)" + (f", step {info['summary']['kept_step']}" if info["summary"]["kept_step"] else "")
+        lines.append(f"| {method} | {mse:.4f} | {seconds:.0f} | {kept} |")
         print(f"[demo] acnmp4 {method}: test MSE {mse:.4f} ({seconds:.0f} s)")
     promp = JointProMP(data.robots).fit(demos)
     lines.append(f"| joint ProMP (movement_primitives) | {external_transfer_mse(promp, data):.4f} | - | - |")
     for name, mse in simple_predictors(data).items():
         lines.append(f"| {name} | {mse:.4f} | - | - |")
-    return lines + [
+    lines += [
         "",
         "One test task is few, and this one lies close to the mean of the others. "
         "`benchmarks/bench_leave_one_out.py` leaves each of the 13 tasks out in turn and trains on "
         "the other 12 (the project README's benchmarks table has its figures).",
         "",
+        *auto_text("external", info),
     ]
+    return lines, [], [choice_row("external", info)]

@@ -20,6 +20,18 @@ class Goal:
     achieved: str
     met: bool
     gap: str = ""  # how far from the target, when missed
+    # The figure `achieved` shows as a number (a ratio, cm, deg, s), so that several seeds' runs can be
+    # averaged (demo/report.py's summary, from each seed's goals.json).
+    value: float | None = None
+    covers: str = ""  # what the mean is over, e.g. "4 test tasks, 4 transfers"
+    unit: str = ""  # value's: "" (a ratio), "x ProMP's", "cm", "deg" or "s"
+
+    def shown(self, value: float) -> str:
+        """`value` written as this goal's figure is (several seeds' mean and spread)."""
+        if self.unit == "x ProMP's":
+            return f"{value:.2f}x ProMP's"
+        digits = {"": 3, "deg": 2, "cm": 1, "s": 0}.get(self.unit, 3)
+        return f"{value:.{digits}f} {self.unit}".rstrip()
 
 
 def goal_table(goals: list[Goal]) -> list[str]:
@@ -31,7 +43,9 @@ def goal_table(goals: list[Goal]) -> list[str]:
     return lines + [""]
 
 
-def a_goals(blend: tuple[float, float], acnmp: tuple[float, float], promp: tuple[float, float]) -> list[Goal]:
+def a_goals(
+    blend: tuple[float, float], acnmp: tuple[float, float], promp: tuple[float, float], covers: str = ""
+) -> list[Goal]:
     """A's goals from the test MSEs (base, arm) of blend, acnmp and the ProMP."""
     goals = []
     for i, part in enumerate(("base", "arm")):
@@ -43,6 +57,8 @@ def a_goals(blend: tuple[float, float], acnmp: tuple[float, float], promp: tuple
                 f"{ratio:.3f}",
                 ratio <= 0.5,
                 f"{ratio - 0.5:.3f} over (blend {blend[i]:.4g}, acnmp {acnmp[i]:.4g})",
+                ratio,
+                covers,
             )
         )
         goals.append(
@@ -52,12 +68,15 @@ def a_goals(blend: tuple[float, float], acnmp: tuple[float, float], promp: tuple
                 f"{blend[i]:.4g} vs {promp[i]:.4g}",
                 blend[i] < promp[i],
                 f"blend {blend[i] / promp[i]:.1f}x ProMP's error",
+                blend[i] / promp[i],  # as a ratio, which several seeds' runs average
+                covers,
+                "x ProMP's",
             )
         )
     return goals
 
 
-def b_goal(target: str, error: float, own: float, why: str = "") -> Goal:
+def b_goal(target: str, error: float, own: float, why: str = "", covers: str = "") -> Goal:
     """B's goal for one target: its mean cup error (m), beside its own demonstration's."""
     return Goal(
         f"B: mean cup error, target {target}",
@@ -65,11 +84,20 @@ def b_goal(target: str, error: float, own: float, why: str = "") -> Goal:
         f"{cm(error)} cm",
         error < B_GOAL_ERROR_M,
         f"{miss_size(error - B_GOAL_ERROR_M)} over (own demonstration: {cm(own)} cm{why})",
+        100 * error,
+        covers,
+        "cm",
     )
 
 
 def c_goals(
-    target: str, direction: float, position: float, own_direction: float, own_position: float, why: str = ""
+    target: str,
+    direction: float,
+    position: float,
+    own_direction: float,
+    own_position: float,
+    why: str = "",
+    covers: str = "",
 ) -> list[Goal]:
     """C's two goals for one target: mean direction (deg) and position (m) errors."""
     return [
@@ -79,6 +107,9 @@ def c_goals(
             f"{direction:.2f} deg",
             direction < 2,
             f"{direction - 2:.2f} deg over (own demonstration: {own_direction:.2f} deg{why})",
+            direction,
+            covers,
+            "deg",
         ),
         Goal(
             f"C: mean position error, target {target}",
@@ -86,6 +117,9 @@ def c_goals(
             f"{cm(position)} cm",
             position < 0.04,
             f"{miss_size(position - 0.04)} over (own demonstration: {cm(own_position)} cm{why})",
+            100 * position,
+            covers,
+            "cm",
         ),
     ]
 

@@ -6,13 +6,21 @@ keeps what is done; the sections' own lines come from demo/experiment_*.py and d
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import json
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from corr_transfer.demo import SEEDLESS_SECTIONS
 from corr_transfer.demo.goals import goal_table
 from corr_transfer.demo.sections import SectionResult
+
+# The table of what `--recipe auto` chose for each section's main model (rows: runner.choice_row).
+CHOICE_HEADING = "## What `--recipe auto` chose for the main models"
+CHOICE_HEADER = [
+    "| section | chosen | cross-validated score (lower is better) | search budget, used | network trials completed |",
+    "|---|---|---|---|---|",
+]
 
 if TYPE_CHECKING:
     from corr_transfer.demo.goals import Goal
@@ -33,8 +41,13 @@ class SeedReport:
     def goals(self) -> list:
         return [g for s in self.sections if s in self.done for g in self.done[s].goals] + list(self.extra_goals)
 
+    @property
+    def choices(self) -> list[str]:
+        return [row for s in self.sections if s in self.done for row in self.done[s].choices]
+
     def write(self, extra: list[str] = ()) -> list[str]:
         body = [line for s in self.sections if s in self.done for line in self.done[s].lines]
+        chosen = [CHOICE_HEADING, "", *CHOICE_HEADER, *self.choices, ""] if self.choices else []
         lines = (
             self.head
             + [
@@ -44,10 +57,19 @@ class SeedReport:
                 "",
                 *goal_table(self.goals),
             ]
+            + chosen
             + body
             + list(extra)
         )
         self.path.write_text("\n".join(lines))  # keep what is done if a later section fails
+        # The same goals as numbers, for a summary over seeds (and docs/make_results.py).
+        self.path.with_name("goals.json").write_text(
+            json.dumps(
+                {"seed": self.seed, "goals": [asdict(g) for g in self.goals], "choices": self.choices},
+                indent=1,
+                default=lambda x: x.item(),  # numpy's scalars (a goal's met is often a numpy bool)
+            )
+        )
         return lines
 
 
@@ -62,8 +84,8 @@ def seeds_summary(
     total: float,
     averaging_seconds: float,
 ) -> list[str]:
-    """The report of a run over several seeds: each goal per seed, by how many seeds it was met, and
-    what the average of the seeds' models achieved."""
+    """The report of a run over several seeds: each goal per seed, their mean and spread, by how many
+    seeds it was met, and what the average of the seeds' models achieved."""
     per_seed = {seed: {g.name: g for g in reports[seed].goals} for seed in seeds}
     per_seed["average"] = {g.name: g for g in averaged}
     first = reports[seeds[0]].goals
@@ -78,10 +100,14 @@ def seeds_summary(
         "One training gives one sample: the same code with another seed, or on other numeric kernels, "
         "trains another model, so a goal met by one seed only is not met reliably. The last column is "
         "the average of the seeds' models (corr_transfer/model/ensemble.py: their generated means "
-        "averaged), transferred and executed as each seed's model was.",
+        "averaged), transferred and executed as each seed's model was. Every seed transfers the same test "
+        "tasks (TEST_TASK_SEED); the last column says what each seed's mean is over.",
         "",
-        "| goal | target | " + " | ".join(f"seed {s}" for s in seeds) + " | met by | average of the models |",
-        "|---|---|" + "---|" * len(seeds) + "---|---|",
+        "| goal | target | "
+        + " | ".join(f"seed {s}" for s in seeds)
+        + " | mean of the seeds | spread (lowest to highest) | met by | average of the models | each seed's mean over"
+        + " |",
+        "|---|---|" + "---|" * len(seeds) + "---|---|---|---|---|",
     ]
 
     def shown(g: Goal | None) -> str:
@@ -89,11 +115,17 @@ def seeds_summary(
 
     for goal in first:
         cells = [per_seed[s].get(goal.name) for s in seeds]
+        values = [g.value for g in cells if g is not None and g.value is not None]
+        mean = goal.shown(sum(values) / len(values)) if values else "-"
+        spread = f"{goal.shown(min(values))} to {goal.shown(max(values))}" if values else "-"
         lines.append(
-            f"| {goal.name} | {goal.target} | " + " | ".join(shown(g) for g in cells) + f" | "
+            f"| {goal.name} | {goal.target} | " + " | ".join(shown(g) for g in cells) + f" | {mean} | {spread} | "
             f"{sum(bool(g and g.met) for g in cells)} of {len(seeds)} | "
-            f"{shown(per_seed['average'].get(goal.name))} |"
+            f"{shown(per_seed['average'].get(goal.name))} | {goal.covers or '-'} |"
         )
+    if any(reports[s].choices for s in seeds):
+        lines += ["", CHOICE_HEADING + ", per seed", "", "| seed " + CHOICE_HEADER[0], "|---" + CHOICE_HEADER[1]]
+        lines += [f"| {s} " + row for s in seeds for row in reports[s].choices]
     lines += [
         "",
         "Each seed's full report: " + ", ".join(f"[seed {s}](seed_{s}/README.md)" for s in seeds),

@@ -34,6 +34,7 @@ class SectionResult:
     lines: list[str]
     goals: list = field(default_factory=list)
     seconds: float = 0.0
+    choices: list[str] = field(default_factory=list)  # rows of the table of what `--recipe auto` chose
 
 
 def run_section(section: str, settings: DemoSettings) -> SectionResult:
@@ -49,12 +50,15 @@ def run_section(section: str, settings: DemoSettings) -> SectionResult:
     torch.set_num_threads(1)
     progress.set_prefix(f"{section}: ")
     start = time.perf_counter()
-    if section == "external":
-        lines, goals = run_external(settings.out, settings.cache, settings.steps, settings.seed, settings.progress), []
-    else:
-        experiments = {"A": experiment_a, "B": experiment_b, "B-promp": experiment_b_promp, "C": experiment_c}
-        lines, goals = experiments[section](settings)
-    return SectionResult(lines, goals, time.perf_counter() - start)
+    experiments = {
+        "A": experiment_a,
+        "B": experiment_b,
+        "B-promp": experiment_b_promp,
+        "C": experiment_c,
+        "external": run_external,
+    }
+    lines, goals, choices = experiments[section](settings)
+    return SectionResult(lines, goals, time.perf_counter() - start, choices)
 
 
 def _init_worker(lines: Synchronized[int], lock: RLock) -> None:

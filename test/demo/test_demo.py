@@ -12,6 +12,9 @@ import numpy as np
 import pytest
 from safetensors.numpy import load_file
 
+from corr_transfer.model.checkpoint import read_metadata
+
+DOCS = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "docs")
 EXE = shutil.which("corr-transfer", path=os.path.dirname(sys.executable)) or "corr-transfer"
 
 
@@ -43,13 +46,21 @@ def test_quick_demo_writes_a_report_with_table_i(tmp_path, cache):
     assert "## C: different complexity" in report and first in report and last in report
     # The paper's Table I is quoted as the paper's, on its own directions, not matched to ours.
     assert "| paper case | desired deg |" in report and "| 2 | -60 | -62.082 | 2.082 | 5.9 |" in report
-    # Which preset trained, that it was chosen on earlier test tasks, and that these are fresh draws.
-    assert "Training: the preset `experiment_c` (config/train/experiment_c.yaml), here for 600 steps" in report
-    assert "which are no longer reported" in report and "TEST_TASK_SEED = 20261220" in report
+    # The main model trains as a user's `--recipe auto` does, within a budget scaled to the run; the report
+    # says what the search chose, with its scores, in C's section and in the table under the goals.
     assert (
-        "A, B and C train with their presets (A `experiment_a`, 600 steps, B `experiment_b`, 900 steps, "
-        "C `experiment_c`, 600 steps: each preset at 300/2000 of its steps)" in report
+        "each section's main model (blend) trains with `--recipe auto` within a search budget of C 9 s "
+        "(300/2000 of a default run's); seed 0, sections C," in report
     )
+    said = re.search(r"Training of the main model \(blend\): `--recipe auto`.* It chose \*\*([a-z+]+)\*\*", report)
+    scores = re.search(r"cross-validated scores: (head [0-9.e+-]+|gp [0-9.e+-]+)(, [a-z+]+ [0-9.e+-]+)+ ", report)
+    assert said and scores, report
+    assert "## What `--recipe auto` chose for the main models" in report
+    row = re.search(r"^\| C \| ([a-z+]+) \| (.+) \| 9 s, \d+ s used \| (\d+) of (\d+) \|$", report, re.MULTILINE)
+    assert row and row.group(1) == said.group(1) and "head " in row.group(2) and "gp " in row.group(2), report
+    # ... and that is the predictor the model file holds (a closed-form head, or a network).
+    assert read_metadata(out / "C_blend.safetensors")["hyperparameters"]["predictor"] == said.group(1)
+    assert "nothing was chosen by looking at errors on them" in report and "TEST_TASK_SEED = 20261220" in report
     assert "| promp | base |" in report and "## Run time" in report
     # The goals table says, per goal, what was achieved and by how much a missed one is missed.
     assert "## Goals" in report and "| C: mean direction error, target base | < 2 deg |" in report
@@ -68,8 +79,12 @@ def test_quick_demo_writes_a_report_with_table_i(tmp_path, cache):
     # The bags it trained from are real rosbag2 MCAP bags, cached for the next run.
     bags = list(cache.glob("experiment_C_*/train/*/metadata.yaml"))
     assert len(bags) == 7
-    # The command the report gives for its training writes the demo's model, to the bit, from those bags.
+    # The command the report gives for its training writes the demo's model, to the bit, from those bags
+    # (the search's budget is seconds: in 9 s no network trial of C completes, here as in the demo).
     command = shlex.split(next(line for line in report.splitlines() if line.startswith("    corr-transfer train")))
+    assert (
+        command[command.index("--recipe") + 1] == "auto" and float(command[command.index("--search-budget") + 1]) == 9
+    )
     command[command.index("--out") + 1] = str(tmp_path / "by_cli.safetensors")
     proc = subprocess.run([EXE, *command[1:], "--quiet"], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -186,7 +201,10 @@ def test_several_seeds_give_each_goal_per_seed(tmp_path, cache):
     out = tmp_path / "report"
     proc = run_demo("--quick", "--seeds", "0,1", "--steps", "30", "--out", str(out), "--cache", str(cache))
     summary = (out / "README.md").read_text()
-    assert "| goal | target | seed 0 | seed 1 | met by | average of the models |" in summary
+    assert (
+        "| goal | target | seed 0 | seed 1 | mean of the seeds | spread (lowest to highest) | met by "
+        "| average of the models | each seed's mean over |" in summary
+    )
     assert "[demo] C (seed 0) done" in proc.stdout and "[demo] C (seed 1) done" in proc.stdout
     assert "run time (--quick)" not in summary  # the run-time goal is a single run's
     rows = {
@@ -195,6 +213,7 @@ def test_several_seeds_give_each_goal_per_seed(tmp_path, cache):
         if line.startswith("| C: ")
     }
     assert len(rows) == 4, summary
+    values: dict[str, list[float]] = {}
     for seed in (0, 1):
         report = (out / f"seed_{seed}" / "README.md").read_text()
         assert f"seed {seed}, sections C" in report and c_case_rows()[0] in report
@@ -202,10 +221,38 @@ def test_several_seeds_give_each_goal_per_seed(tmp_path, cache):
             if line.startswith("| C: "):
                 name, _, achieved, met = (c.strip() for c in line.strip("|").split("|")[:4])
                 assert rows[name][2 + seed] == f"{achieved} ({'met' if met == 'yes' else 'missed'})"
+        # Each seed's goals as numbers beside its report, the figure its table shows.
+        stored = json.loads((out / f"seed_{seed}" / "goals.json").read_text())
+        assert stored["seed"] == seed and len(stored["choices"]) == 1 and stored["choices"][0].startswith("| C | ")
+        for goal in stored["goals"]:
+            assert rows[goal["name"]][2 + seed].startswith(goal["achieved"])
+            assert float(goal["achieved"].split()[0]) == pytest.approx(goal["value"], abs=0.051)
+            values.setdefault(goal["name"], []).append(goal["value"])
     for name, cells in rows.items():
-        assert cells[4] == f"{sum(c.endswith('(met)') for c in cells[2:4])} of 2", name
-        assert re.fullmatch(r"[0-9.]+ (deg|cm) \((met|missed)\)", cells[5]), cells
-    # Two seeds, two trainings.
+        # The seeds' mean and spread, and what each seed's mean is over (C: its 4 test directions).
+        unit = cells[2].split()[1]
+        digits = 2 if unit == "deg" else 1
+        assert cells[4] == f"{np.mean(values[name]):.{digits}f} {unit}", cells
+        assert cells[5] == f"{min(values[name]):.{digits}f} {unit} to {max(values[name]):.{digits}f} {unit}", cells
+        assert cells[6] == f"{sum(c.endswith('(met)') for c in cells[2:4])} of 2", name
+        assert re.fullmatch(r"[0-9.]+ (deg|cm) \((met|missed)\)", cells[7]), cells
+        assert cells[8] == "4 test directions, 4 transfers", cells
+    # What auto chose, per seed.
+    assert "## What `--recipe auto` chose for the main models, per seed" in summary
+    assert re.search(r"^\| 0 \| C \| [a-z+]+ \| ", summary, re.MULTILINE), summary
+    assert re.search(r"^\| 1 \| C \| [a-z+]+ \| ", summary, re.MULTILINE), summary
+    # docs/make_results.py makes the results page from this summary: the per-seed table with its mean,
+    # spread and coverage, what auto chose, and the run time; no link into the run's folder.
+    page = tmp_path / "results.md"
+    make = subprocess.run(
+        [sys.executable, str(DOCS / "make_results.py"), str(out), str(page)], capture_output=True, text=True
+    )
+    assert make.returncode == 0, make.stderr
+    text = page.read_text()
+    assert "## Goals per seed" in text and "| mean of the seeds |" in text and "## Run time" in text
+    assert "## What `--recipe auto` chose for the main models, per seed" in text and "](seed_" not in text
+    assert all(f"| {name} |" in text for name in rows)
+    # Two seeds, two trainings (a closed-form head's file holds its untrained network, seeded too).
     models = [(out / f"seed_{s}" / "C_blend.safetensors").read_bytes() for s in (0, 1)]
     assert models[0] != models[1]
 
@@ -236,14 +283,20 @@ def test_quick_b_section_scores_four_robots_against_their_ceiling(tmp_path, cach
     out = tmp_path / "report"
     run_demo("--quick", "--experiments", "B", "--steps", "20", "--out", str(out), "--cache", str(cache))
     report = (out / "README.md").read_text()
-    assert "## B: different paths, four robots" in report and "trains for 60 steps" in report
+    assert "## B: different paths, four robots" in report
     for target in ("base", "hook_arm", "grasp_arm", "kuka"):
         assert f"| B: mean cup error, target {target} | < 3 cm |" in report
         # Each target executing its own demonstration of the test place retrieves the cup.
         row = re.search(rf"\| {target} \| [0-9.]+ / [0-9.]+ \| \d+/3 \| ([0-9.]+) / [0-9.]+ \|", report)
         assert row and float(row.group(1)) < 3.0, (target, row)
     assert re.search(r"\| B-test-00 \| 0.524, -0.037 \| 2.3 \| [0-9.]+ \| \d+ \| [0-9.]+ \|", report)
-    assert "Training: the preset `experiment_b` (config/train/experiment_b.yaml), here for 60 steps" in report
+    # B's main model trains with `--recipe auto` (20/2000 of B's default budget), and the report says what it chose.
+    chosen = re.search(
+        r"budget of 2\.4 s chosen from the demo's run-time goal alone .* It chose \*\*([a-z+]+)\*\*", report
+    )
+    assert chosen and re.search(rf"^\| B \| {re.escape(chosen.group(1))} \| ", report, re.MULTILINE), report
+    # Fig. 11, the error against training step, for a network; a closed-form head has no steps and says so.
+    assert ("| step | mean cup error cm | std cm |" in report) == (chosen.group(1) not in ("head", "gp"))
     assert (out / "B_blend.safetensors").is_file() and (out / "B_snapshots.png").is_file()
     assert "in 2 worker processes in parallel" in report
     # Why targets miss: the worst source, and its transfers re-executed on a training task.
@@ -299,7 +352,11 @@ def test_a_section_scores_blend_against_its_baselines_and_says_why(tmp_path, cac
     for method in ("blend", "binary", "acnmp", "promp", "mean of training demos"):
         assert re.search(rf"\| {method} \| [0-9.]+ \| [0-9.]+ \| [0-9.]+ \| [0-9.]+ \| \d+/4 \|", report), method
     assert "| A: blend/acnmp test MSE, arm | <= 0.50 |" in report
-    assert "Training: the preset `experiment_a` (config/train/experiment_a.yaml), here for 40 steps" in report
+    assert (
+        "Training of the baselines binary and acnmp: the preset `experiment_a` (config/train/experiment_a.yaml), "
+        "here for 40 steps" in report
+    )
+    assert re.search(r"^\| A \| [a-z+]+ \| .*head .*\| 0\.6 s, \d+ s used \| \d+ of \d+ \|$", report, re.MULTILINE)
     why = re.search(
         r"Why: against the mean of training demos, which ignores what it observes, blend's test MSE "
         r"is ([0-9.]+)x \(base\) and ([0-9.]+)x \(arm\).*On its own 6 training tasks",
@@ -349,16 +406,20 @@ def test_a_goal_missed_by_under_a_millimetre_says_so_in_millimetres():
 
 
 def test_each_experiment_trains_its_preset_scaled_to_the_run():
-    """A default run trains each experiment's preset as the file gives it; --quick and --steps scale its
-    steps and squared-error warm-up by their share of DEFAULT_STEPS. No training setting is kept in the
-    demo's code, and no demo module imports the command line's."""
+    """A default run trains each experiment's preset as the file gives it (A's baselines) and searches each
+    main model's settings for its budget; --quick and --steps scale the steps, the squared-error warm-up and
+    the budgets by their share of DEFAULT_STEPS. No training setting is kept in the demo's code, and no demo
+    module imports the command line's."""
     from pathlib import Path
 
     import corr_transfer.demo as demo
-    from corr_transfer.demo.runner import PRESETS, preset_training
+    from corr_transfer.demo.runner import PRESETS, SEARCH_BUDGETS_S, preset_training, search_budget
     from corr_transfer.model.presets import load_preset
 
     assert PRESETS == {"A": "experiment_a", "B": "experiment_b", "C": "experiment_c"}
+    assert {n: search_budget(n) for n in SEARCH_BUDGETS_S} == SEARCH_BUDGETS_S
+    assert set(SEARCH_BUDGETS_S) == set(demo.ALL_SECTIONS)
+    assert search_budget("B", demo.QUICK_STEPS) == SEARCH_BUDGETS_S["B"] * 0.15
     for name, preset in PRESETS.items():
         assert preset_training(name) == load_preset(preset)
     assert {n: preset_training(n, demo.QUICK_STEPS)["steps"] for n in PRESETS} == {"A": 600, "B": 900, "C": 600}
