@@ -25,7 +25,11 @@ manipulators
                        taking its joint group on `<controller>/joint_trajectory` (its action
                        `<controller>/follow_joint_trajectory`); every joint in exactly one, so a
                        gripper gets a controller of its own. Or {controller: {joints: [...],
-                       topic: ..., action: ...}} for other names.
+                       topic: ..., action: ...}} for other names; a gripper on a
+                       gripper_action_controller: {joints: [gripper], type: gripper_command,
+                       position: [at low, at high], max_effort: N} (GripperCommand goals on
+                       <controller>/gripper_cmd, the learned value's joint_limits mapped onto
+                       `position`).
     velocity_limits    {joint: rad/s}: a trajectory faster than this is refused.
     max_start_jump     rad: a trajectory starting further than this from the arm's current
                        joint state (any joint) is refused.
@@ -80,6 +84,8 @@ _OPTIONAL = (
 _MANIPULATOR_ONLY = ("controllers", "joint_state_topic", "path_tolerance", "goal_tolerance", "goal_time_tolerance")
 _MOBILE_ONLY = ("cmd_vel_topic", "acceleration_limits", "base_frame")
 BASE_LIMIT_KEYS = ("linear", "angular")
+JOINT_TRAJECTORY, GRIPPER_COMMAND = "joint_trajectory", "gripper_command"
+CONTROLLER_KEYS = ("joints", "topic", "action", "type", "position", "max_effort")
 _NAME = re.compile(r"^/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$")
 
 
@@ -89,12 +95,18 @@ class RobotSetError(ValueError):
 
 @dataclass(frozen=True)
 class Controller:
-    """A ros2_control joint_trajectory_controller driving a group of a manipulator's joints."""
+    """A ros2_control controller driving a group of a manipulator's joints: a joint_trajectory_controller,
+    or (type gripper_command, one joint) a gripper_action_controller taking control_msgs/GripperCommand."""
 
     name: str  # absolute, e.g. /arm_controller
     joints: tuple[str, ...]
     topic: str = ""  # default <name>/joint_trajectory
-    action: str = ""  # default <name>/follow_joint_trajectory
+    action: str = ""  # default <name>/follow_joint_trajectory, or <name>/gripper_cmd for a gripper
+    type: str = JOINT_TRAJECTORY
+    # gripper_command: the gripper position (m or rad) at the low and at the high end of the learned value's
+    # range (the joint's joint_limits, else [0, 1]), and the command's max_effort.
+    position: tuple[float, float] = (0.0, 1.0)
+    max_effort: float = 0.0
 
     @property
     def trajectory_topic(self) -> str:
@@ -102,16 +114,22 @@ class Controller:
 
     @property
     def action_name(self) -> str:
-        return self.action or f"{self.name}/follow_joint_trajectory"
+        return self.action or f"{self.name}/{'gripper_cmd' if self.is_gripper else 'follow_joint_trajectory'}"
+
+    @property
+    def is_gripper(self) -> bool:
+        return self.type == GRIPPER_COMMAND
 
     def to_dict(self) -> Any:
-        if not self.topic and not self.action:
+        if not self.topic and not self.action and not self.is_gripper:
             return list(self.joints)
         out: dict[str, Any] = {"joints": list(self.joints)}
         if self.topic:
             out["topic"] = self.topic
         if self.action:
             out["action"] = self.action
+        if self.is_gripper:
+            out.update(type=self.type, position=list(self.position), max_effort=self.max_effort)
         return out
 
 
@@ -377,13 +395,15 @@ def _parse_controllers(raw: Any, joints: tuple[str, ...], where: str) -> tuple[C
         if not isinstance(name, str) or not _NAME.match(name):
             raise RobotSetError(f"{where}: controllers: '{name}' is not a valid ROS name")
         topic = action = ""
+        gripper: dict[str, Any] = {}
         if isinstance(spec, dict):
-            unknown = set(spec) - {"joints", "topic", "action"}
+            unknown = set(spec) - set(CONTROLLER_KEYS)
             if unknown:
                 raise RobotSetError(
                     f"{where}: controllers['{name}']: unknown field(s) {sorted(unknown)} "
-                    f"(allowed: joints, topic, action)"
+                    f"(allowed: {', '.join(CONTROLLER_KEYS)})"
                 )
+            gripper = _parse_gripper(spec, f"{where}: controllers['{name}']")
             topic, action, spec = spec.get("topic", ""), spec.get("action", ""), spec.get("joints")
             for key, value in (("topic", topic), ("action", action)):
                 if value and (not isinstance(value, str) or not value.startswith("/") or not _NAME.match(value)):
@@ -398,8 +418,10 @@ def _parse_controllers(raw: Any, joints: tuple[str, ...], where: str) -> tuple[C
             if joint in owner:
                 raise RobotSetError(f"{where}: joint '{joint}' is in two controllers ('{owner[joint]}', '{name}')")
             owner[joint] = name
+        if gripper and len(spec) != 1:
+            raise RobotSetError(f"{where}: controllers['{name}'] is a gripper_command: it drives one joint, got {spec}")
         full = name if name.startswith("/") else "/" + name
-        controllers.append(Controller(name=full, joints=tuple(spec), topic=topic, action=action))
+        controllers.append(Controller(name=full, joints=tuple(spec), topic=topic, action=action, **gripper))
     missing = [j for j in joints if j not in owner]
     if missing:
         raise RobotSetError(
@@ -407,6 +429,32 @@ def _parse_controllers(raw: Any, joints: tuple[str, ...], where: str) -> tuple[C
             f"e.g. the gripper its own)"
         )
     return tuple(controllers)
+
+
+def _parse_gripper(spec: dict, where: str) -> dict[str, Any]:
+    """The gripper_command fields of a controller's mapping ({} for a joint_trajectory controller)."""
+    kind = spec.get("type", JOINT_TRAJECTORY)
+    if kind not in (JOINT_TRAJECTORY, GRIPPER_COMMAND):
+        raise RobotSetError(f"{where}.type must be {JOINT_TRAJECTORY} or {GRIPPER_COMMAND}, got {kind!r}")
+    if kind == JOINT_TRAJECTORY:
+        extra = [k for k in ("position", "max_effort") if k in spec]
+        if extra:
+            raise RobotSetError(f"{where}: {', '.join(extra)} only for type {GRIPPER_COMMAND}")
+        return {}
+    position = spec.get("position", [0.0, 1.0])
+    if not (
+        isinstance(position, list)
+        and len(position) == 2
+        and all(isinstance(p, (int, float)) and not isinstance(p, bool) and math.isfinite(p) for p in position)
+        and position[0] != position[1]
+    ):
+        raise RobotSetError(
+            f"{where}.position must be [at the low end, at the high end], two numbers, got {position!r}"
+        )
+    effort = spec.get("max_effort", 0.0)
+    if isinstance(effort, bool) or not isinstance(effort, (int, float)) or not math.isfinite(effort) or effort < 0:
+        raise RobotSetError(f"{where}.max_effort must be a number >= 0, got {effort!r}")
+    return {"type": kind, "position": (float(position[0]), float(position[1])), "max_effort": float(effort)}
 
 
 def _parse_rates(raw: Any, key: str, names: tuple[str, ...], where: str) -> dict[str, float]:

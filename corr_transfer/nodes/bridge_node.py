@@ -115,6 +115,7 @@ from typing import Any
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
@@ -161,16 +162,20 @@ class ControllerGroup:
         self.controller = TrajectoryController(self.joints)
 
 
-def controller_state_class() -> tuple[type, str]:
-    """(message class, type name) of ~/<robot>/controller_state."""
-    try:
-        from control_msgs.msg import JointTrajectoryControllerState
+def controller_state_class(type_name: str = "") -> tuple[type, str]:
+    """(message class, type name) of ~/<robot>/controller_state: JTC's when control_msgs has it, else ours.
+    `type_name` (one of the two): that one's class, e.g. for a subscriber to a bridge in another environment."""
+    if type_name in ("", CONTROL_MSGS_STATE):
+        try:
+            from control_msgs.msg import JointTrajectoryControllerState
 
-        return JointTrajectoryControllerState, CONTROL_MSGS_STATE
-    except ImportError:  # no control_msgs, or one without this message (the tests' FollowJointTrajectory build)
-        from trajectory_msgs.msg import JointTrajectory
+            return JointTrajectoryControllerState, CONTROL_MSGS_STATE
+        except ImportError:  # no control_msgs, or one without this message (the tests' FollowJointTrajectory build)
+            if type_name:
+                raise
+    from trajectory_msgs.msg import JointTrajectory
 
-        return JointTrajectory, FALLBACK_STATE
+    return JointTrajectory, FALLBACK_STATE
 
 
 NAME = "bridge_node"
@@ -305,8 +310,10 @@ class BridgeNode(Node):
         self.control_period = self._control_steps * sim.TIMESTEP
         self._steps_to_control = self._control_steps
         state_type, self.controller_state_type = controller_state_class()
+        # 120 messages a second per controller: a deeper history, so a subscriber busy for a moment loses none.
+        state_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
         for group in (g for groups in self._groups.values() for g in groups):
-            group.publisher = self.create_publisher(state_type, group.state_topic, RELIABLE)
+            group.publisher = self.create_publisher(state_type, group.state_topic, state_qos)
         self._moved: set[str] = set()
         self._points: dict[str, list[np.ndarray]] = {n: [] for n in names}
         self._demo_ends: dict[str, float] = {}  # robot -> simulated time its demonstration ends

@@ -24,6 +24,16 @@ from corr_transfer.robots import MOBILE, Robot
 # Latest results of a controller's goal that mean the arm did not do what was sent.
 FAILED = ("aborted", "canceled", "goal rejected")
 HOLD_TIME = 0.2  # s: a hold trajectory's one point is this far after its receipt (JTC needs > 0 to interpolate)
+GRIP_DEADBAND = 0.02  # of a gripper's position range: a smaller change of the learned value sends no new goal
+
+
+def gripper_position(robot: Robot, controller, value: float) -> float:
+    """The GripperCommand position for the learned value of the controller's joint: the joint's
+    joint_limits (else [0, 1]) mapped linearly onto the controller's `position` [at low, at high], clipped."""
+    low, high = robot.joint_limits.get(controller.joints[0], (0.0, 1.0))
+    share = min(1.0, max(0.0, (float(value) - low) / (high - low)))
+    start, end = controller.position
+    return start + share * (end - start)
 
 
 def std_message(robot: Robot, std: np.ndarray):
@@ -116,6 +126,9 @@ class ControllerOutputs:
         self._cancelled: dict[int, str] = {}  # id(send future) -> why this node cancelled its goal
         self._said_no_control_msgs = False
         self._follow_joint_trajectory = None
+        self._gripper_command = None
+        self._grippers: dict[str, object] = {}  # action -> GripperCommand client
+        self._grip_sent: dict[str, float | None] = {}  # action -> the position last sent (None: send the next)
 
     def setup(self, targets: list[Robot], publish_std: bool, controller_interface: str) -> None:
         """Publishers (and action clients) for every target's outputs; those no longer wanted destroyed."""
@@ -130,7 +143,7 @@ class ControllerOutputs:
             if publish_std:
                 wanted[(f"~/{robot.name}/std", "std")] = (Float64MultiArray, LATCHED)
             for controller in robot.controllers:
-                if not use_actions:
+                if not use_actions and not controller.is_gripper:
                     wanted[(controller.trajectory_topic, "controller")] = (JointTrajectory, RELIABLE)
             if robot.kind == MOBILE and robot.cmd_vel_topic:
                 wanted[(robot.cmd_vel_topic, "cmd_vel")] = (TwistStamped, RELIABLE)
@@ -141,7 +154,8 @@ class ControllerOutputs:
             if key not in self._pubs:
                 self._pubs[key] = self._create(msg_type, key[0], qos)
         if use_actions:
-            self._setup_action_clients({c.action_name for r in targets for c in r.controllers})
+            self._setup_action_clients({c.action_name for r in targets for c in r.controllers if not c.is_gripper})
+        self._setup_grippers({c.action_name for r in targets for c in r.controllers if c.is_gripper})
 
     def cmd_vel(self, robot: Robot):
         """The publisher of a base's cmd_vel_topic, or None."""
@@ -157,6 +171,14 @@ class ControllerOutputs:
             if pub is not None and pub.get_subscription_count() == 0:
                 missing.append(f"nothing subscribes to {robot.command_topic}")
         for controller in robot.controllers:
+            if controller.is_gripper:
+                gripper = self._grippers.get(controller.action_name)
+                if gripper is None:
+                    missing.append(f"control_msgs is not installed: no GripperCommand for {controller.action_name}")
+                elif not gripper.server_is_ready():
+                    self.results[controller.action_name] = "no action server"
+                    missing.append(f"no action server on {controller.action_name}")
+                continue
             client = self._clients.get(controller.action_name)
             if client is not None:
                 if not client.server_is_ready():
@@ -197,6 +219,10 @@ class ControllerOutputs:
         if std_pub is not None:
             std_pub.publish(std_message(robot, trajectory.std))
         for controller in robot.controllers:
+            if controller.is_gripper:  # goals as the trajectory runs (`grip`), from its first point on
+                self._grip_sent[controller.action_name] = None
+                where.append(f"{controller.action_name} (gripper goals as it runs)")
+                continue
             part = controller_part(self._types, robot, controller, msg)
             client = self._clients.get(controller.action_name)
             if client is not None:
@@ -205,6 +231,55 @@ class ControllerOutputs:
                 self._pubs[(controller.trajectory_topic, "controller")].publish(part)
                 where.append(controller.trajectory_topic)
         return where
+
+    def grip(self, robot: Robot, controller, value: float) -> None:
+        """Send the gripper a GripperCommand goal for the learned value its trajectory has now, unless
+        the last goal's position is within GRIP_DEADBAND of the range (the controller holds it)."""
+        action = controller.action_name
+        client = self._grippers.get(action)
+        if client is None or action not in self._grip_sent:
+            return
+        position = gripper_position(robot, controller, value)
+        last = self._grip_sent[action]
+        if last is not None and abs(position - last) <= GRIP_DEADBAND * abs(
+            controller.position[1] - controller.position[0]
+        ):
+            return
+        if not client.server_is_ready():
+            self.results[action] = "no action server"
+            return
+        goal = self._gripper_command.Goal()
+        goal.command.position = float(position)
+        goal.command.max_effort = float(controller.max_effort)
+        self._grip_sent[action] = position
+        self.results[action] = f"goal sent (position {position:.4g})"
+
+        def accepted(fut, action=action, position=position):
+            handle = fut.result()
+            if handle is None or not handle.accepted:
+                self.results[action] = "goal rejected"
+                self._node.get_logger().warning(f"{action}: gripper goal {position:.4g} rejected")
+                return
+            self.results[action] = f"executing (position {position:.4g})"
+            handle.get_result_async().add_done_callback(lambda res: self._gripper_done(action, position, res))
+
+        client.send_goal_async(goal).add_done_callback(accepted)
+
+    def _gripper_done(self, action: str, position: float, future) -> None:
+        """A gripper goal's end, kept while it is the last one sent (a newer goal replaces it)."""
+        from action_msgs.msg import GoalStatus
+
+        if self._grip_sent.get(action) != position:
+            return
+        response = future.result()
+        result = response.result
+        if response.status == GoalStatus.STATUS_SUCCEEDED:
+            text = "reached" if result.reached_goal else ("stalled" if result.stalled else "succeeded")
+        else:
+            text = {GoalStatus.STATUS_ABORTED: "aborted", GoalStatus.STATUS_CANCELED: "canceled"}.get(
+                response.status, f"status {response.status}"
+            )
+        self.results[action] = f"{text} (position {position:.4g}, at {result.position:.4g})"
 
     def failure(self, robot: Robot) -> str:
         """'<action>: <result>' of each of the robot's controllers whose latest goal failed ('' if none)."""
@@ -248,9 +323,11 @@ class ControllerOutputs:
     def destroy(self) -> None:
         for key in list(self._pubs):
             self._destroy(self._pubs.pop(key))
-        for client in self._clients.values():
+        for client in [*self._clients.values(), *self._grippers.values()]:
             client.destroy()
         self._clients.clear()
+        self._grippers.clear()
+        self._grip_sent.clear()
         self._running.clear()
 
     def _actions_available(self, controller_interface: str) -> bool:
@@ -269,6 +346,34 @@ class ControllerOutputs:
                 return False
             self._follow_joint_trajectory = FollowJointTrajectory
         return True
+
+    def _setup_grippers(self, wanted: set[str]) -> None:
+        """GripperCommand clients (whatever controller_interface says: a gripper controller takes no
+        trajectory), when control_msgs is importable; without it the gripper's target fails (unready)."""
+        from rclpy.action import ActionClient
+
+        for name in list(self._grippers):
+            if name not in wanted:
+                self._grippers.pop(name).destroy()
+                self._grip_sent.pop(name, None)
+        if not wanted:
+            return
+        if self._gripper_command is None:
+            try:
+                from control_msgs.action import GripperCommand
+            except ImportError:
+                self._node.get_logger().warning(
+                    f"gripper_command controllers {', '.join(sorted(wanted))} need control_msgs, not installed"
+                )
+                return
+            self._gripper_command = GripperCommand
+        for name in wanted:
+            if name not in self._grippers:
+                self._grippers[name] = ActionClient(self._node, self._gripper_command, name)
+
+    def grippers(self, robot: Robot) -> list:
+        """The robot's gripper_command controllers this node drives."""
+        return [c for c in robot.controllers if c.is_gripper and c.action_name in self._grippers]
 
     def _setup_action_clients(self, wanted: set[str]) -> None:
         from rclpy.action import ActionClient

@@ -159,8 +159,14 @@ Driving ros2_control controllers: what a user of joint_trajectory_controller (JT
     (the Path's, default odom, which the odometry's header.frame_id must match), velocity and
     acceleration limits. In the node's parameters: `controller_interface`, `approach_time`,
     `lead_time` (longer than the network's delivery time), `require_current_state` and
-    `max_state_age` (keep them on). The learned gripper value is sent as the gripper joint's
-    position on its JTC; GripperCommand and ParallelGripperCommand are not driven.
+    `max_state_age` (keep them on). A gripper: on a JTC of its own, the learned value is its
+    joint's position; on a gripper_action_controller, give its controller `type:
+    gripper_command` (one joint; action <controller>/gripper_cmd, control_msgs/GripperCommand,
+    whatever controller_interface says), `position: [at low, at high]` and `max_effort`: as the
+    trajectory runs (control_rate), the joint's learned value is mapped linearly from its
+    joint_limits (else [0, 1]) onto [at low, at high] (clipped) and sent as a goal whenever it
+    moves by more than 2 % of that range; holds and stops leave the gripper as it is (an object
+    stays held). ParallelGripperCommand is not driven.
 
 The node is in its own modules beside this one: its parameters (transfer_parameters), observations
 (observation_streams), outputs to the controllers (controller_outputs), base drivers (base_tracking)
@@ -1049,9 +1055,19 @@ class TransferNode(LifecycleNode):
         return ", ".join(where)
 
     def _control_tick(self) -> None:
-        """One velocity command per tracked base, from its latest odometry (while active)."""
-        if self.lifecycle == "active":
-            self._bases.tick(self._now(), self.robot_set, self._current, self.odom_timeout)
+        """One velocity command per tracked base, from its latest odometry, and a gripper goal where a
+        gripper's learned value has moved on along its trajectory (while active)."""
+        if self.lifecycle != "active":
+            return
+        now = self._now()
+        self._bases.tick(now, self.robot_set, self._current, self.odom_timeout)
+        for name, sent in self._sent.items():
+            robot = self.robot_set[name] if self.robot_set is not None and name in self.robot_set else None
+            grippers = self._outputs.grippers(robot) if robot is not None else []
+            if grippers:
+                position = sent.sample(now)[0]
+                for controller in grippers:
+                    self._outputs.grip(robot, controller, position[robot.joints.index(controller.joints[0])])
 
     # ---------------------------------------------------------------------- services
 

@@ -14,6 +14,7 @@ test_a_stale_start_far_away_steps_the_reference_as_on_a_real_jtc shows such a ju
 
 from __future__ import annotations
 
+import re
 import signal
 
 import numpy as np
@@ -41,6 +42,11 @@ TICK = 1.0 / CONTROLLER_RATE
 BOUND = VELOCITY_LIMIT * TICK  # rad per control tick
 
 
+def published_type(log: str) -> str:
+    """The controller_state type the bridge says it publishes (its environment decides, not this process's)."""
+    return re.search(r"publishing (\w+/msg/\w+)", log).group(1)
+
+
 @pytest.fixture(scope="module")
 def client():
     pick_domain_id()
@@ -51,6 +57,7 @@ def client():
 
 @pytest.fixture(scope="module")
 def bridge(tmp_path_factory, client):
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
 
@@ -72,11 +79,11 @@ def bridge(tmp_path_factory, client):
     proc = NodeProcess.module("bridge_node", folder / "bridge.log", params_file=params)
     try:
         assert proc.wait_for_log("ready", 60), proc.log()
-        state_class, state_type = controller_state_class()  # what the bridge publishes, in this same environment
-        assert state_type in proc.log()
+        state_class, _ = controller_state_class(published_type(proc.log()))
         client.subscribe("/clock", Clock, RELIABLE)
         client.subscribe(f"/{ARM}/joint_states", JointState, RELIABLE)
-        client.subscribe(STATE_TOPIC, state_class, RELIABLE)
+        deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        client.subscribe(STATE_TOPIC, state_class, deep)  # as the bridge publishes it: every tick's reference
         yield proc
     finally:
         code = proc.stop(signal.SIGTERM)
@@ -114,17 +121,20 @@ def references(client, since: float) -> tuple[np.ndarray, np.ndarray]:
     return np.array([r[0] for r in rows]), np.array([r[1] for r in rows])
 
 
-def largest_step(stamps: np.ndarray, positions: np.ndarray, start=None) -> tuple[float, float]:
+def largest_step(stamps: np.ndarray, positions: np.ndarray, start: np.ndarray | None = None) -> tuple[float, float]:
     """(largest step between consecutive references, in rad; the largest step less what the velocity
-    limit allows over the time between them: > 0 breaks the bound). `start`: (time, position) of the arm
-    before the first reference (an idle controller's reference is where the arm stands)."""
+    limit allows over the time between them: > 0 breaks the bound). `start`: the arm's position before
+    the first reference (an idle controller's reference is where the arm stands), which the first
+    reference, at most a tick after the trajectory arrived, may be at most BOUND from."""
     assert len(stamps) > 10, "too few references to judge"
-    if start is not None:
-        stamps, positions = np.concatenate([[start[0]], stamps]), np.vstack([start[1], positions])
     dt = np.diff(stamps)
     assert np.all(dt > 0) and dt.max() < 0.2, f"references missing: a gap of {dt.max():.3f} s"
     steps = np.abs(np.diff(positions, axis=0)).max(axis=1)
-    return float(steps.max()), float((steps - VELOCITY_LIMIT * dt).max())
+    excess = steps - VELOCITY_LIMIT * dt
+    if start is not None:
+        first = float(np.abs(positions[0] - start).max())
+        steps, excess = np.append(steps, first), np.append(excess, first - BOUND)
+    return float(steps.max()), float(excess.max())
 
 
 def trajectory(times, positions, velocities=None, stamp: float = 0.0):
@@ -171,7 +181,7 @@ def test_first_point_away_from_the_arm_is_approached_without_a_jump(client, arm)
     arm.publish(trajectory([1.0, 2.0], [first, last]))
     wait_until(client, sent + 3.0)
     stamps, ref = references(client, sent)
-    step, excess = largest_step(stamps, ref, (sent, here))  # from the arm's position on
+    step, excess = largest_step(stamps, ref, here)  # from the arm's position on
     print(f"(a) first point away from the arm: largest reference step {step:.5f} rad (bound {BOUND:.4f})")
     assert excess <= 1e-9, (step, BOUND)
     assert np.allclose(ref[-1], last, atol=1e-9)  # past its end the last point is held
@@ -192,7 +202,7 @@ def test_a_replacement_mid_execution_starts_from_the_reference(client, arm):
     arm.publish(trajectory([0.5, 1.5], [offset(back, joint1=0.1), back], velocities))
     wait_until(client, replaced + 2.5)
     stamps, ref = references(client, sent)
-    step, excess = largest_step(stamps, ref, (sent, here))
+    step, excess = largest_step(stamps, ref, here)
     print(f"(b) replacement mid-execution: largest reference step {step:.5f} rad (bound {BOUND:.4f})")
     assert excess <= 1e-9, (step, BOUND)
     before = ref[stamps < replaced]
@@ -209,7 +219,7 @@ def test_a_trajectory_stamped_in_the_past_is_sampled_at_now(client, arm):
     arm.publish(trajectory([0.8, 1.6], [target, offset(target, joint1=-0.1)], stamp=sent - 0.3))
     wait_until(client, sent + 2.0)
     stamps, ref = references(client, sent)
-    step, excess = largest_step(stamps, ref, (sent, here))
+    step, excess = largest_step(stamps, ref, here)
     print(f"(c) stamped in the past: largest reference step {step:.5f} rad (bound {BOUND:.4f})")
     assert excess <= 1e-9, (step, BOUND)
     assert np.allclose(ref[-1], offset(target, joint1=-0.1), atol=1e-9)
@@ -224,7 +234,7 @@ def test_a_start_in_the_future_is_approached_at_once(client, arm):
     arm.publish(trajectory([0.0, 1.0], [first, offset(first, joint2=0.2)], stamp=sent + 1.0))
     wait_until(client, sent + 2.5)
     stamps, ref = references(client, sent)
-    step, excess = largest_step(stamps, ref, (sent, here))
+    step, excess = largest_step(stamps, ref, here)
     print(f"start in the future: largest reference step {step:.5f} rad (bound {BOUND:.4f})")
     assert excess <= 1e-9, (step, BOUND)
     halfway = ref[np.argmin(np.abs(stamps - (sent + 0.5)))]
@@ -241,7 +251,7 @@ def test_a_stale_start_far_away_steps_the_reference_as_on_a_real_jtc(client, arm
     arm.publish(trajectory([0.0, 3.0], [offset(here, joint1=0.3), offset(here, joint1=0.6)], stamp=sent - 1.0))
     wait_until(client, sent + 1.0)
     stamps, ref = references(client, sent)
-    step, excess = largest_step(stamps, ref, (sent, here))
+    step, excess = largest_step(stamps, ref, here)
     print(f"stale start far away: largest reference step {step:.5f} rad (bound {BOUND:.4f})")
     assert excess > 0.2 and step > 0.3  # from here to ~0.4 rad away at once
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import shutil
 import signal
+import sys
 
 import numpy as np
 import pytest
@@ -42,6 +43,8 @@ float64 speed_scaling_factor
 @pytest.fixture(scope="module")
 def control_msgs(tmp_path_factory):
     """The install prefix of a control_msgs with JointTrajectoryControllerState, importable here too."""
+    if "control_msgs" in sys.modules:  # one process imports one control_msgs: the fixture's, without the message
+        pytest.skip("control_msgs is already imported from the FollowJointTrajectory build: run this file first")
     workspace = tmp_path_factory.mktemp("control_msgs_state_ws")
     package = workspace / "src" / "control_msgs"
     shutil.copytree(FIXTURES / "control_msgs", package)

@@ -8,6 +8,7 @@ were when a sibling started (JTC holds at activation); the arm's whole-robot top
 
 from __future__ import annotations
 
+import re
 import signal
 
 import numpy as np
@@ -20,6 +21,11 @@ from ros_helpers import NodeProcess, RosClient, pick_domain_id, write_params
 
 ARM = "grasp_arm"
 ARM_CONTROLLER, GRIPPER_CONTROLLER = f"/{ARM}/arm_controller", f"/{ARM}/gripper_controller"
+
+
+def published_type(log: str) -> str:
+    """The controller_state type the bridge says it publishes (its environment decides, not this process's)."""
+    return re.search(r"publishing (\w+/msg/\w+)", log).group(1)
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +57,7 @@ def bridge(tmp_path_factory, client):
     )
     try:
         assert proc.wait_for_log("ready", 60), proc.log()
-        state_class, _ = controller_state_class()
+        state_class, _ = controller_state_class(published_type(proc.log()))
         client.subscribe("/clock", Clock, RELIABLE)
         client.subscribe(f"/{ARM}/joint_states", JointState, RELIABLE)
         for controller in (ARM_CONTROLLER, GRIPPER_CONTROLLER):

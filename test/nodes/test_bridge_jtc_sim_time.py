@@ -10,6 +10,7 @@ held at the trajectory's last point, and the arm stands there.
 
 from __future__ import annotations
 
+import re
 import signal
 
 import numpy as np
@@ -32,6 +33,11 @@ from ros_helpers import (
 
 SOURCE, TARGET = "base", "grasp_arm"
 SIM = {"use_sim_time": True}
+
+
+def published_type(log: str) -> str:
+    """The controller_state type the bridge says it publishes (its environment decides, not this process's)."""
+    return re.search(r"publishing (\w+/msg/\w+)", log).group(1)
 
 
 @pytest.fixture(scope="module")
@@ -87,7 +93,7 @@ def test_bridge_and_transfer_on_sim_time_complete_a_transfer(client, nodes):
     from corr_transfer.data.jtc import from_joint_trajectory
     from corr_transfer.nodes.bridge_node import controller_state_class
 
-    state_class, _ = controller_state_class()
+    state_class, _ = controller_state_class(published_type(nodes["bridge_node"].log()))
     client.subscribe("/clock", Clock, RELIABLE)
     client.subscribe(f"/{TARGET}/joint_states", JointState, RELIABLE)
     client.subscribe(f"/{TARGET}/joint_trajectory", JointTrajectory, RELIABLE)

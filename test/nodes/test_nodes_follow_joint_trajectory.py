@@ -539,6 +539,85 @@ def test_deactivate_cancels_the_goal_still_executing_and_configure_makes_one_cli
     assert [len(s.outcomes) - done[c] for c, s in controllers.items()] == [1, 1]
 
 
+GRIP = "/fjt_arm/gripper"  # a gripper_action_controller: control_msgs/action/GripperCommand on <name>/gripper_cmd
+
+
+class FakeGripper:
+    """A gripper_action_controller's action server: takes every goal, reaches it at once."""
+
+    def __init__(self, node, action_type, name: str) -> None:
+        from rclpy.action import ActionServer
+
+        self.goals: list = []
+        self._type = action_type
+        self._server = ActionServer(node, action_type, f"{name}/gripper_cmd", self._execute)
+
+    def _execute(self, handle):
+        self.goals.append(handle.request.command)
+        handle.succeed()
+        result = self._type.Result()
+        result.position, result.reached_goal = handle.request.command.position, True
+        return result
+
+
+@pytest.fixture(scope="module")
+def gripper(control_msgs, client):
+    import rclpy
+    from control_msgs.action import GripperCommand
+    from rclpy.executors import SingleThreadedExecutor
+
+    node = rclpy.create_node("fake_gripper", context=client.context)
+    executor = SingleThreadedExecutor(context=client.context)
+    executor.add_node(node)
+    server = FakeGripper(node, GripperCommand, GRIP)
+    thread = threading.Thread(target=executor.spin, daemon=True)
+    thread.start()
+    yield server
+    executor.shutdown(timeout_sec=5)
+    node.destroy_node()
+
+
+def test_a_gripper_command_controller_gets_the_learned_value_as_positions(
+    client, io, transfer, controllers, gripper, synthetic_robots, tmp_path
+):
+    """arm3's j3 on a gripper_command controller: GripperCommand goals as its trajectory runs, the learned
+    value mapped from its joint_limits [2, 3.5] onto the gripper's position [0, 0.08] m, max_effort as
+    given; a new goal only when the position moves by more than 2 % of that range."""
+    import yaml
+    from rcl_interfaces.srv import GetParameters
+
+    request = GetParameters.Request(names=["robots"])
+    before = client.call(GetParameters, f"/{NAME}/get_parameters", request).values[0].string_value
+    spec = yaml.safe_load(open(before).read())
+    arm3 = next(r for r in spec["robots"] if r["name"] == "arm3")
+    arm3["controllers"] = {
+        ARM: ["j1", "j2"],
+        GRIP: {"joints": ["j3"], "type": "gripper_command", "position": [0.0, 0.08], "max_effort": 5.0},
+    }
+    arm3["joint_limits"] = {"j3": [2.0, 3.5]}
+    robots = tmp_path / "gripper.yaml"
+    robots.write_text(yaml.safe_dump(spec, sort_keys=False))
+    assert client.set_parameters(NAME, robots=str(robots))[0].successful
+    try:
+        message = condition(client, io, task=7)
+        assert f"{GRIP}/gripper_cmd (gripper goals as it runs)" in message, message
+        full = client.wait_for("/arm3/joint_trajectory")[-1]
+        j3 = np.array([p.positions[2] for p in full.points])
+        mapped = np.clip((j3 - 2.0) / 1.5, 0.0, 1.0) * 0.08
+        duration = seconds(full.points[-1].time_from_start)
+        time.sleep(duration + 0.5)  # the trajectory has run
+        goals = list(gripper.goals)
+        assert goals and all(g.max_effort == 5.0 for g in goals), goals
+        positions = np.array([g.position for g in goals])
+        assert positions[0] == pytest.approx(mapped[0], abs=0.02 * 0.08 + 1e-9)  # where the arm's j3 is
+        assert np.all(positions >= mapped.min() - 2e-3) and np.all(positions <= mapped.max() + 2e-3)
+        assert np.all(np.abs(np.diff(positions)) > 0.02 * 0.08)  # no goal for a change within the deadband
+        values = target_values(client)
+        assert values.get(f"{GRIP}/gripper_cmd", "").startswith("reached (position"), values
+    finally:
+        assert client.set_parameters(NAME, robots=before)[0].successful
+
+
 def test_shutdown_cancels_the_goal_still_executing(client, io, transfer, controllers):
     """Stopped (SIGINT) while a controller executes its goal, the node cancels it before it exits. Last
     in this file: the node is gone afterwards."""

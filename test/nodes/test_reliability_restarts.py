@@ -117,8 +117,30 @@ def one_transfer(client) -> str:
     return r.message
 
 
+def loose_robots(path):
+    """Experiment C's robot set with a max_start_jump the tiny test model's start (0.6 rad from the arm's
+    demonstrated start after 60 steps) stays within; the default 0.5 rad would refuse it."""
+    import yaml
+
+    from corr_transfer.sim.experiments import EXPERIMENTS
+
+    spec = EXPERIMENTS["C"].robot_set().to_dict()
+    for robot in spec["robots"]:
+        robot["max_start_jump"] = 3.0
+    path.write_text(yaml.safe_dump(spec, sort_keys=False))
+    return path
+
+
 def test_bridge_and_transfer_restarts_resume_the_loop(client, model, tmp_path):
-    transfer_params = {"model": str(model), "source": SOURCE, "use_sim_time": True}
+    # With pause_when_idle the target arm, idle while the source demonstrates, publishes no state: its last
+    # one (after the reset) is seconds old when transfer_node conditions, past the 1 s max_state_age default.
+    transfer_params = {
+        "model": str(model),
+        "source": SOURCE,
+        "use_sim_time": True,
+        "max_state_age": 60.0,
+        "robots": str(loose_robots(tmp_path / "loose.yaml")),
+    }
     bridge = start("bridge_node", tmp_path, BRIDGE, "first")
     transfer = start("transfer_node", tmp_path, transfer_params, "first")
     procs = [bridge, transfer]
