@@ -65,17 +65,3 @@ class Transferring:
 
     def transfer(self, source: str, phases: np.ndarray, states: np.ndarray, points: int = 100) -> dict:
         return generate_trajectories(self, source, phases, states, points)
-
-
-def head_class() -> tuple[type | None, str]:
-    """LinearGaussianHead if corr_transfer.model.linear_gaussian provides it, else None and why not."""
-    try:
-        from corr_transfer.model import linear_gaussian
-    except ModuleNotFoundError as exc:
-        if exc.name == "corr_transfer.model.linear_gaussian":
-            return None, "n/a (no linear_gaussian module)"
-        return None, f"n/a (linear_gaussian failed to import: {exc})"
-    except Exception as exc:  # a module half written by someone else: say so, run the rest
-        return None, f"n/a (linear_gaussian failed to import: {type(exc).__name__}: {exc})"
-    found = getattr(linear_gaussian, "LinearGaussianHead", None)
-    return (found, "") if found is not None else (None, "n/a (no LinearGaussianHead in linear_gaussian)")

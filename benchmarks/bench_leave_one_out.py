@@ -3,10 +3,12 @@
 The demo scores experiment A on its 2 test configurations and the ACNMP experiment-4 data (real
 data from another group) on its 1 test task, so a training regime chosen on them can be chosen
 for them. This leaves each task out in turn, trains on all the others, transfers to the task left
-out and prints the error, for each named preset of config/train/ (the paper's settings, the project's
-defaults, experiment A's), side by side in one run:
+out and prints the error, for `corr-transfer train --recipe auto` (its search run inside each fold, on
+the fold's training tasks only, within --search-budget) and each named preset of config/train/ (the
+paper's settings, the project's defaults, experiment A's), side by side in one run:
 
-    python benchmarks/bench_leave_one_out.py --data acnmp4 --seeds 0      # 13 folds, about 25 min
+    python benchmarks/bench_leave_one_out.py --data acnmp4 --regimes auto # auto alone: 13 folds, about 15 min
+    python benchmarks/bench_leave_one_out.py --data acnmp4 --seeds 0      # 13 folds, about 40 min
     python benchmarks/bench_leave_one_out.py --data A --seeds 0           # 8 folds, about 15 min
     python benchmarks/bench_leave_one_out.py --data acnmp4 --quick        # no training: seconds
 
@@ -42,15 +44,18 @@ from corr_transfer.demo.external_data import external_transfer_mse, simple_predi
 from corr_transfer.demo.runner import DemoSettings, experiment_data
 from corr_transfer.demo.transfers import MeanDemonstration, transfer_mse
 from corr_transfer.model.baselines import RidgeRegression
-from corr_transfer.model.config import TrainConfig
+from corr_transfer.model.config import SearchConfig, TrainConfig
 from corr_transfer.model.gp_regression import GaussianProcessTransfer
+from corr_transfer.model.linear_gaussian import LinearGaussianHead
 from corr_transfer.model.presets import load_preset
 from corr_transfer.model.promp_baseline import JointProMP
+from corr_transfer.model.search import search_and_train
 from corr_transfer.model.training import train
 from corr_transfer.robots import RobotSet
 
-from bench_common import Transferring, head_class
+from bench_common import Transferring
 
+AUTO = "auto"
 MEAN = "mean demonstration"
 PROMP = "ProMP (noise and ridge by leave-one-out)"
 
@@ -67,6 +72,14 @@ def regime(name: str, seed: int, validation_fraction: float) -> TrainConfig:
             "eval_every": eval_every(values.get("steps", TrainConfig().steps)),
         },
     )
+
+
+def auto_model(demos: list[Demonstration], robots: RobotSet, seed: int, budget: float) -> tuple[object, str, str]:
+    """(model, row label, what it chose) of `corr-transfer train --recipe auto --search-budget BUDGET`."""
+    search = SearchConfig(search_budget=budget, search_jobs=1)
+    result = search_and_train(demos, robots, search, {"seed": seed}, progress=False)
+    choice = result.summary["search"]["choice"]
+    return result.model, f"auto (budget {budget:.0f} s a fold), seed {seed}", f" (chose {choice['chosen']})"
 
 
 Score = Callable[[object, list[Demonstration], Demonstration], dict[str, float]]
@@ -105,8 +118,11 @@ def main() -> None:
     parser.add_argument("--seeds", default="0", help="comma-separated training seeds")
     parser.add_argument(
         "--regimes",
-        default="paper,defaults,experiment_a",
-        help="comma-separated presets of config/train/ (default: %(default)s)",
+        default="auto,paper,defaults,experiment_a",
+        help="comma-separated presets of config/train/, or auto (`train --recipe auto`) (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--search-budget", type=float, default=60.0, help="auto's search budget per fold, s (default: %(default)s)"
     )
     parser.add_argument("--folds", default=None, help="comma-separated tasks to leave out, from 1 (default: all)")
     parser.add_argument("--quick", action="store_true", help="no trained regime: only the predictors without training")
@@ -120,7 +136,6 @@ def main() -> None:
     robots, tasks, score, extra, validation = acnmp4_folds() if args.data == "acnmp4" else a_folds(args.cache)
     seeds = [int(s) for s in args.seeds.split(",")]
     regimes = [] if args.quick else [r for r in args.regimes.split(",") if r]
-    head, head_missing = head_class()
     folds = [int(f) - 1 for f in args.folds.split(",")] if args.folds else range(len(tasks))
     rows: dict[str, list[dict[str, float]]] = {}
     for i in folds:
@@ -130,9 +145,8 @@ def main() -> None:
         fixed = JointProMP(robots, observation_noise=1e-3, weight_ridge=1e-4).fit(rest)
         rows.setdefault("ProMP, fixed noise 1e-3 and ridge 1e-4", []).append(score(fixed, rest, left_out))
         rows.setdefault(MEAN, []).append(score(MeanDemonstration(rest, robots), rest, left_out))
-        if head is not None:
-            fitted = Transferring(head.fit(rest, robots))
-            rows.setdefault("linear-Gaussian head", []).append(score(fitted, rest, left_out))
+        fitted = Transferring(LinearGaussianHead.fit(rest, robots))
+        rows.setdefault("linear-Gaussian head", []).append(score(fitted, rest, left_out))
         gp = GaussianProcessTransfer.from_demonstrations(rest, robots)
         rows.setdefault("GP (linear + RBF)", []).append(score(gp, rest, left_out))
         rows.setdefault("ridge (LOO lambda)", []).append(score(RidgeRegression(rest, robots), rest, left_out))
@@ -141,19 +155,21 @@ def main() -> None:
         for name in regimes:
             for seed in seeds:
                 t0 = time.perf_counter()
-                model = train(rest, robots, regime(name, seed, validation), progress=False).model
+                if name == AUTO:
+                    model, label, chose = auto_model(rest, robots, seed, args.search_budget)
+                else:
+                    model = train(rest, robots, regime(name, seed, validation), progress=False).model
+                    label, chose = f"blend, preset {name}, seed {seed}", ""
                 errors = score(model, rest, left_out)
-                rows.setdefault(f"blend, preset {name}, seed {seed}", []).append(errors)
+                rows.setdefault(label, []).append(errors)
                 figures = ", ".join(f"{k} {v:.5f}" for k, v in errors.items())
                 print(
-                    f"fold {i + 1}/{len(tasks)} ({left_out.task}) {name} seed {seed}: {figures} "
+                    f"fold {i + 1}/{len(tasks)} ({left_out.task}) {name} seed {seed}: {figures}{chose} "
                     f"({time.perf_counter() - t0:.0f} s)",
                     flush=True,
                 )
     targets = list(rows[PROMP][0])
     print(f"\n{args.data}: {len(folds)} of {len(tasks)} folds, mean squared transfer error on the task left out")
-    if head is None:
-        print(f"linear-Gaussian head: {head_missing}")
     print(
         "| predictor | "
         + " | ".join(

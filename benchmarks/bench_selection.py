@@ -54,11 +54,12 @@ from corr_transfer.data.worlds import WORLDS, World, world
 from corr_transfer.model.baselines import MeanDemonstration, NearestDemonstration, RidgeRegression
 from corr_transfer.model.config import SearchConfig, TrainConfig
 from corr_transfer.model.gp_regression import GaussianProcessTransfer
+from corr_transfer.model.linear_gaussian import LinearGaussianHead
 from corr_transfer.model.presets import load_preset, scaled_to
 from corr_transfer.model.training import train
 from corr_transfer.robots import RobotSet
 
-from bench_common import Transferring, head_class
+from bench_common import Transferring
 
 BENCH_SEED = 271828  # this benchmark's own stream: not 0, not the demo's TEST_TASK_SEED
 WORLDS_PER_FAMILY = 3  # fresh worlds of each generated family
@@ -174,17 +175,14 @@ class Coverage:
 
 
 def run_head(bench: Bench) -> Row:
-    head, why = head_class()
-    if head is None:
-        return Row(CLOSED_FORM[1], note=why)
     fitted: list = []
 
     def fit(demos: list[Demonstration], robots: RobotSet) -> Transferring:
-        fitted.append(head.fit(demos, robots))
+        fitted.append(LinearGaussianHead.fit(demos, robots))
         return Transferring(fitted[-1])
 
     row = timed(CLOSED_FORM[1], bench, fit)
-    chosen = getattr(fitted[0], "selection", {}).get("chosen", {})
+    chosen = fitted[0].selection.get("chosen", {})
     row.note = ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in chosen.items())
     return row
 
