@@ -178,3 +178,16 @@ def reset(client) -> None:
     assert r.success, r.message
     for topic in list(client.messages):
         client.clear(topic)
+
+
+def lifecycle(client, node_name, transition=None):
+    """The node's lifecycle state label after `transition` (a lifecycle_msgs Transition id), via its services."""
+    from lifecycle_msgs.srv import ChangeState, GetState
+
+    if transition is not None:
+        request = ChangeState.Request()
+        request.transition.id = transition
+        result = client.call(ChangeState, f"/{node_name}/change_state", request)
+        if not result.success:
+            return "failed"
+    return client.call(GetState, f"/{node_name}/get_state").current_state.label

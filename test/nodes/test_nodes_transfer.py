@@ -25,7 +25,16 @@ from ros_helpers import (
     ros_args,
     write_params,
 )
-from transfer_fixtures import NODE, SOURCE, demo_states, loose_robot_set, publish_demo, reset, wait_until_held
+from transfer_fixtures import (
+    NODE,
+    SOURCE,
+    demo_states,
+    lifecycle,
+    loose_robot_set,
+    publish_demo,
+    reset,
+    wait_until_held,
+)
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -305,19 +314,6 @@ def synthetic_robots_file(path, **extra):
     return path
 
 
-def lifecycle(client, node_name, transition=None):
-    """The node's lifecycle state label after `transition` (a lifecycle_msgs Transition id), via its services."""
-    from lifecycle_msgs.srv import ChangeState, GetState
-
-    if transition is not None:
-        request = ChangeState.Request()
-        request.transition.id = transition
-        result = client.call(ChangeState, f"/{node_name}/change_state", request)
-        if not result.success:
-            return "failed"
-    return client.call(GetState, f"/{node_name}/get_state").current_state.label
-
-
 def test_lifecycle_transitions_through_the_lifecycle_services(client, io, models, tmp_path):
     """autostart false: the node waits unconfigured; configure, activate, deactivate, cleanup driven from
     this process through lifecycle_msgs/srv/ChangeState and GetState. Here also: controller_interface
@@ -581,6 +577,7 @@ def test_diagnostics(client, io, node):
     stamps, states = demo_states(7)
     publish_demo(client, io, stamps, states)
     assert client.trigger(f"/{NODE}/condition").success
+    client.clear("/diagnostics")  # what was published before this condition (an earlier test's refusal) is gone
 
     def ours(msg):
         return any(s.name.startswith(f"{NODE}: ") for s in msg.status)

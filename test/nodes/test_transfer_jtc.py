@@ -6,7 +6,7 @@ and that reference is arm3's joint state (published at 50 Hz). Replayed at 100 H
 reference must never move by more than the arm's velocity limit allows in one tick, nor change its
 velocity abruptly, through: a first publication with the arm away from the generated start, the hold
 ~/reset sends, 20 Hz online republication while the source streams, the final offline ~/condition,
-and the last hold. Also here: a joint-state topic
+and deactivate's hold. Also here: a joint-state topic
 nothing publishes is refused with the reason, a shared /joint_states is read by joint name, and a
 controller topic nothing subscribes to is a failure with the reason, WARN in /diagnostics.
 """
@@ -25,7 +25,7 @@ from corr_transfer.data import synthetic
 from corr_transfer.data.jtc import ActiveTrajectory, from_joint_trajectory, hold
 
 from ros_helpers import joint_state
-from transfer_fixtures import NODE, demo_states, publish_demo, reset
+from transfer_fixtures import NODE, demo_states, lifecycle, publish_demo, reset
 
 JOINTS = ["j1", "j2", "j3"]
 VELOCITY_LIMIT = 2.0  # rad/s, every arm3 joint (the robot set below)
@@ -155,7 +155,10 @@ def test_the_reference_never_steps(client, io, node, arm3):
     """The JTC's reference moves within the velocity limit per tick and never kinks through: a first
     ~/condition with the arm 0.3 rad from the demonstrated start on every joint; ~/reset's hold; online
     republication at up to 20 Hz as the source streams in real time (its first publication from where
-    the hold left the arm); the final ~/condition; ~/reset's hold again, after which it is still."""
+    the hold left the arm); the final ~/condition; deactivate's hold, after which the arm is still (also
+    through the activation that follows it)."""
+    from lifecycle_msgs.msg import Transition
+
     controller, _, _ = arm3
     start = synthetic.demonstrate(synthetic.tasks(1, seed=42)[0]).trajectories["arm3"].states[0]
     reset(client)
@@ -195,13 +198,15 @@ def test_the_reference_never_steps(client, io, node, arm3):
     assert r.success and "spliced onto its last trajectory" in r.message, r.message
     marks["final condition"] = controller.wait(online + 1)[-1][0]
     time.sleep(0.5)
-    r = client.trigger(f"/{NODE}/reset")
-    assert r.success and "arm3 held on /arm3/joint_trajectory" in r.message, r.message
-    received = controller.wait(online + 2)
-    marks["the last hold"] = received[-1][0]
+    assert lifecycle(client, NODE, Transition.TRANSITION_DEACTIVATE) == "inactive"
+    try:
+        received = controller.wait(online + 2)
+    finally:
+        assert lifecycle(client, NODE, Transition.TRANSITION_ACTIVATE) == "active"
+    marks["deactivate's hold"] = received[-1][0]
     stop = received[-1][1]
     assert len(stop.points) == 1 and list(stop.points[0].velocities) == [0.0] * 3
-    end = marks["the last hold"] + 1.0  # the hold is reached 0.2 s after it arrives: then nothing moves
+    end = marks["deactivate's hold"] + 1.0  # the hold is reached 0.2 s after it arrives: then nothing moves
 
     ticks, reference = controller.reference(end)
     assert np.allclose(reference[0], start + 0.3)  # the arm starts where it is, away from the start
@@ -213,8 +218,8 @@ def test_the_reference_never_steps(client, io, node, arm3):
     for what, (step, kink) in bounds.items():
         assert step <= STEP_BOUND and kink <= KINK_BOUND, (what, step, kink)
     assert online - before >= 20, online - before  # republished while the source streamed (4 s, up to 20 Hz)
-    still = reference[ticks > marks["the last hold"] + 0.25]
-    assert np.abs(still - still[0]).max() < 1e-12  # held still after the reset
+    still = reference[ticks > marks["deactivate's hold"] + 0.25]
+    assert np.abs(still - still[0]).max() < 1e-12  # held still after deactivate (and the activation after it)
 
 
 def test_a_joint_state_topic_nothing_publishes_is_refused_with_the_reason(client, io, node, arm3, tmp_path):
