@@ -251,11 +251,14 @@ def run_auto(bench: Bench, budget: float, seed: int, steps: int | None, method: 
     record = record if isinstance(record, dict) else {}
     trials, winner = record.get("trials"), record.get("winner")
     preset = winner.get("preset") if isinstance(winner, dict) else None
+    chosen = record.get("choice", {}).get("chosen", "")
+    network = winner and chosen not in ("head", "gp")  # a closed-form choice is no trial's
     row.note = ", ".join(
         part
         for part in (
             f"{len(trials)} trials" if isinstance(trials, list) else "",
-            f"won by the preset {preset}" if preset else "won by a sampled trial" if winner else "",
+            f"chose {chosen}" if chosen else "",
+            (f"won by the preset {preset}" if preset else "won by a sampled trial") if network else "",
             f"steps fixed at {steps}" if steps is not None else "",
             f"kept step {result.summary.get('kept_step')}",
         )

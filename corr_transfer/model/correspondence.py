@@ -255,8 +255,9 @@ class CorrespondenceModel:
             ]
         except HeadError as exc:
             raise ConditioningError(str(exc)) from None
-        if self.head_role != "residual":
-            return [dict(h) for h in heads]
+        if self.head_role != "residual":  # the head's std times the calibration the search chose (1 if none)
+            scale = {n: self.normalizers[self.robots.index(n)].std_scale for n in names}
+            return [{n: (m, s * scale[n]) for n, (m, s) in h.items()} for h in heads]
         residual = self._decode_normalized(self.latents(conditions, weights), phases, names, knots)
         out: list[dict[str, tuple[np.ndarray, np.ndarray]]] = []
         for b, head in enumerate(heads):

@@ -315,15 +315,7 @@ def search_settings(
         trial.set_user_attr("fold_scores", [min(c.error.values()) for c in curves])
         trial.set_user_attr("best_step", best_step)
         trial.set_user_attr("step_scores", {str(k): v for k, v in mean.items()})  # JSON keys: strings
-        # The std calibration at that step: each robot's factor, the geometric mean over the folds.
-        trial.set_user_attr(
-            "std_scale",
-            {
-                n: float(np.exp(np.mean([np.log(max(c.std_scale[best_step][n], 1e-12)) for c in curves])))
-                for n in names
-                if all(n in c.std_scale.get(best_step, {}) for c in curves)
-            },
-        )
+        trial.set_user_attr("std_scale", folds_std_scale(curves, best_step, names))
         trial.set_user_attr("seconds", round(time.monotonic() - began, 1))
         best = _best_value(study)
         if on_trial is not None:
@@ -479,11 +471,14 @@ def search_settings(
         "cancelled": stop["asked"],
         "trials": [_trial_record(t) for t in study.trials if t.state.is_finished()],
     }
-    std_scale = (
-        {n: float(np.clip(v, *STD_SCALE_RANGE)) for n, v in winner.user_attrs.get("std_scale", {}).items()}
-        if config.calibrate_std and winner is not None and chosen_kind not in CLOSED_FORM
-        else {}
-    )
+    # The chosen model's std scaled as its folds' held-out demonstrations ask. A closed-form head is also
+    # calibrated inside (its own leave-one-out); this corrects what that misses, e.g. a GP's std on tasks
+    # outside the training tasks.
+    if chosen_kind in CLOSED_FORM:
+        folds_scale = candidates[chosen_kind].get("std_scale", {})
+    else:
+        folds_scale = winner.user_attrs.get("std_scale", {}) if winner is not None else {}
+    std_scale = {n: float(np.clip(v, *STD_SCALE_RANGE)) for n, v in folds_scale.items()} if config.calibrate_std else {}
     return SearchOutcome(config, stop_at, record=record, std_scale=std_scale)
 
 
@@ -534,7 +529,18 @@ def _closed_form_scores(
     return {
         "score": float(np.mean(fold_scores)),
         "fold_scores": fold_scores,
+        "std_scale": folds_std_scale(curves, 0, robots.names),
         "seconds": round(time.monotonic() - began, 1),
+    }
+
+
+def folds_std_scale(curves: list[FoldCurve], step: int, names: list[str]) -> dict[str, float]:
+    """The std calibration the folds' held-out demonstrations ask for at `step`: each robot's factor
+    (evaluation.held_out_scores), the geometric mean over the folds."""
+    return {
+        n: float(np.exp(np.mean([np.log(max(c.std_scale[step][n], 1e-12)) for c in curves])))
+        for n in names
+        if all(n in c.std_scale.get(step, {}) for c in curves)
     }
 
 
