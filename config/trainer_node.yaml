@@ -7,6 +7,7 @@ trainer_node:
     dataset: demonstrations   # folder of MCAP bags (as recorder_node writes them)
     output: model.safetensors
     recipe: auto              # auto (cross-validated search) | a preset of config/train/ | a YAML file
+    predictor: network        # network | head | gp | head+network (auto chooses among them)
     method: blend
     steps: 2000
     seed: 0

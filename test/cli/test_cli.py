@@ -453,7 +453,7 @@ def test_transfer_checks_joint_limits(limited_model, source_bag, tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "arm3: refused: j1 by up to" in proc.stderr
     topics = {m.channel.topic for m in read_ros2_messages(str(next((tmp_path / "refused").glob("*.mcap"))))}
-    assert topics == {"/base/plan"}
+    assert topics == {"/base/plan", "/transfer_node/base/std"}  # a refused robot gets neither command nor std
 
 
 @pytest.fixture(scope="module")
@@ -491,7 +491,7 @@ def test_transfer_from_two_sources_writes_the_remaining_robot(trained_model, two
         assert proc.returncode == 0, proc.stderr
         assert "conditioned on 4 of 201 'arm2' and 4 of 161 'base' messages (latents blended by " + says in proc.stdout
         by_topic = {m.channel.topic: m.ros_msg for m in read_ros2_messages(str(next(out.glob("*.mcap"))))}
-        assert sorted(by_topic) == ["/arm3/joint_trajectory"]  # the sources get nothing
+        assert sorted(by_topic) == ["/arm3/joint_trajectory", "/transfer_node/arm3/std"]  # the sources get nothing
         expected = model.predict(observed, np.linspace(0, 1, 100), weights=blend, robots=["arm3"])["arm3"][0]
         _, values = command_to_arrays(model.robots["arm3"], by_topic["/arm3/joint_trajectory"])
         np.testing.assert_allclose(values, expected, atol=1e-5)

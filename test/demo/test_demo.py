@@ -7,6 +7,7 @@ import shlex
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,7 +15,7 @@ from safetensors.numpy import load_file
 
 from corr_transfer.model.checkpoint import read_metadata
 
-DOCS = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "docs")
+DOCS = Path(__file__).resolve().parents[2] / "docs"
 EXE = shutil.which("corr-transfer", path=os.path.dirname(sys.executable)) or "corr-transfer"
 
 
