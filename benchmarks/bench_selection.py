@@ -6,9 +6,9 @@ the demo's seeds) and on the external ACNMP experiment-4 data, each predictor is
 training demonstrations only and measured once on test tasks no setting was chosen on (issue 27).
 One world's figures move by up to 3x with its draw, so the goals are read on every world:
 
-- `auto`: corr_transfer.model.search.search_and_train (settings chosen by cross-validation on the
-  training demonstrations), when that module exists;
-- the linear-Gaussian head (corr_transfer/model/linear_gaussian.py, when present) and the GP
+- `auto`: corr_transfer.model.search.search_and_train (settings and predictor chosen by
+  cross-validation on the training demonstrations);
+- the linear-Gaussian head (corr_transfer/model/linear_gaussian.py) and the GP
   (corr_transfer/model/gp_regression.py), both with hyperparameters by leave-one-out;
 - each preset under config/train/ (paper, defaults, experiment_a, _b, _c), at its own steps
   unless --steps / --steps-scale / --quick say otherwise (presets.scaled_to);
@@ -36,7 +36,6 @@ import pinned  # noqa: F401  (first: the CPU kernels are pinned before numpy and
 
 # isort: split
 import argparse
-import inspect
 import time
 import traceback
 from collections.abc import Callable
@@ -56,6 +55,7 @@ from corr_transfer.model.config import SearchConfig, TrainConfig
 from corr_transfer.model.gp_regression import GaussianProcessTransfer
 from corr_transfer.model.linear_gaussian import LinearGaussianHead
 from corr_transfer.model.presets import load_preset, scaled_to
+from corr_transfer.model.search import search_and_train
 from corr_transfer.model.training import train
 from corr_transfer.robots import RobotSet
 
@@ -208,40 +208,17 @@ def preset_config(name: str, seed: int, steps: int | None, scale: float | None) 
     return settings.build(TrainConfig, values, overrides)
 
 
-def search_function() -> tuple[Callable | None, str]:
-    """search_and_train if corr_transfer.model.search provides it, else None and why not."""
-    try:
-        from corr_transfer.model import search
-    except ModuleNotFoundError as exc:
-        if exc.name == "corr_transfer.model.search":
-            return None, "n/a (no search module)"
-        return None, f"n/a (search module failed to import: {exc})"
-    except Exception as exc:  # a module half written by someone else: say so, run the rest
-        return None, f"n/a (search module failed to import: {type(exc).__name__}: {exc})"
-    found = getattr(search, "search_and_train", None)
-    return (found, "") if callable(found) else (None, "n/a (no search_and_train in the search module)")
-
-
 def run_auto(bench: Bench, budget: float, seed: int, steps: int | None, method: str = "blend") -> Row:
     """search_and_train within `budget` seconds of search (plus the refit) for `method`; `steps`, when given,
     is fixed (not searched), as a user's --steps would be, so that a short run's trials are short too."""
     label = "auto" if method == "blend" else f"auto, {method}"
-    found, why = search_function()
-    if found is None:
-        return Row(label, note=why)
-    values = {"search_budget": budget}
-    if "seed" in SearchConfig.model_fields:
-        values["seed"] = seed
-    search = settings.build(SearchConfig, values)
+    search = settings.build(SearchConfig, {"search_budget": budget})
     fixed = {"seed": seed, "method": method}
     if steps is not None:
         fixed.update(steps=steps, eval_every=max(10, steps // 30))
-    kwargs = {"fixed": fixed, "progress": False, "data_digest": ""}
-    accepted = inspect.signature(found).parameters
-    kwargs = {k: v for k, v in kwargs.items() if k in accepted}
     t0 = time.perf_counter()
     try:
-        result = found(bench.train, bench.robots, search, **kwargs)
+        result = search_and_train(bench.train, bench.robots, search, fixed, progress=False)
     except Exception as exc:
         traceback.print_exc()
         return Row(label, note=f"failed: {type(exc).__name__}: {exc}")
