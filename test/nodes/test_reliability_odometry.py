@@ -12,7 +12,18 @@ import time
 
 import pytest
 
-from ros_helpers import NodeProcess, RosClient, odometry, pick_domain_id, train_synthetic_model, write_params
+from corr_transfer.data import synthetic
+
+from ros_helpers import (
+    NodeProcess,
+    RosClient,
+    joint_state,
+    odometry,
+    pick_domain_id,
+    train_synthetic_model,
+    write_params,
+)
+from transfer_fixtures import loose_robot_set
 
 NODE = "odom_transfer_node"
 BAD = {
@@ -32,11 +43,16 @@ def client():
 
 def test_a_flood_of_bad_quaternions_gives_no_observation(tmp_path, client):
     from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import JointState
+    from trajectory_msgs.msg import JointTrajectory
 
-    from corr_transfer.nodes.common import SENSOR
+    from corr_transfer.nodes.common import RELIABLE, SENSOR
 
     model = train_synthetic_model(tmp_path / "model.safetensors")
-    params = write_params(tmp_path / "params.yaml", NODE, {"model": str(model), "source": "base", "points": 20})
+    robots = loose_robot_set(tmp_path / "robots.yaml")  # the tiny model's starts are far from the arms'
+    params = write_params(
+        tmp_path / "params.yaml", NODE, {"model": str(model), "source": "base", "points": 20, "robots": str(robots)}
+    )
     proc = NodeProcess.module("transfer_node", tmp_path / "node.log", params_file=params, name=NODE)
     try:
         assert proc.wait_for_log("ready", 60), proc.log()
@@ -72,8 +88,22 @@ def test_a_flood_of_bad_quaternions_gives_no_observation(tmp_path, client):
         for i in range(30):
             pub.publish(odometry(0.01 * i, 0.0, 0.01 * i, t0 + 2.0 + 0.05 * i))
             time.sleep(0.005)
-        time.sleep(0.5)
+        # The targets say where they are (require_current_state), fresh (max_state_age 1 s), and something
+        # takes their trajectories (a topic nothing subscribes to is a failure).
+        for name in ("arm2", "arm3"):
+            client.subscribe(f"/{name}/joint_trajectory", JointTrajectory, RELIABLE)
+            client.wait_for_publishers(f"/{name}/joint_trajectory")  # discovered, both ways
+        start = synthetic.demonstrate(synthetic.tasks(1, seed=42)[0]).trajectories
+        arms = {"arm2": ["shoulder", "elbow"], "arm3": ["j1", "j2", "j3"]}
+        states = {name: client.publisher(f"/{name}/joint_states", JointState, SENSOR) for name in arms}
+        for pub_state in states.values():
+            client.wait_for_subscribers(pub_state)
+        for _ in range(5):
+            for name, joints in arms.items():
+                states[name].publish(joint_state(joints, start[name].states[0], time.time()))
+            time.sleep(0.1)
         r = client.trigger(f"/{NODE}/condition")
         assert r.success, r.message
+        assert "conditioned on 30 of 30 observation(s) of 'base'" in r.message, r.message
     finally:
         assert proc.stop() == 0, proc.log()
