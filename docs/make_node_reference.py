@@ -403,10 +403,20 @@ def parameters_table(record: NodeRecord) -> list[str]:
     return lines
 
 
+def type_text(entity: Entity) -> str:
+    """The entity's type as the docs give it: the bridge's controller state is whichever of two types the
+    environment has (control_msgs importable or not), so the page names both, whatever this process has."""
+    from corr_transfer.nodes.bridge_node import CONTROL_MSGS_STATE, FALLBACK_STATE
+
+    if entity.type in (CONTROL_MSGS_STATE, FALLBACK_STATE) and entity.name.endswith("/controller_state"):
+        return f"`{CONTROL_MSGS_STATE}` (without control_msgs: `{FALLBACK_STATE}`)"
+    return f"`{entity.type}`"
+
+
 def entities_table(record: NodeRecord) -> list[str]:
     lines = ["| kind | name | type | QoS |", "|---|---|---|---|"]
     for e in record.entities:
-        lines.append(f"| {e.kind} | `{e.name}` | `{e.type}` | {e.qos} |")
+        lines.append(f"| {e.kind} | `{e.name}` | {type_text(e)} | {e.qos} |")
     return lines
 
 
