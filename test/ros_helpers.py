@@ -424,3 +424,11 @@ def wait_bridge_event(client: RosClient, event: str, since: int, timeout: float 
                 return record
         time.sleep(0.02)
     raise TimeoutError(f"no bridge event '{event}' {fields or ''} within {timeout} s")
+
+
+def published_type(log: str) -> str:
+    """The controller_state type a bridge_node's log says it publishes (its environment decides, not the test
+    process's: whether control_msgs is importable there)."""
+    import re
+
+    return re.search(r"publishing (\w+/msg/\w+)", log).group(1)

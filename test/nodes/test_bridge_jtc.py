@@ -14,7 +14,6 @@ test_a_stale_start_far_away_steps_the_reference_as_on_a_real_jtc shows such a ju
 
 from __future__ import annotations
 
-import re
 import signal
 
 import numpy as np
@@ -23,7 +22,7 @@ import pytest
 from corr_transfer.data.states import split_seconds, stamp_seconds
 from corr_transfer.nodes.common import RELIABLE
 
-from ros_helpers import REPO, NodeProcess, RosClient, pick_domain_id, write_params
+from ros_helpers import REPO, NodeProcess, RosClient, pick_domain_id, published_type, write_params
 
 ARM = "grasp_arm"
 STATE_TOPIC = f"/bridge_node/{ARM}/controller_state"
@@ -40,11 +39,6 @@ def velocity_limit() -> float:
 VELOCITY_LIMIT = velocity_limit()  # rad/s
 TICK = 1.0 / CONTROLLER_RATE
 BOUND = VELOCITY_LIMIT * TICK  # rad per control tick
-
-
-def published_type(log: str) -> str:
-    """The controller_state type the bridge says it publishes (its environment decides, not this process's)."""
-    return re.search(r"publishing (\w+/msg/\w+)", log).group(1)
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,6 @@ were when a sibling started (JTC holds at activation); the arm's whole-robot top
 
 from __future__ import annotations
 
-import re
 import signal
 
 import numpy as np
@@ -17,15 +16,10 @@ import pytest
 from corr_transfer.data.states import split_seconds, stamp_seconds
 from corr_transfer.nodes.common import RELIABLE
 
-from ros_helpers import NodeProcess, RosClient, pick_domain_id, write_params
+from ros_helpers import NodeProcess, RosClient, pick_domain_id, published_type, write_params
 
 ARM = "grasp_arm"
 ARM_CONTROLLER, GRIPPER_CONTROLLER = f"/{ARM}/arm_controller", f"/{ARM}/gripper_controller"
-
-
-def published_type(log: str) -> str:
-    """The controller_state type the bridge says it publishes (its environment decides, not this process's)."""
-    return re.search(r"publishing (\w+/msg/\w+)", log).group(1)
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,6 @@ held at the trajectory's last point, and the arm stands there.
 
 from __future__ import annotations
 
-import re
 import signal
 
 import numpy as np
@@ -26,6 +25,7 @@ from ros_helpers import (
     RosClient,
     bridge_events,
     pick_domain_id,
+    published_type,
     train_experiment_model,
     wait_bridge_event,
     write_params,
@@ -33,11 +33,6 @@ from ros_helpers import (
 
 SOURCE, TARGET = "base", "grasp_arm"
 SIM = {"use_sim_time": True}
-
-
-def published_type(log: str) -> str:
-    """The controller_state type the bridge says it publishes (its environment decides, not this process's)."""
-    return re.search(r"publishing (\w+/msg/\w+)", log).group(1)
 
 
 @pytest.fixture(scope="module")
