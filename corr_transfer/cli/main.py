@@ -2,6 +2,10 @@
 
 Over 400 lines because it holds one argparse parser for all subcommands; each subcommand's work is in
 the core, called from a short handler here.
+
+Torch and the bag readers load inside the handlers, after the arguments and files are checked: a typo or
+a missing file is answered in a fraction of a second, not after torch's import (test_cli checks that
+these checks import neither).
 """
 
 from __future__ import annotations
@@ -14,49 +18,21 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from corr_transfer import settings
-from corr_transfer.data.bag_writer import STD_NODE, std_topic
-from corr_transfer.data.bags import BagError
 from corr_transfer.data.conditioning import nearest_indices, parse_names, parse_phases, parse_weights
-from corr_transfer.data.dataset import DatasetError, dataset_digest, read_dataset, read_robot
-from corr_transfer.data.demonstration import DemonstrationError
-from corr_transfer.data.limits import POLICIES, check_trajectories
-from corr_transfer.data.trajectory import write_commands_bag
-from corr_transfer.model.checkpoint import (
-    ModelFileError,
-    TrainingCheckpointError,
-    read_metadata,
-    remove_stale_temporaries,
-    remove_training_state,
-    save_model,
-    training_checkpoint_path,
-)
+from corr_transfer.data.limits import POLICIES
+from corr_transfer.model.choices import DEVICES
 from corr_transfer.model.config import SearchConfig, TrainConfig
-from corr_transfer.model.correspondence import ConditioningError, blend_text, check_weights, generate_from
-from corr_transfer.model.device import DEVICES, DeviceError, resolve_device
-from corr_transfer.model.ensemble import load_models
+from corr_transfer.model.model_file import read_metadata
 from corr_transfer.model.presets import load_preset
-from corr_transfer.model.search import search_and_train
-from corr_transfer.model.training import CheckpointMismatch, constant_dimensions_note, resume_point, train
-from corr_transfer.robots import RobotSetError, load_robot_set
+from corr_transfer.robots import load_robot_set
 
 COMMAND_GROUP = "corr_transfer.commands"
-# Errors a user can cause; they get one line and exit status 2, never a traceback.
-USER_ERRORS = (
-    settings.SettingsError,
-    DeviceError,
-    RobotSetError,
-    DatasetError,
-    BagError,
-    DemonstrationError,
-    ModelFileError,
-    ConditioningError,
-    FileNotFoundError,
-    FileExistsError,
-    ValueError,
-)
+# Errors a user can cause; they get one line and exit status 2, never a traceback. Every such error of
+# the core subclasses ValueError (SettingsError, DeviceError, RobotSetError, DatasetError, BagError,
+# DemonstrationError, ModelFileError, ConditioningError, ...), so naming it imports none of their modules.
+USER_ERRORS = (ValueError, FileNotFoundError, FileExistsError)
 
 
 class CliError(Exception):
@@ -83,20 +59,35 @@ def resolve_settings(args: argparse.Namespace) -> tuple[dict, TrainConfig | None
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from corr_transfer.plots import plot_training
-
-    if args.threads is not None:
-        if args.threads < 1:
-            raise CliError(f"--threads must be at least 1, got {args.threads}")
-        torch.set_num_threads(args.threads)
+    if args.threads is not None and args.threads < 1:
+        raise CliError(f"--threads must be at least 1, got {args.threads}")
     fixed, config, search = resolve_settings(args)
-    resolve_device((config or settings.build(TrainConfig, fixed)).device)  # before any data is read
+    resolved = config or settings.build(TrainConfig, fixed)
     robots = load_robot_set(args.robots)
-    demos = read_dataset(args.data_dir, robots)
     out = Path(args.out)
     if out.is_dir():
         raise CliError(f"--out {out} is a folder; give a model file path (e.g. model.safetensors)")
-    method = (config or settings.build(TrainConfig, fixed)).method
+    from corr_transfer.data.dataset import dataset_digest, read_dataset
+
+    demos = read_dataset(args.data_dir, robots)  # its errors too come before torch's import
+    import torch
+
+    from corr_transfer.model.checkpoint import (
+        TrainingCheckpointError,
+        remove_stale_temporaries,
+        remove_training_state,
+        save_model,
+        training_checkpoint_path,
+    )
+    from corr_transfer.model.device import resolve_device
+    from corr_transfer.model.search import search_and_train
+    from corr_transfer.model.training import CheckpointMismatch, constant_dimensions_note, resume_point, train
+    from corr_transfer.plots import plot_training
+
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    resolve_device(resolved.device)
+    method = resolved.method
     how = (
         f"recipe {args.recipe}"
         if config
@@ -245,20 +236,30 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 
 def cmd_transfer(args: argparse.Namespace) -> int:
     expected = load_robot_set(args.robots) if args.robots else None
-    model = load_models(args.model, expected, device=args.device)
+    names = [r["name"] for r in read_metadata(args.model[0])["robots"]["robots"]]
+    for path in args.model[1:]:
+        read_metadata(path)  # missing or foreign files are refused here, before torch loads
     sources = parse_names(args.source)
     for name in sources:
-        if name not in model.robots:
-            raise CliError(f"unknown source robot '{name}' (model has {', '.join(model.robots.names)})")
-    if len(sources) == len(model.robots.names):
+        if name not in names:
+            raise CliError(f"unknown source robot '{name}' (model has {', '.join(names)})")
+    if len(sources) == len(names):
         raise CliError(f"--source names every robot of the model ({', '.join(sources)}): none is left to generate")
     weights = parse_weights(args.weights)
-    if weights is not None:
-        check_weights(weights, sources, "--weights")
     bag = Path(args.bag)
     if not (bag / "metadata.yaml").is_file():
         raise CliError(f"--bag {bag}: not a rosbag2 bag folder (no metadata.yaml)")
     wanted = parse_phases(args.times)
+    from corr_transfer.data.bag_writer import STD_NODE, std_topic
+    from corr_transfer.data.dataset import DatasetError, read_robot
+    from corr_transfer.data.limits import check_trajectories
+    from corr_transfer.data.trajectory import write_commands_bag
+    from corr_transfer.model.correspondence import blend_text, check_weights, generate_from
+    from corr_transfer.model.ensemble import load_models
+
+    if weights is not None:
+        check_weights(weights, sources, "--weights")
+    model = load_models(args.model, expected, device=args.device)
     recordings, observations = {}, {}
     for name in sources:  # each source's phase runs from its own first to its last message
         try:
@@ -296,14 +297,16 @@ def cmd_transfer(args: argparse.Namespace) -> int:
 
 
 def cmd_extend(args: argparse.Namespace) -> int:
-    from corr_transfer.model.checkpoint import load_model
-    from corr_transfer.model.extend import extend_config, extend_model
-
     out = Path(args.out)
     if out.exists() and not args.force:
         raise CliError(f"--out {out} exists (give --force to overwrite it)")
-    model = load_model(args.model)
+    read_metadata(args.model)  # a missing or foreign file is refused before torch loads
     paired = load_robot_set(args.robots)
+    from corr_transfer.data.dataset import read_dataset
+    from corr_transfer.model.checkpoint import load_model, save_model
+    from corr_transfer.model.extend import extend_config, extend_model
+
+    model = load_model(args.model)
     changes = {k: v for k, v in (("steps", args.steps), ("seed", args.seed)) if v is not None}
     config = extend_config(model, changes, {"device": args.device})
     demos = read_dataset(args.bags, paired)

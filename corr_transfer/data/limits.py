@@ -16,11 +16,14 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from corr_transfer.data.trajectory import GeneratedTrajectory
 from corr_transfer.robots import Robot, RobotSet
+
+if TYPE_CHECKING:  # the CLI names POLICIES in its flags without loading the bag writers behind trajectory.py
+    from corr_transfer.data.trajectory import GeneratedTrajectory
 
 POLICIES = ("clip", "refuse")
 

@@ -20,21 +20,12 @@ from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 
 from corr_transfer.model.correspondence import CorrespondenceModel
+from corr_transfer.model.errors import ModelFileError, TrainingCheckpointError
 from corr_transfer.model.heads import ROLES, head_from_record, head_record
+from corr_transfer.model.model_file import FORMAT, FORMAT_WITH_HEAD, META_KEY, read_metadata
 from corr_transfer.model.network import CorrespondenceNetwork
 from corr_transfer.model.normalization import Normalizer
 from corr_transfer.robots import RobotSet, RobotSetError, robot_set_from_dict
-
-FORMAT = "corr_transfer.model/1"
-# A model with a closed-form head (model/heads.py): a reader of format 1 refuses it by its format, rather than
-# decoding its network alone, which was trained on the head's residual or not at all.
-FORMAT_WITH_HEAD = "corr_transfer.model/2"
-FORMATS = (FORMAT, FORMAT_WITH_HEAD)
-_META_KEY = "corr_transfer"
-
-
-class ModelFileError(ValueError):
-    """A model file is missing, damaged, not a model, or for another robot set."""
 
 
 def save_model(model: CorrespondenceModel, path: str | Path) -> Path:
@@ -76,7 +67,7 @@ def save_model(model: CorrespondenceModel, path: str | Path) -> Path:
 def _write_atomically(tensors: dict[str, torch.Tensor], meta: dict, tmp: Path, path: Path) -> None:
     """Write to `tmp`, flush it to disk, rename it over `path`: readers see old or new, never half."""
     try:
-        save_file(tensors, str(tmp), metadata={_META_KEY: json.dumps(meta)})
+        save_file(tensors, str(tmp), metadata={META_KEY: json.dumps(meta)})
         with open(tmp, "rb") as f:
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -116,29 +107,6 @@ def remove_stale_temporaries(path: str | Path, older_than: float = 60.0) -> list
 def _layer_sizes(seq: torch.nn.Sequential) -> list[int]:
     linears = [m for m in seq if isinstance(m, torch.nn.Linear)]
     return [linears[0].in_features] + [m.out_features for m in linears]
-
-
-def read_metadata(path: str | Path) -> dict:
-    """The metadata record of a model file (no tensors loaded)."""
-    path = Path(path)
-    if not path.is_file():
-        raise ModelFileError(f"model file not found: {path}")
-    try:
-        with safe_open(str(path), framework="pt") as f:
-            raw = (f.metadata() or {}).get(_META_KEY)
-    except (SafetensorError, OSError, ValueError) as exc:
-        raise ModelFileError(f"{path}: not a readable model file (truncated or another format): {exc}") from None
-    if raw is None:
-        raise ModelFileError(f"{path}: a safetensors file, but not a corr_transfer model (no metadata)")
-    try:
-        meta = json.loads(raw)
-    except json.JSONDecodeError as exc:
-        raise ModelFileError(f"{path}: damaged model metadata: {exc}") from None
-    if meta.get("format") not in FORMATS:
-        raise ModelFileError(
-            f"{path}: model format {meta.get('format')!r}, this version reads {' and '.join(map(repr, FORMATS))}"
-        )
-    return meta
 
 
 def load_model(path: str | Path, expected_robots: RobotSet | None = None) -> CorrespondenceModel:
@@ -224,10 +192,6 @@ def load_model(path: str | Path, expected_robots: RobotSet | None = None) -> Cor
 TRAINING_FORMAT = "corr_transfer.training/1"
 
 
-class TrainingCheckpointError(ValueError):
-    """A training checkpoint is damaged, not a checkpoint, or of another format version."""
-
-
 def training_checkpoint_path(output: str | Path) -> Path:
     """Where training into `output` keeps its checkpoint: `<output>.training`, beside the model.
 
@@ -257,7 +221,7 @@ def read_training_metadata(path: str | Path) -> dict:
     path = Path(path)
     try:
         with safe_open(str(path), framework="pt") as f:
-            raw = (f.metadata() or {}).get(_META_KEY)
+            raw = (f.metadata() or {}).get(META_KEY)
         meta = json.loads(raw) if raw is not None else {}
     except (SafetensorError, OSError, ValueError) as exc:
         raise TrainingCheckpointError(f"{path}: not a readable training checkpoint: {exc}") from None

@@ -18,9 +18,7 @@ from typing import Any, Literal, get_args
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from corr_transfer import settings
-from corr_transfer.model.device import Device
-from corr_transfer.model.methods import Method
-from corr_transfer.model.network import DECODER_LAYERS, ENCODER_LAYERS, Aggregation
+from corr_transfer.model.choices import DECODER_LAYERS, ENCODER_LAYERS, Aggregation, Device, Method
 from corr_transfer.model.normalization import Normalization
 
 Layers = tuple[int, ...]

@@ -17,6 +17,7 @@ import torch
 from corr_transfer.data.states import align_yaw
 from corr_transfer.data.trajectory import GeneratedTrajectory
 from corr_transfer.model.device import device_of, resolve_device
+from corr_transfer.model.errors import ConditioningError
 from corr_transfer.model.knots import MIN_KNOTS, knot_phases, spline_matrix
 from corr_transfer.model.linear_gaussian import HeadError
 from corr_transfer.model.network import MIN_STD, CorrespondenceNetwork
@@ -27,10 +28,6 @@ from corr_transfer.robots import RobotSet
 Observations = tuple[np.ndarray, np.ndarray]
 # The decoders' std where their output layer is zero: a residual network's std is this share of the head's.
 STD_AT_ZERO = float(np.log(2.0)) + MIN_STD
-
-
-class ConditioningError(ValueError):
-    """Observations cannot condition the model (unknown robot, wrong shape, non-finite)."""
 
 
 class Predictor(Protocol):

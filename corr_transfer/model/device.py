@@ -7,16 +7,10 @@ files hold CPU tensors, whichever device trained them.
 
 from __future__ import annotations
 
-from typing import Literal, get_args
-
 import torch
 
-Device = Literal["auto", "cpu", "cuda"]
-DEVICES: tuple[str, ...] = get_args(Device)
-
-
-class DeviceError(ValueError):
-    """The device asked for is not one this machine's torch can use."""
+from corr_transfer.model.choices import DEVICES
+from corr_transfer.model.errors import DeviceError
 
 
 def resolve_device(name: str) -> torch.device:

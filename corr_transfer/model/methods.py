@@ -12,15 +12,13 @@
 from __future__ import annotations
 
 import math
-from typing import Literal, get_args
 
 import torch
 
 from corr_transfer.model.batches import Batch
+from corr_transfer.model.choices import METHODS
 from corr_transfer.model.network import CorrespondenceNetwork
 
-Method = Literal["blend", "binary", "acnmp"]
-METHODS: tuple[str, ...] = get_args(Method)
 LOG_2PI = math.log(2.0 * math.pi)
 
 

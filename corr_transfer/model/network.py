@@ -25,21 +25,15 @@ import math
 import threading
 from collections.abc import Sequence
 from itertools import islice
-from typing import Any, Literal, TypeVar, cast, get_args
+from typing import Any, TypeVar, cast
 
 import torch
 from torch import nn
 from torch.nn import functional as F
 
-ENCODER_LAYERS = (32, 64, 64, 128, 256, 128)  # last is the latent size
-DECODER_LAYERS = (512, 216, 128, 32)
+from corr_transfer.model.choices import AGGREGATIONS, DECODER_LAYERS, ENCODER_LAYERS
+
 MIN_STD = 1e-3  # keeps the likelihood finite where a dimension never varies
-# "mean": the paper's. "weighted": a softmax over a learned score of each observation. A plain
-# mean divides what one telling observation says by the number of observations, which varies
-# from 1 to max_observations in training: the decoder then sees the same task's latent at
-# different strengths and falls back towards the demonstrations' mean.
-Aggregation = Literal["mean", "weighted"]
-AGGREGATIONS: tuple[str, ...] = get_args(Aggregation)
 SCORE_LAYERS = (32,)  # the scoring MLP's hidden layers (its output is one score)
 
 

@@ -53,10 +53,10 @@ from tqdm import tqdm
 
 from corr_transfer import settings
 from corr_transfer.data.demonstration import Demonstration
+from corr_transfer.model.choices import DECODER_LAYERS, ENCODER_LAYERS
 from corr_transfer.model.config import SearchConfig, TrainConfig
 from corr_transfer.model.device import resolve_device
 from corr_transfer.model.evaluation import held_out_scores, state_scales
-from corr_transfer.model.network import DECODER_LAYERS, ENCODER_LAYERS
 from corr_transfer.model.presets import load_preset, preset_names
 from corr_transfer.model.training import RUN_ONLY, STD_SCALE_RANGE, TrainResult, calibrated, train
 from corr_transfer.progress import progress_bar

@@ -14,7 +14,9 @@ from typing import Any
 from corr_transfer.data.conditioning import parse_names, parse_phases, parse_weights
 from corr_transfer.data.limits import POLICIES
 from corr_transfer.data.tracking import TrackerSettings
-from corr_transfer.model.device import DEVICES, DeviceError, resolve_device
+from corr_transfer.model.choices import DEVICES
+from corr_transfer.model.device import resolve_device
+from corr_transfer.model.errors import DeviceError
 from corr_transfer.model.knots import MIN_KNOTS, RECOMMENDED_KNOTS
 from corr_transfer.nodes.common import declare
 

@@ -575,3 +575,40 @@ def test_bad_inputs_give_one_clear_line(tmp_path, trained_model, source_bag, rob
     assert "--encoder-layers: encoder_layers: '64,x' is not a comma-separated list" in refused.stderr
     # Nothing was written by the failures.
     assert not (tmp_path / "o").exists()
+
+
+# The CLI's main in a fresh interpreter, then the heavy libraries it loaded, one per line on stdout.
+LOADED = """
+import sys
+from corr_transfer.cli.main import main
+try:
+    code = main(sys.argv[1:])
+except SystemExit as exc:
+    code = exc.code
+print(*(m for m in ("torch", "rosbags", "optuna") if m in sys.modules), sep="\\n")
+sys.exit(code)
+"""
+
+
+def test_argument_and_file_errors_are_answered_before_torch_loads(tmp_path, robots_yaml, synthetic_bags, source_bag):
+    out = str(tmp_path / "o")
+    cases = [
+        (("--help",), 0),
+        (("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", out, "--set", "no_such=1"), 2),
+        (("train", str(synthetic_bags), "--robots", str(robots_yaml), "--out", out, "--learning-rate", "0"), 2),
+        (("train", str(synthetic_bags), "--robots", str(tmp_path / "r.yaml"), "--out", out), 2),
+        (("train", str(tmp_path / "nope"), "--robots", str(robots_yaml), "--out", out), 2),
+        (("transfer", str(tmp_path / "m.safetensors"), "--source", "arm2", "--bag", str(source_bag), "--out", out), 2),
+        (("inspect", str(tmp_path / "m.safetensors")), 2),
+    ]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", LOADED, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+        for args, _ in cases
+    ]
+    for (args, code), proc in zip(cases, procs, strict=True):
+        stdout, stderr = proc.communicate(timeout=120)
+        assert proc.returncode == code, (args, stderr)
+        assert "torch" not in stdout.split(), f"{args} imported torch before answering: {stderr}"
+    assert not (tmp_path / "o").exists()

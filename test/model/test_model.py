@@ -15,7 +15,8 @@ from corr_transfer.model.checkpoint import ModelFileError, load_model, read_meta
 from corr_transfer.model.correspondence import ConditioningError
 from corr_transfer.model.ensemble import ModelEnsemble
 from corr_transfer.model.methods import blend_weights, training_loss
-from corr_transfer.model.network import AGGREGATIONS, CorrespondenceNetwork, phase_bumps, phase_encoding
+from corr_transfer.model.choices import AGGREGATIONS
+from corr_transfer.model.network import CorrespondenceNetwork, phase_bumps, phase_encoding
 from corr_transfer.model.normalization import Normalizer
 from corr_transfer.model.training import TrainConfig, constant_dimensions_note, train
 from corr_transfer.robots import robot_set_from_dict
