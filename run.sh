@@ -114,7 +114,9 @@ case "$cmd" in
         ruff check .                # the linter and the formatter over the whole tree (pyproject.toml)
         ruff format --check .
         mypy                        # the core's types (files and settings: pyproject.toml)
-        exec python -m pytest "$@"
+        # Test files in parallel worker processes, one per core (each its own ROS domain: test/ros_helpers.py);
+        # CORR_TRANSFER_TEST_WORKERS=0 runs them in this process.
+        exec python -m pytest -n "${CORR_TRANSFER_TEST_WORKERS:-$(nproc)}" --dist loadfile "$@"
         ;;
     shell)
         setup

@@ -3,11 +3,13 @@
 
 from __future__ import annotations
 
+import fcntl
 import os
 import shutil
 import subprocess
 import sys
-from collections.abc import Sequence
+import tempfile
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
@@ -15,13 +17,28 @@ EXECUTABLES = ("corr-transfer", "recorder_node", "trainer_node", "transfer_node"
 PACKAGES = ("corr_transfer", "corr_transfer_interfaces")
 # What run.sh built and put on the paths: kept out of the workspace's build and environment.
 RUN_SH_WORKSPACE = REPO / ".colcon"
-# The first build of this test session, reused by later callers: the rosidl build takes minutes on
-# two shared cores, and every caller builds the same sources.
-_session_build: list[Path] = []
-# Test-only packages (test/fixtures/<name>, e.g. control_msgs, which the package index lacks), each built
-# once per test session: name -> its install prefix.
+# Test-only packages (test/fixtures/<name>, e.g. control_msgs, which the package index lacks).
 FIXTURES = REPO / "test" / "fixtures"
-_session_fixtures: dict[str, Path] = {}
+
+
+def _once_per_run(name: str, build: Callable[[Path], Path]) -> Path:
+    """What `build(workspace)` returns, built once per test run and reused by later callers in every
+    pytest-xdist worker: the rosidl builds take minutes on two shared cores, and every caller builds the
+    same sources. The first caller builds under the run's shared folder (conftest) holding a lock; the
+    others wait for it and read where it went."""
+    run = os.environ.get("CORR_TRANSFER_TEST_RUN") or os.environ.setdefault(
+        "CORR_TRANSFER_TEST_RUN", tempfile.mkdtemp(prefix="corr_transfer_test_")
+    )
+    root = Path(run) / name
+    root.mkdir(parents=True, exist_ok=True)
+    with open(root / "lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        done = root / "built"
+        if done.is_file():
+            return Path(done.read_text())
+        result = build(root / "workspace")
+        done.write_text(str(result))
+        return result
 
 
 def _without_run_sh_workspace(env: dict[str, str]) -> dict[str, str]:
@@ -43,20 +60,21 @@ def colcon_build(workspace: Path) -> Path:
     does the same from a plain clone). The ament_cmake/rosidl packages come from the ros-jazzy-*
     wheels, an ament prefix at the venv's root that only AMENT_PREFIX_PATH makes colcon search.
 
-    Once per test session: a later call returns the first call's install folder (its workspace
-    is that folder's parent), whatever `workspace` it is given.
+    Once per test run (_once_per_run): the build goes into the run's shared folder, and every call
+    returns its install folder (its workspace is that folder's parent), whatever `workspace` it is given.
     """
-    if _session_build:
-        return _session_build[0]
-    src = workspace / "src"
-    src.mkdir(parents=True, exist_ok=True)
-    for name, target in (("corr_transfer", REPO), ("corr_transfer_interfaces", REPO / "corr_transfer_interfaces")):
-        link = src / name
-        if not link.exists():
-            link.symlink_to(target)
-    _colcon_build(workspace, PACKAGES)
-    _session_build.append(workspace / "install")
-    return workspace / "install"
+    del workspace  # kept in the signature: callers name where a build of their own would go
+
+    def build(workspace: Path) -> Path:
+        src = workspace / "src"
+        src.mkdir(parents=True, exist_ok=True)
+        for name, target in (("corr_transfer", REPO), ("corr_transfer_interfaces", REPO / "corr_transfer_interfaces")):
+            link = src / name
+            if not link.exists():
+                link.symlink_to(target)
+        return _colcon_build(workspace, PACKAGES)
+
+    return _once_per_run("corr_transfer", build)
 
 
 def _colcon_build(workspace: Path, packages: Sequence[str]) -> Path:
@@ -116,15 +134,18 @@ def ros2_run_command(env: dict[str, str], executable: str) -> list[str]:
 def colcon_build_fixture(name: str, workspace: Path) -> Path:
     """Build the test-only package test/fixtures/<name> into `workspace`; return its install prefix.
 
-    Once per test session, like colcon_build: a later call returns the first call's prefix.
+    Once per test run, like colcon_build: every call returns the first build's prefix.
     """
-    if name not in _session_fixtures:
+    del workspace
+
+    def build(workspace: Path) -> Path:
         src = workspace / "src"
         src.mkdir(parents=True, exist_ok=True)
         if not (src / name).exists():
             (src / name).symlink_to(FIXTURES / name)
-        _session_fixtures[name] = _colcon_build(workspace, [name]) / name
-    return _session_fixtures[name]
+        return _colcon_build(workspace, [name]) / name
+
+    return _once_per_run(f"fixture_{name}", build)
 
 
 def with_prefix(env: dict[str, str], prefix: Path) -> dict[str, str]:

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import os
+import random
+import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -21,6 +24,48 @@ REPO = Path(__file__).resolve().parent.parent
 SHARED_EXTERNAL = REPO.parent / "shared" / "external" / "acnmp_experiment4"
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+# A folder the whole run shares (every pytest-xdist worker): what is built once per run lives there.
+RUN_FOLDER = "CORR_TRANSFER_TEST_RUN"
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """In the controlling process, before any worker starts (workers inherit its environment): the run's
+    first ROS domain (ros_helpers.pick_domain_id) and its shared folder."""
+    if hasattr(config, "workerinput"):
+        return
+    if "CORR_TRANSFER_TEST_DOMAIN" not in os.environ:
+        os.environ["CORR_TRANSFER_TEST_DOMAIN"] = str(random.SystemRandom().randint(1, 100))
+    if RUN_FOLDER not in os.environ:
+        config._corr_transfer_run_folder = os.environ[RUN_FOLDER] = tempfile.mkdtemp(prefix="corr_transfer_test_")
+
+
+# Test files that must share one process, run in this order: the first builds and imports a control_msgs
+# with JointTrajectoryControllerState; the second's FollowJointTrajectory build must come after (a process
+# imports one control_msgs).
+ONE_PROCESS = ("test/nodes/test_bridge_jtc_control_msgs.py", "test/nodes/test_nodes_follow_joint_trajectory.py")
+
+
+def pytest_xdist_make_scheduler(config: pytest.Config, log):  # noqa: ANN201 (xdist's scheduler type)
+    """`--dist loadfile` with ONE_PROCESS's files one unit of work: each worker takes whole files (their
+    module fixtures, node processes and trained models, are made once), the two above together."""
+    if config.getvalue("dist") != "loadfile":
+        return None
+    from xdist.scheduler import LoadFileScheduling
+
+    class FilesTogether(LoadFileScheduling):
+        def _split_scope(self, nodeid: str) -> str:
+            scope = super()._split_scope(nodeid)
+            return ONE_PROCESS[0] if scope in ONE_PROCESS else scope
+
+    return FilesTogether(config, log)
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    folder = getattr(config, "_corr_transfer_run_folder", None)
+    if folder:
+        shutil.rmtree(folder, ignore_errors=True)
+        del os.environ[RUN_FOLDER]
+
 
 # transfer_node fixtures (client, node, io, models), shared by the transfer test modules.
 pytest_plugins = ["transfer_fixtures"]

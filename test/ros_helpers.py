@@ -1,7 +1,7 @@
 """Helpers for node tests over real DDS: node processes, and an rclpy client in the test process.
 
-Every test session gets its own ROS_DOMAIN_ID (random), so parallel runs do not hear
-each other; every node runs as a separate OS process and is always stopped
+Every test run gets its own ROS_DOMAIN_ID (random), and each pytest-xdist worker its own in it, so
+parallel runs and workers do not hear each other; every node runs as a separate OS process and is always stopped
 (SIGINT, then SIGTERM, then SIGKILL).
 """
 
@@ -27,10 +27,16 @@ FIRST_CALL_RESEND = 10.0  # s before a new client resends its unanswered first r
 
 
 def pick_domain_id() -> int:
-    """One ROS domain per test session, set in this process's environment (before rclpy.init)."""
+    """One ROS domain per test process, set in this process's environment (before rclpy.init).
+
+    CORR_TRANSFER_TEST_DOMAIN is the run's first domain (conftest draws it, or the user sets it);
+    pytest-xdist's worker gwN takes the N-th after it, so parallel workers never hear each other.
+    """
     if "CORR_TRANSFER_TEST_DOMAIN" not in os.environ:
         os.environ["CORR_TRANSFER_TEST_DOMAIN"] = str(random.SystemRandom().randint(1, 100))
-    domain = int(os.environ["CORR_TRANSFER_TEST_DOMAIN"])
+    base = int(os.environ["CORR_TRANSFER_TEST_DOMAIN"])
+    worker = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw"))
+    domain = 1 + (base - 1 + worker) % 101  # 1..101: the domains whose ports a Linux host leaves free
     os.environ["ROS_DOMAIN_ID"] = str(domain)
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     return domain
