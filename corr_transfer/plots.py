@@ -5,10 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.figure import Figure
 
 if TYPE_CHECKING:
     import numpy as np
@@ -17,7 +14,8 @@ if TYPE_CHECKING:
 def plot_training(history: dict[str, list[float]], path: str | Path, title: str = "training") -> Path:
     """Training loss and held-out transfer error against step, side by side."""
     path = Path(path)
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig = Figure(figsize=(7, 4))
+    ax = fig.subplots()
     ax.plot(history["step"], history["loss"], label="training loss (NLL)", color="tab:blue")
     ax.set_xlabel("step")
     ax.set_ylabel("loss", color="tab:blue")
@@ -33,7 +31,6 @@ def plot_training(history: dict[str, list[float]], path: str | Path, title: str 
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 
@@ -56,7 +53,8 @@ def plot_transfer(
     path = Path(path)
     dims = len(names)
     rows = 2 if observed is not None else 1
-    fig, axes = plt.subplots(rows, dims, figsize=(3.2 * dims, 2.8 * rows), squeeze=False)
+    fig = Figure(figsize=(3.2 * dims, 2.8 * rows))
+    axes = fig.subplots(rows, dims, squeeze=False)
     for d in range(dims):
         ax = axes[-1][d]
         ax.fill_between(
@@ -87,5 +85,4 @@ def plot_transfer(
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path

@@ -5,8 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-
-from corr_transfer.plots import plt
+from matplotlib.figure import Figure
 
 
 def plot_latents(snapshots: dict, path: Path) -> Path:
@@ -14,7 +13,8 @@ def plot_latents(snapshots: dict, path: Path) -> Path:
     rows = list(snapshots)
     cols = min(len(s.steps) for s in snapshots.values())
     picks = np.unique(np.linspace(0, cols - 1, min(cols, 4)).astype(int))
-    fig, axes = plt.subplots(len(rows), len(picks), figsize=(3 * len(picks), 2.8 * len(rows)), squeeze=False)
+    fig = Figure(figsize=(3 * len(picks), 2.8 * len(rows)))
+    axes = fig.subplots(len(rows), len(picks), squeeze=False)
     for i, method in enumerate(rows):
         snap = snapshots[method]
         for j, k in enumerate(picks):
@@ -28,13 +28,13 @@ def plot_latents(snapshots: dict, path: Path) -> Path:
     fig.suptitle("latents of points along a test demonstration (PCA)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)
     return path
 
 
 def plot_progress(progress: list[tuple[int, float, float]], history: dict, path: Path) -> Path:
     steps, means, stds = (np.array(v) for v in zip(*progress))
-    fig, ax = plt.subplots(figsize=(6.5, 3.8))
+    fig = Figure(figsize=(6.5, 3.8))
+    ax = fig.subplots()
     ax.errorbar(
         steps,
         100 * means,
@@ -52,17 +52,16 @@ def plot_progress(progress: list[tuple[int, float, float]], history: dict, path:
     ax.set_title("experiment B: task error as training goes on (Fig. 11)")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)
     return path
 
 
 def plot_snapshots(images: list[tuple[str, np.ndarray]], path: Path) -> Path:
-    fig, axes = plt.subplots(1, len(images), figsize=(4.2 * len(images), 3.4), squeeze=False)
+    fig = Figure(figsize=(4.2 * len(images), 3.4))
+    axes = fig.subplots(1, len(images), squeeze=False)
     for ax, (title, image) in zip(axes[0], images):
         ax.imshow(image)
         ax.set_title(title, fontsize=9)
         ax.axis("off")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)
     return path

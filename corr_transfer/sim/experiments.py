@@ -14,6 +14,7 @@ demonstrators and scores, each a short class here.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass
@@ -414,9 +415,11 @@ def _b_nearest(params: tuple[float, ...], drawn: list[tuple[float, ...]]) -> flo
     return min(float(np.linalg.norm(cup - np.array(_b_cup(*other)))) for other in B_TRAIN + drawn)
 
 
-# Ten test places (the issue asks for 30 runs per robot pair; ten places x 3 sources give 30 per
-# target robot), drawn in the span of the training places: bearing in degrees, distance in metres.
-B_TEST = draw_test_tasks("B", 10, [-45.0, 0.22], [45.0, 0.28], [1, 3], _b_nearest, B_TEST_MARGIN_M)
+@functools.cache
+def b_test_places() -> list[tuple[float, ...]]:
+    """Ten test places (ten places x 3 sources give 30 runs per target robot), drawn in the span of the
+    training places: bearing in degrees, distance in metres. Drawn when first asked for, not at import."""
+    return draw_test_tasks("B", 10, [-45.0, 0.22], [45.0, 0.28], [1, 3], _b_nearest, B_TEST_MARGIN_M)
 
 
 class ExperimentB(CupExperiment):
@@ -433,26 +436,30 @@ class ExperimentB(CupExperiment):
         return [self._task(f"B-{i:02d}", b, r) for i, (b, r) in enumerate(B_TRAIN)]
 
     def test_tasks(self) -> list[CupTask]:
-        return [self._task(f"B-test-{i:02d}", b, r) for i, (b, r) in enumerate(B_TEST)]
+        return [self._task(f"B-test-{i:02d}", b, r) for i, (b, r) in enumerate(b_test_places())]
 
 
 C_CUP = (0.5, 0.0)
 C_DISTANCE = 0.2
 C_TRAIN = [-90.0, -75.0, -45.0, 0.0, 45.0, 75.0, 90.0]
 C_TEST_MARGIN_DEG = 5.0  # a test direction at least this far from every training (and other test) one
-# Four test directions (as the paper's Table I has), drawn in the span of the training directions.
-C_TEST = [
-    angle
-    for (angle,) in draw_test_tasks(
-        "C",
-        4,
-        [-90.0],
-        [90.0],
-        [1],
-        lambda p, drawn: min(abs(p[0] - other) for other in C_TRAIN + [d[0] for d in drawn]),
-        C_TEST_MARGIN_DEG,
-    )
-]
+
+
+@functools.cache
+def c_test_directions() -> list[float]:
+    """Four test directions (as the paper's Table I has), drawn in the span of the training directions."""
+    return [
+        angle
+        for (angle,) in draw_test_tasks(
+            "C",
+            4,
+            [-90.0],
+            [90.0],
+            [1],
+            lambda p, drawn: min(abs(p[0] - other) for other in C_TRAIN + [d[0] for d in drawn]),
+            C_TEST_MARGIN_DEG,
+        )
+    ]
 
 
 class ExperimentC(CupExperiment):
@@ -473,7 +480,7 @@ class ExperimentC(CupExperiment):
         return [self._task(f"C-{i:02d}", a) for i, a in enumerate(C_TRAIN)]
 
     def test_tasks(self) -> list[CupTask]:
-        return [self._task(f"C-test-{i:02d}", a) for i, a in enumerate(C_TEST)]
+        return [self._task(f"C-test-{i:02d}", a) for i, a in enumerate(c_test_directions())]
 
 
 A_LENGTH = 4.0  # the base's route: (0, 0) -> (4, 0), heading +x
@@ -495,8 +502,10 @@ def _a_nearest(params: tuple[float, ...], drawn: list[tuple[float, ...]]) -> flo
     return min(float(np.linalg.norm(_a_obstacle(*params) - _a_obstacle(*other))) for other in A_TRAIN + drawn)
 
 
-# Two test obstacles (fraction of the route, offset to its left in metres), drawn in the training span.
-A_TEST = draw_test_tasks("A", 2, [0.35, -0.1], [0.65, 0.1], [3, 3], _a_nearest, A_TEST_MARGIN_M)
+@functools.cache
+def a_test_obstacles() -> list[tuple[float, ...]]:
+    """Two test obstacles (fraction of the route, offset to its left in metres), drawn in the training span."""
+    return draw_test_tasks("A", 2, [0.35, -0.1], [0.65, 0.1], [3, 3], _a_nearest, A_TEST_MARGIN_M)
 
 
 def a_path(task: PathTask, n: int = 400) -> np.ndarray:
@@ -529,7 +538,7 @@ class ExperimentA(Experiment[PathTask]):
         return [PathTask(f"A-{i:02d}", f, o) for i, (f, o) in enumerate(A_TRAIN)]
 
     def test_tasks(self) -> list[PathTask]:
-        return [PathTask(f"A-test-{i:02d}", f, o) for i, (f, o) in enumerate(A_TEST)]
+        return [PathTask(f"A-test-{i:02d}", f, o) for i, (f, o) in enumerate(a_test_obstacles())]
 
     def base_start(self, task: PathTask) -> tuple[float, float, float]:
         return (0.0, 0.0, 0.0)

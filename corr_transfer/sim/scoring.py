@@ -6,11 +6,8 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import matplotlib
 import numpy as np
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.image import imsave
 
 
 @dataclass
@@ -65,7 +62,7 @@ def write_png(path: str | Path, rgb: np.ndarray) -> Path:
     """Save an RGB image as PNG (matplotlib's writer; no display needed)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    plt.imsave(path, np.ascontiguousarray(rgb[:, :, :3], dtype=np.uint8))
+    imsave(path, np.ascontiguousarray(rgb[:, :, :3], dtype=np.uint8))
     return path
 
 

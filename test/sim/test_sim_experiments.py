@@ -97,7 +97,7 @@ def test_test_tasks_are_fresh_draws_inside_the_training_span() -> None:
         assert min(abs(a - o) for o in others) >= sim.C_TEST_MARGIN_DEG, a
     # B: bearing in [-45, 45] deg and distance in [0.22, 0.28] m from the goal, cups B_TEST_MARGIN_M apart.
     cups = np.array([t.cup for t in B.train_tasks() + B.test_tasks()])
-    for bearing, dist in sim.B_TEST:
+    for bearing, dist in sim.b_test_places():
         assert -45 <= bearing <= 45 and 0.22 <= dist <= 0.28
     gaps = np.linalg.norm(cups[:, None] - cups[None], axis=2) + np.eye(len(cups))
     assert gaps[len(B.train_tasks()) :].min() >= sim.B_TEST_MARGIN_M - 1e-4  # cups are rounded to 0.1 mm
@@ -115,7 +115,7 @@ def test_test_tasks_are_fresh_draws_inside_the_training_span() -> None:
     )
     assert (
         sim.draw_test_tasks("A", 2, [0.35, -0.1], [0.65, 0.1], [3, 3], sim._a_nearest, sim.A_TEST_MARGIN_M)
-        == sim.A_TEST
+        == sim.a_test_obstacles()
     )
     assert sim.TEST_TASK_SEED == 20261220
 
