@@ -9,6 +9,7 @@ scripted demonstration, and prints simulated seconds per wall second.
 
 from __future__ import annotations
 
+import machine_load  # noqa: F401  (prints the load average at start and end)
 import pinned  # noqa: F401  (first: the CPU kernels are pinned before numpy and torch load)
 
 # isort: split

@@ -10,6 +10,7 @@ ways must give the same outcome to the bit, which this checks too.
 
 from __future__ import annotations
 
+import machine_load  # noqa: F401  (prints the load average at start and end)
 import pinned  # noqa: F401  (first: the CPU kernels are pinned before numpy and torch load)
 
 # isort: split

@@ -18,6 +18,7 @@ at 5 evenly spaced phases; seconds are the training's alone.
 
 from __future__ import annotations
 
+import machine_load  # noqa: F401  (prints the load average at start and end)
 import pinned  # noqa: F401  (first: the CPU kernels are pinned before numpy and torch load)
 
 # isort: split

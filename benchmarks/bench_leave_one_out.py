@@ -26,6 +26,7 @@ and the base's mixed units (x, y in m, yaw in rad), as the demo's tables.
 
 from __future__ import annotations
 
+import machine_load  # noqa: F401  (prints the load average at start and end)
 import pinned  # noqa: F401  (first: the CPU kernels are pinned before numpy and torch load)
 
 # isort: split

@@ -12,6 +12,7 @@ last seconds' lag is like the first seconds'; "bounded memory" means RSS levels 
 
 from __future__ import annotations
 
+import machine_load  # noqa: F401  (prints the load average at start and end)
 import pinned  # noqa: F401  (first: the CPU kernels are pinned before numpy and torch load)
 
 # isort: split

@@ -32,6 +32,7 @@ plus transferring every test task. The closing lines read the issue-39 goals off
 
 from __future__ import annotations
 
+import machine_load  # noqa: F401  (prints the load average at start and end)
 import pinned  # noqa: F401  (first: the CPU kernels are pinned before numpy and torch load)
 
 # isort: split

@@ -16,6 +16,7 @@ and each node's resident memory; at the end, last window against first as ratios
 
 from __future__ import annotations
 
+import machine_load  # noqa: F401  (prints the load average at start and end)
 import pinned  # noqa: F401  (first: the CPU kernels are pinned before numpy and torch load)
 
 # isort: split
