@@ -12,10 +12,10 @@ from safetensors.torch import load_file, save_file
 from corr_transfer.data import synthetic
 from corr_transfer.model.batches import DemonstrationTensors
 from corr_transfer.model.checkpoint import ModelFileError, load_model, read_metadata, save_model
+from corr_transfer.model.choices import AGGREGATIONS
 from corr_transfer.model.correspondence import ConditioningError
 from corr_transfer.model.ensemble import ModelEnsemble
 from corr_transfer.model.methods import blend_weights, training_loss
-from corr_transfer.model.choices import AGGREGATIONS
 from corr_transfer.model.network import CorrespondenceNetwork, phase_bumps, phase_encoding
 from corr_transfer.model.normalization import Normalizer
 from corr_transfer.model.training import TrainConfig, constant_dimensions_note, train
