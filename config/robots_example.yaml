@@ -1,4 +1,4 @@
-# The robot-set example of DESIGN.md: a differential-drive base and a 3-joint arm.
+# The robot-set example of docs/design.md: a differential-drive base and a 3-joint arm.
 robots:
   - name: rover
     kind: mobile                    # state from nav_msgs/Odometry: x, y, yaw

@@ -1,6 +1,6 @@
 """Robot sets: which robots take part, what their state is, where it travels.
 
-A robot set is a YAML file (see DESIGN.md)::
+A robot set is a YAML file (see docs/design.md)::
 
     robots:
       - name: rover

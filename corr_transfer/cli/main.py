@@ -1,4 +1,4 @@
-"""The `corr-transfer` command: demo, train, transfer, inspect, repair (spellings are a contract: DESIGN.md).
+"""The `corr-transfer` command: demo, train, transfer, inspect, repair (spellings are a contract: docs/design.md).
 
 Over 400 lines because it holds one argparse parser for all subcommands; each subcommand's work is in
 the core, called from a short handler here.
