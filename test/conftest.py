@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import random
 import shutil
 import tempfile
 from pathlib import Path
@@ -15,9 +14,15 @@ from corr_transfer.kernels import pin_cpu_kernels
 # Before numpy and torch load, as the console scripts do (corr_transfer.entry_points); the nodes and
 # commands the tests start as subprocesses inherit the variables.
 pin_cpu_kernels()
+if "PYTEST_XDIST_WORKER" in os.environ:
+    # One worker per core: a worker's torch (and the nodes it starts) then take one thread each, rather
+    # than every process a thread per core, which oversubscribes the cores and slows them all.
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 from corr_transfer.data import synthetic  # noqa: E402  (after the pinning, on purpose)
 from corr_transfer.data.dataset import write_demonstration  # noqa: E402
+
+from ros_helpers import free_domain_base  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 # The team's shared folder sits beside the repository (and beside CI's clone).
@@ -34,7 +39,8 @@ def pytest_configure(config: pytest.Config) -> None:
     if hasattr(config, "workerinput"):
         return
     if "CORR_TRANSFER_TEST_DOMAIN" not in os.environ:
-        os.environ["CORR_TRANSFER_TEST_DOMAIN"] = str(random.SystemRandom().randint(1, 100))
+        workers = config.getvalue("numprocesses") if config.pluginmanager.hasplugin("xdist") else None
+        os.environ["CORR_TRANSFER_TEST_DOMAIN"] = str(free_domain_base(int(workers or 1)))
     if RUN_FOLDER not in os.environ:
         config._corr_transfer_run_folder = os.environ[RUN_FOLDER] = tempfile.mkdtemp(prefix="corr_transfer_test_")
 

@@ -26,17 +26,46 @@ DISCOVERY_TIMEOUT = 30.0  # DDS discovery on a busy 2-core machine can take a wh
 FIRST_CALL_RESEND = 10.0  # s before a new client resends its unanswered first request (no first call takes that long)
 
 
+# DDS ports on Linux: domain d uses the 250 UDP ports from 7400 + 250 d (RTPS's well-known ports), and
+# only domains 0..101 keep them below the ephemeral range.
+DOMAINS = range(1, 102)
+
+
+def busy_domains(tables: Sequence[str] = ("/proc/net/udp", "/proc/net/udp6")) -> set[int]:
+    """The ROS domains some live process on this host has bound a DDS port of (another test run, a
+    helper's nodes): a run started beside them must not join their graph."""
+    busy = set()
+    for table in tables:
+        try:
+            lines = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            port = int(line.split()[1].rsplit(":", 1)[1], 16)
+            if port >= 7400:
+                busy.add((port - 7400) // 250)
+    return busy
+
+
+def free_domain_base(count: int) -> int:
+    """A random first domain of `count` consecutive domains that no live process uses (any, if none is)."""
+    busy = busy_domains()
+    starts = [d for d in DOMAINS if d + count - 1 in DOMAINS and not busy & set(range(d, d + count))]
+    return random.SystemRandom().choice(starts or list(DOMAINS))
+
+
 def pick_domain_id() -> int:
     """One ROS domain per test process, set in this process's environment (before rclpy.init).
 
-    CORR_TRANSFER_TEST_DOMAIN is the run's first domain (conftest draws it, or the user sets it);
-    pytest-xdist's worker gwN takes the N-th after it, so parallel workers never hear each other.
+    CORR_TRANSFER_TEST_DOMAIN is the run's first domain (conftest draws it among the domains no live
+    process uses, or the user sets it); pytest-xdist's worker gwN takes the N-th after it, so parallel
+    workers never hear each other.
     """
     if "CORR_TRANSFER_TEST_DOMAIN" not in os.environ:
-        os.environ["CORR_TRANSFER_TEST_DOMAIN"] = str(random.SystemRandom().randint(1, 100))
+        os.environ["CORR_TRANSFER_TEST_DOMAIN"] = str(free_domain_base(1))
     base = int(os.environ["CORR_TRANSFER_TEST_DOMAIN"])
     worker = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw"))
-    domain = 1 + (base - 1 + worker) % 101  # 1..101: the domains whose ports a Linux host leaves free
+    domain = DOMAINS[(base - DOMAINS[0] + worker) % len(DOMAINS)]
     os.environ["ROS_DOMAIN_ID"] = str(domain)
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     return domain
