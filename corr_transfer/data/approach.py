@@ -38,7 +38,8 @@ from corr_transfer.robots import MOBILE, Robot
 # (UR5e: pi rad/s on its base joints).
 DEFAULT_MAX_START_JUMP = 0.5  # rad (an arm, any joint) or m (a base, x-y distance)
 DEFAULT_JOINT_VELOCITY = math.pi  # rad/s, per joint
-# A sampler of the controller's reference: absolute time (s) -> (positions, velocities, accelerations).
+# A sampler of the controller's reference: absolute time (s) -> (positions, velocities, accelerations). One
+# with a `sample_many(times)` too (data/jtc.py ActiveTrajectory) is sampled at all of a splice's times at once.
 Reference = Callable[[float], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
 
@@ -79,6 +80,18 @@ def hold(state: np.ndarray) -> Reference:
     return lambda t: (state, zero, zero)
 
 
+def sample_reference(reference: Reference, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(positions, velocities, accelerations), (N, D) each, of `reference` at `times` (N,): all at once
+    where it has a `sample_many` (data/jtc.py ActiveTrajectory), else one time after the other."""
+    many = getattr(reference, "sample_many", None)
+    if many is not None:
+        return many(times)
+    rows = [reference(float(t)) for t in times]
+    return tuple(  # type: ignore[return-value]
+        np.array([np.asarray(row[i], dtype=np.float64) for row in rows]).reshape(len(rows), -1) for i in range(3)
+    )
+
+
 def splice(
     robot: Robot,
     generated: GeneratedTrajectory,
@@ -109,8 +122,14 @@ def splice(
     rel = np.clip(times - origin, generated.times[0], generated.times[-1])
     g = np.column_stack([np.interp(rel, generated.times, generated.mean[:, d]) for d in range(generated.mean.shape[1])])
     std = np.column_stack([np.interp(rel, generated.times, generated.std[:, d]) for d in range(generated.std.shape[1])])
-    samples = [reference(float(t)) for t in times]
-    r = np.array([np.asarray(s[0], dtype=np.float64) for s in samples])
+    span = float(approach_time)
+    fade = 1.0 - _min_jerk((times - first) / span) if span > 0 else (times <= first).astype(np.float64)
+    # The reference matters only where the fade is not 0 (the first point and the approach): sampling it
+    # at every point cost ~5 ms per 100-point target (issue 41); past the approach the mean is g anyway.
+    inside = np.flatnonzero(fade > 0.0)
+    r_pos, r_vel, r_acc = sample_reference(reference, times[inside])
+    r = g.copy()
+    r[inside] = r_pos
     if robot.kind == MOBILE:  # the yaw offset the short way round
         r[:, 2] = g[:, 2] + (r[:, 2] - g[:, 2] + math.pi) % (2 * math.pi) - math.pi
     offset, jump, where = start_offset(robot, g[0], r[0])
@@ -125,14 +144,12 @@ def splice(
             + ")",
             jump,
         )
-    span = float(approach_time)
-    fade = 1.0 - _min_jerk((times - first) / span) if span > 0 else (times <= first).astype(np.float64)
     mean = g + fade[:, None] * (r - g)
     velocities = np.gradient(mean, times, axis=0)
     accelerations = np.gradient(velocities, times, axis=0)
     if span > 0:  # at the first point the fade is flat: exactly the reference's motion
-        velocities[0] = samples[0][1]
-        accelerations[0] = samples[0][2]
+        velocities[0] = r_vel[0]
+        accelerations[0] = r_acc[0]
     velocities[-1] = 0.0
     accelerations[-1] = 0.0
     phases = np.interp(rel, generated.times, generated.phases)

@@ -229,6 +229,59 @@ def interpolate(
     )
 
 
+def _interpolate_many(
+    t0: float | np.ndarray,
+    a: tuple[np.ndarray, np.ndarray | None, np.ndarray | None],
+    t1: float | np.ndarray,
+    b: tuple[np.ndarray, np.ndarray | None, np.ndarray | None],
+    t: np.ndarray,
+) -> State:
+    """interpolate() at each of `t` (N,): t0, t1 scalars or (N,), the states' arrays (D,) or (N, D), a
+    velocity or acceleration None for all. The same formulas, on arrays: each row is what interpolate()
+    gives for it but for rounding."""
+    pa, va, aa = a
+    pb, vb, ab = b
+    t0 = np.asarray(t0, dtype=float).reshape(-1, 1)
+    span = np.asarray(t1, dtype=float).reshape(-1, 1) - t0
+    s = t.reshape(-1, 1) - t0
+    outside = (s < 0.0) | (s > span)  # clamped to the segment, and linear there
+    s = np.minimum(np.maximum(s, 0.0), span)
+    pa, pb = np.broadcast_arrays(pa, pb)
+    with np.errstate(divide="ignore", invalid="ignore"):  # a zero span takes the zero slope below
+        slope = np.where(span != 0.0, (pb - pa) / span, 0.0)
+        lin = (pa + slope * s, slope, np.zeros_like(slope))
+        if va is None or vb is None:
+            return lin
+        if aa is None or ab is None:  # cubic
+            c2 = np.where(span != 0.0, (-3.0 * pa + 3.0 * pb - 2.0 * va * span - vb * span) / span**2, 0.0)
+            c3 = np.where(span != 0.0, (2.0 * pa - 2.0 * pb + va * span + vb * span) / span**3, 0.0)
+            poly = (
+                pa + va * s + c2 * s**2 + c3 * s**3,
+                va + 2.0 * c2 * s + 3.0 * c3 * s**2,
+                2.0 * c2 + 6.0 * c3 * s,
+            )
+        else:  # quintic
+            c2 = 0.5 * aa
+            c3 = (-20.0 * pa + 20.0 * pb - 3.0 * aa * span**2 + ab * span**2 - 12.0 * va * span - 8.0 * vb * span) / (
+                2.0 * span**3
+            )
+            c4 = (
+                30.0 * pa - 30.0 * pb + 3.0 * aa * span**2 - 2.0 * ab * span**2 + 16.0 * va * span + 14.0 * vb * span
+            ) / (2.0 * span**4)
+            c5 = (-12.0 * pa + 12.0 * pb - aa * span**2 + ab * span**2 - 6.0 * va * span - 6.0 * vb * span) / (
+                2.0 * span**5
+            )
+            c3, c4, c5 = (np.where(span != 0.0, c, 0.0) for c in (c3, c4, c5))
+            poly = (
+                pa + va * s + c2 * s**2 + c3 * s**3 + c4 * s**4 + c5 * s**5,
+                va + 2.0 * c2 * s + 3.0 * c3 * s**2 + 4.0 * c4 * s**3 + 5.0 * c5 * s**4,
+                2.0 * c2 + 6.0 * c3 * s + 12.0 * c4 * s**2 + 20.0 * c5 * s**3,
+            )
+    if not outside.any():  # as usual: every time within its segment
+        return poly
+    return tuple(np.where(outside, x, y) for x, y in zip(lin, poly))  # type: ignore[return-value]
+
+
 class ActiveTrajectory:
     """One trajectory as Jazzy's joint_trajectory_controller holds and samples it (Trajectory::sample).
 
@@ -304,13 +357,48 @@ class ActiveTrajectory:
             start + float(self.times[k - 1]), self._point(k - 1), start + float(self.times[k]), self._point(k), t
         )
 
+    def __call__(self, t: float) -> State:
+        """sample(t): an ActiveTrajectory is a reference for data/approach.py `splice` (which then samples
+        it with sample_many)."""
+        return self.sample(t)
+
     def sample_many(self, times: Sequence[float] | np.ndarray) -> State:
-        """sample() at each of `times`: arrays (N, D) of positions, velocities and accelerations."""
-        rows = [self.sample(float(t)) for t in np.asarray(times, dtype=float).reshape(-1)]
-        if not rows:
-            empty = np.zeros((0, self.dimensions))
-            return empty, empty.copy(), empty.copy()
-        return tuple(np.array([r[i] for r in rows]) for i in range(3))  # type: ignore[return-value]
+        """sample() at each of `times`: arrays (N, D) of positions, velocities and accelerations.
+
+        The same cases and formulas as sample(), each applied to all the times it holds for at once (a
+        splice samples ~20 times per target: one by one that was ~1 ms of small numpy calls, issue 41);
+        equal to sample() but for rounding (numpy's powers and Python's differ in the last bit)."""
+        t = np.asarray(times, dtype=float).reshape(-1)
+        dims = self.dimensions
+        pos, vel, acc = np.zeros((len(t), dims)), np.zeros((len(t), dims)), np.zeros((len(t), dims))
+
+        def put(mask: np.ndarray, state: State) -> None:
+            pos[mask], vel[mask], acc[mask] = state
+
+        before = t < self.arrival
+        b_pos, b_vel, b_acc = self.before
+        put(before, (b_pos, 0.0 if b_vel is None else b_vel, 0.0 if b_acc is None else b_acc))
+        start = self.start
+        first = start + float(self.times[0])
+        approach = ~before & (t < first)
+        if approach.any():
+            put(approach, _interpolate_many(self.arrival, self.before, first, self._point(0), t[approach]))
+        rest = np.flatnonzero(~before & ~approach)
+        k = np.searchsorted(self.times, t[rest] - start, side="right")  # the first point later than each
+        played = k >= len(self.times)
+        if played.any():  # played out: hold the last point
+            last = len(self.times) - 1
+            v, a = self.velocities, self.accelerations
+            put(rest[played], (self.positions[last], 0.0 if v is None else v[last], 0.0 if a is None else a[last]))
+        k, rest = k[~played], rest[~played]
+        if len(k):
+            put(
+                rest,
+                _interpolate_many(
+                    start + self.times[k - 1], self._point(k - 1), start + self.times[k], self._point(k), t[rest]
+                ),
+            )
+        return pos, vel, acc
 
 
 def hold(position: np.ndarray, time_from_start: float = 0.0) -> ReceivedTrajectory:

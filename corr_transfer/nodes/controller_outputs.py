@@ -129,6 +129,9 @@ class ControllerOutputs:
         self._gripper_command = None
         self._grippers: dict[str, object] = {}  # action -> GripperCommand client
         self._grip_sent: dict[str, float | None] = {}  # action -> the position last sent (None: send the next)
+        from corr_transfer.nodes.message_templates import MessageTemplates  # it imports this module's builders
+
+        self._templates = MessageTemplates(types, node.get_logger())
 
     def setup(self, targets: list[Robot], publish_std: bool, controller_interface: str) -> None:
         """Publishers (and action clients) for every target's outputs; those no longer wanted destroyed."""
@@ -211,26 +214,44 @@ class ControllerOutputs:
         return where
 
     def publish(self, robot: Robot, trajectory, start_seconds: float) -> list[str]:
-        """Send one target's trajectory to its command_topic, its std and its controllers; returns where."""
-        msg = command_message(self._types, robot, trajectory, start_seconds)
-        self._pubs[(robot.command_topic, robot.command_type)].publish(msg)
+        """Send one target's trajectory to its command_topic, its std and its controllers; returns where.
+
+        The topics get serialised messages from the templates (message_templates: ~0.07 ms a message
+        instead of ~1 ms built and converted); an action goal keeps its message, so it gets one built."""
+        self._pubs[(robot.command_topic, robot.command_type)].publish(
+            self._templates.command(robot, trajectory, start_seconds)
+        )
         where = [robot.command_topic]
         std_pub = self._pubs.get((f"~/{robot.name}/std", "std"))
         if std_pub is not None:
             std_pub.publish(std_message(robot, trajectory.std))
+        built = None
         for controller in robot.controllers:
             if controller.is_gripper:  # goals as the trajectory runs (`grip`), from its first point on
                 self._grip_sent[controller.action_name] = None
                 where.append(f"{controller.action_name} (gripper goals as it runs)")
                 continue
-            part = controller_part(self._types, robot, controller, msg)
             client = self._clients.get(controller.action_name)
             if client is not None:
+                if built is None:
+                    built = command_message(self._types, robot, trajectory, start_seconds)
+                part = controller_part(self._types, robot, controller, built)
                 where.append(self._send_goal(controller.action_name, client, part, robot, controller.joints))
             else:
-                self._pubs[(controller.trajectory_topic, "controller")].publish(part)
+                self._pubs[(controller.trajectory_topic, "controller")].publish(
+                    self._templates.controller(robot, controller, trajectory, start_seconds)
+                )
                 where.append(controller.trajectory_topic)
         return where
+
+    def prepare(self, targets: list[Robot], points: int) -> None:
+        """Make the message templates for trajectories of up to `points` points now (tens of ms each
+        once), rather than on the first publication."""
+        for robot in targets:
+            self._templates.template(robot, None, points)
+            for controller in robot.controllers:
+                if not controller.is_gripper and controller.action_name not in self._clients:
+                    self._templates.template(robot, tuple(controller.joints), points)
 
     def grip(self, robot: Robot, controller, value: float) -> None:
         """Send the gripper a GripperCommand goal for the learned value its trajectory has now, unless

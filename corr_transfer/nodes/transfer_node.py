@@ -169,9 +169,10 @@ Driving ros2_control controllers: what a user of joint_trajectory_controller (JT
     stays held). ParallelGripperCommand is not driven.
 
 The node is in its own modules beside this one: its parameters (transfer_parameters), observations
-(observation_streams), outputs to the controllers (controller_outputs), base drivers (base_tracking)
-and reports (transfer_reports). Over 400 lines: the node class is its lifecycle, wiring and conditioning
-flow, one idea that the services and the online tick share.
+(observation_streams), outputs to the controllers (controller_outputs, their messages serialised from
+a template per robot: message_templates), base drivers (base_tracking) and reports (transfer_reports).
+Over 400 lines: the node class is its lifecycle, wiring and conditioning flow, one idea that the
+services and the online tick share.
 """
 
 from __future__ import annotations
@@ -669,6 +670,7 @@ class TransferNode(LifecycleNode):
         let out only while active)."""
         targets = self._targets()
         self._outputs.setup(targets, self.publish_std, self.controller_interface)
+        self._outputs.prepare(targets, max(2, self.points) + 1)  # a splice may add a point before the first
         self._bases.setup(targets, tracker_settings(self.lookahead_time, self.goal_tolerance))
 
     def _setup_inputs(self, resubscribe: bool) -> None:
@@ -886,7 +888,7 @@ class TransferNode(LifecycleNode):
             return None, False, why
         sent = self._sent.get(robot.name)
         if sent is not None:
-            return sent.sample, False, ""
+            return sent, False, ""  # an ActiveTrajectory: splice samples it at all its times at once
         if state is None:
             return None, False, why
         return hold(state), True, ""

@@ -93,3 +93,28 @@ def test_a_prediction_already_past_goes_to_its_end_within_the_approach():
     t = splice(ARM, prediction(), origin=0.0, stamp=10.0, reference=hold(np.zeros(2)), lead=0.1, approach_time=1.0)
     assert len(t.trajectory.times) == 2 and math.isclose(t.trajectory.times[-1], 1.1)
     assert np.allclose(t.trajectory.mean[-1], prediction().mean[-1])
+
+
+def test_an_active_trajectory_as_reference_splices_as_its_sample_does():
+    """transfer_node passes the last trajectory itself (sampled at all of a splice's approach times at
+    once, ActiveTrajectory.sample_many) where it used to pass its `sample`, called time by time: the same
+    trajectory, to rounding, for arms and bases, approach times short and long."""
+    rng = np.random.default_rng(5)
+    for robot in (ARM, ROBOTS["b"]):
+        dims = robot.state_size
+        for approach_time in (0.0, 0.3, 1.0, 10.0):
+            first = splice(robot, prediction_of(robot, rng), 100.0, 100.0, hold(np.zeros(dims)), 0.1, 1.0).trajectory
+            sent = ActiveTrajectory(as_sent(first, 100.0), 100.0, (np.zeros(dims), np.zeros(dims), np.zeros(dims)))
+            args = (robot, prediction_of(robot, rng), 100.0, 100.4, None, 0.1, approach_time, False)
+            whole = splice(*args[:4], sent, *args[5:])
+            by_time = splice(*args[:4], sent.sample, *args[5:])
+            assert whole.note == by_time.note and math.isclose(whole.jump, by_time.jump, abs_tol=1e-12)
+            for field in ("times", "mean", "std", "velocities", "accelerations"):
+                a, b = getattr(whole.trajectory, field), getattr(by_time.trajectory, field)
+                assert a.shape == b.shape and np.allclose(a, b, rtol=1e-12, atol=1e-12), (robot.name, field)
+
+
+def prediction_of(robot, rng, seconds=4.0, points=41):
+    times = np.linspace(0.0, seconds, points)
+    mean = 0.2 * np.sin(times[:, None] + rng.uniform(0, 3, robot.state_size))
+    return GeneratedTrajectory(robot.name, times / seconds, times, mean, np.full_like(mean, 0.01))

@@ -243,3 +243,28 @@ def test_a_controller_replaces_its_trajectory_from_the_reference_it_has():
     assert np.allclose(controller.reference(1.5)[0], [0.5, 1.0])
     controller.release()
     assert controller.reference(2.0) is None
+
+
+def test_sample_many_is_sample_at_each_time():
+    """The vectorised sample_many against sample() time by time: before the arrival, on the way to the
+    first point, between points (linear, cubic, quintic), played out; states with and without velocities."""
+    rng = np.random.default_rng(0)
+    for trial in range(300):
+        points, dims = int(rng.integers(1, 8)), int(rng.integers(1, 4))
+        times = np.cumsum(rng.uniform(0.05, 1.0, points))
+        velocities = None if trial % 3 == 0 else rng.normal(size=(points, dims))
+        if velocities is not None:
+            velocities[-1] = 0.0
+        accelerations = rng.normal(size=(points, dims)) if trial % 3 == 2 else None
+        stamp = 0.0 if trial % 4 == 0 else 10.0 + rng.uniform(-2.0, 2.0)
+        before = (rng.normal(size=dims), None if trial % 5 == 0 else rng.normal(size=dims), rng.normal(size=dims))
+        traj = ActiveTrajectory(
+            received(times, rng.normal(size=(points, dims)), velocities, accelerations, stamp), 10.0, before
+        )
+        at = np.concatenate([rng.uniform(8.0, traj.end + 2.0, 50), [traj.arrival, traj.start + times[0], traj.end]])
+        many = traj.sample_many(at)
+        for i in range(3):
+            one = np.array([traj.sample(float(t))[i] for t in at])
+            assert many[i].shape == one.shape and np.allclose(many[i], one, rtol=1e-9, atol=1e-9), (trial, i)
+    assert traj.sample_many([])[0].shape == (0, traj.dimensions)
+    assert all(np.array_equal(a, b) for a, b in zip(traj(11.0), traj.sample(11.0)))  # a reference for splice

@@ -101,6 +101,63 @@ def test_condition_publishes_every_target_with_std(client, io, models, node, tar
     assert not r.success and "no observations" in r.message
 
 
+def test_successive_conditions_publish_their_own_trajectories(client, io, node):
+    """The node publishes serialised messages refilled from one template per robot (message_templates).
+    Three conditionings in a row, on more observations each time and with 30 points for the second
+    (fewer than the template holds, then as many again): each message arrives whole, with the points the
+    response says, and each starts where the one before it puts the controller's reference then, as a
+    joint_trajectory_controller samples it. That start comes from the trajectory the node kept of the
+    previous publication: a refill that wrote into what was kept would move it."""
+    import re
+
+    from corr_transfer.data.jtc import ActiveTrajectory, check_received, from_joint_trajectory
+
+    def counts(message: str) -> tuple[int, int]:
+        found = {r: int(re.search(rf"{r} on /{r}/\w+ \((\d+) points", message).group(1)) for r in ("arm3", "base")}
+        return found["arm3"], found["base"]
+
+    reset(client)
+    stamps, states = demo_states(3)
+    parts = np.array_split(np.arange(len(stamps)), 3)
+    said = []
+    try:
+        for k, part in enumerate(parts):
+            publish_demo(client, io, stamps[part], states[part])
+            wait_until_held(client, int(part[-1]) + 1)
+            assert client.set_parameters(NODE, points=30 if k == 1 else 50)[0].successful
+            r = client.trigger(f"/{NODE}/condition")
+            assert r.success, r.message + node.log()
+            said.append(counts(r.message))
+    finally:
+        assert client.set_parameters(NODE, points=50)[0].successful  # the module's node, as the others expect it
+    assert [n for n, _ in said] == [49, 29, 49]
+    arms = client.wait_for("/arm3/joint_trajectory", 3, predicate=lambda m: len(m.points) > 1)[-3:]
+    bases = client.wait_for("/base/plan", 3, predicate=lambda m: len(m.poses) > 1)[-3:]
+    joints = ["j1", "j2", "j3"]
+    rest = (np.zeros(3), np.zeros(3), np.zeros(3))
+    for k, (arm, base) in enumerate(zip(arms, bases)):
+        assert (len(arm.points), len(base.poses)) == said[k]
+        received = from_joint_trajectory(arm, joints)
+        assert check_received(received, 3) == ""
+        stamp = base.header.stamp.sec + base.header.stamp.nanosec * 1e-9
+        pose_stamps = np.array([p.header.stamp.sec + p.header.stamp.nanosec * 1e-9 for p in base.poses])
+        assert pose_stamps[0] - stamp == pytest.approx(0.1, abs=1e-6) and np.all(np.diff(pose_stamps) > 0)
+        quaternions = np.array([[p.pose.orientation.z, p.pose.orientation.w] for p in base.poses])
+        assert np.allclose(np.linalg.norm(quaternions, axis=1), 1.0)
+        if k == 0:
+            continue
+        before = ActiveTrajectory(from_joint_trajectory(arms[k - 1], joints), 0.0, rest)
+        first = received.stamp + received.times[0]
+        assert first > before.start + before.times[0]  # sampled within it, where its arrival does not matter
+        pos, vel, acc = before.sample(first)
+        assert np.allclose(received.positions[0], pos, atol=1e-6), (k, received.positions[0], pos)
+        assert np.allclose(received.velocities[0], vel, atol=1e-6)
+        # The message's times are whole nanoseconds: the quintic's acceleration (coefficients ~ 1/span^5,
+        # cancelling) moves by ~1e-5 for that; a start spliced onto anything else is off by far more.
+        assert np.allclose(received.accelerations[0], acc, atol=1e-3)
+        assert received.stamp > before.start  # a new trajectory, not the previous one again
+
+
 def at_times(trajectory, times, field="mean"):
     """A generated trajectory's mean (or std) at `times` (s from its start), interpolated."""
     values = getattr(trajectory, field)
