@@ -1,6 +1,6 @@
 """transfer_node: watch the source robot, drive every other robot to do the same task.
 
-The ROS side of CorrespondenceModel.transfer (DESIGN.md, "ROS interface"). A lifecycle
+The ROS side of CorrespondenceModel.transfer (docs/design.md, "ROS interface"). A lifecycle
 node (rclpy.lifecycle), as nav2's are: `configure` loads the model and checks it against the
 robot set, and fails without a usable model (none given, or no source); `activate` subscribes
 and enables its output (every command publisher is a lifecycle publisher); `deactivate` stops
