@@ -4,29 +4,39 @@
 
 The paper-size network (encoders 32-64-64-128-256-128, decoders 512-216-128-32) on the synthetic
 robot set, trained for `--steps` (the time does not depend on how well; the knots' error does).
-Three paths, measured in the same loop, call by call in turn, so all see the same load on a
+Four paths, measured in the same loop, call by call in turn, so all see the same load on a
 shared machine:
 
     old      latents with every robot's observation tensors built, then each robot decoded on its
              own through the network's training path (CorrespondenceModel.decode_reference): what
              predict() did before the batched pass
-    batched  CorrespondenceModel.predict: the observed robots' encoders only, then every robot in
-             one pass (network.DecoderStack), weights stacked once, grid encoding kept
-    knots    predict(knots=RECOMMENDED_KNOTS), transfer_node with decode_knots:=32: the batched pass at
+    batched  CorrespondenceModel.predict through torch (numpy_inference=False, what a model on
+             another device runs): the observed robots' encoders only, then every robot in one pass
+             (network.DecoderStack), weights stacked once, grid encoding kept
+    numpy    CorrespondenceModel.predict as it runs on the CPU: the same sums in numpy
+             (model/numpy_inference.py), the encoders' last layer once on the pooled inputs, the
+             decoders' second layer over switching units from numpy_inference.SWITCHING_FROM phases
+    knots    predict(knots=RECOMMENDED_KNOTS), transfer_node with decode_knots:=32: the numpy path at
              32 phases, a cubic spline to the rest (model/knots.py)
+
+`--threads` sets torch's thread count, which the numpy path's matrix products follow.
 
 Goal: median under 1 ms on this 2-core machine. Prints wall-clock median and p99 per path, point
 count and thread count, the process CPU time per call beside them (what a loaded machine inflates
-least), what the knots cost in accuracy (the largest difference from the exact decode, in units of
-the predicted std, over held-out tasks), and one JSON line.
+least), the 1-min load average before and after each point and thread count's figures ("loaded"
+when above machine_load.QUIET_LOAD at either end: other work ran, and the figures measure it too), the
+largest differences between the paths, what the knots cost in accuracy (the largest difference from
+the exact decode, in units of the predicted std, over held-out tasks), and one JSON line.
 """
 
 from __future__ import annotations
 
+import machine_load  # noqa: F401  (prints the load average at start and end)
 import pinned  # noqa: F401  (first: the CPU kernels are pinned before numpy and torch load)
 
 # isort: split
 import argparse
+import dataclasses
 import json
 import os
 import time
@@ -58,6 +68,10 @@ def old_predict(model, observations, phases):
     return {n: (m[0], s[0]) for n, (m, s) in model.decode_reference(latent, phases).items()}
 
 
+def largest_difference(a: dict, b: dict) -> float:
+    return max(float(np.max(np.abs(a[n][k] - b[n][k]))) for n in a for k in (0, 1))
+
+
 def knots_error(model, tasks, phases: np.ndarray) -> dict:
     """Largest |knots - exact| over held-out conditions: of the mean in predicted stds, of the std relatively."""
     worst_mean = worst_std = 0.0
@@ -85,19 +99,21 @@ def main() -> None:
     held_out = [synthetic.demonstrate(t) for t in synthetic.tasks(4, seed=1)]
     config = TrainConfig(steps=args.steps, eval_every=max(10, args.steps // 10))
     model = train(demos, robots, config, progress=False).model
+    through_torch = dataclasses.replace(model, numpy_inference=False)  # the same network, decoded by torch
     src = held_out[0].trajectories["arm2"]
     idx = np.linspace(0, len(src.phases) - 1, 5).astype(int)
     obs = {"arm2": (src.phases[idx], src.states[idx])}
     point_counts = [int(p) for p in args.points.split(",")]
     grids = {n: np.linspace(0, 1, n) for n in point_counts}
-    worst = 0.0
+    worst = {"batched": 0.0, "numpy": 0.0}
     for phases in grids.values():
-        new, old = model.predict(obs, phases), old_predict(model, obs, phases)
-        worst = max(worst, *(float(np.max(np.abs(new[n][k] - old[n][k]))) for n in new for k in (0, 1)))
+        old = old_predict(model, obs, phases)
+        worst["batched"] = max(worst["batched"], largest_difference(through_torch.predict(obs, phases), old))
+        worst["numpy"] = max(worst["numpy"], largest_difference(model.predict(obs, phases), old))
     errors = {n: knots_error(model, held_out, phases) for n, phases in grids.items()}
     print(
-        f"torch {torch.__version__}; {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}; "
-        f"largest difference between old and batched {worst:.2e} (robots' units)"
+        f"torch {torch.__version__}, numpy {np.__version__}; {os.cpu_count()} CPUs; largest difference from old: "
+        f"batched {worst['batched']:.2e}, numpy {worst['numpy']:.2e} (robots' units)"
     )
     for n, error in errors.items():
         print(
@@ -106,10 +122,9 @@ def main() -> None:
             f"std within {100 * error['std_relative']:.1f} %"
         )
     print("condition + decode 3 robots, paper-size network (goal: median < 1 ms)")
-    print(f"{'threads':>7} {'phases':>6}  {'path':8} {'median':>9} {'p99':>9} {'CPU/call':>9}  goal")
+    print(f"{'threads':>7} {'phases':>6}  {'path':8} {'median':>9} {'p99':>9} {'CPU/call':>9}  {'load':>11}  goal")
     result = {
         "goal_median_ms": GOAL_MS,
-        "load_average": round(os.getloadavg()[0], 2),
         "max_abs_difference": worst,
         "knots": RECOMMENDED_KNOTS,
         "knots_error": errors,
@@ -119,7 +134,8 @@ def main() -> None:
         for n, phases in grids.items():
             paths = {
                 "old": lambda phases=phases: old_predict(model, obs, phases),
-                "batched": lambda phases=phases: model.predict(obs, phases),
+                "batched": lambda phases=phases: through_torch.predict(obs, phases),
+                "numpy": lambda phases=phases: model.predict(obs, phases),
                 "knots": lambda phases=phases: model.predict(obs, phases, knots=RECOMMENDED_KNOTS),
             }
             for fn in paths.values():  # warm up (first calls build the stack, grids, caches)
@@ -127,27 +143,34 @@ def main() -> None:
                     fn()
             wall: dict[str, list[float]] = {name: [] for name in paths}
             cpu: dict[str, list[float]] = {name: [] for name in paths}
+            before = os.getloadavg()[0]
             for _ in range(args.calls):
                 for name, fn in paths.items():
                     c0, t0 = time.process_time(), time.perf_counter()
                     fn()
                     wall[name].append(time.perf_counter() - t0)
                     cpu[name].append(time.process_time() - c0)
+            after = os.getloadavg()[0]
+            # The 1-min load average before and after these figures: above QUIET_LOAD, other work ran beside them.
+            loaded = max(before, after) > machine_load.QUIET_LOAD
+            load = f"{before:.2f}-{after:.2f}"
             for name in paths:
                 median, p99 = percentile_ms(wall[name], 50), percentile_ms(wall[name], 99)
                 cpu_ms = percentile_ms(cpu[name], 50)
                 verdict = ("met" if median < GOAL_MS else "missed") if name != "old" else ""
-                print(f"{threads:>7} {n:>6}  {name:8} {median:7.3f} ms {p99:7.3f} ms {cpu_ms:7.3f} ms  {verdict}")
+                verdict += " (loaded)" if loaded else ""
+                figures = f"{median:7.3f} ms {p99:7.3f} ms {cpu_ms:7.3f} ms"
+                print(f"{threads:>7} {n:>6}  {name:8} {figures}  {load:>11}  {verdict}")
                 result[f"{name}_points{n}_threads{threads}"] = {
                     "median_ms": round(median, 3),
                     "p99_ms": round(p99, 3),
                     "cpu_median_ms": round(cpu_ms, 3),
+                    "load_average": [round(before, 2), round(after, 2)],
+                    "loaded": loaded,
                 }
             base = percentile_ms(wall["old"], 50)
-            print(
-                f"{'':>7} {'':>6}  batched {base / percentile_ms(wall['batched'], 50):.1f}x, "
-                f"knots {base / percentile_ms(wall['knots'], 50):.1f}x faster than old (median)"
-            )
+            faster = ", ".join(f"{name} {base / percentile_ms(wall[name], 50):.1f}x" for name in paths if name != "old")
+            print(f"{'':>7} {'':>6}  {faster} faster than old (median)")
     print(json.dumps(result))
 
 

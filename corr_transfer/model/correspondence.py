@@ -22,6 +22,7 @@ from corr_transfer.model.knots import MIN_KNOTS, knot_phases, spline_matrix
 from corr_transfer.model.linear_gaussian import HeadError
 from corr_transfer.model.network import MIN_STD, CorrespondenceNetwork
 from corr_transfer.model.normalization import Normalizer
+from corr_transfer.model.numpy_inference import NumpyNetwork, interpolated, numpy_network
 from corr_transfer.robots import RobotSet
 
 # One robot's observations: phases (n,) in [0, 1] and states (n, D) in its own units.
@@ -60,7 +61,11 @@ class CorrespondenceModel:
     # mean, in units of the normalisers' std; its std as a factor of the head's, 1 where its output is zero).
     head: Any = None
     head_role: str = "alone"
-    # (phase grid, knots) -> its spline matrix (model.knots), made once per grid
+    # On the CPU, inference (latents, decode, predict) runs in numpy on a copy of the network's weights
+    # (model/numpy_inference.py): the same sums as torch's, to float rounding, at a fraction of the calls.
+    # False: through torch, as on any other device (to compare the two, or time them).
+    numpy_inference: bool = field(default=True, compare=False)
+    # (phase grid, knots) -> the knots' phases and the spline matrix (model.knots), made once per grid
     _splines: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -76,8 +81,21 @@ class CorrespondenceModel:
         self.network.to(resolve_device(device) if isinstance(device, str) else device)
         return self
 
-    def _observation_tensors(self, robot: int, observations: Sequence[Observations | None]):
-        """Padded (B, O, 1 + D) rows and (B, O) mask for one robot over a batch."""
+    def _numpy(self) -> NumpyNetwork | None:
+        """The network's numpy inference where it is used (numpy_inference, on the CPU), else None."""
+        return numpy_network(self.network) if self.numpy_inference else None
+
+    def _observation_tensors(
+        self, robot: int, observations: Sequence[Observations | None]
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Padded (B, O, 1 + D) rows and (B, O) mask for one robot over a batch, on the network's device."""
+        rows, mask = self._observation_arrays(robot, observations)
+        return torch.from_numpy(rows).to(self.device), torch.from_numpy(mask).to(self.device)
+
+    def _observation_arrays(
+        self, robot: int, observations: Sequence[Observations | None]
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """_observation_tensors' rows and mask as float32 numpy arrays."""
         size = self.robots.robots[robot].state_size
         counts = [0 if o is None else len(o[0]) for o in observations]
         width = max(1, max(counts))
@@ -92,7 +110,7 @@ class CorrespondenceModel:
                 rows[b, :n, 0] = phases
                 rows[b, :n, 1:] = norm.normalize(states, phases)
                 mask[b, :n] = 1.0
-        return torch.from_numpy(rows).to(self.device), torch.from_numpy(mask).to(self.device)
+        return rows, mask
 
     def validate_observations(self, observations: Mapping[str, Observations]) -> None:
         if not observations:
@@ -133,17 +151,31 @@ class CorrespondenceModel:
             p[b] /= total
         return p
 
-    @torch.inference_mode()
     def latents(
         self, conditions: Sequence[Mapping[str, Observations]], weights: Sequence[Mapping[str, float]] | None = None
     ) -> torch.Tensor:
-        """(B, H) common latents, one per condition.
+        """(B, H) common latents, one per condition (on the network's device).
 
         Each condition maps robot names to observations. Weights (finite, non-negative, not all
         zero; normalised to sum 1) default to count_weights: each observed robot's share of the
         condition's observations (p = 1 for a single source, as in transfer).
         """
         p = self._shares(conditions, weights)
+        names = self.robots.names
+        fast = self._numpy()
+        if fast is None:
+            return self._latents_torch(conditions, p)
+        # As _latents_torch: the same sums in the same order, in numpy.
+        latent = np.zeros((len(conditions), fast.latent_size), dtype=np.float32)
+        for r, name in enumerate(names):
+            if (p[:, r] > 0).any():
+                rows, mask = self._observation_arrays(r, [c.get(name) for c in conditions])
+                latent = latent + p[:, r : r + 1] * fast.encode(r, rows, mask)
+        return torch.from_numpy(latent)
+
+    @torch.inference_mode()
+    def _latents_torch(self, conditions: Sequence[Mapping[str, Observations]], p: np.ndarray) -> torch.Tensor:
+        """latents() through the torch network, given the conditions' checked shares p (B, R)."""
         names = self.robots.names
         # Only the encoders of robots with a weight run (as in network.blend_observed, the same sums in
         # the same order); the others' observation tensors are not even built.
@@ -155,14 +187,18 @@ class CorrespondenceModel:
                 latent = latent + shares[:, r : r + 1] * self.network.encode(r, obs, mask)
         return latent
 
-    @torch.inference_mode()
     def decode(
-        self, latents: torch.Tensor, phases: np.ndarray, robots: Sequence[str] | None = None, knots: int = 0
+        self,
+        latents: torch.Tensor | np.ndarray,
+        phases: np.ndarray,
+        robots: Sequence[str] | None = None,
+        knots: int = 0,
     ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-        """Mean and std (B, T, D) of each named robot at phases (T,), in its units.
+        """Mean and std (B, T, D) of each named robot at phases (T,), in its units, from latents (B, H).
 
-        Every named robot is decoded in one batched pass (CorrespondenceNetwork.decoder_stack); the
-        result equals decode_reference's, robot by robot through the training path, to float rounding.
+        On the CPU in numpy (numpy_inference), elsewhere every named robot in one batched pass
+        (CorrespondenceNetwork.decoder_stack); either equals decode_reference's, robot by robot through
+        the training path, to float rounding.
         With `knots` (at least MIN_KNOTS) fewer than the phases, the network runs at that many evenly
         spaced phases only and a natural cubic spline gives the rest (model.knots): the mean through
         the knots' means, the std through their log (so that it stays positive).
@@ -174,31 +210,52 @@ class CorrespondenceModel:
             for name, (mean, std) in self._decode_normalized(latents, phases, robots, knots).items()
         }
 
-    @torch.inference_mode()
     def _decode_normalized(
-        self, latents: torch.Tensor, phases: np.ndarray, robots: Sequence[str], knots: int
+        self, latents: torch.Tensor | np.ndarray, phases: np.ndarray, robots: Sequence[str], knots: int
     ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """The decoders' own mean and std (B, T, D), in normalised units (decode without the normalisers)."""
+        fast = self._numpy()
+        if fast is None:
+            return self._decode_normalized_torch(torch.as_tensor(latents).to(self.device), phases, robots, knots)
         indices = [self.robots.index(name) for name in robots]
+        z = latents.detach().cpu().numpy() if isinstance(latents, torch.Tensor) else np.asarray(latents)
         if knots and len(phases) > knots:
-            grid, spline = self._spline(phases, knots)
-            decoded = _interpolated(spline, self.network.decoder_stack()(indices, latents, grid))
+            spline = self._spline(phases, knots)
+            decoded = interpolated(spline["matrix"], fast.decode(indices, z, spline["at"]))
         else:
-            decoded = self.network.decoder_stack()(indices, latents, torch.from_numpy(phases.astype(np.float32)))
+            decoded = fast.decode(indices, z, phases.astype(np.float32))
+        return dict(zip(robots, decoded))
+
+    @torch.inference_mode()
+    def _decode_normalized_torch(
+        self, latents: torch.Tensor, phases: np.ndarray, robots: Sequence[str], knots: int
+    ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """_decode_normalized through the torch network's batched pass (network.DecoderStack)."""
+        indices = [self.robots.index(name) for name in robots]
+        stack = self.network.decoder_stack()
+        if knots and len(phases) > knots:
+            spline = self._spline(phases, knots)
+            matrix = spline.get(self.device)  # kept per device: the model may move (to())
+            if matrix is None:
+                matrix = spline[self.device] = torch.from_numpy(spline["matrix"]).to(self.device)
+            decoded = _interpolated(matrix, stack(indices, latents, torch.from_numpy(spline["at"])))
+        else:
+            decoded = stack(indices, latents, torch.from_numpy(phases.astype(np.float32)))
         return {name: (mean.cpu().numpy(), std.cpu().numpy()) for name, (mean, std) in zip(robots, decoded)}
 
-    def _spline(self, phases: np.ndarray, knots: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """The knots' phases (K,) and the (T, K) spline matrix from them to `phases`, kept per grid."""
+    def _spline(self, phases: np.ndarray, knots: int) -> dict:
+        """The knots' phases (K,) "at" and the (T, K) spline "matrix" from them to `phases` (float32 arrays;
+        beside them, the matrix as a tensor on each device it was asked for), kept per grid."""
         if knots < MIN_KNOTS:
             raise ConditioningError(f"knots must be 0 (every phase) or at least {MIN_KNOTS}, got {knots}")
-        key = (phases.tobytes(), knots, str(self.device))  # the device too: the model may move (to())
+        key = (phases.tobytes(), knots)
         kept = self._splines.get(key)
         if kept is None:
             if len(self._splines) >= 8:  # a node asks for one or two grids; bound it anyway
-                self._splines.pop(next(iter(self._splines)))
+                self._splines.pop(next(iter(self._splines)), None)
             at = knot_phases(phases, knots)
-            matrix = torch.from_numpy(spline_matrix(at, phases).astype(np.float32)).to(self.device)
-            kept = self._splines[key] = (torch.from_numpy(at.astype(np.float32)), matrix)
+            matrix = spline_matrix(at, phases).astype(np.float32)
+            kept = self._splines[key] = {"at": at.astype(np.float32), "matrix": matrix}
         return kept
 
     @torch.inference_mode()

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from itertools import islice
 from typing import Any, TypeVar, cast
 
@@ -35,6 +35,9 @@ from corr_transfer.model.choices import AGGREGATIONS, DECODER_LAYERS, ENCODER_LA
 
 MIN_STD = 1e-3  # keeps the likelihood finite where a dimension never varies
 SCORE_LAYERS = (32,)  # the scoring MLP's hidden layers (its output is one score)
+# The network's attributes holding copies of its weights for inference (DecoderStack here, NumpyNetwork in
+# model/numpy_inference.py): plain attributes, not modules, dropped whenever the weights may change.
+INFERENCE_CACHES = ("_decoder_stack", "_numpy_network")
 
 
 def check_phase_features(frequencies: int) -> None:
@@ -218,16 +221,28 @@ class CorrespondenceNetwork(nn.Module):
         return mean, F.softplus(raw) + MIN_STD
 
     def __getstate__(self) -> dict:
-        """What copying or pickling keeps: everything but the inference stack (rebuilt on first use)."""
+        """What copying or pickling keeps: everything but the inference copies (rebuilt on first use)."""
         state = self.__dict__.copy()
-        state.pop("_decoder_stack", None)
+        for name in INFERENCE_CACHES:
+            state.pop(name, None)
         return state
 
+    def forget_inference(self) -> None:
+        """Drop the inference copies of the weights (INFERENCE_CACHES): the next inference rebuilds them."""
+        for name in INFERENCE_CACHES:
+            self.__dict__.pop(name, None)
+
     def train(self, mode: bool = True) -> CorrespondenceNetwork:
-        """As nn.Module.train, and forget the inference stack: training changes the weights, and not
+        """As nn.Module.train, and forget the inference copies: training changes the weights, and not
         every in-place update says so (Adam's fused step leaves the tensors' versions as they were)."""
-        self.__dict__.pop("_decoder_stack", None)
+        self.forget_inference()
         return super().train(mode)
+
+    def _apply(self, fn: Callable[[torch.Tensor], torch.Tensor], recurse: bool = True) -> CorrespondenceNetwork:
+        """As nn.Module._apply (to(), cpu(), float(), ...), and forget the inference copies: the weights move
+        to new tensors, whose versions say nothing of the old ones'."""
+        self.forget_inference()
+        return super()._apply(fn, recurse)
 
     def decoder_stack(self) -> DecoderStack:
         """The decoders stacked for inference (DecoderStack), built on first use and again after

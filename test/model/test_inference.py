@@ -1,5 +1,7 @@
-"""The batched inference pass (CorrespondenceModel.decode over network.DecoderStack) gives what the
-robot-by-robot training path gives (decode_reference), to float rounding, for every decoder kind.
+"""The batched inference pass (CorrespondenceModel.decode over network.DecoderStack, what a model on
+another device than the CPU decodes with) gives what the robot-by-robot training path gives
+(decode_reference), to float rounding, for every decoder kind. The models here run it on the CPU
+(numpy_inference=False); test_numpy_inference.py checks the numpy path the CPU uses by default.
 
 Behaviour only: how fast it is, is benchmarks/bench_inference.py's business.
 """
@@ -34,9 +36,10 @@ DECODERS = {
 }
 
 
-def random_model(**network_kwargs) -> CorrespondenceModel:
+def random_model(numpy_inference: bool = False, **network_kwargs) -> CorrespondenceModel:
     """An untrained network whose decoders' first-layer units switch anywhere in [0, 1] (their phase
-    weights scaled up from the initial ones), not only where training put them."""
+    weights scaled up from the initial ones), not only where training put them; its inference through
+    torch unless `numpy_inference`."""
     torch.manual_seed(len(network_kwargs))
     network = CorrespondenceNetwork([r.state_size for r in ROBOTS], **network_kwargs)
     with torch.no_grad():
@@ -46,7 +49,9 @@ def random_model(**network_kwargs) -> CorrespondenceModel:
             for p in network.decoder_paths:
                 p.normal_(0.0, 0.1)
     normalizers = [Normalizer(np.zeros(r.state_size), np.ones(r.state_size)) for r in ROBOTS]
-    return CorrespondenceModel(ROBOTS, network, normalizers, {n: 2.0 for n in ROBOTS.names})
+    return CorrespondenceModel(
+        ROBOTS, network, normalizers, {n: 2.0 for n in ROBOTS.names}, numpy_inference=numpy_inference
+    )
 
 
 def observations(demo_index: int, robot: str, count: int = 5):
@@ -77,6 +82,7 @@ def test_batched_decode_equals_the_robot_by_robot_path(kind):
     settings = DECODERS[kind]
     config = TrainConfig(steps=8, eval_every=4, **settings)
     model = train(DEMOS, ROBOTS, config, progress=False).model
+    model.numpy_inference = False  # the torch batched pass
     conditions = [
         {"arm2": observations(0, "arm2")},
         {"base": observations(1, "base", 7)},
