@@ -3,7 +3,7 @@
 One training is one sample: another seed, or the same seed on other numeric kernels, trains
 another model, and what one misses another may not. Averaging the generated means of a few
 such models cancels part of that training noise (experiment C here, seeds 0-2: the base's
-direction error 3.27 / 2.96 / 3.91 deg alone, 1.83 deg averaged; docs/results_before_2026-12-20.md). The standard
+direction error 3.27 / 2.96 / 3.91 deg alone, 1.83 deg averaged, on the demo's old test tasks). The standard
 deviation combines each model's own spread with the spread between their means.
 """
 
