@@ -372,7 +372,7 @@ class ActiveTrajectory:
         dims = self.dimensions
         pos, vel, acc = np.zeros((len(t), dims)), np.zeros((len(t), dims)), np.zeros((len(t), dims))
 
-        def put(mask: np.ndarray, state: State) -> None:
+        def put(mask: np.ndarray, state: tuple[np.ndarray, np.ndarray | float, np.ndarray | float]) -> None:
             pos[mask], vel[mask], acc[mask] = state
 
         before = t < self.arrival
