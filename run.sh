@@ -116,7 +116,7 @@ case "$cmd" in
         mypy                        # the core's types (files and settings: pyproject.toml)
         # Test files in parallel worker processes, one per core (each its own ROS domain: test/ros_helpers.py);
         # CORR_TRANSFER_TEST_WORKERS=0 runs them in this process.
-        exec python -m pytest -n "${CORR_TRANSFER_TEST_WORKERS:-$(nproc)}" --dist loadfile "$@"
+        exec python -m pytest -n "${CORR_TRANSFER_TEST_WORKERS:-$(nproc)}" --dist loadfile --no-loadscope-reorder "$@"
         ;;
     shell)
         setup

@@ -51,6 +51,23 @@ def pytest_configure(config: pytest.Config) -> None:
 ONE_PROCESS = ("test/nodes/test_bridge_jtc_control_msgs.py", "test/nodes/test_nodes_follow_joint_trajectory.py")
 
 
+# Files that take minutes, started first (run.sh keeps this order: --no-loadscope-reorder), so that no
+# worker begins one of them when the others have run out of work. The rest keep their order.
+SLOW_FIRST = (
+    "test/demo/test_demo.py",
+    "test/nodes/test_nodes_loop.py",
+    "test/model/test_search.py",
+    "test/cli/test_cli.py",
+    "test/nodes/test_reliability_transfer.py",
+    "test/nodes/test_nodes_typed.py",
+)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    rank = {path: i for i, path in enumerate(SLOW_FIRST)}
+    items.sort(key=lambda item: rank.get(item.nodeid.split("::")[0], len(SLOW_FIRST)))  # stable
+
+
 def pytest_xdist_make_scheduler(config: pytest.Config, log):  # noqa: ANN201 (xdist's scheduler type)
     """`--dist loadfile` with ONE_PROCESS's files one unit of work: each worker takes whole files (their
     module fixtures, node processes and trained models, are made once), the two above together."""
