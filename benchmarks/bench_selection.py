@@ -230,7 +230,7 @@ def run_auto(bench: Bench, budget: float, seed: int, steps: int | None, method: 
     trials, winner = record.get("trials"), record.get("winner")
     preset = winner.get("preset") if isinstance(winner, dict) else None
     chosen = record.get("choice", {}).get("chosen", "")
-    network = winner and chosen not in ("head", "gp")  # a closed-form choice is no trial's
+    network = winner and chosen not in ("head", "gp", "mix")  # a closed-form choice is no trial's
     row.note = ", ".join(
         part
         for part in (

@@ -171,6 +171,12 @@ def search_summary(record: dict, every_trial: bool = False) -> str:
             f"chose {choice['chosen']} ({choice['rule']}): "
             + ", ".join(f"{k} {v:.4g}" for k, v in sorted(choice["scores"].items(), key=lambda kv: kv[1]))
         )
+    if choice and (loo := choice.get("loo")):  # records written before the closed forms' leave-one-out have none
+        lines.append(
+            "leave-one-out: "
+            + ", ".join(f"{k} {v:.4g}" for k, v in sorted(loo["scores"].items(), key=lambda kv: kv[1]))
+            + f" (the mix's weight on the head {loo['weight']:g})"
+        )
     lines += [
         f"winner: trial {winner['number']}"
         + (f" (preset {winner['preset']})" if winner.get("preset") else "")

@@ -22,8 +22,9 @@ from corr_transfer.model.choices import DECODER_LAYERS, ENCODER_LAYERS, Aggregat
 from corr_transfer.model.normalization import Normalization
 
 Layers = tuple[int, ...]
-# What predicts: the paper's network alone, a closed-form head alone, or the network on the head's residual.
-PredictorKind = Literal["network", "head", "gp", "head+network"]
+# What predicts: the paper's network alone, a closed-form head alone (or the head's and the GP's predictions
+# mixed), or the network on the head's residual.
+PredictorKind = Literal["network", "head", "gp", "mix", "head+network"]
 PREDICTORS: tuple[str, ...] = get_args(PredictorKind)
 
 
@@ -36,6 +37,8 @@ class TrainConfig(BaseModel):
         "network",
         description="network: the paper's blended CNMP alone; head: the multi-robot linear-Gaussian model "
         "(closed form, model/linear_gaussian.py); gp: Gaussian-process regression from the source's observations; "
+        "mix: the head's and the GP's predictions mixed by a weight chosen by leave-one-out "
+        "(model/closed_form_mix.py); "
         "head+network: the blended CNMP trained on the head's cross-fitted residual",
     )
     method: Method = Field(

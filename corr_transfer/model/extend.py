@@ -33,6 +33,7 @@ import torch
 from corr_transfer import settings
 from corr_transfer.data.demonstration import Demonstration
 from corr_transfer.model.batches import DemonstrationTensors
+from corr_transfer.model.closed_form_mix import MixedHead
 from corr_transfer.model.config import TrainConfig
 from corr_transfer.model.correspondence import CorrespondenceModel
 from corr_transfer.model.device import device_of, resolve_device
@@ -274,6 +275,12 @@ def _extend_head(
     start: float,
 ) -> ExtendResult:
     """extend_model for a model that predicts with its linear-Gaussian head alone (module docstring)."""
+    if isinstance(model.head, MixedHead):
+        raise ExtendError(
+            "extend supports the linear-Gaussian head (predictor head) and the network; this model predicts with "
+            "the mix of the head and the GP (predictor mix), whose GP has no common latent to regress a new robot "
+            "on: train a model with the new robot instead (corr-transfer train)"
+        )
     if not isinstance(model.head, LinearGaussianHead | ExtendedHead):
         raise ExtendError(
             f"the model predicts with a {type(model.head).__name__} (the GP), which is fitted on every robot's "

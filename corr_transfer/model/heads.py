@@ -5,7 +5,8 @@ from observations of any of them. A model with a head predicts with it alone ("a
 network's output to it ("residual", the network trained on the head's cross-fitted residual).
 
 - "head": the multi-robot linear-Gaussian head (model/linear_gaussian.py);
-- "gp": Gaussian-process regression from the source's observations (model/gp_regression.py).
+- "gp": Gaussian-process regression from the source's observations (model/gp_regression.py);
+- "mix": the two predictions mixed by a weight chosen by leave-one-out (model/closed_form_mix.py).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from corr_transfer.robots import RobotSet
 
 # Observations: per robot, phases (n,) and states (n, D) in its own units.
 Observations = tuple[np.ndarray, np.ndarray]
-HEAD_KINDS = ("head", "gp")
+HEAD_KINDS = ("head", "gp", "mix")
 ROLES = ("alone", "residual")
 
 
@@ -46,6 +47,10 @@ def fit_head(kind: str, demos: Sequence[Demonstration], robots: RobotSet, grid_s
         from corr_transfer.model.gp_regression import GaussianProcessTransfer
 
         return GaussianProcessTransfer.from_demonstrations(list(demos), robots, grid_size=grid_size)
+    if kind == "mix":
+        from corr_transfer.model.closed_form_mix import MixedHead
+
+        return MixedHead.fit(demos, robots, grid_size=grid_size)
     raise ValueError(f"unknown head '{kind}' (choose from {', '.join(HEAD_KINDS)})")
 
 
@@ -56,13 +61,17 @@ def head_kind(head: Any) -> str:
 
     if isinstance(head, GaussianProcessTransfer):
         return "gp"
+    from corr_transfer.model.closed_form_mix import MixedHead
+
+    if isinstance(head, MixedHead):
+        return "mix"
     raise TypeError(f"not a head: {type(head).__name__}")
 
 
 def head_record(head: Any) -> tuple[dict[str, np.ndarray], dict]:
     """The head as (named float arrays, a JSON-able record of its kind and settings) for a model file."""
     kind = head_kind(head)
-    if kind == "head":
+    if kind in ("head", "mix"):
         return head.to_arrays(), {"kind": kind, "settings": head.settings_dict()}
     return dict(head.to_arrays()), {"kind": kind}
 
@@ -78,6 +87,10 @@ def head_from_record(robots: RobotSet, arrays: Mapping[str, np.ndarray], record:
         from corr_transfer.model.gp_regression import GaussianProcessTransfer
 
         return GaussianProcessTransfer.from_arrays(robots, dict(arrays))
+    if kind == "mix":
+        from corr_transfer.model.closed_form_mix import MixedHead
+
+        return MixedHead.from_arrays(robots, arrays, record["settings"])
     raise ValueError(f"unknown head kind {kind!r} (this version knows {', '.join(HEAD_KINDS)})")
 
 
@@ -88,5 +101,16 @@ def describe_head(head: Any) -> str:
         return (
             f"linear-Gaussian head: {head.basis} basis, alpha {head.alpha:g}, kappa {head.kappa:.3g} "
             f"(chosen by leave-one-out over {len(head.weights)} demonstrations)"
+        )
+    if kind == "mix":
+        scores = head.selection
+        loo = (
+            f" (leave-one-out: mix {scores['loo_error']:.4g}, head {scores['head_loo']:.4g}, GP {scores['gp_loo']:.4g})"
+            if "loo_error" in scores
+            else f" ({scores.get('by', 'given')})"
+        )
+        return (
+            f"mix of the linear-Gaussian head and the GP: weight {head.weight:g} on the head, "
+            f"{1 - head.weight:g} on the GP{loo}"
         )
     return "Gaussian-process regression from the source's observations (linear + RBF kernel, leave-one-out)"

@@ -22,6 +22,12 @@ third of the trials' work). The trials leave that second split its time: from th
 once the budget left would not cover the finalists' own durations. Then the winning settings train
 once on all demonstrations up to the chosen step.
 
+Before any network trains, the closed forms (the linear-Gaussian head, the GP and their mix,
+model/closed_form_mix.py) are scored on the same folds. Three folds of ten demonstrations can put a
+far worse head within the margin of the GP, so one closed form goes on to the choice: the one that
+leave-one-demonstration-out picks (cheap in closed form), by the mix's weight. The chosen predictor
+is the simplest within RICHER_MARGIN of the lowest cross-validated score.
+
 Settings the user gave (flags, --set, --config) are fixed, not searched. A trial's folds after the
 first train in `search_jobs - 1` worker processes beside it, each on one thread, so the scores do
 not depend on how many there are. Deterministic for a seed when the trial limit, not the time
@@ -54,6 +60,7 @@ from tqdm import tqdm
 from corr_transfer import settings
 from corr_transfer.data.demonstration import Demonstration
 from corr_transfer.model.choices import DECODER_LAYERS, ENCODER_LAYERS
+from corr_transfer.model.closed_form_mix import MARGIN, MixedHead
 from corr_transfer.model.config import SearchConfig, TrainConfig
 from corr_transfer.model.device import resolve_device
 from corr_transfer.model.evaluation import held_out_scores, state_scales
@@ -90,18 +97,22 @@ SPACE = {
     "phase_features": "one of [0, 3]",
     "linear_paths": "one of [0, 8]",
     "acnmp_lambda": "log-uniform in [0.01, 10] (acnmp only)",
-    "predictor": "network or head+network (blend and binary; the head and the GP are scored apart, first)",
+    "predictor": "network or head+network (blend and binary; the head, the GP and their mix are scored apart, first)",
 }
 PRESET_TRIALS = ("defaults", "paper", "experiment_a", "experiment_b", "experiment_c")
 # The closed-form candidates, scored on the same folds before any network trains (seconds, not minutes),
-# reported to on_trial as trials -1 and -2. From the simplest predictor to the richest:
-CLOSED_FORM = ("head", "gp")
-SIMPLICITY = ("head", "gp", "head+network", "network")
+# reported to on_trial as trials -1, -2 and -3. From the simplest predictor to the richest:
+CLOSED_FORM = ("head", "gp", "mix")
+SIMPLICITY = ("head", "gp", "mix", "head+network", "network")
 # A richer predictor wins only if its cross-validated error is below the simpler one's by this share:
 # three-fold scores on ten demonstrations move by far more than that between splits (fixed a priori,
 # not chosen on any result).
 RICHER_MARGIN = 0.2
 NETWORK_PREDICTORS = ("network", "head+network")  # what the network trials choose between
+CLOSED_FORM_RULE = (
+    f"one by leave-one-out (the mix's weight: the even mix when the head and the GP score within {MARGIN:.0%} of "
+    "each other, else the lower alone)"
+)
 
 
 def training_cost(config: TrainConfig) -> float:
@@ -281,6 +292,14 @@ def search_settings(
                     "best": min(c["score"] for c in candidates.values()),
                 }
             )
+    loo = closed_form_loo(demos, robots, base.grid_size, closed)
+    if loo is not None and progress:
+        tqdm.write(
+            "search: leave-one-out over the closed forms: "
+            + ", ".join(f"{k} {v:.4g}" for k, v in loo["scores"].items())
+            + f" (the mix's weight on the head {loo['weight']:g}; {loo['seconds']:.1f} s)",
+            file=sys.stderr,
+        )
     networks = fixed_predictor in (None, "network", "head+network")
 
     def trials_over() -> bool:
@@ -429,12 +448,17 @@ def search_settings(
     scores = {kind: entry.get("combined", entry["score"]) for kind, entry in candidates.items()}
     if winner is not None and network_score is not None:
         scores[fold_config(winner.user_attrs["settings"], fixed).predictor] = network_score
-    chosen_kind = choose_predictor(scores)
-    choice = {
-        "scores": scores,
-        "chosen": chosen_kind,
-        "rule": f"the simplest of {' < '.join(SIMPLICITY)} within {RICHER_MARGIN:.0%} of the lowest score",
-    }
+    rule = f"the simplest of {' < '.join(SIMPLICITY)} within {RICHER_MARGIN:.0%} of the lowest score"
+    considered = scores
+    if loo is not None:
+        # One closed form goes on to the margin rule, chosen by leave-one-out (module docstring).
+        kept = closed_form_choice(loo["weight"])
+        considered = {k: v for k, v in scores.items() if k not in CLOSED_FORM or k == kept}
+        rule = f"of the closed forms the {CLOSED_FORM_RULE}; then {rule}"
+    chosen_kind = choose_predictor(considered)
+    choice = {"scores": scores, "chosen": chosen_kind, "rule": rule}
+    if loo is not None:
+        choice["loo"] = loo
     if chosen_kind in CLOSED_FORM:
         config = fold_config(fixed, {"predictor": chosen_kind})
         winner_record = {
@@ -494,6 +518,9 @@ def selection_text(record: dict, demos: int, stop_at: int) -> str:
         f"{chosen} scored {choice['scores'][chosen]:.4g} by {folds} (others: {others or 'none'}; "
         f"a richer predictor must be {RICHER_MARGIN:.0%} better)"
     )
+    if loo := choice.get("loo"):
+        kept = ", ".join(f"{k} {v:.4g}" for k, v in sorted(loo["scores"].items(), key=lambda kv: kv[1]))
+        versus += f"; the closed forms by leave-one-out first ({kept}; the mix's weight {loo['weight']:g})"
     if chosen in CLOSED_FORM:
         return f"{versus}; fitted in closed form on all {demos} demonstrations"
     preset = f" (the preset '{winner['preset']}')" if winner.get("preset") else ""
@@ -507,6 +534,31 @@ def choose_predictor(scores: dict[str, float]) -> str:
     """The simplest predictor (SIMPLICITY order) whose score is within RICHER_MARGIN of the lowest."""
     best = min(scores.values())
     return next(k for k in SIMPLICITY if k in scores and scores[k] <= best * (1.0 + RICHER_MARGIN))
+
+
+def closed_form_loo(
+    demos: list[Demonstration], robots: RobotSet, grid_size: int, closed: list[str]
+) -> dict[str, Any] | None:
+    """The closed forms' leave-one-demonstration-out scores and the mix's weight, from one mix fitted on every
+    demonstration (model/closed_form_mix.py): its leave-one-out scores every weight, w = 1 being the head alone
+    and w = 0 the GP alone, each part refitted without the demonstration it predicts, as a fold would. None
+    when a user fixed the predictor or there are too few demonstrations to leave one out."""
+    if set(closed) != set(CLOSED_FORM) or len(demos) < 3:
+        return None
+    began = time.monotonic()
+    mix = MixedHead.fit(demos, robots, grid_size=grid_size)
+    chosen = mix.selection
+    return {
+        "scores": {"head": chosen["head_loo"], "gp": chosen["gp_loo"], "mix": chosen["loo_error"]},
+        "weight": mix.weight,
+        "by_weight": chosen["loo"],
+        "seconds": round(time.monotonic() - began, 1),
+    }
+
+
+def closed_form_choice(weight: float) -> str:
+    """The closed form the margin rule considers: the one the mix's weight stands for (1 the head, 0 the GP)."""
+    return {1.0: "head", 0.0: "gp"}.get(weight, "mix")
 
 
 def _closed_form_scores(

@@ -297,7 +297,7 @@ def test_quick_b_section_scores_four_robots_against_their_ceiling(tmp_path, cach
     )
     assert chosen and re.search(rf"^\| B \| {re.escape(chosen.group(1))} \| ", report, re.MULTILINE), report
     # Fig. 11, the error against training step, for a network; a closed-form head has no steps and says so.
-    assert ("| step | mean cup error cm | std cm |" in report) == (chosen.group(1) not in ("head", "gp"))
+    assert ("| step | mean cup error cm | std cm |" in report) == (chosen.group(1) not in ("head", "gp", "mix"))
     assert (out / "B_blend.safetensors").is_file() and (out / "B_snapshots.png").is_file()
     assert "in 2 worker processes in parallel" in report
     # Why targets miss: the worst source, and its transfers re-executed on a training task.

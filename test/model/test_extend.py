@@ -248,15 +248,18 @@ def test_a_head_extension_can_be_extended_again_and_records_its_lineage(head_mod
     assert load_model(path).predict(condition, GRID, robots=["arm3b"])["arm3b"][0].shape == (len(GRID), 3)
 
 
-def test_a_gp_or_head_plus_network_model_refuses_extension(head_models):
+def test_a_gp_mix_or_head_plus_network_model_refuses_extension(head_models):
     from dataclasses import replace
 
     from corr_transfer.model.heads import fit_head
 
     old, _, pairing = head_models
+    from corr_transfer.model.closed_form_mix import MixedHead
+
     gp = fit_head("gp", demonstrations(6, 2701, ["base", "arm2"]), old.robots, old.head.grid_size)
     for model, says in (
         (replace(old, head=gp), "no common latent to regress a new robot on"),
+        (replace(old, head=MixedHead(old.head, gp, 0.5)), "extend supports the linear-Gaussian head"),
         (replace(old, head_role="residual"), "adds its residual to its linear-Gaussian head"),
     ):
         with pytest.raises(ExtendError, match=says):

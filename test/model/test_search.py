@@ -130,9 +130,10 @@ def test_a_richer_predictor_must_beat_a_simpler_one_by_the_margin():
 
 
 def test_the_closed_form_heads_are_scored_first_and_a_network_must_beat_them():
-    """Without a fixed predictor the head and the GP are scored on the same folds before any network, reported
-    as trials -1 and -2. On a linear world a 40-step network does not come within the margin of them, so a
-    head is the model, fitted on every demonstration, and the record says which won and by how much."""
+    """Without a fixed predictor the head, the GP and their mix are scored on the same folds before any network,
+    reported as trials -1 to -3, and leave-one-out picks the one of them the margin rule considers. On a linear
+    world a 40-step network does not come within the margin of it, so it is the model, fitted on every
+    demonstration, and the record says which won and by how much."""
     from corr_transfer.data.worlds import world
     from corr_transfer.model.heads import fit_head
 
@@ -143,16 +144,22 @@ def test_the_closed_form_heads_are_scored_first_and_a_network_must_beat_them():
     search = SearchConfig(search_trials=2, folds=2)
     result = search_and_train(demos, robots, search, fixed, False, on_trial=statuses.append)
     record = result.summary["search"]
-    assert [s["trial"] for s in statuses[:2]] == [-1, -2]
-    assert set(record["closed_form"]) == {"head", "gp"} and set(record["choice"]["scores"]) == {"head", "gp", "network"}
-    scores = record["choice"]["scores"]
+    assert [s["trial"] for s in statuses[:3]] == [-1, -2, -3]
+    closed = {"head", "gp", "mix"}
+    assert set(record["closed_form"]) == closed and set(record["choice"]["scores"]) == closed | {"network"}
+    scores, loo = record["choice"]["scores"], record["choice"]["loo"]
     chosen = record["choice"]["chosen"]
-    assert chosen == choose_predictor(scores) in ("head", "gp")
-    assert scores["network"] > min(scores["head"], scores["gp"]) * (1 + RICHER_MARGIN)
+    # The leave-one-out scores are the mix's (fitted on every demonstration); its weight names the closed form.
+    mix = fit_head("mix", demos, robots, 128)
+    assert loo["weight"] == mix.weight and loo["scores"]["head"] == mix.selection["head_loo"]
+    kept = {1.0: "head", 0.0: "gp"}.get(mix.weight, "mix")
+    assert chosen == choose_predictor({kept: scores[kept], "network": scores["network"]}) == kept
+    assert scores["network"] > scores[kept] * (1 + RICHER_MARGIN)
     assert chosen in result.summary["selection"] and "20%" in result.summary["selection"]
+    assert "leave-one-out" in record["choice"]["rule"] and "leave-one-out" in result.summary["selection"]
     model = result.model
     assert model.head is not None and model.head_role == "alone"
-    alone = fit_head(chosen, demos, robots, 128)
+    alone = mix if chosen == "mix" else fit_head(chosen, demos, robots, 128)
     phases = np.linspace(0, 1, 5)
     obs = {"rover": (phases, demos[0].trajectories["rover"].at_phases(phases))}
     got, want = model.predict(obs, phases), alone.predict(obs, phases)
