@@ -9,6 +9,7 @@ runs them side by side), never across runs taken at different loads.
 from __future__ import annotations
 
 import atexit
+import multiprocessing
 import os
 import sys
 
@@ -30,5 +31,6 @@ def describe(start: tuple[float, float, float], end: tuple[float, float, float])
 
 
 START = os.getloadavg()
-print(f"[{os.path.basename(sys.argv[0])}] load average at start {START[0]:.2f} {START[1]:.2f} {START[2]:.2f}")
-atexit.register(lambda: print(f"[{os.path.basename(sys.argv[0])}] {describe(START, os.getloadavg())}", flush=True))
+if multiprocessing.parent_process() is None:  # a benchmark's worker processes import it too: print once
+    print(f"[{os.path.basename(sys.argv[0])}] load average at start {START[0]:.2f} {START[1]:.2f} {START[2]:.2f}")
+    atexit.register(lambda: print(f"[{os.path.basename(sys.argv[0])}] {describe(START, os.getloadavg())}", flush=True))
