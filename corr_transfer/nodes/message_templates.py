@@ -25,6 +25,7 @@ Padding bytes are whatever rclpy's serialisation left there, as in any message r
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable
 from types import SimpleNamespace
@@ -56,7 +57,9 @@ class SerializedTemplate:
 
     def __init__(self, make: Callable[[dict, int], Any], fields: dict[str, tuple[int, str, bool]], points: int):
         self.points = points
-        rng = np.random.default_rng(41)
+        # Markers new to this process for every template: the serialised buffer's padding is uninitialised
+        # memory, which may still hold an earlier template's markers (a fixed seed found them twice).
+        rng = np.random.default_rng(next(_MARKER_SEEDS))
         marked = {}
         for name, (per, kind, each) in fields.items():
             shape = (points, per) if each else (per,)
@@ -123,6 +126,9 @@ class SerializedTemplate:
             np.array(n, dtype=self._order + "u4").tobytes(), dtype=np.uint8
         )
         return bytes(memoryview(self._buffer)[: int(self._ends[n - 1])])
+
+
+_MARKER_SEEDS = itertools.count(41)
 
 
 def _find_once(data: bytes, pattern: bytes, name: str) -> int:
@@ -282,7 +288,13 @@ class MessageTemplates:
                 ]
                 return t.JointTrajectory(header=header(v), joint_names=names, points=points_)
 
-        template = SerializedTemplate(make, fields, points)
+        for attempt in range(3):  # stale bytes may match a marker by chance: new markers, then give up
+            try:
+                template = SerializedTemplate(make, fields, points)
+                break
+            except ValueError:
+                if attempt == 2:
+                    raise
         self._check(robot, joints, template)
         return template
 

@@ -54,7 +54,8 @@ def test_quick_demo_writes_a_report_with_table_i(tmp_path, cache):
         "(300/2000 of a default run's); seed 0, sections C," in report
     )
     said = re.search(r"Training of the main model \(blend\): `--recipe auto`.* It chose \*\*([a-z+]+)\*\*", report)
-    scores = re.search(r"cross-validated scores: (head [0-9.e+-]+|gp [0-9.e+-]+)(, [a-z+]+ [0-9.e+-]+)+ ", report)
+    # The closed form the leave-one-out picked comes first (no network trial completes in C's quick budget).
+    scores = re.search(r"cross-validated scores: ((head|gp|mix) [0-9.e+-]+)(, [a-z+]+ [0-9.e+-]+)* ", report)
     assert said and scores, report
     assert "## What `--recipe auto` chose for the main models" in report
     row = re.search(r"^\| C \| ([a-z+]+) \| (.+) \| 9 s, \d+ s used \| (\d+) of (\d+) \|$", report, re.MULTILINE)
