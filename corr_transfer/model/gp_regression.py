@@ -15,10 +15,15 @@ everything else is refitted from them.
 The std is what held-out demonstrations were missed by: the kernel's scale comes from nested
 leave-one-out (fit_target), and the grid's own gap to the recorded samples is added, as the
 leave-one-out compares grid values only and a near-exact fit would otherwise claim a std of zero.
+It also holds what the choice of one setting hides: a dozen demonstrations leave several settings
+almost as likely, and far from the demonstrations they extrapolate differently. The settings with the
+best leave-one-out likelihood are weighed by it (pseudo-Bayesian model averaging) and the spread of
+their means about the chosen one's is added to the variance; the mean stays the chosen setting's.
 """
 
 from __future__ import annotations
 
+import heapq
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 
@@ -41,6 +46,8 @@ NOISES = tuple(float(v) for v in np.logspace(-8, 1, 19))
 # that leaving a demonstration out re-estimates it too.
 BIAS = 10.0
 PREFIX = "gp."
+# How many of the grid's settings, the most likely by leave-one-out, spread the std (fit_target).
+SPREAD_SETTINGS = 20
 
 
 @dataclass(frozen=True)
@@ -86,6 +93,16 @@ class TargetFit:
     output_scale: np.ndarray  # (G * D,) per-column std of the outputs (1 where constant)
     variance_scale: np.ndarray  # (G * D,) the kernel's scale per column, by leave-one-out likelihood
     loo_mse: float  # mean squared leave-one-out residual over the scaled columns at `hyper`
+    # The most likely settings by leave-one-out: (weight, setting, its alpha (N, G * D)); weights sum to 1.
+    likely: tuple[tuple[float, Hyperparameters, np.ndarray], ...] = ()
+
+    def spread(self, k_rows: Mapping[Hyperparameters, np.ndarray], mean: np.ndarray) -> np.ndarray:
+        """(G * D,) the weighted mean squared distance of the likely settings' means from `mean` (scaled
+        units), given each setting's kernel row between the query and the training rows."""
+        out = np.zeros_like(mean)
+        for weight, hyper, alpha in self.likely:
+            out += weight * (k_rows[hyper] @ alpha - mean) ** 2
+        return out
 
 
 @dataclass
@@ -135,11 +152,17 @@ def fit_target(rows: np.ndarray, outputs: np.ndarray) -> TargetFit:
     best: tuple[float, Hyperparameters] | None = None
     inner_best = np.full(n, np.inf)  # per left-out row: the best score within its fold, and that setting
     inner_choice: list[Hyperparameters | None] = [None] * n
-    for hyper, inverse, gram in _grid(rows, y):
+    likely: list[tuple[float, int, Hyperparameters, np.ndarray]] = []  # a min-heap of (log likelihood, ...)
+    for order, (hyper, inverse, gram) in enumerate(_grid(rows, y)):
         diagonal = np.diag(inverse)
         score = float((np.diag(gram) / diagonal**2).sum() / (n * k))
         if best is None or score < best[0]:
             best = (score, hyper)
+        entry = (_loo_log_likelihood(gram, diagonal, k), order, hyper, inverse)
+        if len(likely) < SPREAD_SETTINGS:
+            heapq.heappush(likely, entry)
+        elif entry[0] > likely[0][0]:
+            heapq.heapreplace(likely, entry)
         if n < 3:
             continue
         # The fold without row i: its inverse is inverse - inverse[:, i] inverse[i, :] / inverse[i, i], so
@@ -163,7 +186,23 @@ def fit_target(rows: np.ndarray, outputs: np.ndarray) -> TargetFit:
     kernel = kernel_matrix(rows, rows, hyper)
     values, vectors = np.linalg.eigh(kernel)
     inverse = (vectors / (np.maximum(values, 0.0) + hyper.noise)) @ vectors.T
-    return TargetFit(hyper, inverse, inverse @ y, output_mean, output_scale, variance_scale, score)
+    logs = np.array([entry[0] for entry in likely])
+    weights = np.exp(logs - logs.max())
+    weights /= weights.sum()
+    spread = tuple((float(w), h, inv @ y) for w, (_, _, h, inv) in zip(weights, likely))
+    return TargetFit(hyper, inverse, inverse @ y, output_mean, output_scale, variance_scale, score, spread)
+
+
+def _loo_log_likelihood(gram: np.ndarray, diagonal: np.ndarray, columns: int) -> float:
+    """The leave-one-out log predictive density of a setting with its scale at its maximum (one scale for
+    every column), per trajectory: a demonstration's columns are one draw, not `columns` independent ones.
+
+    Row i's residual over the columns is alpha_i / [K^-1]_ii with variance 1 / [K^-1]_ii times the scale,
+    so the squared residuals' sum is gram_ii / [K^-1]_ii^2 and everything comes from the Gram matrix.
+    """
+    n = len(diagonal)
+    scale = max(float((np.diag(gram) / diagonal).sum()) / (n * columns), 1e-300)
+    return -0.5 * (float(np.log(2.0 * np.pi * scale / diagonal).sum()) + n)
 
 
 def interpolation_matrix(grid: np.ndarray, phases: np.ndarray) -> np.ndarray:
@@ -370,7 +409,8 @@ class GaussianProcessTransfer:
         out = {}
         for name in targets:
             t = fit.targets[name]
-            k = kernel_matrix(row, fit.rows, t.hyper)[0]
+            k_rows = {h: kernel_matrix(row, fit.rows, h)[0] for h in {t.hyper, *(h for _, h, _ in t.likely)}}
+            k = k_rows[t.hyper]
             # The latent variance is a difference of two numbers near the prior's (BIAS + 1), so it is clipped
             # at 0 before the noise is added: the variance is never below the noise, as each row's
             # leave-one-out variance 1 / [K^-1]_ii is not (cancellation had made it 0 for near-exact fits).
@@ -380,7 +420,8 @@ class GaussianProcessTransfer:
             mean = (t.output_mean + t.output_scale * (k @ t.alpha)).reshape(-1, size)
             fitted = (t.output_scale**2 * t.variance_scale * variance).reshape(-1, size)
             std = np.sqrt(fitted + self.grid_variance[name])
-            out[name] = (carry @ mean, carry @ std)
+            spread = np.sqrt(t.output_scale**2 * t.spread(k_rows, k @ t.alpha)).reshape(-1, size)
+            out[name] = (carry @ mean, np.sqrt((carry @ std) ** 2 + (carry @ spread) ** 2))
         return out
 
     def transfer(

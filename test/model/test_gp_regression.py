@@ -82,6 +82,41 @@ def test_fit_target_chooses_by_refits_and_scales_by_nested_refits(monkeypatch):
     np.testing.assert_allclose(fit.variance_scale, expected, rtol=1e-7)
 
 
+def test_the_std_spreads_over_the_settings_most_likely_by_brute_force_leave_one_out(monkeypatch):
+    """fit_target keeps the SPREAD_SETTINGS settings with the best leave-one-out likelihood (one scale for
+    all columns, a row's columns one draw), weighed by it; a new point's spread is their means' weighted
+    squared distance from the chosen setting's, each mean that of a GP refitted with the setting."""
+    monkeypatch.setattr(gp_regression, "LINEAR_SHARES", (0.2, 1.0))
+    monkeypatch.setattr(gp_regression, "LENGTH_SCALES", (0.7, 3.0))
+    monkeypatch.setattr(gp_regression, "NOISES", (1e-6, 1e-3, 1e-1))
+    monkeypatch.setattr(gp_regression, "SPREAD_SETTINGS", 3)
+    kernels = [(a, ell) for a in (0.2, 1.0) for ell in ((0.7, 3.0) if a < 1 else (0.7,))]
+    grid = [Hyperparameters(a, ell, nu) for a, ell in kernels for nu in (1e-6, 1e-3, 1e-1)]
+    rng = np.random.default_rng(2)
+    x = rng.normal(size=(9, 3))
+    outputs = np.column_stack([np.sin(2 * x[:, 0]), x[:, 1] ** 2]) + 0.05 * rng.normal(size=(9, 2))
+    fit = gp_regression.fit_target(x, outputs)
+    y = (outputs - outputs.mean(axis=0)) / outputs.std(axis=0)
+    logs = []
+    for h in grid:
+        r, v = brute_loo(x, y, h)
+        scale = float((r**2 / v[:, None]).sum() / y.size)
+        logs.append(-0.5 * (np.log(2 * np.pi * scale * v).sum() + len(x)))
+    top = np.argsort(logs)[::-1][:3]
+    weights = np.exp(np.array(logs)[top] - max(logs))
+    weights /= weights.sum()
+    assert {h for _, h, _ in fit.likely} == {grid[i] for i in top}
+    by_setting = {h: w for w, h, _ in fit.likely}
+    for i, w in zip(top, weights):
+        assert by_setting[grid[i]] == pytest.approx(w, rel=1e-6)
+    new = rng.normal(size=(1, 3)) * 2.0
+    chosen_mean = gp_predict(x, y, new, fit.hyper)[0]
+    expected = sum(w * (gp_predict(x, y, new, grid[i])[0] - chosen_mean) ** 2 for i, w in zip(top, weights))
+    k_rows = {h: kernel_matrix(new, x, h)[0] for _, h, _ in fit.likely}
+    np.testing.assert_allclose(fit.spread(k_rows, chosen_mean), expected, rtol=1e-6, atol=1e-12)
+    assert np.all(expected > 0)  # the settings disagree away from the rows: the check can fail
+
+
 def held_out_mse(predictor, w):
     errors = []
     for demo in w.test:
