@@ -43,7 +43,8 @@
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-pydantic</exec_depend>
   <exec_depend>python3-pybullet-pip</exec_depend>
-  <!-- Run dependencies without a rosdep key, installed from requirements.txt (pip install -r):
+  <!-- Run dependencies without a rosdep key, installed from requirements-ros.txt into a ROS install
+       (requirements.txt on a machine without ROS):
        torch (python3-pytorch-pip is only an end-of-life migration alias), safetensors, rosbags,
        mcap (the recorder writes its bags with it), movement_primitives, optuna; and, for the tests,
        mcap-ros2-support. -->

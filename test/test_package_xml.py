@@ -91,13 +91,18 @@ def keys(path: Path) -> dict[str, list[str]]:
     return out
 
 
-def requirements() -> set[str]:
-    names = set()
-    for line in (REPO / "requirements.txt").read_text().splitlines():
+def requirement_lines(name: str = "requirements.txt") -> dict[str, str]:
+    """A requirements file's packages: name -> its whole line (comments and pip options left out)."""
+    out = {}
+    for line in (REPO / name).read_text().splitlines():
         line = line.split("#")[0].strip()
-        if line:
-            names.add(re.split(r"[=<>!~\[ ]", line)[0])
-    return names
+        if line and not line.startswith("-"):
+            out[re.split(r"[=<>!~\[ ]", line)[0]] = line
+    return out
+
+
+def requirements() -> set[str]:
+    return set(requirement_lines())
 
 
 def test_every_key_was_checked_against_rosdistro():
@@ -126,3 +131,17 @@ def test_what_rosdep_cannot_install_is_in_requirements_txt():
     assert "mcap (the recorder writes its bags with it)" in comment
     for name in PIP_ONLY.values():
         assert name in comment, name
+
+
+def test_a_ros_install_gets_what_apt_lacks_and_keeps_apt_s_ros_and_numpy():
+    """requirements-ros.txt (docs/usage.md#ros-2-set-up): every run dependency without a rosdep key; no ROS
+    wheel, no colcon; numpy below 2 (apt's message packages are built against 1.x), pydantic 2 (apt's is 1.x),
+    torch from PyTorch's CPU index."""
+    path = REPO / "requirements-ros.txt"
+    lines = requirement_lines(path.name)
+    run_only = [name for name in PIP_ONLY.values() if name != "mcap-ros2-support"]
+    assert not [name for name in run_only if name not in lines]
+    assert not [name for name in lines if name.startswith(("ros-", "colcon"))]
+    assert lines["numpy"].replace(" ", "").endswith(",<2") and lines["pydantic"].replace(" ", "").endswith(",<3")
+    assert lines["torch"] == "torch==2.13.0" == requirement_lines()["torch"]
+    assert "--extra-index-url https://download.pytorch.org/whl/cpu" in path.read_text().splitlines()
