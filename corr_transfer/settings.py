@@ -1,9 +1,10 @@
 """Settings defined once, as pydantic models, and derived everywhere else.
 
-A settings class (TrainConfig, SearchConfig) declares each setting once: name, type, default,
-allowed range and one line of help. From that one declaration this module derives the
-command-line flags of `corr-transfer train`, the YAML files under config/train/, `--set KEY=VALUE`
-parsing and the specs the trainer node turns into ROS parameter descriptors; none keeps a copy.
+A settings class (TrainConfig, SearchConfig, a node's parameters) declares each setting once: name,
+type, default, allowed range or choices, whether it is read-only, and its help. From that one
+declaration this module derives the command-line flags of `corr-transfer train` and `transfer`, the
+YAML files under config/train/, `--set KEY=VALUE` parsing, the specs the nodes turn into ROS parameter
+descriptors and the checks of a set-parameters call (`checked_update`); none keeps a copy.
 
 Precedence is the usual one: the class's defaults < a YAML file < flags and --set. Unknown keys
 and out-of-range values raise SettingsError naming the key, before anything runs.
@@ -14,6 +15,7 @@ from __future__ import annotations
 import argparse
 import types
 import typing
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, TypeVar
@@ -23,6 +25,10 @@ from pydantic import BaseModel, ValidationError
 from pydantic.fields import FieldInfo
 
 Settings = TypeVar("Settings", bound=BaseModel)
+
+
+# json_schema_extra of a Field that can only be set at start-up (a read-only ROS parameter).
+READ_ONLY: dict[str, Any] = {"read_only": True}
 
 
 class SettingsError(ValueError):
@@ -40,6 +46,7 @@ class SettingSpec:
     choices: tuple[str, ...] | None = None
     minimum: float | None = None
     maximum: float | None = None
+    read_only: bool = False
 
     @property
     def flag(self) -> str:
@@ -118,16 +125,34 @@ def specs(cls: type[BaseModel]) -> list[SettingSpec]:
                 choices,
                 _bound(info, ("ge", "gt")),
                 _bound(info, ("le", "lt")),
+                isinstance(info.json_schema_extra, dict) and bool(info.json_schema_extra.get("read_only")),
             )
         )
     return out
 
 
-def _readable(error: ValidationError) -> str:
+def spec(cls: type[BaseModel], name: str) -> SettingSpec:
+    """The setting `name` of `cls`."""
+    found = [s for s in specs(cls) if s.name == name]
+    if not found:
+        raise KeyError(f"{cls.__name__} has no setting '{name}'")
+    return found[0]
+
+
+def _readable(error: ValidationError, own_words: bool = False) -> str:
+    """Each error as `key: message (got value)`; with `own_words`, a validator's message (which names the
+    key) as it is, and a value not among a Literal's choices as `key must be one of a, b, got 'c'`."""
     parts = []
     for item in error.errors():
         key = ".".join(str(p) for p in item["loc"]) or "settings"
         message = item["msg"].removeprefix("Value error, ")
+        if own_words and item["type"] == "value_error":
+            parts.append(message)
+            continue
+        if own_words and item["type"] == "literal_error":
+            expected = item["ctx"]["expected"].replace("'", "").replace(" or ", ", ")
+            parts.append(f"{key} must be one of {expected}, got '{item['input']}'")
+            continue
         if item["type"] == "extra_forbidden":
             message = "no such setting"
         parts.append(f"{key}: {message}" + ("" if item["type"] == "extra_forbidden" else f" (got {item['input']!r})"))
@@ -148,6 +173,25 @@ def build(cls: type[Settings], *layers: dict[str, Any]) -> Settings:
         return cls.model_validate(merged)
     except ValidationError as exc:
         raise SettingsError(_readable(exc)) from None
+
+
+def checked_update(settings: Settings, values: Mapping[str, Any]) -> Settings:
+    """A copy of `settings` with `values`, each checked as its field checks it (type, range, choices,
+    validators); the others are not checked again. SettingsError says each value refused, in the
+    validators' words: a set-parameters call is refused whole, before any of it applies. `settings`'s
+    class validates assignment (ConfigDict(validate_assignment=True))."""
+    unknown = sorted(set(values) - set(type(settings).model_fields))
+    if unknown:
+        raise SettingsError(f"unknown setting{'s' * (len(unknown) > 1)} {', '.join(unknown)}")
+    updated, refused = settings.model_copy(), []
+    for name, value in values.items():
+        try:
+            setattr(updated, name, value)
+        except ValidationError as exc:
+            refused.append(_readable(exc, own_words=True))
+    if refused:
+        raise SettingsError("; ".join(refused))
+    return updated
 
 
 def record(settings: BaseModel) -> dict[str, Any]:
@@ -206,35 +250,45 @@ def parse_assignments(items: list[str], *classes: type[BaseModel]) -> dict[str, 
 def add_flags(parser: argparse.ArgumentParser | argparse._ArgumentGroup, cls: type[BaseModel]) -> None:
     """One flag per setting. Its default is SUPPRESS, so a parsed namespace holds only the flags
     given: they override a YAML file, and `--recipe auto` leaves them out of its search."""
-    for spec in specs(cls):
-        extra = f", {spec.range_text}" if spec.range_text and not spec.choices else ""
-        helptext = f"{spec.help} (default: {spec.text(spec.default)}{extra})".replace("%", "%%")
-        if spec.kind is bool:
-            parser.add_argument(
-                spec.flag,
-                dest=spec.name,
-                action=argparse.BooleanOptionalAction,
-                default=argparse.SUPPRESS,
-                help=helptext,
-            )
-        else:
+    for setting in specs(cls):
+        add_flag(parser, setting)
 
-            def parse(text: str, spec: SettingSpec = spec) -> Any:
-                try:
-                    return spec.parse(text)
-                except SettingsError as exc:
-                    raise argparse.ArgumentTypeError(str(exc)) from None
 
-            metavar = "N,N,..." if spec.kind is tuple else spec.name.upper()
-            parser.add_argument(
-                spec.flag,
-                dest=spec.name,
-                type=parse,
-                choices=spec.choices,
-                default=argparse.SUPPRESS,
-                metavar=None if spec.choices else metavar,
-                help=helptext,
-            )
+def add_flag(
+    parser: argparse.ArgumentParser | argparse._ArgumentGroup,
+    setting: SettingSpec,
+    flag: str | None = None,
+    default: Any = argparse.SUPPRESS,
+    help: str | None = None,
+    metavar: str | None = None,
+) -> None:
+    """The flag of one setting (`flag`: under another name than its own), its value parsed and checked
+    as the setting's; `default` SUPPRESS leaves it out of the namespace unless given. The help is the
+    setting's (or `help`) with its default and range."""
+    extra = f", {setting.range_text}" if setting.range_text and not setting.choices else ""
+    helptext = f"{help or setting.help} (default: {setting.text(setting.default)}{extra})".replace("%", "%%")
+    flag = flag or setting.flag
+    if setting.kind is bool:
+        parser.add_argument(
+            flag, dest=setting.name, action=argparse.BooleanOptionalAction, default=default, help=helptext
+        )
+        return
+
+    def parse(text: str) -> Any:
+        try:
+            return setting.parse(text)
+        except SettingsError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    parser.add_argument(
+        flag,
+        dest=setting.name,
+        type=parse,
+        choices=setting.choices,
+        default=default,
+        metavar=None if setting.choices else metavar or ("N,N,..." if setting.kind is tuple else setting.name.upper()),
+        help=helptext,
+    )
 
 
 def given_flags(args: argparse.Namespace, cls: type[BaseModel]) -> dict[str, Any]:

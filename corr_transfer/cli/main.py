@@ -22,10 +22,10 @@ import numpy as np
 from corr_transfer import settings
 from corr_transfer.data.conditioning import nearest_indices, parse_names, parse_phases, parse_weights
 from corr_transfer.data.limits import POLICIES
+from corr_transfer.model import presets
 from corr_transfer.model.choices import DEVICES
 from corr_transfer.model.config import SearchConfig, TrainConfig
 from corr_transfer.model.model_file import read_metadata
-from corr_transfer.model.presets import load_preset
 from corr_transfer.robots import load_robot_set
 
 COMMAND_GROUP = "corr_transfer.commands"
@@ -47,15 +47,9 @@ def resolve_settings(args: argparse.Namespace) -> tuple[dict, TrainConfig | None
     """(the training settings the user fixed, the config of a fixed recipe or None for auto, the search's
     settings): defaults < recipe < --config FILE < flags and --set, checked before any data is read."""
     from_file = settings.read_yaml(args.config, TrainConfig, SearchConfig) if args.config else {}
+    flags = {**settings.given_flags(args, TrainConfig), **settings.given_flags(args, SearchConfig)}
     assigned = settings.parse_assignments(args.set or [], TrainConfig, SearchConfig)
-    train_file, search_file = settings.split(from_file, TrainConfig)
-    train_set, search_set = settings.split(assigned, TrainConfig)
-    fixed = {**train_file, **settings.given_flags(args, TrainConfig), **train_set}
-    search = settings.build(SearchConfig, search_file, settings.given_flags(args, SearchConfig), search_set)
-    if args.recipe == "auto":
-        settings.build(TrainConfig, fixed)
-        return fixed, None, search
-    return fixed, settings.build(TrainConfig, load_preset(args.recipe), fixed), search
+    return presets.resolve_settings(args.recipe, from_file, flags, assigned)
 
 
 def cmd_train(args: argparse.Namespace) -> int:

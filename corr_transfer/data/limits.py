@@ -16,7 +16,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Literal, get_args
 
 import numpy as np
 
@@ -25,7 +25,9 @@ from corr_transfer.robots import Robot, RobotSet
 if TYPE_CHECKING:  # the CLI names POLICIES in its flags without loading the bag writers behind trajectory.py
     from corr_transfer.data.trajectory import GeneratedTrajectory
 
-POLICIES = ("clip", "refuse")
+# What happens to generated values outside a robot's joint_limits: clipped, or the trajectory refused.
+LimitPolicy = Literal["clip", "refuse"]
+POLICIES: tuple[str, ...] = get_args(LimitPolicy)
 
 
 @dataclass

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from corr_transfer import settings
-from corr_transfer.model.config import TrainConfig
+from corr_transfer.model.config import SearchConfig, TrainConfig
 
 PRESET_FOLDER = Path("config") / "train"
 
@@ -68,3 +68,23 @@ def scaled_to(values: dict[str, Any], steps: int) -> dict[str, Any]:
     own = int(values.get("steps", TrainConfig().steps))
     warmup = int(values.get("mse_warmup", TrainConfig().mse_warmup))
     return {**values, "steps": steps, "mse_warmup": min(steps, round(warmup * steps / own)) if own else warmup}
+
+
+def resolve_settings(recipe: str, *layers: dict[str, Any]) -> tuple[dict[str, Any], TrainConfig | None, SearchConfig]:
+    """Training's settings layered the one way `corr-transfer train` and trainer_node both take: the
+    defaults < the recipe (`auto`: none, the search chooses) < each layer in turn (a file, then flags;
+    or parameters, then a goal's), every layer mixing training and search settings.
+
+    Returns (the training settings the layers fix, the config of a fixed recipe or None for auto, the
+    search's settings), checked (SettingsError naming the key) before any data is read."""
+    fixed: dict[str, Any] = {}
+    searched: dict[str, Any] = {}
+    for layer in layers:
+        train_part, search_part = settings.split(layer, TrainConfig)
+        fixed.update(train_part)
+        searched.update(search_part)
+    search = settings.build(SearchConfig, searched)
+    if recipe == "auto":
+        settings.build(TrainConfig, fixed)
+        return fixed, None, search
+    return fixed, settings.build(TrainConfig, load_preset(recipe), fixed), search

@@ -110,7 +110,7 @@ import math
 import sys
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, get_args
 
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
@@ -129,17 +129,18 @@ from corr_transfer.nodes.common import (
     SERVICE_QOS,
     Diagnostics,
     Throttle,
-    declare,
-    declare_diagnostics_period,
+    declare_parameters,
     log_response,
     message_class,
+    refusal,
     resolve_config,
     run,
     wall_timer,
 )
+from corr_transfer.nodes.node_parameters import BaseInput, BridgeParameters
 from corr_transfer.robots import MOBILE, Robot
 
-BASE_INPUTS = ("path", "cmd_vel")
+BASE_INPUTS: tuple[str, ...] = get_args(BaseInput)
 # What ~/<robot>/controller_state carries: JTC's own message when control_msgs is importable, else ours.
 CONTROL_MSGS_STATE = "control_msgs/msg/JointTrajectoryControllerState"
 FALLBACK_STATE = "trajectory_msgs/msg/JointTrajectory"
@@ -187,111 +188,28 @@ class BridgeNode(Node):
         from corr_transfer.sim import experiments as sim
 
         self._sim = sim
-        name = str(declare(self, "experiment", "C", "simulated experiment: A, B or C", read_only=True)).upper()
-        robots = str(
-            declare(
-                self, "robots", "", "comma-separated robots to simulate; empty: all of the experiment", read_only=True
-            )
-        )
-        task = str(declare(self, "task", "", "task instance label (e.g. C-test-00); empty: the first test task"))
-        self.publish_rate = float(
-            declare(self, "publish_rate", 30.0, "state messages per simulated second", read_only=True)
-        )
-        self.real_time_factor = float(
-            declare(
-                self,
-                "real_time_factor",
-                1.0,
-                "simulated seconds per wall second (more than 1 needs publish_clock); 0: as fast as possible",
-            )
-        )
-        self.publish_clock = bool(
-            declare(self, "publish_clock", False, "publish /clock (simulated time)", read_only=True)
-        )
+        self.parameters = p = declare_parameters(self, BridgeParameters)
+        name, robots, task = p.experiment.upper(), p.robots, p.task
+        self.publish_rate = float(p.publish_rate)
+        self.real_time_factor = float(p.real_time_factor)
+        self.publish_clock = bool(p.publish_clock)
         if self.real_time_factor != 1.0 and not self.publish_clock:
             self.get_logger().warning(
                 "real_time_factor is not 1 but /clock is not published: stamps (wall time) "
                 "and simulated motion will disagree; set publish_clock:=true"
             )
-        self.outcome_rate = float(
-            declare(self, "outcome_rate", 2.0, "~/outcome messages per wall second", read_only=True)
-        )
-        self.demo_robots = str(
-            declare(self, "demo_robots", "", "~/play_demo: comma-separated robots; empty: every simulated robot")
-        )
-        self.teleport_to_start = bool(
-            declare(
-                self,
-                "teleport_to_start",
-                False,
-                "put an arm that has not moved since the reset at the first state of its first trajectory "
-                "(hides the jump a real arm would make to it)",
-            )
-        )
-        self.controller_rate = float(
-            declare(
-                self,
-                "controller_rate",
-                120.0,
-                "Hz of the bridge's clock at which each arm's simulated joint_trajectory_controller samples "
-                "its trajectory and publishes ~/<robot>/controller_state (rounded to whole 1/240 s physics steps)",
-                read_only=True,
-                minimum=1.0,
-                maximum=240.0,
-            )
-        )
-        self.start_at_demo_pose = bool(
-            declare(
-                self,
-                "start_at_demo_pose",
-                True,
-                "after a reset, put each arm where the task's demonstration starts (as a demonstrator would)",
-            )
-        )
-        self.pause_when_idle = bool(
-            declare(
-                self,
-                "pause_when_idle",
-                False,
-                "simulate only while a demonstration or trajectory runs (plus "
-                "settle_time): recordings then hold no idle lead-in or tail",
-                read_only=True,
-            )
-        )
-        self.settle_time = float(
-            declare(
-                self,
-                "settle_time",
-                2.0,
-                "pause_when_idle: seconds simulated after a trajectory ends (a pushed cup comes to rest)",
-                minimum=0.0,
-            )
-        )
-        self.base_input = str(
-            declare(
-                self,
-                "base_input",
-                "path",
-                "what drives a simulated base: 'path' (it follows the timed nav_msgs/Path "
-                "on its command_topic) or 'cmd_vel' (geometry_msgs/TwistStamped velocity "
-                "commands, as a real base driver takes)",
-                read_only=True,
-                choices=BASE_INPUTS,
-            )
-        )
+        self.outcome_rate = float(p.outcome_rate)
+        self.demo_robots = p.demo_robots
+        self.teleport_to_start = p.teleport_to_start
+        self.controller_rate = float(p.controller_rate)
+        self.start_at_demo_pose = p.start_at_demo_pose
+        self.pause_when_idle = p.pause_when_idle
+        self.settle_time = float(p.settle_time)
+        self.base_input = p.base_input
         if self.base_input not in BASE_INPUTS:
             raise ValueError(f"base_input must be one of {', '.join(BASE_INPUTS)}, got '{self.base_input}'")
-        controllers_file = str(
-            declare(
-                self,
-                "controllers_from",
-                "",
-                "robot-set file (a bare name is looked up in config/) whose arms' `controllers` the bridge "
-                "simulates, each on its own topic; empty: one controller per arm, on its command_topic",
-                read_only=True,
-            )
-        )
-        diagnostics_period = declare_diagnostics_period(self)
+        controllers_file = p.controllers_from
+        diagnostics_period = float(p.diagnostics_period)
         if name not in sim.EXPERIMENTS:
             raise ValueError(f"unknown experiment '{name}' (choose from {', '.join(sim.EXPERIMENTS)})")
         self.experiment = sim.EXPERIMENTS[name]
@@ -814,6 +732,9 @@ class BridgeNode(Node):
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         # Validated as a whole first: a call that fails changes nothing.
+        why, checked = refusal(self.parameters, params)
+        if why is not None:
+            return SetParametersResult(successful=False, reason=why)
         task = None
         for p in params:
             if p.name == "task":
@@ -821,13 +742,7 @@ class BridgeNode(Node):
                     task = self._task(str(p.value))
                 except KeyError as exc:
                     return SetParametersResult(successful=False, reason=str(exc).strip('"'))
-            elif p.name == "real_time_factor":
-                factor = float(p.value)
-                if not math.isfinite(factor) or factor < 0:
-                    return SetParametersResult(
-                        successful=False,
-                        reason=f"real_time_factor must be 0 (as fast as possible) or positive, got {p.value}",
-                    )
+        self.parameters = checked
         for p in params:
             if p.name == "task":
                 self.task = task

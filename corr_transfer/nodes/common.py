@@ -14,14 +14,20 @@ import traceback
 from collections.abc import Callable
 from pathlib import Path
 from types import SimpleNamespace
-from typing import Any
+from typing import Any, TypeVar
 
 import rclpy
+from pydantic import BaseModel, Field
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.signals import SignalHandlerOptions
+
+from corr_transfer import settings
+from corr_transfer.settings import SettingSpec
+
+Parameters = TypeVar("Parameters", bound=BaseModel)
 
 # Trajectories are latched: a target robot (or a user's plot) that starts late still gets the last one.
 LATCHED = QoSProfile(
@@ -119,34 +125,62 @@ def wall_timer(node: Node, period: float, callback):
     return node.create_timer(period, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
 
-def declare_settings(node: Node, specs: list) -> None:
-    """One parameter per setting (corr_transfer.settings.SettingSpec), its descriptor carrying the
-    setting's help, choices and range, so `ros2 param describe` shows what the CLI's --help does."""
+def descriptor(spec: SettingSpec, range_in_description: bool = False) -> ParameterDescriptor:
+    """The ROS descriptor of one setting: its help (with its range when `range_in_description`), its
+    integer or floating-point range (rclpy then refuses values outside it, at start-up and when set),
+    its choices in the constraints text, and whether it is read-only."""
     from rcl_interfaces.msg import FloatingPointRange, IntegerRange
 
+    text = spec.help + (f" ({spec.range_text})" if range_in_description and spec.range_text else "")
+    out = ParameterDescriptor(description=text, read_only=spec.read_only)
+    low, high = spec.minimum, spec.maximum
+    if spec.kind is int and (low is not None or high is not None):
+        out.integer_range = [
+            IntegerRange(
+                from_value=int(low if low is not None else -(2**63)),
+                to_value=int(high if high is not None else 2**63 - 1),
+                step=0,
+            )
+        ]
+    elif spec.kind is float and (low is not None or high is not None):
+        out.floating_point_range = [
+            FloatingPointRange(
+                from_value=float(low if low is not None else -1e308),
+                to_value=float(high if high is not None else 1e308),
+                step=0.0,
+            )
+        ]
+    if spec.choices:
+        out.additional_constraints = "one of " + ", ".join(spec.choices)
+    return out
+
+
+def declare_settings(node: Node, specs: list[SettingSpec], range_in_description: bool = True) -> dict[str, Any]:
+    """One parameter per setting, its descriptor carrying the setting's help, choices and range, so
+    `ros2 param describe` shows what the CLI's --help does; the values (tuples for lists), by name."""
+    values = {}
     for spec in specs:
-        descriptor = ParameterDescriptor(description=spec.help + (f" ({spec.range_text})" if spec.range_text else ""))
-        low, high = spec.minimum, spec.maximum
-        if spec.kind is int and (low is not None or high is not None):
-            descriptor.integer_range = [
-                IntegerRange(
-                    from_value=int(low if low is not None else -(2**63)),
-                    to_value=int(high if high is not None else 2**63 - 1),
-                    step=0,
-                )
-            ]
-        elif spec.kind is float and (low is not None or high is not None):
-            descriptor.floating_point_range = [
-                FloatingPointRange(
-                    from_value=float(low if low is not None else -1e308),
-                    to_value=float(high if high is not None else 1e308),
-                    step=0.0,
-                )
-            ]
-        if spec.choices:
-            descriptor.additional_constraints = "one of " + ", ".join(spec.choices)
         default = list(spec.default) if spec.kind is tuple else spec.default
-        node.declare_parameter(spec.name, default, descriptor)
+        value = node.declare_parameter(spec.name, default, descriptor(spec, range_in_description)).value
+        values[spec.name] = tuple(value) if spec.kind is tuple else value
+    return values
+
+
+def declare_parameters(node: Node, cls: type[Parameters]) -> Parameters:
+    """Declare a node's parameters from their one definition (`cls`, a pydantic class: settings.py) and
+    return their values at start-up, as given (a node reports a value it cannot run with in its own words).
+    A set-parameters call is checked with settings.checked_update."""
+    return cls.model_construct(**declare_settings(node, settings.specs(cls), range_in_description=False))
+
+
+def refusal(parameters: BaseModel, params: list) -> tuple[str | None, Any]:
+    """(why a set-parameters call is refused, or None; the parameters with its values if not): checked as a
+    whole, before any of it applies. Parameters that `parameters` does not define are left to the caller."""
+    values = {p.name: p.value for p in params if p.name in type(parameters).model_fields}
+    try:
+        return None, settings.checked_update(parameters, values)
+    except settings.SettingsError as exc:
+        return str(exc), parameters
 
 
 def setting_values(node: Node, specs: list) -> dict[str, Any]:
@@ -160,60 +194,10 @@ def setting_values(node: Node, specs: list) -> dict[str, Any]:
     return values
 
 
-def declare(
-    node: Node,
-    name: str,
-    default: Any,
-    description: str,
-    read_only: bool = False,
-    *,
-    minimum: float | None = None,
-    maximum: float | None = None,
-    choices: tuple[str, ...] | None = None,
-) -> Any:
-    """Declare a parameter with its description and return its current value.
-
-    `minimum` / `maximum` go into the descriptor's integer or floating-point range (rclpy then
-    refuses values outside it, at start-up and when set), `choices` into its constraints text.
-    """
-    from rcl_interfaces.msg import FloatingPointRange, IntegerRange
-
-    descriptor = ParameterDescriptor(description=description, read_only=read_only)
-    if minimum is not None or maximum is not None:
-        if isinstance(default, bool) or not isinstance(default, (int, float)):
-            raise TypeError(f"parameter '{name}': a range needs a numeric default")
-        if isinstance(default, int):
-            descriptor.integer_range = [
-                IntegerRange(
-                    from_value=int(minimum if minimum is not None else -(2**63)),
-                    to_value=int(maximum if maximum is not None else 2**63 - 1),
-                    step=0,
-                )
-            ]
-        else:
-            descriptor.floating_point_range = [
-                FloatingPointRange(
-                    from_value=float(minimum if minimum is not None else -1e308),
-                    to_value=float(maximum if maximum is not None else 1e308),
-                    step=0.0,
-                )
-            ]
-    if choices:
-        descriptor.additional_constraints = "one of " + ", ".join(choices)
-    return node.declare_parameter(name, default, descriptor).value
-
-
-def declare_diagnostics_period(node: Node) -> float:
+def diagnostics_period_field() -> Any:
     """The read-only `diagnostics_period` parameter of a node that publishes /diagnostics (seconds; 0: none)."""
-    return float(
-        declare(
-            node,
-            "diagnostics_period",
-            1.0,
-            "seconds between /diagnostics messages (0: none)",
-            read_only=True,
-            minimum=0.0,
-        )
+    return Field(
+        1.0, ge=0.0, json_schema_extra=settings.READ_ONLY, description="seconds between /diagnostics messages (0: none)"
     )
 
 

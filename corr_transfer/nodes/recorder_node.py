@@ -65,7 +65,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
-from corr_transfer.data.bag_writer import DEFAULT_FLUSH_PERIOD, BagWriter
+from corr_transfer.data.bag_writer import BagWriter
 from corr_transfer.data.bags import PARTIAL_SUFFIX, RECOVERING_SUFFIX, BagError, qos_profile
 from corr_transfer.data.repair import repair_folder
 from corr_transfer.data.states import StateError, state_from_message
@@ -76,14 +76,15 @@ from corr_transfer.nodes.common import (
     SERVICE_QOS,
     Diagnostics,
     Throttle,
-    declare,
-    declare_diagnostics_period,
+    declare_parameters,
     log_response,
     message_class,
+    refusal,
     resolve_config,
     run,
     wall_timer,
 )
+from corr_transfer.nodes.node_parameters import RecorderParameters
 from corr_transfer.robots import Robot, RobotSetError, load_robot_set
 
 NAME = "recorder_node"
@@ -111,64 +112,19 @@ class TopicRecorder:
 class RecorderNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__(NAME, **kwargs)
-        self.robots_file = str(
-            declare(self, "robots", "", "robot-set YAML file: whose state topics to record", read_only=True)
-        )
-        self.output = Path(str(declare(self, "output", "demonstrations", "folder to write bags into"))).expanduser()
-        self.task = str(
-            declare(
-                self,
-                "task",
-                "",
-                "task label stored as corr_transfer.task in each bag (pairs robots recorded apart); empty: no label",
-            )
-        )
-        record = str(declare(self, "record", "", "comma-separated robot names to record; empty: all", read_only=True))
-        self.prefix = str(declare(self, "prefix", "", "bag name prefix; empty: the task label, or 'demo'"))
-        self.depth = int(declare(self, "depth", 1000, "subscription queue depth (messages)", read_only=True))
-        # Above Fast DDS's default writer heartbeat period (3 s): a reliable sample the transport
-        # dropped in a burst is sent again only after the next heartbeat, so a shorter quiet time
-        # can close the bag before it arrives (a burst stopped at once lost states with 1 s, none with 3.5 s).
-        # A robot that keeps publishing ends the wait sooner, with its first state after the request.
-        self.stop_grace = float(
-            declare(
-                self,
-                "stop_grace",
-                3.5,
-                "~/stop: a topic counts as complete after this many quiet seconds "
-                "(or once a message published after the request arrives)",
-            )
-        )
-        self.stop_timeout = float(
-            declare(self, "stop_timeout", 5.0, "~/stop: most seconds to wait for messages published before the request")
-        )
-        self.match_timeout = float(
-            declare(
-                self,
-                "match_timeout",
-                2.0,
-                "~/start: most seconds to wait for publishers seen on the graph to match the recorder's subscriptions",
-            )
-        )
-        self.flush_period = float(
-            declare(
-                self,
-                "flush_period",
-                DEFAULT_FLUSH_PERIOD,
-                "seconds a received message may wait in memory before it is written to the bag file: "
-                "what a crash can lose (0: write each message at once: ~5x the write cost and 2x the file size)",
-            )
-        )
-        self.skip_bad = bool(
-            declare(
-                self,
-                "skip_bad",
-                True,
-                "leave out messages that give no state (what the dataset reader and "
-                "transfer_node skip: missing joints, NaN, an orientation that is no rotation)",
-            )
-        )
-        diagnostics_period = declare_diagnostics_period(self)
+        self.parameters = p = declare_parameters(self, RecorderParameters)
+        self.robots_file = p.robots
+        self.output = Path(p.output).expanduser()
+        self.task = p.task
+        record = p.record
+        self.prefix = p.prefix
+        self.depth = int(p.depth)
+        self.stop_grace = float(p.stop_grace)
+        self.stop_timeout = float(p.stop_timeout)
+        self.match_timeout = float(p.match_timeout)
+        self.flush_period = float(p.flush_period)
+        self.skip_bad = p.skip_bad
+        diagnostics_period = float(p.diagnostics_period)
         self._throttle = Throttle()
         self._last_bag = ""  # the last ~/stop's outcome, for /diagnostics
         self._last_error = ""
@@ -212,13 +168,9 @@ class RecorderNode(Node):
         """Check every value of the call first; apply them only if all are good (nothing half-applied)."""
         from rcl_interfaces.msg import SetParametersResult
 
-        bad = [
-            f"{p.name} must be a number of seconds >= 0 (got {p.value!r})"
-            for p in params
-            if p.name in ("flush_period", "stop_grace", "stop_timeout", "match_timeout") and not _valid_period(p.value)
-        ]
-        if bad:
-            return SetParametersResult(successful=False, reason="; ".join(bad) + " (nothing was changed)")
+        why, self.parameters = refusal(self.parameters, params)
+        if why is not None:
+            return SetParametersResult(successful=False, reason=why + " (nothing was changed)")
         for p in params:
             if p.name == "task":
                 self.task = str(p.value)

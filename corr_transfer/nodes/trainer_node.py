@@ -75,7 +75,7 @@ from std_srvs.srv import Trigger
 from corr_transfer import settings
 from corr_transfer.model.checkpoint import TrainingCheckpointError, training_checkpoint_path
 from corr_transfer.model.config import SearchConfig, TrainConfig
-from corr_transfer.model.presets import load_preset
+from corr_transfer.model.presets import resolve_settings
 from corr_transfer.model.training import CheckpointMismatch, constant_dimensions_note, resume_point
 from corr_transfer.nodes import interfaces
 from corr_transfer.nodes.common import (
@@ -86,13 +86,14 @@ from corr_transfer.nodes.common import (
     SERVICE_QOS,
     Diagnostics,
     Throttle,
-    declare,
+    declare_parameters,
     declare_settings,
     log_response,
     resolve_config,
     run,
     setting_values,
 )
+from corr_transfer.nodes.node_parameters import TrainerParameters
 
 NAME = "trainer_node"
 _FINAL = ("done", "failed", "cancelled")
@@ -142,37 +143,10 @@ def _settings_yaml(text: str) -> dict:
 class TrainerNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__(NAME, **kwargs)
-        declare(self, "robots", "", "robot-set YAML file the dataset is recorded for")
-        declare(self, "dataset", "", "folder of rosbag2 MCAP demonstration bags (as recorder_node writes)")
-        declare(self, "output", "model.safetensors", "model file to write (atomically)")
-        declare(
-            self,
-            "recipe",
-            "auto",
-            "auto: choose the settings by cross-validation over the bags (those set "
-            "here, away from their defaults, are kept); or a preset of config/train/ or a YAML file",
-        )
+        declare_parameters(self, TrainerParameters)
         # Every `corr-transfer train` setting, as a parameter of the same name, range and help.
         self._train_specs, self._search_specs = settings.specs(TrainConfig), settings.specs(SearchConfig)
         declare_settings(self, self._train_specs + self._search_specs)
-        declare(
-            self,
-            "extend",
-            "",
-            "a trained model file to add `new_robot` to instead of training a model (corr-transfer extend): "
-            "only its encoder and decoder train, on the model's own settings with those set here over them; "
-            "`robots` is then the bags' robot set (the new robot and the model's robots it is paired with)",
-        )
-        declare(self, "new_robot", "", "with `extend`: the robot of `robots` to add to the model")
-        declare(self, "threads", 1, "torch CPU threads for training (leave cores for the other nodes)")
-        declare(self, "save_on_cancel", False, "write the best model so far when cancelled")
-        declare(
-            self,
-            "resume",
-            True,
-            "continue from the checkpoint <output>.training that a killed or stopped node left "
-            "(false: start afresh and replace it)",
-        )
         self._progress = self.create_publisher(String, "~/progress", RELIABLE)
         self._announce = self.create_publisher(String, "~/model", LATCHED)
         self.create_service(Trigger, "~/train", self._srv_train, qos_profile=SERVICE_QOS)
@@ -215,24 +189,16 @@ class TrainerNode(Node):
 
         A Train goal's recipe replaces the parameter; its config_yaml, then its settings, go over the
         parameters set here."""
-        fixed = setting_values(self, self._train_specs)
-        search_values = setting_values(self, self._search_specs)
+        layers = [setting_values(self, self._train_specs + self._search_specs)]
         recipe = str(self._p("recipe"))
         if goal is not None:
             recipe = goal.recipe.strip() or recipe
-            layer = _settings_yaml(goal.config_yaml) if goal.config_yaml.strip() else {}
+            layers.append(_settings_yaml(goal.config_yaml) if goal.config_yaml.strip() else {})
             try:
-                layer.update(settings.parse_assignments(list(goal.settings), TrainConfig, SearchConfig))
+                layers.append(settings.parse_assignments(list(goal.settings), TrainConfig, SearchConfig))
             except settings.SettingsError as exc:  # it names the item as a --set flag: name the goal's field
                 raise settings.SettingsError(str(exc).replace("--set ", "settings item ", 1)) from None
-            train_layer, search_layer = settings.split(layer, TrainConfig)
-            fixed.update(train_layer)
-            search_values.update(search_layer)
-        search = settings.build(SearchConfig, search_values)
-        if recipe == "auto":
-            settings.build(TrainConfig, fixed)
-            return fixed, None, search
-        return fixed, settings.build(TrainConfig, load_preset(recipe), fixed), search
+        return resolve_settings(recipe, *layers)
 
     def _diagnostics(self) -> list[tuple[str, int, str, dict]]:
         """/diagnostics: the training's state and its last progress record (a failed one is an error)."""
