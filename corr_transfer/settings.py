@@ -224,6 +224,43 @@ def read_yaml(path: str | Path, *classes: type[BaseModel]) -> dict[str, Any]:
     return {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
 
 
+def read_parameter_file(path: str | Path, node: str, *classes: type[BaseModel]) -> dict[str, Any]:
+    """A ROS parameter file's `node: ros__parameters:` mapping, checked against the parameters' definitions
+    (`classes`) as the node would take it: every key one of theirs, each value of its parameter's type
+    exactly (ROS refuses 1 for a float parameter), within its range and choices, passing its checks.
+    SettingsError names the file and each bad key."""
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except FileNotFoundError:
+        raise SettingsError(f"{path}: no such parameter file") from None
+    except yaml.YAMLError as exc:
+        raise SettingsError(f"{path}: not valid YAML ({exc})") from None
+    values = data.get(node, {}).get("ros__parameters") if isinstance(data.get(node), dict) else None
+    if not isinstance(values, dict):
+        raise SettingsError(f"{path}: no `{node}: ros__parameters:` mapping")
+    by_name = {spec.name: (cls, spec) for cls in classes for spec in specs(cls)}
+    problems = [f"{key}: no such parameter" for key in values if key not in by_name]
+    for key, value in values.items():
+        if key in by_name:
+            kind = by_name[key][1].kind
+            expected = list if kind is tuple else kind
+            if type(value) is not expected:
+                problems.append(f"{key}: a {kind.__name__} parameter, given {value!r} ({type(value).__name__})")
+    for cls in classes:
+        own = {k: tuple(v) if isinstance(v, list) else v for k, v in values.items() if k in cls.model_fields}
+        try:
+            if cls.model_config.get("validate_assignment"):
+                checked_update(cls.model_construct(), own)
+            else:
+                build(cls, own)
+        except SettingsError as exc:
+            problems.append(str(exc))
+    if problems:
+        raise SettingsError(f"{path}: " + "; ".join(problems))
+    return values
+
+
 def split(values: dict[str, Any], cls: type[BaseModel]) -> tuple[dict[str, Any], dict[str, Any]]:
     """(the values that are settings of `cls`, the others)."""
     return (
@@ -261,12 +298,14 @@ def add_flag(
     default: Any = argparse.SUPPRESS,
     help: str | None = None,
     metavar: str | None = None,
+    in_range: bool = False,
 ) -> None:
-    """The flag of one setting (`flag`: under another name than its own), its value parsed and checked
-    as the setting's; `default` SUPPRESS leaves it out of the namespace unless given. The help is the
-    setting's (or `help`) with its default and range."""
+    """The flag of one setting (`flag`: under another name than its own), its value parsed as the
+    setting's (`in_range`: and refused outside its range, else build checks it); `default` SUPPRESS leaves
+    it out of the namespace unless given. The help is the setting's (or `help`) with its default and range."""
     extra = f", {setting.range_text}" if setting.range_text and not setting.choices else ""
-    helptext = f"{help or setting.help} (default: {setting.text(setting.default)}{extra})".replace("%", "%%")
+    shown = '""' if setting.default == "" else setting.text(setting.default)
+    helptext = f"{help or setting.help} (default: {shown}{extra})".replace("%", "%%")
     flag = flag or setting.flag
     if setting.kind is bool:
         parser.add_argument(
@@ -276,9 +315,13 @@ def add_flag(
 
     def parse(text: str) -> Any:
         try:
-            return setting.parse(text)
+            value = setting.parse(text)
         except SettingsError as exc:
             raise argparse.ArgumentTypeError(str(exc)) from None
+        low, high = setting.minimum, setting.maximum
+        if in_range and ((low is not None and value < low) or (high is not None and value > high)):
+            raise argparse.ArgumentTypeError(f"{flag} must be {setting.range_text}, got {text}")
+        return value
 
     parser.add_argument(
         flag,

@@ -1,5 +1,6 @@
 """Write docs/nodes.md, the interface of each node, from the nodes themselves: each node's module docstring
-(its prose), then what the node declares and creates when it starts, read from a real instance. A test
+(its prose, and docs/interfaces/<node>.txt where the node's topics and services are described apart), then
+what the node declares and creates when it starts, read from a real instance. A test
 checks the file is what this script writes, so the reference cannot drift from the code.
 
 Every node is constructed in this process, in a private rclpy context with automatic discovery off
@@ -7,7 +8,8 @@ Every node is constructed in this process, in a private rclpy context with autom
 they create does not depend on what runs on the machine), with its parameter file config/<node>.yaml.
 It is never spun; then it is closed and destroyed, and the context shut down. The parameters come from
 the declarations (name, type, default, range, read-only, description: the descriptors `ros2 param
-describe` shows), the publishers, subscriptions, services and action servers from what the node made.
+describe` shows, which the nodes derive from their parameters' one definition), the publishers,
+subscriptions, services and action servers from what the node made.
 
 Needs the ROS environment, with corr_transfer_interfaces built (run.sh builds it into .colcon/ and
 exports the paths):
@@ -33,7 +35,7 @@ import yaml
 OUT = Path(__file__).with_name("nodes.md")
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
-# The ranges declare() writes for a bound left open (corr_transfer/nodes/common.py).
+# The ranges a descriptor has for a bound left open (corr_transfer/nodes/common.py, descriptor()).
 OPEN_INTEGER = (-(2**63), 2**63 - 1)
 OPEN_FLOAT = 1e308
 
@@ -48,6 +50,9 @@ class Setup:
     # What the reference says about the configuration beyond config/<name>.yaml, from the started node.
     how: Callable[[Any], str] = lambda node: ""
     overrides: dict[str, str] = field(default_factory=dict)  # parameter -> value; "{tmp}" is a fresh folder
+    # The node's topics and services described beside its module docstring (docs/interfaces/<name>.txt,
+    # written as a docstring is), when the docstring keeps to what the node is.
+    interface: str = ""
 
 
 def _recorder_how(node) -> str:
@@ -84,6 +89,7 @@ NODES = (
         "TransferNode",
         _transfer_how,
         {"model": "{tmp}/placeholder.safetensors", "robots": str(CONFIG / "robots_c_ros2_control.yaml")},
+        "interfaces/transfer_node.txt",
     ),
     Setup("bridge_node", "corr_transfer.nodes.bridge_node", "BridgeNode", lambda node: "PyBullet in DIRECT mode"),
 )
@@ -293,6 +299,8 @@ def read_node(setup: Setup, context, tmp: str, own_parameters: set[str], own_ent
         finally:
             node.destroy_node()
     doc = inspect.getdoc(importlib.import_module(setup.module)) or ""
+    if setup.interface:
+        doc += "\n\n" + (OUT.parent / setup.interface).read_text()
     return NodeRecord(setup, doc, how, parameters, entities)
 
 

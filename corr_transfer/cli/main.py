@@ -11,21 +11,23 @@ these checks import neither).
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib.metadata
 import json
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from corr_transfer import settings
 from corr_transfer.data.conditioning import nearest_indices, parse_names, parse_phases, parse_weights
-from corr_transfer.data.limits import POLICIES
 from corr_transfer.model import presets
 from corr_transfer.model.choices import DEVICES
 from corr_transfer.model.config import SearchConfig, TrainConfig
 from corr_transfer.model.model_file import read_metadata
+from corr_transfer.model.transfer_settings import TransferParameters
 from corr_transfer.robots import load_robot_set
 
 COMMAND_GROUP = "corr_transfer.commands"
@@ -245,11 +247,11 @@ def cmd_transfer(args: argparse.Namespace) -> int:
             raise CliError(f"unknown source robot '{name}' (model has {', '.join(names)})")
     if len(sources) == len(names):
         raise CliError(f"--source names every robot of the model ({', '.join(sources)}): none is left to generate")
-    weights = parse_weights(args.weights)
+    weights = parse_weights(args.source_weights)
     bag = Path(args.bag)
     if not (bag / "metadata.yaml").is_file():
         raise CliError(f"--bag {bag}: not a rosbag2 bag folder (no metadata.yaml)")
-    wanted = parse_phases(args.times)
+    wanted = parse_phases(args.condition_phases)
     from corr_transfer.data.bag_writer import STD_NODE, std_topic
     from corr_transfer.data.dataset import DatasetError, read_robot
     from corr_transfer.data.limits import check_trajectories
@@ -271,7 +273,7 @@ def cmd_transfer(args: argparse.Namespace) -> int:
     blend = weights if len(sources) > 1 else None  # one source: p = 1
     generated = generate_from(model, observations, points=args.points, weights=blend)
     # The same check transfer_node makes before publishing: what goes into the bag may be executed.
-    checks = check_trajectories(model.robots, generated, args.limits)
+    checks = check_trajectories(model.robots, generated, args.limit_policy)
     trajectories = {name: c.trajectory for name, c in checks.items() if c.trajectory is not None}
     if not trajectories:
         raise CliError(
@@ -420,20 +422,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="the robot observed in BAG; several, comma-separated: their latents blend (--weights) and every "
         "other robot is generated",
     )
-    tf.add_argument(
+    mirrored = functools.partial(mirror_flag, tf)  # a flag that sets what a transfer_node parameter does
+    mirrored(
         "--weights",
-        default=None,
+        "source_weights",
         metavar="NAME=W,...",
-        help="blend weights of several sources, one positive number each (normalised to sum 1); default: each "
+        help="blend weights of several sources, one positive number each (normalised to sum 1); empty: each "
         "source's share of the messages conditioned on",
     )
     tf.add_argument("--bag", required=True, metavar="BAG")
-    tf.add_argument(
-        "--times",
-        default=None,
-        metavar="T1,T2,...",
-        help="phases in [0, 1] to condition at (nearest messages); default: all messages",
-    )
+    mirrored("--times", "condition_phases", metavar="T1,T2,...")
     tf.add_argument(
         "--out",
         required=True,
@@ -444,15 +442,13 @@ def build_parser() -> argparse.ArgumentParser:
     tf.add_argument(
         "--robots", default=None, metavar="ROBOTS.yaml", help="check that the model was trained on this robot set"
     )
-    tf.add_argument("--points", type=int, default=100, help="points per generated trajectory")
-    tf.add_argument(
-        "--limits",
-        choices=POLICIES,
-        default="clip",
-        help="values past the robot set's joint_limits: clip them, or refuse (leave out) that "
-        "robot's trajectory (default: %(default)s)",
+    mirrored("--points", "points", metavar="POINTS", in_range=True)
+    mirrored("--limits", "limit_policy")
+    mirrored(
+        "--device",
+        "device",
+        help="where inference runs: auto (CUDA when torch sees a GPU, else the CPU), cpu or cuda",
     )
-    add_device_flag(tf, "inference")
     tf.add_argument("--force", action="store_true", help="overwrite OUT_BAG if it exists")
     tf.set_defaults(func=cmd_transfer)
 
@@ -521,6 +517,14 @@ def add_device_flag(parser: argparse.ArgumentParser, what: str) -> None:
         default="auto",
         help=f"where {what} runs: auto (CUDA when torch sees a GPU, else the CPU), cpu or cuda (default: %(default)s)",
     )
+
+
+def mirror_flag(parser: argparse.ArgumentParser, flag: str, parameter: str, **options: Any) -> None:
+    """A `corr-transfer transfer` flag that sets what transfer_node's `parameter` sets: its default,
+    choices, parsing and help come from the parameter's definition (TransferParameters; `options`:
+    settings.add_flag's metavar, in_range, or a help of its own where the node's speaks of the node)."""
+    spec = settings.spec(TransferParameters, parameter)
+    settings.add_flag(parser, spec, flag, default=spec.default, **options)
 
 
 def main(argv: list[str] | None = None) -> int:

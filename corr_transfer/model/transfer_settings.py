@@ -61,7 +61,7 @@ class TransferParameters(BaseModel):
         "model's own robot set" + _SWAPPED,
     )
     online: bool = Field(False, description="re-condition and republish as observations arrive")
-    points: int = Field(100, ge=2, le=MAX_POINTS, description="points per published trajectory")
+    points: int = Field(100, ge=2, le=MAX_POINTS, description="points per generated trajectory")
     decode_knots: int = Field(
         0,
         ge=0,
@@ -86,7 +86,8 @@ class TransferParameters(BaseModel):
         100, ge=0, description="most observations given to the model (spread evenly over those held; 0: all)"
     )
     condition_phases: str = Field(
-        "", description="comma-separated phases to condition at (nearest observations); empty: all observations"
+        "",
+        description="comma-separated phases in [0, 1] to condition at (nearest observations); empty: all observations",
     )
     max_phase: float = Field(
         1.5,
