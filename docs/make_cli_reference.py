@@ -80,7 +80,7 @@ def default_text(action: argparse.Action) -> str:
         return "—"
     if isinstance(default, bool):
         return f"`{str(default).lower()}`"
-    return f"`{default}`"
+    return '`""`' if default == "" else f"`{default}`"
 
 
 def names_text(action: argparse.Action) -> str:
