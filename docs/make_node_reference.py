@@ -148,23 +148,12 @@ def isolated_context(domain_id: int | None = None) -> Iterator[Any]:
             rclpy.shutdown(context=context)
 
 
-def recording(cls: type) -> tuple[type, dict[str, Any]]:
-    """A subclass of the node class that notes each parameter's declared default (name -> default, in
-    declaration order), which rclpy does not keep once a parameter file has given a value."""
-    from rclpy.parameter import Parameter as RosParameter
+def definitions(setup: Setup) -> list[Any]:
+    """The settings specs of the node's parameters, from their one definition, in declaration order."""
+    from corr_transfer import settings
+    from corr_transfer.nodes.node_parameters import DEFINITIONS
 
-    defaults: dict[str, Any] = {}
-
-    class Recording(cls):
-        def declare_parameters(self, namespace, parameters, ignore_override=False):
-            for entry in parameters:
-                name = f"{namespace}.{entry[0]}" if namespace else entry[0]
-                value = entry[1] if len(entry) > 1 else None
-                defaults[name] = None if isinstance(value, RosParameter.Type) else value
-            return super().declare_parameters(namespace, parameters, ignore_override)
-
-    Recording.__name__ = Recording.__qualname__ = cls.__name__
-    return Recording, defaults
+    return [spec for cls in DEFINITIONS[setup.name] for spec in settings.specs(cls)]
 
 
 def write_placeholder_model(path: Path) -> None:
@@ -278,16 +267,20 @@ def plain_node(context) -> tuple[set[str], set[tuple[str, str]]]:
 
 def read_node(setup: Setup, context, tmp: str, own_parameters: set[str], own_entities: set) -> NodeRecord:
     """Construct the node with config/<name>.yaml and the setup's overrides, read it, close and destroy it."""
-    cls, defaults = recording(getattr(importlib.import_module(setup.module), setup.cls))
+    cls = getattr(importlib.import_module(setup.module), setup.cls)
     args = ["--ros-args", "--params-file", str(CONFIG / f"{setup.name}.yaml")]
     for key, value in setup.overrides.items():
         args += ["-p", f"{key}:={value.format(tmp=tmp)}"]
     node = cls(context=context, cli_args=args)
     try:
-        names = [n for n in defaults if n not in own_parameters]
+        specs = definitions(setup)
+        declared = sorted(set(node._parameters) - own_parameters)
+        if declared != sorted(s.name for s in specs):  # a parameter declared outside its definition
+            raise RuntimeError(f"{setup.name} declares {declared}, its definitions {sorted(s.name for s in specs)}")
+        defaults = [list(s.default) if s.kind is tuple else s.default for s in specs]
         parameters = [
-            Parameter(name, type_label(d.type), defaults[name], range_text(d), d.read_only, d.description)
-            for name, d in zip(names, node.describe_parameters(names))
+            Parameter(spec.name, type_label(d.type), default, range_text(d), d.read_only, d.description)
+            for spec, default, d in zip(specs, defaults, node.describe_parameters([s.name for s in specs]))
         ]
         entities = node_entities(node, own_entities)
         how = setup.how(node)

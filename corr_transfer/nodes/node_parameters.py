@@ -4,8 +4,9 @@
 A field is a parameter: name, type, default, range or choices (a Literal), whether it is read-only
 (settings.READ_ONLY) and its help. From these classes come each node's declarations and descriptors
 (common.declare_parameters), the check of a set-parameters call (common.refusal), the check of the shipped
-config/<node>.yaml (test/nodes/test_node_parameter_files.py) and the tables of docs/nodes.md.
-trainer_node's training settings are TrainConfig's and SearchConfig's, declared beside its own.
+config/<node>.yaml (test/nodes/test_node_parameter_files.py) and the tables of docs/nodes.md, which
+read DEFINITIONS. trainer_node's training settings are TrainConfig's and SearchConfig's, declared beside
+its own.
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
 
 from corr_transfer.data.bag_writer import DEFAULT_FLUSH_PERIOD
+from corr_transfer.model.config import SearchConfig, TrainConfig
+from corr_transfer.model.transfer_settings import TransferParameters
 from corr_transfer.nodes.common import diagnostics_period_field
 from corr_transfer.settings import READ_ONLY
 
@@ -173,3 +176,13 @@ class TrainerParameters(BaseModel):
         description="continue from the checkpoint <output>.training that a killed or stopped node left "
         "(false: start afresh and replace it)",
     )
+
+
+# Each node's parameters, by node name: the classes it declares them from, in that order (the training
+# settings beside trainer_node's own).
+DEFINITIONS: dict[str, tuple[type[BaseModel], ...]] = {
+    "bridge_node": (BridgeParameters,),
+    "recorder_node": (RecorderParameters,),
+    "trainer_node": (TrainerParameters, TrainConfig, SearchConfig),
+    "transfer_node": (TransferParameters,),
+}

@@ -43,8 +43,9 @@ def validate(
     node's _prepare(path, source, robots, force=, sources=, weights=, device=), which loads and checks
     without changing anything and raises ValueError saying why not.
     """
-    try:
-        settings.checked_update(TransferParameters.model_construct(), values)
+    own = {name: value for name, value in values.items() if name in TransferParameters.model_fields}
+    try:  # rclpy's own parameters (use_sim_time, ...) are rclpy's to check
+        settings.checked_update(TransferParameters.model_construct(), own)
     except settings.SettingsError as exc:
         return str(exc), None
     if lifecycle not in LOADED or not set(SOURCE_PARAMETERS) & set(values):

@@ -10,17 +10,10 @@ from pathlib import Path
 import pytest
 
 from corr_transfer import settings
-from corr_transfer.model.config import SearchConfig, TrainConfig
 from corr_transfer.model.transfer_settings import TransferParameters
-from corr_transfer.nodes.node_parameters import BridgeParameters, RecorderParameters, TrainerParameters
+from corr_transfer.nodes.node_parameters import DEFINITIONS
 
 CONFIG = Path(__file__).resolve().parents[2] / "config"
-DEFINITIONS = {
-    "transfer_node": (TransferParameters,),
-    "bridge_node": (BridgeParameters,),
-    "recorder_node": (RecorderParameters,),
-    "trainer_node": (TrainerParameters, TrainConfig, SearchConfig),
-}
 
 
 @pytest.mark.parametrize("node", sorted(DEFINITIONS))
