@@ -179,7 +179,9 @@ class TransferNode(LifecycleNode):
         nothing is applied here (`_after_set_parameters` does, once rclpy has committed them)."""
         if self._reverting:  # the old values, put back after a failed application
             return SetParametersResult(successful=True)
-        values = {p.name: p.value for p in params}
+        values = transfer_parameters.own(params)  # rclpy's own (use_sim_time, ...) are rclpy's
+        if not values:
+            return SetParametersResult(successful=True)
         current = {name: getattr(self, transfer_parameters.ATTRIBUTES.get(name, name)) for name in SOURCE_PARAMETERS}
         why, prepared = transfer_parameters.validate(
             values, {**current, "device": self.device}, self.lifecycle, self._prepare

@@ -14,7 +14,7 @@ from corr_transfer import settings
 from corr_transfer.model.transfer_settings import MAX_POINTS, TransferParameters
 from corr_transfer.nodes.common import declare_parameters as declare_from
 
-__all__ = ["LOADED", "MAX_POINTS", "SOURCE_PARAMETERS", "assign", "declare_parameters", "validate"]
+__all__ = ["LOADED", "MAX_POINTS", "SOURCE_PARAMETERS", "assign", "declare_parameters", "own", "validate"]
 
 # Parameters held under another attribute name (node.model is the loaded model).
 ATTRIBUTES = {"model": "model_path"}
@@ -32,6 +32,12 @@ def declare_parameters(node) -> dict[str, Any]:
     return parameters
 
 
+def own(params: list) -> dict[str, Any]:
+    """The values of a set-parameters call (rclpy Parameters) that are transfer_node's parameters, by name;
+    rclpy's own (use_sim_time, ...) are left to rclpy."""
+    return {p.name: p.value for p in params if p.name in TransferParameters.model_fields}
+
+
 def validate(
     values: Mapping[str, Any], current: Mapping[str, Any], lifecycle: str, prepare: Callable[..., tuple]
 ) -> tuple[str | None, tuple | None]:
@@ -43,9 +49,8 @@ def validate(
     node's _prepare(path, source, robots, force=, sources=, weights=, device=), which loads and checks
     without changing anything and raises ValueError saying why not.
     """
-    own = {name: value for name, value in values.items() if name in TransferParameters.model_fields}
-    try:  # rclpy's own parameters (use_sim_time, ...) are rclpy's to check
-        settings.checked_update(TransferParameters.model_construct(), own)
+    try:
+        settings.checked_update(TransferParameters.model_construct(), values)
     except settings.SettingsError as exc:
         return str(exc), None
     if lifecycle not in LOADED or not set(SOURCE_PARAMETERS) & set(values):
