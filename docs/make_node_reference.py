@@ -1,5 +1,6 @@
 """Write docs/nodes.md, the interface of each node, from the nodes themselves: each node's module docstring
-(its prose), then what the node declares and creates when it starts, read from a real instance. A test
+(its prose, and docs/interfaces/<node>.txt where the node's topics and services are described apart), then
+what the node declares and creates when it starts, read from a real instance. A test
 checks the file is what this script writes, so the reference cannot drift from the code.
 
 Every node is constructed in this process, in a private rclpy context with automatic discovery off
@@ -7,7 +8,8 @@ Every node is constructed in this process, in a private rclpy context with autom
 they create does not depend on what runs on the machine), with its parameter file config/<node>.yaml.
 It is never spun; then it is closed and destroyed, and the context shut down. The parameters come from
 the declarations (name, type, default, range, read-only, description: the descriptors `ros2 param
-describe` shows), the publishers, subscriptions, services and action servers from what the node made.
+describe` shows, which the nodes derive from their parameters' one definition), the publishers,
+subscriptions, services and action servers from what the node made.
 
 Needs the ROS environment, with corr_transfer_interfaces built (run.sh builds it into .colcon/ and
 exports the paths):
@@ -33,7 +35,7 @@ import yaml
 OUT = Path(__file__).with_name("nodes.md")
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
-# The ranges declare() writes for a bound left open (corr_transfer/nodes/common.py).
+# The ranges a descriptor has for a bound left open (corr_transfer/nodes/common.py, descriptor()).
 OPEN_INTEGER = (-(2**63), 2**63 - 1)
 OPEN_FLOAT = 1e308
 
@@ -48,6 +50,9 @@ class Setup:
     # What the reference says about the configuration beyond config/<name>.yaml, from the started node.
     how: Callable[[Any], str] = lambda node: ""
     overrides: dict[str, str] = field(default_factory=dict)  # parameter -> value; "{tmp}" is a fresh folder
+    # The node's topics and services described beside its module docstring (docs/interfaces/<name>.txt,
+    # written as a docstring is), when the docstring keeps to what the node is.
+    interface: str = ""
 
 
 def _recorder_how(node) -> str:
@@ -84,6 +89,7 @@ NODES = (
         "TransferNode",
         _transfer_how,
         {"model": "{tmp}/placeholder.safetensors", "robots": str(CONFIG / "robots_c_ros2_control.yaml")},
+        "interfaces/transfer_node.txt",
     ),
     Setup("bridge_node", "corr_transfer.nodes.bridge_node", "BridgeNode", lambda node: "PyBullet in DIRECT mode"),
 )
@@ -142,23 +148,12 @@ def isolated_context(domain_id: int | None = None) -> Iterator[Any]:
             rclpy.shutdown(context=context)
 
 
-def recording(cls: type) -> tuple[type, dict[str, Any]]:
-    """A subclass of the node class that notes each parameter's declared default (name -> default, in
-    declaration order), which rclpy does not keep once a parameter file has given a value."""
-    from rclpy.parameter import Parameter as RosParameter
+def definitions(setup: Setup) -> list[Any]:
+    """The settings specs of the node's parameters, from their one definition, in declaration order."""
+    from corr_transfer import settings
+    from corr_transfer.nodes.node_parameters import DEFINITIONS
 
-    defaults: dict[str, Any] = {}
-
-    class Recording(cls):
-        def declare_parameters(self, namespace, parameters, ignore_override=False):
-            for entry in parameters:
-                name = f"{namespace}.{entry[0]}" if namespace else entry[0]
-                value = entry[1] if len(entry) > 1 else None
-                defaults[name] = None if isinstance(value, RosParameter.Type) else value
-            return super().declare_parameters(namespace, parameters, ignore_override)
-
-    Recording.__name__ = Recording.__qualname__ = cls.__name__
-    return Recording, defaults
+    return [spec for cls in DEFINITIONS[setup.name] for spec in settings.specs(cls)]
 
 
 def write_placeholder_model(path: Path) -> None:
@@ -272,16 +267,20 @@ def plain_node(context) -> tuple[set[str], set[tuple[str, str]]]:
 
 def read_node(setup: Setup, context, tmp: str, own_parameters: set[str], own_entities: set) -> NodeRecord:
     """Construct the node with config/<name>.yaml and the setup's overrides, read it, close and destroy it."""
-    cls, defaults = recording(getattr(importlib.import_module(setup.module), setup.cls))
+    cls = getattr(importlib.import_module(setup.module), setup.cls)
     args = ["--ros-args", "--params-file", str(CONFIG / f"{setup.name}.yaml")]
     for key, value in setup.overrides.items():
         args += ["-p", f"{key}:={value.format(tmp=tmp)}"]
     node = cls(context=context, cli_args=args)
     try:
-        names = [n for n in defaults if n not in own_parameters]
+        specs = definitions(setup)
+        declared = sorted(set(node._parameters) - own_parameters)
+        if declared != sorted(s.name for s in specs):  # a parameter declared outside its definition
+            raise RuntimeError(f"{setup.name} declares {declared}, its definitions {sorted(s.name for s in specs)}")
+        defaults = [list(s.default) if s.kind is tuple else s.default for s in specs]
         parameters = [
-            Parameter(name, type_label(d.type), defaults[name], range_text(d), d.read_only, d.description)
-            for name, d in zip(names, node.describe_parameters(names))
+            Parameter(spec.name, type_label(d.type), default, range_text(d), d.read_only, d.description)
+            for spec, default, d in zip(specs, defaults, node.describe_parameters([s.name for s in specs]))
         ]
         entities = node_entities(node, own_entities)
         how = setup.how(node)
@@ -293,6 +292,8 @@ def read_node(setup: Setup, context, tmp: str, own_parameters: set[str], own_ent
         finally:
             node.destroy_node()
     doc = inspect.getdoc(importlib.import_module(setup.module)) or ""
+    if setup.interface:
+        doc += "\n\n" + (OUT.parent / setup.interface).read_text()
     return NodeRecord(setup, doc, how, parameters, entities)
 
 

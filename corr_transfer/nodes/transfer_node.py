@@ -1,172 +1,12 @@
 """transfer_node: watch the source robot, drive every other robot to do the same task.
 
-The ROS side of CorrespondenceModel.transfer (docs/design.md, "ROS interface"). A lifecycle
-node (rclpy.lifecycle), as nav2's are: `configure` loads the model and checks it against the
-robot set, and fails without a usable model (none given, or no source); `activate` subscribes
-and enables its output (every command publisher is a lifecycle publisher); `deactivate` stops
-each arm it drove (a hold trajectory, below), stops any base it drives, cancels the
-FollowJointTrajectory goals still executing and disables the publishers; `cleanup` unloads.
-With `autostart` (the default) it configures and activates itself, so `ros2 run
-corr_transfer transfer_node` works in one step; otherwise drive it with
-`ros2 lifecycle set /transfer_node configure|activate|deactivate|cleanup`.
-
-Robot set: the model's own (model.robots), or the `robots` file, which must match it in
-robots, kinds, joints and state/command topics and may add what a real robot needs
-(robots.py: controllers, cmd_vel_topic, velocity and acceleration limits, max_start_jump).
-
-Subscribes (while active)
-    <source state_topic>    sensor_msgs/JointState or nav_msgs/Odometry (sensor-data QoS); with
-                            `sources`, one subscription per source robot, each on its own time line.
-                            The first observation after a reset is phase 0; a stamp maps to
-                            phase by the source's demonstrated duration in the model
-                            (model.phase_of). Bad messages (NaN, missing joints, empty,
-                            out-of-order or repeated stamps, stamps further than
-                            `max_stamp_age` behind or `max_stamp_lead` ahead of the node's
-                            clock) are logged and skipped. When the clock jumps back (a
-                            simulator restarted, with use_sim_time), the observations are
-                            forgotten as on ~/reset.
-    <target state_topic>    every other robot's current state (sensor-data QoS; an arm's
-                            `joint_state_topic` instead when the robot set names one, e.g.
-                            ros2_control's /joint_states, read by the arm's joint names): where its
-                            trajectory starts (below) and, for a base, the path tracker's odometry.
-    <model_topic>           std_msgs/String, optional: a model path announced by trainer_node;
-                            the node switches to it as if the `model` parameter had changed.
-
-Publishes (while active), for every robot of the model but the source
-    <command_topic>         trajectory_msgs/JointTrajectory (arms) or nav_msgs/Path (bases),
-                            reliable, transient local (a late subscriber gets the last one):
-                            the predicted mean over the target's demonstrated duration, started
-                            from the target's current state (`approach_time`), checked first:
-                            never non-finite, within the robot set's joint_limits (clipped or
-                            refused by `limit_policy`), refused past max_start_jump or a joint's
-                            velocity limit; the ~/condition response says which.
-    <controller>/joint_trajectory   with `controllers` in the robot set: each joint group's
-                            part of the same trajectory (trajectory_msgs/JointTrajectory,
-                            reliable, volatile, so a controller started later does not run an
-                            old one), e.g. the arm's joints to /arm_controller/joint_trajectory
-                            and the gripper's to its own controller. With
-                            `controller_interface: action` and control_msgs installed, a
-                            FollowJointTrajectory goal to <controller>/follow_joint_trajectory
-                            instead (its result is logged and in /diagnostics: a goal
-                            aborted, rejected or canceled by another client makes that
-                            target's entry WARN; deactivate, cleanup and shutdown cancel
-                            the goals still executing); without
-                            control_msgs the node says so once and uses the topics.
-    <cmd_vel_topic>         geometry_msgs/TwistStamped at `control_rate` Hz for a base with a
-                            cmd_vel_topic: a path tracker (corr_transfer.data.tracking: pure
-                            pursuit within the base's velocity, acceleration and yaw-rate
-                            limits) drives it along the published Path from its odometry, then
-                            stops it; zero when odometry is older than `odom_timeout`, on
-                            deactivate and when the clock jumps back.
-    ~/<robot>/std           std_msgs/Float64MultiArray (a type no controller executes; reliable,
-                            transient local): the prediction's standard deviation at the
-                            command's points, row i for point i; layout dim[0] "points" (T),
-                            dim[1] the dimension names, comma-separated (joints; x,y,yaw).
-
-    Every trajectory sent is spliced, never stepped: it starts where the controller's reference
-    will be when it lands and blends into the prediction (data/approach.py `splice`). Its first
-    point is `lead_time` (0.1 s) after its header stamp, at the last trajectory sent to that robot
-    as a joint_trajectory_controller samples it (data/jtc.py), or at the robot's current state
-    when none was sent since activate or ~/reset; from there it fades into the prediction along a
-    minimum-jerk curve over `approach_time` (position, velocity and acceleration continuous), and
-    is the prediction from then on. Points carry positions, velocities and accelerations (JTC
-    then interpolates quintically), the last at rest. ~/condition stamps a trajectory "now +
-    start_delay" and starts the prediction (phase 0) there. Online, each republication is stamped
-    now, on the time line of the first publication since the reset (`online_start:
-    first_publication`, once the source has reached `online_min_phase`) or of the source's first
-    observation (`first_observation`: the targets join the source's time line within
-    approach_time, as a republication does; predicted points already past are dropped); the
-    final ~/condition after online publications keeps that time line. A JTC that receives a
-    trajectory starting in the past samples it at now: a start that is not its reference would
-    step it (test/nodes/test_transfer_jtc.py measures the reference through all of these).
-
-    Refused (the reason in the ~/condition response, `last_result` in ~/status, and the target's
-    /diagnostics entry, WARN): a target whose current state is unknown or older than
-    `max_state_age` (1 s) (`require_current_state`, true), a start
-    further than max_start_jump from the reference (the robot set's, else 0.5 rad or 0.5 m), a
-    joint faster than its velocity limit (the robot set's, else pi rad/s), an odometry frame that
-    is not the robot set's frame_id. Not sent, and a failure with the reason (WARN): a target
-    whose outputs have no receiver: a controller topic (or, without controllers, its
-    command_topic) nothing subscribes to, a FollowJointTrajectory server that is not ready; a
-    joint_trajectory_controller that is not active drops what it gets.
-
-    Stop means stop: deactivate, shutdown and ~/reset send every arm driven since activate a hold
-    on its command_topic and each controller topic: one point, at rest, 0.2 s after receipt
-    (header stamp 0), where its reference comes to rest decelerating evenly (Jazzy's JTC rejects
-    an empty trajectory); action goals are cancelled, bases get a zero velocity.
-
-    ~/status                std_msgs/String JSON at `status_rate` Hz: lifecycle state, observations
-                            held, received and skipped, conditionings, receive lag and
-                            conditioning time percentiles since the last status, matched
-                            publishers of the source topic.
-    ~/status_typed          corr_transfer_interfaces/msg/TransferStatus (reliable), beside ~/status
-                            at the same rate and from the same record, plus what the JSON leaves
-                            out (buffer capacity, queue depth, last skip, last conditioning's
-                            duration and time). Only where corr_transfer_interfaces is built.
-    /diagnostics            diagnostic_msgs/DiagnosticArray every `diagnostics_period` s: the model
-                            (loaded, lifecycle state), conditioning (last latency, observations
-                            held of buffer_size, skipped), each target (current state, last
-                            output, tracker), the last error.
-
-Services (std_srvs/Trigger unless said; in every lifecycle state, answering why not when not active)
-    ~/condition   condition on the observations since the last reset and publish; the
-                  response says what was published, or why nothing was (no model, no
-                  observations, inactive, ...): success=false, never a crash. With several
-                  `sources`, their latents blend by `source_weights` (default: each source's
-                  share of the observations conditioned on); a source with no observations
-                  yet is left out, and the response says so.
-    ~/reset       forget the observations (the next one is phase 0 again) and hold every arm driven
-                  (the response names them); the next trajectory starts from the current states.
-    ~/reload      read the `model` file again (e.g. after retraining); keeps the observations.
-    ~/condition_observations   corr_transfer_interfaces/srv/Condition, only where that package is
-                  built (otherwise the node says so once and has no such service): the
-                  observations come in the request (one robot, or several blended by their
-                  `weight`s, by observation counts when all are 0), and the response holds every target's
-                  JointTrajectory or Path with its TrajectoryStd, in the model's robot order. The
-                  observations the node holds are neither used nor cleared; stamps are not
-                  checked against the node's clock (a recording may be passed), only for phase.
-                  Each trajectory goes through ~/condition's checks (start from the target's
-                  current state, limits, velocities; a refused one has `refused` and a `note`),
-                  so the response is what would be sent; `publish: true` also sends it exactly
-                  as ~/condition does (every target must be one the node drives, not its
-                  source). Bad requests (unknown robot, missing joints, non-finite values, bad
-                  quaternions, no observations, bad points) give success=false with the reason
-                  and change nothing. Counted in the status's conditionings and timings.
-    ~/change_state, ~/get_state, ...   the lifecycle services (lifecycle_msgs).
-
-Parameters (config/transfer_node.yaml): `model`, `source` (or `sources` and `source_weights`), `online`
-and the tuning below,
-with ranges and choices in their descriptors; those unsafe to change at run time are
-read-only. A set-parameters call is validated as a whole before anything is applied (with
-SetParametersAtomically, all or nothing; the plain SetParameters service sets each
-parameter alone, as ROS defines it) in the on-set callback, and applied in a post-set callback
-once rclpy has committed it; should applying fail (a subscription that cannot be made), the node
-goes back to its old model and outputs and sets the old values again, saying why in its log and
-/diagnostics. Setting `model`, `source`, `sources`, `source_weights` or
-`robots` at run time swaps them without restarting; one that cannot be loaded is refused and the
-old one kept. `device` (auto, cpu or cuda) is where inference runs: the model is loaded onto it, and
-moved when it changes; a device this machine lacks is refused as a bad value, changing nothing.
-
-Driving ros2_control controllers: what a user of joint_trajectory_controller (JTC) sets
-    In the `robots` file, per arm: `controllers` ({controller: [joints]}: each joint group to its
-    JTC's <controller>/joint_trajectory, or its follow_joint_trajectory action with
-    `controller_interface: action`; a gripper gets a controller of its own), `joint_state_topic:
-    /joint_states` when its state comes from joint_state_broadcaster, `velocity_limits` and
-    `max_start_jump` (else the defaults above), and for action goals `path_tolerance` and
-    `goal_tolerance` ({joint: rad}) and `goal_time_tolerance` (s), sent in every goal (joints
-    without one: the controller's own). Per base: `cmd_vel_topic` (a diff_drive_controller's
-    TwistStamped input), `base_frame` (the commands' frame_id, default base_link), `frame_id`
-    (the Path's, default odom, which the odometry's header.frame_id must match), velocity and
-    acceleration limits. In the node's parameters: `controller_interface`, `approach_time`,
-    `lead_time` (longer than the network's delivery time), `require_current_state` and
-    `max_state_age` (keep them on). A gripper: on a JTC of its own, the learned value is its
-    joint's position; on a gripper_action_controller, give its controller `type:
-    gripper_command` (one joint; action <controller>/gripper_cmd, control_msgs/GripperCommand,
-    whatever controller_interface says), `position: [at low, at high]` and `max_effort`: as the
-    trajectory runs (control_rate), the joint's learned value is mapped linearly from its
-    joint_limits (else [0, 1]) onto [at low, at high] (clipped) and sent as a goal whenever it
-    moves by more than 2 % of that range; holds and stops leave the gripper as it is (an object
-    stays held). ParallelGripperCommand is not driven.
+The ROS side of CorrespondenceModel.transfer (docs/design.md, "ROS interface"): a lifecycle node, as
+nav2's are (`configure` loads the model and checks it against the robot set, `activate` subscribes and
+enables the outputs, `deactivate` holds what it drove, `cleanup` unloads; `autostart` does the first two).
+Its topics, services and lifecycle are described in docs/interfaces/transfer_node.txt, its parameters
+by their one definition (corr_transfer/model/transfer_settings.py). A set-parameters call is validated
+as a whole before anything is applied (SetParametersAtomically: all or nothing) and applied once rclpy
+has committed it; should applying fail, the old model, outputs and values are put back.
 
 The node is in its own modules beside this one: its parameters (transfer_parameters), observations
 (observation_streams), outputs to the controllers (controller_outputs, their messages serialised from
@@ -339,7 +179,9 @@ class TransferNode(LifecycleNode):
         nothing is applied here (`_after_set_parameters` does, once rclpy has committed them)."""
         if self._reverting:  # the old values, put back after a failed application
             return SetParametersResult(successful=True)
-        values = {p.name: p.value for p in params}
+        values = transfer_parameters.own(params)  # rclpy's own (use_sim_time, ...) are rclpy's
+        if not values:
+            return SetParametersResult(successful=True)
         current = {name: getattr(self, transfer_parameters.ATTRIBUTES.get(name, name)) for name in SOURCE_PARAMETERS}
         why, prepared = transfer_parameters.validate(
             values, {**current, "device": self.device}, self.lifecycle, self._prepare
