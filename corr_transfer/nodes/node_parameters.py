@@ -132,7 +132,7 @@ class RecorderParameters(BaseModel):
     flush_period: float = Field(
         DEFAULT_FLUSH_PERIOD,
         description="seconds a received message may wait in memory before it is written to the bag file: what a "
-        "crash can lose (0: write each message at once: ~5x the write cost and 2x the file size)",
+        "crash can lose (0: write each message at once: about 4x the write cost and a 40 % larger file, docs/usage.md)",
     )
     skip_bad: bool = Field(
         True,
