@@ -20,6 +20,7 @@ from corr_transfer.data.demonstration import Demonstration
 from corr_transfer.demo import DEFAULT_STEPS, eval_every
 from corr_transfer.demo.datasets import experiment_dataset, load_split
 from corr_transfer.demo.transfers import PAPER_OBSERVATIONS, TransferRun, observe, transfer_and_execute
+from corr_transfer.model.callbacks import WatchModels
 from corr_transfer.model.config import SearchConfig, TrainConfig, train_command
 from corr_transfer.model.correspondence import CorrespondenceModel
 from corr_transfer.model.presets import load_preset, scaled_to
@@ -102,7 +103,12 @@ def train_with_preset(
     )
     demos, robots = data.train_demos, data.robots
     result = train(
-        demos, robots, config, progress=settings.progress, data_digest=dataset_digest(demos, robots), on_eval=on_eval
+        demos,
+        robots,
+        config,
+        progress=settings.progress,
+        data_digest=dataset_digest(demos, robots),
+        callbacks=WatchModels(on_eval) if on_eval else None,
     )
     robots_file = settings.out / f"robots_{name}.yaml"
     robots_file.write_text(yaml.safe_dump(robots.to_dict(), sort_keys=False))
@@ -141,7 +147,7 @@ def train_auto(
         {"seed": settings.seed},
         progress=settings.progress,
         data_digest=dataset_digest(demos, robots),
-        on_eval=on_eval,
+        callbacks=WatchModels(on_eval) if on_eval else None,
     )
     robots_file = settings.out / f"robots_{section}.yaml"
     robots_file.write_text(yaml.safe_dump(robots.to_dict(), sort_keys=False))

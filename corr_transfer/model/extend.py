@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import copy
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -33,6 +32,7 @@ import torch
 from corr_transfer import settings
 from corr_transfer.data.demonstration import Demonstration
 from corr_transfer.model.batches import DemonstrationTensors
+from corr_transfer.model.callbacks import TrainingCallbacks
 from corr_transfer.model.closed_form_mix import MixedHead
 from corr_transfer.model.config import TrainConfig
 from corr_transfer.model.correspondence import CorrespondenceModel
@@ -142,11 +142,12 @@ def extend_model(
     new_robot: str,
     config: TrainConfig | None = None,
     progress: bool = True,
-    on_step: Callable[[int, dict], bool] | None = None,
+    callbacks: TrainingCallbacks | None = None,
 ) -> ExtendResult:
     """Train robot `new_robot` of `paired` (the demonstrations' robot set: the new robot and the model's
     robots it is paired with) into `model`; `config` defaults to the model's own training settings.
-    The result is a new model (the given one is not changed)."""
+    The result is a new model (the given one is not changed). `callbacks` hear of every evaluation (stage
+    "extend"); their should_stop() ends the training there."""
     start = time.perf_counter()
     if new_robot not in paired:
         raise ExtendError(f"robot '{new_robot}' is not in the demonstrations' robot set ({', '.join(paired.names)})")
@@ -229,8 +230,10 @@ def extend_model(
                 status["val_error"] = err
                 if err < best_err:
                     best_state, best_step, best_err = copy.deepcopy(network.state_dict()), step, err
-            if on_step is not None and not on_step(config.steps, status):
-                break
+            if callbacks is not None:
+                callbacks.on_evaluation(config.steps, status)
+                if callbacks.should_stop():
+                    break
     if best_state is None:
         best_step = int(history["step"][-1])
     else:

@@ -19,76 +19,42 @@ it. Everything random comes from the saved generators and the optimiser's moment
 saved too, so a resumed training ends with exactly the weights of an uninterrupted
 one (same config, data, torch version and thread count).
 
-Over 400 lines because the staged training (selection, refit, checkpoints, resume) is one loop whose
-stages share their state; the losses and batches are in methods.py and batches.py.
+The loop itself is in training_loop.py, the check that a checkpoint fits in training_resume.py;
+the losses and batches are in methods.py and batches.py.
 """
 
 from __future__ import annotations
 
-import copy
-import json
-import math
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from corr_transfer import settings
 from corr_transfer.data.demonstration import Demonstration
 from corr_transfer.model.batches import DemonstrationTensors
-from corr_transfer.model.checkpoint import (
-    load_training_state,
-    read_training_metadata,
-    remove_training_state,
-    save_training_state,
-)
-from corr_transfer.model.config import TrainConfig
+from corr_transfer.model.callbacks import TrainingCallbacks
+from corr_transfer.model.checkpoint import load_training_state, remove_training_state, save_training_state
+
+# Re-exported (`X as X`) for the CLI, the node, benchmarks and tests that import them from here:
+from corr_transfer.model.config import TrainConfig as TrainConfig
 from corr_transfer.model.correspondence import CorrespondenceModel
-from corr_transfer.model.device import device_of, resolve_device
-from corr_transfer.model.evaluation import (
-    held_out_scores,
-    mean_transfer_error,
-    state_scales,
-    transfer_error_matrix,
-)
+from corr_transfer.model.device import resolve_device
+from corr_transfer.model.evaluation import held_out_scores, state_scales
 from corr_transfer.model.heads import HEAD_KINDS, describe_head, fit_head
 from corr_transfer.model.linear_gaussian import LinearGaussianHead
-from corr_transfer.model.methods import blend_weights, training_loss
 from corr_transfer.model.network import CorrespondenceNetwork
 from corr_transfer.model.normalization import CONSTANT_STD, Normalizer, constant_dimensions
 from corr_transfer.model.residual import ResidualTargets, start_at_zero
-from corr_transfer.progress import progress_bar
+from corr_transfer.model.std_calibration import calibrated, std_calibration
+from corr_transfer.model.training_loop import Checkpointer, fit_steps
+from corr_transfer.model.training_loop import denormals_flushed as denormals_flushed
+from corr_transfer.model.training_loop import learning_rate_at as learning_rate_at
+from corr_transfer.model.training_resume import RUN_ONLY as RUN_ONLY
+from corr_transfer.model.training_resume import CheckpointMismatch, _config_record, resume_point
+from corr_transfer.model.training_resume import checkpoint_differences as checkpoint_differences
 from corr_transfer.robots import RobotSet
-
-# A calibration factor outside this range means the std is broken rather than mis-scaled: it is clipped.
-STD_SCALE_RANGE = (0.1, 10.0)
-
-
-def std_calibration(
-    model: CorrespondenceModel,
-    held_out: list[Demonstration],
-    train_demos: list[Demonstration],
-    observations: int,
-    grid_size: int,
-) -> dict[str, float]:
-    """Per robot, the factor that puts 95 % of `held_out`'s transferred points within 2 predicted std
-    (evaluation.held_out_scores), clipped into STD_SCALE_RANGE."""
-    grid = np.linspace(0.0, 1.0, grid_size)
-    scores = held_out_scores(model, held_out, state_scales(train_demos, model.robots.names, grid), observations, grid)
-    return {name: float(np.clip(value, *STD_SCALE_RANGE)) for name, value in scores.std_scale.items()}
-
-
-def calibrated(model: CorrespondenceModel, std_scale: dict[str, float]) -> CorrespondenceModel:
-    """`model` with each named robot's std multiplied by its factor (others as they were), in place."""
-    model.normalizers = [
-        replace(norm, std_scale=float(std_scale.get(name, norm.std_scale)))
-        for name, norm in zip(model.robots.names, model.normalizers)
-    ]
-    return model
 
 
 @dataclass
@@ -106,244 +72,6 @@ def split_demonstrations(demos: list[Demonstration], config: TrainConfig) -> tup
     held = max(1, int(round(n * config.validation_fraction)))
     order = np.random.default_rng(config.seed).permutation(n)
     return sorted(order[held:].tolist()), sorted(order[:held].tolist())
-
-
-# A checkpoint writer: (tensors, stage record) -> None; train() adds what is common to both stages.
-Checkpointer = Callable[[dict[str, torch.Tensor], dict], None]
-
-
-@contextmanager
-def denormals_flushed() -> Iterator[None]:
-    """Inside: denormal floats (below 1.2e-38) are read and written as zero on this thread.
-
-    A weight whose gradient stops (a ReLU that no longer fires) leaves Adam's first moment decaying
-    by 0.9 a step into the denormal range, which the CPU computes several times slower: measured on
-    experiment B's network, Adam's step went from 2.2 to 10-11 ms after 900-2400 steps, and was 2.9 ms
-    flushed (benchmarks/bench_training.py measures it side by side). Values that small change no
-    weight: B's trained model is the same to the bit. torch cannot tell the mode it was in, so it is
-    left off afterwards, its default. Used as a decorator on the training loop.
-    """
-    torch.set_flush_denormal(True)
-    try:
-        yield
-    finally:
-        torch.set_flush_denormal(False)
-
-
-@denormals_flushed()
-def _fit(
-    network: CorrespondenceNetwork,
-    data: DemonstrationTensors,
-    config: TrainConfig,
-    steps: int,
-    validation: DemonstrationTensors | None,
-    progress: bool,
-    label: str,
-    on_step: Callable[[int, dict], bool] | None,
-    on_eval: Callable[[int, CorrespondenceNetwork], None] | None = None,
-    stage: str = "select",
-    resume: tuple[dict[str, torch.Tensor], dict] | None = None,
-    on_checkpoint: Checkpointer | None = None,
-    residual: ResidualTargets | None = None,
-    validation_error: Callable[[CorrespondenceNetwork], float] | None = None,
-) -> tuple[dict, int, float, dict[str, list[float]]]:
-    """Train `steps` steps; return (best state, best step, best val error, history).
-
-    `stage` ("select" while choosing the step on held-out data, "refit" after) goes into
-    every status passed to on_step, so a progress display can tell the two apart.
-    `on_checkpoint` gets the full state at every evaluation, before on_step (so a
-    progress message for step N means the checkpoint of step N is on disk); `resume`
-    is such a state to continue from. `residual`: the network learns the head's cross-fitted residual
-    (model/residual.py); `validation_error(network)` then measures the held-out error of head and network.
-    """
-    device = device_of(network)
-    generator = torch.Generator().manual_seed(config.seed)  # on the CPU: the same draws on every device
-    # fused: one kernel over all parameters instead of a Python loop over every tensor (bench_training.py).
-    optimizer = torch.optim.Adam(network.parameters(), lr=config.learning_rate, fused=True)
-    history: dict[str, list[float]] = {"step": [], "loss": [], "val_step": [], "val_error": []}
-    best_state, best_step, best_err = copy.deepcopy(network.state_dict()), 0, float("inf")
-    running, first = 0.0, 1
-    if resume is not None:
-        tensors, record = resume
-        network.load_state_dict(_prefixed(tensors, "net."))
-        _load_adam(optimizer, tensors)
-        generator.set_state(tensors["rng.generator"])
-        torch.set_rng_state(tensors["rng.torch"])
-        history, running, first = record["history"], float(record["running"]), int(record["step"]) + 1
-        best_step, best_err = int(record["best_step"]), float(record["best_err"])
-        best_state = _prefixed(tensors, "best.") or best_state
-    bar = progress_bar(
-        range(first, steps + 1),
-        desc=label,
-        disable=not progress,
-        unit="step",
-        dynamic_ncols=True,
-        initial=first - 1,
-        total=steps,
-    )
-    for step in bar:
-        network.train()
-        for group in optimizer.param_groups:  # a function of the step alone: a resumed run sets the same
-            group["lr"] = learning_rate_at(step, steps, config.learning_rate, config.lr_decay)
-        batch = data.sample(
-            config.batch_size,
-            config.max_observations,
-            config.targets_per_sample,
-            generator,
-            config.mixup,
-            config.mixup_parts,
-        )
-        weights = None
-        if residual is not None:  # p drawn where training_loss would draw it: the same stream of draws
-            weights = blend_weights(config.method, batch.size, network.robot_count, generator)
-            batch = residual.apply(batch, weights)
-        batch = batch.to(device)
-        loss, parts = training_loss(
-            network,
-            batch,
-            config.method,
-            generator,
-            config.acnmp_lambda,
-            step <= config.mse_warmup,
-            config.isolate_std,
-            weights,
-        )
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-        running += float(loss.detach())
-        if step % config.eval_every == 0 or step == steps:
-            count = step - (history["step"][-1] if history["step"] else 0)
-            history["step"].append(step)
-            history["loss"].append(running / count)
-            running = 0.0
-            status = {"step": step, "loss": history["loss"][-1], "stage": stage}
-            if validation is not None:
-                err = (
-                    validation_error(network)
-                    if validation_error is not None
-                    else mean_transfer_error(transfer_error_matrix(network, validation, config.eval_observations))
-                )
-                history["val_step"].append(step)
-                history["val_error"].append(err)
-                status["val_error"] = err
-                if err < best_err:
-                    best_state, best_step, best_err = copy.deepcopy(network.state_dict()), step, err
-            if on_checkpoint is not None:
-                tensors = {f"net.{k}": v.cpu() for k, v in network.state_dict().items()}
-                tensors.update(_adam_tensors(optimizer))
-                tensors["rng.generator"], tensors["rng.torch"] = generator.get_state(), torch.get_rng_state()
-                if validation is not None:  # without validation the best is the last: no need to store it
-                    tensors.update({f"best.{k}": v.cpu() for k, v in best_state.items()})
-                on_checkpoint(
-                    tensors,
-                    {
-                        "stage": stage,
-                        "step": step,
-                        "steps": steps,
-                        "running": running,
-                        "history": history,
-                        "best_step": best_step,
-                        "best_err": best_err,
-                    },
-                )
-            bar.set_postfix({k: f"{v:.3g}" for k, v in status.items() if k not in ("step", "stage")})
-            if on_eval is not None:
-                on_eval(step, network)
-            if on_step is not None and not on_step(steps, status):
-                break
-    if validation is None:
-        best_state, best_step = copy.deepcopy(network.state_dict()), int(history["step"][-1])
-    return best_state, best_step, best_err, history
-
-
-def learning_rate_at(step: int, steps: int, rate: float, decay: float) -> float:
-    """The learning rate of `step` (1..steps): `rate`, falling to 0 by a half cosine over the last
-    `decay` share of the steps."""
-    start = steps * (1.0 - decay)
-    if decay <= 0 or step <= start:
-        return rate
-    return rate * 0.5 * (1.0 + math.cos(math.pi * (step - start) / (steps - start)))
-
-
-def _prefixed(tensors: dict[str, torch.Tensor], prefix: str) -> dict[str, torch.Tensor]:
-    return {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
-
-
-def _adam_tensors(optimizer: torch.optim.Adam) -> dict[str, torch.Tensor]:
-    """Adam's per-parameter state (step, exp_avg, exp_avg_sq) as flat named tensors."""
-    out = {}
-    for index, state in optimizer.state_dict()["state"].items():
-        for key, value in state.items():
-            out[f"adam.{index}.{key}"] = value.cpu() if torch.is_tensor(value) else torch.tensor(value)
-    return out
-
-
-def _load_adam(optimizer: torch.optim.Adam, tensors: dict[str, torch.Tensor]) -> None:
-    state: dict[int, dict[str, torch.Tensor]] = {}
-    for name, value in _prefixed(tensors, "adam.").items():
-        index, key = name.split(".", 1)
-        state.setdefault(int(index), {})[key] = value
-    # Hyper-parameters (lr, betas) come from the freshly built optimiser: the config is checked equal.
-    packed = optimizer.state_dict()
-    packed["state"] = state
-    optimizer.load_state_dict(packed)
-
-
-# Settings of where a training runs, not of what it computes: a checkpoint resumes under other values.
-RUN_ONLY = ("device",)
-
-
-class CheckpointMismatch(ValueError):
-    """A training checkpoint was made with another config, dataset or robot set: resuming would mix."""
-
-
-def _config_record(config: TrainConfig) -> dict:
-    return settings.record(config)
-
-
-def checkpoint_differences(
-    meta: dict, config: TrainConfig, robots: RobotSet | None = None, data_digest: str | None = None
-) -> list[str]:
-    """Why a checkpoint's record does not fit this training ([] if it does); None skips a check."""
-
-    def as_stored(record: dict) -> dict:  # as the checkpoint's JSON metadata holds it
-        return json.loads(json.dumps(record))
-
-    now = as_stored(_config_record(config))
-    # An option the checkpoint does not record was added since it was made: it trained with the default.
-    saved = {**as_stored(_config_record(TrainConfig())), **meta.get("config", {})}
-    diffs = [
-        f"{k} {saved.get(k)!r} in the checkpoint, now {now.get(k)!r}"
-        for k in sorted(set(saved) | set(now))
-        if saved.get(k) != now.get(k) and k not in RUN_ONLY
-    ]
-    if robots is not None and meta.get("robots") != as_stored(robots.to_dict()):
-        diffs.append("another robot set")
-    if data_digest is not None and meta.get("data_digest") != data_digest:
-        diffs.append(f"another dataset (digest {str(meta.get('data_digest'))[:12]}, now {data_digest[:12]})")
-    return diffs
-
-
-def resume_point(
-    checkpoint: str | Path, config: TrainConfig, robots: RobotSet | None = None, data_digest: str | None = None
-) -> dict | None:
-    """Where train(..., checkpoint, resume=True) would continue: {"stage", "step", "steps"}.
-
-    None if there is no checkpoint. Raises CheckpointMismatch if it was made for another
-    config, robot set or dataset (a None argument skips that check), and
-    TrainingCheckpointError if the file is damaged.
-    """
-    path = Path(checkpoint)
-    if not path.exists():
-        return None
-    meta = read_training_metadata(path)
-    diffs = checkpoint_differences(meta, config, robots, data_digest)
-    if diffs:
-        raise CheckpointMismatch(
-            f"{path} is a checkpoint of another training ({'; '.join(diffs)}): resuming would mix two trainings"
-        )
-    return {"stage": meta["stage"], "step": int(meta["step"]), "steps": int(meta["steps"])}
 
 
 def fit_normalizers(
@@ -413,7 +141,7 @@ def _train_head(
     robots: RobotSet,
     config: TrainConfig,
     data_digest: str,
-    on_eval: Callable[[int, CorrespondenceModel], None] | None,
+    callbacks: TrainingCallbacks | None,
     start: float,
     held_out: list[str],
 ) -> TrainResult:
@@ -426,8 +154,8 @@ def _train_head(
     model = CorrespondenceModel(
         robots, _network(robots, config), normalizers, durations, config.method, _config_record(config), head=head
     )
-    if on_eval is not None:
-        on_eval(0, model)
+    if callbacks is not None:
+        callbacks.on_model(0, model)
     summary = {
         "method": config.method,
         "predictor": config.predictor,
@@ -455,9 +183,8 @@ def train(
     robots: RobotSet,
     config: TrainConfig | None = None,
     progress: bool = True,
-    on_step: Callable[[int, dict], bool] | None = None,
+    callbacks: TrainingCallbacks | None = None,
     data_digest: str = "",
-    on_eval: Callable[[int, CorrespondenceModel], None] | None = None,
     checkpoint: str | Path | None = None,
     resume: bool = True,
     held_out: list[int] | None = None,
@@ -470,8 +197,8 @@ def train(
     first stage at this step (an evaluation step), keeping the learning-rate schedule of
     config.steps: a refit that repeats the step a search chose.
 
-    `on_step(total_steps, status)` is called at every evaluation; returning False
-    stops training early (the best model so far is kept).
+    `callbacks` (model/callbacks.py) hear of every evaluation and of the model as it trains; their
+    should_stop() ends the training early (the best model so far is kept).
 
     `checkpoint`: a file to keep the training state in, rewritten atomically at every
     evaluation (see corr_transfer.model.checkpoint.training_checkpoint_path). With
@@ -508,7 +235,9 @@ def train(
         # A closed-form head has no steps to choose: it fits on every demonstration it may see (a fold's
         # training part when `held_out` is given) and chooses its own settings by leave-one-out there.
         seen = [demos[i] for i in train_idx] if held_out is not None else demos
-        return _train_head(seen, robots, config, data_digest, on_eval, start, [d.task for d in demos if d not in seen])
+        return _train_head(
+            seen, robots, config, data_digest, callbacks, start, [d.task for d in demos if d not in seen]
+        )
     # Normalise by the training demonstrations only, so validation stays unseen.
     normalizers, constant = fit_normalizers([demos[i] for i in train_idx], names, config)
     train_data = DemonstrationTensors(
@@ -580,10 +309,10 @@ def train(
                 )
 
     live = None
-    if on_eval is not None:
+    if callbacks is not None:
 
         def live(step: int, net: CorrespondenceNetwork) -> None:
-            on_eval(step, with_head(net, normalizers))
+            callbacks.on_model(step, with_head(net, normalizers))
 
     resumed_from = {"stage": saved_meta["stage"], "step": int(saved_meta["step"])} if saved else None
     std_scale: dict[str, float] = {}
@@ -596,13 +325,7 @@ def train(
     else:
         if saved:
             check_normalizers(normalizers)
-        select_step = on_step
-        if stop_at is not None:
-
-            def select_step(total: int, status: dict) -> bool:
-                return status["step"] < stop_at and (on_step is None or on_step(total, status))
-
-        best_state, best_step, best_err, history = _fit(
+        best_state, best_step, best_err, history = fit_steps(
             network,
             train_data,
             config,
@@ -610,9 +333,10 @@ def train(
             val_data,
             progress,
             f"train {config.method}",
-            select_step,
+            callbacks,
             live,
             resume=saved,
+            stop_at=stop_at,
             on_checkpoint=checkpointer(normalizers, None),
             residual=residual,
             validation_error=validation_error,
@@ -652,7 +376,7 @@ def train(
         if refit_resume:
             check_normalizers(normalizers)
         select = {"best_step": best_step, "best_err": best_err, "history": history, "std_scale": std_scale}
-        best_state, _, _, refit_history = _fit(
+        best_state, _, _, refit_history = fit_steps(
             network,
             all_data,
             config,
@@ -660,7 +384,7 @@ def train(
             None,
             progress,
             "refit on all",
-            on_step,
+            callbacks,
             stage="refit",
             resume=refit_resume,
             on_checkpoint=checkpointer(normalizers, select),

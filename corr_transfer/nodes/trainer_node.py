@@ -434,6 +434,7 @@ class TrainerNode(Node):
         import torch
 
         from corr_transfer.data.dataset import dataset_digest, read_dataset
+        from corr_transfer.model.callbacks import TrainingCallbacks
         from corr_transfer.model.checkpoint import (
             load_model,
             remove_stale_temporaries,
@@ -485,35 +486,44 @@ class TrainerNode(Node):
                 self._publish("searching", trial=0, trials=search.search_trials, message=text)
             log.info(f"training on {text}")
 
-            def on_step(total: int, status: dict) -> bool:
-                fields = {
-                    k: v if isinstance(v, str) else int(v) if k == "step" else float(v) for k, v in status.items()
-                }
-                self._publish("training", steps=total, **fields)
-                line = self._throttle(
-                    "step",
-                    f"step {status['step']}/{total}: "
-                    + ", ".join(f"{k} {v:.4g}" for k, v in status.items() if k not in ("step", "stage"))
-                    + f" ({status['stage']})",
-                )
-                if line:
-                    log.info(line)
-                return not self._cancel.is_set()
+            node = self
 
-            def on_trial(status: dict) -> None:
-                self._publish(
-                    "searching", **{k: float(v) if k in ("score", "best") else int(v) for k, v in status.items()}
-                )
-                line = self._throttle(
-                    "trial",
-                    f"search trial {status['trial']}, fold {status['fold']}/"
-                    f"{status['folds']}: score {status['score']:.4g}, best {status['best']:.4g}",
-                )
-                if line:
-                    log.info(line)
+            class Progress(TrainingCallbacks):
+                """Evaluations and search trials as ~/status messages and throttled log lines; the cancel."""
+
+                def on_evaluation(self, total_steps: int, status: dict) -> None:
+                    fields = {
+                        k: v if isinstance(v, str) else int(v) if k == "step" else float(v) for k, v in status.items()
+                    }
+                    node._publish("training", steps=total_steps, **fields)
+                    line = node._throttle(
+                        "step",
+                        f"step {status['step']}/{total_steps}: "
+                        + ", ".join(f"{k} {v:.4g}" for k, v in status.items() if k not in ("step", "stage"))
+                        + f" ({status['stage']})",
+                    )
+                    if line:
+                        log.info(line)
+
+                def on_trial(self, status: dict) -> None:
+                    node._publish(
+                        "searching", **{k: float(v) if k in ("score", "best") else int(v) for k, v in status.items()}
+                    )
+                    line = node._throttle(
+                        "trial",
+                        f"search trial {status['trial']}, fold {status['fold']}/"
+                        f"{status['folds']}: score {status['score']:.4g}, best {status['best']:.4g}",
+                    )
+                    if line:
+                        log.info(line)
+
+                def should_stop(self) -> bool:
+                    return node._cancel.is_set()
 
             if extend is not None:
-                result = extend_model(base, demos, robots, extend[1], extend_settings, progress=False, on_step=on_step)
+                result = extend_model(
+                    base, demos, robots, extend[1], extend_settings, progress=False, callbacks=Progress()
+                )
             elif config is None:
                 result = search_and_train(
                     demos,
@@ -522,9 +532,7 @@ class TrainerNode(Node):
                     fixed,
                     progress=False,
                     data_digest=digest,
-                    on_trial=on_trial,
-                    should_stop=self._cancel.is_set,
-                    on_step=on_step,
+                    callbacks=Progress(),
                     checkpoint=ckpt,
                     resume=resume,
                 )
@@ -534,7 +542,7 @@ class TrainerNode(Node):
                     robots,
                     config,
                     progress=False,
-                    on_step=on_step,
+                    callbacks=Progress(),
                     data_digest=digest,
                     checkpoint=ckpt,
                     resume=resume,

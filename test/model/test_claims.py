@@ -48,6 +48,7 @@ import torch
 
 from corr_transfer import settings
 from corr_transfer.data import synthetic
+from corr_transfer.model.callbacks import WatchModels
 from corr_transfer.model.config import TrainConfig
 from corr_transfer.model.methods import gaussian_nll
 from corr_transfer.model.presets import load_preset, scaled_to
@@ -169,15 +170,15 @@ def trained(robots, train_demos):
             fitted_idx, _ = split_demonstrations(train_demos, cfg)
             fitted = [train_demos[i] for i in fitted_idx]
             curve: list[tuple[int, float]] = []
-            on_eval = (
-                (lambda step, model: curve.append((step, nll(model, fitted))))
+            watch = (
+                WatchModels(lambda step, model: curve.append((step, nll(model, fitted))))
                 if (method, seed) == ("blend", 0)
                 else None
             )
             threads = torch.get_num_threads()
             torch.set_num_threads(1)
             try:
-                result = train(train_demos, robots, cfg, progress=False, on_eval=on_eval)
+                result = train(train_demos, robots, cfg, progress=False, callbacks=watch)
             finally:
                 torch.set_num_threads(threads)
             runs[(method, seed)] = (result, curve)

@@ -11,6 +11,7 @@ from safetensors.torch import load_file, save_file
 
 from corr_transfer.data import synthetic
 from corr_transfer.model.batches import DemonstrationTensors
+from corr_transfer.model.callbacks import TrainingCallbacks
 from corr_transfer.model.checkpoint import ModelFileError, load_model, read_metadata, save_model
 from corr_transfer.model.choices import AGGREGATIONS
 from corr_transfer.model.correspondence import ConditioningError
@@ -547,12 +548,17 @@ def test_training_flushes_denormal_floats_and_leaves_the_cpu_as_it_found_it(synt
     # (benchmarks/bench_training.py): training reads and writes those values as zero, and only training.
     denormal = torch.tensor([1e-39])
     seen = []
+
+    class Probe(TrainingCallbacks):
+        def on_evaluation(self, total_steps: int, status: dict) -> None:
+            seen.append(float(denormal * 1.0))
+
     train(
         synthetic_demos,
         synthetic_robots,
         SMALL.replace(steps=40, eval_every=20),
         progress=False,
-        on_step=lambda steps, status: seen.append(float(denormal * 1.0)) or True,
+        callbacks=Probe(),
     )
     assert seen and all(v == 0.0 for v in seen)
     assert float(denormal * 1.0) == pytest.approx(1e-39, rel=1e-6)

@@ -12,6 +12,7 @@ import optuna
 import pytest
 import torch
 
+from corr_transfer.model.callbacks import TrainingCallbacks
 from corr_transfer.model.config import SearchConfig
 from corr_transfer.model.search import (
     PRESET_TRIALS,
@@ -33,6 +34,27 @@ SMALL_CLI = [
 ]
 
 
+class Trials(TrainingCallbacks):
+    """Every status the search reports."""
+
+    def __init__(self) -> None:
+        self.statuses: list[dict] = []
+
+    def on_trial(self, status: dict) -> None:
+        self.statuses.append(status)
+
+
+class StopAfter(TrainingCallbacks):
+    """Asked to stop: no `after` times, then yes."""
+
+    def __init__(self, after: int) -> None:
+        self.after, self.asked = after, 0
+
+    def should_stop(self) -> bool:
+        self.asked += 1
+        return self.asked > self.after
+
+
 def test_folds_cover_every_demonstration_once():
     split = folds(8, 3, seed=5)
     assert sorted(i for fold in split for i in fold) == list(range(8))
@@ -46,10 +68,9 @@ def test_the_search_tries_the_presets_first_keeps_the_fixed_settings_and_records
 ):
     torch.set_num_threads(1)
     search = SearchConfig(search_trials=len(PRESET_TRIALS) + 2, folds=2)
-    statuses: list[dict] = []
-    result = search_and_train(
-        synthetic_demos, synthetic_robots, search, FIXED, progress=False, on_trial=statuses.append
-    )
+    trials = Trials()
+    result = search_and_train(synthetic_demos, synthetic_robots, search, FIXED, progress=False, callbacks=trials)
+    statuses = trials.statuses
     record = result.summary["search"]
     trials = record["trials"]
     assert len(trials) == search.search_trials
@@ -139,10 +160,11 @@ def test_the_closed_form_heads_are_scored_first_and_a_network_must_beat_them():
 
     torch.set_num_threads(1)
     robots, demos, _ = world("planar", 4242)
-    statuses: list[dict] = []
+    trials = Trials()
     fixed = {k: v for k, v in FIXED.items() if k != "predictor"}
     search = SearchConfig(search_trials=2, folds=2)
-    result = search_and_train(demos, robots, search, fixed, False, on_trial=statuses.append)
+    result = search_and_train(demos, robots, search, fixed, False, callbacks=trials)
+    statuses = trials.statuses
     record = result.summary["search"]
     assert [s["trial"] for s in statuses[:3]] == [-1, -2, -3]
     closed = {"head", "gp", "mix"}
@@ -173,21 +195,11 @@ def test_the_closed_form_heads_are_scored_first_and_a_network_must_beat_them():
 
 
 def test_a_cancelled_search_ends_at_once(synthetic_demos, synthetic_robots):
-    asked = []
-
-    def should_stop(after: int) -> bool:
-        asked.append(1)
-        return len(asked) > after
-
     search, fixed = SearchConfig(search_trials=50, folds=2, search_budget=600_000), {**FIXED, "steps": 200}
     with pytest.raises(SearchError, match="cancelled before any trial completed"):
-        search_settings(
-            synthetic_demos, synthetic_robots, search, fixed, progress=False, should_stop=lambda: should_stop(3)
-        )
-    asked.clear()  # the first trial is 2 folds of 10 evaluations: cancelled in the second trial's first fold
-    outcome = search_settings(
-        synthetic_demos, synthetic_robots, search, fixed, progress=False, should_stop=lambda: should_stop(25)
-    )
+        search_settings(synthetic_demos, synthetic_robots, search, fixed, progress=False, callbacks=StopAfter(3))
+    # The first trial is 2 folds of 10 evaluations: cancelled in the second trial's first fold.
+    outcome = search_settings(synthetic_demos, synthetic_robots, search, fixed, progress=False, callbacks=StopAfter(25))
     assert outcome.record["cancelled"] and [t["state"] for t in outcome.record["trials"]] == ["COMPLETE", "PRUNED"]
 
 

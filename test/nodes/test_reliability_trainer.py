@@ -1,6 +1,6 @@
 """Trainer reliability: a training killed mid-way leaves the previous model intact and resumes.
 
-Unit tests interrupt train() in-process at a checkpoint (an exception from on_step, which
+Unit tests interrupt train() in-process at a checkpoint (an exception from on_evaluation, which
 comes after the checkpoint is written, stands in for the kill) and check that resuming ends
 with exactly the weights of an uninterrupted run, that another config, dataset or a damaged
 file is refused, and the CLI's resume. The node test SIGKILLs a real trainer_node process
@@ -20,6 +20,7 @@ from safetensors import safe_open
 
 from corr_transfer.data import synthetic
 from corr_transfer.data.dataset import dataset_digest, read_dataset
+from corr_transfer.model.callbacks import TrainingCallbacks
 from corr_transfer.model.checkpoint import (
     TrainingCheckpointError,
     load_model,
@@ -55,16 +56,16 @@ TINY = TrainConfig(
 
 
 class Killed(Exception):
-    """Raised from on_step: the training stops right after a checkpoint, as a kill there would."""
+    """Raised from on_evaluation: the training stops right after a checkpoint, as a kill there would."""
 
 
-def kill_at(stage: str, step: int):
-    def on_step(total: int, status: dict) -> bool:
-        if status["stage"] == stage and status["step"] == step:
+class KillAt(TrainingCallbacks):
+    def __init__(self, stage: str, step: int) -> None:
+        self.stage, self.step = stage, step
+
+    def on_evaluation(self, total_steps: int, status: dict) -> None:
+        if status["stage"] == self.stage and status["step"] == self.step:
             raise Killed
-        return True
-
-    return on_step
 
 
 def same_weights(a, b) -> bool:
@@ -97,7 +98,7 @@ def test_resumed_training_ends_with_the_uninterrupted_weights(
             synthetic_robots,
             TINY,
             progress=False,
-            on_step=kill_at(stage, step),
+            callbacks=KillAt(stage, step),
             data_digest=digest,
             checkpoint=ckpt,
         )
@@ -135,7 +136,7 @@ def test_another_config_or_dataset_is_refused_and_no_resume_starts_afresh(
             synthetic_robots,
             TINY,
             progress=False,
-            on_step=kill_at("select", 10),
+            callbacks=KillAt("select", 10),
             data_digest=digest,
             checkpoint=ckpt,
         )
@@ -170,7 +171,7 @@ def test_damaged_checkpoint_is_refused_and_a_stray_temporary_is_harmless(
             synthetic_robots,
             TINY,
             progress=False,
-            on_step=kill_at("select", 20),
+            callbacks=KillAt("select", 20),
             data_digest=digest,
             checkpoint=ckpt,
         )
@@ -217,7 +218,7 @@ def test_cli_train_resumes_refuses_and_cleans_up(tmp_path, capsys, synthetic_bag
             synthetic_robots,
             config,
             progress=False,
-            on_step=kill_at("select", 20),
+            callbacks=KillAt("select", 20),
             data_digest=digest,
             checkpoint=ckpt,
         )
