@@ -387,19 +387,6 @@ class Search:
         return SearchOutcome(config, stop_at, record=record, std_scale=std_scale)
 
 
-def search_settings(
-    demos: list[Demonstration],
-    robots: RobotSet,
-    search: SearchConfig | None = None,
-    fixed: dict[str, Any] | None = None,
-    progress: bool = True,
-    data_digest: str = "",
-    callbacks: TrainingCallbacks | None = None,
-) -> SearchOutcome:
-    """Choose training settings by K-fold cross-validation over `demos` (Search, the module docstring)."""
-    return Search(demos, robots, search, fixed, progress, data_digest, callbacks).run()
-
-
 def search_and_train(
     demos: list[Demonstration],
     robots: RobotSet,
@@ -410,13 +397,13 @@ def search_and_train(
     callbacks: TrainingCallbacks | None = None,
     **train_options: Any,
 ) -> TrainResult:
-    """search_settings, then the winner trained on every demonstration up to its chosen step.
+    """The Search, then the winner trained on every demonstration up to its chosen step.
 
     `callbacks` hear of the search and of the refit; `train_options` go to train() for the refit
     (checkpoint, resume). The search record is in the result's summary (and so in the model file's
     metadata) under "search".
     """
-    outcome = search_settings(demos, robots, search, fixed, progress, data_digest, callbacks)
+    outcome = Search(demos, robots, search, fixed, progress, data_digest, callbacks).run()
     result = train(
         demos,
         robots,

@@ -17,11 +17,11 @@ from corr_transfer.model.config import SearchConfig
 from corr_transfer.model.search import (
     PRESET_TRIALS,
     RICHER_MARGIN,
+    Search,
     SearchError,
     choose_predictor,
     folds,
     search_and_train,
-    search_settings,
 )
 
 EXE = shutil.which("corr-transfer", path=os.path.dirname(sys.executable)) or "corr-transfer"
@@ -110,9 +110,9 @@ def test_the_search_tries_the_presets_first_keeps_the_fixed_settings_and_records
     assert result.summary["kept_step"] == chosen["best_step"] == result.summary["steps_run"]
     assert result.summary["held_out_error"] == chosen["combined"]
     # Without the second split, the winner is the best completed trial at its own step.
-    plain = search_settings(
+    plain = Search(
         synthetic_demos, synthetic_robots, search.model_copy(update={"search_confirm": 0}), FIXED, progress=False
-    )
+    ).run()
     assert plain.record["confirmation"] is None
     assert plain.record["winner"]["number"] == ranked[0]["number"] and plain.stop_at == ranked[0]["best_step"]
     assert result.model.info["search"] is record
@@ -130,8 +130,7 @@ def test_the_search_is_deterministic_for_a_seed(synthetic_demos, synthetic_robot
     search = SearchConfig(search_trials=len(PRESET_TRIALS) + 1, folds=2)
     fixed = {**FIXED, "steps": 20, "eval_every": 10}
     runs = [
-        search_settings(synthetic_demos, synthetic_robots, search, {**fixed, "seed": 3}, progress=False)
-        for _ in range(2)
+        Search(synthetic_demos, synthetic_robots, search, {**fixed, "seed": 3}, progress=False).run() for _ in range(2)
     ]
     first, second = ([(t["params"], t["score"], t["state"]) for t in r.record["trials"]] for r in runs)
     assert first == second
@@ -139,7 +138,7 @@ def test_the_search_is_deterministic_for_a_seed(synthetic_demos, synthetic_robot
     assert runs[0].config == runs[1].config and runs[0].stop_at == runs[1].stop_at
     # Another seed: only the sampler's first own draw is compared, so no second split is needed.
     unconfirmed = search.model_copy(update={"search_confirm": 0})
-    other = search_settings(synthetic_demos, synthetic_robots, unconfirmed, {**fixed, "seed": 4}, progress=False)
+    other = Search(synthetic_demos, synthetic_robots, unconfirmed, {**fixed, "seed": 4}, progress=False).run()
     assert other.record["trials"][-1]["params"] != first[-1][0]  # the sampler's first own draw follows the seed
 
 
@@ -197,9 +196,9 @@ def test_the_closed_form_heads_are_scored_first_and_a_network_must_beat_them():
 def test_a_cancelled_search_ends_at_once(synthetic_demos, synthetic_robots):
     search, fixed = SearchConfig(search_trials=50, folds=2, search_budget=600_000), {**FIXED, "steps": 200}
     with pytest.raises(SearchError, match="cancelled before any trial completed"):
-        search_settings(synthetic_demos, synthetic_robots, search, fixed, progress=False, callbacks=StopAfter(3))
+        Search(synthetic_demos, synthetic_robots, search, fixed, progress=False, callbacks=StopAfter(3)).run()
     # The first trial is 2 folds of 10 evaluations: cancelled in the second trial's first fold.
-    outcome = search_settings(synthetic_demos, synthetic_robots, search, fixed, progress=False, callbacks=StopAfter(25))
+    outcome = Search(synthetic_demos, synthetic_robots, search, fixed, progress=False, callbacks=StopAfter(25)).run()
     assert outcome.record["cancelled"] and [t["state"] for t in outcome.record["trials"]] == ["COMPLETE", "PRUNED"]
 
 
@@ -287,13 +286,13 @@ def test_folds_in_worker_processes_score_as_in_one(synthetic_demos, synthetic_ro
     """search_jobs only changes where a fold trains: the trials' scores are the same to the bit."""
     fixed = {**FIXED, "seed": 2}
     one, two = (
-        search_settings(
+        Search(
             synthetic_demos,
             synthetic_robots,
             SearchConfig(search_trials=3, folds=2, search_jobs=jobs),
             fixed,
             progress=False,
-        )
+        ).run()
         for jobs in (1, 2)
     )
     assert [t["fold_scores"] for t in one.record["trials"]] == [t["fold_scores"] for t in two.record["trials"]]
