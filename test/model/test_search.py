@@ -12,15 +12,16 @@ import optuna
 import pytest
 import torch
 
+from corr_transfer.model.callbacks import TrainingCallbacks
 from corr_transfer.model.config import SearchConfig
 from corr_transfer.model.search import (
     PRESET_TRIALS,
     RICHER_MARGIN,
+    Search,
     SearchError,
     choose_predictor,
     folds,
     search_and_train,
-    search_settings,
 )
 
 EXE = shutil.which("corr-transfer", path=os.path.dirname(sys.executable)) or "corr-transfer"
@@ -31,6 +32,27 @@ SMALL_CLI = [
     *("--steps", "40", "--eval-every", "20", "--targets-per-sample", "4", "--predictor", "network"),
     *("--threads", "1", "--quiet"),
 ]
+
+
+class Trials(TrainingCallbacks):
+    """Every status the search reports."""
+
+    def __init__(self) -> None:
+        self.statuses: list[dict] = []
+
+    def on_trial(self, status: dict) -> None:
+        self.statuses.append(status)
+
+
+class StopAfter(TrainingCallbacks):
+    """Asked to stop: no `after` times, then yes."""
+
+    def __init__(self, after: int) -> None:
+        self.after, self.asked = after, 0
+
+    def should_stop(self) -> bool:
+        self.asked += 1
+        return self.asked > self.after
 
 
 def test_folds_cover_every_demonstration_once():
@@ -46,10 +68,9 @@ def test_the_search_tries_the_presets_first_keeps_the_fixed_settings_and_records
 ):
     torch.set_num_threads(1)
     search = SearchConfig(search_trials=len(PRESET_TRIALS) + 2, folds=2)
-    statuses: list[dict] = []
-    result = search_and_train(
-        synthetic_demos, synthetic_robots, search, FIXED, progress=False, on_trial=statuses.append
-    )
+    trials = Trials()
+    result = search_and_train(synthetic_demos, synthetic_robots, search, FIXED, progress=False, callbacks=trials)
+    statuses = trials.statuses
     record = result.summary["search"]
     trials = record["trials"]
     assert len(trials) == search.search_trials
@@ -89,9 +110,9 @@ def test_the_search_tries_the_presets_first_keeps_the_fixed_settings_and_records
     assert result.summary["kept_step"] == chosen["best_step"] == result.summary["steps_run"]
     assert result.summary["held_out_error"] == chosen["combined"]
     # Without the second split, the winner is the best completed trial at its own step.
-    plain = search_settings(
+    plain = Search(
         synthetic_demos, synthetic_robots, search.model_copy(update={"search_confirm": 0}), FIXED, progress=False
-    )
+    ).run()
     assert plain.record["confirmation"] is None
     assert plain.record["winner"]["number"] == ranked[0]["number"] and plain.stop_at == ranked[0]["best_step"]
     assert result.model.info["search"] is record
@@ -109,8 +130,7 @@ def test_the_search_is_deterministic_for_a_seed(synthetic_demos, synthetic_robot
     search = SearchConfig(search_trials=len(PRESET_TRIALS) + 1, folds=2)
     fixed = {**FIXED, "steps": 20, "eval_every": 10}
     runs = [
-        search_settings(synthetic_demos, synthetic_robots, search, {**fixed, "seed": 3}, progress=False)
-        for _ in range(2)
+        Search(synthetic_demos, synthetic_robots, search, {**fixed, "seed": 3}, progress=False).run() for _ in range(2)
     ]
     first, second = ([(t["params"], t["score"], t["state"]) for t in r.record["trials"]] for r in runs)
     assert first == second
@@ -118,7 +138,7 @@ def test_the_search_is_deterministic_for_a_seed(synthetic_demos, synthetic_robot
     assert runs[0].config == runs[1].config and runs[0].stop_at == runs[1].stop_at
     # Another seed: only the sampler's first own draw is compared, so no second split is needed.
     unconfirmed = search.model_copy(update={"search_confirm": 0})
-    other = search_settings(synthetic_demos, synthetic_robots, unconfirmed, {**fixed, "seed": 4}, progress=False)
+    other = Search(synthetic_demos, synthetic_robots, unconfirmed, {**fixed, "seed": 4}, progress=False).run()
     assert other.record["trials"][-1]["params"] != first[-1][0]  # the sampler's first own draw follows the seed
 
 
@@ -139,10 +159,11 @@ def test_the_closed_form_heads_are_scored_first_and_a_network_must_beat_them():
 
     torch.set_num_threads(1)
     robots, demos, _ = world("planar", 4242)
-    statuses: list[dict] = []
+    trials = Trials()
     fixed = {k: v for k, v in FIXED.items() if k != "predictor"}
     search = SearchConfig(search_trials=2, folds=2)
-    result = search_and_train(demos, robots, search, fixed, False, on_trial=statuses.append)
+    result = search_and_train(demos, robots, search, fixed, False, callbacks=trials)
+    statuses = trials.statuses
     record = result.summary["search"]
     assert [s["trial"] for s in statuses[:3]] == [-1, -2, -3]
     closed = {"head", "gp", "mix"}
@@ -173,21 +194,11 @@ def test_the_closed_form_heads_are_scored_first_and_a_network_must_beat_them():
 
 
 def test_a_cancelled_search_ends_at_once(synthetic_demos, synthetic_robots):
-    asked = []
-
-    def should_stop(after: int) -> bool:
-        asked.append(1)
-        return len(asked) > after
-
     search, fixed = SearchConfig(search_trials=50, folds=2, search_budget=600_000), {**FIXED, "steps": 200}
     with pytest.raises(SearchError, match="cancelled before any trial completed"):
-        search_settings(
-            synthetic_demos, synthetic_robots, search, fixed, progress=False, should_stop=lambda: should_stop(3)
-        )
-    asked.clear()  # the first trial is 2 folds of 10 evaluations: cancelled in the second trial's first fold
-    outcome = search_settings(
-        synthetic_demos, synthetic_robots, search, fixed, progress=False, should_stop=lambda: should_stop(25)
-    )
+        Search(synthetic_demos, synthetic_robots, search, fixed, progress=False, callbacks=StopAfter(3)).run()
+    # The first trial is 2 folds of 10 evaluations: cancelled in the second trial's first fold.
+    outcome = Search(synthetic_demos, synthetic_robots, search, fixed, progress=False, callbacks=StopAfter(25)).run()
     assert outcome.record["cancelled"] and [t["state"] for t in outcome.record["trials"]] == ["COMPLETE", "PRUNED"]
 
 
@@ -275,13 +286,13 @@ def test_folds_in_worker_processes_score_as_in_one(synthetic_demos, synthetic_ro
     """search_jobs only changes where a fold trains: the trials' scores are the same to the bit."""
     fixed = {**FIXED, "seed": 2}
     one, two = (
-        search_settings(
+        Search(
             synthetic_demos,
             synthetic_robots,
             SearchConfig(search_trials=3, folds=2, search_jobs=jobs),
             fixed,
             progress=False,
-        )
+        ).run()
         for jobs in (1, 2)
     )
     assert [t["fold_scores"] for t in one.record["trials"]] == [t["fold_scores"] for t in two.record["trials"]]
