@@ -374,13 +374,10 @@ class Search:
             "cancelled": self.cancelled,
             "trials": [trial_record(t) for t in self.study.trials if t.state.is_finished()],
         }
-        # The chosen model's std scaled as its folds' held-out demonstrations ask. A closed-form head is also
-        # calibrated inside (its own leave-one-out); this corrects what that misses, e.g. a GP's std on tasks
-        # outside the training tasks.
-        if chosen_kind in CLOSED_FORM:
-            folds_scale = candidates[chosen_kind].get("std_scale", {})
-        else:
-            folds_scale = winner.user_attrs.get("std_scale", {}) if winner is not None else {}
+        # A network's std scaled as its folds' held-out demonstrations ask. A closed form keeps the std its own
+        # leave-one-out gives: a factor from about three held-out demonstrations per fold, observed at other
+        # phases, is noise at its size (CHANGELOG 2026-12-25), so it is recorded but not applied.
+        folds_scale = {} if chosen_kind in CLOSED_FORM or winner is None else winner.user_attrs.get("std_scale", {})
         std_scale = (
             {n: float(np.clip(v, *STD_SCALE_RANGE)) for n, v in folds_scale.items()} if config.calibrate_std else {}
         )

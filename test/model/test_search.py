@@ -184,13 +184,11 @@ def test_the_closed_form_heads_are_scored_first_and_a_network_must_beat_them():
     phases = np.linspace(0, 1, 5)
     obs = {"rover": (phases, demos[0].trajectories["rover"].at_phases(phases))}
     got, want = model.predict(obs, phases), alone.predict(obs, phases)
-    # The std as the folds' held-out demonstrations ask: the head's own, times the chosen candidate's
-    # fold calibration (the same as the model file's std scale).
-    scale = record["closed_form"][chosen]["std_scale"]
-    assert set(scale) == set(robots.names) and result.summary["std_scale"] == pytest.approx(scale)
+    # A closed form's std is its own leave-one-out's: the folds' calibration is recorded, not applied.
+    assert set(record["closed_form"][chosen]["std_scale"]) == set(robots.names) and not result.summary["std_scale"]
     for name in robots.names:
         np.testing.assert_allclose(got[name][0], want[name][0])
-        np.testing.assert_allclose(got[name][1], want[name][1] * scale[name], rtol=1e-12)
+        np.testing.assert_allclose(got[name][1], want[name][1], rtol=1e-12)
 
 
 def test_a_cancelled_search_ends_at_once(synthetic_demos, synthetic_robots):
