@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from corr_transfer.data.trajectory import GeneratedTrajectory
-from corr_transfer.robots import MOBILE, Robot
+from corr_transfer.robots import Robot
 
 # Applied when the robot set gives none. 0.5 rad or 0.5 m is a start a controller can close within a
 # one-second approach without a lurch; pi rad/s is about the fastest joint of common 6-axis arms
@@ -130,10 +130,10 @@ def splice(
     r_pos, r_vel, r_acc = sample_reference(reference, times[inside])
     r = g.copy()
     r[inside] = r_pos
-    if robot.kind == MOBILE:  # the yaw offset the short way round
-        r[:, 2] = g[:, 2] + (r[:, 2] - g[:, 2] + math.pi) % (2 * math.pi) - math.pi
+    for a in robot.kind_spec.angle_dimensions(robot):  # an angle's offset the short way round
+        r[:, a] = g[:, a] + (r[:, a] - g[:, a] + math.pi) % (2 * math.pi) - math.pi
     offset, jump, where = start_offset(robot, g[0], r[0])
-    unit = "m" if robot.kind == MOBILE else "rad"
+    unit = robot.kind_spec.unit
     limit = max_start_jump(robot)
     if jump > limit:
         what = "where it is" if from_state else "its controller's reference"
@@ -184,16 +184,16 @@ def _min_jerk(s: np.ndarray) -> np.ndarray:
 
 
 def start_offset(robot: Robot, start: np.ndarray, current: np.ndarray) -> tuple[np.ndarray, float, str]:
-    """(current - start per dimension, the jump, which dimension it is largest in).
+    """(current - start per dimension, the jump, which dimensions it is measured in).
 
-    A base's yaw offset is taken the short way round; its jump is the distance in x, y.
+    Angle offsets (a base's yaw) are taken the short way round; the jump is the kind's start_jump (an
+    arm's largest joint offset, a base's distance in x, y).
     """
     offset = np.asarray(current, dtype=np.float64) - np.asarray(start, dtype=np.float64)
-    if robot.kind == MOBILE:
-        offset[2] = (offset[2] + math.pi) % (2 * math.pi) - math.pi
-        return offset, float(math.hypot(offset[0], offset[1])), "x, y"
-    k = int(np.argmax(np.abs(offset)))
-    return offset, float(abs(offset[k])), robot.dimensions[k]
+    for a in robot.kind_spec.angle_dimensions(robot):
+        offset[a] = (offset[a] + math.pi) % (2 * math.pi) - math.pi
+    jump, where = robot.kind_spec.start_jump(robot, offset)
+    return offset, jump, where
 
 
 def start_from(robot: Robot, trajectory: GeneratedTrajectory, current: np.ndarray, approach_time: float) -> StartCheck:
@@ -202,7 +202,7 @@ def start_from(robot: Robot, trajectory: GeneratedTrajectory, current: np.ndarra
     Refused (trajectory None) when the jump exceeds the robot's max_start_jump.
     """
     offset, jump, where = start_offset(robot, trajectory.mean[0], current)
-    unit = "m" if robot.kind == MOBILE else "rad"
+    unit = robot.kind_spec.unit
     if jump > max_start_jump(robot):
         return StartCheck(
             None,
@@ -231,7 +231,7 @@ def start_from(robot: Robot, trajectory: GeneratedTrajectory, current: np.ndarra
 
 def check_velocities(robot: Robot, trajectory: GeneratedTrajectory) -> str:
     """Why the trajectory is too fast for the robot's joint velocity_limits, or '' when it is not."""
-    if robot.kind == MOBILE or len(trajectory.times) < 2:
+    if not robot.kind_spec.limits_joint_velocities or len(trajectory.times) < 2:
         return ""
     dt = np.diff(trajectory.times)
     rates = np.abs(np.diff(trajectory.mean, axis=0)) / dt[:, None]
@@ -244,7 +244,7 @@ def check_velocities(robot: Robot, trajectory: GeneratedTrajectory) -> str:
     if not len(over):
         return ""
     parts = [
-        f"{robot.joints[d]} would move at up to {peak[d]:.3g} rad/s (velocity_limits {limits[d]:g}"
+        f"{robot.joints[d]} would move at up to {peak[d]:.3g} {robot.kind_spec.unit}/s (velocity_limits {limits[d]:g}"
         + (", the default" if robot.joints[d] not in robot.velocity_limits else "")
         + ")"
         for d in over

@@ -42,7 +42,7 @@ def _t(name: str):
     return TYPESTORE.types[name]
 
 
-# Message classes for trajectory.build_command, in rosbags' flavour.
+# Message classes for the robot kinds' message builders (robots/kinds.py), in rosbags' flavour.
 BAG_TYPES = SimpleNamespace(
     Header=_t("std_msgs/msg/Header"),
     Time=_t("builtin_interfaces/msg/Time"),
@@ -54,6 +54,12 @@ BAG_TYPES = SimpleNamespace(
     Pose=_t("geometry_msgs/msg/Pose"),
     Point=_t("geometry_msgs/msg/Point"),
     Quaternion=_t("geometry_msgs/msg/Quaternion"),
+    JointState=_t("sensor_msgs/msg/JointState"),
+    Odometry=_t("nav_msgs/msg/Odometry"),
+    PoseWithCovariance=_t("geometry_msgs/msg/PoseWithCovariance"),
+    TwistWithCovariance=_t("geometry_msgs/msg/TwistWithCovariance"),
+    Twist=_t("geometry_msgs/msg/Twist"),
+    Vector3=_t("geometry_msgs/msg/Vector3"),
     float_array=lambda values: np.asarray(values, dtype=np.float64),
 )
 

@@ -16,17 +16,15 @@ import numpy as np
 
 from corr_transfer.data.bag_reader import bag_task, bag_topics, find_bags, read_messages
 from corr_transfer.data.bag_writer import BagWriter
-from corr_transfer.data.bags import SENSOR_QOS, TYPESTORE, BagError
+from corr_transfer.data.bags import BAG_TYPES, SENSOR_QOS, BagError
 from corr_transfer.data.demonstration import Demonstration, DemonstrationError, RobotTrajectory
 from corr_transfer.data.states import (
     StateError,
-    align_yaw,
-    quaternion_from_yaw,
-    split_seconds,
+    align_turns,
     state_from_message,
-    unwrap_yaw,
+    unwrap_angles,
 )
-from corr_transfer.robots import MOBILE, Robot, RobotSet
+from corr_transfer.robots import Robot, RobotSet
 
 
 class DatasetError(ValueError):
@@ -78,7 +76,7 @@ def read_robot(path: Path, robot: Robot) -> RobotRecording:
     keep = np.concatenate([[True], np.diff(stamp_arr) > 0])
     if not keep.all():
         skipped["repeated stamp"] += int((~keep).sum())
-    state_arr = unwrap_yaw(robot, state_arr[keep])
+    state_arr = unwrap_angles(robot, state_arr[keep])
     try:
         trajectory = RobotTrajectory(stamp_arr[keep], state_arr)
     except DemonstrationError as exc:
@@ -143,15 +141,15 @@ def read_dataset(folder: str | Path, robots: RobotSet) -> list[Demonstration]:
 
 
 def align_yaw_turns(demos: list[Demonstration], robots: RobotSet) -> list[Demonstration]:
-    """Every mobile robot's yaw on the turn of its first demonstration's (data/states.align_yaw), so
-    that a base that starts facing +-pi is not trained on two headings a full turn apart."""
+    """Every robot's angles (a base's yaw) on the turn of its first demonstration's (data/states.align_turns),
+    so that a base that starts facing +-pi is not trained on two headings a full turn apart."""
     for robot in robots:
-        if robot.kind != MOBILE or not demos:
+        if not robot.kind_spec.angle_dimensions(robot) or not demos:
             continue
         first = demos[0].trajectories[robot.name]
         for demo in demos[1:]:
             trajectory = demo.trajectories[robot.name]
-            aligned = align_yaw(robot, trajectory.states, first.at_phases(trajectory.phases))
+            aligned = align_turns(robot, trajectory.states, first.at_phases(trajectory.phases))
             if not np.array_equal(aligned, trajectory.states):
                 demo.trajectories[robot.name] = RobotTrajectory(trajectory.stamps, aligned)
     return demos
@@ -170,43 +168,12 @@ def dataset_digest(demos: list[Demonstration], robots: RobotSet) -> str:
 
 
 def state_message(robot: Robot, stamp: float, state: np.ndarray, joint_order: list[str] | None = None) -> Any:
-    """A rosbags JointState or Odometry message holding `state` at `stamp` seconds.
+    """A rosbags state message of the robot's kind (JointState, Odometry) holding `state` at `stamp` seconds.
 
     `joint_order` writes the joints in another order than the robot set's (the
     reader matches by name, so a bag may list them in any order).
     """
-    t = TYPESTORE.types
-    sec, nsec = split_seconds(stamp)
-    if robot.kind == MOBILE:
-        header = t["std_msgs/msg/Header"](
-            stamp=t["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec), frame_id=robot.frame_id
-        )
-        qx, qy, qz, qw = quaternion_from_yaw(float(state[2]))
-        pose = t["geometry_msgs/msg/Pose"](
-            position=t["geometry_msgs/msg/Point"](x=float(state[0]), y=float(state[1]), z=0.0),
-            orientation=t["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw),
-        )
-        cov = np.zeros(36)
-        twist = t["geometry_msgs/msg/Twist"](
-            linear=t["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
-            angular=t["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
-        )
-        return t["nav_msgs/msg/Odometry"](
-            header=header,
-            child_frame_id="base_link",
-            pose=t["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=cov),
-            twist=t["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=cov.copy()),
-        )
-    header = t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec), frame_id="")
-    order = joint_order or list(robot.joints)
-    values = dict(zip(robot.joints, state))
-    return t["sensor_msgs/msg/JointState"](
-        header=header,
-        name=list(order),
-        position=np.array([values[j] for j in order], dtype=np.float64),
-        velocity=np.zeros(0),
-        effort=np.zeros(0),
-    )
+    return robot.kind_spec.state_message(BAG_TYPES, robot, stamp, state, joint_order)
 
 
 def write_demonstration(

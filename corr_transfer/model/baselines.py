@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from corr_transfer.data.demonstration import Demonstration
-from corr_transfer.data.states import align_yaw, unwrap_yaw
+from corr_transfer.data.states import align_turns, unwrap_angles
 from corr_transfer.data.trajectory import GeneratedTrajectory
 from corr_transfer.model.correspondence import ConditioningError, Observations, generate_trajectories
 from corr_transfer.robots import RobotSet
@@ -58,7 +58,7 @@ class _Baseline:
     def _train_states(self, robot: str, phases: np.ndarray) -> np.ndarray:
         """(N, n, D) every training demonstration's states of `robot` at `phases`, yaw unwrapped."""
         spec = self.robots[robot]
-        return np.stack([unwrap_yaw(spec, d.trajectories[robot].at_phases(phases)) for d in self.demos])
+        return np.stack([unwrap_angles(spec, d.trajectories[robot].at_phases(phases)) for d in self.demos])
 
     def _targets(self, robots: Sequence[str] | None) -> list[str]:
         return list(robots) if robots is not None else self.robots.names
@@ -98,14 +98,14 @@ class NearestDemonstration(_Baseline):
     ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         source, obs_phases, obs_states = self._source(observations)
         train = self._train_states(source, obs_phases)
-        states = align_yaw(self.robots[source], obs_states, train.mean(axis=0))
+        states = align_turns(self.robots[source], obs_states, train.mean(axis=0))
         scale = train.reshape(-1, train.shape[-1]).std(axis=0)
         scale = np.where(scale > 0, scale, 1.0)
         nearest = int(np.argmin((((train - states) / scale) ** 2).sum(axis=(1, 2))))
         phases = np.asarray(phases, dtype=np.float64)
         out = {}
         for name in self._targets(robots):
-            mean = unwrap_yaw(self.robots[name], self.demos[nearest].trajectories[name].at_phases(phases))
+            mean = unwrap_angles(self.robots[name], self.demos[nearest].trajectories[name].at_phases(phases))
             out[name] = (mean, np.zeros_like(mean))
         return out
 
@@ -193,7 +193,7 @@ class RidgeRegression(_Baseline):
     ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         source, obs_phases, obs_states = self._source(observations)
         train = self._train_states(source, obs_phases)
-        states = align_yaw(self.robots[source], obs_states, train.mean(axis=0)).reshape(-1)
+        states = align_turns(self.robots[source], obs_states, train.mean(axis=0)).reshape(-1)
         phases = np.asarray(phases, dtype=np.float64)
         out = {}
         for name in self._targets(robots):

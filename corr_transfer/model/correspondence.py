@@ -14,7 +14,7 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
-from corr_transfer.data.states import align_yaw
+from corr_transfer.data.states import align_turns
 from corr_transfer.data.trajectory import GeneratedTrajectory
 from corr_transfer.model.device import device_of, resolve_device
 from corr_transfer.model.errors import ConditioningError
@@ -106,7 +106,7 @@ class CorrespondenceModel:
             if o is not None and n:
                 phases = np.asarray(o[0], dtype=np.float64)
                 # A base's heading on the turn the model was trained on, whichever turn it was read on.
-                states = align_yaw(spec, o[1], norm.mean_at(phases))
+                states = align_turns(spec, o[1], norm.mean_at(phases))
                 rows[b, :n, 0] = phases
                 rows[b, :n, 1:] = norm.normalize(states, phases)
                 mask[b, :n] = 1.0

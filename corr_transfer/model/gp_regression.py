@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from corr_transfer.data.demonstration import Demonstration
-from corr_transfer.data.states import align_yaw, unwrap_yaw
+from corr_transfer.data.states import align_turns, unwrap_angles
 from corr_transfer.data.trajectory import GeneratedTrajectory
 from corr_transfer.model.correspondence import ConditioningError, Observations, generate_trajectories
 from corr_transfer.robots import RobotSet
@@ -249,7 +249,8 @@ class GaussianProcessTransfer:
                 raise ValueError(f"demonstration '{d.task}' lacks robot(s) {', '.join(missing)}")
         grid = np.linspace(0.0, 1.0, grid_size)
         trajectories = {
-            n: np.stack([unwrap_yaw(robots[n], d.trajectories[n].at_phases(grid)) for d in demos]) for n in robots.names
+            n: np.stack([unwrap_angles(robots[n], d.trajectories[n].at_phases(grid)) for d in demos])
+            for n in robots.names
         }
         durations = {n: float(np.mean([d.trajectories[n].duration for d in demos])) for n in robots.names}
         # What the grid misses: a trajectory is scored against its recorded samples, not its grid values.
@@ -259,7 +260,7 @@ class GaussianProcessTransfer:
             for d, on_grid in zip(demos, trajectories[n]):
                 traj = d.trajectories[n]
                 interpolated = interpolation_matrix(grid, traj.phases) @ on_grid
-                gaps.append(align_yaw(robots[n], unwrap_yaw(robots[n], traj.states), interpolated) - interpolated)
+                gaps.append(align_turns(robots[n], unwrap_angles(robots[n], traj.states), interpolated) - interpolated)
             variance[n] = (np.concatenate(gaps) ** 2).mean(axis=0)
         return cls(robots, trajectories, durations, grid, variance)
 
@@ -363,7 +364,7 @@ class GaussianProcessTransfer:
         fit = self._fit(checked)
         # A base's heading on the turn the demonstrations were recorded on, whichever turn it was read on.
         x = np.concatenate(
-            [align_yaw(self.robots[n], s, fit.reference[n]).reshape(-1) for n, (_, s) in checked.items()]
+            [align_turns(self.robots[n], s, fit.reference[n]).reshape(-1) for n, (_, s) in checked.items()]
         )
         row = ((x - fit.mean) / fit.scale)[None, :]
         carry = interpolation_matrix(self.grid, phases)

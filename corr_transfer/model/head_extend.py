@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from corr_transfer.data.demonstration import Demonstration
-from corr_transfer.data.states import align_yaw, unwrap_yaw
+from corr_transfer.data.states import align_turns, unwrap_angles
 from corr_transfer.model.linear_gaussian import (
     LOO_OBSERVATIONS,
     NOISE_FLOOR,
@@ -141,7 +141,7 @@ class ExtendedHead:
                 continue
             mean, rows = self._read(name, phases)
             scale = self._scale(name)
-            scaled = align_yaw(self.robots[name], states, mean * scale) / scale
+            scaled = align_turns(self.robots[name], states, mean * scale) / scale
             prior_var = np.einsum("ndk,ndk->nd", rows, rows)
             noise = self._residual(name)[None, :] + self.base.kappa * prior_var + NOISE_FLOOR
             w = precision[name] / noise
@@ -311,7 +311,7 @@ def extend_head(
     latents = np.stack(
         [current._posterior({n: (grid, d.trajectories[n].at_phases(grid)) for n in paired}, ones)[0] for d in demos]
     )
-    states = np.stack([unwrap_yaw(robot, d.trajectories[new_robot].at_phases(grid)) for d in demos])  # (N, G, D)
+    states = np.stack([unwrap_angles(robot, d.trajectories[new_robot].at_phases(grid)) for d in demos])  # (N, G, D)
     scale = _unit(states)
     scaled = states / scale
     weights, _ = _basis_fit(base.basis, {new_robot: scaled}, [new_robot], grid, base.grid_size)  # (N, P_r)
@@ -382,13 +382,13 @@ def _calibration(
         keep = np.arange(len(demos)) != i
         mean, loading = _ridge(latents[keep], weights[keep], ridge)
         fold = ExtendedHead(extended.robots, extended.base, [*current.added, _with(added, mean, loading)])
-        truth = unwrap_yaw(extended.robots[new_robot], demo.trajectories[new_robot].at_phases(grid))
+        truth = unwrap_angles(extended.robots[new_robot], demo.trajectories[new_robot].at_phases(grid))
         for count in LOO_OBSERVATIONS:
             seen = grid[np.unique(np.linspace(0, len(grid) - 1, count).round().astype(int))]
             for source in paired:
                 xi, cov = fold._posterior({source: (seen, demo.trajectories[source].at_phases(seen))}, {source: 1.0})
                 predicted, std = fold._target(new_robot, grid, xi, cov, calibrated=False)
-                aligned = align_yaw(extended.robots[new_robot], truth, predicted)
+                aligned = align_turns(extended.robots[new_robot], truth, predicted)
                 z.append((np.abs(predicted - aligned) / np.maximum(std, 1e-12)).ravel())
     return float(np.clip(np.quantile(np.concatenate(z), TWO_SIGMA_SHARE) / 2.0, *STD_SCALE_RANGE))
 

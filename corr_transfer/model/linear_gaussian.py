@@ -41,7 +41,7 @@ from typing import cast
 import numpy as np
 
 from corr_transfer.data.demonstration import Demonstration
-from corr_transfer.data.states import align_yaw, unwrap_yaw
+from corr_transfer.data.states import align_turns, unwrap_angles
 from corr_transfer.robots import RobotSet
 
 # One robot's observations: phases (n,) in [0, 1] and states (n, D) in its own units.
@@ -131,7 +131,9 @@ class LinearGaussianHead:
             raise HeadError(f"the linear-Gaussian head needs at least 2 paired demonstrations, got {len(demos)}")
         grid = np.linspace(0.0, 1.0, grid_size)
         names = robots.names
-        states = {n: np.stack([unwrap_yaw(robots[n], d.trajectories[n].at_phases(grid)) for d in demos]) for n in names}
+        states = {
+            n: np.stack([unwrap_angles(robots[n], d.trajectories[n].at_phases(grid)) for d in demos]) for n in names
+        }
         scales = {n: _unit(states[n]) for n in names}
         durations = {n: float(np.mean([d.trajectories[n].duration for d in demos])) for n in names}
         bases = (basis,) if basis is not None else BASES
@@ -278,7 +280,7 @@ class LinearGaussianHead:
         out = {}
         for name, (phases, states) in observations.items():
             mean, rows = self._read(mu, factor, name, phases)
-            aligned = align_yaw(self.robots[name], states, mean * self.scales[name])
+            aligned = align_turns(self.robots[name], states, mean * self.scales[name])
             out[name] = (aligned / self.scales[name], mean, rows)
         return out
 
@@ -336,7 +338,7 @@ class LinearGaussianHead:
         for i, demo in enumerate(demos):
             mu, factor = self._factor(np.delete(self.weights, i, axis=0))
             priors = {n: self._read(mu, factor, n, grid) for n in names}
-            truth = {n: unwrap_yaw(self.robots[n], demo.trajectories[n].at_phases(grid)) for n in names}
+            truth = {n: unwrap_angles(self.robots[n], demo.trajectories[n].at_phases(grid)) for n in names}
             for source in names:
                 reads = self._observed({source: (seen, demo.trajectories[source].at_phases(seen))}, mu, factor)
                 targets = {n: priors[n] for n in names if n != source}
@@ -346,7 +348,7 @@ class LinearGaussianHead:
                     ).items():
                         scale = self.scales[name]
                         # a base's true heading on the prediction's turn: a whole turn is no error
-                        aligned = align_yaw(self.robots[name], truth[name], mean * scale) / scale
+                        aligned = align_turns(self.robots[name], truth[name], mean * scale) / scale
                         yield j, name, mean, std, aligned
 
     def _loo_errors(self, demos: Sequence[Demonstration], kappas: Sequence[float]) -> list[float]:

@@ -24,7 +24,7 @@ import numpy as np
 from movement_primitives.promp import ProMP
 
 from corr_transfer.data.demonstration import Demonstration
-from corr_transfer.data.states import align_yaw
+from corr_transfer.data.states import align_turns
 from corr_transfer.data.trajectory import GeneratedTrajectory
 from corr_transfer.model.correspondence import generate_trajectories
 from corr_transfer.model.normalization import Normalizer
@@ -189,7 +189,7 @@ class JointProMP:
         """(n, D) `demo`'s normalised states of `robot` at `tuning_phases`, as `predict` would take them."""
         spec = self.robots[robot]
         return normalizer.normalize(
-            align_yaw(spec, demo.trajectories[robot].at_phases(self.tuning_phases), normalizer.mean)
+            align_turns(spec, demo.trajectories[robot].at_phases(self.tuning_phases), normalizer.mean)
         )
 
     def transfer(
@@ -210,8 +210,8 @@ class JointProMP:
         for name, (obs_phases, obs_states) in observations.items():
             r = self.robots.index(name)
             sl = self.slices[name]
-            # A base's heading on the turn the ProMP was fitted on (data/states.align_yaw).
-            states = align_yaw(self.robots[name], np.asarray(obs_states), self.normalizers[r].mean)
+            # A base's heading on the turn the ProMP was fitted on (data/states.align_turns).
+            states = align_turns(self.robots[name], np.asarray(obs_states), self.normalizers[r].mean)
             normalized = self.normalizers[r].normalize(states)
             var = np.full(self.n_dims, _UNSEEN)
             var[sl] = self.observation_noise

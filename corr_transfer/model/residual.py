@@ -22,13 +22,11 @@ from typing import cast
 import numpy as np
 import torch
 
-from corr_transfer.data.states import YAW
 from corr_transfer.model.batches import Batch
 from corr_transfer.model.correspondence import STD_AT_ZERO
 from corr_transfer.model.linear_gaussian import NOISE_FLOOR, LinearGaussianHead
 from corr_transfer.model.network import CorrespondenceNetwork
 from corr_transfer.model.normalization import Normalizer
-from corr_transfer.robots import MOBILE
 
 # The residual network's std factor never falls below this (normalised units): where the head is certain
 # (an observed robot at its observed phases) a zero factor would make the likelihood infinite.
@@ -69,7 +67,7 @@ class ResidualTargets:
             self.rows.append(rows)
             prior_var = np.einsum("ngdk,ngdk->ngd", rows, rows)
             self.noise.append(head.residual[name][None, None, :] + head.kappa * prior_var + NOISE_FLOOR)
-        self.mobile = [head.robots[n].kind == MOBILE for n in self.names]
+        self.angles = [list(head.robots[n].kind_spec.angle_dimensions(head.robots[n])) for n in self.names]
 
     def _index(self, phases: torch.Tensor) -> np.ndarray:
         return np.rint(phases.double().numpy() * (self.grid_size - 1)).astype(int)
@@ -92,8 +90,8 @@ class ResidualTargets:
             scale = self.head.scales[self.names[r]]
             states = norm.denormalize(batch.obs[r][..., 1:].double().numpy(), batch.obs[r][..., 0].double().numpy())
             prior = self.means[r][demo[:, None], seen]  # (B, O, D)
-            if self.mobile[r]:
-                states = _on_turn_of(states, prior * scale, mask)
+            if self.angles[r]:
+                states = _on_turn_of(states, prior * scale, mask, self.angles[r])
             rows = self.rows[r][demo[:, None], seen]  # (B, O, D, k)
             w = (mask * precision[:, r : r + 1])[..., None] / self.noise[r][demo[:, None], seen]  # (B, O, D)
             a += np.einsum("bodk,bod,bodl->bkl", rows, w, rows)
@@ -110,19 +108,20 @@ class ResidualTargets:
             std = np.sqrt(np.maximum(var, 0.0)) * scale * self.head.std_scale.get(name, 1.0)
             phases = batch.target_phases.double().numpy()
             truth = norm.denormalize(batch.targets[r].double().numpy(), phases)
-            if self.mobile[r]:
-                truth = _on_turn_of(truth, mean, np.ones(truth.shape[:2]))
+            if self.angles[r]:
+                truth = _on_turn_of(truth, mean, np.ones(truth.shape[:2]), self.angles[r])
             targets.append(torch.from_numpy(((truth - mean) / norm.std).astype(np.float32)))
             factors.append(torch.from_numpy(np.maximum(std / norm.std / STD_AT_ZERO, MIN_FACTOR).astype(np.float32)))
         return Batch(batch.obs, batch.masks, batch.target_phases, targets, batch.demos, batch.counts, factors)
 
 
-def _on_turn_of(states: np.ndarray, reference: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Each sample's base headings (B, n, D) moved by the whole turns that bring them nearest `reference`'s on
-    average over its real rows (data.states.align_yaw, a sample at a time)."""
-    gap = ((reference[..., YAW] - states[..., YAW]) * mask).sum(axis=1) / np.maximum(mask.sum(axis=1), 1.0)
+def _on_turn_of(states: np.ndarray, reference: np.ndarray, mask: np.ndarray, angles: list[int]) -> np.ndarray:
+    """Each sample's angles (B, n, D; the dimensions `angles`, a base's heading) moved by the whole turns that
+    bring them nearest `reference`'s on average over its real rows (data.states.align_turns, a sample at a time)."""
     out = states.copy()
-    out[..., YAW] += (2.0 * math.pi * np.round(gap / (2.0 * math.pi)))[:, None]
+    for a in angles:
+        gap = ((reference[..., a] - states[..., a]) * mask).sum(axis=1) / np.maximum(mask.sum(axis=1), 1.0)
+        out[..., a] += (2.0 * math.pi * np.round(gap / (2.0 * math.pi)))[:, None]
     return out
 
 

@@ -12,7 +12,7 @@ from collections.abc import Callable, Mapping
 
 from corr_transfer.data.tracking import DONE, PathTracker, TrackerLimits, TrackerSettings
 from corr_transfer.nodes.observation_streams import TargetState
-from corr_transfer.robots import MOBILE, Robot, RobotSet
+from corr_transfer.robots import Robot, RobotSet
 
 
 def tracker_settings(lookahead_time: float, goal_tolerance: float) -> TrackerSettings:
@@ -37,7 +37,7 @@ class BaseTrackers:
         """A tracker per base target with a cmd_vel_topic (one whose limits did not change is kept)."""
         trackers = {}
         for robot in targets:
-            if robot.kind == MOBILE and robot.cmd_vel_topic:
+            if robot.kind_spec.tracks_cmd_vel(robot):
                 old = self.trackers.get(robot.name)
                 trackers[robot.name] = (
                     old

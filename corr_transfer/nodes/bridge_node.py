@@ -137,7 +137,7 @@ from corr_transfer.nodes.common import (
     run,
     wall_timer,
 )
-from corr_transfer.robots import MOBILE, Robot
+from corr_transfer.robots import PATH_TYPE, Robot
 
 BASE_INPUTS = ("path", "cmd_vel")
 # What ~/<robot>/controller_state carries: JTC's own message when control_msgs is importable, else ours.
@@ -328,7 +328,7 @@ class BridgeNode(Node):
             self._state_pubs[robot.name] = self.create_publisher(
                 message_class(robot.state_type), robot.state_topic, RELIABLE
             )
-            if robot.kind == MOBILE:
+            if robot.command_type == PATH_TYPE:  # a base drives its Path; an arm's controllers take theirs
                 self.create_subscription(
                     message_class(robot.command_type),
                     robot.command_topic,
@@ -342,7 +342,7 @@ class BridgeNode(Node):
                     lambda msg, r=robot, g=group: self._on_joint_trajectory(r, g, msg),
                     RELIABLE,
                 )
-            if robot.kind == MOBILE and self.base_input == "cmd_vel":
+            if robot.command_type == PATH_TYPE and self.base_input == "cmd_vel":
                 from geometry_msgs.msg import TwistStamped
 
                 topic = robot.cmd_vel_topic or f"/{robot.name}/cmd_vel"
@@ -475,7 +475,7 @@ class BridgeNode(Node):
         for robot in self.robots:
             if robot.name not in running:  # paused: a frozen robot says nothing
                 continue
-            if robot.kind == MOBILE:
+            if robot.command_type == PATH_TYPE:  # a simulated base
                 x, y, yaw = self.world.odometry(robot.name)
                 msg = message_class(robot.state_type)()
                 self._stamp(msg.header)
@@ -664,7 +664,7 @@ class BridgeNode(Node):
         deployed = load_robot_set(resolve_config(robots_file)) if robots_file else None
         groups: dict[str, list[ControllerGroup]] = {}
         for robot in self.robots:
-            if robot.kind == MOBILE:
+            if robot.command_type == PATH_TYPE:  # a base: no controllers
                 continue
             given = deployed[robot.name] if deployed is not None and robot.name in deployed.names else None
             if given is not None and given.joints != robot.joints:

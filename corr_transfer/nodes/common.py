@@ -59,10 +59,21 @@ def _fast(cls):
 
 
 def ros_types() -> SimpleNamespace:
-    """rclpy message classes for corr_transfer.data.trajectory.build_command (the rclpy twin of BAG_TYPES)."""
+    """rclpy message classes for the robot kinds' message builders (corr_transfer/robots/kinds.py: commands and
+    states; the rclpy twin of BAG_TYPES)."""
     from builtin_interfaces.msg import Duration, Time
-    from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion
-    from nav_msgs.msg import Path
+    from geometry_msgs.msg import (
+        Point,
+        Pose,
+        PoseStamped,
+        PoseWithCovariance,
+        Quaternion,
+        Twist,
+        TwistWithCovariance,
+        Vector3,
+    )
+    from nav_msgs.msg import Odometry, Path
+    from sensor_msgs.msg import JointState
     from std_msgs.msg import Header
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
@@ -77,6 +88,12 @@ def ros_types() -> SimpleNamespace:
         Pose=_fast(Pose),
         Point=_fast(Point),
         Quaternion=_fast(Quaternion),
+        JointState=_fast(JointState),
+        Odometry=_fast(Odometry),
+        PoseWithCovariance=_fast(PoseWithCovariance),
+        TwistWithCovariance=_fast(TwistWithCovariance),
+        Twist=_fast(Twist),
+        Vector3=_fast(Vector3),
         float_array=lambda values: [float(v) for v in values],
     )
 

@@ -19,7 +19,7 @@ from rclpy.qos import QoSProfile
 from corr_transfer.data.bag_writer import std_layout
 from corr_transfer.data.trajectory import build_command
 from corr_transfer.nodes.common import LATCHED, RELIABLE, message_class
-from corr_transfer.robots import MOBILE, Robot
+from corr_transfer.robots import JOINT_TRAJECTORY_TYPE, Robot
 
 # Latest results of a controller's goal that mean the arm did not do what was sent.
 FAILED = ("aborted", "canceled", "goal rejected")
@@ -76,7 +76,11 @@ def command_message(types, robot: Robot, trajectory, start_seconds: float):
     msg = build_command(types, robot, trajectory, start_seconds)
     velocities = getattr(trajectory, "velocities", None)
     accelerations = getattr(trajectory, "accelerations", None)
-    if robot.kind == MOBILE or velocities is None or np.shape(velocities) != np.shape(trajectory.mean):
+    if (
+        robot.command_type != JOINT_TRAJECTORY_TYPE
+        or velocities is None
+        or np.shape(velocities) != np.shape(trajectory.mean)
+    ):
         return msg
     for point, v, a in zip(msg.points, np.asarray(velocities).tolist(), np.asarray(accelerations).tolist()):
         point.velocities = types.float_array(v)
@@ -148,7 +152,7 @@ class ControllerOutputs:
             for controller in robot.controllers:
                 if not use_actions and not controller.is_gripper:
                     wanted[(controller.trajectory_topic, "controller")] = (JointTrajectory, RELIABLE)
-            if robot.kind == MOBILE and robot.cmd_vel_topic:
+            if robot.kind_spec.tracks_cmd_vel(robot):
                 wanted[(robot.cmd_vel_topic, "cmd_vel")] = (TwistStamped, RELIABLE)
         for key in list(self._pubs):
             if key not in wanted:
@@ -198,7 +202,7 @@ class ControllerOutputs:
     def hold(self, robot: Robot, position: np.ndarray) -> list[str]:
         """Stop an arm at `position` on its command_topic and every controller topic (not the actions:
         cancel_goals stops those, and a controller holds where a cancelled goal left it); returns where."""
-        if robot.kind == MOBILE:
+        if robot.command_type != JOINT_TRAJECTORY_TYPE:  # a hold is a one-point JointTrajectory
             return []
         msg = hold_message(self._types, robot, position)
         where = []

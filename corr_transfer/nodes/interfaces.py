@@ -24,18 +24,21 @@ import numpy as np
 
 from corr_transfer.data.states import (
     StateError,
-    quaternion_from_yaw,
     split_seconds,
     stamp_seconds,
     state_from_message,
-    unwrap_yaw,
+    unwrap_angles,
 )
 from corr_transfer.data.trajectory import GeneratedTrajectory
+from corr_transfer.nodes.common import ros_types
 from corr_transfer.nodes.controller_outputs import command_message
-from corr_transfer.robots import MOBILE, Robot
+from corr_transfer.robots import Robot
 
 PACKAGE = "corr_transfer_interfaces"
 NAN = float("nan")
+# The RobotObservations field that carries each state message type, the TargetTrajectory field each command type.
+OBSERVATION_FIELDS = {"sensor_msgs/msg/JointState": "joint_states", "nav_msgs/msg/Odometry": "odometry"}
+TARGET_FIELDS = {"trajectory_msgs/msg/JointTrajectory": "joint_trajectory", "nav_msgs/msg/Path": "path"}
 
 _loaded: dict[str, Any] = {}
 
@@ -134,27 +137,26 @@ def observations_message(
     weight: float = 0.0,
 ):
     """RobotObservations of one robot's (stamps (n,), states (n, D)) in the robot set's units, as a
-    client fills it: JointState (names = the robot's joints) or Odometry (yaw as a quaternion)."""
-    from nav_msgs.msg import Odometry
-    from sensor_msgs.msg import JointState
-
+    client fills it: its kind's state messages (JointState: names = the robot's joints; Odometry: yaw as a
+    quaternion) in the field for their type."""
     out = iface.msg.RobotObservations(
         robot=robot.name, weight=float(weight), phases=[float(p) for p in (phases if phases is not None else [])]
     )
-    states = np.asarray(states, dtype=np.float64)
-    for stamp, state in zip(stamps, states):
-        if robot.kind == MOBILE:
-            msg = Odometry()
-            msg.header.frame_id = robot.frame_id
-            msg.pose.pose.position.x, msg.pose.pose.position.y = float(state[0]), float(state[1])
-            o = msg.pose.pose.orientation
-            o.x, o.y, o.z, o.w = quaternion_from_yaw(float(state[2]))
-            out.odometry.append(msg)
-        else:
-            msg = JointState(name=list(robot.joints), position=[float(v) for v in state])
-            out.joint_states.append(msg)
-        msg.header.stamp = time_msg(float(stamp))
+    samples = getattr(out, _field(OBSERVATION_FIELDS, robot, robot.state_type, "RobotObservations"))
+    types = ros_types()
+    for stamp, state in zip(stamps, np.asarray(states, dtype=np.float64)):
+        samples.append(robot.kind_spec.state_message(types, robot, float(stamp), state, None))
     return out
+
+
+def _field(fields: dict[str, str], robot: Robot, type_name: str, message: str) -> str:
+    """The field of `message` that carries the robot's `type_name` messages; ValueError when none does."""
+    if type_name not in fields:
+        raise ValueError(
+            f"robot '{robot.name}' (kind '{robot.kind}'): {message} has no field for {type_name} "
+            f"(only {', '.join(fields)})"
+        )
+    return fields[type_name]
 
 
 def condition_input(model, request, max_phase: float | None = None) -> ConditionInput:
@@ -177,11 +179,13 @@ def condition_input(model, request, max_phase: float | None = None) -> Condition
         if name in read:
             raise ConditioningError(f"robot '{name}' appears twice in the observations")
         robot = model.robots[name]
-        samples, other = (
-            (entry.odometry, entry.joint_states) if robot.kind == MOBILE else (entry.joint_states, entry.odometry)
-        )
-        wanted, unwanted = ("odometry", "joint_states") if robot.kind == MOBILE else ("joint_states", "odometry")
-        if other:
+        try:
+            wanted = _field(OBSERVATION_FIELDS, robot, robot.state_type, "RobotObservations")
+        except ValueError as exc:
+            raise ConditioningError(str(exc)) from None
+        samples = getattr(entry, wanted)
+        unwanted = " or ".join(f for f in OBSERVATION_FIELDS.values() if f != wanted and getattr(entry, f))
+        if unwanted:
             raise ConditioningError(f"robot '{name}' is a {robot.kind} robot: fill {wanted}, not {unwanted}")
         if not samples:
             raise ConditioningError(f"robot '{name}': no observations ({wanted} is empty)")
@@ -191,8 +195,7 @@ def condition_input(model, request, max_phase: float | None = None) -> Condition
                 stamps[i], states[i] = state_from_message(robot, msg)
             except StateError as exc:
                 raise StateError(f"{wanted}[{i}]: {exc}") from None
-        if robot.kind == MOBILE:  # yaw continuous across +-pi, as the node keeps it on the topic
-            states = unwrap_yaw(robot, states)
+        states = unwrap_angles(robot, states)  # a yaw continuous across +-pi, as the node keeps it on the topic
         given = np.asarray(entry.phases, dtype=np.float64)
         if len(given):
             if len(given) != len(samples):
@@ -270,7 +273,7 @@ def trajectory_std(iface, robot: Robot, trajectory: GeneratedTrajectory, start_s
         std=np.asarray(trajectory.std, dtype=np.float64).ravel().tolist(),
     )
     out.header.stamp.sec, out.header.stamp.nanosec = sec, nanosec
-    out.header.frame_id = robot.frame_id if robot.kind == MOBILE else ""
+    out.header.frame_id = robot.kind_spec.command_frame(robot)
     return out
 
 
@@ -295,10 +298,7 @@ def target_trajectory(
     out = iface.msg.TargetTrajectory(robot=robot.name, kind=robot.kind, note=note, refused=trajectory is None)
     if trajectory is not None:
         command = command_message(types, robot, trajectory, start_seconds)  # what is sent: with velocities
-        if robot.kind == MOBILE:
-            out.path = command
-        else:
-            out.joint_trajectory = command
+        setattr(out, _field(TARGET_FIELDS, robot, robot.command_type, "TargetTrajectory"), command)
     source = std if std is not None else trajectory
     if source is not None:
         out.std = trajectory_std(iface, robot, source, start_seconds)

@@ -36,7 +36,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 
 from corr_transfer.data.states import split_seconds
 from corr_transfer.nodes.controller_outputs import command_message, controller_part
-from corr_transfer.robots import MOBILE, Robot
+from corr_transfer.robots import JOINT_TRAJECTORY_TYPE, PATH_TYPE, Robot
 
 if TYPE_CHECKING:
     from corr_transfer.data.trajectory import GeneratedTrajectory
@@ -200,8 +200,7 @@ class MessageTemplates:
     def template(self, robot: Robot, joints: tuple[str, ...] | None, n: int) -> SerializedTemplate | None:
         """The checked template for the robot's command (joints None) or a controller's part (its joints)
         with at least n points; None when there is none (messages are then built)."""
-        mobile = robot.kind == MOBILE
-        key = (mobile, robot.name, tuple(robot.joints), robot.frame_id, joints)
+        key = (robot.command_type, robot.name, tuple(robot.joints), robot.frame_id, joints)
         held = self._cache.get(key, False)
         if held is None or (held and held.points >= n):
             return held
@@ -239,8 +238,10 @@ class MessageTemplates:
 
     def _make(self, robot: Robot, joints: tuple[str, ...] | None, points: int) -> SerializedTemplate:
         """A template with `points` elements, checked against the builders at several point counts."""
+        if robot.command_type not in (PATH_TYPE, JOINT_TRAJECTORY_TYPE):
+            raise ValueError(f"templates are for Path and JointTrajectory commands, not {robot.command_type}")
         t = self._types
-        frame = robot.frame_id if robot.kind == MOBILE else ""
+        frame = robot.kind_spec.command_frame(robot)
 
         def header(v: dict) -> Any:
             (sec,), (nsec,) = (np.asarray(a).tolist() for a in v["stamp"])
@@ -249,7 +250,7 @@ class MessageTemplates:
         def rows(v: dict, name: str) -> list:
             return np.asarray(v[name], dtype=np.float64).tolist()
 
-        if robot.kind == MOBILE:
+        if robot.command_type == PATH_TYPE:
             fields = {"stamp": (1, "time", False), "stamps": (1, "time", True)}
             fields.update({name: (1, "f8", True) for name in ("x", "y", "qz", "qw")})
 
@@ -327,7 +328,7 @@ def _values(robot: Robot, columns: list[int], trajectory: GeneratedTrajectory, s
     SerializedTemplate); None when it must be built: no points, stamps outside a Time, or an arm's
     trajectory without velocities and accelerations (command_message leaves them out then)."""
     n = len(trajectory.times)
-    mobile = robot.kind == MOBILE
+    mobile = robot.command_type == PATH_TYPE
     rates = None if mobile else _rates(trajectory)
     stamp = _header_stamp(float(start_seconds))
     times = np.asarray(trajectory.times, dtype=np.float64)

@@ -197,7 +197,7 @@ from corr_transfer.data.approach import check_velocities, hold, splice
 from corr_transfer.data.conditioning import nearest_indices, parse_names, parse_phases, parse_weights
 from corr_transfer.data.jtc import ActiveTrajectory, ReceivedTrajectory, check_received
 from corr_transfer.data.limits import check_trajectory
-from corr_transfer.data.states import StateError, stamp_seconds, state_from_message, unwrap_yaw
+from corr_transfer.data.states import StateError, stamp_seconds, state_from_message, unwrap_angles
 from corr_transfer.model.checkpoint import ModelFileError
 from corr_transfer.model.correspondence import (
     ConditioningError,
@@ -227,7 +227,7 @@ from corr_transfer.nodes.common import (
 from corr_transfer.nodes.controller_outputs import HOLD_TIME, ControllerOutputs
 from corr_transfer.nodes.observation_streams import ObservationBuffer, SourceStream, TargetState, spread, stamp_problem
 from corr_transfer.nodes.transfer_parameters import MAX_POINTS, SOURCE_PARAMETERS
-from corr_transfer.robots import MOBILE, Robot, RobotSet, RobotSetError, load_robot_set
+from corr_transfer.robots import JOINT_TRAJECTORY_TYPE, Robot, RobotSet, RobotSetError, load_robot_set
 
 NAME = "transfer_node"
 CANCEL_WAIT = 1.0  # s a shutting-down node waits for its controllers to confirm a cancel
@@ -495,7 +495,7 @@ class TransferNode(LifecycleNode):
             return []
         now, said = self._now(), []
         for name, sent in list(self._sent.items()):
-            if name not in self.robot_set or self.robot_set[name].kind == MOBILE:
+            if name not in self.robot_set or self.robot_set[name].command_type != JOINT_TRAJECTORY_TYPE:
                 continue
             robot = self.robot_set[name]
             pos, vel, acc = sent.sample(now)
@@ -812,8 +812,8 @@ class TransferNode(LifecycleNode):
                 stream.past_end_warned = True
             self._counts.skipped += 1
             return
-        if robot.kind == MOBILE and len(stream.buffer):  # keep yaw continuous across +-pi
-            state = unwrap_yaw(robot, np.stack([stream.buffer.last_state(), state]))[1]
+        if robot.kind_spec.angle_dimensions(robot) and len(stream.buffer):  # keep a yaw continuous across +-pi
+            state = unwrap_angles(robot, np.stack([stream.buffer.last_state(), state]))[1]
         stream.last_stamp = stamp
         stream.buffer.append(elapsed, state)
         self._dirty = True
@@ -834,7 +834,7 @@ class TransferNode(LifecycleNode):
             if text:
                 self.get_logger().warning(text)
             return
-        frame = str(msg.header.frame_id) if robot.kind == MOBILE else ""
+        frame = str(msg.header.frame_id) if robot.kind_spec.command_frame(robot) else ""
         self._current[robot.name] = TargetState(stamp if stamp > 0 else self._now(), state, time.monotonic(), frame)
 
     def _skip(self, key: str, text: str) -> None:
@@ -860,7 +860,7 @@ class TransferNode(LifecycleNode):
                 hint = " (nothing publishes on it" + (
                     "; ros2_control's joint_state_broadcaster publishes /joint_states: name it as the robot "
                     "set's joint_state_topic)"
-                    if robot.kind != MOBILE and not robot.joint_state_topic
+                    if "joint_state_topic" in robot.kind_spec.fields and not robot.joint_state_topic
                     else ")"
                 )
             return None, f"no current state of '{robot.name}' on {topic} yet{hint}"

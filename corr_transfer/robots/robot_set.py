@@ -53,84 +53,17 @@ mobile bases
 from __future__ import annotations
 
 import math
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-MOBILE = "mobile"
-MANIPULATOR = "manipulator"
-KINDS = (MOBILE, MANIPULATOR)
-MOBILE_DIMENSIONS = ("x", "y", "yaw")
+from corr_transfer.robots.controllers import ROS_NAME, Controller, parse_controllers
+from corr_transfer.robots.kinds import KIND_FIELDS, RobotKind, RobotSetError, kinds_taking, robot_kind
 
 _REQUIRED = ("name", "kind", "state_topic", "command_topic")
-_OPTIONAL = (
-    "joints",
-    "joint_limits",
-    "frame_id",
-    "controllers",
-    "velocity_limits",
-    "acceleration_limits",
-    "max_start_jump",
-    "cmd_vel_topic",
-    "joint_state_topic",
-    "path_tolerance",
-    "goal_tolerance",
-    "goal_time_tolerance",
-    "base_frame",
-)
-_MANIPULATOR_ONLY = ("controllers", "joint_state_topic", "path_tolerance", "goal_tolerance", "goal_time_tolerance")
-_MOBILE_ONLY = ("cmd_vel_topic", "acceleration_limits", "base_frame")
-BASE_LIMIT_KEYS = ("linear", "angular")
-JOINT_TRAJECTORY, GRIPPER_COMMAND = "joint_trajectory", "gripper_command"
-CONTROLLER_KEYS = ("joints", "topic", "action", "type", "position", "max_effort")
-_NAME = re.compile(r"^/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$")
-
-
-class RobotSetError(ValueError):
-    """A robot-set file or description is malformed; the message names what and where."""
-
-
-@dataclass(frozen=True)
-class Controller:
-    """A ros2_control controller driving a group of a manipulator's joints: a joint_trajectory_controller,
-    or (type gripper_command, one joint) a gripper_action_controller taking control_msgs/GripperCommand."""
-
-    name: str  # absolute, e.g. /arm_controller
-    joints: tuple[str, ...]
-    topic: str = ""  # default <name>/joint_trajectory
-    action: str = ""  # default <name>/follow_joint_trajectory, or <name>/gripper_cmd for a gripper
-    type: str = JOINT_TRAJECTORY
-    # gripper_command: the gripper position (m or rad) at the low and at the high end of the learned value's
-    # range (the joint's joint_limits, else [0, 1]), and the command's max_effort.
-    position: tuple[float, float] = (0.0, 1.0)
-    max_effort: float = 0.0
-
-    @property
-    def trajectory_topic(self) -> str:
-        return self.topic or f"{self.name}/joint_trajectory"
-
-    @property
-    def action_name(self) -> str:
-        return self.action or f"{self.name}/{'gripper_cmd' if self.is_gripper else 'follow_joint_trajectory'}"
-
-    @property
-    def is_gripper(self) -> bool:
-        return self.type == GRIPPER_COMMAND
-
-    def to_dict(self) -> Any:
-        if not self.topic and not self.action and not self.is_gripper:
-            return list(self.joints)
-        out: dict[str, Any] = {"joints": list(self.joints)}
-        if self.topic:
-            out["topic"] = self.topic
-        if self.action:
-            out["action"] = self.action
-        if self.is_gripper:
-            out.update(type=self.type, position=list(self.position), max_effort=self.max_effort)
-        return out
+_OPTIONAL = ("joints", "joint_limits", "frame_id", "velocity_limits", "max_start_jump", *KIND_FIELDS)
 
 
 @dataclass(frozen=True)
@@ -161,9 +94,14 @@ class Robot:
         return self.joint_state_topic or self.state_topic
 
     @property
+    def kind_spec(self) -> RobotKind:
+        """The robot kind registered under `kind` (corr_transfer/robots/kinds.py)."""
+        return robot_kind(self.kind, self.name)
+
+    @property
     def dimensions(self) -> tuple[str, ...]:
         """Names of the state dimensions, in the order the model uses them."""
-        return MOBILE_DIMENSIONS if self.kind == MOBILE else self.joints
+        return self.kind_spec.dimensions(self)
 
     @property
     def state_size(self) -> int:
@@ -171,11 +109,11 @@ class Robot:
 
     @property
     def state_type(self) -> str:
-        return "nav_msgs/msg/Odometry" if self.kind == MOBILE else "sensor_msgs/msg/JointState"
+        return self.kind_spec.state_type
 
     @property
     def command_type(self) -> str:
-        return "nav_msgs/msg/Path" if self.kind == MOBILE else "trajectory_msgs/msg/JointTrajectory"
+        return self.kind_spec.command_type
 
     def limits(self) -> tuple[list[float], list[float]]:
         """Lower and upper bound per dimension (infinite where unknown)."""
@@ -190,8 +128,7 @@ class Robot:
             "state_topic": self.state_topic,
             "command_topic": self.command_topic,
         }
-        if self.kind == MANIPULATOR:
-            out["joints"] = list(self.joints)
+        self.kind_spec.write_joints(self, out)
         if self.joint_limits:
             out["joint_limits"] = {k: list(v) for k, v in self.joint_limits.items()}
         if self.frame_id != "odom":
@@ -285,33 +222,25 @@ def robot_set_from_dict(data: Any, source: str = "<robot set>") -> RobotSet:
             if not isinstance(entry[key], str) or not entry[key]:
                 raise RobotSetError(f"{where}: field '{key}' must be a non-empty string")
         where = f"{source}: robot '{entry['name']}'"
-        kind = entry["kind"]
-        if kind not in KINDS:
-            raise RobotSetError(f"{where}: field 'kind' is '{kind}', expected one of {list(KINDS)}")
-        joints: tuple[str, ...] = ()
-        if kind == MANIPULATOR:
-            raw = entry.get("joints")
-            if not isinstance(raw, list) or not raw or not all(isinstance(j, str) for j in raw):
-                raise RobotSetError(f"{where}: field 'joints' must be a non-empty list of names")
-            if len(set(raw)) != len(raw):
-                raise RobotSetError(f"{where}: field 'joints' repeats a name")
-            joints = tuple(raw)
-        elif "joints" in entry:
-            raise RobotSetError(f"{where}: field 'joints' is only for kind 'manipulator'")
+        try:
+            kind = robot_kind(entry["kind"], entry["name"])
+        except RobotSetError as exc:
+            raise RobotSetError(f"{source}: field 'kind': {exc}") from None
+        joints = kind.read_joints(entry, where)
         for key in ("state_topic", "command_topic"):
             if not entry[key].startswith("/"):
                 raise RobotSetError(f"{where}: field '{key}' must be an absolute topic name")
-        for key in _MANIPULATOR_ONLY if kind == MOBILE else _MOBILE_ONLY:
-            if key in entry:
-                raise RobotSetError(
-                    f"{where}: field '{key}' is only for kind '{MANIPULATOR if kind == MOBILE else MOBILE}'"
-                )
-        limits = _parse_limits(entry.get("joint_limits", {}), joints if joints else MOBILE_DIMENSIONS, where)
+        for key in KIND_FIELDS:
+            if key in entry and key not in kind.fields:
+                owners = " or ".join(f"'{k}'" for k in kinds_taking(key))
+                raise RobotSetError(f"{where}: field '{key}' is only for kind {owners}, not '{kind.name}'")
+        dimensions = kind.dimensions(Robot(entry["name"], kind.name, "", "", joints=joints))
+        limits = _parse_limits(entry.get("joint_limits", {}), dimensions, where)
         cmd_vel = entry.get("cmd_vel_topic", "")
-        if cmd_vel and (not isinstance(cmd_vel, str) or not _NAME.match(cmd_vel) or not cmd_vel.startswith("/")):
+        if cmd_vel and (not isinstance(cmd_vel, str) or not ROS_NAME.match(cmd_vel) or not cmd_vel.startswith("/")):
             raise RobotSetError(f"{where}: field 'cmd_vel_topic' must be an absolute topic name, got {cmd_vel!r}")
         shared = entry.get("joint_state_topic", "")
-        if shared and (not isinstance(shared, str) or not _NAME.match(shared) or not shared.startswith("/")):
+        if shared and (not isinstance(shared, str) or not ROS_NAME.match(shared) or not shared.startswith("/")):
             raise RobotSetError(
                 f"{where}: field 'joint_state_topic' must be an absolute topic name (e.g. /joint_states), "
                 f"got {shared!r}"
@@ -321,9 +250,9 @@ def robot_set_from_dict(data: Any, source: str = "<robot set>") -> RobotSet:
             isinstance(jump, bool) or not isinstance(jump, (int, float)) or not math.isfinite(jump) or jump <= 0
         ):
             raise RobotSetError(
-                f"{where}: field 'max_start_jump' must be a positive number ({'rad' if joints else 'm'}), got {jump!r}"
+                f"{where}: field 'max_start_jump' must be a positive number ({kind.unit}), got {jump!r}"
             )
-        speed_keys = joints if joints else BASE_LIMIT_KEYS
+        speed_keys = kind.velocity_keys or joints
         late = entry.get("goal_time_tolerance")
         if late is not None and (
             isinstance(late, bool) or not isinstance(late, (int, float)) or not math.isfinite(late) or late < 0
@@ -335,16 +264,16 @@ def robot_set_from_dict(data: Any, source: str = "<robot set>") -> RobotSet:
         robots.append(
             Robot(
                 name=entry["name"],
-                kind=kind,
+                kind=kind.name,
                 state_topic=entry["state_topic"],
                 command_topic=entry["command_topic"],
                 joints=joints,
                 joint_limits=limits,
                 frame_id=str(entry.get("frame_id", "odom")),
-                controllers=_parse_controllers(entry.get("controllers"), joints, where),
+                controllers=parse_controllers(entry.get("controllers"), joints, where),
                 velocity_limits=_parse_rates(entry.get("velocity_limits"), "velocity_limits", speed_keys, where),
                 acceleration_limits=_parse_rates(
-                    entry.get("acceleration_limits"), "acceleration_limits", BASE_LIMIT_KEYS, where
+                    entry.get("acceleration_limits"), "acceleration_limits", speed_keys, where
                 ),
                 max_start_jump=None if jump is None else float(jump),
                 cmd_vel_topic=cmd_vel,
@@ -379,82 +308,6 @@ def robot_set_from_dict(data: Any, source: str = "<robot set>") -> RobotSet:
                 f"{source}: robot '{robot.name}': joint_state_topic {robot.joint_state_topic} is also a command topic"
             )
     return RobotSet(tuple(robots))
-
-
-def _parse_controllers(raw: Any, joints: tuple[str, ...], where: str) -> tuple[Controller, ...]:
-    if raw is None:
-        return ()
-    if not isinstance(raw, dict) or not raw:
-        raise RobotSetError(
-            f"{where}: field 'controllers' must map controller names to lists of joints, "
-            f"e.g. {{arm_controller: [joint1, joint2], gripper_controller: [gripper]}}"
-        )
-    controllers: list[Controller] = []
-    owner: dict[str, str] = {}
-    for name, spec in raw.items():
-        if not isinstance(name, str) or not _NAME.match(name):
-            raise RobotSetError(f"{where}: controllers: '{name}' is not a valid ROS name")
-        topic = action = ""
-        gripper: dict[str, Any] = {}
-        if isinstance(spec, dict):
-            unknown = set(spec) - set(CONTROLLER_KEYS)
-            if unknown:
-                raise RobotSetError(
-                    f"{where}: controllers['{name}']: unknown field(s) {sorted(unknown)} "
-                    f"(allowed: {', '.join(CONTROLLER_KEYS)})"
-                )
-            gripper = _parse_gripper(spec, f"{where}: controllers['{name}']")
-            topic, action, spec = spec.get("topic", ""), spec.get("action", ""), spec.get("joints")
-            for key, value in (("topic", topic), ("action", action)):
-                if value and (not isinstance(value, str) or not value.startswith("/") or not _NAME.match(value)):
-                    raise RobotSetError(
-                        f"{where}: controllers['{name}'].{key} must be an absolute ROS name, got {value!r}"
-                    )
-        if not isinstance(spec, list) or not spec or not all(isinstance(j, str) for j in spec):
-            raise RobotSetError(f"{where}: controllers['{name}'] must list the joints it drives")
-        for joint in spec:
-            if joint not in joints:
-                raise RobotSetError(f"{where}: controllers['{name}'] names joint '{joint}', not one of {list(joints)}")
-            if joint in owner:
-                raise RobotSetError(f"{where}: joint '{joint}' is in two controllers ('{owner[joint]}', '{name}')")
-            owner[joint] = name
-        if gripper and len(spec) != 1:
-            raise RobotSetError(f"{where}: controllers['{name}'] is a gripper_command: it drives one joint, got {spec}")
-        full = name if name.startswith("/") else "/" + name
-        controllers.append(Controller(name=full, joints=tuple(spec), topic=topic, action=action, **gripper))
-    missing = [j for j in joints if j not in owner]
-    if missing:
-        raise RobotSetError(
-            f"{where}: joint(s) {missing} are in no controller (give each joint group a controller, "
-            f"e.g. the gripper its own)"
-        )
-    return tuple(controllers)
-
-
-def _parse_gripper(spec: dict, where: str) -> dict[str, Any]:
-    """The gripper_command fields of a controller's mapping ({} for a joint_trajectory controller)."""
-    kind = spec.get("type", JOINT_TRAJECTORY)
-    if kind not in (JOINT_TRAJECTORY, GRIPPER_COMMAND):
-        raise RobotSetError(f"{where}.type must be {JOINT_TRAJECTORY} or {GRIPPER_COMMAND}, got {kind!r}")
-    if kind == JOINT_TRAJECTORY:
-        extra = [k for k in ("position", "max_effort") if k in spec]
-        if extra:
-            raise RobotSetError(f"{where}: {', '.join(extra)} only for type {GRIPPER_COMMAND}")
-        return {}
-    position = spec.get("position", [0.0, 1.0])
-    if not (
-        isinstance(position, list)
-        and len(position) == 2
-        and all(isinstance(p, (int, float)) and not isinstance(p, bool) and math.isfinite(p) for p in position)
-        and position[0] != position[1]
-    ):
-        raise RobotSetError(
-            f"{where}.position must be [at the low end, at the high end], two numbers, got {position!r}"
-        )
-    effort = spec.get("max_effort", 0.0)
-    if isinstance(effort, bool) or not isinstance(effort, (int, float)) or not math.isfinite(effort) or effort < 0:
-        raise RobotSetError(f"{where}.max_effort must be a number >= 0, got {effort!r}")
-    return {"type": kind, "position": (float(position[0]), float(position[1])), "max_effort": float(effort)}
 
 
 def _parse_rates(raw: Any, key: str, names: tuple[str, ...], where: str) -> dict[str, float]:
