@@ -164,3 +164,34 @@ def test_an_unknown_kind_is_refused_at_load_naming_the_known_ones(world):
         assert str(world.robots_file) in str(caught.value)
     finally:
         register_kind(LinearAxisKind)
+
+
+def test_a_network_trains_on_the_new_kind_and_transfers_to_it(world, tmp_path):
+    """The blended CNMP (tiny, 60 steps): trained on the kind's bags, it writes a timed, finite carriage
+    trajectory from the base's held-out bag."""
+    out = tmp_path / "network.safetensors"
+    sizes = ["--encoder-layers", "16,16", "--decoder-layers", "16,16", "--batch-size", "8", "--eval-every", "30"]
+    code = main(
+        ["train", str(world.data), "--robots", str(world.robots_file), "--out", str(out), "--recipe", "defaults"]
+        + ["--steps", "60", "--seed", "1", *sizes, "--quiet"]
+    )
+    assert code == 0
+    times, states = transferred(world, out, "base", "rail", tmp_path)
+    assert states.shape == (100, 1) and np.all(np.isfinite(states))
+    assert np.all(np.diff(times) > 0) and times[-1] == pytest.approx(AXIS_TIMING[1], rel=0.05)
+
+
+def test_the_registry_refuses_a_second_class_under_a_name_and_fields_no_robot_holds(axis_kind):
+    class Impostor(LinearAxisKind):
+        pass
+
+    with pytest.raises(ValueError, match="'linear_axis' is already registered"):
+        register_kind(Impostor)
+
+    class Wheeled(LinearAxisKind):
+        name: ClassVar[str] = "wheeled"
+        fields: ClassVar[tuple[str, ...]] = ("wheel_radius",)
+
+    with pytest.raises(ValueError, match=r"unknown field\(s\) \['wheel_radius'\]"):
+        register_kind(Wheeled)
+    assert robot_set_from_dict(ROBOTS)["rail"].kind_spec.__class__ is LinearAxisKind
