@@ -834,7 +834,7 @@ class TransferNode(LifecycleNode):
             if text:
                 self.get_logger().warning(text)
             return
-        frame = str(msg.header.frame_id) if robot.kind_spec.command_frame(robot) else ""
+        frame = robot.kind_spec.state_frame(robot, msg)
         self._current[robot.name] = TargetState(stamp if stamp > 0 else self._now(), state, time.monotonic(), frame)
 
     def _skip(self, key: str, text: str) -> None:

@@ -99,6 +99,11 @@ class RobotKind(ABC):
         """The frame_id of the robot's command (and of its state) messages; '' for none."""
         return ""
 
+    def state_frame(self, robot: Robot, msg: Any) -> str:
+        """The frame a state message is in, which must be the command's (a base's odometry and its Path);
+        '' for a kind whose states are in no frame."""
+        return ""
+
     def tracks_cmd_vel(self, robot: Robot) -> bool:
         """Whether a path tracker turns the robot's trajectories into velocity commands."""
         return False

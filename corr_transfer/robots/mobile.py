@@ -85,6 +85,9 @@ class MobileKind(RobotKind):
     def command_frame(self, robot: Robot) -> str:
         return robot.frame_id
 
+    def state_frame(self, robot: Robot, msg: Any) -> str:
+        return str(msg.header.frame_id)
+
     def tracks_cmd_vel(self, robot: Robot) -> bool:
         return bool(robot.cmd_vel_topic)
 
