@@ -49,6 +49,9 @@ CONSTANTS = {
     "corr_transfer/data/bags.py _t",  # the rosbags message classes of BAG_TYPES, looked up by name
     "corr_transfer/data/bags.py qos_profile",  # the QoS records SENSOR_QOS and LATCHED_QOS
     "corr_transfer/sim/experiments.py Experiment.__init__",  # EXPERIMENTS: three empty instances
+    "corr_transfer/model/search_space.py Searched.text",  # SPACE: each searched setting's sentence
+    "corr_transfer/model/search_space.py _number",  # (a number in that sentence)
+    "corr_transfer/nodes/common.py diagnostics_period_field",  # a pydantic field in the parameter classes
 }
 
 

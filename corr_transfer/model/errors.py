@@ -19,3 +19,8 @@ class DeviceError(ValueError):
 
 class ConditioningError(ValueError):
     """Observations cannot condition the model (unknown robot, wrong shape, non-finite)."""
+
+
+class HeadError(ValueError):
+    """The linear-Gaussian head cannot be fitted or conditioned as asked (too few demonstrations, bad
+    observations)."""

@@ -34,6 +34,7 @@ import numpy as np
 
 from corr_transfer.data.demonstration import Demonstration
 from corr_transfer.data.states import align_turns, unwrap_angles
+from corr_transfer.model.head_basis import basis_fit, basis_matrix, unit_scales
 from corr_transfer.model.linear_gaussian import (
     LOO_OBSERVATIONS,
     NOISE_FLOOR,
@@ -42,9 +43,6 @@ from corr_transfer.model.linear_gaussian import (
     HeadError,
     LinearGaussianHead,
     Observations,
-    _basis_fit,
-    _unit,
-    basis_matrix,
     precisions,
 )
 from corr_transfer.robots import RobotSet
@@ -312,9 +310,9 @@ def extend_head(
         [current._posterior({n: (grid, d.trajectories[n].at_phases(grid)) for n in paired}, ones)[0] for d in demos]
     )
     states = np.stack([unwrap_angles(robot, d.trajectories[new_robot].at_phases(grid)) for d in demos])  # (N, G, D)
-    scale = _unit(states)
+    scale = unit_scales(states)
     scaled = states / scale
-    weights, _ = _basis_fit(base.basis, {new_robot: scaled}, [new_robot], grid, base.grid_size)  # (N, P_r)
+    weights, _ = basis_fit(base.basis, {new_robot: scaled}, [new_robot], grid, base.grid_size)  # (N, P_r)
     basis = basis_matrix(base.basis, grid, base.grid_size, base.bumps)  # (G, B)
     dims = robot.state_size
 

@@ -42,48 +42,19 @@ import numpy as np
 
 from corr_transfer.data.demonstration import Demonstration
 from corr_transfer.data.states import align_turns, unwrap_angles
+from corr_transfer.model.errors import HeadError
+from corr_transfer.model.head_basis import BASES, BUMPS, GRID_SIZE, basis_fit, basis_matrix, unit_scales
 from corr_transfer.robots import RobotSet
 
 # One robot's observations: phases (n,) in [0, 1] and states (n, D) in its own units.
 Observations = tuple[np.ndarray, np.ndarray]
 
-GRID_SIZE = 128  # phases each demonstration is resampled on (the training's default grid)
-BASES = ("hat", "bumps")
-BUMPS = 24  # normalised phase bumps of the "bumps" basis
 ALPHAS = (0.0, 0.1, 0.3, 0.6, 1.0)
 KAPPAS = tuple(float(k) for k in np.logspace(-4, 1, 11))
 LOO_OBSERVATIONS = (4, 10)  # evenly spaced observations the leave-one-out scores transfer from
 NOISE_FLOOR = 1e-12  # observation variance floor (scaled units): keeps the solve defined at zero noise
 TWO_SIGMA_SHARE = 0.9545
 STD_SCALE_RANGE = (0.1, 10.0)
-
-
-class HeadError(ValueError):
-    """The head cannot be fitted or conditioned as asked (too few demonstrations, bad observations)."""
-
-
-def basis_matrix(kind: str, phases: np.ndarray, grid_size: int = GRID_SIZE, bumps: int = BUMPS) -> np.ndarray:
-    """(n, B) basis values at `phases` (clipped into [0, 1]).
-
-    "hat": linear interpolation weights on the grid (B = grid_size). "bumps": Gaussian bumps at evenly
-    spaced centres, width one spacing, normalised to sum to 1 at every phase (B = bumps).
-    """
-    t = np.clip(np.asarray(phases, dtype=np.float64), 0.0, 1.0)
-    if kind == "hat":
-        position = t * (grid_size - 1)
-        lower = np.minimum(np.floor(position).astype(int), grid_size - 2)
-        frac = position - lower
-        out = np.zeros((len(t), grid_size))
-        rows = np.arange(len(t))
-        out[rows, lower] = 1.0 - frac
-        out[rows, lower + 1] += frac
-        return out
-    if kind == "bumps":
-        centres = np.linspace(0.0, 1.0, bumps)
-        width = 1.0 / (bumps - 1)
-        values = np.exp(-0.5 * ((t[:, None] - centres[None, :]) / width) ** 2)
-        return values / values.sum(axis=1, keepdims=True)
-    raise HeadError(f"unknown basis '{kind}' (choose from {', '.join(BASES)})")
 
 
 @dataclass
@@ -134,12 +105,12 @@ class LinearGaussianHead:
         states = {
             n: np.stack([unwrap_angles(robots[n], d.trajectories[n].at_phases(grid)) for d in demos]) for n in names
         }
-        scales = {n: _unit(states[n]) for n in names}
+        scales = {n: unit_scales(states[n]) for n in names}
         durations = {n: float(np.mean([d.trajectories[n].duration for d in demos])) for n in names}
         bases = (basis,) if basis is not None else BASES
         candidates = {}
         for kind in bases:
-            weights, residual = _basis_fit(kind, {n: states[n] / scales[n] for n in names}, names, grid, grid_size)
+            weights, residual = basis_fit(kind, {n: states[n] / scales[n] for n in names}, names, grid, grid_size)
             candidates[kind] = cls(robots, durations, kind, 0.0, 0.0, weights, scales, residual, grid_size=grid_size)
         alphas = (alpha,) if alpha is not None else ALPHAS
         kappas = (kappa,) if kappa is not None else KAPPAS
@@ -438,29 +409,3 @@ def precisions(observations: Mapping[str, Observations], weights: Mapping[str, f
     if not top > 0:
         raise HeadError("blend weights must be non-negative and not all zero")
     return {n: r / top for n, r in relative.items()}
-
-
-def _unit(states: np.ndarray) -> np.ndarray:
-    """(D,) each dimension's std over all samples of (N, G, D) states, at least 1e-6 (a constant dimension)."""
-    return np.maximum(states.reshape(-1, states.shape[-1]).std(axis=0), 1e-6)
-
-
-def _basis_fit(
-    kind: str, scaled: Mapping[str, np.ndarray], names: Sequence[str], grid: np.ndarray, grid_size: int
-) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Every demonstration's weights (N, P) in basis `kind` by least squares, and each robot's residual
-    variance per dimension (D,) over demonstrations and phases."""
-    basis = basis_matrix(kind, grid, grid_size)
-    if kind == "hat":  # the grid itself: exact
-        solve = np.eye(grid_size)
-    else:
-        gram = basis.T @ basis
-        solve = np.linalg.solve(gram + 1e-9 * np.trace(gram) / len(gram) * np.eye(len(gram)), basis.T)
-    blocks, residual = [], {}
-    for name in names:
-        x = scaled[name]  # (N, G, D)
-        w = np.einsum("bg,ngd->ndb", solve, x)  # (N, D, B)
-        fitted = np.einsum("gb,ndb->ngd", basis, w)
-        residual[name] = ((x - fitted) ** 2).mean(axis=(0, 1)) if kind != "hat" else np.zeros(x.shape[-1])
-        blocks.append(w.reshape(len(x), -1))
-    return np.concatenate(blocks, axis=1), residual
