@@ -14,6 +14,8 @@ outputs remapped under /<path>:
              decoded on its own through the training path: the code before the batched pass)
     built    exact, its messages built afresh for every publication and converted by rclpy on publish
              (MessageTemplates off: the publication before issue 41)
+    events   exact, spun by rclpy's EventsExecutor (rclpy.experimental, in C++) instead of the
+             SingleThreadedExecutor nodes/common.run uses: what the Python executor's wake-ups cost
     before   transfer_node as of the git revision `--before` (default BEFORE_LEAN_PATH, the last commit
              before the lean hot path of issue 41), with this tree's corr_transfer/model, so that both
              sides run the same inference
@@ -89,6 +91,11 @@ PATHS = {
     ),
     "built": (
         "from corr_transfer.nodes import message_templates as t; t.MessageTemplates.template = lambda *a: None",
+        {},
+    ),
+    "events": (
+        "from corr_transfer.nodes import common; from rclpy.experimental import EventsExecutor; "
+        "common.SingleThreadedExecutor = EventsExecutor",
         {},
     ),
     "before": (None, {}),  # run from before_tree()
