@@ -1,6 +1,7 @@
 """Inference time of one conditioning: condition on a source robot, decode all 3 robots at 100 and 200 phases.
 
     python benchmarks/bench_inference.py [--calls N] [--threads 1,2] [--points 100,200] [--steps 1000]
+        [--before REV]
 
 The paper-size network (encoders 32-64-64-128-256-128, decoders 512-216-128-32) on the synthetic
 robot set, trained for `--steps` (the time does not depend on how well; the knots' error does).
@@ -18,6 +19,10 @@ shared machine:
              decoders' second layer over switching units from numpy_inference.SWITCHING_FROM phases
     knots    predict(knots=RECOMMENDED_KNOTS), transfer_node with decode_knots:=32: the numpy path at
              32 phases, a cubic spline to the rest (model/knots.py)
+    before, knots_before
+             numpy and knots with model/numpy_inference.py as of the git revision `--before` (default
+             BEFORE_STACKED, the last commit before the decoders were stacked): the same model, weights
+             and calls, the numpy inference before and after a change side by side
 
 `--threads` sets torch's thread count, which the numpy path's matrix products follow.
 
@@ -37,9 +42,14 @@ import pinned  # noqa: F401  (first: the CPU kernels are pinned before numpy and
 # isort: split
 import argparse
 import dataclasses
+import importlib.util
 import json
 import os
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -51,6 +61,36 @@ from corr_transfer.model.training import TrainConfig, train
 from bench_common import percentile_ms
 
 GOAL_MS = 1.0
+# The last commit before the numpy decoders were stacked (model/numpy_decoders.py).
+BEFORE_STACKED = "5c38ea1"
+REPO = Path(__file__).resolve().parent.parent
+
+
+def numpy_inference_at(revision: str, folder: Path):
+    """model/numpy_inference.py as of `revision`, imported as a module of its own (it imports the rest of
+    corr_transfer from this tree)."""
+    source = subprocess.run(
+        ["git", "-C", str(REPO), "show", f"{revision}:corr_transfer/model/numpy_inference.py"],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
+    path = folder / "numpy_inference_before.py"
+    path.write_text(source)
+    spec = importlib.util.spec_from_file_location("numpy_inference_before", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclasses look their module up there
+    spec.loader.exec_module(module)
+    return module
+
+
+def as_before(model, module):
+    """The model (its network shared) predicting through `module`'s NumpyNetwork."""
+    before = dataclasses.replace(model)
+    network = module.NumpyNetwork(model.network)
+    before._numpy = lambda: network  # type: ignore[method-assign]
+    return before
 
 
 def old_predict(model, observations, phases):
@@ -92,6 +132,9 @@ def main() -> None:
     parser.add_argument("--threads", default="1,2", help="torch thread counts to measure (transfer_node uses 1)")
     parser.add_argument("--points", default="100,200", help="phases decoded per robot (transfer_node: 100)")
     parser.add_argument("--steps", type=int, default=1000, help="training steps of the timed model")
+    parser.add_argument(
+        "--before", default=BEFORE_STACKED, help="git revision of the before paths' numpy inference (%(default)s)"
+    )
     args = parser.parse_args()
     torch.manual_seed(0)
     robots = synthetic.robot_set()
@@ -100,20 +143,23 @@ def main() -> None:
     config = TrainConfig(steps=args.steps, eval_every=max(10, args.steps // 10))
     model = train(demos, robots, config, progress=False).model
     through_torch = dataclasses.replace(model, numpy_inference=False)  # the same network, decoded by torch
+    previous = as_before(model, numpy_inference_at(args.before, Path(tempfile.mkdtemp(prefix="bench_inference_"))))
     src = held_out[0].trajectories["arm2"]
     idx = np.linspace(0, len(src.phases) - 1, 5).astype(int)
     obs = {"arm2": (src.phases[idx], src.states[idx])}
     point_counts = [int(p) for p in args.points.split(",")]
     grids = {n: np.linspace(0, 1, n) for n in point_counts}
-    worst = {"batched": 0.0, "numpy": 0.0}
+    worst = {"batched": 0.0, "numpy": 0.0, "before": 0.0}
     for phases in grids.values():
         old = old_predict(model, obs, phases)
         worst["batched"] = max(worst["batched"], largest_difference(through_torch.predict(obs, phases), old))
         worst["numpy"] = max(worst["numpy"], largest_difference(model.predict(obs, phases), old))
+        worst["before"] = max(worst["before"], largest_difference(previous.predict(obs, phases), old))
     errors = {n: knots_error(model, held_out, phases) for n, phases in grids.items()}
     print(
         f"torch {torch.__version__}, numpy {np.__version__}; {os.cpu_count()} CPUs; largest difference from old: "
-        f"batched {worst['batched']:.2e}, numpy {worst['numpy']:.2e} (robots' units)"
+        f"batched {worst['batched']:.2e}, numpy {worst['numpy']:.2e}, before ({args.before}) {worst['before']:.2e} "
+        "(robots' units)"
     )
     for n, error in errors.items():
         print(
@@ -122,7 +168,7 @@ def main() -> None:
             f"std within {100 * error['std_relative']:.1f} %"
         )
     print("condition + decode 3 robots, paper-size network (goal: median < 1 ms)")
-    print(f"{'threads':>7} {'phases':>6}  {'path':8} {'median':>9} {'p99':>9} {'CPU/call':>9}  {'load':>11}  goal")
+    print(f"{'threads':>7} {'phases':>6}  {'path':12} {'median':>9} {'p99':>9} {'CPU/call':>9}  {'load':>11}  goal")
     result = {
         "goal_median_ms": GOAL_MS,
         "max_abs_difference": worst,
@@ -137,6 +183,8 @@ def main() -> None:
                 "batched": lambda phases=phases: through_torch.predict(obs, phases),
                 "numpy": lambda phases=phases: model.predict(obs, phases),
                 "knots": lambda phases=phases: model.predict(obs, phases, knots=RECOMMENDED_KNOTS),
+                "before": lambda phases=phases: previous.predict(obs, phases),
+                "knots_before": lambda phases=phases: previous.predict(obs, phases, knots=RECOMMENDED_KNOTS),
             }
             for fn in paths.values():  # warm up (first calls build the stack, grids, caches)
                 for _ in range(30):
@@ -160,7 +208,7 @@ def main() -> None:
                 verdict = ("met" if median < GOAL_MS else "missed") if name != "old" else ""
                 verdict += " (loaded)" if loaded else ""
                 figures = f"{median:7.3f} ms {p99:7.3f} ms {cpu_ms:7.3f} ms"
-                print(f"{threads:>7} {n:>6}  {name:8} {figures}  {load:>11}  {verdict}")
+                print(f"{threads:>7} {n:>6}  {name:12} {figures}  {load:>11}  {verdict}")
                 result[f"{name}_points{n}_threads{threads}"] = {
                     "median_ms": round(median, 3),
                     "p99_ms": round(p99, 3),
