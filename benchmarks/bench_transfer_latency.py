@@ -16,6 +16,9 @@ outputs remapped under /<path>:
              (MessageTemplates off: the publication before issue 41)
     events   exact, spun by rclpy's EventsExecutor (rclpy.experimental, in C++) instead of the
              SingleThreadedExecutor nodes/common.run uses: what the Python executor's wake-ups cost
+    frozen   exact, with gc.freeze() once the node is active (the model loaded): the collector then no
+             longer walks the objects torch and the model made at start, whose full collections pause
+             the process at random calls
     before   transfer_node as of the git revision `--before` (default BEFORE_LEAN_PATH, the last commit
              before the lean hot path of issue 41), with this tree's corr_transfer/model, so that both
              sides run the same inference
@@ -96,6 +99,11 @@ PATHS = {
     "events": (
         "from corr_transfer.nodes import common; from rclpy.experimental import EventsExecutor; "
         "common.SingleThreadedExecutor = EventsExecutor",
+        {},
+    ),
+    "frozen": (
+        "import gc; from corr_transfer.nodes import transfer_node as n; activate = n.TransferNode.on_activate; "
+        "n.TransferNode.on_activate = lambda self, state: (activate(self, state), gc.freeze())[0]",
         {},
     ),
     "before": (None, {}),  # run from before_tree()
