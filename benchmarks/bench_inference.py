@@ -5,8 +5,8 @@
 
 The paper-size network (encoders 32-64-64-128-256-128, decoders 512-216-128-32) on the synthetic
 robot set, trained for `--steps` (the time does not depend on how well; the knots' error does).
-Four paths, measured in the same loop, call by call in turn, so all see the same load on a
-shared machine:
+The paths are measured in the same loop, call by call in turn (in an order that rotates, so that each
+follows each other path as often), so all see the same load on a shared machine:
 
     old      latents with every robot's observation tensors built, then each robot decoded on its
              own through the network's training path (CorrespondenceModel.decode_reference): what
@@ -192,8 +192,12 @@ def main() -> None:
             wall: dict[str, list[float]] = {name: [] for name in paths}
             cpu: dict[str, list[float]] = {name: [] for name in paths}
             before = os.getloadavg()[0]
-            for _ in range(args.calls):
-                for name, fn in paths.items():
+            names = list(paths)
+            for call in range(args.calls):
+                # The order rotates call by call: a path run right after a torch path finds the caches
+                # holding torch's data (measured: ~10 % slower than right after a numpy path).
+                for name in names[call % len(names) :] + names[: call % len(names)]:
+                    fn = paths[name]
                     c0, t0 = time.process_time(), time.perf_counter()
                     fn()
                     wall[name].append(time.perf_counter() - t0)

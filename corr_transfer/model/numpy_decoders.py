@@ -20,9 +20,6 @@ from corr_transfer.model.network import MIN_STD
 Layer = tuple[np.ndarray, np.ndarray]  # (in, out) weight and (out,) bias, float32, contiguous
 
 _zeros = np.zeros(0, dtype=np.float32)  # read-only zeros for relu, grown as needed
-# The third layer skips the second's dead units when they are more than this share of them: below it
-# gathering the live ones costs more than the product saves.
-LIVE_SHARE = 0.8
 
 
 def relu(x: np.ndarray) -> np.ndarray:
@@ -112,7 +109,6 @@ class DecoderStack:
             w2, b2 = self.hidden[0]
             self.second_rows = np.concatenate([w2.reshape(-1, w2.shape[2]), np.zeros((1, w2.shape[2]), np.float32)])
             self.hidden[0] = (self.second_rows[:-1].reshape(w2.shape), b2)
-        self.finite = all(np.isfinite(w).all() for d in decoders for w, _ in d.hidden)  # third_layer's condition
         width = 2 * max(self.sizes)  # output layers padded to the widest with zero columns
         n = decoders[0].last[0].shape[0]
         self.w_last = np.zeros((len(decoders), n, width), dtype=np.float32)
@@ -126,10 +122,9 @@ class DecoderStack:
         count, batch, steps = len(self.decoders), latent.shape[0], grid.t.size
         a = (latent @ self.w_latent).reshape(batch, count, self.n1).transpose(1, 0, 2)  # (R, B, N1)
         hidden = self.hidden
-        if hidden:  # the second layer transposed (R B, N2, T), then the third over its live units
-            second = self.switching_second_layer(a, grid) if switching else self.full_second_layer(a, grid)
-            x = self.third_layer(second, batch)
-            hidden = hidden[2:]
+        if switching and hidden:
+            x = self.switching_second_layer(a, grid)
+            hidden = hidden[1:]
         else:
             h = a[:, :, None, :] + self._timed(grid)  # (R, B, T, N1)
             x = relu(h).reshape(count, batch * steps, self.n1)
@@ -147,15 +142,12 @@ class DecoderStack:
             decoded.append((mean, std))
         return decoded
 
-    def _timed(self, grid: Grid, transposed: bool = False) -> np.ndarray:
-        """(R, 1, T, N1), or (R, N1, T) `transposed`: every decoder's first-layer phase part plus its bias,
-        kept per grid."""
-        key = (self.robots, "transposed" if transposed else "timed")
-        kept = grid.kept.get(key)
+    def _timed(self, grid: Grid) -> np.ndarray:
+        """(R, 1, T, N1): every decoder's first-layer phase part plus its bias, kept per grid."""
+        kept = grid.kept.get((self.robots, "timed"))
         if kept is None:
-            kept = np.stack([grid.timed(d) for d in self.decoders]) + self.b_first  # (R, T, N1)
-            kept = np.ascontiguousarray(kept.transpose(0, 2, 1)) if transposed else kept[:, None]
-            kept = grid.kept.setdefault(key, kept)
+            kept = np.stack([grid.timed(d) for d in self.decoders])[:, None] + self.b_first[:, None]
+            kept = grid.kept.setdefault((self.robots, "timed"), kept)
         return kept
 
     def _timed_rows(self, grid: Grid) -> np.ndarray:
@@ -168,8 +160,7 @@ class DecoderStack:
         return kept
 
     def switching_second_layer(self, a: np.ndarray, grid: Grid) -> np.ndarray:
-        """ReLU(second layer) at every phase, transposed (R B, N2, T), the first layer's units split by what they
-        do on the grid.
+        """ReLU(second layer) at every phase (R, B T, N2), the first layer's units split by what they do on the grid.
 
         Unit i's pre-activation (a_i + t w_i) + b_i, rounded as decode() rounds it, is monotone in t: positive
         at the grid's lowest and highest phase, it is positive at every one, and its part of the second layer
@@ -212,39 +203,5 @@ class DecoderStack:
         constant_rate = np.matmul(rest[:, :, None, :], w2[:, None])[:, :, 0]  # (R, 2B, N2)
         w[:, :, n] = constant_rate[:, :batch] + b2
         w[:, :, n + 1] = constant_rate[:, batch:]
-        # transposed: a unit a row, for third_layer to take the live ones
-        z = np.matmul(w.reshape(count * batch, n + 2, -1).transpose(0, 2, 1), h.reshape(count * batch, n + 2, -1))
-        return relu(z)
-
-    def full_second_layer(self, a: np.ndarray, grid: Grid) -> np.ndarray:
-        """ReLU(second layer) at every phase over every first-layer unit, transposed (R B, N2, T) as
-        switching_second_layer gives it."""
-        count, batch, _ = a.shape
-        h = self._timed(grid, transposed=True)[:, None] + a[..., None]  # (R, B, N1, T)
-        z = np.matmul(self.hidden[0][0].transpose(0, 2, 1)[:, None], relu(h))  # (R, B, N2, T)
-        z += self.hidden[0][1][..., None]
-        return relu(z).reshape(count * batch, z.shape[2], -1)
-
-    def third_layer(self, second: np.ndarray, batch: int) -> np.ndarray:
-        """The third layer's pre-activation (R, B T, N3) from the second layer's ReLU (R B, N2, T) (or, without
-        a third layer, that ReLU as (R, B T, N2)), over the second's units alive somewhere on the grid only: a
-        dead unit (about half of a trained decoder's) adds exact zeros. NaN counts as alive; with infinite
-        weights (0 times infinity is NaN) every unit goes through the product."""
-        count, n2, steps = len(self.decoders), second.shape[1], second.shape[2]
-        if batch > 1:
-            second = second.reshape(count, batch, n2, steps).transpose(0, 2, 1, 3)
-        second = second.reshape(count, n2, batch * steps)
-        if len(self.hidden) < 2:
-            return second.transpose(0, 2, 1)
-        w3, b3 = self.hidden[1]
-        # a ReLU's output is at least 0: a unit is dead where its sum over the grid is 0 (NaN: not dead)
-        dead = (second @ np.ones(batch * steps, dtype=np.float32)) <= 0  # (R, N2)
-        live = n2 - int(dead.sum(axis=1).min())
-        if live > LIVE_SHARE * n2 or not self.finite:
-            x = np.matmul(second.transpose(0, 2, 1), w3)
-        else:  # each robot's live units first, then dead ones (exact zeros) up to the most live of any robot
-            rows = np.argsort(dead, axis=1, kind="stable")[:, :live] + (n2 * np.arange(count))[:, None]
-            units = np.take(second.reshape(count * n2, -1), rows, axis=0)  # (R, L, B T)
-            x = np.matmul(units.transpose(0, 2, 1), np.take(w3.reshape(count * n2, -1), rows, axis=0))
-        x += b3
-        return relu(x)
+        z = np.matmul(h.reshape(count * batch, n + 2, -1).transpose(0, 2, 1), w.reshape(count * batch, n + 2, -1))
+        return relu(z).reshape(count, batch * t.size, -1)
