@@ -21,8 +21,8 @@ follows each other path as often), so all see the same load on a shared machine:
              32 phases, a cubic spline to the rest (model/knots.py)
     before, knots_before
              numpy and knots with model/numpy_inference.py as of the git revision `--before` (default
-             BEFORE_STACKED, the last commit before the decoders were stacked): the same model, weights
-             and calls, the numpy inference before and after a change side by side
+             BEFORE, the numpy path of benchmarks.md's last figures): the same model, weights and calls,
+             the numpy inference before and after a change side by side
 
 `--threads` sets torch's thread count, which the numpy path's matrix products follow.
 
@@ -61,8 +61,8 @@ from corr_transfer.model.training import TrainConfig, train
 from bench_common import percentile_ms
 
 GOAL_MS = 1.0
-# The last commit before the numpy decoders were stacked (model/numpy_decoders.py).
-BEFORE_STACKED = "5c38ea1"
+# The numpy inference of benchmarks.md's last figures (numpy 1.25 ms at 100 phases, knots 0.92 ms at 200).
+BEFORE = "5c38ea1"
 REPO = Path(__file__).resolve().parent.parent
 
 
@@ -133,7 +133,7 @@ def main() -> None:
     parser.add_argument("--points", default="100,200", help="phases decoded per robot (transfer_node: 100)")
     parser.add_argument("--steps", type=int, default=1000, help="training steps of the timed model")
     parser.add_argument(
-        "--before", default=BEFORE_STACKED, help="git revision of the before paths' numpy inference (%(default)s)"
+        "--before", default=BEFORE, help="git revision of the before paths' numpy inference (%(default)s)"
     )
     args = parser.parse_args()
     torch.manual_seed(0)
