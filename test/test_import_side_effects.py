@@ -48,7 +48,7 @@ print(json.dumps({
 CONSTANTS = {
     "corr_transfer/data/bags.py _t",  # the rosbags message classes of BAG_TYPES, looked up by name
     "corr_transfer/data/bags.py qos_profile",  # the QoS records SENSOR_QOS and LATCHED_QOS
-    "corr_transfer/sim/experiments.py Experiment.__init__",  # EXPERIMENTS: three empty instances
+    "corr_transfer/sim/experiment_base.py Experiment.__init__",  # EXPERIMENTS: three empty instances
 }
 
 

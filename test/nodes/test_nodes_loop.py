@@ -23,7 +23,7 @@ from ros_helpers import NodeProcess, RosClient, bridge_events, pick_domain_id, w
 
 EXPERIMENT = "C"
 SOURCE, TARGET = "base", "grasp_arm"
-TEST_TASK = "C-test-01"  # a direction drawn from the demo's test-task stream (sim/experiments.py)
+TEST_TASK = "C-test-01"  # a direction drawn from the demo's test-task stream (sim/tasks.py)
 SIM = {"use_sim_time": True}
 
 
