@@ -53,9 +53,6 @@ ended that training, and a later ~/train with new settings must not trip over it
 checkpoint made with other settings, robots or bags is never mixed in: ~/train refuses
 (success=false, or a "failed" progress message for a changed dataset) and says how to start
 afresh (resume:=false, which replaces it). The checkpoint is deleted once the model is written.
-
-Over 400 lines: one ROS node (its interface, declared above, its callbacks and its reports) per file,
-as in ros2_controllers.
 """
 
 from __future__ import annotations
@@ -64,10 +61,8 @@ import json
 import sys
 import threading
 import time
-from collections import deque
 from pathlib import Path
 
-import yaml
 from rclpy.node import Node
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -76,7 +71,7 @@ from corr_transfer import settings
 from corr_transfer.model.checkpoint import TrainingCheckpointError, training_checkpoint_path
 from corr_transfer.model.config import SearchConfig, TrainConfig
 from corr_transfer.model.presets import resolve_settings
-from corr_transfer.model.training import CheckpointMismatch, constant_dimensions_note, resume_point
+from corr_transfer.model.training import CheckpointMismatch, resume_point
 from corr_transfer.nodes import interfaces
 from corr_transfer.nodes.common import (
     DIAG_ERROR,
@@ -89,58 +84,25 @@ from corr_transfer.nodes.common import (
     declare_parameters,
     declare_settings,
     log_response,
-    resolve_config,
     run,
     setting_values,
 )
 from corr_transfer.nodes.node_parameters import TrainerParameters
+from corr_transfer.nodes.trainer_action import (
+    BUSY,
+    INVALID,
+    STARTED,
+    TrainActionServer,
+    TrainingRun,
+    config_yaml_settings,
+)
+from corr_transfer.nodes.trainer_background import BackgroundTraining
 
 NAME = "trainer_node"
 _FINAL = ("done", "failed", "cancelled")
-STARTED, BUSY, INVALID = "started", "busy", "invalid"
 
 
-class _Run:
-    """One training, as the Train action follows it: progress records not yet sent as feedback,
-    the final record, and the training summary once a model is written."""
-
-    def __init__(self, for_goal: bool) -> None:
-        self.for_goal = for_goal
-        self.records: deque[dict] = deque()
-        self.final: dict | None = None
-        self.summary: dict | None = None
-        self.carried: dict = {}
-
-
-class _NextCycle:
-    """Awaitable that hands control back to the executor once: the execute coroutine polls with it.
-
-    The node spins a SingleThreadedExecutor (nodes/common.run). rclpy resumes a pending coroutine
-    task at each spin, after waiting on the wait set (at most run()'s 0.1 s, or until the training
-    thread triggers the node's guard condition): feedback and the result go out from the executor's
-    thread, and the node keeps serving ~/train, ~/cancel, parameters and cancel requests meanwhile.
-    """
-
-    def __await__(self):
-        yield
-
-
-def _settings_yaml(text: str) -> dict:
-    """A goal's config_yaml: a mapping of settings, checked like a --config file's (values by build)."""
-    try:
-        data = yaml.safe_load(text) or {}
-    except yaml.YAMLError as exc:
-        raise settings.SettingsError(f"config_yaml is not valid YAML ({exc})") from None
-    if not isinstance(data, dict):
-        raise settings.SettingsError("config_yaml holds a mapping of setting: value")
-    known = set(TrainConfig.model_fields) | set(SearchConfig.model_fields)
-    unknown = sorted(set(map(str, data)) - known)
-    if unknown:
-        raise settings.SettingsError(f"config_yaml: unknown setting{'s' * (len(unknown) > 1)} {', '.join(unknown)}")
-    return {str(k): tuple(v) if isinstance(v, list) else v for k, v in data.items()}
-
-
-class TrainerNode(Node):
+class TrainerNode(TrainActionServer, BackgroundTraining, Node):
     def __init__(self, **kwargs) -> None:
         super().__init__(NAME, **kwargs)
         declare_parameters(self, TrainerParameters)
@@ -159,8 +121,8 @@ class TrainerNode(Node):
         self._started = 0.0
         self._last_record: dict = {}
         self.diagnostics = Diagnostics(self, self._diagnostics, 1.0)
-        self._run: _Run | None = None
-        self._goal: tuple[_Run | None, str] | None = None  # what the last accepted goal started, or why not
+        self._run: TrainingRun | None = None
+        self._goal: tuple[TrainingRun | None, str] | None = None  # what the last accepted goal started, or why not
         self._iface = interfaces.typed(self.get_logger())
         self._action = None
         if self._iface is not None:
@@ -193,7 +155,7 @@ class TrainerNode(Node):
         recipe = str(self._p("recipe"))
         if goal is not None:
             recipe = goal.recipe.strip() or recipe
-            layers.append(_settings_yaml(goal.config_yaml) if goal.config_yaml.strip() else {})
+            layers.append(config_yaml_settings(goal.config_yaml) if goal.config_yaml.strip() else {})
             try:
                 layers.append(settings.parse_assignments(list(goal.settings), TrainConfig, SearchConfig))
             except settings.SettingsError as exc:  # it names the item as a --set flag: name the goal's field
@@ -265,7 +227,7 @@ class TrainerNode(Node):
         self._cancel.clear()
         self._ended.clear()
         self._started = time.monotonic()
-        self._run = _Run(for_goal=goal is not None)
+        self._run = TrainingRun(for_goal=goal is not None)
         self._thread = threading.Thread(
             target=self._work,
             name="training",
@@ -301,65 +263,6 @@ class TrainerNode(Node):
             raise ValueError("extend names a model but not the robot to add: set 'new_robot'")
         return path, robot
 
-    # ---------------------------------------------------------------- Train action
-
-    def _on_goal(self, goal):
-        """Accept a goal unless a training runs; a goal with bad settings is accepted and aborted with
-        the reason in its result (a rejection could not say why)."""
-        from rclpy.action import GoalResponse
-
-        outcome, message = self._start(goal)
-        if outcome == BUSY:
-            self.get_logger().warning(f"~/train_model: goal rejected: {message}")
-            return GoalResponse.REJECT
-        self._goal = (self._run if outcome == STARTED else None, message)
-        log = self.get_logger()
-        if outcome == STARTED:
-            log.info(f"~/train_model: goal accepted: {message}")
-        else:
-            log.warning(f"~/train_model: goal accepted, to be aborted: {message}")
-        return GoalResponse.ACCEPT
-
-    def _on_cancel_request(self, goal_handle):
-        from rclpy.action import CancelResponse
-
-        run = self._run
-        if run is None or not run.for_goal or run.final is not None or not self._running():
-            return CancelResponse.REJECT  # nothing of this goal runs any more: its result is on the way
-        self._cancel.set()
-        self.get_logger().info("~/train_model: cancel requested: training stops at its next evaluation")
-        return CancelResponse.ACCEPT
-
-    async def _execute_goal(self, goal_handle):
-        iface = self._iface
-        run, message = self._goal if self._goal is not None else (None, "no training was started for this goal")
-        self._goal = None
-        if run is None:
-            goal_handle.abort()
-            return iface.action.Train.Result(
-                success=False,
-                message=message,
-                held_out_error=float("nan"),
-                final_loss=float("nan"),
-                resumed_from_step=-1,
-            )
-        while True:
-            final = run.final  # read before sending: every feedback record came before it
-            while run.records:
-                goal_handle.publish_feedback(interfaces.train_feedback(iface, run.records.popleft(), run.carried))
-            if final is not None:
-                break
-            await _NextCycle()
-        result = interfaces.train_result(iface, final, run.summary)
-        if goal_handle.is_cancel_requested:
-            goal_handle.canceled()
-        elif final["state"] == "done":
-            goal_handle.succeed()
-        else:  # failed, or cancelled by ~/cancel or the node stopping
-            goal_handle.abort()
-        self.get_logger().info(f"~/train_model: goal {final['state']}: {result.message}")
-        return result
-
     def _resume_note(self, config: TrainConfig, output: Path) -> str:
         """What ~/train will do with a checkpoint left beside `output`; raises if it must refuse.
 
@@ -384,182 +287,6 @@ class TrainerNode(Node):
             response.success, response.message = True, "cancelling: training stops at its next evaluation"
         self.get_logger().info(f"~/cancel: {response.message}")
         return response
-
-    # ------------------------------------------------------------- background work
-
-    def _work(
-        self,
-        fixed: dict,
-        config: TrainConfig | None,
-        search: SearchConfig,
-        robots_file: str,
-        dataset: str,
-        output: Path,
-        extend: tuple[Path, str] | None = None,
-    ) -> None:
-        import torch
-
-        from corr_transfer.data.dataset import dataset_digest, read_dataset
-        from corr_transfer.model.callbacks import TrainingCallbacks
-        from corr_transfer.model.checkpoint import (
-            load_model,
-            remove_stale_temporaries,
-            remove_training_state,
-            save_model,
-        )
-        from corr_transfer.model.extend import extend_config, extend_model
-        from corr_transfer.model.search import search_and_train
-        from corr_transfer.model.training import train
-        from corr_transfer.robots import load_robot_set
-
-        log = self.get_logger()
-        try:
-            torch.set_num_threads(max(1, int(self._p("threads"))))
-            self._publish("reading", message=f"reading {dataset}")
-            robots = load_robot_set(resolve_config(robots_file))
-            demos = read_dataset(dataset, robots)
-            text = f"{len(demos)} paired demonstrations of {', '.join(robots.names)}"
-            digest = dataset_digest(demos, robots)
-            ckpt, resume = training_checkpoint_path(output), bool(self._p("resume"))
-            for stale in remove_stale_temporaries(output):
-                log.info(f"removed {stale}, left by a node killed while writing")
-            point = None
-            if extend is not None:
-                resume = False  # an extension keeps no checkpoint: the one beside `output` is not its own
-            if resume and config is not None and extend is None:
-                try:
-                    point = resume_point(ckpt, config, robots, digest)
-                except (CheckpointMismatch, TrainingCheckpointError) as exc:
-                    raise ValueError(f"{exc}; resume:=false starts afresh (replacing it)") from None
-            if point is not None:
-                text += f"; resumed at step {point['step']} ({point['stage']}) from {ckpt}"
-                self._publish(
-                    "training",
-                    step=point["step"],
-                    steps=point["steps"],
-                    stage=point["stage"],
-                    resumed=point["step"],
-                    message=text,
-                )
-            elif extend is not None:
-                base = load_model(extend[0])
-                extend_settings = extend_config(base, fixed)
-                text += f"; adding '{extend[1]}' to {extend[0]} ({', '.join(base.robots.names)})"
-                self._publish("training", step=0, steps=extend_settings.steps, message=text)
-            elif config is not None:
-                self._publish("training", step=0, steps=config.steps, message=text)
-            else:
-                self._publish("searching", trial=0, trials=search.search_trials, message=text)
-            log.info(f"training on {text}")
-
-            node = self
-
-            class Progress(TrainingCallbacks):
-                """Evaluations and search trials as ~/status messages and throttled log lines; the cancel."""
-
-                def on_evaluation(self, total_steps: int, status: dict) -> None:
-                    fields = {
-                        k: v if isinstance(v, str) else int(v) if k == "step" else float(v) for k, v in status.items()
-                    }
-                    node._publish("training", steps=total_steps, **fields)
-                    line = node._throttle(
-                        "step",
-                        f"step {status['step']}/{total_steps}: "
-                        + ", ".join(f"{k} {v:.4g}" for k, v in status.items() if k not in ("step", "stage"))
-                        + f" ({status['stage']})",
-                    )
-                    if line:
-                        log.info(line)
-
-                def on_trial(self, status: dict) -> None:
-                    node._publish(
-                        "searching", **{k: float(v) if k in ("score", "best") else int(v) for k, v in status.items()}
-                    )
-                    line = node._throttle(
-                        "trial",
-                        f"search trial {status['trial']}, fold {status['fold']}/"
-                        f"{status['folds']}: score {status['score']:.4g}, best {status['best']:.4g}",
-                    )
-                    if line:
-                        log.info(line)
-
-                def should_stop(self) -> bool:
-                    return node._cancel.is_set()
-
-            if extend is not None:
-                result = extend_model(
-                    base, demos, robots, extend[1], extend_settings, progress=False, callbacks=Progress()
-                )
-            elif config is None:
-                result = search_and_train(
-                    demos,
-                    robots,
-                    search,
-                    fixed,
-                    progress=False,
-                    data_digest=digest,
-                    callbacks=Progress(),
-                    checkpoint=ckpt,
-                    resume=resume,
-                )
-            else:
-                result = train(
-                    demos,
-                    robots,
-                    config,
-                    progress=False,
-                    callbacks=Progress(),
-                    data_digest=digest,
-                    checkpoint=ckpt,
-                    resume=resume,
-                )
-            cancelled, closing = self._cancel.is_set(), self._closing
-            if cancelled:
-                if extend is not None:
-                    note = "an extension keeps no checkpoint"
-                elif closing:
-                    note = f"node stopping: checkpoint kept in {ckpt}, ~/train resumes from it after a restart"
-                else:
-                    remove_training_state(ckpt)
-                    note = "its checkpoint is deleted"
-                if not bool(self._p("save_on_cancel")):
-                    message = f"cancelled; no model written; {note}"
-                    self._publish("cancelled", step=result.summary["steps_run"], message=message)
-                    log.info(f"training cancelled at step {result.summary['steps_run']}: {message}")
-                    return
-                log.info(f"training cancelled at step {result.summary['steps_run']}: saving the best so far; {note}")
-            self._publish("saving", model=str(output))
-            save_model(result.model, output)
-            if not closing and extend is None:
-                # Only now: a kill between the end of training and the rename must still find it.
-                remove_training_state(ckpt)
-            s = result.summary
-            if self._run is not None:
-                self._run.summary = s
-            message = (
-                f"{s['steps_run']} steps in {s['seconds']:.1f} s, final loss {s['final_loss']:.4g}; {s['selection']}"
-            )
-            if note := constant_dimensions_note(s):
-                message += f"; {note}"
-            self._publish(
-                "done",
-                model=str(output),
-                step=s["steps_run"],
-                steps=result.model.hyperparameters["steps"],
-                loss=s["final_loss"],
-                val_error=s["held_out_error"],
-                message=message,
-                **({"resumed": s["resumed_from"]["step"]} if s["resumed_from"] else {}),
-            )
-            self._announce.publish(String(data=str(output)))
-            log.info(f"wrote {output}: {message}")
-        except Exception as exc:  # a bad dataset or setting: report it, keep the node up
-            if self._cancel.is_set():  # cancelled during the search, before any trial completed
-                self._publish("cancelled", message=f"cancelled during the settings search; no model written ({exc})")
-                return
-            reason = str(exc) if isinstance(exc, (ValueError, OSError)) else repr(exc)
-            self._publish("failed", message=reason)
-            log.error(f"training failed: {reason}")
 
     def close(self) -> None:
         if self._thread is not None and self._thread.is_alive():
