@@ -187,7 +187,7 @@ def auto_text(section: str, info: dict) -> list[str]:
         f"(the search's transfer MSE in units of each dimension's spread; {len(networks)} network trial(s) "
         f"started, {len(complete)} completed within the budget). {info['summary']['selection']}. The test "
         f"tasks below were drawn from a seed of their own (TEST_TASK_SEED = {TEST_TASK_SEED}, "
-        "corr_transfer/sim/experiments.py), and nothing was chosen by looking at errors on them.",
+        "corr_transfer/sim/tasks.py), and nothing was chosen by looking at errors on them.",
         "",
         "The same training from the bags, as a user runs it on their own data (the budget is in seconds, so "
         "on a slower or busier machine the search may complete fewer network trials; the model file's search "
@@ -218,7 +218,7 @@ def preset_text(name: str, steps: int, what: str, who: str = "") -> str:
         f"Training{who}: the preset `{preset}` (config/train/{preset}.yaml), here for {steps} steps. It was chosen "
         f"by hand on earlier test {what} of this experiment, which are no longer reported; the test {what} "
         f"below were drawn afterwards from a fresh seed (TEST_TASK_SEED = {TEST_TASK_SEED}, "
-        "corr_transfer/sim/experiments.py), and nothing was chosen by looking at errors on them."
+        "corr_transfer/sim/tasks.py), and nothing was chosen by looking at errors on them."
     )
 
 
