@@ -1,12 +1,13 @@
 """Inference time of one conditioning: condition on a source robot, decode all 3 robots at 100 and 200 phases.
 
     python benchmarks/bench_inference.py [--calls N] [--threads 1,2] [--points 100,200] [--steps 1000]
-        [--before REV]
+        [--before REV] [--block 20]
 
 The paper-size network (encoders 32-64-64-128-256-128, decoders 512-216-128-32) on the synthetic
 robot set, trained for `--steps` (the time does not depend on how well; the knots' error does).
-The paths are measured in the same loop, call by call in turn (in an order that rotates, so that each
-follows each other path as often), so all see the same load on a shared machine:
+The paths are measured in the same loop, in blocks of `--block` calls of one path in a row (a node calls one
+path again and again), the blocks' order rotating so that each follows each other path as often, so all
+see the same load on a shared machine:
 
     old      latents with every robot's observation tensors built, then each robot decoded on its
              own through the network's training path (CorrespondenceModel.decode_reference): what
@@ -133,6 +134,9 @@ def main() -> None:
     parser.add_argument("--points", default="100,200", help="phases decoded per robot (transfer_node: 100)")
     parser.add_argument("--steps", type=int, default=1000, help="training steps of the timed model")
     parser.add_argument(
+        "--block", type=int, default=20, help="calls of one path in a row, before the next path's (1: call by call)"
+    )
+    parser.add_argument(
         "--before", default=BEFORE, help="git revision of the before paths' numpy inference (%(default)s)"
     )
     args = parser.parse_args()
@@ -144,6 +148,10 @@ def main() -> None:
     model = train(demos, robots, config, progress=False).model
     through_torch = dataclasses.replace(model, numpy_inference=False)  # the same network, decoded by torch
     previous = as_before(model, numpy_inference_at(args.before, Path(tempfile.mkdtemp(prefix="bench_inference_"))))
+    # The exact and knots paths each on a model object of their own (the network shared), as a node holds one
+    # and decodes one way: sharing one object, the paths' caches of grids and weights evicted each other's.
+    exact, with_knots = dataclasses.replace(model), dataclasses.replace(model)
+    previous_knots = as_before(model, sys.modules["numpy_inference_before"])
     src = held_out[0].trajectories["arm2"]
     idx = np.linspace(0, len(src.phases) - 1, 5).astype(int)
     obs = {"arm2": (src.phases[idx], src.states[idx])}
@@ -181,10 +189,10 @@ def main() -> None:
             paths = {
                 "old": lambda phases=phases: old_predict(model, obs, phases),
                 "batched": lambda phases=phases: through_torch.predict(obs, phases),
-                "numpy": lambda phases=phases: model.predict(obs, phases),
-                "knots": lambda phases=phases: model.predict(obs, phases, knots=RECOMMENDED_KNOTS),
+                "numpy": lambda phases=phases: exact.predict(obs, phases),
+                "knots": lambda phases=phases: with_knots.predict(obs, phases, knots=RECOMMENDED_KNOTS),
                 "before": lambda phases=phases: previous.predict(obs, phases),
-                "knots_before": lambda phases=phases: previous.predict(obs, phases, knots=RECOMMENDED_KNOTS),
+                "knots_before": lambda phases=phases: previous_knots.predict(obs, phases, knots=RECOMMENDED_KNOTS),
             }
             for fn in paths.values():  # warm up (first calls build the stack, grids, caches)
                 for _ in range(30):
@@ -193,15 +201,18 @@ def main() -> None:
             cpu: dict[str, list[float]] = {name: [] for name in paths}
             before = os.getloadavg()[0]
             names = list(paths)
-            for call in range(args.calls):
-                # The order rotates call by call: a path run right after a torch path finds the caches
-                # holding torch's data (measured: ~10 % slower than right after a numpy path).
-                for name in names[call % len(names) :] + names[: call % len(names)]:
+            block = max(1, args.block)
+            for round_ in range(-(-args.calls // block)):
+                # Each path runs `block` calls in a row, as a node calls one path again and again; the
+                # blocks' order rotates, so each follows each other path as often. Call by call (--block 1)
+                # a path right after a torch path finds the caches holding torch's data.
+                for name in names[round_ % len(names) :] + names[: round_ % len(names)]:
                     fn = paths[name]
-                    c0, t0 = time.process_time(), time.perf_counter()
-                    fn()
-                    wall[name].append(time.perf_counter() - t0)
-                    cpu[name].append(time.process_time() - c0)
+                    for _ in range(min(block, args.calls - round_ * block)):
+                        c0, t0 = time.process_time(), time.perf_counter()
+                        fn()
+                        wall[name].append(time.perf_counter() - t0)
+                        cpu[name].append(time.process_time() - c0)
             after = os.getloadavg()[0]
             # The 1-min load average before and after these figures: above QUIET_LOAD, other work ran beside them.
             loaded = max(before, after) > machine_load.QUIET_LOAD
