@@ -31,7 +31,7 @@ from corr_transfer.data.states import (
 )
 from corr_transfer.data.trajectory import GeneratedTrajectory
 from corr_transfer.nodes.common import ros_types
-from corr_transfer.nodes.controller_outputs import command_message
+from corr_transfer.nodes.output_messages import command_message
 from corr_transfer.robots import Robot
 
 PACKAGE = "corr_transfer_interfaces"

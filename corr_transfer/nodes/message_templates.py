@@ -13,12 +13,12 @@ takes serialised messages; a lifecycle publisher too).
 - Offsets are found, not computed: a message whose values are unique markers is serialised and each
   marker's bytes looked up (the layout, padding and byte order are Fast CDR's, whatever they are).
   A template is checked when made: filled at several point counts, deserialised, it must equal what
-  controller_outputs' builders make of the same trajectory; otherwise (or for points beyond
+  output_messages' builders make of the same trajectory; otherwise (or for points beyond
   TEMPLATE_MAX_POINTS, stamps outside a Time, trajectories without velocities) the message is built as
   before, so nothing depends on the check passing.
 - What is returned is immutable bytes: nothing kept from one publication (the last trajectory, kept as
   arrays for splicing) can be changed by the next. Action goals keep their message, so they are still
-  built (controller_outputs).
+  built (output_messages).
 
 Padding bytes are whatever rclpy's serialisation left there, as in any message rclpy publishes.
 """
@@ -35,7 +35,7 @@ import numpy as np
 from rclpy.serialization import deserialize_message, serialize_message
 
 from corr_transfer.data.states import split_seconds
-from corr_transfer.nodes.controller_outputs import command_message, controller_part
+from corr_transfer.nodes.output_messages import command_message, controller_part
 from corr_transfer.robots import JOINT_TRAJECTORY_TYPE, PATH_TYPE, Robot
 
 if TYPE_CHECKING:
@@ -171,7 +171,7 @@ def _rates(trajectory: GeneratedTrajectory) -> tuple[np.ndarray, np.ndarray] | N
 
 class MessageTemplates:
     """The command messages ControllerOutputs publishes: serialised bytes from a checked template where one
-    can be made (see the module docstring), else the message built by controller_outputs' builders."""
+    can be made (see the module docstring), else the message built by output_messages' builders."""
 
     def __init__(self, types: SimpleNamespace, logger: Any = None) -> None:
         self._types = types  # common.ros_types()
@@ -180,14 +180,14 @@ class MessageTemplates:
 
     def command(self, robot: Robot, trajectory: GeneratedTrajectory, start_seconds: float) -> bytes | Any:
         """The robot's command_topic message (JointTrajectory or Path) for `trajectory`, as
-        controller_outputs.command_message builds it."""
+        output_messages.command_message builds it."""
         data = self._fill(robot, None, _columns(robot, None), trajectory, start_seconds)
         return data if data is not None else command_message(self._types, robot, trajectory, start_seconds)
 
     def controller(
         self, robot: Robot, controller: Any, trajectory: GeneratedTrajectory, start_seconds: float
     ) -> bytes | Any:
-        """The controller's part of the robot's JointTrajectory, as controller_outputs.controller_part
+        """The controller's part of the robot's JointTrajectory, as output_messages.controller_part
         makes it."""
         joints = tuple(controller.joints)
         data = self._fill(robot, joints, _columns(robot, joints), trajectory, start_seconds)
@@ -324,7 +324,7 @@ def _columns(robot: Robot, joints: tuple[str, ...] | None) -> list[int]:
 
 
 def _values(robot: Robot, columns: list[int], trajectory: GeneratedTrajectory, start_seconds: float) -> dict | None:
-    """A template's values for the trajectory's message, as controller_outputs builds it (see
+    """A template's values for the trajectory's message, as output_messages builds it (see
     SerializedTemplate); None when it must be built: no points, stamps outside a Time, or an arm's
     trajectory without velocities and accelerations (command_message leaves them out then)."""
     n = len(trajectory.times)

@@ -49,7 +49,7 @@ from corr_transfer.model.correspondence import (
 from corr_transfer.model.device import DeviceError, resolve_device
 from corr_transfer.model.ensemble import ModelEnsemble, load_models
 from corr_transfer.nodes import interfaces, transfer_parameters, transfer_reports
-from corr_transfer.nodes.base_tracking import BaseTrackers, tracker_settings
+from corr_transfer.nodes.base_tracking import tracker_settings
 from corr_transfer.nodes.common import (
     LATCHED,
     RELIABLE,
@@ -117,8 +117,8 @@ class TransferNode(LifecycleNode):
         self._reset()  # the rest of the per-task state, as a reset leaves it
         self._target_subs: dict[str, object] = {}
         self._current: dict[str, TargetState] = {}
-        self._outputs = ControllerOutputs(self, self._types, self._throttle)
-        self._bases = BaseTrackers(self, self._outputs.cmd_vel, self._counts.set_error)
+        self._outputs = ControllerOutputs(self, self._types, self._throttle, self._counts.set_error)
+        self._bases = self._outputs.bases  # the cmd_vel output's trackers: ticked and stopped by the node
         self._last_outputs: dict[str, str] = {}  # robot -> what happened to its last trajectory
         self._lifecycle_timers: list = []
         # Announced models are followed in every state: one announced to an unconfigured node configures it.
@@ -891,12 +891,8 @@ class TransferNode(LifecycleNode):
         return out, notes, reference
 
     def _publish_trajectory(self, robot: Robot, trajectory, start_seconds: float) -> str:
-        """Send one target's trajectory everywhere it goes; returns where, for the response."""
-        where = self._outputs.publish(robot, trajectory, start_seconds)
-        tracking = self._bases.follow(robot, trajectory, start_seconds)
-        if tracking is not None:
-            where.append(tracking)
-        return ", ".join(where)
+        """Send one target's trajectory everywhere it goes (a base's to its tracker); where, for the response."""
+        return ", ".join(self._outputs.publish(robot, trajectory, start_seconds))
 
     def _control_tick(self) -> None:
         """One velocity command per tracked base, from its latest odometry, and a gripper goal where a
