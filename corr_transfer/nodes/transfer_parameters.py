@@ -14,8 +14,9 @@ from corr_transfer import settings
 from corr_transfer.model.transfer_settings import MAX_POINTS, TransferParameters
 from corr_transfer.nodes.common import declare_parameters as declare_from
 
-__all__ = ["LOADED", "MAX_POINTS", "SOURCE_PARAMETERS", "assign", "declare_parameters", "own", "validate"]
+__all__ = ["LOADED", "MAX_POINTS", "NAME", "SOURCE_PARAMETERS", "assign", "declare_parameters", "own", "validate"]
 
+NAME = "transfer_node"  # the node's name, as its responses and logs say it
 # Parameters held under another attribute name (node.model is the loaded model).
 ATTRIBUTES = {"model": "model_path"}
 # Parameters a change of which loads and checks the model and its sources again (node._prepare, _apply).
