@@ -99,90 +99,68 @@ FollowJointTrajectory action, angle wraparound or partial joint goals; the arm's
 position control, not a ros2_control hardware interface. Tests: test/data/test_jtc.py (the sampling),
 test/nodes/test_bridge_jtc.py (the reference over DDS).
 
-Over 400 lines: one ROS node (its interface, declared above, its callbacks and its reports) per file,
-as in ros2_controllers.
+The node class holds its world, state and clock; its parts are mixins in modules beside this one: its
+simulated controllers (bridge_controllers), its base input (bridge_base_input), its services and
+parameter changes (bridge_services) and its reports (bridge_reports).
 """
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 import time
-from dataclasses import dataclass, field
-from typing import Any, get_args
+from typing import get_args
 
 import numpy as np
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from corr_transfer.data.jtc import TrajectoryController, check_received, from_joint_trajectory, hold
-from corr_transfer.data.states import quaternion_from_yaw, split_seconds, stamp_seconds
-from corr_transfer.data.trajectory import command_to_arrays
+from corr_transfer.data.states import quaternion_from_yaw, split_seconds
+from corr_transfer.nodes.bridge_base_input import BridgeBaseInput
+from corr_transfer.nodes.bridge_controllers import (
+    CONTROL_MSGS_STATE,
+    FALLBACK_STATE,
+    BridgeControllers,
+    ControllerGroup,
+    controller_state_class,
+)
+from corr_transfer.nodes.bridge_reports import BridgeReports
+from corr_transfer.nodes.bridge_services import BridgeServices
 from corr_transfer.nodes.common import (
-    DIAG_OK,
-    DIAG_WARN,
     RELIABLE,
     SERVICE_QOS,
     Diagnostics,
     Throttle,
     declare_parameters,
-    log_response,
     message_class,
-    refusal,
-    resolve_config,
     run,
     wall_timer,
 )
 from corr_transfer.nodes.node_parameters import BaseInput, BridgeParameters
 from corr_transfer.robots import PATH_TYPE, Robot
 
+__all__ = [
+    "BASE_INPUTS",
+    "CONTROL_MSGS_STATE",
+    "FALLBACK_STATE",
+    "NAME",
+    "BridgeNode",
+    "ControllerGroup",
+    "controller_state_class",
+    "main",
+]
+
 BASE_INPUTS: tuple[str, ...] = get_args(BaseInput)
-# What ~/<robot>/controller_state carries: JTC's own message when control_msgs is importable, else ours.
-CONTROL_MSGS_STATE = "control_msgs/msg/JointTrajectoryControllerState"
-FALLBACK_STATE = "trajectory_msgs/msg/JointTrajectory"
-
-
-@dataclass
-class ControllerGroup:
-    """One simulated joint_trajectory_controller of an arm: its joints (and their columns in the arm's state),
-    the topic it takes trajectories on and the one it publishes its state on."""
-
-    name: str
-    joints: tuple[str, ...]
-    indices: np.ndarray
-    topic: str
-    state_topic: str
-    controller: TrajectoryController = field(init=False)
-    publisher: Any = None
-
-    def __post_init__(self) -> None:
-        self.controller = TrajectoryController(self.joints)
-
-
-def controller_state_class(type_name: str = "") -> tuple[type, str]:
-    """(message class, type name) of ~/<robot>/controller_state: JTC's when control_msgs has it, else ours.
-    `type_name` (one of the two): that one's class, e.g. for a subscriber to a bridge in another environment."""
-    if type_name in ("", CONTROL_MSGS_STATE):
-        try:
-            from control_msgs.msg import JointTrajectoryControllerState
-
-            return JointTrajectoryControllerState, CONTROL_MSGS_STATE
-        except ImportError:  # no control_msgs, or one without this message (the tests' FollowJointTrajectory build)
-            if type_name:
-                raise
-    from trajectory_msgs.msg import JointTrajectory
-
-    return JointTrajectory, FALLBACK_STATE
-
 
 NAME = "bridge_node"
 
 
-class BridgeNode(Node):
+class BridgeNode(BridgeControllers, BridgeBaseInput, BridgeServices, BridgeReports, Node):
+    """The node: its world, its state, made here, and the clock that steps the world and publishes the
+    robots' states; the rest in its parts (the mixins, each in its own module)."""
+
     def __init__(self, **kwargs) -> None:
         super().__init__(NAME, **kwargs)
         from corr_transfer.sim import experiments as sim
@@ -306,8 +284,6 @@ class BridgeNode(Node):
             )
         )
 
-    # ---------------------------------------------------------------------- time
-
     def _task(self, label: str):
         if not label:
             return self.experiment.test_tasks()[0]
@@ -412,445 +388,6 @@ class BridgeNode(Node):
             points = self._points[robot.name]
             if len(points) < 20000:  # the executed path, for experiment A's path score
                 points.append(self.experiment.task_point(self.world.cells[robot.name]))
-
-    # ------------------------------------------------------------------- commands
-
-    def _on_command(self, robot: Robot, msg) -> None:
-        """A base's Path."""
-        try:
-            times, states = command_to_arrays(robot, msg)
-            if len(times) == 0:
-                raise ValueError("no points")
-            if not (np.all(np.isfinite(times)) and np.all(np.isfinite(states))):
-                raise ValueError("non-finite times or values")
-            if len(times) > 1 and np.any(np.diff(times) <= 0):
-                raise ValueError("times must strictly increase")
-            start = stamp_seconds(msg.poses[0].header.stamp) or stamp_seconds(msg.header.stamp)
-        except (ValueError, IndexError, AttributeError) as exc:
-            self._counts["ignored"] += 1
-            self._last_error = f"ignored a malformed command for '{robot.name}' on {robot.command_topic}: {exc}"
-            text = self._throttle(f"bad-{robot.name}", self._last_error)
-            if text:
-                self.get_logger().warning(text)
-            return
-        start = start if start > 0 else self.now()
-        ended = self.now() - (start + float(times[-1] - times[0]))
-        if ended > 0:  # like a trajectory controller: a goal that is over is not executed (no jump to its end)
-            self._counts["ignored"] += 1
-            text = self._throttle(
-                f"stale-{robot.name}",
-                f"ignored a trajectory for '{robot.name}' on "
-                f"{robot.command_topic} that ended {ended:.3f} s ago "
-                f"(start {start:.3f} s, clock {self.now():.3f} s)",
-            )
-            if text:
-                self.get_logger().warning(text)
-            return
-        self._counts["commands"] += 1
-        if robot.name in self.cmd_vel_topics:
-            # Driven by cmd_vel: the plan is not executed, but while it runs the base has work to do.
-            end = self._sim_clock + max(0.0, start - self.now()) + float(times[-1] - times[0]) + self.settle_time
-            self._busy[robot.name] = max(self._busy.get(robot.name, -math.inf), end)
-            text = self._throttle(
-                f"cmd-{robot.name}",
-                f"'{robot.name}': a plan of {len(times)} poses over "
-                f"{times[-1] - times[0]:.2f} s (driven by "
-                f"{self.cmd_vel_topics[robot.name]}, not by the plan)",
-            )
-            if text:
-                self.get_logger().info(text)
-            return
-        self._pending[robot.name] = (start, times - times[0], states)
-        self._start_pending()
-        text = self._throttle(
-            f"cmd-{robot.name}",
-            f"'{robot.name}': {len(times)} points over {times[-1] - times[0]:.2f} s from {start:.3f} s",
-        )
-        if text:
-            self.get_logger().info(text)
-
-    def _on_joint_trajectory(self, robot: Robot, group: ControllerGroup, msg) -> None:
-        """A trajectory for one of an arm's simulated joint_trajectory_controllers: taken at once, or rejected."""
-        now = self.now()
-        try:
-            received = from_joint_trajectory(msg, group.joints)
-            reason = check_received(received, len(group.joints), now)
-        except (ValueError, AttributeError, TypeError) as exc:
-            reason = str(exc)
-        if not reason:
-            cell = self.world.cells[robot.name]
-            if self.teleport_to_start and robot.name not in self._moved and hasattr(cell.robot, "reset_joints"):
-                _, q = self.world.joint_state(robot.name)
-                q[group.indices] = received.positions[0]
-                cell.robot.reset_joints(q[: len(cell.robot.spec.joints)])  # where it begins
-                self._release(robot.name)
-            _, position = self.world.joint_state(robot.name)
-            for sibling in self._groups[robot.name]:  # JTCs hold their joints from their activation on
-                if sibling is not group and sibling.controller.active is None:
-                    sibling.controller.receive(hold(position[sibling.indices]), now, position[sibling.indices])
-            reason = group.controller.receive(received, now, position[group.indices])
-        if reason:
-            self._counts["ignored"] += 1
-            self._last_error = f"rejected a trajectory for '{robot.name}' on {group.topic}: {reason}"
-            kind = reason.split("(")[0].split(":")[0][:40]  # each kind of rejection has its own log line
-            text = self._throttle(f"reject-{group.name}-{kind}", self._last_error)
-            if text:
-                self.get_logger().warning(text)
-            return
-        active = group.controller.active
-        assert active is not None
-        self._counts["commands"] += 1
-        self._moved.add(robot.name)
-        self._points[robot.name] = []
-        end = self._sim_clock + max(0.0, active.end - now) + self.settle_time
-        self._busy[robot.name] = max(self._busy.get(robot.name, -math.inf), end)
-        late = max(0.0, now - active.start)
-        self._event(
-            "command",
-            robot=robot.name,
-            controller=group.name,
-            points=len(received.times),
-            start=active.start,
-            end=active.end,
-            late=late,
-        )
-        text = self._throttle(
-            f"cmd-{group.name}",
-            f"'{group.name}': {len(received.times)} points over {received.times[-1]:.2f} s from {active.start:.3f} s"
-            + (f" ({late:.3f} s late: sampled from now on)" if late > 0 else ""),
-        )
-        if text:
-            self.get_logger().info(text)
-
-    def _release(self, robot: str) -> None:
-        """Hand the arm back to the simulation's own control (its controllers forget their trajectories)."""
-        for group in self._groups.get(robot, []):
-            group.controller.release()
-
-    def _control(self, running: list[str]) -> None:
-        """One control tick of every running arm's controllers: each one's reference now, and its command for
-        the next tick (JTC's command_next_), which the arm's position targets move towards over the tick."""
-        now = self.now()
-        for name, groups in self._groups.items():
-            if name not in running or all(g.controller.active is None for g in groups):
-                continue
-            _, measured = self.world.joint_state(name)
-            targets = np.vstack([measured, measured])
-            samples = []
-            for group in groups:
-                reference = group.controller.reference(now)
-                command = group.controller.reference(now + self.control_period)
-                if reference is None or command is None:
-                    continue
-                targets[0, group.indices], targets[1, group.indices] = reference[0], command[0]
-                samples.append((group, reference, command))
-            try:
-                self.world.set_command(name, np.array([0.0, self.control_period]), targets)
-            except ValueError as exc:
-                self._release(name)
-                self._last_error = f"'{name}' cannot execute its trajectory: {exc}"
-                self.get_logger().error(self._last_error)
-                continue
-            for group, reference, command in samples:
-                self._publish_controller_state(group, now, reference, command, measured[group.indices])
-
-    def _publish_controller_state(self, group: ControllerGroup, now: float, reference, command, measured) -> None:
-        from trajectory_msgs.msg import JointTrajectoryPoint
-
-        def point(target, state) -> None:
-            target.positions, target.velocities, target.accelerations = (v.tolist() for v in state)
-
-        msg = group.publisher.msg_type()
-        msg.header.stamp.sec, msg.header.stamp.nanosec = split_seconds(now)
-        msg.joint_names = list(group.joints)
-        if self.controller_state_type == CONTROL_MSGS_STATE:
-            point(msg.reference, reference)
-            msg.feedback.positions = measured.tolist()
-            msg.error.positions = (reference[0] - measured).tolist()
-            point(msg.output, command)
-        else:
-            sample = JointTrajectoryPoint()
-            point(sample, reference)
-            msg.points = [sample]
-        group.publisher.publish(msg)
-
-    def _controller_groups(self, robots_file: str) -> dict[str, list[ControllerGroup]]:
-        """Each simulated arm's controllers: the `controllers` of `robots_file`'s arm of that name (its joints
-        must be the simulation's), else one on the arm's command_topic."""
-        from corr_transfer.robots import load_robot_set
-
-        deployed = load_robot_set(resolve_config(robots_file)) if robots_file else None
-        groups: dict[str, list[ControllerGroup]] = {}
-        for robot in self.robots:
-            if robot.command_type == PATH_TYPE:  # a base: no controllers
-                continue
-            given = deployed[robot.name] if deployed is not None and robot.name in deployed.names else None
-            if given is not None and given.joints != robot.joints:
-                raise ValueError(
-                    f"{robots_file}: '{robot.name}' has joints {list(given.joints)}, "
-                    f"the simulation {list(robot.joints)}"
-                )
-            if given is not None and given.controllers:
-                groups[robot.name] = [
-                    ControllerGroup(
-                        c.name,
-                        c.joints,
-                        np.array([robot.joints.index(j) for j in c.joints]),
-                        c.trajectory_topic,
-                        f"{c.name}/controller_state",
-                    )
-                    for c in given.controllers
-                ]
-            else:
-                indices = np.arange(len(robot.joints))
-                state_topic = f"~/{robot.name}/controller_state"
-                groups[robot.name] = [
-                    ControllerGroup(robot.name, robot.joints, indices, robot.command_topic, state_topic)
-                ]
-        return groups
-
-    def _on_cmd_vel(self, robot: Robot, msg) -> None:
-        try:
-            v, w = float(msg.twist.linear.x), float(msg.twist.angular.z)
-            if not (math.isfinite(v) and math.isfinite(w)):
-                raise ValueError(f"non-finite velocity ({v}, {w})")
-        except (ValueError, AttributeError, TypeError) as exc:
-            self._counts["ignored"] += 1
-            self._last_error = f"ignored a bad velocity command for '{robot.name}': {exc}"
-            text = self._throttle(f"bad-vel-{robot.name}", self._last_error)
-            if text:
-                self.get_logger().warning(text)
-            return
-        cell = self.world.cells.get(robot.name)
-        if cell is None or not hasattr(cell.robot, "set_velocity"):
-            return
-        cell.robot.set_velocity(v, w, cell.time)
-        self._counts["cmd_vel"] += 1
-        self._moved.add(robot.name)
-        # Simulated while commands come (and a moment after: the driver's timeout, then at rest).
-        self._busy[robot.name] = max(self._busy.get(robot.name, -math.inf), self._sim_clock + 0.5 + self.settle_time)
-
-    def _start_pending(self) -> None:
-        """Start every received path whose start time has come, part-way if it is late."""
-        if not self._pending:
-            return
-        now = self.now()
-        for name, (start, times, states) in list(self._pending.items()):
-            late = now - start
-            if late < 0:
-                continue
-            del self._pending[name]
-            if late > 0 and len(times) > 1:
-                reference = self._sim_reference(times, states)
-                keep = times > late
-                if keep.any():
-                    times = np.concatenate([[0.0], times[keep] - late])
-                    states = np.vstack([reference.at(late), states[keep]])
-                else:
-                    times, states = np.zeros(1), states[-1:]
-            try:
-                self.world.set_command(name, times, states)
-            except ValueError as exc:
-                self.get_logger().error(f"'{name}' cannot execute the trajectory: {exc}")
-                continue
-            self._moved.add(name)
-            self._points[name] = []
-            end = self._sim_clock + float(times[-1]) + self.settle_time
-            self._busy[name] = max(self._busy.get(name, -math.inf), end)
-            self._event(
-                "command", robot=name, points=len(times), start=now - late, end=now + float(times[-1]), late=late
-            )
-
-    @staticmethod
-    def _sim_reference(times, states):
-        from corr_transfer.sim.core import TimedReference
-
-        return TimedReference(times, states)
-
-    # ------------------------------------------------------------------- services
-
-    def _srv_reset(self, request, response):
-        try:
-            self._clock_base += self._sim_clock
-            self._sim_clock = 0.0
-            self.world.reset(self.task)
-            self._pose_arms()
-            self._pending.clear()
-            for robot in self._groups:  # the simulation's own control holds the reset pose
-                self._release(robot)
-            self._moved.clear()
-            self._points = {n: [] for n in self._points}
-            self._demo_ends.clear()
-            self._busy.clear()
-            self._next_publish = 0.0
-            self._anchor = (time.monotonic(), self._sim_clock)
-            response.success, response.message = True, f"world reset for task {self.task.label}"
-            self._event("reset")
-            # Where the reset put every robot, even while paused (a real robot always says where it is).
-            self._publish_states([r.name for r in self.robots])
-            self._points = {n: [] for n in self._points}
-        except Exception as exc:
-            response.success, response.message = False, f"reset failed: {exc!r}"
-            self._last_error = response.message
-        log_response(self, "~/reset_world", response)
-        return response
-
-    def _srv_play_demo(self, request, response):
-        names = [n.strip() for n in self.demo_robots.split(",") if n.strip()] or list(self.world.cells)
-        unknown = [n for n in names if n not in self.world.cells]
-        if unknown:
-            response.success, response.message = False, f"not simulated here: {', '.join(unknown)}"
-            log_response(self, "~/play_demo", response)
-            return response
-        try:
-            durations = {}
-            for name in names:
-                cell = self.world.cells[name]
-                times, states = self.experiment.plan(cell, self.task)  # the scripted demonstrator's reference
-                if hasattr(cell.robot, "reset_joints"):  # planning moved the arm; start where the demo starts
-                    cell.robot.reset_joints(states[0, : len(cell.robot.spec.joints)])
-                self.world.set_command(name, times, states)
-                self._release(name)  # the demonstrator drives it, not its controllers
-                self._moved.add(name)
-                self._points[name] = []
-                durations[name] = float(times[-1] - times[0])
-            self._demo_ends = {n: self._sim_clock + d for n, d in durations.items()}
-            # Exactly the demonstration: a recorder stopped afterwards gets no idle tail.
-            for n, end in self._demo_ends.items():
-                self._busy[n] = max(self._busy.get(n, -math.inf), end)
-            self._anchor = (time.monotonic(), self._sim_clock)  # planning took wall time: do not rush after
-            self._event("demo_started", robots=names, durations=durations)
-            response.success = True
-            response.message = f"playing the demonstration of {self.task.label} on " + ", ".join(
-                f"{n} ({d:.2f} s)" for n, d in durations.items()
-            )
-        except Exception as exc:
-            response.success, response.message = False, f"cannot play the demonstration: {exc!r}"
-            self._last_error = response.message
-        log_response(self, "~/play_demo", response)
-        return response
-
-    def _on_set_parameters(self, params) -> SetParametersResult:
-        # Validated as a whole first: a call that fails changes nothing.
-        why, checked = refusal(self.parameters, params)
-        if why is not None:
-            return SetParametersResult(successful=False, reason=why)
-        task = None
-        for p in params:
-            if p.name == "task":
-                try:
-                    task = self._task(str(p.value))
-                except KeyError as exc:
-                    return SetParametersResult(successful=False, reason=str(exc).strip('"'))
-        self.parameters = checked
-        for p in params:
-            if p.name == "task":
-                self.task = task
-                self.get_logger().info(f"task = {self.task.label} (call ~/reset_world to start it)")
-            elif p.name == "real_time_factor":
-                factor = float(p.value)
-                self.real_time_factor = factor
-                self._anchor = (time.monotonic(), self._sim_clock)  # the new pace starts now, without a catch-up
-                self.get_logger().info(f"real_time_factor = {factor:g}")
-            elif p.name == "demo_robots":
-                self.demo_robots = str(p.value)
-            elif p.name == "settle_time":
-                self.settle_time = float(p.value)
-            elif p.name == "teleport_to_start":
-                self.teleport_to_start = bool(p.value)
-        return SetParametersResult(successful=True)
-
-    # ------------------------------------------------------------------- outcome
-
-    def _event(self, event: str, **fields) -> None:
-        record = {"event": event, "task": self.task.label, "time": round(self.now(), 6), **fields}
-        self._events.publish(String(data=json.dumps(record)))
-
-    def outcome(self) -> dict:
-        """Each robot's task score now, by the simulation's own scoring."""
-        from corr_transfer.sim.scoring import Outcome
-
-        robots = {}
-        for name, cell in self.world.cells.items():
-            outcome = Outcome(task=self.task.label, robot=name, duration=self._sim_clock, cpu_seconds=0.0)
-            points = self._points[name] or [self.experiment.task_point(cell)]
-            self.experiment.score(cell, self.task, outcome, points)
-            entry = {
-                k: (float(v) if isinstance(v, (float, np.floating)) else v)
-                for k, v in outcome.summary().items()
-                if k not in ("task", "robot")
-            }
-            entry["success"] = bool(outcome.success())
-            if outcome.cup_final_xy is not None:
-                entry["cup_xy"] = [float(v) for v in outcome.cup_final_xy]
-                entry["goal_xy"] = [float(v) for v in outcome.goal_xy]
-            robots[name] = entry
-        return {"task": self.task.label, "time": round(self.now(), 6), "robots": robots}
-
-    def _publish_outcome(self) -> None:
-        try:
-            record = self.outcome()
-        except Exception as exc:
-            text = self._throttle("outcome", f"cannot score the task: {exc!r}")
-            if text:
-                self.get_logger().warning(text)
-            return
-        self._outcome_pub.publish(String(data=json.dumps(record)))
-        for name, cell in self.world.cells.items():
-            pose = cell.cup_pose()
-            if pose is None:
-                continue
-            msg = self._pose_msg()
-            self._stamp(msg.header)
-            msg.header.frame_id = "world"
-            msg.pose.position.x, msg.pose.position.y = float(pose[0]), float(pose[1])
-            o = msg.pose.orientation
-            o.x, o.y, o.z, o.w = quaternion_from_yaw(float(pose[2]))
-            self._cup_pubs[name].publish(msg)
-
-    @property
-    def _last_error(self) -> str:
-        return self._error[0]
-
-    @_last_error.setter
-    def _last_error(self, text: str) -> None:
-        self._error = (text, time.monotonic())
-
-    @property
-    def _last_error_time(self) -> float:
-        return self._error[1]
-
-    def _diagnostics(self) -> list:
-        wall0, sim0, ticks0, behind0 = self._diag_anchor
-        wall, sim = time.monotonic(), self._clock_base + self._sim_clock
-        ticks, behind = self._stats["ticks"] - ticks0, self._stats["behind"] - behind0
-        self._diag_anchor = (wall, sim, self._stats["ticks"], self._stats["behind"])
-        rate = (sim - sim0) / (wall - wall0) if wall > wall0 else 0.0
-        running = self._running()
-        level, message = DIAG_OK, f"simulating {', '.join(running) or 'nothing (paused)'}"
-        if ticks and behind / ticks > 0.5 and self.real_time_factor > 0:
-            level, message = (
-                DIAG_WARN,
-                f"behind real-time factor {self.real_time_factor:g} in {behind} of {ticks} ticks",
-            )
-        if self._last_error and time.monotonic() - self._last_error_time < 30.0:  # a recent error: say so
-            level, message = DIAG_WARN, f"{message}; {self._last_error}"
-        values = {
-            "experiment": self.experiment.name,
-            "task": self.task.label,
-            "simulated time (s)": sim,
-            "real-time factor set": self.real_time_factor,
-            "real-time factor reached": rate,
-            "ticks behind": f"{behind} of {ticks}",
-            "robots running": ", ".join(running),
-            "trajectories pending": len(self._pending),
-            "commands taken": self._counts["commands"],
-            "velocity commands taken": self._counts["cmd_vel"],
-            "commands ignored": self._counts["ignored"],
-            "base input": self.base_input,
-            "last error": self._last_error or "none",
-        }
-        return [("simulation", level, message, values)]
 
     def close(self) -> None:
         ticks = max(1, self._stats["ticks"])
