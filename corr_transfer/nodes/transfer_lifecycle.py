@@ -14,7 +14,7 @@ import numpy as np
 from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 
 from corr_transfer.data.jtc import ActiveTrajectory, ReceivedTrajectory
-from corr_transfer.nodes.controller_outputs import HOLD_TIME
+from corr_transfer.nodes.output_messages import HOLD_TIME
 from corr_transfer.robots import JOINT_TRAJECTORY_TYPE
 
 CANCEL_WAIT = 1.0  # s a shutting-down node waits for its controllers to confirm a cancel
