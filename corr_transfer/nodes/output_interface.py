@@ -79,7 +79,8 @@ class OutputShared:
 class Output:
     """One kind of output. `setup` makes (and destroys) what the targets need; `drives` says which parts
     of a robot it takes (part None: the robot, else one of its controllers); the per-part calls return
-    where they sent, or what is missing. The defaults do nothing, for an output that lacks that step."""
+    where they sent, or what is missing. `hold`, `unready`, `prepare` and `cancel` do nothing unless an
+    output has that step."""
 
     name: ClassVar[str] = ""
     after_controllers: ClassVar[bool] = False  # a robot-level output routed after the robot's controllers
