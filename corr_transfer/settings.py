@@ -205,16 +205,21 @@ def changed(settings: BaseModel) -> dict[str, Any]:
     return {k: v for k, v in record(settings).items() if defaults[k] != v}
 
 
+def _load_yaml(path: Path, what: str) -> Any:
+    """A YAML file's content ({} when empty); SettingsError naming the file when it is missing or not YAML."""
+    try:
+        return yaml.safe_load(path.read_text()) or {}
+    except FileNotFoundError:
+        raise SettingsError(f"{path}: no such {what}") from None
+    except yaml.YAMLError as exc:
+        raise SettingsError(f"{path}: not valid YAML ({exc})") from None
+
+
 def read_yaml(path: str | Path, *classes: type[BaseModel]) -> dict[str, Any]:
     """A settings file's mapping, its keys checked against those of `classes` (values are checked by
     build)."""
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except FileNotFoundError:
-        raise SettingsError(f"{path}: no such settings file") from None
-    except yaml.YAMLError as exc:
-        raise SettingsError(f"{path}: not valid YAML ({exc})") from None
+    data = _load_yaml(path, "settings file")
     if not isinstance(data, dict):
         raise SettingsError(f"{path}: a settings file holds a mapping of setting: value")
     known = set().union(*(cls.model_fields for cls in classes))
@@ -230,12 +235,7 @@ def read_parameter_file(path: str | Path, node: str, *classes: type[BaseModel]) 
     exactly (ROS refuses 1 for a float parameter), within its range and choices, passing its checks.
     SettingsError names the file and each bad key."""
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except FileNotFoundError:
-        raise SettingsError(f"{path}: no such parameter file") from None
-    except yaml.YAMLError as exc:
-        raise SettingsError(f"{path}: not valid YAML ({exc})") from None
+    data = _load_yaml(path, "parameter file")
     values = data.get(node, {}).get("ros__parameters") if isinstance(data.get(node), dict) else None
     if not isinstance(values, dict):
         raise SettingsError(f"{path}: no `{node}: ros__parameters:` mapping")
