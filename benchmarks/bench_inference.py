@@ -147,11 +147,12 @@ def main() -> None:
     config = TrainConfig(steps=args.steps, eval_every=max(10, args.steps // 10))
     model = train(demos, robots, config, progress=False).model
     through_torch = dataclasses.replace(model, numpy_inference=False)  # the same network, decoded by torch
-    previous = as_before(model, numpy_inference_at(args.before, Path(tempfile.mkdtemp(prefix="bench_inference_"))))
+    before_module = numpy_inference_at(args.before, Path(tempfile.mkdtemp(prefix="bench_inference_")))
+    previous = as_before(model, before_module)
     # The exact and knots paths each on a model object of their own (the network shared), as a node holds one
     # and decodes one way: sharing one object, the paths' caches of grids and weights evicted each other's.
     exact, with_knots = dataclasses.replace(model), dataclasses.replace(model)
-    previous_knots = as_before(model, sys.modules["numpy_inference_before"])
+    previous_knots = as_before(model, before_module)
     src = held_out[0].trajectories["arm2"]
     idx = np.linspace(0, len(src.phases) - 1, 5).astype(int)
     obs = {"arm2": (src.phases[idx], src.states[idx])}
